@@ -1,0 +1,1 @@
+"""robocosim: FMI co-simulation of component-based robot control."""

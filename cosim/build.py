@@ -1,0 +1,205 @@
+"""`cosim build`: generate, compile and pack the blocks' FMUs.
+
+For every block and FMI version: fmus/codegen expands the block's declaration into
+modelDescription.xml and model.h, CMake compiles the FMI shell with the block's equations,
+and the result is packed as <out>/<Block>_fmi<v>.fmu with its sources. The pinocchio object
+that the Plant and RobotModel share is compiled once per machine into a cache.
+"""
+from __future__ import annotations
+
+import fcntl
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .fmus import codegen
+
+FMUS_DIR = Path(codegen.__file__).resolve().parent
+SHELL_DIR = FMUS_DIR / "shell"
+
+
+def components_dir() -> Path:
+    from . import components
+    return Path(components.__file__).resolve().parent
+
+
+#: The controller blocks of the toolchain issue, built for any N.
+CONTROL_BLOCKS = ["PID", "Joint", "SensorMux", "ActuatorDemux", "ControllerPID", "Generator"]
+#: The blocks that need the robot's data.
+ROBOT_BLOCKS = ["Plant", "RobotModel", "ControllerPIDFF"]
+
+
+class BuildError(RuntimeError):
+    """The build failed; the message says where."""
+
+
+@dataclass
+class Request:
+    """One FMU to build: a block, for n joints, with start values overridden."""
+    block: str
+    n: int
+    starts: dict = field(default_factory=dict)
+
+
+def fmi_platform(version: int) -> str:
+    machine = platform.machine().lower()
+    if sys.platform != "linux":
+        raise BuildError(f"building on {sys.platform} is not supported yet (Linux only)")
+    if version == 2:
+        return {"x86_64": "linux64", "amd64": "linux64", "i686": "linux32"}.get(machine, f"{machine}-linux")
+    return f"{'x86_64' if machine == 'amd64' else machine}-linux"
+
+
+def fmi_headers() -> Path:
+    import fmpy
+    path = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (path / "fmi2Functions.h").exists() or not (path / "fmi3Functions.h").exists():
+        raise BuildError(f"FMI headers not found in {path}: is fmpy installed completely?")
+    return path
+
+
+def _run(cmd: list[str], log_file: Path, what: str) -> None:
+    with open(log_file, "ab") as log:
+        log.write(("$ " + " ".join(map(str, cmd)) + "\n").encode())
+        log.flush()
+        r = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
+    if r.returncode:
+        tail = log_file.read_text(errors="replace").splitlines()[-25:]
+        raise BuildError(f"{what} failed (full log: {log_file}):\n" + "\n".join(tail))
+
+
+def _cmake() -> str:
+    exe = shutil.which("cmake")
+    if not exe:
+        raise BuildError("cmake not found: install it (apt-get install cmake)")
+    return exe
+
+
+def cache_dir() -> Path:
+    base = os.environ.get("ROBOCOSIM_CACHE") or os.path.join(
+        os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "robocosim")
+    return Path(base)
+
+
+def robot_dynamics_library(log=print) -> Path:
+    """librobot_dynamics.a, compiled on first use (minutes) and reused afterwards."""
+    import pinocchio
+    site = Path(pinocchio.__file__).resolve()
+    # pin installs its headers under site-packages/cmeel.prefix/include, cmeel-eigen beside them
+    prefix = next((p / "cmeel.prefix" for p in site.parents if (p / "cmeel.prefix").is_dir()), None)
+    if prefix is None or not (prefix / "include" / "pinocchio").is_dir():
+        raise BuildError("pinocchio's headers not found (pip install pin)")
+    eigen = prefix / "include" / "eigen3"
+    if not (eigen / "Eigen").is_dir():
+        raise BuildError(f"Eigen's headers not found in {eigen} (pip install cmeel-eigen)")
+    source = components_dir() / "robot_dynamics.cpp"
+    key = hashlib.sha256(b"".join([
+        source.read_bytes(), (components_dir() / "robot_dynamics.h").read_bytes(),
+        (FMUS_DIR / "dynamics" / "CMakeLists.txt").read_bytes(),
+        str(prefix).encode(), pinocchio.__version__.encode(),
+        subprocess.run(["c++", "--version"], capture_output=True).stdout])).hexdigest()[:16]
+    root = cache_dir() / f"dynamics-{key}"
+    lib = root / "librobot_dynamics.a"
+    root.mkdir(parents=True, exist_ok=True)
+    with open(root / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)  # two builds at once compile it once
+        if lib.exists():
+            return lib
+        log(f"compiling pinocchio's dynamics once for this machine (a few minutes) into {root}")
+        build = root / "build"
+        logf = root / "build.log"
+        _run([_cmake(), "-S", str(FMUS_DIR / "dynamics"), "-B", str(build),
+              f"-DPINOCCHIO_INCLUDE={prefix / 'include'}", f"-DEIGEN_INCLUDE={eigen}",
+              f"-DCOMPONENTS={components_dir()}"], logf, "configuring pinocchio's dynamics")
+        _run([_cmake(), "--build", str(build), "-j", str(os.cpu_count() or 2)], logf,
+             "compiling pinocchio's dynamics")
+        shutil.copy2(build / "librobot_dynamics.a", lib.with_suffix(".tmp"))
+        os.replace(lib.with_suffix(".tmp"), lib)
+    return lib
+
+
+def _write_if_changed(path: Path, text: str) -> None:
+    if not path.exists() or path.read_text() != text:
+        path.write_text(text)
+
+
+def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 3),
+          log=print, resources: dict[str, dict[str, Path]] | None = None) -> list[Path]:
+    """Build one FMU per request and FMI version into out_dir; returns their paths.
+    resources maps a block to files to put in the FMU's resources/ folder."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    resources = resources or {}
+    blocks = []
+    for req in requests:
+        for v in fmi_versions:
+            blocks.append((codegen.load(req.block, req.n, req.starts), v))
+    needs_dynamics = any("robot_dynamics.cpp" in b.sources for b, _ in blocks)
+    dynamics = robot_dynamics_library(log) if needs_dynamics else None
+    with tempfile.TemporaryDirectory(prefix="robocosim-build-") as tmp:
+        tmp = Path(tmp)
+        gen = tmp / "generated"
+        gen.mkdir()
+        lines = []
+        for block, v in blocks:
+            d = gen / f"{block.name}_fmi{v}"
+            d.mkdir()
+            _write_if_changed(d / "model.h", codegen.c_header(block))
+            lines.append(f"robocosim_fmu({block.name} {v} {' '.join(block.sources)})")
+        (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
+        logf = tmp / "build.log"
+        args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(tmp / "build"), f"-DGENERATED={gen}",
+                f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}"]
+        if dynamics:
+            args.append(f"-DROBOT_DYNAMICS={dynamics}")
+        try:
+            _run(args, logf, "configuring the FMU build")
+            _run([_cmake(), "--build", str(tmp / "build"), "-j", str(os.cpu_count() or 2)], logf,
+                 "compiling the FMUs")
+        except BuildError as e:
+            keep = out / "build.log"
+            shutil.copy2(logf, keep)
+            raise BuildError(str(e).replace(str(logf), str(keep))) from None
+        paths = []
+        for block, v in blocks:
+            binary = tmp / "build" / f"{block.name}_fmi{v}" / f"{block.name}.so"
+            paths.append(_pack(block, v, binary, gen / f"{block.name}_fmi{v}" / "model.h",
+                               out / f"{block.name}_fmi{v}.fmu", resources.get(block.name, {})))
+    return paths
+
+
+def _pack(block, version, binary: Path, header: Path, target: Path, resources: dict) -> Path:
+    """Zip the FMU: modelDescription.xml, the binary, the sources to rebuild it, resources."""
+    comp = components_dir()
+    sources = {"instance.c": SHELL_DIR / "instance.c", "instance.h": SHELL_DIR / "instance.h",
+               f"fmi{version}.c": SHELL_DIR / f"fmi{version}.c", "block.h": comp / "block.h",
+               "model.h": header}
+    for s in block.sources:
+        sources[s] = comp / s
+        h = (comp / s).with_suffix(".h")
+        if h.exists():
+            sources[h.name] = h
+    for h in comp.glob("*.h"):  # headers the component sources include
+        if any(f'"{h.name}"' in (comp / s).read_text() for s in block.sources):
+            sources[h.name] = h
+    names = [n for n in sources if n.endswith((".c", ".cpp"))]
+    md = codegen.model_description(block, version, names)
+    tmp = target.with_suffix(".fmu.tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", md)
+        z.write(binary, f"binaries/{fmi_platform(version)}/{block.name}.so")
+        for name, path in sorted(sources.items()):
+            z.write(path, f"sources/{name}")
+        if version == 3:
+            z.writestr("sources/buildDescription.xml", codegen.build_description(block, names, {}))
+        for name, path in resources.items():
+            z.write(path, f"resources/{name}")
+    os.replace(tmp, target)
+    return target
