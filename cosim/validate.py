@@ -49,7 +49,7 @@ def check_binary(path: Path) -> list[str]:
 def input_signals(md, stop_time: float, step: float) -> np.ndarray:
     """A structured array of the FMU's inputs over time, as fmpy.simulate_fmu takes it: each
     Real input steps from its start value to start + 1 halfway, Booleans and Integers keep
-    their start values."""
+    their start values (Booleans as 0/1, which read_csv reads back)."""
     inputs = [v for v in md.modelVariables if v.causality == "input"]
     t = np.array([0.0, stop_time / 2, stop_time / 2, stop_time])
     dtype = [("time", np.float64)]
@@ -61,8 +61,8 @@ def input_signals(md, stop_time: float, step: float) -> np.ndarray:
             columns.append(np.array([start, start, start + 1.0, start + 1.0]))
             dtype.append((v.name, np.float64))
         elif v.type == "Boolean":
-            columns.append(np.full(4, start in (True, "true", "1", 1)))
-            dtype.append((v.name, np.bool_))
+            columns.append(np.full(4, int(start in (True, "true", "1", 1))))  # CSV: 0/1
+            dtype.append((v.name, np.int32))
         else:
             columns.append(np.full(4, int(start)))
             dtype.append((v.name, np.int32))

@@ -123,7 +123,13 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
                   continuous, float(spec.get("step", 0.01)), n, [])
     offsets = {"Real": 0, "Integer": 0, "Boolean": 0}
     declared = {}
-    for d in spec.get("variable", []):
+    variables = []
+    for fragment in spec.get("include", []):  # declarations shared by blocks (_robot.toml)
+        try:
+            variables += tomllib.loads((Path(blocks_dir) / fragment).read_text()).get("variable", [])
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise SpecError(f"{path}: include {fragment}: {e}") from None
+    for d in variables + spec.get("variable", []):
         base, type_, caus = d["name"], d.get("type", "Real"), d["causality"]
         if type_ not in TYPES:
             raise SpecError(f"{name}.{base}: unknown type {type_}")
@@ -146,6 +152,8 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
             start = {"Real": 0.0, "Integer": 0, "Boolean": False}[type_]
         elements = [None] if size is None else list(range(1, size + 1))
         if isinstance(start, list):
+            if len(start) < len(elements) and len(start) and len(elements) % len(start) == 0:
+                start = start * (len(elements) // len(start))  # a pattern per joint, e.g. an axis
             if len(start) != len(elements):
                 raise SpecError(f"{name}.{base}: {len(start)} start values for {len(elements)} elements")
         else:
@@ -397,4 +405,4 @@ def c_header(block: Block) -> str:
 
 
 def available_blocks(blocks_dir: Path = BLOCKS_DIR) -> list[str]:
-    return sorted(p.stem for p in Path(blocks_dir).glob("*.toml"))
+    return sorted(p.stem for p in Path(blocks_dir).glob("*.toml") if not p.stem.startswith("_"))

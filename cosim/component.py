@@ -1,0 +1,79 @@
+"""The component interface: what the master (the Sampler) sees of a block.
+
+An FMU instance (cosim.fmu.FMUComponent) and a Python component (the CAN gateway of hil/,
+or any user class) look the same: named ports with a type, the direct feedthrough of outputs
+from inputs, and per cycle reads, writes and a step. The master asks a component once for a
+`reader`/`writer` bound to a list of ports, then calls those every sample: that is where an
+FMU preallocates its value-reference arrays.
+"""
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+TYPES = ("Real", "Integer", "Boolean")
+
+
+class ComponentError(RuntimeError):
+    """A component refused a call or failed; the message names the component."""
+
+
+@dataclass(frozen=True)
+class Port:
+    name: str
+    type: str             # Real | Integer | Boolean
+    causality: str        # input | output | parameter | local | ...
+    unit: str | None = None
+    start: object = None
+    description: str = ""
+
+
+class Component(abc.ABC):
+    """One block of the control loop."""
+
+    name: str
+    ports: dict[str, Port]
+
+    @abc.abstractmethod
+    def dependencies(self) -> dict[str, tuple[str, ...]]:
+        """For each output, the inputs it depends on directly (within the same sample)."""
+
+    @abc.abstractmethod
+    def initialize(self, start_time: float, step: float) -> None:
+        """Parameters are applied; after this the component is ready for its first sample."""
+
+    @abc.abstractmethod
+    def writer(self, names: Sequence[str]) -> Callable[[Sequence], None]:
+        """A function that sets these inputs (or tunable parameters) to a sequence of values."""
+
+    @abc.abstractmethod
+    def reader(self, names: Sequence[str]) -> Callable[[], list]:
+        """A function that returns the current values of these ports."""
+
+    @abc.abstractmethod
+    def step(self, t: float, h: float) -> None:
+        """Advance from t to t + h: the inputs set at t are held over the step."""
+
+    def terminate(self) -> None:
+        """End of the run: release what the component holds."""
+
+    # conveniences for tests and scripts, not for the per-sample loop
+    def set(self, **values) -> None:
+        self.writer(list(values))(list(values.values()))
+
+    def get(self, *names):
+        values = self.reader(list(names))()
+        return values[0] if len(names) == 1 else values
+
+    def inputs(self) -> list[str]:
+        return [p.name for p in self.ports.values() if p.causality == "input"]
+
+    def outputs(self) -> list[str]:
+        return [p.name for p in self.ports.values() if p.causality == "output"]
+
+    def port(self, name: str) -> Port:
+        try:
+            return self.ports[name]
+        except KeyError:
+            raise ComponentError(f"{self.name} has no port {name!r}") from None
