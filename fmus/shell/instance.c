@@ -273,14 +273,14 @@ static Status ensure_outputs(Instance *inst) {
 
 static const VariableInfo *lookup(Instance *inst, const char *function, unsigned vr,
                                   VariableType type) {
-    static const char *type_names[] = {"Real", "Integer", "Boolean"};
+    static const char *type_names[] = {"a Real", "an Integer", "a Boolean"};
     if (vr >= NUM_VARIABLES) {
         instance_error(inst, "%s: unknown value reference %u", function, vr);
         return NULL;
     }
     const VariableInfo *v = &VARIABLES[vr];
     if (v->type != type) {
-        instance_error(inst, "%s: value reference %u (%s) is a %s, not a %s", function, vr,
+        instance_error(inst, "%s: value reference %u (%s) is %s, not %s", function, vr,
                        v->name, type_names[v->type], type_names[type]);
         return NULL;
     }

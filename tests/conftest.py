@@ -1,0 +1,41 @@
+"""Shared fixtures: the FMUs are built once per test session, as a user builds them."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cosim import build, robot
+
+ROOT = Path(__file__).resolve().parent.parent
+JANUS_URDF = ROOT / "examples" / "janus" / "janus.urdf"
+ARM7_URDF = ROOT / "examples" / "arm7" / "arm7.urdf"
+
+
+class Built:
+    """The FMUs of one `cosim build --robot URDF`."""
+
+    def __init__(self, urdf: Path, out: Path):
+        self.robot = robot.load(urdf)
+        requests = [build.Request(b, self.robot.n) for b in build.CONTROL_BLOCKS]
+        requests += [build.Request(b, self.robot.n, self.robot.starts(b)) for b in build.ROBOT_BLOCKS]
+        self.paths = build.build(requests, out, (2, 3), log=lambda m: None)
+
+    def path(self, block: str, version: int) -> Path:
+        p = next(p for p in self.paths if p.name == f"{block}_fmi{version}.fmu")
+        return p
+
+
+@pytest.fixture(scope="session")
+def janus(tmp_path_factory) -> Built:
+    return Built(JANUS_URDF, tmp_path_factory.mktemp("janus"))
+
+
+@pytest.fixture(scope="session")
+def arm7(tmp_path_factory) -> Built:
+    return Built(ARM7_URDF, tmp_path_factory.mktemp("arm7"))
+
+
+@pytest.fixture(params=[2, 3], ids=["fmi2", "fmi3"])
+def fmi(request) -> int:
+    return request.param

@@ -1,0 +1,84 @@
+"""Every FMU the project builds passes the compliance checks of `cosim validate`, in FMI 2 and
+FMI 3, co-simulation and model exchange: FMPy's validation of modelDescription.xml, only fmi*
+symbols exported, nothing linked beyond libc/libm/libstdc++/libgcc, and a standalone run of
+fmpy.simulate_fmu with inputs read from a CSV file."""
+import shutil
+import subprocess
+import zipfile
+
+import fmpy
+import pytest
+
+from cosim import build, validate
+
+BLOCKS = build.CONTROL_BLOCKS + build.ROBOT_BLOCKS
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_janus_fmus_are_compliant(janus, block, fmi):
+    path = janus.path(block, fmi)
+    assert validate.validate(path) == []
+    md = fmpy.read_model_description(str(path))
+    assert md.fmiVersion.startswith(str(fmi))
+    if block == "Plant":
+        assert md.modelExchange is not None and md.coSimulation.canHandleVariableCommunicationStepSize
+    else:
+        assert md.modelExchange is None and not md.coSimulation.canHandleVariableCommunicationStepSize
+    assert float(md.defaultExperiment.stepSize) == 0.01
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_seven_joint_fmus_are_compliant(arm7, block, fmi):
+    assert validate.validate(arm7.path(block, fmi)) == []
+
+
+def test_fmu_carries_its_sources(janus, fmi):
+    with zipfile.ZipFile(janus.path("PID", fmi)) as z:
+        names = set(z.namelist())
+    assert {"sources/pid.c", "sources/instance.c", f"sources/fmi{fmi}.c", "sources/model.h",
+            "sources/block.h"} <= names
+    assert ("sources/buildDescription.xml" in names) == (fmi == 3)
+
+
+def test_sources_rebuild_the_binary(janus, fmi, tmp_path):
+    """An importer rebuilds the FMU from sources/ alone (FMPy's build_platform_binary)."""
+    from fmpy.build import build_platform_binary
+    unzipped = tmp_path / "PID"
+    fmpy.extract(str(janus.path("PID", fmi)), str(unzipped))
+    shutil.rmtree(unzipped / "binaries")
+    (tmp_path / "build").mkdir()
+    build_platform_binary(unzipped, build_dir=tmp_path / "build")
+    assert list((unzipped / "binaries").glob("*/PID.so"))
+    result = fmpy.simulate_fmu(str(unzipped), stop_time=0.1, start_values={"Kp": 2.0, "Ref": 1.0})
+    assert result["Out"][0] == pytest.approx(2.0)
+
+
+def test_guid_is_compiled_into_the_binary(janus, fmi):
+    md = fmpy.read_model_description(str(janus.path("PID", fmi)))
+    token = md.guid if fmi == 2 else md.instantiationToken
+    with zipfile.ZipFile(janus.path("PID", fmi)) as z:
+        binary = next(z.read(n) for n in z.namelist() if n.endswith(".so"))
+    assert token.encode() in binary
+
+
+def test_checker_reports_foreign_symbols_and_libraries(tmp_path):
+    """The binary check itself: a library exporting foo and linking libz is refused."""
+    src = tmp_path / "bad.c"
+    src.write_text("#include <zlib.h>\nint foo(void) { return (int)zlibVersion()[0]; }\n"
+                   "int fmi2Bar(void) { return 1; }\n")
+    so = tmp_path / "bad.so"
+    r = subprocess.run(["cc", "-shared", "-fPIC", "-o", so, src, "-lz"], capture_output=True)
+    if r.returncode:
+        pytest.skip("zlib headers not installed")
+    problems = validate.check_binary(so)
+    assert any("foo" in p for p in problems)
+    assert any("libz" in p for p in problems)
+
+
+def test_validate_command_lists_problems_and_fails(tmp_path, capsys):
+    from cosim.cli import main
+    bad = tmp_path / "bad.fmu"
+    bad.write_text("not a zip")
+    assert main(["validate", str(bad)]) == 1
+    out = capsys.readouterr().out
+    assert "not an FMU" in out
