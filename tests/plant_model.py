@@ -1,0 +1,96 @@
+"""The Plant's equations written again in Python on pinocchio's own URDF parser: the
+reference the FMU is checked against (it builds its model from parameter arrays in C++)."""
+from __future__ import annotations
+
+import ctypes
+
+import fmpy
+import numpy as np
+import pinocchio as pin
+
+
+class PlantODE:
+    def __init__(self, robot, **drive_overrides):
+        self.robot = robot
+        self.model = robot.pinocchio_model()
+        self.data = self.model.createData()
+        self.n = robot.n
+        d = {k: np.array(robot.drive(k), dtype=float) for k in robot.drives[0]}
+        for k, v in drive_overrides.items():
+            d[k] = np.broadcast_to(np.asarray(v, dtype=float), (self.n,)).copy()
+        self.d = d
+        self.model.armature[:] = d["Jm"] * d["GearRatio"] ** 2
+        self.vc = robot.friction_velocity
+
+    def torque(self, qd, current):
+        d = self.d
+        return d["GearRatio"] * d["Kt"] * current - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
+
+    def f(self, x, voltage):
+        n, d = self.n, self.d
+        q, qd, i = x[:n], x[n:2 * n], x[2 * n:]
+        v = np.clip(voltage, -d["V_max"], d["V_max"])
+        di = (v - d["R"] * i - d["Kb"] * d["GearRatio"] * qd) / d["L"]
+        qdd = pin.aba(self.model, self.data, q, qd, self.torque(qd, i))
+        return np.concatenate([qd, qdd, di])
+
+    def energy(self, q, qd):
+        return (pin.computeKineticEnergy(self.model, self.data, q, qd)
+                + pin.computePotentialEnergy(self.model, self.data, q))
+
+
+class ModelExchange:
+    """A Plant FMU instantiated for model exchange (FMPy's FMU2Model / FMU3Model)."""
+
+    def __init__(self, path, tmp, parameters=None):
+        import fmpy.fmi2 as f2
+        import fmpy.fmi3 as f3
+        self.md = md = fmpy.read_model_description(str(path))
+        fmpy.extract(str(path), str(tmp))
+        self.vr = {v.name: v for v in md.modelVariables}
+        kw = dict(modelIdentifier=md.modelExchange.modelIdentifier, unzipDirectory=str(tmp),
+                  instanceName="plant")
+        self.v3 = md.fmiVersion.startswith("3")
+        if self.v3:
+            self.fmu = f3.FMU3Model(guid=md.instantiationToken, **kw)
+        else:
+            self.fmu = f2.FMU2Model(guid=md.guid, **kw)
+        self.fmu.instantiate()
+        for name, value in (parameters or {}).items():
+            self.set(name, value)
+        if not self.v3:
+            self.fmu.setupExperiment(startTime=0.0)
+            self.fmu.enterInitializationMode()
+        else:
+            self.fmu.enterInitializationMode(startTime=0.0)
+        self.fmu.exitInitializationMode()
+        (self.fmu.updateDiscreteStates if self.v3 else self.fmu.newDiscreteStates)()
+        self.fmu.enterContinuousTimeMode()
+        self.nx = len(md.derivatives)
+        self._x = (ctypes.c_double * self.nx)()
+        self._dx = (ctypes.c_double * self.nx)()
+
+    def set(self, name, value):
+        v = self.vr[name]
+        if v.type in ("Real", "Float64"):
+            (self.fmu.setFloat64 if self.v3 else self.fmu.setReal)([v.valueReference], [value])
+        elif v.type == "Boolean":
+            self.fmu.setBoolean([v.valueReference], [value])
+        else:
+            (self.fmu.setInt32 if self.v3 else self.fmu.setInteger)([v.valueReference], [value])
+
+    def derivatives(self, x):
+        self._x[:] = list(x)
+        self.fmu.setContinuousStates(self._x, self.nx)
+        if self.v3:
+            self.fmu.getContinuousStateDerivatives(self._dx, self.nx)
+        else:
+            self.fmu.getDerivatives(self._dx, self.nx)
+        return np.array(self._dx[:])
+
+    def state_names(self):
+        return [d.variable.derivative.name for d in self.md.derivatives]
+
+    def close(self):
+        self.fmu.terminate()
+        self.fmu.freeInstance()

@@ -1,0 +1,180 @@
+"""Plant and RobotModel against pinocchio, scipy and physics."""
+import math
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from scipy.integrate import solve_ivp
+
+from cosim.fmu import FMU
+from plant_model import ModelExchange, PlantODE
+
+H = 0.01
+
+
+@pytest.fixture(params=["janus", "arm7"])
+def built(request):
+    return request.getfixturevalue(request.param)
+
+
+def test_me_accelerations_match_pinocchio_aba(built, fmi, tmp_path):
+    robot = built.robot
+    ref = PlantODE(robot)
+    me = ModelExchange(built.path("Plant", fmi), tmp_path)
+    n = robot.n
+    assert me.state_names() == [f"{s}[{j}]" for s in ("q", "qd", "current") for j in range(1, n + 1)]
+    rng = np.random.default_rng(3)
+    for _ in range(25):
+        q, qd, i = rng.uniform(-math.pi, math.pi, n), rng.uniform(-2, 2, n), rng.uniform(-1, 1, n)
+        v = rng.uniform(-20, 20, n)
+        for j in range(n):
+            me.set(f"voltage[{j + 1}]", v[j])
+        dx = me.derivatives(np.concatenate([q, qd, i]))
+        expected = ref.f(np.concatenate([q, qd, i]), v)
+        qdd, qdd_ref = dx[n:2 * n], expected[n:2 * n]
+        assert np.linalg.norm(qdd - qdd_ref) <= 1e-9 * np.linalg.norm(qdd_ref)
+        assert dx[:n] == pytest.approx(qd, rel=1e-15)
+        assert np.linalg.norm(dx[2 * n:] - expected[2 * n:]) <= 1e-12 * np.linalg.norm(expected[2 * n:])
+        # by hand: the rotor inertia reflected through the gear sits on the diagonal
+        M = pin.crba(ref.model, ref.data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        b = pin.rnea(ref.model, ref.data, q, qd, np.zeros(n))
+        assert np.linalg.solve(M, ref.torque(qd, i) - b) == pytest.approx(qdd, rel=1e-8, abs=1e-9)
+    me.close()
+
+
+def test_robot_model_matches_pinocchio_rnea(built, fmi):
+    robot = built.robot
+    model = robot.pinocchio_model()
+    data = model.createData()
+    n = robot.n
+    rm = FMU(built.path("RobotModel", fmi)).instantiate("model")
+    rm.initialize(0.0, H)
+    write = rm.writer([f"In[{k}]" for k in range(1, 3 * n + 1)])
+    read = rm.reader([f"Out[{k}]" for k in range(1, n + 1)])
+    rng = np.random.default_rng(4)
+    for _ in range(25):
+        x = rng.uniform(-3, 3, 3 * n)
+        write(list(x))
+        tau = np.array(read())
+        expected = pin.rnea(model, data, x[:n], x[n:2 * n], x[2 * n:])
+        assert np.linalg.norm(tau - expected) <= 1e-9 * np.linalg.norm(expected)
+    rm.terminate()
+
+
+def plant(built, fmi, name="plant", **parameters):
+    p = FMU(built.path("Plant", fmi)).instantiate(name, parameters)
+    p.initialize(0.0, H)
+    return p
+
+
+def voltage_profile(t):
+    return np.array([6.0 * math.sin(2 * math.pi * 0.3 * t), 4.0 * math.cos(2 * math.pi * 0.5 * t) - 1.0])
+
+
+def test_cosimulation_matches_solve_ivp(janus, fmi):
+    """10 s under a voltage held over each 10 ms step, against scipy at rtol 1e-10."""
+    ref = PlantODE(janus.robot)
+    p = plant(janus, fmi)
+    set_v = p.writer(["voltage[1]", "voltage[2]"])
+    get_q = p.reader(["q[1]", "q[2]"])
+    x = np.concatenate([np.zeros(2), np.zeros(2), np.zeros(2)])
+    worst = 0.0
+    for k in range(1000):
+        v = voltage_profile(k * H)
+        set_v(list(v))
+        p.step(k * H, H)
+        sol = solve_ivp(lambda t, y: ref.f(y, v), (0, H), x, method="DOP853", rtol=1e-10, atol=1e-12)
+        x = sol.y[:, -1]
+        worst = max(worst, np.max(np.abs(np.array(get_q()) - x[:2])))
+    assert worst <= 1e-6
+    assert np.max(np.abs(x[:2])) > 0.5  # it did move
+    p.terminate()
+
+
+def test_energy_is_conserved_without_motors_and_friction(janus, fmi):
+    n = janus.robot.n
+    off = {f"{k}[{j}]": 0.0 for k in ("Fv", "Fc", "Jm") for j in range(1, n + 1)}
+    p = plant(janus, fmi, tolerance=1e-11, **off, **{"enable[1]": False, "enable[2]": False,
+                                                        "InitialPos[1]": 0.3, "InitialPos[2]": 1.2})
+    ref = PlantODE(janus.robot, Jm=0.0)
+    read = p.reader(["q[1]", "q[2]", "qd[1]", "qd[2]"])
+    energies, kinetic = [], []
+    for k in range(1000):
+        x = np.array(read())
+        energies.append(ref.energy(x[:2], x[2:]))
+        kinetic.append(pin.computeKineticEnergy(ref.model, ref.data, x[:2], x[2:]))
+        p.step(k * H, H)
+    energies = np.array(energies)
+    assert max(kinetic) > 0.01  # it swings
+    assert np.max(np.abs(energies - energies[0])) <= 1e-6 * max(kinetic)
+    p.terminate()
+
+
+def test_brake_holds_against_gravity(janus, fmi):
+    p = plant(janus, fmi, **{"InitialPos[2]": 0.5, "brake[2]": True, "enable[2]": False})
+    q0 = p.get("q[2]")
+    for k in range(200):
+        p.set(**{"voltage[1]": 5.0})  # the pan moves, and shakes the tilt
+        p.step(k * H, H)
+    assert p.get("q[2]") == q0 and p.get("qd[2]") == 0.0
+    assert abs(p.get("q[1]")) > 0.1
+    p.set(**{"brake[2]": False})
+    for k in range(200, 300):
+        p.step(k * H, H)
+    assert abs(p.get("q[2]") - q0) > 0.01  # released, gravity pulls it
+    p.terminate()
+
+
+def test_encoder_follows_the_motor_shaft(janus, fmi):
+    robot = janus.robot
+    p = plant(janus, fmi, **{"EncoderPolarity[2]": -1, "InitialPos[1]": 0.2})
+    read = p.reader(["q[1]", "q[2]", "encoder[1]", "encoder[2]"])
+    G = np.array(robot.drive("GearRatio"))
+    cpr = np.array(robot.drive("CountsPerRev"))
+    sign = np.array([1, -1])
+    seen = set()
+    for k in range(300):
+        p.set(**{"voltage[1]": 8.0 * math.sin(k * H * 3), "voltage[2]": 6.0})
+        p.step(k * H, H)
+        q1, q2, e1, e2 = read()
+        shaft = sign * G * (np.array([q1, q2]) - np.array([0.2, 0.0])) / (2 * math.pi) * cpr
+        assert np.all(np.abs(np.array([e1, e2]) - shaft) <= 1.0)
+        seen.add((e1, e2))
+    assert len(seen) > 100
+    p.terminate()
+
+
+def test_index_fires_when_the_joint_passes_it_and_only_then(janus, fmi):
+    p = plant(janus, fmi, **{"IndexPos[1]": 0.15})
+    read = p.reader(["q[1]", "index[1]"])
+    q_prev, fired, crossings = 0.0, 0, 0
+    for k in range(600):
+        p.set(**{"voltage[1]": 10.0 * math.sin(2 * math.pi * 0.5 * k * H)})
+        p.step(k * H, H)
+        q, index = read()
+        crossed = (q_prev < 0.15) != (q < 0.15)
+        assert index == crossed, f"sample {k}: q {q_prev} -> {q}"
+        fired += index
+        crossings += crossed
+        q_prev = q
+    assert fired >= 4
+    p.terminate()
+
+
+def test_disabled_power_stage_carries_no_current(janus, fmi):
+    p = plant(janus, fmi)
+    p.set(**{"voltage[1]": 12.0})
+    p.step(0.0, H)
+    assert abs(p.get("tau_motor[1]")) > 0
+    p.set(**{"enable[1]": False})
+    p.step(H, H)
+    assert p.get("tau_motor[1]") == 0.0
+    p.terminate()
+
+
+def test_plant_rejects_bad_drive_data(janus, fmi):
+    from cosim.component import ComponentError
+    p = FMU(janus.path("Plant", fmi)).instantiate("plant", {"R[2]": -1.0})
+    with pytest.raises(ComponentError, match=r"R\[2\] is out of range"):
+        p.initialize(0.0, H)
