@@ -64,6 +64,89 @@ def cmd_validate(args) -> int:
     return 1 if failed else 0
 
 
+def _unique(items):
+    return list(dict.fromkeys(items))
+
+
+def cmd_run(args) -> int:
+    import json
+
+    from . import master, results, scenario, system
+
+    spec = system.load(args.system, args.fmus)
+    sc = scenario.load(args.scenario) if args.scenario else None
+    stop = args.stop_time or (sc.stop_time if sc else None) or spec.stop_time
+    if stop is None:
+        raise UsageError("no stop time: give --stop-time, or stop_time in the system or scenario file")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    components = system.instantiate(spec)
+    try:
+        sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
+    except Exception:
+        for c in components.values():
+            c.terminate()
+        raise
+    record = _unique(spec.desired + spec.measured + spec.signals)
+    desired = [f"{c}.{p}" for c, p in spec.desired]
+    measured = [f"{c}.{p}" for c, p in spec.measured]
+    progress = None
+    if sys.stderr.isatty() and stop / spec.period >= 1000:
+        progress = results.Progress(stop, sys.stderr)
+    failure = None
+    try:
+        res = sampler.run(stop, record, sc, progress)
+    except master.RunError as e:
+        res, failure = e.results, str(e)
+    finally:
+        if progress:
+            progress.close()
+    res.write_csv(out / "results.csv")
+    (out / "run.json").write_text(json.dumps({
+        "system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
+        "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
+        "stop_time": stop, "desired": desired, "measured": measured}, indent=2) + "\n")
+    if failure:
+        print(f"cosim run: {failure} (the {len(res)} samples before it are in "
+              f"{out / 'results.csv'})", file=sys.stderr)
+        return 1
+    print(f"{spec.name}: {len(res)} samples to {stop:g} s ({args.algorithm}), results in {out}")
+    if desired:
+        stats = results.tracking(res, desired, measured)
+        text = results.summary_text(stats)
+        (out / "summary.txt").write_text(text + "\n")
+        results.plot_positions(res, desired, measured, out / "positions.png", spec.name)
+        results.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
+        print(text)
+    return 0
+
+
+def cmd_compare(args) -> int:
+    import json
+
+    from . import results
+
+    runs = []
+    for d in (args.a, args.b):
+        d = Path(d)
+        try:
+            info = json.loads((d / "run.json").read_text())
+            res = results.Results.read_csv(d / "results.csv")
+        except (OSError, ValueError) as e:
+            raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+        if not info.get("desired"):
+            raise UsageError(f"{d}: the run recorded no desired/measured pairs")
+        runs.append((info["name"], res, info["desired"], info["measured"]))
+    out = Path(args.out) if args.out else Path(args.a).resolve().parent / "comparison.png"
+    results.plot_errors(runs, out, "Position error (paper, Fig. 21)")
+    stats = [results.tracking(r, d, m) for _, r, d, m in runs]
+    print(f"{'joint':<6}{'RMS error A (rad)':>19}{'RMS error B (rad)':>19}{'B / A':>8}   A: {runs[0][0]}; B: {runs[1][0]}")
+    for j, (a, b) in enumerate(zip(*stats), start=1):
+        print(f"{j:<6}{a['rms']:>19.3e}{b['rms']:>19.3e}{b['rms'] / a['rms']:>8.3f}")
+    print(f"plot: {out}")
+    return 0
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="cosim", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -80,19 +163,48 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("fmus", nargs="+", help=".fmu files")
     v.add_argument("--no-simulate", action="store_true", help="skip the standalone simulation")
     v.set_defaults(func=cmd_validate)
+
+    r = sub.add_parser("run", help="run a system of components")
+    r.add_argument("system", help="system file (TOML)")
+    r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+    r.add_argument("--stop-time", type=float, help="s (default: from the scenario or the system file)")
+    r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
+    r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+    r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    r.set_defaults(func=cmd_run)
+
+    c = sub.add_parser("compare", help="overlay the position errors of two runs (Fig. 21)")
+    c.add_argument("a", help="output folder of the first run")
+    c.add_argument("b", help="output folder of the second run")
+    c.add_argument("--out", help="plot file (default: comparison.png beside the first folder)")
+    c.set_defaults(func=cmd_compare)
     return p
 
 
 def main(argv=None) -> int:
+    import os
+
+    from .component import ComponentError
+    from .system import SystemFileError
+
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except UsageError as e:
+    except (UsageError, SystemFileError) as e:
         print(f"cosim {args.command}: {e}", file=sys.stderr)
         return 2
+    except ComponentError as e:
+        print(f"cosim {args.command}: {e}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f"cosim {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as e:  # a bug of ours or a library's: still one line, unless debugging
+        if os.environ.get("COSIM_DEBUG"):
+            raise
+        print(f"cosim {args.command}: internal error: {type(e).__name__}: {e} "
+              "(COSIM_DEBUG=1 shows where)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from typing import Sequence
 from .component import Component, ComponentError, Port
 
 log = logging.getLogger("cosim.fmu")
+log.addHandler(logging.NullHandler())  # the FMUs' messages reach the user inside ComponentError
 
 _TYPE = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
          "Boolean": "Boolean"}

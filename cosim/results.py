@@ -1,0 +1,119 @@
+"""Recorded runs: one row per sample, time first; CSV that fmpy.util.read_csv reads, the
+tracking summary, and the paper's figures (19: desired and measured positions, 21: errors)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass
+class Results:
+    names: list[str]      # the recorded signals, without time
+    rows: np.ndarray      # samples x (1 + len(names)), time first
+
+    @property
+    def time(self) -> np.ndarray:
+        return self.rows[:, 0]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.rows[:, 1 + self.names.index(name)]
+
+    def __len__(self):
+        return len(self.rows)
+
+    def write_csv(self, path: str | Path) -> None:
+        header = ",".join(['"time"'] + [f'"{n}"' for n in self.names])
+        np.savetxt(path, self.rows, delimiter=",", header=header, comments="", fmt="%.17g")
+
+    @classmethod
+    def read_csv(cls, path: str | Path) -> "Results":
+        from fmpy.util import read_csv
+        data = read_csv(str(path))
+        names = list(data.dtype.names)
+        rows = np.column_stack([data[n].astype(float) for n in names]) if len(data) else np.empty((0, len(names)))
+        return cls(names[1:], rows)
+
+
+def tracking(results: Results, desired: list[str], measured: list[str]) -> list[dict]:
+    """RMS and maximum of desired - measured per joint."""
+    out = []
+    for d, m in zip(desired, measured):
+        e = results[d] - results[m]
+        out.append({"desired": d, "measured": m, "rms": float(np.sqrt(np.mean(e ** 2))),
+                    "max": float(np.max(np.abs(e)))})
+    return out
+
+
+def summary_text(stats: list[dict]) -> str:
+    lines = [f"{'joint':<6}{'measured':<24}{'RMS error (rad)':>18}{'max error (rad)':>18}"]
+    for j, s in enumerate(stats, start=1):
+        lines.append(f"{j:<6}{s['measured']:<24}{s['rms']:>18.3e}{s['max']:>18.3e}")
+    return "\n".join(lines)
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")  # files only, no screen needed
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_positions(results: Results, desired, measured, path, title=""):
+    """Fig. 19: desired and measured position of each joint."""
+    plt = _pyplot()
+    n = len(desired)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
+    for j, (d, m, ax) in enumerate(zip(desired, measured, axes[:, 0]), start=1):
+        ax.plot(results.time, results[d], "--", label=f"desired ({d})")
+        ax.plot(results.time, results[m], label=f"measured ({m})")
+        ax.set_ylabel(f"joint {j} (rad)")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title or "Position")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_errors(runs: list[tuple[str, Results, list, list]], path, title="Position error"):
+    """Fig. 21: position error desired - measured of each joint, for one or more runs."""
+    plt = _pyplot()
+    n = max(len(d) for _, _, d, _ in runs)
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
+    for label, results, desired, measured in runs:
+        for j, (d, m) in enumerate(zip(desired, measured)):
+            axes[j, 0].plot(results.time, results[d] - results[m], label=label, lw=1)
+    for j in range(n):
+        axes[j, 0].set_ylabel(f"joint {j + 1} (rad)")
+        axes[j, 0].grid(True, alpha=0.3)
+        axes[j, 0].legend(loc="best", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+class Progress:
+    """A one-line progress bar on stderr, for runs long enough to want one."""
+
+    def __init__(self, stop: float, stream, width: int = 30):
+        self.stop, self.stream, self.width = stop, stream, width
+        self.shown = -1
+
+    def __call__(self, t: float) -> None:
+        pct = int(100 * t / self.stop) if self.stop else 100
+        if pct != self.shown:
+            self.shown = pct
+            filled = self.width * pct // 100
+            self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {pct:3d}%  t = {t:7.2f} s")
+            self.stream.flush()
+
+    def close(self):
+        if self.shown >= 0:
+            self.stream.write("\n")
+            self.stream.flush()
+

@@ -1,0 +1,182 @@
+"""System files: which components, which parameters, which connections, which period.
+
+A system file is TOML (examples/janus/pid.toml is the reference):
+
+    name = "Janus, independent PID per joint"
+    period = 0.01                  # the Sampler's period, s
+    stop_time = 60.0               # optional default for `cosim run`
+    fmu_dir = "../../out/fmus"     # optional: where `fmu` names are looked up, relative to
+                                   # this file (cosim run --fmus overrides it)
+    connections = [
+        "plant.encoder[1] -> joint1.DisplacementSensor",
+        "generator.reference -> controller.reference",   # whole vectors, element by element
+    ]
+
+    [components.plant]
+    fmu = "Plant_fmi2.fmu"
+    parameters = { "InitialPos[1]" = 0.0 }
+
+    [components.gateway]           # a Python component instead of an FMU
+    python = "hil.gateway:Gateway"
+    parameters = { channel = "vcan0" }
+
+    [record]
+    desired = ["generator.reference[1]", "generator.reference[2]"]   # one per joint
+    measured = ["joint1.Position", "joint2.Position"]
+    signals = ["plant.q[1]"]       # anything else to keep
+"""
+from __future__ import annotations
+
+import importlib
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .component import Component, ComponentError
+
+
+class SystemFileError(ValueError):
+    """A system or scenario file that cannot be run; the message says where and why."""
+
+
+@dataclass
+class ComponentSpec:
+    name: str
+    fmu: Path | None
+    python: str | None
+    parameters: dict
+
+
+@dataclass
+class SystemSpec:
+    path: Path
+    name: str
+    period: float
+    stop_time: float | None
+    components: dict[str, ComponentSpec]
+    connections: list[tuple[str, str, str, str]]   # source comp, port, destination comp, port
+    desired: list[tuple[str, str]]
+    measured: list[tuple[str, str]]
+    signals: list[tuple[str, str]]
+
+
+_CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
+_SIGNAL = re.compile(r"^([A-Za-z_]\w*)\.(\S+)$")
+
+
+def _signal(path: Path, text) -> tuple[str, str]:
+    m = _SIGNAL.match(text) if isinstance(text, str) else None
+    if not m:
+        raise SystemFileError(f"{path}: {text!r} is not a signal (component.port)")
+    return m.group(1), m.group(2)
+
+
+def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SystemFileError(f"system file not found: {path}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise SystemFileError(f"{path}: cannot read it ({e})") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SystemFileError(f"{path}: malformed TOML: {e}") from None
+    known = {"name", "period", "stop_time", "fmu_dir", "connections", "components", "record"}
+    unknown = set(data) - known
+    if unknown:
+        raise SystemFileError(f"{path}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
+    period = data.get("period")
+    if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0 \
+            or not math.isfinite(period):
+        raise SystemFileError(f"{path}: period must be a positive number of seconds, not {period!r}")
+    stop = data.get("stop_time")
+    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or stop <= 0):
+        raise SystemFileError(f"{path}: stop_time must be a positive number, not {stop!r}")
+    base = Path(fmu_dir) if fmu_dir is not None else path.parent / data.get("fmu_dir", ".")
+    comps = {}
+    raw = data.get("components")
+    if not isinstance(raw, dict) or not raw:
+        raise SystemFileError(f"{path}: no [components.<name>] tables")
+    for name, c in raw.items():
+        if not re.fullmatch(r"[A-Za-z_]\w*", name):
+            raise SystemFileError(f"{path}: component name {name!r} is not an identifier")
+        if not isinstance(c, dict):
+            raise SystemFileError(f"{path}: components.{name} must be a table")
+        bad = set(c) - {"fmu", "python", "parameters"}
+        if bad:
+            raise SystemFileError(f"{path}: components.{name}: unknown keys {sorted(bad)}")
+        if ("fmu" in c) == ("python" in c):
+            raise SystemFileError(f"{path}: components.{name} needs exactly one of fmu or python")
+        params = c.get("parameters", {})
+        if not isinstance(params, dict):
+            raise SystemFileError(f"{path}: components.{name}.parameters must be a table")
+        fmu = None
+        if "fmu" in c:
+            if not isinstance(c["fmu"], str):
+                raise SystemFileError(f"{path}: components.{name}.fmu must be a file name")
+            fmu = base / c["fmu"]
+        comps[name] = ComponentSpec(name, fmu, c.get("python"), params)
+    connections = []
+    for text in data.get("connections", []):
+        m = _CONNECTION.match(text) if isinstance(text, str) else None
+        if not m:
+            raise SystemFileError(f"{path}: connection {text!r} is not 'a.port -> b.port'")
+        for comp in (m.group(1), m.group(3)):
+            if comp not in comps:
+                raise SystemFileError(f"{path}: connection {text!r}: no component {comp!r}")
+        connections.append(m.groups())
+    record = data.get("record", {})
+    if not isinstance(record, dict):
+        raise SystemFileError(f"{path}: record must be a table")
+    lists = {}
+    for key in ("desired", "measured", "signals"):
+        items = record.get(key, [])
+        if not isinstance(items, list):
+            raise SystemFileError(f"{path}: record.{key} must be a list of signals")
+        lists[key] = [_signal(path, s) for s in items]
+        for comp, _ in lists[key]:
+            if comp not in comps:
+                raise SystemFileError(f"{path}: record.{key}: no component {comp!r}")
+    if len(lists["desired"]) != len(lists["measured"]):
+        raise SystemFileError(f"{path}: record.desired and record.measured must pair up, one per joint")
+    return SystemSpec(path, data.get("name", path.stem), float(period),
+                      float(stop) if stop is not None else None, comps, connections,
+                      lists["desired"], lists["measured"], lists["signals"])
+
+
+def instantiate(spec: SystemSpec) -> dict[str, Component]:
+    """The components of the system, each FMU file loaded once."""
+    from .fmu import FMU
+    fmus: dict[Path, FMU] = {}
+    components: dict[str, Component] = {}
+    try:
+        for name, c in spec.components.items():
+            if c.fmu is not None:
+                key = c.fmu.resolve()
+                if key not in fmus:
+                    fmus[key] = FMU(c.fmu)
+                components[name] = fmus[key].instantiate(name, c.parameters)
+            else:
+                components[name] = _python_component(spec.path, name, c)
+    except ComponentError:
+        for comp in components.values():
+            comp.terminate()
+        raise
+    return components
+
+
+def _python_component(path: Path, name: str, c: ComponentSpec) -> Component:
+    module, _, attr = c.python.partition(":")
+    try:
+        cls = getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError, ValueError) as e:
+        raise ComponentError(f"{path}: components.{name}: cannot load {c.python!r} ({e})") from None
+    try:
+        comp = cls(name, **c.parameters)
+    except TypeError as e:
+        raise ComponentError(f"{path}: components.{name}: {e}") from None
+    if not isinstance(comp, Component):
+        raise ComponentError(f"{path}: components.{name}: {c.python} is not a cosim Component")
+    return comp
