@@ -77,3 +77,52 @@ class Component(abc.ABC):
             return self.ports[name]
         except KeyError:
             raise ComponentError(f"{self.name} has no port {name!r}") from None
+
+
+class PythonComponent(Component):
+    """A base for components written in Python: ports declared as Port objects, values kept
+    in a dict. Subclasses compute their outputs in `outputs_changed` (called before outputs
+    are read, after inputs changed) and advance in `step`."""
+
+    def __init__(self, name: str, ports: Sequence[Port], feedthrough: dict | None = None):
+        self.name = name
+        self.ports = {p.name: p for p in ports}
+        self.values = {p.name: p.start for p in ports}
+        self._feedthrough = {k: tuple(v) for k, v in (feedthrough or {}).items()}
+        self._stale = True
+
+    def dependencies(self):
+        return {o: self._feedthrough.get(o, ()) for o in self.outputs()}
+
+    def initialize(self, start_time: float, step: float) -> None:
+        self.time = start_time
+
+    def writer(self, names):
+        for n in names:
+            self.port(n)
+        values = self.values
+
+        def write(vals):
+            for n, v in zip(names, vals):
+                values[n] = v
+            self._stale = True
+        return write
+
+    def reader(self, names):
+        for n in names:
+            self.port(n)
+        values = self.values
+
+        def read():
+            if self._stale:
+                self.outputs_changed()
+                self._stale = False
+            return [values[n] for n in names]
+        return read
+
+    def outputs_changed(self) -> None:
+        """Compute the outputs that depend directly on inputs."""
+
+    def step(self, t: float, h: float) -> None:
+        self.time = t + h
+        self._stale = True

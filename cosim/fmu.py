@@ -147,7 +147,7 @@ class FMUComponent(Component):
         if self._fmu.component is None:
             raise ComponentError(f"{name}: {fmu.path.name} could not be instantiated"
                                  + self._last_errors())
-        self._terminated = False
+        self._initialized = self._terminated = False
 
     # -- logging: the FMU's messages are kept for error reports and passed to `logging`
     def _record(self, status: int, category: bytes, message: bytes) -> None:
@@ -184,6 +184,7 @@ class FMUComponent(Component):
             self._call(lambda: self._fmu.setupExperiment(startTime=start_time), "initialize")
             self._call(self._fmu.enterInitializationMode, "initialize")
         self._call(self._fmu.exitInitializationMode, "initialize")
+        self._initialized = True
 
     def _groups(self, names: Sequence[str]):
         """Split names by type into (type, positions, vr array, value array)."""
@@ -261,10 +262,11 @@ class FMUComponent(Component):
         if self._terminated:
             return
         self._terminated = True
-        try:
-            self._fmu.terminate()
-        except Exception:
-            pass  # a failed instance may refuse terminate; it is freed all the same
+        if self._initialized:
+            try:
+                self._fmu.terminate()
+            except Exception:
+                pass  # a failed instance may refuse terminate; it is freed all the same
         self._fmu.freeInstance()
 
 

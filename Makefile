@@ -1,0 +1,43 @@
+# The two commands of the README: `make demo` (the Janus experiment) and `make test`.
+# Both set up everything on a fresh Debian with python3, gcc/g++, cmake and make: a virtual
+# environment in .venv with robocosim installed from this folder (not in editable mode, so
+# what runs is the installed package).
+
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+JANUS := examples/janus
+
+.PHONY: install demo test figures clean
+
+$(BIN)/python:
+	@$(PYTHON) -m venv $(VENV) 2>/dev/null || { \
+	  rm -rf $(VENV); \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    echo "python3 -m venv failed: installing Debian's python3-venv"; \
+	    apt-get update -qq && apt-get install -y -qq python3-venv >/dev/null && $(PYTHON) -m venv $(VENV); \
+	  else \
+	    echo "python3 -m venv failed: install python3-venv (sudo apt-get install python3-venv)"; exit 1; \
+	  fi; }
+	@$(BIN)/python -m pip install --quiet --upgrade pip
+
+install: $(BIN)/python
+	$(BIN)/pip install --quiet ".[test]"
+
+demo: install
+	$(BIN)/cosim build --robot $(JANUS)/janus.urdf --out out/fmus
+	$(BIN)/cosim validate out/fmus/*.fmu
+	$(BIN)/cosim run $(JANUS)/pid.toml --scenario $(JANUS)/table2.toml --out out/pid
+	$(BIN)/cosim run $(JANUS)/pidff.toml --scenario $(JANUS)/table2.toml --out out/pidff
+	$(BIN)/cosim compare out/pid out/pidff --out out/comparison.png
+
+test: install
+	$(BIN)/pytest -q
+
+# the README's figures, from the last `make demo`
+figures:
+	cp out/pid/positions.png docs/figures/positions.png
+	cp out/comparison.png docs/figures/errors.png
+
+clean:
+	rm -rf $(VENV) out build *.egg-info

@@ -1,0 +1,20 @@
+<?xml version="1.0"?>
+<!-- One joint turning about the vertical axis: no gravity torque, so with Coulomb friction
+     left out the plant is linear (the python-control test). -->
+<robot name="one_joint">
+  <link name="base"/>
+  <joint name="axis" type="revolute">
+    <parent link="base"/>
+    <child link="disc"/>
+    <origin xyz="0 0 0.1"/>
+    <axis xyz="0 0 1"/>
+    <limit lower="-10" upper="10" effort="10" velocity="10"/>
+  </joint>
+  <link name="disc">
+    <inertial>
+      <origin xyz="0 0 0"/>
+      <mass value="1.0"/>
+      <inertia ixx="0.002" ixy="0" ixz="0" iyy="0.002" iyz="0" izz="0.004"/>
+    </inertial>
+  </link>
+</robot>

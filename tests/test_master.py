@@ -1,0 +1,222 @@
+"""The master algorithm: port order, Jacobi, the python-control LTI check, Table 2, and bad
+input through the `cosim` command."""
+import math
+import shutil
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import build, master, robot, scenario, system
+from cosim.cli import main
+from cosim.component import Port, PythonComponent
+from cosim.fmu import FMU
+
+ROOT = Path(__file__).resolve().parent.parent
+JANUS = ROOT / "examples" / "janus"
+H = 0.01
+
+
+class Counter(PythonComponent):
+    """Outputs k at sample k; no feedthrough."""
+
+    def __init__(self, name):
+        super().__init__(name, [Port("y", "Real", "output", start=0.0)])
+
+    def step(self, t, h):
+        super().step(t, h)
+        self.values["y"] = round((t + h) / h)
+
+
+class Sink(PythonComponent):
+    def __init__(self, name):
+        super().__init__(name, [Port("u", "Real", "input", start=-1.0)])
+        self.seen = []
+
+    def step(self, t, h):
+        self.seen.append(self.values["u"])
+        super().step(t, h)
+
+
+@pytest.mark.parametrize("blocks", [0, 1, 3])
+def test_port_order_has_no_lag_and_jacobi_one_sample_per_block(janus, fmi, blocks):
+    """A value through a chain of feedthrough FMUs (ActuatorDemux: act -> Voltage)."""
+    demux = FMU(janus.path("ActuatorDemux", fmi))
+    results = {}
+    for algorithm in (master.PORT_ORDER, master.JACOBI):
+        comps = {"source": Counter("source"), "sink": Sink("sink")}
+        chain = ["source.y"]
+        for b in range(blocks):
+            comps[f"d{b}"] = demux.instantiate(f"d{b}")
+            chain += [f"d{b}.act[1]", f"d{b}.Voltage[1]"]
+        chain.append("sink.u")
+        connections = [tuple(chain[i].split(".")) + tuple(chain[i + 1].split("."))
+                       for i in range(0, len(chain), 2)]
+        sampler = master.Sampler(comps, connections, H, algorithm)
+        sampler.run(0.2)
+        results[algorithm] = np.array(comps["sink"].seen)
+    k = np.arange(20)
+    assert np.array_equal(results[master.PORT_ORDER], k)
+    late = results[master.JACOBI]
+    assert np.array_equal(late[blocks:], k[: 20 - blocks])  # k samples late through k blocks
+
+
+def test_janus_cycle_order(janus, tmp_path):
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    comps = system.instantiate(spec)
+    sampler = master.Sampler(comps, spec.connections, spec.period)
+    order = [f"{c}.{p}" for c, p in sampler.order]
+    # the card's readings first, then Joint -> SensorMux -> Controller -> PID -> ... -> Joint
+    chain = ["plant.encoder[1]", "joint1.Position", "sensor.sensor[1]", "controller.Sen[1]",
+             "pid1.Out", "controller.act[1]", "actuator.Voltage[1]", "joint1.VoltageActuator"]
+    positions = [order.index(s) for s in chain]
+    assert positions == sorted(positions)
+    for c in comps.values():
+        c.terminate()
+
+
+def test_lti_closed_loop_matches_python_control(tmp_path):
+    """One joint, linear plant (no gravity, no Coulomb friction), PID of eq. (6), against the
+    discrete closed loop of python-control: plant by c2d with zero-order hold, PID as a
+    discrete transfer function, the controller's output applied in the sample it is computed."""
+    import control
+    import pinocchio as pin
+    urdf = ROOT / "tests" / "data" / "one_joint.urdf"
+    r = robot.load(urdf)
+    paths = build.build([build.Request("Plant", 1, r.starts("Plant")), build.Request("PID", 1)],
+                        tmp_path, (2,), log=lambda m: None)
+    kp, ki, kd = 20.0, 0.4, 5.0
+    comps = {"plant": FMU(paths[0]).instantiate("plant"),
+             "pid": FMU(paths[1]).instantiate("pid", {"Kp": kp, "Ki": ki, "Kd": kd, "u_min": -1e3,
+                                                      "u_max": 1e3, "Ref": 1.0})}
+    sampler = master.Sampler(comps, [("plant", "q[1]", "pid", "Sen"), ("pid", "Out", "plant", "voltage[1]")], H)
+    res = sampler.run(5.0, [("plant", "q[1]")])
+    d = r.drives[0]
+    model = r.pinocchio_model()
+    J = pin.crba(model, model.createData(), np.zeros(1))[0, 0]  # rotor included (armature)
+    G, R, L, Kt, Kb, Fv = d["GearRatio"], d["R"], d["L"], d["Kt"], d["Kb"], d["Fv"]
+    A = [[0, 1, 0], [0, -Fv / J, G * Kt / J], [0, -Kb * G / L, -R / L]]
+    P = control.ss(A, [[0], [0], [1 / L]], [[1, 0, 0]], [[0]])
+    Pd = control.c2d(P, H, "zoh")
+    C = control.tf([kp + ki + kd, -kp - 2 * kd, kd], [1, -1, 0], H)
+    loop = control.feedback(control.series(C, Pd), 1)
+    t = np.arange(0, 5.0 + H / 2, H)
+    _, y = control.forced_response(loop, t, np.ones_like(t))
+    assert np.max(np.abs(res["plant.q[1]"] - y)) <= 1e-6
+    assert res["plant.q[1]"][-1] == pytest.approx(1.0, abs=1e-3)  # and it did track the step
+
+
+def run_janus(janus, name, tmp_path):
+    spec = system.load(JANUS / name, fmu_dir=janus.paths[0].parent)
+    sc = scenario.load(JANUS / "table2.toml")
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period)
+    res = sampler.run(sc.stop_time, spec.desired + spec.measured, sc)
+    return spec, sc, res
+
+
+def test_table2_pidff_beats_pid_on_both_joints(janus, tmp_path):
+    from cosim.results import tracking
+    rms = {}
+    for name in ("pid.toml", "pidff.toml"):
+        spec, sc, res = run_janus(janus, name, tmp_path)
+        desired = [f"{c}.{p}" for c, p in spec.desired]
+        measured = [f"{c}.{p}" for c, p in spec.measured]
+        # every target reached: 1 s after each move ends, within 5 mrad
+        for cmd in sc.commands:
+            k = int(round((cmd.time + cmd.duration + 1.0) / H))
+            k = min(k, len(res) - 1)
+            for j, target in enumerate(cmd.move_to):
+                assert abs(res[measured[j]][k] - target) < 5e-3, (name, cmd)
+        rms[name] = [s["rms"] for s in tracking(res, desired, measured)]
+    assert all(ff < p for ff, p in zip(rms["pidff.toml"], rms["pid.toml"])), rms
+
+
+# ------------------------------------------------------------------------ bad input
+
+
+@pytest.fixture
+def workdir(janus, tmp_path):
+    """The Janus system files and FMUs in a scratch folder, to be broken by each test."""
+    for f in ("pid.toml", "table2.toml"):
+        shutil.copy(JANUS / f, tmp_path / f)
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for p in janus.paths:
+        shutil.copy(p, fmus / p.name)
+    text = (tmp_path / "pid.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    (tmp_path / "pid.toml").write_text(text)
+    return tmp_path
+
+
+def edit(path: Path, old: str, new: str):
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+
+
+def run_cli(workdir, capsys, *extra):
+    code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), "--stop-time", "1", *extra])
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('fmu = "PID_fmi2.fmu"', 'fmu = "NoSuch.fmu"', "FMU file not found"),
+    ('"pid1.Out -> controller.Out[1]"', '"pid1.Output -> controller.Out[1]"', "pid1 has no port 'Output'"),
+    ('"controller.Sen[1] -> pid1.Sen"', '"plant.encoder[1] -> pid1.Sen"', "type mismatch"),
+    ('"joint2.Position -> sensor.Position[2]"', '"joint1.Position -> sensor.Position[2]", "joint2.Position -> sensor.Position[2]"',
+     "sensor.Position[2] has two connections"),
+    ('"controller.Ref[1] -> pid1.Ref"', '"controller.act[1] -> pid1.Ref"', "algebraic loop: "),
+    ('period = 0.01', 'period = [', "malformed TOML"),
+    ('Brake = false', 'Brake = 1.5', "Brake is a Boolean, not 1.5"),
+    ('period = 0.01', 'period = -1', "period must be a positive number"),
+])
+def test_bad_system_files(workdir, capsys, old, new, message):
+    edit(workdir / "pid.toml", old, new)
+    code, err = run_cli(workdir, capsys)
+    assert code != 0
+    assert message in err
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_algebraic_loop_names_the_cycle(workdir, capsys):
+    edit(workdir / "pid.toml", '"controller.Ref[1] -> pid1.Ref"', '"controller.act[1] -> pid1.Ref"')
+    code, err = run_cli(workdir, capsys)
+    assert "pid1.Out -> controller.act[1] -> pid1.Out" in err or \
+           "controller.act[1] -> pid1.Out -> controller.act[1]" in err
+
+
+def test_fmu_failing_mid_run_keeps_the_results(workdir, capsys):
+    from cosim.results import Results
+    sc = workdir / "fail.toml"
+    sc.write_text(textwrap.dedent("""
+        [[command]]
+        time = 0.5
+        set = { "generator.duration" = 0.0, "generator.command" = 7 }
+    """))
+    code, err = run_cli(workdir, capsys, "--scenario", str(sc))
+    assert code == 1
+    assert "at t = 0.5 s" in err and "duration must be positive" in err and "51 samples" in err
+    assert len(err.splitlines()) == 1
+    res = Results.read_csv(workdir / "out" / "results.csv")
+    assert len(res) == 51 and res.time[-1] == pytest.approx(0.5)
+
+
+def test_missing_system_file(tmp_path, capsys):
+    assert main(["run", str(tmp_path / "none.toml"), "--out", str(tmp_path)]) == 2
+    assert "system file not found" in capsys.readouterr().err
+
+
+def test_run_writes_results_plots_and_summary(workdir, capsys):
+    code = main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"),
+                 "--stop-time", "8", "--out", str(workdir / "out")])
+    assert code == 0
+    out = capsys.readouterr().out
+    assert "RMS error" in out
+    from fmpy.util import read_csv
+    data = read_csv(str(workdir / "out" / "results.csv"))
+    assert data.dtype.names[0] == "time" and len(data) == 801
+    assert "generator.reference[1]" in data.dtype.names
+    for f in ("positions.png", "errors.png", "summary.txt"):
+        assert (workdir / "out" / f).stat().st_size > 0
