@@ -73,7 +73,11 @@ def cmd_run(args) -> int:
 
     from . import master, results, scenario, system
 
-    spec = system.load(args.system, args.fmus)
+    if args.system.lower().endswith(".ssp"):
+        from . import ssp
+        spec = ssp.load(args.system)
+    else:
+        spec = system.load(args.system, args.fmus)
     sc = scenario.load(args.scenario) if args.scenario else None
     stop = args.stop_time or (sc.stop_time if sc else None) or spec.stop_time
     if stop is None:
@@ -121,6 +125,14 @@ def cmd_run(args) -> int:
     return 0
 
 
+def cmd_export_ssp(args) -> int:
+    from . import ssp, system
+
+    spec = system.load(args.system, args.fmus)
+    print(ssp.export(spec, args.output))
+    return 0
+
+
 def cmd_compare(args) -> int:
     import json
 
@@ -165,13 +177,19 @@ def parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="run a system of components")
-    r.add_argument("system", help="system file (TOML)")
+    r.add_argument("system", help="system file (TOML) or SSP package (.ssp)")
     r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
     r.add_argument("--stop-time", type=float, help="s (default: from the scenario or the system file)")
     r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
     r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
     r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
+    e.add_argument("system", help="system file (TOML)")
+    e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
+    e.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    e.set_defaults(func=cmd_export_ssp)
 
     c = sub.add_parser("compare", help="overlay the position errors of two runs (Fig. 21)")
     c.add_argument("a", help="output folder of the first run")

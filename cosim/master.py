@@ -51,15 +51,25 @@ class Connection:
         return f"{self.source}.{self.output} -> {self.target}.{self.input}"
 
 
-def _elements(comp: Component, port: str) -> list[str]:
-    """A port name, or the elements of a vector port ('reference' -> reference[1..n])."""
-    if port in comp.ports:
+def vector_elements(names, port: str) -> list[str]:
+    """A port name, or the elements of a vector port ('reference' -> reference[1..n]);
+    empty if there is no such port among names."""
+    if port in names:
         return [port]
     pattern = re.compile(re.escape(port) + r"\[(\d+)\]$")
-    found = sorted(((int(m.group(1)), n) for n in comp.ports if (m := pattern.match(n))))
+    found = []
+    for n in names:
+        m = pattern.match(n)
+        if m:
+            found.append((int(m.group(1)), n))
+    return [n for _, n in sorted(found)]
+
+
+def _elements(comp: Component, port: str) -> list[str]:
+    found = vector_elements(comp.ports, port)
     if not found:
         raise ComponentError(f"{comp.name} has no port {port!r}")
-    return [n for _, n in found]
+    return found
 
 
 def expand(components: dict[str, Component], connections) -> list[Connection]:

@@ -1,0 +1,221 @@
+"""SSP 1.0: a system as one file for other tools, and other tools' systems for `cosim run`.
+
+The package holds the FMUs (resources/), SystemStructure.ssd with the components, their
+connected ports and the connections, and resources/parameters.ssv with the parameters of the
+system file, bound to the system. The Sampler's period and what to record travel in an
+annotation (type "org.robocosim.sampler"), which other tools ignore.
+
+FMPy runs it with
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssv
+    simulate_ssp(path, stop_time=60, step_size=0.01,
+                 parameter_set=read_ssv(path, "resources/parameters.ssv"))
+(FMPy reads the parameter binding but applies only a parameter set that it is given.)
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.sax.saxutils import quoteattr
+
+from .component import ComponentError
+from .system import ComponentSpec, SystemFileError, SystemSpec
+
+NS = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+      "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+      "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
+ANNOTATION = "org.robocosim.sampler"
+ROBOCOSIM_NS = "urn:robocosim:sampler"
+_SSC_TYPE = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
+             "Boolean": "Boolean"}
+
+
+def _literal(type_: str, value) -> str:
+    if type_ == "Boolean":
+        return "true" if value else "false"
+    if type_ == "Integer":
+        return str(int(value))
+    return repr(float(value))
+
+
+def export(spec: SystemSpec, target: str | Path) -> Path:
+    """Write spec as an SSP package at target."""
+    import fmpy
+    target = Path(target)
+    descriptions = {}
+    for name, c in spec.components.items():
+        if c.fmu is None:
+            raise ComponentError(f"{name} is a Python component: SSP holds FMUs only")
+        if not c.fmu.is_file():
+            raise ComponentError(f"FMU file not found: {c.fmu}")
+        md = fmpy.read_model_description(str(c.fmu))
+        descriptions[name] = {v.name: v for v in md.modelVariables}
+    from .master import vector_elements  # vector connections, as the master expands them
+
+    def elements(comp, port):
+        found = vector_elements(descriptions[comp], port)
+        if not found:
+            raise ComponentError(f"{comp} has no port {port!r}")
+        return found
+    connections = []
+    for source, output, dest, input_ in spec.connections:
+        outs, ins = elements(source, output), elements(dest, input_)
+        if len(outs) != len(ins):
+            raise ComponentError(f"connection {source}.{output} -> {dest}.{input_}: sizes differ")
+        connections += [(source, o, dest, i) for o, i in zip(outs, ins)]
+    used = {n: {} for n in spec.components}
+    for s, o, d, i in connections:
+        used[s][o] = "output"
+        used[d][i] = "input"
+    record = spec.desired + spec.measured + spec.signals
+    for comp, port in record:
+        for p in elements(comp, port):
+            v = descriptions[comp][p]
+            if v.causality == "output":
+                used[comp].setdefault(p, "output")  # FMPy records connectors only
+    ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
+           f'version="1.0" name={quoteattr(spec.name)} generationTool="robocosim">',
+           f'  <ssd:System name="{spec.path.stem}">',
+           '    <ssd:ParameterBindings><ssd:ParameterBinding source="resources/parameters.ssv"/>'
+           '</ssd:ParameterBindings>',
+           '    <ssd:Elements>']
+    for name, c in spec.components.items():
+        ssd.append(f'      <ssd:Component name="{name}" type="application/x-fmu-sharedlibrary" '
+                   f'source="resources/{c.fmu.name}">')
+        if used[name]:
+            ssd.append("        <ssd:Connectors>")
+            for port, kind in used[name].items():
+                t = _SSC_TYPE[descriptions[name][port].type]
+                ssd.append(f'          <ssd:Connector name={quoteattr(port)} kind="{kind}"><ssc:{t}/></ssd:Connector>')
+            ssd.append("        </ssd:Connectors>")
+        ssd.append("      </ssd:Component>")
+    ssd.append("    </ssd:Elements>")
+    if connections:
+        ssd.append("    <ssd:Connections>")
+        ssd += [f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(o)} '
+                f'endElement="{d}" endConnector={quoteattr(i)}/>' for s, o, d, i in connections]
+        ssd.append("    </ssd:Connections>")
+    ssd.append("  </ssd:System>")
+    stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
+    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
+
+    def signals(tag, items):
+        return "".join(f'<rc:{tag} name={quoteattr(f"{c}.{p}")}/>' for c, p in items)
+    ssd.append(f'  <ssd:Annotations><ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
+               f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
+               f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation></ssd:Annotations>')
+    ssd.append("</ssd:SystemStructureDescription>")
+    ssv = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" version="1.0" name="{spec.path.stem}">',
+           "  <ssv:Parameters>"]
+    for name, c in spec.components.items():
+        for key, value in c.parameters.items():
+            v = descriptions[name].get(key)
+            if v is None:
+                raise ComponentError(f"{name}: {c.fmu.name} has no parameter {key!r}")
+            t = _SSC_TYPE.get(v.type)
+            ssv.append(f'    <ssv:Parameter name={quoteattr(f"{name}.{key}")}><ssv:{t} '
+                       f'value="{_literal(t, value)}"/></ssv:Parameter>')
+    ssv += ["  </ssv:Parameters>", "</ssv:ParameterSet>"]
+    tmp = target.with_suffix(target.suffix + ".tmp")
+    with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("SystemStructure.ssd", "\n".join(ssd) + "\n")
+        z.writestr("resources/parameters.ssv", "\n".join(ssv) + "\n")
+        for c in {c.fmu.name: c.fmu for c in spec.components.values()}.values():
+            z.write(c, f"resources/{c.name}")
+    tmp.replace(target)
+    return target
+
+
+def load(path: str | Path) -> SystemSpec:
+    """An SSP package (ours or another tool's) as a system the master runs. The FMUs are
+    unpacked into a temporary folder that lives as long as the process."""
+    import atexit
+
+    from lxml import etree
+    path = Path(path)
+    if not path.is_file():
+        raise SystemFileError(f"SSP file not found: {path}")
+    try:
+        with zipfile.ZipFile(path) as z:
+            root = etree.fromstring(z.read("SystemStructure.ssd"))
+            folder = Path(tempfile.mkdtemp(prefix="cosim-ssp-"))
+            atexit.register(shutil.rmtree, folder, True)
+            z.extractall(folder)
+    except (zipfile.BadZipFile, KeyError, etree.XMLSyntaxError) as e:
+        raise SystemFileError(f"{path}: not an SSP package ({e})") from None
+    system = root.find("ssd:System", NS)
+    if system is None:
+        raise SystemFileError(f"{path}: SystemStructure.ssd has no System")
+    if system.find("ssd:Elements/ssd:System", NS) is not None:
+        raise SystemFileError(f"{path}: nested systems are not supported")
+    components = {}
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
+        source = c.get("source", "")
+        if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
+            raise SystemFileError(f"{path}: component {c.get('name')} is not an FMU")
+        components[c.get("name")] = ComponentSpec(c.get("name"), folder / source, None, {})
+    parameters = _parameters(system, folder, path)
+    for name, value in parameters.items():
+        comp, _, port = name.partition(".")
+        if comp not in components:
+            raise SystemFileError(f"{path}: parameter {name!r} of no component")
+        components[comp].parameters[port] = value
+    connections = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+                    c.get("endConnector")) for c in system.findall("ssd:Connections/ssd:Connection", NS)]
+    for s, o, d, i in connections:
+        if s not in components or d not in components:
+            raise SystemFileError(f"{path}: connection {s}.{o} -> {d}.{i} to the system's own "
+                                  "connectors is not supported")
+    period, desired, measured, signals = None, [], [], []
+    sampler = root.find(f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION}']/{{{ROBOCOSIM_NS}}}Sampler", NS)
+    if sampler is not None:
+        period = float(sampler.get("period"))
+        for tag, items in (("Desired", desired), ("Measured", measured), ("Signal", signals)):
+            for e in sampler.findall(f"{{{ROBOCOSIM_NS}}}{tag}"):
+                comp, _, port = e.get("name").partition(".")
+                items.append((comp, port))
+    if period is None:  # another tool's SSP: the components' own step
+        period = _default_step(components.values(), path)
+    if not signals and not desired:
+        signals = [(s, o) for s, o, _, _ in connections]
+    experiment = root.find("ssd:DefaultExperiment", NS)
+    stop = experiment.get("stopTime") if experiment is not None else None
+    return SystemSpec(path, root.get("name") or path.stem, period, float(stop) if stop else None,
+                      components, connections, desired, measured, list(dict.fromkeys(signals)))
+
+
+def _parameters(system, folder: Path, path: Path) -> dict:
+    from lxml import etree
+    values = {}
+    for b in system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+        prefix = b.get("prefix", "")
+        sets = b.findall("ssd:ParameterValues/ssv:ParameterSet", NS)
+        if b.get("source"):
+            try:
+                sets.append(etree.parse(str(folder / b.get("source"))).getroot())
+            except (OSError, etree.XMLSyntaxError) as e:
+                raise SystemFileError(f"{path}: parameter set {b.get('source')}: {e}") from None
+        for s in sets:
+            for p in s.findall("ssv:Parameters/ssv:Parameter", NS):
+                for t, convert in (("Real", float), ("Integer", int), ("Boolean", lambda x: x == "true")):
+                    e = p.find(f"ssv:{t}", NS)
+                    if e is not None:
+                        values[prefix + p.get("name")] = convert(e.get("value"))
+    return values
+
+
+def _default_step(components, path: Path) -> float:
+    import fmpy
+    steps = []
+    for c in components:
+        de = fmpy.read_model_description(str(c.fmu)).defaultExperiment
+        if de is not None and de.stepSize:
+            steps.append(float(de.stepSize))
+    if not steps:
+        raise SystemFileError(f"{path}: no period: neither a robocosim annotation nor an FMU "
+                              "with a DefaultExperiment stepSize")
+    return min(steps)
