@@ -95,11 +95,11 @@ def cmd_run(args) -> int:
     desired = [f"{c}.{p}" for c, p in spec.desired]
     measured = [f"{c}.{p}" for c, p in spec.measured]
     progress = None
-    if sys.stderr.isatty() and stop / spec.period >= 1000:
+    if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
         progress = results.Progress(stop, sys.stderr)
     failure = None
     try:
-        res = sampler.run(stop, record, sc, progress)
+        res = sampler.run(stop, record, sc, progress, profile=args.profile, realtime=args.realtime)
     except master.RunError as e:
         res, failure = e.results, str(e)
     finally:
@@ -110,6 +110,9 @@ def cmd_run(args) -> int:
         "system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
         "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
         "stop_time": stop, "desired": desired, "measured": measured}, indent=2) + "\n")
+    if res.timing is not None:
+        res.timing.write_csv(out / "timing.csv", res.time)
+        res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
     if failure:
         print(f"cosim run: {failure} (the {len(res)} samples before it are in "
               f"{out / 'results.csv'})", file=sys.stderr)
@@ -122,6 +125,10 @@ def cmd_run(args) -> int:
         results.plot_positions(res, desired, measured, out / "positions.png", spec.name)
         results.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
         print(text)
+    if res.timing is not None:
+        print(res.timing.summary())
+    if res.pacing is not None:
+        print(res.pacing.summary())
     return 0
 
 
@@ -183,6 +190,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
     r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    r.add_argument("--profile", action="store_true",
+                   help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
+    r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
     r.set_defaults(func=cmd_run)
 
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import re
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, Sequence
 
 import numpy as np
@@ -131,12 +131,6 @@ def ranks(components: dict[str, Component], connections: list[Connection]) -> di
     return rank
 
 
-@dataclass
-class _Stage:
-    reads: list = field(default_factory=list)    # (reader, offset into the buffer)
-    writes: list = field(default_factory=list)   # (writer, buffer indices)
-
-
 class Sampler:
     """Runs a system of components."""
 
@@ -154,45 +148,61 @@ class Sampler:
         if algorithm == JACOBI:
             rank = {o: 0 for o in rank}
         self.order = sorted(rank, key=lambda o: (rank[o], o))
-        self._stages = self._plan(rank)
+        self.calls = self._plan(rank)
 
-    def _plan(self, rank) -> list[_Stage]:
-        """Group reads by (rank, component) and writes by (rank, target) into few calls."""
-        stages: dict[int, _Stage] = defaultdict(_Stage)
+    def _plan(self, rank) -> list[tuple[str, Callable[[], None]]]:
+        """The exchange as a sequence of calls, each naming the component it calls: one read
+        per (rank, component), then one write per (rank, target component)."""
+        buf: list = []
         slot = {}
         by_group = defaultdict(list)
         for o in self.order:
             by_group[(rank[o], o[0])].append(o[1])
+        reads = defaultdict(list)
         for (r, comp), ports in sorted(by_group.items()):
-            stages[r].reads.append((self.components[comp].reader(ports), len(slot)))
+            reads[r].append((comp, self.components[comp].reader(ports), len(slot)))
             for p in ports:
                 slot[(comp, p)] = len(slot)
+        writes = defaultdict(list)
         targets = defaultdict(list)
         for c in self.connections:
             targets[(rank[(c.source, c.output)], c.target)].append(c)
         for (r, target), conns in sorted(targets.items()):
             writer = self.components[target].writer([c.input for c in conns])
-            stages[r].writes.append((writer, [slot[(c.source, c.output)] for c in conns]))
-        self._buffer_size = len(slot)
-        return [stages[r] for r in sorted(stages)]
+            writes[r].append((target, writer, [slot[(c.source, c.output)] for c in conns]))
+        buf.extend([None] * len(slot))
+
+        def read_call(read, offset):
+            def call():
+                values = read()
+                buf[offset:offset + len(values)] = values
+            return call
+
+        def write_call(write, indices):
+            return lambda: write([buf[i] for i in indices])
+
+        calls = []
+        for r in sorted(set(reads) | set(writes)):
+            calls += [(comp, read_call(read, offset)) for comp, read, offset in reads[r]]
+            calls += [(comp, write_call(write, idx)) for comp, write, idx in writes[r]]
+        return calls
 
     def exchange(self) -> None:
         """Step 2 of the cycle: move the values along the connections."""
-        buf = [None] * self._buffer_size
-        for stage in self._stages:
-            for read, offset in stage.reads:
-                values = read()
-                buf[offset:offset + len(values)] = values
-            for write, indices in stage.writes:
-                write([buf[i] for i in indices])
+        for _, call in self.calls:
+            call()
 
     def describe(self) -> str:
         return "\n".join(f"  {c}.{p}" for c, p in self.order)
 
     def run(self, stop_time: float, record: Sequence[tuple[str, str]] = (),
-            scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0):
-        """Run from start_time to stop_time; returns the recorded Results."""
+            scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0,
+            profile: bool = False, realtime: bool = False):
+        """Run from start_time to stop_time; returns the recorded Results. With profile, the
+        results carry `timing` (every call of every sample timed); with realtime, samples are
+        paced to the wall clock and the results carry `pacing`."""
         from .results import Results
+        from .timing import Pacer, Profile
         h = self.period
         steps = int(round((stop_time - start_time) / h))
         if steps < 1 or abs(start_time + steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
@@ -210,17 +220,31 @@ class Sampler:
             readers.append((self.components[c].reader([p for _, p in items]), [k for k, _ in items]))
         actions = _scenario_actions(self.components, scenario) if scenario else []
         rows = np.empty((steps + 1, len(names) + 1))
+        timing = Profile(self.calls, list(self.components.values()), steps + 1) if profile else None
+        pacer = Pacer(h, steps + 1) if realtime else None
+        components = list(self.components.values())
         done = 0
+
+        def results(n):
+            r = Results(names, rows[:n])
+            r.timing = timing.trimmed(n) if timing else None
+            r.pacing = pacer.trimmed(n) if pacer else None
+            return r
         try:
-            for comp in self.components.values():
+            for comp in components:
                 comp.initialize(start_time, h)
             next_action = 0
             for k in range(steps + 1):
                 t = start_time + k * h
+                if pacer:
+                    pacer.wait(k)
                 while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
                     actions[next_action][1]()
                     next_action += 1
-                self.exchange()
+                if timing:
+                    timing.exchange(k)
+                else:
+                    self.exchange()
                 row = rows[k]
                 row[0] = t
                 for read, columns in readers:
@@ -229,17 +253,20 @@ class Sampler:
                 done = k + 1
                 if k == steps:
                     break
-                for comp in self.components.values():
-                    comp.step(t, h)
+                if timing:
+                    timing.step(k, t, h)
+                else:
+                    for comp in components:
+                        comp.step(t, h)
                 if progress is not None:
                     progress(t + h)
         except ComponentError as e:
             t_fail = start_time + done * h
-            raise RunError(f"at t = {t_fail:g} s: {e}", Results(names, rows[:done])) from None
+            raise RunError(f"at t = {t_fail:g} s: {e}", results(done)) from None
         finally:
-            for comp in self.components.values():
+            for comp in components:
                 comp.terminate()
-        return Results(names, rows)
+        return results(steps + 1)
 
 
 def _scenario_actions(components, scenario):
