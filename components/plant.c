@@ -8,9 +8,8 @@
  * joint (qd = 0, qdd = 0) against any torque, the other joints move under the reduced
  * dynamics. These two switches act at the start of a co-simulation step or at an event.
  *
- * Co-simulation integrates each step with Dormand-Prince 5(4) and step-size control. The
- * electrical time constant L/R (~0.1 ms) limits the substeps; at tolerance 1e-8 a 10 ms step
- * of Janus takes ~20 of them. The encoders and index sensors are sampled at the end of each
+ * Co-simulation integrates each step by Radau IIA on substeps of at most max_substep
+ * (block_step). The encoders and index sensors are sampled at the end of each
  * communication step (model exchange: at time events every SamplePeriod), as a card latches
  * them at the sample instant. */
 #include <math.h>
@@ -25,13 +24,16 @@
 
 #define NJ N_JOINTS
 #define NX (3 * NJ)
-#define MAX_SUBSTEPS 1000000
 
 typedef struct {
     RobotDynamics *rd;
     int locked[NJ];
     int any_locked;
-    double h_next; /* the solver's step size proposal, kept across communication steps */
+    double jacobian[NX * NX];
+    double newton[9 * NX * NX]; /* I - dt (A (x) J), factorized */
+    int pivots[3 * NX];
+    double newton_dt; /* the substep W was factorized for, 0: none */
+    unsigned switches; /* enable/brake pattern W was made with */
 } Plant;
 
 static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
@@ -99,10 +101,8 @@ BlockStatus block_init(Block *b) {
             return BLOCK_ERROR;
         }
     }
-    if (!(r[V_FrictionVelocity] > 0) || !(r[V_tolerance] > 0 && r[V_tolerance] < 0.1) ||
-        !(r[V_SamplePeriod] > 0)) {
-        b->log(b, BLOCK_ERROR, "Plant: FrictionVelocity and SamplePeriod must be positive, "
-                               "tolerance between 0 and 0.1");
+    if (!(r[V_FrictionVelocity] > 0) || !(r[V_max_substep] > 0) || !(r[V_SamplePeriod] > 0)) {
+        b->log(b, BLOCK_ERROR, "Plant: FrictionVelocity, max_substep and SamplePeriod must be positive");
         return BLOCK_ERROR;
     }
     Plant *p = calloc(1, sizeof *p);
@@ -121,7 +121,6 @@ BlockStatus block_init(Block *b) {
         b->i[V_encoder + j] = 0;
         b->b[V_index + j] = 0;
     }
-    p->h_next = 1e-4;
     apply_switches(b, p);
     return BLOCK_OK;
 }
@@ -164,71 +163,174 @@ BlockStatus block_outputs(Block *b) {
     return BLOCK_OK;
 }
 
-/* Dormand-Prince 5(4) tableau */
-static const double A21 = 1.0 / 5, A31 = 3.0 / 40, A32 = 9.0 / 40, A41 = 44.0 / 45, A42 = -56.0 / 15,
-                    A43 = 32.0 / 9, A51 = 19372.0 / 6561, A52 = -25360.0 / 2187, A53 = 64448.0 / 6561,
-                    A54 = -212.0 / 729, A61 = 9017.0 / 3168, A62 = -355.0 / 33, A63 = 46732.0 / 5247,
-                    A64 = 49.0 / 176, A65 = -5103.0 / 18656, B1 = 35.0 / 384, B3 = 500.0 / 1113,
-                    B4 = 125.0 / 192, B5 = -2187.0 / 6784, B6 = 11.0 / 84,
-                    E1 = 71.0 / 57600, E3 = -71.0 / 16695, E4 = 71.0 / 1920, E5 = -17253.0 / 339200,
-                    E6 = 22.0 / 525, E7 = -1.0 / 40;
+/* Radau IIA, 3 stages, order 5: implicit, L-stable and stiffly accurate, so the electrical
+ * time constant L/R (0.1 ms on Janus) does not limit the substep as it does any explicit
+ * method. */
+#define S6 2.449489742783178 /* sqrt(6) */
+static const double RA[3][3] = {
+    {(88 - 7 * S6) / 360, (296 - 169 * S6) / 1800, (-2 + 3 * S6) / 225},
+    {(296 + 169 * S6) / 1800, (88 + 7 * S6) / 360, (-2 - 3 * S6) / 225},
+    {(16 - S6) / 36, (16 + S6) / 36, 1.0 / 9}};
+#define MAX_NEWTON 20
+#define FINE 20 /* substeps per substep where a joint reverses */
+#define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
 
+/* LU with partial pivoting of the m x m matrix a (row-major), in place; 0 if singular */
+static int lu(double *a, int *piv, int m) {
+    for (int k = 0; k < m; k++) {
+        int p = k;
+        for (int r = k + 1; r < m; r++)
+            if (fabs(a[r * m + k]) > fabs(a[p * m + k])) p = r;
+        piv[k] = p;
+        if (a[p * m + k] == 0.0) return 0;
+        if (p != k)
+            for (int c = 0; c < m; c++) {
+                const double t = a[k * m + c];
+                a[k * m + c] = a[p * m + c];
+                a[p * m + c] = t;
+            }
+        for (int r = k + 1; r < m; r++) {
+            const double f = a[r * m + k] /= a[k * m + k];
+            if (f != 0.0)
+                for (int c = k + 1; c < m; c++) a[r * m + c] -= f * a[k * m + c];
+        }
+    }
+    return 1;
+}
+
+static void lu_solve(const double *a, const int *piv, int m, double *x) {
+    for (int k = 0; k < m; k++) { /* P x, then L and U */
+        const double t = x[piv[k]];
+        x[piv[k]] = x[k];
+        x[k] = t;
+    }
+    for (int k = 0; k < m; k++)
+        for (int r = k + 1; r < m; r++) x[r] -= a[r * m + k] * x[k];
+    for (int k = m - 1; k >= 0; k--) {
+        for (int c = k + 1; c < m; c++) x[k] -= a[k * m + c] * x[c];
+        x[k] /= a[k * m + k];
+    }
+}
+
+/* J = df/dx at x by forward differences, then W = I - dt (A (x) J), factorized */
+static int newton_matrix(Block *b, Plant *p, const double *x, double dt) {
+    const int m = 3 * NX;
+    double f0[NX], xt[NX], ft[NX];
+    double *J = p->jacobian, *W = p->newton;
+    derivatives(b, p, x, f0);
+    for (int c = 0; c < NX; c++) {
+        const double d = 1e-7 * fmax(1.0, fabs(x[c]));
+        memcpy(xt, x, sizeof xt);
+        xt[c] += d;
+        derivatives(b, p, xt, ft);
+        for (int r = 0; r < NX; r++) J[r * NX + c] = (ft[r] - f0[r]) / d;
+    }
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            for (int r = 0; r < NX; r++)
+                for (int c = 0; c < NX; c++)
+                    W[(i * NX + r) * m + j * NX + c] = (i == j && r == c) - dt * RA[i][j] * J[r * NX + c];
+    p->newton_dt = dt;
+    return lu(W, p->pivots, m);
+}
+
+/* One substep x -> out of length dt: the collocation equations Z_i = dt sum_j a_ij f(x + Z_j)
+ * by simplified Newton. The Jacobian is kept across substeps and steps, and recomputed when
+ * the substep or a switch changed or the iteration converges slowly. */
+static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out) {
+    const int m = 3 * NX;
+    double xt[NX], Z[3 * NX], F[3 * NX], G[3 * NX];
+    if (p->newton_dt != dt && !newton_matrix(b, p, x, dt)) {
+        b->log(b, BLOCK_ERROR, "Plant: the Newton matrix is singular");
+        return BLOCK_ERROR;
+    }
+    memset(Z, 0, sizeof Z);
+    int fresh = 0;
+    double previous = INFINITY;
+    for (int it = 0; it < MAX_NEWTON; it++) {
+        for (int i = 0; i < 3; i++) {
+            for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[i * NX + k];
+            derivatives(b, p, xt, F + i * NX);
+        }
+        for (int i = 0; i < 3; i++)
+            for (int k = 0; k < NX; k++)
+                G[i * NX + k] = -Z[i * NX + k] + dt * (RA[i][0] * F[k] + RA[i][1] * F[NX + k] +
+                                                       RA[i][2] * F[2 * NX + k]);
+        lu_solve(p->newton, p->pivots, m, G);
+        double norm = 0;
+        for (int k = 0; k < m; k++) {
+            Z[k] += G[k];
+            norm = fmax(norm, fabs(G[k]) / (NEWTON_TOL * (1.0 + fabs(x[k % NX]))));
+        }
+        if (!isfinite(norm)) break;
+        if (norm <= 1.0) {
+            for (int k = 0; k < NX; k++) out[k] = x[k] + Z[2 * NX + k]; /* stiffly accurate */
+            return BLOCK_OK;
+        }
+        if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes */
+            for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k];
+            if (!newton_matrix(b, p, xt, dt)) break;
+            fresh = 1;
+        }
+        previous = norm;
+    }
+    return BLOCK_ERROR; /* the caller halves the substep */
+}
+
+/* x -> y over dt by radau, halving the substep where Newton does not converge */
+static BlockStatus advance(Block *b, Plant *p, const double *x, double dt, double *y, int depth) {
+    if (radau(b, p, x, dt, y) == BLOCK_OK) return BLOCK_OK;
+    double mid[NX];
+    if (depth >= 10 || advance(b, p, x, dt / 2, mid, depth + 1) != BLOCK_OK ||
+        advance(b, p, mid, dt / 2, y, depth + 1) != BLOCK_OK) {
+        if (depth == 0) b->log(b, BLOCK_ERROR, "Plant: the solver did not converge");
+        return BLOCK_ERROR;
+    }
+    return BLOCK_OK;
+}
+
+/* Whether a joint's velocity crossed the band of a few FrictionVelocity around zero where
+ * the regularized Coulomb friction bends sharply (entering, leaving or passing it). */
+static int near_reversal(const Block *b, const double *x, const double *y) {
+    const double band = 3 * b->r[V_FrictionVelocity];
+    for (int j = 0; j < NJ; j++) {
+        const double a = x[NJ + j], c = y[NJ + j];
+        if (b->r[V_Fc + j] != 0 && ((fabs(a) < band) != (fabs(c) < band) || (a < 0) != (c < 0)))
+            return 1;
+    }
+    return 0;
+}
+
+/* Communication step: Radau IIA substeps of at most max_substep; where a joint reverses
+ * (and the Coulomb friction turns around over a few FrictionVelocity), substeps of
+ * max_substep / 20 instead, or the kink of the friction would cost the order. */
 BlockStatus block_step(Block *b, double h) {
     Plant *p = b->state;
     apply_switches(b, p);
-    const double tol = b->r[V_tolerance];
-    double x[NX], y[NX], xt[NX], k1[NX], k2[NX], k3[NX], k4[NX], k5[NX], k6[NX], k7[NX];
+    unsigned pattern = 0;
+    for (int j = 0; j < NJ; j++) pattern = pattern * 31u + 2u * (b->b[V_enable + j] != 0) + p->locked[j];
+    if (pattern != p->switches) { /* df/dx changes with them */
+        p->switches = pattern;
+        p->newton_dt = 0;
+    }
+    int n = (int)ceil(h / b->r[V_max_substep] - 1e-9);
+    if (n < 1) n = 1;
+    const double dt = h / n;
+    double x[NX], y[NX];
     int index[NJ] = {0};
     load_state(b, x);
-    derivatives(b, p, x, k1);
-    double t = 0, dt = p->h_next < h ? p->h_next : h;
-    long steps = 0;
-    while (t < h) {
-        if (++steps > MAX_SUBSTEPS) {
-            b->log(b, BLOCK_ERROR, "Plant: the solver needs too many steps (a stiff or unstable model?)");
-            return BLOCK_ERROR;
+    for (int step = 0; step < n; step++) {
+        if (advance(b, p, x, dt, y, 0) != BLOCK_OK) return BLOCK_ERROR;
+        if (near_reversal(b, x, y)) {
+            double fine[NX];
+            memcpy(fine, x, sizeof fine);
+            for (int k = 0; k < FINE; k++) {
+                if (advance(b, p, fine, dt / FINE, y, 0) != BLOCK_OK) return BLOCK_ERROR;
+                memcpy(fine, y, sizeof fine);
+            }
         }
-        const int last = t + dt >= h * (1 - 1e-12);
-        if (last) dt = h - t;
-        for (int k = 0; k < NX; k++) xt[k] = x[k] + dt * A21 * k1[k];
-        derivatives(b, p, xt, k2);
-        for (int k = 0; k < NX; k++) xt[k] = x[k] + dt * (A31 * k1[k] + A32 * k2[k]);
-        derivatives(b, p, xt, k3);
-        for (int k = 0; k < NX; k++) xt[k] = x[k] + dt * (A41 * k1[k] + A42 * k2[k] + A43 * k3[k]);
-        derivatives(b, p, xt, k4);
-        for (int k = 0; k < NX; k++)
-            xt[k] = x[k] + dt * (A51 * k1[k] + A52 * k2[k] + A53 * k3[k] + A54 * k4[k]);
-        derivatives(b, p, xt, k5);
-        for (int k = 0; k < NX; k++)
-            xt[k] = x[k] + dt * (A61 * k1[k] + A62 * k2[k] + A63 * k3[k] + A64 * k4[k] + A65 * k5[k]);
-        derivatives(b, p, xt, k6);
-        for (int k = 0; k < NX; k++)
-            y[k] = x[k] + dt * (B1 * k1[k] + B3 * k3[k] + B4 * k4[k] + B5 * k5[k] + B6 * k6[k]);
-        derivatives(b, p, y, k7);
-        double err = 0;
-        for (int k = 0; k < NX; k++) {
-            const double e = dt * (E1 * k1[k] + E3 * k3[k] + E4 * k4[k] + E5 * k5[k] + E6 * k6[k] +
-                                   E7 * k7[k]);
-            const double sc = tol + tol * fmax(fabs(x[k]), fabs(y[k]));
-            err += (e / sc) * (e / sc);
-        }
-        err = sqrt(err / NX);
-        if (!isfinite(err)) {
-            b->log(b, BLOCK_ERROR, "Plant: the state is not finite");
-            return BLOCK_ERROR;
-        }
-        const double factor = err > 0 ? fmin(5.0, fmax(0.2, 0.9 * pow(err, -0.2))) : 5.0;
-        if (err <= 1.0) {
-            for (int j = 0; j < NJ; j++)
-                index[j] |= crossed(x[j], y[j], b->r[V_IndexPos + j]);
-            t = last ? h : t + dt;
-            memcpy(x, y, sizeof x);
-            memcpy(k1, k7, sizeof k1); /* first same as last */
-            if (!last) p->h_next = dt * factor;
-            dt *= factor;
-        } else {
-            dt *= fmin(1.0, factor);
-        }
+        for (int j = 0; j < NJ; j++) index[j] |= crossed(x[j], y[j], b->r[V_IndexPos + j]);
+        memcpy(x, y, sizeof x);
     }
     store_state(b, x);
     for (int j = 0; j < NJ; j++) {

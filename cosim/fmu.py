@@ -245,6 +245,26 @@ class FMUComponent(Component):
             return out
         return read
 
+    def value_reference(self, name: str) -> int:
+        return self.fmu.variables[name].valueReference
+
+    def native_functions(self):
+        """What the native cycle calls: (FMI version, instance, get and set functions for
+        Real, Integer, Boolean, doStep), as addresses."""
+        dll = self._fmu.dll
+        names = (["fmi3GetFloat64", "fmi3GetInt32", "fmi3GetBoolean"],
+                 ["fmi3SetFloat64", "fmi3SetInt32", "fmi3SetBoolean"], "fmi3DoStep") if self._v3 else \
+                (["fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean"],
+                 ["fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean"], "fmi2DoStep")
+
+        def address(f):
+            return ctypes.cast(getattr(dll, f), ctypes.c_void_p).value
+        return (3 if self._v3 else 2, self._fmu.component, [address(f) for f in names[0]],
+                [address(f) for f in names[1]], address(names[2]))
+
+    def error(self, what: str) -> ComponentError:
+        return ComponentError(f"{self.name}: {what} failed{self._last_errors()}")
+
     def step(self, t: float, h: float) -> None:
         from fmpy.fmi1 import FMICallException
         try:

@@ -16,6 +16,7 @@ block, as masters that exchange values only between steps (FMPy's SSP simulation
 """
 from __future__ import annotations
 
+import math
 import re
 from collections import defaultdict
 from dataclasses import dataclass
@@ -135,7 +136,7 @@ class Sampler:
     """Runs a system of components."""
 
     def __init__(self, components: dict[str, Component], connections, period: float,
-                 algorithm: str = PORT_ORDER):
+                 algorithm: str = PORT_ORDER, native: bool = True):
         if algorithm not in (PORT_ORDER, JACOBI):
             raise ComponentError(f"unknown algorithm {algorithm!r} ({PORT_ORDER} or {JACOBI})")
         if not period > 0:
@@ -143,24 +144,25 @@ class Sampler:
         self.components = components
         self.period = float(period)
         self.algorithm = algorithm
+        self.native = native  # compile the cycle when every component is an FMU
         self.connections = expand(components, connections)
         rank = ranks(components, self.connections)  # refuses loops in both algorithms
         if algorithm == JACOBI:
             rank = {o: 0 for o in rank}
         self.order = sorted(rank, key=lambda o: (rank[o], o))
-        self.calls = self._plan(rank)
+        self.plan = self._plan(rank)
+        self.calls = self._calls(self.plan)
 
-    def _plan(self, rank) -> list[tuple[str, Callable[[], None]]]:
-        """The exchange as a sequence of calls, each naming the component it calls: one read
-        per (rank, component), then one write per (rank, target component)."""
-        buf: list = []
+    def _plan(self, rank):
+        """The exchange: one read per (rank, component), then one write per (rank, target
+        component). Each entry is (kind, component, ports, slots of the value buffer)."""
         slot = {}
         by_group = defaultdict(list)
         for o in self.order:
             by_group[(rank[o], o[0])].append(o[1])
         reads = defaultdict(list)
         for (r, comp), ports in sorted(by_group.items()):
-            reads[r].append((comp, self.components[comp].reader(ports), len(slot)))
+            reads[r].append(("read", comp, ports, list(range(len(slot), len(slot) + len(ports)))))
             for p in ports:
                 slot[(comp, p)] = len(slot)
         writes = defaultdict(list)
@@ -168,9 +170,14 @@ class Sampler:
         for c in self.connections:
             targets[(rank[(c.source, c.output)], c.target)].append(c)
         for (r, target), conns in sorted(targets.items()):
-            writer = self.components[target].writer([c.input for c in conns])
-            writes[r].append((target, writer, [slot[(c.source, c.output)] for c in conns]))
-        buf.extend([None] * len(slot))
+            writes[r].append(("write", target, [c.input for c in conns],
+                              [slot[(c.source, c.output)] for c in conns]))
+        self.slots = len(slot)
+        return [e for r in sorted(set(reads) | set(writes)) for e in reads[r] + writes[r]]
+
+    def _calls(self, plan) -> list[tuple[str, Callable[[], None]]]:
+        """The plan as Python calls, each naming the component it calls."""
+        buf = [None] * self.slots
 
         def read_call(read, offset):
             def call():
@@ -181,11 +188,9 @@ class Sampler:
         def write_call(write, indices):
             return lambda: write([buf[i] for i in indices])
 
-        calls = []
-        for r in sorted(set(reads) | set(writes)):
-            calls += [(comp, read_call(read, offset)) for comp, read, offset in reads[r]]
-            calls += [(comp, write_call(write, idx)) for comp, write, idx in writes[r]]
-        return calls
+        return [(comp, read_call(self.components[comp].reader(ports), slots[0]) if kind == "read"
+                 else write_call(self.components[comp].writer(ports), slots))
+                for kind, comp, ports, slots in plan]
 
     def exchange(self) -> None:
         """Step 2 of the cycle: move the values along the connections."""
@@ -219,54 +224,97 @@ class Sampler:
         for c, items in by_comp.items():
             readers.append((self.components[c].reader([p for _, p in items]), [k for k, _ in items]))
         actions = _scenario_actions(self.components, scenario) if scenario else []
-        rows = np.empty((steps + 1, len(names) + 1))
-        timing = Profile(self.calls, list(self.components.values()), steps + 1) if profile else None
-        pacer = Pacer(h, steps + 1) if realtime else None
+        rows = np.zeros((steps + 1, len(names) + 1))
         components = list(self.components.values())
+        cycle = self.native_cycle(record)
+        if cycle is None:
+            timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1) if profile else None
+        else:
+            timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
+            op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
+        pacer = Pacer(h, steps + 1) if realtime else None
         done = 0
 
         def results(n):
             r = Results(names, rows[:n])
+            if timing is not None and cycle is not None:
+                timing.exchange_ns[:] = op_ns[:, :cycle.exchange_ops]
+                timing.step_ns[:] = op_ns[:, cycle.first_step:]
             r.timing = timing.trimmed(n) if timing else None
             r.pacing = pacer.trimmed(n) if pacer else None
             return r
+
+        def python_sample(k, t):
+            """One sample through the Python loop; returns whether it stepped."""
+            if timing:
+                timing.exchange(k, self.calls)
+            else:
+                self.exchange()
+            row = rows[k]
+            row[0] = t
+            for read, columns in readers:
+                for col, v in zip(columns, read()):
+                    row[col + 1] = v
+            nonlocal done
+            done = k + 1
+            if k == steps:
+                return
+            if timing:
+                timing.step(k, t, h, components)
+            else:
+                for comp in components:
+                    comp.step(t, h)
+
+        chunk = max(1, steps // 100) if progress else steps + 1
+        current = 0  # the sample being computed
         try:
             for comp in components:
                 comp.initialize(start_time, h)
             next_action = 0
-            for k in range(steps + 1):
+            k = 0
+            while k <= steps:
                 t = start_time + k * h
                 if pacer:
                     pacer.wait(k)
                 while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
                     actions[next_action][1]()
                     next_action += 1
-                if timing:
-                    timing.exchange(k)
+                if cycle is None or pacer:
+                    n = 1
+                else:  # natively up to the next command or progress report
+                    n = min(chunk, steps + 1 - k)
+                    if next_action < len(actions):
+                        due = int(math.ceil((actions[next_action][0] - start_time) / h - 1e-9))
+                        n = min(n, max(1, due - k))
+                if cycle is None:
+                    current = k
+                    python_sample(k, t)
                 else:
-                    self.exchange()
-                row = rows[k]
-                row[0] = t
-                for read, columns in readers:
-                    for col, v in zip(columns, read()):
-                        row[col + 1] = v
-                done = k + 1
-                if k == steps:
-                    break
-                if timing:
-                    timing.step(k, t, h)
-                else:
-                    for comp in components:
-                        comp.step(t, h)
+                    done, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
+                                              op_ns if profile else None)
+                    done += k
+                    if failure is not None:
+                        current = failure[1]
+                        raise self.components[failure[0]].error("an FMI call")
+                k += n
                 if progress is not None:
-                    progress(t + h)
+                    progress(start_time + min(k, steps) * h)
         except ComponentError as e:
-            t_fail = start_time + done * h
-            raise RunError(f"at t = {t_fail:g} s: {e}", results(done)) from None
+            raise RunError(f"at t = {start_time + current * h:g} s: {e}", results(done)) from None
         finally:
             for comp in components:
                 comp.terminate()
         return results(steps + 1)
+
+    def native_cycle(self, record):
+        """The compiled cycle, if every component is an FMU and it builds here; else None."""
+        if not self.native:
+            return None
+        from .native import NativeCycle
+        try:
+            return NativeCycle(self, record)
+        except LookupError:
+            return None
 
 
 def _scenario_actions(components, scenario):

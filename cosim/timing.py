@@ -20,39 +20,38 @@ def percentiles(values_us: np.ndarray) -> dict:
 
 
 class Profile:
-    """Nanoseconds of every call of every sample."""
+    """Nanoseconds of every call of every sample: the exchange's calls (each naming its
+    component) and each component's step."""
 
-    def __init__(self, calls, components, samples: int):
-        self.calls = calls                       # [(component name, call)]
-        self.call_components = [c for c, _ in calls]
-        self.components = components             # [Component], stepped in this order
-        self.names = [c.name for c in components]
-        self.exchange_ns = np.zeros((samples, len(calls)), dtype=np.int64)
-        self.step_ns = np.zeros((samples, len(components)), dtype=np.int64)
+    def __init__(self, call_components: list[str], step_names: list[str], samples: int):
+        self.call_components = call_components
+        self.names = step_names
+        self.exchange_ns = np.zeros((samples, len(call_components)), dtype=np.int64)
+        self.step_ns = np.zeros((samples, len(step_names)), dtype=np.int64)
         self.samples = samples
 
-    def exchange(self, k: int) -> None:
+    def exchange(self, k: int, calls) -> None:
         clock = time.perf_counter_ns
         row = self.exchange_ns[k]
         before = clock()
-        for j, (_, call) in enumerate(self.calls):
+        for j, (_, call) in enumerate(calls):
             call()
             now = clock()
             row[j] = now - before
             before = now
 
-    def step(self, k: int, t: float, h: float) -> None:
+    def step(self, k: int, t: float, h: float, components) -> None:
         clock = time.perf_counter_ns
         row = self.step_ns[k]
         before = clock()
-        for j, comp in enumerate(self.components):
+        for j, comp in enumerate(components):
             comp.step(t, h)
             now = clock()
             row[j] = now - before
             before = now
 
     def trimmed(self, n: int) -> "Profile":
-        p = Profile(self.calls, self.components, 0)
+        p = Profile(self.call_components, self.names, 0)
         p.exchange_ns, p.step_ns, p.samples = self.exchange_ns[:n], self.step_ns[:n], n
         return p
 

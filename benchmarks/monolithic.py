@@ -1,0 +1,160 @@
+"""The monolithic baseline: a system's blocks compiled into one C program that calls the
+component code directly (block_outputs / block_step), in the master's port order, with the
+values copied through pointers: the loop of Santini and Lages (2008) that the paper compares
+its architecture with, built from the same sources the FMUs carry (sources/ in each .fmu).
+
+    python benchmarks/monolithic.py SYSTEM.toml --samples N   (prints microseconds per sample)
+"""
+from __future__ import annotations
+
+import argparse
+import subprocess
+import tempfile
+import zipfile
+from pathlib import Path
+
+from cosim import build, master, system
+
+GLUE = """/* glue for one block: an instance with its start values, and pointers to its variables */
+#define MODEL_VARIABLE_TABLE
+#include <stdlib.h>
+#include <string.h>
+#include "instance.h"
+
+static void quiet(const Block *b, BlockStatus s, const char *m) { (void)b, (void)s, (void)m; }
+
+Block *{B}_new(void) {
+    Block *b = calloc(1, sizeof *b);
+    b->r = calloc(NUM_REALS + 1, sizeof(double));
+    b->i = calloc(NUM_INTEGERS + 1, sizeof(int32_t));
+    b->b = calloc(NUM_BOOLEANS + 1, sizeof(int));
+    memcpy(b->r, START_REAL, sizeof START_REAL);
+    memcpy(b->i, START_INTEGER, sizeof START_INTEGER);
+    memcpy(b->b, START_BOOLEAN, sizeof START_BOOLEAN);
+    b->log = quiet;
+    return b;
+}
+
+void *{B}_ptr(Block *b, unsigned vr) {
+    const VariableInfo *v = &VARIABLES[vr];
+    return v->type == TYPE_REAL ? (void *)&b->r[v->offset]
+         : v->type == TYPE_INTEGER ? (void *)&b->i[v->offset] : (void *)&b->b[v->offset];
+}
+"""
+
+
+def generate(spec, folder: Path) -> Path:
+    """Write the C program and its CMakeLists.txt for spec into folder."""
+    import fmpy
+    comps = system.instantiate(spec)
+    sampler = master.Sampler(comps, spec.connections, spec.period, native=False)
+    blocks, kinds = {}, {}
+    for name, c in spec.components.items():
+        md = fmpy.read_model_description(str(c.fmu))
+        blocks[name] = md.modelName
+        kinds[name] = {v.name: (v.valueReference, v.type) for v in md.modelVariables}
+        src = folder / md.modelName
+        if not src.exists():
+            src.mkdir(parents=True)
+            with zipfile.ZipFile(c.fmu) as z:
+                for n in z.namelist():
+                    if n.startswith("sources/") and not n.endswith("/"):
+                        (src / Path(n).name).write_bytes(z.read(n))
+            (src / "glue.c").write_text(GLUE.replace("{B}", md.modelName))
+    for comp in comps.values():
+        comp.terminate()
+    ctype = {"Real": "double", "Float64": "double", "Integer": "int32_t", "Int32": "int32_t", "Boolean": "int"}
+    lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <time.h>",
+             '#include "block.h"', ""]
+    for b in sorted(set(blocks.values())):
+        lines += [f"Block *{b}_new(void);", f"void *{b}_ptr(Block *b, unsigned vr);",
+                  f"BlockStatus {b}_init(Block *b);", f"BlockStatus {b}_outputs(Block *b);",
+                  f"BlockStatus {b}_step(Block *b, double h);"]
+    names = list(spec.components)
+    lines += ["", "int main(int argc, char **argv) {",
+              "    const long samples = argc > 1 ? atol(argv[1]) : 1000;",
+              f"    const double h = {spec.period!r};"]
+    for name in names:
+        b = blocks[name]
+        lines.append(f"    Block *{name} = {b}_new();")
+        for key, value in spec.components[name].parameters.items():
+            vr, t = kinds[name][key]
+            lines.append(f"    *({ctype[t]} *){b}_ptr({name}, {vr}) = {float(value) if t in ('Real', 'Float64') else int(value)};")
+        lines.append(f"    if ({b}_init({name}) != BLOCK_OK) {{ fprintf(stderr, \"{name}: init failed\\n\"); return 1; }}")
+    # pointers for every connection, in the plan's order
+    copies = []
+    for kind, comp, ports, slots in sampler.plan:
+        if kind == "read":
+            copies.append(f"        {blocks[comp]}_outputs({comp});")
+        else:
+            for port, slot in zip(ports, slots):
+                conn = next(c for c in sampler.connections if c.target == comp and c.input == port)
+                svr, t = kinds[conn.source][conn.output]
+                dvr, _ = kinds[comp][port]
+                var = f"p{len(copies)}"
+                lines.append(f"    {ctype[t]} *{var}s = {blocks[conn.source]}_ptr({conn.source}, {svr}), "
+                             f"*{var}d = {blocks[comp]}_ptr({comp}, {dvr});")
+                copies.append(f"        *{var}d = *{var}s;")
+    lines += ["    struct timespec t0, t1;", "    clock_gettime(CLOCK_MONOTONIC, &t0);",
+              "    for (long k = 0; k < samples; k++) {"]
+    lines += copies
+    for name in names:  # as the FMU shell does before doStep: outputs of the latest inputs
+        lines.append(f"        {blocks[name]}_outputs({name});")
+        lines.append(f"        if ({blocks[name]}_step({name}, h) != BLOCK_OK) return 2;")
+        lines.append(f"        {name}->time += h;")
+    lines += ["    }", "    clock_gettime(CLOCK_MONOTONIC, &t1);",
+              "    const double us = ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / 1e3;",
+              "    printf(\"%.3f\\n\", us / samples);",
+              "    return 0;", "}"]
+    (folder / "main.c").write_text("\n".join(lines) + "\n")
+    cmake = ["cmake_minimum_required(VERSION 3.16)", "project(monolithic C CXX)",
+             "set(CMAKE_BUILD_TYPE Release)", f'set(FMI_HEADERS "{build.fmi_headers()}")',
+             "add_executable(monolithic main.c)"]
+    needs_dynamics = False
+    for b in sorted(set(blocks.values())):
+        srcs = [p.name for p in (folder / b).iterdir()
+                if p.suffix == ".c" and p.name not in ("instance.c", "fmi2.c", "fmi3.c")]
+        if (folder / b / "robot_dynamics.cpp").exists():
+            needs_dynamics = True
+        renames = " ".join(f"block_{f}={b}_{f}" for f in ("init", "free", "outputs", "step", "event"))
+        cmake += [f"add_library({b}_obj OBJECT {' '.join(f'{b}/{s}' for s in srcs)})",
+                  f"target_include_directories({b}_obj PRIVATE {b} ${{FMI_HEADERS}})",
+                  f"target_compile_definitions({b}_obj PRIVATE {renames})",
+                  f"target_link_libraries(monolithic PRIVATE {b}_obj)"]
+    if needs_dynamics:
+        cmake.append(f'target_link_libraries(monolithic PRIVATE "{build.robot_dynamics_library(lambda m: None)}" stdc++)')
+    cmake += ["target_include_directories(monolithic PRIVATE " + next(iter(sorted(set(blocks.values())))) + ")",
+              "target_link_libraries(monolithic PRIVATE m)"]
+    (folder / "CMakeLists.txt").write_text("\n".join(cmake) + "\n")
+    return folder
+
+
+def compile_program(spec, folder: Path) -> Path:
+    generate(spec, folder)
+    subprocess.run(["cmake", "-S", str(folder), "-B", str(folder / "build")], check=True,
+                   capture_output=True)
+    r = subprocess.run(["cmake", "--build", str(folder / "build"), "-j", "2"], capture_output=True, text=True)
+    if r.returncode:
+        raise RuntimeError(r.stdout[-3000:] + r.stderr[-3000:])
+    return folder / "build" / "monolithic"
+
+
+def time_per_sample(program: Path, samples: int) -> float:
+    return float(subprocess.run([str(program), str(samples)], capture_output=True, text=True,
+                                check=True).stdout)
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("system")
+    p.add_argument("--fmus")
+    p.add_argument("--samples", type=int, default=2000)
+    args = p.parse_args()
+    spec = system.load(args.system, args.fmus)
+    with tempfile.TemporaryDirectory() as tmp:
+        program = compile_program(spec, Path(tmp))
+        print(f"{time_per_sample(program, args.samples):.1f} us per sample")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,10 @@
+# The native Sampler cycle (schedule.c): cosim compiles it on first use into its cache.
+cmake_minimum_required(VERSION 3.16)
+project(robocosim_schedule C)
+set(CMAKE_C_STANDARD 99)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+add_library(schedule MODULE schedule.c)
+target_compile_options(schedule PRIVATE -Wall -Wextra -Werror)
+set_target_properties(schedule PROPERTIES PREFIX "lib")

@@ -1,0 +1,156 @@
+"""The Sampler's cycle compiled: when every component is an FMU, the master hands its
+port-order plan to schedule.c, which makes the same FMI calls with the same arrays of value
+references in one native call per run of samples. The Python loop stays for systems with
+Python components (the CAN gateway) and is what this replaces call for call.
+
+schedule.c is compiled with CMake on first use into the cache (~/.cache/robocosim)."""
+from __future__ import annotations
+
+import ctypes as C
+import fcntl
+import hashlib
+import logging
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+
+from ..component import ComponentError
+
+log = logging.getLogger("cosim.native")
+log.addHandler(logging.NullHandler())
+
+HERE = Path(__file__).resolve().parent
+TYPES = {"Real": 0, "Integer": 1, "Boolean": 2}
+READ, WRITE, STEP = 0, 1, 2
+
+
+class _Component(C.Structure):
+    _fields_ = [("version", C.c_int), ("instance", C.c_void_p), ("get", C.c_void_p * 3),
+                ("set", C.c_void_p * 3), ("do_step", C.c_void_p)]
+
+
+class _Op(C.Structure):
+    _fields_ = [("kind", C.c_int), ("comp", C.c_int), ("type", C.c_int), ("n", C.c_int),
+                ("vr", C.POINTER(C.c_uint)), ("slot", C.POINTER(C.c_int))]
+
+
+_library = None
+
+
+def library():
+    """The compiled schedule.c, or None if it cannot be built here (the Python loop runs)."""
+    global _library
+    if _library is not None:
+        return _library or None
+    from ..build import _cmake, _run, cache_dir, BuildError
+    source = (HERE / "schedule.c").read_bytes() + (HERE / "CMakeLists.txt").read_bytes()
+    root = cache_dir() / f"schedule-{hashlib.sha256(source).hexdigest()[:16]}"
+    lib = root / "libschedule.so"
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with open(root / ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            if not lib.exists():
+                build = root / "build"
+                _run([_cmake(), "-S", str(HERE), "-B", str(build)], root / "build.log", "configuring")
+                _run([_cmake(), "--build", str(build)], root / "build.log", "compiling schedule.c")
+                shutil.copy2(build / "libschedule.so", lib.with_suffix(".tmp"))
+                os.replace(lib.with_suffix(".tmp"), lib)
+        dll = C.CDLL(str(lib))
+    except (BuildError, OSError, subprocess.SubprocessError) as e:
+        log.warning("the native cycle is not available, the Python loop runs: %s", e)
+        _library = False
+        return None
+    dll.rc_run.restype = C.c_int
+    dll.rc_run.argtypes = [C.POINTER(_Component), C.POINTER(_Op), C.c_int, C.c_int,
+                           C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
+                           C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
+                           C.c_void_p, C.POINTER(C.c_int)]
+    _library = dll
+    return dll
+
+
+class NativeCycle:
+    """A Sampler's plan, its recorded signals and its steps as ops for schedule.c."""
+
+    def __init__(self, sampler, record):
+        from ..fmu import FMUComponent
+        self.lib = library()
+        comps = list(sampler.components.values())
+        if self.lib is None or not all(isinstance(c, FMUComponent) for c in comps):
+            raise LookupError("no native cycle for this system")
+        index = {c.name: k for k, c in enumerate(comps)}
+        self.names = [c.name for c in comps]
+        self._comps = (_Component * len(comps))()
+        for k, c in enumerate(comps):
+            version, instance, get, set_, step = c.native_functions()
+            self._comps[k] = _Component(version, instance, (C.c_void_p * 3)(*get),
+                                        (C.c_void_p * 3)(*set_), step)
+        # the global slots of the Python plan become slots of one buffer per type
+        typed = {}
+        counts = [0, 0, 0]
+
+        def typed_slot(comp, port, slot):
+            if slot not in typed:
+                t = TYPES[sampler.components[comp].ports[port].type]
+                typed[slot] = (t, counts[t])
+                counts[t] += 1
+            return typed[slot]
+        ops, self.op_components, keep = [], [], []
+
+        def add(kind, comp, ports, slots):
+            by_type = {}
+            for port, s in zip(ports, slots):
+                t, ts = typed_slot(comp, port, s) if kind != WRITE else typed[s]
+                by_type.setdefault(t, ([], []))
+                by_type[t][0].append(sampler.components[comp].value_reference(port))
+                by_type[t][1].append(ts)
+            for t, (vrs, tslots) in by_type.items():
+                vr = (C.c_uint * len(vrs))(*vrs)
+                sl = (C.c_int * len(tslots))(*tslots)
+                keep.extend([vr, sl])
+                ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl))
+                self.op_components.append(comp)
+        for kind, comp, ports, slots in sampler.plan:
+            add(READ if kind == "read" else WRITE, comp, ports, slots)
+        self.exchange_ops = len(ops)
+        record_slot = {}
+        by_comp = {}
+        for k, (comp, port) in enumerate(record):  # one read per component, as in Python
+            record_slot[k] = sampler.slots + k
+            by_comp.setdefault(comp, []).append((port, record_slot[k]))
+        for comp, items in by_comp.items():
+            add(READ, comp, [p for p, _ in items], [s for _, s in items])
+        record_slots = [typed[record_slot[k]] for k in range(len(record))]
+        self.first_step = len(ops)
+        for comp in comps:
+            ops.append(_Op(STEP, index[comp.name], 0, 0, None, None))
+            self.op_components.append(comp.name)
+        self._ops = (_Op * len(ops))(*ops)
+        self._keep = keep
+        self.nops = len(ops)
+        self.buffers = [np.zeros(max(1, counts[0])), np.zeros(max(1, counts[1]), dtype=np.int32),
+                        np.zeros(max(1, counts[2]), dtype=np.int32)]
+        self.nrecord = len(record)
+        self._rtype = (C.c_int * max(1, len(record)))(*[t for t, _ in record_slots])
+        self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
+
+    def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
+            op_ns: np.ndarray | None = None) -> tuple[int, tuple[str, int] | None]:
+        """Samples k0 .. k0+n-1 into rows[k0:]. Returns the rows written and, if an FMI call
+        failed, (the component, the sample it failed in)."""
+        failed = C.c_int(-1)
+        target = rows[k0:]
+        assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1
+        ns = None if op_ns is None else op_ns[k0:].ctypes.data
+        done = self.lib.rc_run(self._comps, self._ops, self.nops, self.first_step,
+                               self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
+                               self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
+                               t0, h, k0, n, int(last_step), target.ctypes.data, ns, C.byref(failed))
+        if failed.value < 0:
+            return done, None
+        in_step = failed.value >= self.first_step  # its sample's row was written
+        return done, (self.op_components[failed.value], k0 + done - (1 if in_step else 0))

@@ -1,0 +1,127 @@
+/* The Sampler's cycle in C: the port-order schedule that cosim/master.py plans, compiled into
+ * one call per run of samples. Each op is one FMI call on one component with an array of
+ * value references, as the Python loop makes them, without the interpreter in between. */
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <time.h>
+
+enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2 };
+enum { T_REAL = 0, T_INTEGER = 1, T_BOOLEAN = 2 };
+
+typedef struct {
+    int version;    /* 2 or 3 */
+    void *instance; /* fmi2Component / fmi3Instance */
+    void *get[3];   /* GetReal, GetInteger, GetBoolean (FMI 3: Float64, Int32, Boolean) */
+    void *set[3];
+    void *do_step;
+} Component;
+
+typedef struct {
+    int kind, comp, type, n;
+    const unsigned *vr; /* n value references */
+    const int *slot;    /* n slots of the buffer of that type */
+} Op;
+
+typedef int (*Get2)(void *, const unsigned *, size_t, void *);
+typedef int (*Get3)(void *, const unsigned *, size_t, void *, size_t);
+typedef int (*Step2)(void *, double, double, int);
+typedef int (*Step3)(void *, double, double, bool, bool *, bool *, bool *, double *);
+
+static int64_t now_ns(void) {
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
+static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints, int *bools,
+                  double t, double h) {
+    double rv[256];
+    int32_t iv[256];
+    int bv[256];
+    bool b3[256];
+    const int n = op->n;
+    if (op->kind == OP_STEP) {
+        if (c->version == 2) return ((Step2)c->do_step)(c->instance, t, h, 1);
+        bool ev, term, early;
+        double last;
+        return ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, &early, &last);
+    }
+    if (n > 256) return 3;
+    void *values = op->type == T_REAL ? (void *)rv : op->type == T_INTEGER ? (void *)iv
+                   : c->version == 3 ? (void *)b3 : (void *)bv;
+    if (op->kind == OP_WRITE) {
+        for (int k = 0; k < n; k++) {
+            const int s = op->slot[k];
+            if (op->type == T_REAL) rv[k] = reals[s];
+            else if (op->type == T_INTEGER) iv[k] = ints[s];
+            else if (c->version == 3) b3[k] = bools[s] != 0;
+            else bv[k] = bools[s] != 0;
+        }
+    }
+    void *f = op->kind == OP_READ ? c->get[op->type] : c->set[op->type];
+    const int status = c->version == 2 ? ((Get2)f)(c->instance, op->vr, (size_t)n, values)
+                                       : ((Get3)f)(c->instance, op->vr, (size_t)n, values, (size_t)n);
+    if (op->kind == OP_READ) {
+        for (int k = 0; k < n; k++) {
+            const int s = op->slot[k];
+            if (op->type == T_REAL) reals[s] = rv[k];
+            else if (op->type == T_INTEGER) ints[s] = iv[k];
+            else bools[s] = c->version == 3 ? b3[k] : bv[k] != 0;
+        }
+    }
+    return status;
+}
+
+/* Runs ops [from, to) of sample s; returns 0, or 1 + the index of the op that failed. */
+static int run_ops(const Component *comps, const Op *ops, int from, int to, double *reals,
+                   int32_t *ints, int *bools, double t, double h, int64_t *ns) {
+    int64_t before = ns ? now_ns() : 0;
+    for (int j = from; j < to; j++) {
+        const int status = run_op(&comps[ops[j].comp], &ops[j], reals, ints, bools, t, h);
+        if (ns) {
+            const int64_t after = now_ns();
+            ns[j] = after - before;
+            before = after;
+        }
+        if (status > 1) return 1 + j; /* fmiDiscard or worse */
+    }
+    return 0;
+}
+
+/* Runs samples k0 .. k0 + n - 1 at t = t0 + k h. Each sample runs the ops before first_step
+ * (the exchange, then the reads of the recorded signals), copies the recorded slots
+ * (record_type[r], record_slot[r]) into rows[s][1 + r] with the time in rows[s][0], then runs
+ * the step ops -- except in the last sample when last_step is 0. op_ns (NULL, or n * nops)
+ * receives each op's nanoseconds, the clock read once between consecutive ops. Returns the
+ * number of rows written; *failed is the index of a failed op, or -1. */
+int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
+           int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
+           double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
+           int *failed) {
+    *failed = -1;
+    for (int s = 0; s < n; s++) {
+        const double t = t0 + (double)(k0 + s) * h;
+        int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
+        int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns);
+        if (e) {
+            *failed = e - 1;
+            return s;
+        }
+        double *row = rows + (size_t)s * (size_t)(nrecord + 1);
+        row[0] = t;
+        for (int r = 0; r < nrecord; r++) {
+            const int slot = record_slot[r];
+            row[1 + r] = record_type[r] == T_REAL      ? reals[slot]
+                         : record_type[r] == T_INTEGER ? (double)ints[slot]
+                                                       : (double)bools[slot];
+        }
+        if (s == n - 1 && !last_step) return n;
+        e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns);
+        if (e) {
+            *failed = e - 1;
+            return s + 1; /* the row of sample s is there, its step failed */
+        }
+    }
+    return n;
+}
