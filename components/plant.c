@@ -289,13 +289,14 @@ static BlockStatus advance(Block *b, Plant *p, const double *x, double dt, doubl
     return BLOCK_OK;
 }
 
-/* Whether a joint's velocity crossed the band of a few FrictionVelocity around zero where
- * the regularized Coulomb friction bends sharply (entering, leaving or passing it). */
+/* Whether a joint's velocity swept through the band of a few FrictionVelocity around zero
+ * where the regularized Coulomb friction bends sharply. A joint at rest, whose velocity
+ * dithers inside the band by less than FrictionVelocity, sees the friction nearly linear. */
 static int near_reversal(const Block *b, const double *x, const double *y) {
-    const double band = 3 * b->r[V_FrictionVelocity];
+    const double vc = b->r[V_FrictionVelocity], band = 3 * vc;
     for (int j = 0; j < NJ; j++) {
         const double a = x[NJ + j], c = y[NJ + j];
-        if (b->r[V_Fc + j] != 0 && ((fabs(a) < band) != (fabs(c) < band) || (a < 0) != (c < 0)))
+        if (b->r[V_Fc + j] != 0 && fmin(a, c) < band && fmax(a, c) > -band && fabs(c - a) > 0.5 * vc)
             return 1;
     }
     return 0;
