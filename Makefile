@@ -27,7 +27,7 @@ install: $(BIN)/python
 demo: install
 	$(BIN)/cosim build --robot $(JANUS)/janus.urdf --out out/fmus
 	$(BIN)/cosim validate out/fmus/*.fmu
-	$(BIN)/cosim run $(JANUS)/pid.toml --scenario $(JANUS)/table2.toml --out out/pid
+	$(BIN)/cosim run $(JANUS)/pid.toml --scenario $(JANUS)/table2.toml --out out/pid --profile
 	$(BIN)/cosim run $(JANUS)/pidff.toml --scenario $(JANUS)/table2.toml --out out/pidff
 	$(BIN)/cosim compare out/pid out/pidff --out out/comparison.png
 
@@ -38,6 +38,7 @@ test: install
 figures:
 	cp out/pid/positions.png docs/figures/positions.png
 	cp out/comparison.png docs/figures/errors.png
+	cp out/pid/timeline.png docs/figures/timeline.png
 
 clean:
 	rm -rf $(VENV) out build *.egg-info

@@ -220,3 +220,16 @@ def test_run_writes_results_plots_and_summary(workdir, capsys):
     assert "generator.reference[1]" in data.dtype.names
     for f in ("positions.png", "errors.png", "summary.txt"):
         assert (workdir / "out" / f).stat().st_size > 0
+
+
+def test_compiled_cycle_equals_the_python_loop(janus):
+    """The native cycle makes the same FMI calls as the Python loop: the same numbers."""
+    spec = system.load(JANUS / "pidff.toml", fmu_dir=janus.paths[0].parent)
+    sc = scenario.load(JANUS / "table2.toml")
+    record = spec.desired + spec.measured + spec.signals
+    rows = {}
+    for native in (True, False):
+        sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=native)
+        assert (sampler.native_cycle(record) is not None) == native
+        rows[native] = sampler.run(8.0, record, sc).rows
+    assert np.array_equal(rows[True], rows[False])
