@@ -14,12 +14,10 @@
 """
 from __future__ import annotations
 
-import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .system import SystemFileError
+from .system import SystemFileError, number, read_toml
 
 
 @dataclass
@@ -38,32 +36,14 @@ class Scenario:
     commands: list[Command]
 
 
-def _number(path, where, x, minimum=None, strict=False):
-    """x as a float, if it is a finite number (above minimum)."""
-    ok = not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x)
-    if ok and minimum is not None:
-        ok = x > minimum if strict else x >= minimum
-    if not ok:
-        bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum}"
-        raise SystemFileError(f"{path}: {where} must be a number{bound}, not {x!r}")
-    return float(x)
-
-
 def load(path: str | Path) -> Scenario:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SystemFileError(f"scenario file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SystemFileError(f"{path}: cannot read it ({e})") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SystemFileError(f"{path}: malformed TOML: {e}") from None
+    data = read_toml(path, "scenario file")
     unknown = set(data) - {"stop_time", "generator", "command"}
     if unknown:
         raise SystemFileError(f"{path}: unknown keys {sorted(unknown)}")
     stop = data.get("stop_time")
-    stop = _number(path, "stop_time", stop, 0, strict=True) if stop is not None else None
+    stop = number(path, "stop_time", stop, 0, strict=True) if stop is not None else None
     commands = []
     for k, c in enumerate(data.get("command", []), start=1):
         where = f"command {k}"
@@ -72,14 +52,14 @@ def load(path: str | Path) -> Scenario:
         bad = set(c) - {"time", "moveTo", "duration", "set"}
         if bad:
             raise SystemFileError(f"{path}: {where}: unknown keys {sorted(bad)}")
-        t = _number(path, f"{where}: time", c.get("time"), 0)
+        t = number(path, f"{where}: time", c.get("time"), 0)
         cmd = Command(t)
         if "moveTo" in c:
             target = c["moveTo"]
             if not isinstance(target, list) or not target:
                 raise SystemFileError(f"{path}: {where}: moveTo must be a list of target positions")
-            cmd.move_to = [_number(path, f"{where}: moveTo", x) for x in target]
-            cmd.duration = _number(path, f"{where}: duration", c.get("duration"), 0, strict=True)
+            cmd.move_to = [number(path, f"{where}: moveTo", x) for x in target]
+            cmd.duration = number(path, f"{where}: duration", c.get("duration"), 0, strict=True)
         if "set" in c:
             if not isinstance(c["set"], dict):
                 raise SystemFileError(f"{path}: {where}: set must be a table of signal = value")

@@ -31,7 +31,7 @@ import importlib
 import math
 import re
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .component import Component, ComponentError
@@ -73,27 +73,38 @@ def _signal(path: Path, text) -> tuple[str, str]:
     return m.group(1), m.group(2)
 
 
-def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
-    path = Path(path)
+def read_toml(path: Path, what: str) -> dict:
     try:
-        data = tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text())
     except FileNotFoundError:
-        raise SystemFileError(f"system file not found: {path}") from None
+        raise SystemFileError(f"{what} not found: {path}") from None
     except (OSError, UnicodeDecodeError) as e:
         raise SystemFileError(f"{path}: cannot read it ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise SystemFileError(f"{path}: malformed TOML: {e}") from None
+
+
+def number(path, where, x, minimum=None, strict=False) -> float:
+    """x as a float, if it is a finite number (above minimum)."""
+    ok = not isinstance(x, bool) and isinstance(x, (int, float)) and math.isfinite(x)
+    if ok and minimum is not None:
+        ok = x > minimum if strict else x >= minimum
+    if not ok:
+        bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum}"
+        raise SystemFileError(f"{path}: {where} must be a number{bound}, not {x!r}")
+    return float(x)
+
+
+def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
+    path = Path(path)
+    data = read_toml(path, "system file")
     known = {"name", "period", "stop_time", "fmu_dir", "connections", "components", "record"}
     unknown = set(data) - known
     if unknown:
         raise SystemFileError(f"{path}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
-    period = data.get("period")
-    if isinstance(period, bool) or not isinstance(period, (int, float)) or not period > 0 \
-            or not math.isfinite(period):
-        raise SystemFileError(f"{path}: period must be a positive number of seconds, not {period!r}")
+    period = number(path, "period (s)", data.get("period"), 0, strict=True)
     stop = data.get("stop_time")
-    if stop is not None and (isinstance(stop, bool) or not isinstance(stop, (int, float)) or stop <= 0):
-        raise SystemFileError(f"{path}: stop_time must be a positive number, not {stop!r}")
+    stop = number(path, "stop_time", stop, 0, strict=True) if stop is not None else None
     base = Path(fmu_dir) if fmu_dir is not None else path.parent / data.get("fmu_dir", ".")
     comps = {}
     raw = data.get("components")
@@ -141,8 +152,7 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
                 raise SystemFileError(f"{path}: record.{key}: no component {comp!r}")
     if len(lists["desired"]) != len(lists["measured"]):
         raise SystemFileError(f"{path}: record.desired and record.measured must pair up, one per joint")
-    return SystemSpec(path, data.get("name", path.stem), float(period),
-                      float(stop) if stop is not None else None, comps, connections,
+    return SystemSpec(path, data.get("name", path.stem), period, stop, comps, connections,
                       lists["desired"], lists["measured"], lists["signals"])
 
 

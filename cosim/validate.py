@@ -77,7 +77,7 @@ def validate(path: str | Path, simulate: bool = True) -> list[str]:
 
     path = Path(path)
     if not path.is_file():
-        return [f"no such file"]
+        return ["no such file"]
     try:
         zipfile.ZipFile(path).close()
     except zipfile.BadZipFile:

@@ -1,6 +1,5 @@
 """The master algorithm: port order, Jacobi, the python-control LTI check, Table 2, and bad
 input through the `cosim` command."""
-import math
 import shutil
 import textwrap
 from pathlib import Path
@@ -170,7 +169,7 @@ def run_cli(workdir, capsys, *extra):
     ('"controller.Ref[1] -> pid1.Ref"', '"controller.act[1] -> pid1.Ref"', "algebraic loop: "),
     ('period = 0.01', 'period = [', "malformed TOML"),
     ('Brake = false', 'Brake = 1.5', "Brake is a Boolean, not 1.5"),
-    ('period = 0.01', 'period = -1', "period must be a positive number"),
+    ('period = 0.01', 'period = -1', "period (s) must be a number > 0, not -1"),
 ])
 def test_bad_system_files(workdir, capsys, old, new, message):
     edit(workdir / "pid.toml", old, new)

@@ -1,5 +1,4 @@
 """SSP export and import, against FMPy's SSP master; FMUs this project did not build."""
-import shutil
 import subprocess
 import zipfile
 from collections import defaultdict

@@ -17,8 +17,6 @@ from pathlib import Path
 
 import numpy as np
 
-from ..component import ComponentError
-
 log = logging.getLogger("cosim.native")
 log.addHandler(logging.NullHandler())
 
