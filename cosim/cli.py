@@ -213,12 +213,13 @@ def main(argv=None) -> int:
     import os
 
     from .component import ComponentError
+    from .robot import RobotError
     from .system import SystemFileError
 
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (UsageError, SystemFileError) as e:
+    except (UsageError, SystemFileError, RobotError) as e:
         print(f"cosim {args.command}: {e}", file=sys.stderr)
         return 2
     except ComponentError as e:

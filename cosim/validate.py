@@ -19,7 +19,7 @@ import numpy as np
 ALLOWED_LIBRARIES = re.compile(r"^(libc|libm|libstdc\+\+|libgcc_s|ld-linux[-\w]*)\.so(\.\d+)*$")
 
 
-def _binaries(fmu: Path, zf: zipfile.ZipFile, identifiers: set[str]) -> list[str]:
+def _binaries(zf: zipfile.ZipFile, identifiers: set[str]) -> list[str]:
     return [n for n in zf.namelist() if n.startswith("binaries/") and n.endswith(".so")
             and Path(n).stem in identifiers]
 
@@ -89,7 +89,7 @@ def validate(path: str | Path, simulate: bool = True) -> list[str]:
     identifiers = {i.modelIdentifier for i in (md.coSimulation, md.modelExchange) if i}
     with tempfile.TemporaryDirectory() as tmp:
         with zipfile.ZipFile(path) as zf:
-            binaries = _binaries(path, zf, identifiers)
+            binaries = _binaries(zf, identifiers)
             if not binaries:
                 return ["no Linux binary for this platform in binaries/"]
             for name in binaries:

@@ -82,3 +82,15 @@ def test_validate_command_lists_problems_and_fails(tmp_path, capsys):
     assert main(["validate", str(bad)]) == 1
     out = capsys.readouterr().out
     assert "not an FMU" in out
+
+
+def test_build_refuses_bad_input(tmp_path, capsys):
+    from cosim.cli import main
+    assert main(["build", "--robot", str(tmp_path / "none.urdf"), "--out", str(tmp_path)]) == 2
+    assert "URDF not found" in capsys.readouterr().err
+    assert main(["build", "--joints", "0", "--out", str(tmp_path)]) == 2
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'/></robot>")
+    assert main(["build", "--robot", str(bad), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 2 and "Traceback" not in err
