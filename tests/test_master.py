@@ -232,3 +232,30 @@ def test_compiled_cycle_equals_the_python_loop(janus):
         assert (sampler.native_cycle(record) is not None) == native
         rows[native] = sampler.run(8.0, record, sc).rows
     assert np.array_equal(rows[True], rows[False])
+
+
+def test_system_file_with_a_python_component(janus, tmp_path):
+    """A component written in Python sits in a system file beside FMUs, as the CAN gateway will."""
+    fmu = janus.path("ActuatorDemux", 2)
+    (tmp_path / "s.toml").write_text(textwrap.dedent(f"""
+        period = 0.01
+        connections = ["source.y -> demux.act[1]", "demux.Voltage[1] -> sink.u"]
+        [components.source]
+        python = "test_master:Counter"
+        [components.demux]
+        fmu = "{fmu}"
+        [components.sink]
+        python = "test_master:Sink"
+        [record]
+        signals = ["demux.Voltage[1]"]
+    """))
+    spec = system.load(tmp_path / "s.toml")
+    comps = system.instantiate(spec)
+    sampler = master.Sampler(comps, spec.connections, spec.period)
+    assert sampler.native_cycle(spec.signals) is None  # Python components: the Python loop
+    res = sampler.run(0.1, spec.signals)
+    assert list(res["demux.Voltage[1]"]) == list(range(11))
+    (tmp_path / "s.toml").write_text((tmp_path / "s.toml").read_text().replace("test_master:Sink", "nosuch:Thing"))
+    from cosim.component import ComponentError
+    with pytest.raises(ComponentError, match="cannot load 'nosuch:Thing'"):
+        system.instantiate(system.load(tmp_path / "s.toml"))

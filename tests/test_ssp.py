@@ -150,3 +150,37 @@ def test_foreign_fmu_under_our_master_matches_simulate_fmu(tmp_path):
     n = min(len(theirs), len(res))
     assert np.allclose(theirs["time"][:n], res.time[:n], atol=1e-12)
     assert np.max(np.abs(theirs["x"][:n] - res["decay.x"][:n])) <= 1e-12
+
+
+def test_another_tools_ssp_runs(tmp_path):
+    """An SSP written by hand (no robocosim annotation): the period is the FMUs' own step."""
+    fmu = build_decay_fmu(tmp_path)
+    ssd = """<?xml version="1.0" encoding="UTF-8"?>
+<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="chain">
+  <ssd:System name="chain">
+    <ssd:Elements>
+      <ssd:Component name="a" source="resources/Decay.fmu">
+        <ssd:Connectors><ssd:Connector name="x" kind="output"><ssc:Real/></ssd:Connector></ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="b" source="resources/Decay.fmu">
+        <ssd:Connectors><ssd:Connector name="u" kind="input"><ssc:Real/></ssd:Connector></ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="a" startConnector="x" endElement="b" endConnector="u"/>
+    </ssd:Connections>
+  </ssd:System>
+  <ssd:DefaultExperiment startTime="0" stopTime="1"/>
+</ssd:SystemStructureDescription>
+"""
+    package = tmp_path / "chain.ssp"
+    with zipfile.ZipFile(package, "w") as z:
+        z.writestr("SystemStructure.ssd", ssd)
+        z.write(fmu, "resources/Decay.fmu")
+    spec = ssp.load(package)
+    assert spec.period == 0.01 and spec.stop_time == 1.0 and spec.signals == [("a", "x")]
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period)
+    res = sampler.run(1.0, spec.signals + [("b", "x")])
+    assert res["a.x"][-1] == pytest.approx(np.exp(-2.0), rel=1e-12)  # x' = -2 x, stepped exactly
+    assert 0 < res["b.x"][-1] < 1
