@@ -197,9 +197,6 @@ class Sampler:
         for _, call in self.calls:
             call()
 
-    def describe(self) -> str:
-        return "\n".join(f"  {c}.{p}" for c, p in self.order)
-
     def run(self, stop_time: float, record: Sequence[tuple[str, str]] = (),
             scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0,
             profile: bool = False, realtime: bool = False):
@@ -214,20 +211,19 @@ class Sampler:
             raise ComponentError(f"the stop time {stop_time:g} s is not a positive multiple of the "
                                  f"period {h:g} s")
         names = [f"{c}.{p}" for c, p in record]
-        readers = []
         by_comp = defaultdict(list)
         for k, (c, p) in enumerate(record):
             if c not in self.components:
                 raise ComponentError(f"record: no component {c!r}")
-            _elements(self.components[c], p)  # checks the port exists
+            self.components[c].port(p)
             by_comp[c].append((k, p))
-        for c, items in by_comp.items():
-            readers.append((self.components[c].reader([p for _, p in items]), [k for k, _ in items]))
         actions = _scenario_actions(self.components, scenario) if scenario else []
         rows = np.zeros((steps + 1, len(names) + 1))
         components = list(self.components.values())
         cycle = self.native_cycle(record)
-        if cycle is None:
+        if cycle is None:  # one read per component of the recorded signals
+            readers = [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
+                       for c, items in by_comp.items()]
             timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1) if profile else None
         else:
             timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
@@ -245,7 +241,7 @@ class Sampler:
             return r
 
         def python_sample(k, t):
-            """One sample through the Python loop; returns whether it stepped."""
+            """One sample through the Python loop (no step after the last)."""
             if timing:
                 timing.exchange(k, self.calls)
             else:
