@@ -110,7 +110,7 @@ def cmd_run(args) -> int:
         "system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
         "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
         "stop_time": stop, "desired": desired, "measured": measured}, indent=2) + "\n")
-    if res.timing is not None:
+    if res.timing is not None and len(res):
         res.timing.write_csv(out / "timing.csv", res.time)
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
     if failure:
