@@ -100,10 +100,17 @@ def robot_dynamics_library(log=print) -> Path:
     if not (eigen / "Eigen").is_dir():
         raise BuildError(f"Eigen's headers not found in {eigen} (pip install cmeel-eigen)")
     source = components_dir() / "robot_dynamics.cpp"
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        eigen_version = version("cmeel-eigen")
+    except PackageNotFoundError:
+        eigen_version = "?"
+    # what the object depends on: our sources, the library versions and the compiler, not
+    # where they are installed (every virtual environment shares one compile)
     key = hashlib.sha256(b"".join([
         source.read_bytes(), (components_dir() / "robot_dynamics.h").read_bytes(),
         (FMUS_DIR / "dynamics" / "CMakeLists.txt").read_bytes(),
-        str(prefix).encode(), pinocchio.__version__.encode(),
+        pinocchio.__version__.encode(), eigen_version.encode(),
         subprocess.run(["c++", "--version"], capture_output=True).stdout])).hexdigest()[:16]
     root = cache_dir() / f"dynamics-{key}"
     lib = root / "librobot_dynamics.a"
