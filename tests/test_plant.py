@@ -95,7 +95,7 @@ def test_cosimulation_matches_solve_ivp(janus, fmi):
 def test_energy_is_conserved_without_motors_and_friction(janus, fmi):
     n = janus.robot.n
     off = {f"{k}[{j}]": 0.0 for k in ("Fv", "Fc", "Jm") for j in range(1, n + 1)}
-    p = plant(janus, fmi, max_substep=5e-4, **off, **{"enable[1]": False, "enable[2]": False,
+    p = plant(janus, fmi, **off, **{"enable[1]": False, "enable[2]": False,
                                                         "InitialPos[1]": 0.3, "InitialPos[2]": 1.2})
     ref = PlantODE(janus.robot, Jm=0.0)
     read = p.reader(["q[1]", "q[2]", "qd[1]", "qd[2]"])
