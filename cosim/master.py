@@ -295,8 +295,11 @@ class Sampler:
                 k += n
                 if progress is not None:
                     progress(start_time + min(k, steps) * h)
-        except ComponentError as e:
-            raise RunError(f"at t = {start_time + current * h:g} s: {e}", results(done)) from None
+        except KeyboardInterrupt:
+            raise RunError(f"interrupted at t = {start_time + current * h:g} s", results(done)) from None
+        except Exception as e:  # a Python component may raise anything: keep what was computed
+            text = str(e) if isinstance(e, ComponentError) else f"{type(e).__name__}: {e}"
+            raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
         finally:
             for comp in components:
                 comp.terminate()

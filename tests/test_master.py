@@ -221,9 +221,12 @@ def test_run_writes_results_plots_and_summary(workdir, capsys):
         assert (workdir / "out" / f).stat().st_size > 0
 
 
-def test_compiled_cycle_equals_the_python_loop(janus):
+@pytest.mark.parametrize("version", [2, 3])
+def test_compiled_cycle_equals_the_python_loop(janus, version):
     """The native cycle makes the same FMI calls as the Python loop: the same numbers."""
     spec = system.load(JANUS / "pidff.toml", fmu_dir=janus.paths[0].parent)
+    for c in spec.components.values():
+        c.fmu = c.fmu.with_name(c.fmu.name.replace("_fmi2", f"_fmi{version}"))
     sc = scenario.load(JANUS / "table2.toml")
     record = spec.desired + spec.measured + spec.signals
     rows = {}
@@ -259,3 +262,18 @@ def test_system_file_with_a_python_component(janus, tmp_path):
     from cosim.component import ComponentError
     with pytest.raises(ComponentError, match="cannot load 'nosuch:Thing'"):
         system.instantiate(system.load(tmp_path / "s.toml"))
+
+
+class Broken(Counter):
+    def step(self, t, h):
+        if t >= 0.05:
+            raise ValueError("the card stopped answering")
+        super().step(t, h)
+
+
+def test_a_python_component_failing_keeps_the_results(janus):
+    comps = {"source": Broken("source"), "sink": Sink("sink")}
+    sampler = master.Sampler(comps, [("source", "y", "sink", "u")], H)
+    with pytest.raises(master.RunError, match="ValueError: the card stopped answering") as e:
+        sampler.run(1.0, [("sink", "u")])
+    assert len(e.value.results) == 6 and e.value.results.time[-1] == pytest.approx(0.05)
