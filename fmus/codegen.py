@@ -403,6 +403,3 @@ def c_header(block: Block) -> str:
     lines += ["#endif", "", "#endif", ""]
     return "\n".join(lines)
 
-
-def available_blocks(blocks_dir: Path = BLOCKS_DIR) -> list[str]:
-    return sorted(p.stem for p in Path(blocks_dir).glob("*.toml") if not p.stem.startswith("_"))

@@ -144,7 +144,6 @@ static void load_start_values(Instance *inst) {
     inst->block.time = 0;
     inst->needs_init = 1;
     inst->dirty = 1;
-    inst->next_event = -1;
 }
 
 Instance *instance_new(const char *name, const char *token, const char *resources,
@@ -457,7 +456,6 @@ Status instance_event_update(Instance *inst, int *states_changed, int *next_defi
     double te = -1;
     *states_changed = block_event(&inst->block, &te);
     inst->dirty = 1;
-    inst->next_event = te;
     if (te >= 0) {
         *next_defined = 1;
         *next = te;

@@ -65,8 +65,6 @@ struct Instance {
     char *resources;
     int needs_init; /* a parameter changed: block_init again before computing */
     int dirty;      /* inputs or state changed: block_outputs before outputs are read */
-    int step_size_fixed;
-    double next_event; /* ME: next time event, < 0 for none */
     Block block;
     double r[NUM_REALS + 1];
     int32_t i[NUM_INTEGERS + 1];
