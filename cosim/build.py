@@ -112,29 +112,31 @@ def robot_dynamics_library(log=print) -> Path:
         (FMUS_DIR / "dynamics" / "CMakeLists.txt").read_bytes(),
         pinocchio.__version__.encode(), eigen_version.encode(),
         subprocess.run(["c++", "--version"], capture_output=True).stdout])).hexdigest()[:16]
-    root = cache_dir() / f"dynamics-{key}"
-    lib = root / "librobot_dynamics.a"
+    def announce():
+        log("compiling pinocchio's dynamics once for this machine (a few minutes)")
+    return cached_build(f"dynamics-{key}", FMUS_DIR / "dynamics", "librobot_dynamics.a",
+                        [f"-DPINOCCHIO_INCLUDE={prefix / 'include'}", f"-DEIGEN_INCLUDE={eigen}",
+                         f"-DCOMPONENTS={components_dir()}"], "pinocchio's dynamics", announce)
+
+
+def cached_build(name: str, source_dir: Path, product: str, options: list[str], what: str,
+                 announce=lambda: None) -> Path:
+    """The CMake project at source_dir built once into the cache folder `name` (its key in
+    the name); returns the product. Two processes at once build it once."""
+    root = cache_dir() / name
+    target = root / product
     root.mkdir(parents=True, exist_ok=True)
     with open(root / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)  # two builds at once compile it once
-        if lib.exists():
-            return lib
-        log(f"compiling pinocchio's dynamics once for this machine (a few minutes) into {root}")
-        build = root / "build"
-        logf = root / "build.log"
-        _run([_cmake(), "-S", str(FMUS_DIR / "dynamics"), "-B", str(build),
-              f"-DPINOCCHIO_INCLUDE={prefix / 'include'}", f"-DEIGEN_INCLUDE={eigen}",
-              f"-DCOMPONENTS={components_dir()}"], logf, "configuring pinocchio's dynamics")
-        _run([_cmake(), "--build", str(build), "-j", str(os.cpu_count() or 2)], logf,
-             "compiling pinocchio's dynamics")
-        shutil.copy2(build / "librobot_dynamics.a", lib.with_suffix(".tmp"))
-        os.replace(lib.with_suffix(".tmp"), lib)
-    return lib
-
-
-def _write_if_changed(path: Path, text: str) -> None:
-    if not path.exists() or path.read_text() != text:
-        path.write_text(text)
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if target.exists():
+            return target
+        announce()
+        build, logf = root / "build", root / "build.log"
+        _run([_cmake(), "-S", str(source_dir), "-B", str(build), *options], logf, f"configuring {what}")
+        _run([_cmake(), "--build", str(build), "-j", str(os.cpu_count() or 2)], logf, f"compiling {what}")
+        shutil.copy2(build / product, target.with_suffix(".tmp"))
+        os.replace(target.with_suffix(".tmp"), target)
+    return target
 
 
 def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 3),
@@ -158,7 +160,7 @@ def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 
         for block, v in blocks:
             d = gen / f"{block.name}_fmi{v}"
             d.mkdir()
-            _write_if_changed(d / "model.h", codegen.c_header(block))
+            (d / "model.h").write_text(codegen.c_header(block))
             lines.append(f"robocosim_fmu({block.name} {v} {' '.join(block.sources)})")
         (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
         logf = tmp / "build.log"

@@ -64,10 +64,6 @@ def cmd_validate(args) -> int:
     return 1 if failed else 0
 
 
-def _unique(items):
-    return list(dict.fromkeys(items))
-
-
 def cmd_run(args) -> int:
     import json
 
@@ -91,7 +87,7 @@ def cmd_run(args) -> int:
         for c in components.values():
             c.terminate()
         raise
-    record = _unique(spec.desired + spec.measured + spec.signals)
+    record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
     desired = [f"{c}.{p}" for c, p in spec.desired]
     measured = [f"{c}.{p}" for c, p in spec.measured]
     progress = None

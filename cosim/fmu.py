@@ -14,10 +14,18 @@ from collections import deque
 from pathlib import Path
 from typing import Sequence
 
-from .component import Component, ComponentError, Port
+from .component import TYPES, Component, ComponentError, Port
 
 log = logging.getLogger("cosim.fmu")
 log.addHandler(logging.NullHandler())  # the FMUs' messages reach the user inside ComponentError
+
+# the FMI functions that move values and step, by FMI version: get, set, doStep
+_FUNCTIONS = {
+    2: ({"Real": "fmi2GetReal", "Integer": "fmi2GetInteger", "Boolean": "fmi2GetBoolean"},
+        {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Boolean": "fmi2SetBoolean"}, "fmi2DoStep"),
+    3: ({"Real": "fmi3GetFloat64", "Integer": "fmi3GetInt32", "Boolean": "fmi3GetBoolean"},
+        {"Real": "fmi3SetFloat64", "Integer": "fmi3SetInt32", "Boolean": "fmi3SetBoolean"}, "fmi3DoStep"),
+}
 
 _TYPE = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
          "Boolean": "Boolean"}
@@ -126,11 +134,6 @@ class FMUComponent(Component):
             self._fmu = f3.FMU3Slave(guid=md.instantiationToken, **kwargs)
             self._logger = f3.fmi3LogMessageCallback(self._log3)
             self._call(lambda: self._fmu.instantiate(logMessage=self._logger), "instantiate")
-            self._bool = f3.fmi3Boolean
-            self._set = {"Real": self._fmu.fmi3SetFloat64, "Integer": self._fmu.fmi3SetInt32,
-                         "Boolean": self._fmu.fmi3SetBoolean}
-            self._get = {"Real": self._fmu.fmi3GetFloat64, "Integer": self._fmu.fmi3GetInt32,
-                         "Boolean": self._fmu.fmi3GetBoolean}
             self._ctype = {"Real": f3.fmi3Float64, "Integer": f3.fmi3Int32, "Boolean": f3.fmi3Boolean}
             self._flags = [f3.fmi3Boolean() for _ in range(3)]
             self._last = f3.fmi3Float64()
@@ -139,14 +142,13 @@ class FMUComponent(Component):
             callbacks = _fmi2_callbacks(self)
             self._callbacks = callbacks
             self._call(lambda: self._fmu.instantiate(callbacks=callbacks), "instantiate")
-            self._set = {"Real": self._fmu.fmi2SetReal, "Integer": self._fmu.fmi2SetInteger,
-                         "Boolean": self._fmu.fmi2SetBoolean}
-            self._get = {"Real": self._fmu.fmi2GetReal, "Integer": self._fmu.fmi2GetInteger,
-                         "Boolean": self._fmu.fmi2GetBoolean}
             self._ctype = {"Real": f2.fmi2Real, "Integer": f2.fmi2Integer, "Boolean": f2.fmi2Boolean}
         if self._fmu.component is None:
             raise ComponentError(f"{name}: {fmu.path.name} could not be instantiated"
                                  + self._last_errors())
+        get, set_, _ = _FUNCTIONS[fmu.fmi_version]
+        self._get = {t: getattr(self._fmu, f) for t, f in get.items()}  # FMPy's checked wrappers
+        self._set = {t: getattr(self._fmu, f) for t, f in set_.items()}
         self._initialized = self._terminated = False
 
     # -- logging: the FMU's messages are kept for error reports and passed to `logging`
@@ -167,7 +169,7 @@ class FMUComponent(Component):
         try:
             return f()
         except FMICallException as e:
-            raise ComponentError(f"{self.name}: {e.function} failed{self._last_errors()}") from None
+            raise self.error(e.function) from None
         except OSError as e:
             raise ComponentError(f"{self.name}: {what} crashed the FMU ({e})") from None
 
@@ -219,7 +221,7 @@ class FMUComponent(Component):
                         vals[j] = values[k]
                     f(comp, vrs, m, vals, *tail)
             except FMICallException as e:
-                raise ComponentError(f"{self.name}: {e.function} failed{self._last_errors()}") from None
+                raise self.error(e.function) from None
             except TypeError as e:
                 raise ComponentError(f"{self.name}: a value of the wrong type for {list(names)} ({e})") from None
         return write
@@ -241,7 +243,7 @@ class FMUComponent(Component):
                     for j, k in enumerate(pos):
                         out[k] = bool(vals[j]) if boolean else vals[j]
             except FMICallException as e:
-                raise ComponentError(f"{self.name}: {e.function} failed{self._last_errors()}") from None
+                raise self.error(e.function) from None
             return out
         return read
 
@@ -251,16 +253,12 @@ class FMUComponent(Component):
     def native_functions(self):
         """What the native cycle calls: (FMI version, instance, get and set functions for
         Real, Integer, Boolean, doStep), as addresses."""
-        dll = self._fmu.dll
-        names = (["fmi3GetFloat64", "fmi3GetInt32", "fmi3GetBoolean"],
-                 ["fmi3SetFloat64", "fmi3SetInt32", "fmi3SetBoolean"], "fmi3DoStep") if self._v3 else \
-                (["fmi2GetReal", "fmi2GetInteger", "fmi2GetBoolean"],
-                 ["fmi2SetReal", "fmi2SetInteger", "fmi2SetBoolean"], "fmi2DoStep")
+        get, set_, step = _FUNCTIONS[self.fmu.fmi_version]
 
-        def address(f):
-            return ctypes.cast(getattr(dll, f), ctypes.c_void_p).value
-        return (3 if self._v3 else 2, self._fmu.component, [address(f) for f in names[0]],
-                [address(f) for f in names[1]], address(names[2]))
+        def address(f):  # the C function itself, not FMPy's wrapper
+            return ctypes.cast(getattr(self._fmu.dll, f), ctypes.c_void_p).value
+        return (self.fmu.fmi_version, self._fmu.component, [address(get[t]) for t in TYPES],
+                [address(set_[t]) for t in TYPES], address(step))
 
     def error(self, what: str) -> ComponentError:
         return ComponentError(f"{self.name}: {what} failed{self._last_errors()}")
@@ -275,8 +273,7 @@ class FMUComponent(Component):
             else:
                 self._fmu.fmi2DoStep(self._fmu.component, t, h, 1)
         except FMICallException as e:
-            raise ComponentError(f"{self.name}: {e.function} at t = {t:g} s failed"
-                                 f"{self._last_errors()}") from None
+            raise self.error(f"{e.function} at t = {t:g} s") from None
 
     def terminate(self) -> None:
         if self._terminated:

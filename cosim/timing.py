@@ -8,6 +8,7 @@ measures), and the steps follow it.
 """
 from __future__ import annotations
 
+import functools
 import time
 from pathlib import Path
 
@@ -30,25 +31,22 @@ class Profile:
         self.step_ns = np.zeros((samples, len(step_names)), dtype=np.int64)
         self.samples = samples
 
-    def exchange(self, k: int, calls) -> None:
+    @staticmethod
+    def _time(row, functions) -> None:
+        """Call each function, the clock read once between consecutive calls."""
         clock = time.perf_counter_ns
-        row = self.exchange_ns[k]
         before = clock()
-        for j, (_, call) in enumerate(calls):
-            call()
+        for j, f in enumerate(functions):
+            f()
             now = clock()
             row[j] = now - before
             before = now
 
+    def exchange(self, k: int, calls) -> None:
+        self._time(self.exchange_ns[k], (call for _, call in calls))
+
     def step(self, k: int, t: float, h: float, components) -> None:
-        clock = time.perf_counter_ns
-        row = self.step_ns[k]
-        before = clock()
-        for j, comp in enumerate(components):
-            comp.step(t, h)
-            now = clock()
-            row[j] = now - before
-            before = now
+        self._time(self.step_ns[k], (functools.partial(c.step, t, h) for c in components))
 
     def trimmed(self, n: int) -> "Profile":
         p = Profile(self.call_components, self.names, 0)

@@ -87,14 +87,13 @@ class Block:
         return [v for v in self.variables if v.derivative_of]
 
 
-def _size(expr, n: int) -> int | None:
-    if expr is None:
-        return None
+def _arithmetic(expr, names: dict, where: str) -> int:
+    """An integer expression of digits, + - * and the given names (N, i), e.g. "2*N", "i-N"."""
     if isinstance(expr, int):
         return expr
-    if not re.fullmatch(r"[0-9N*+\- ]+", str(expr)):
-        raise SpecError(f"size {expr!r}: only integers and N are allowed")
-    return int(eval(str(expr), {"__builtins__": {}}, {"N": n}))  # digits, N, + - * only
+    if not re.fullmatch(r"[0-9+\-* %s]+" % "".join(names), str(expr)):
+        raise SpecError(f"{where}: {expr!r} may hold integers, + - * and {', '.join(names)} only")
+    return int(eval(str(expr), {"__builtins__": {}}, names))  # nothing else can get through
 
 
 def _element_name(base: str, k: int | None) -> str:
@@ -135,7 +134,7 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
             raise SpecError(f"{name}.{base}: unknown type {type_}")
         if caus not in CAUSALITIES:
             raise SpecError(f"{name}.{base}: unknown causality {caus}")
-        size = _size(d.get("size"), n)
+        size = None if d.get("size") is None else _arithmetic(d["size"], {"N": n}, f"{name}.{base} size")
         if caus in ("parameter", "calculatedParameter"):
             variability = d.get("variability", "fixed")
         elif type_ == "Real" and continuous and d.get("variability") != "discrete":
@@ -196,9 +195,7 @@ def _dependencies(block, declared, v, dep) -> list[str]:
     size = declared[base][0]
     if index is None:
         return [_element_name(base, k) for k in ([None] if size is None else range(1, size + 1))]
-    if not re.fullmatch(r"[0-9iN*+\- ]+", index):
-        raise SpecError(f"{block.name}.{v.base}: bad index {index!r}")
-    k = int(eval(index, {"__builtins__": {}}, {"i": v.element, "N": block.n}))
+    k = _arithmetic(index, {"i": v.element, "N": block.n}, f"{block.name}.{v.base} index")
     return [_element_name(base, k)] if size and 1 <= k <= size else []
 
 

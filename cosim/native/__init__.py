@@ -7,21 +7,20 @@ schedule.c is compiled with CMake on first use into the cache (~/.cache/robocosi
 from __future__ import annotations
 
 import ctypes as C
-import fcntl
 import hashlib
 import logging
-import os
-import shutil
 import subprocess
 from pathlib import Path
 
 import numpy as np
 
+from ..component import TYPES as component_types
+
 log = logging.getLogger("cosim.native")
 log.addHandler(logging.NullHandler())
 
 HERE = Path(__file__).resolve().parent
-TYPES = {"Real": 0, "Integer": 1, "Boolean": 2}
+TYPES = {t: k for k, t in enumerate(component_types)}  # schedule.c's T_REAL, T_INTEGER, T_BOOLEAN
 READ, WRITE, STEP = 0, 1, 2
 
 
@@ -43,20 +42,11 @@ def library():
     global _library
     if _library is not None:
         return _library or None
-    from ..build import _cmake, _run, cache_dir, BuildError
+    from ..build import BuildError, cached_build
     source = (HERE / "schedule.c").read_bytes() + (HERE / "CMakeLists.txt").read_bytes()
-    root = cache_dir() / f"schedule-{hashlib.sha256(source).hexdigest()[:16]}"
-    lib = root / "libschedule.so"
     try:
-        root.mkdir(parents=True, exist_ok=True)
-        with open(root / ".lock", "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
-            if not lib.exists():
-                build = root / "build"
-                _run([_cmake(), "-S", str(HERE), "-B", str(build)], root / "build.log", "configuring")
-                _run([_cmake(), "--build", str(build)], root / "build.log", "compiling schedule.c")
-                shutil.copy2(build / "libschedule.so", lib.with_suffix(".tmp"))
-                os.replace(lib.with_suffix(".tmp"), lib)
+        lib = cached_build(f"schedule-{hashlib.sha256(source).hexdigest()[:16]}", HERE,
+                           "libschedule.so", [], "schedule.c")
         dll = C.CDLL(str(lib))
     except (BuildError, OSError, subprocess.SubprocessError) as e:
         log.warning("the native cycle is not available, the Python loop runs: %s", e)
