@@ -107,22 +107,24 @@ def generate(spec, folder: Path) -> Path:
               "    printf(\"%.3f\\n\", us / samples);",
               "    return 0;", "}"]
     (folder / "main.c").write_text("\n".join(lines) + "\n")
-    cmake = ["cmake_minimum_required(VERSION 3.16)", "project(monolithic C CXX)",
+    cmake = ["cmake_minimum_required(VERSION 3.16)", "project(monolithic C)",
              "set(CMAKE_BUILD_TYPE Release)", f'set(FMI_HEADERS "{build.fmi_headers()}")',
              "add_executable(monolithic main.c)"]
     needs_dynamics = False
     for b in sorted(set(blocks.values())):
         srcs = [p.name for p in (folder / b).iterdir()
-                if p.suffix == ".c" and p.name not in ("instance.c", "fmi2.c", "fmi3.c")]
-        if (folder / b / "robot_dynamics.cpp").exists():
-            needs_dynamics = True
+                if p.suffix == ".c" and p.name not in ("instance.c", "fmi2.c", "fmi3.c", "robot_dynamics.c")]
+        if (folder / b / "robot_dynamics.c").exists():  # shared by Plant and RobotModel: once
+            needs_dynamics = b
         renames = " ".join(f"block_{f}={b}_{f}" for f in ("init", "free", "outputs", "step", "event"))
         cmake += [f"add_library({b}_obj OBJECT {' '.join(f'{b}/{s}' for s in srcs)})",
                   f"target_include_directories({b}_obj PRIVATE {b} ${{FMI_HEADERS}})",
                   f"target_compile_definitions({b}_obj PRIVATE {renames})",
                   f"target_link_libraries(monolithic PRIVATE {b}_obj)"]
     if needs_dynamics:
-        cmake.append(f'target_link_libraries(monolithic PRIVATE "{build.robot_dynamics_library(lambda m: None)}" stdc++)')
+        cmake += [f"add_library(dynamics_obj OBJECT {needs_dynamics}/robot_dynamics.c)",
+                  f"target_include_directories(dynamics_obj PRIVATE {needs_dynamics})",
+                  "target_link_libraries(monolithic PRIVATE dynamics_obj)"]
     cmake += ["target_include_directories(monolithic PRIVATE " + next(iter(sorted(set(blocks.values())))) + ")",
               "target_link_libraries(monolithic PRIVATE m)"]
     (folder / "CMakeLists.txt").write_text("\n".join(cmake) + "\n")

@@ -1,13 +1,7 @@
-/* Rigid-body dynamics of a kinematic tree, computed by pinocchio (ABA, RNEA, CRBA).
- * A C interface so that the C blocks (Plant, RobotModel) use it without knowing C++;
- * the robot is described by plain arrays (the FMU's parameters), so one compiled object
- * serves every robot. */
+/* Rigid-body dynamics of a kinematic tree (ABA, RNEA, CRBA; robot_dynamics.c). The robot is
+ * described by plain arrays (the FMU's parameters), so one source serves every robot. */
 #ifndef ROBOT_DYNAMICS_H
 #define ROBOT_DYNAMICS_H
-
-#ifdef __cplusplus
-extern "C" {
-#endif
 
 enum { RD_REVOLUTE = 0, RD_PRISMATIC = 1 };
 
@@ -20,7 +14,8 @@ typedef struct RobotDynamics RobotDynamics;
  *                     of mass, all in the joint frame
  *   armature[j]       inertia added on the joint axis (rotor inertia times gear ratio squared)
  *   gravity[3]        gravity vector in the base frame
- * Returns NULL (and a message in error[0..len-1]) if the description is not valid. */
+ * Returns NULL (and a message in error[0..len-1]) if the description is not valid.
+ * The model is pinocchio's with RevoluteUnaligned / PrismaticUnaligned joints and armature. */
 RobotDynamics *rd_create(int n, const int *parent, const int *type, const double *axis,
                          const double *origin, const double *inertia, const double *armature,
                          const double *gravity, char *error, int len);
@@ -30,14 +25,11 @@ void rd_free(RobotDynamics *rd);
 void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                 double *qdd);
 /* Forward dynamics with the joints where locked[j] != 0 held still (qd[j] = qdd[j] = 0):
- * the reduced mass matrix of the free joints is solved instead of running ABA. */
+ * the reduced mass matrix of the free joints is solved instead of running ABA (NaN if it is
+ * singular). */
 void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                        const int *locked, double *qdd);
 /* Inverse dynamics (RNEA): tau = M(q) qdd + C(q,qd) qd + g(q). */
 void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
                 double *tau);
-
-#ifdef __cplusplus
-}
-#endif
 #endif

@@ -2,13 +2,12 @@
 
 For every block and FMI version: fmus/codegen expands the block's declaration into
 modelDescription.xml and model.h, CMake compiles the FMI shell with the block's equations,
-and the result is packed as <out>/<Block>_fmi<v>.fmu with its sources. The pinocchio object
-that the Plant and RobotModel share is compiled once per machine into a cache.
+and the result is packed as <out>/<Block>_fmi<v>.fmu with its sources, from which an importer
+with a C compiler rebuilds it (the robot's dynamics are plain C too, components/robot_dynamics.c).
 """
 from __future__ import annotations
 
 import fcntl
-import hashlib
 import os
 import platform
 import shutil
@@ -88,37 +87,6 @@ def cache_dir() -> Path:
     return Path(base)
 
 
-def robot_dynamics_library(log=print) -> Path:
-    """librobot_dynamics.a, compiled on first use (minutes) and reused afterwards."""
-    import pinocchio
-    site = Path(pinocchio.__file__).resolve()
-    # pin installs its headers under site-packages/cmeel.prefix/include, cmeel-eigen beside them
-    prefix = next((p / "cmeel.prefix" for p in site.parents if (p / "cmeel.prefix").is_dir()), None)
-    if prefix is None or not (prefix / "include" / "pinocchio").is_dir():
-        raise BuildError("pinocchio's headers not found (pip install pin)")
-    eigen = prefix / "include" / "eigen3"
-    if not (eigen / "Eigen").is_dir():
-        raise BuildError(f"Eigen's headers not found in {eigen} (pip install cmeel-eigen)")
-    source = components_dir() / "robot_dynamics.cpp"
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        eigen_version = version("cmeel-eigen")
-    except PackageNotFoundError:
-        eigen_version = "?"
-    # what the object depends on: our sources, the library versions and the compiler, not
-    # where they are installed (every virtual environment shares one compile)
-    key = hashlib.sha256(b"".join([
-        source.read_bytes(), (components_dir() / "robot_dynamics.h").read_bytes(),
-        (FMUS_DIR / "dynamics" / "CMakeLists.txt").read_bytes(),
-        pinocchio.__version__.encode(), eigen_version.encode(),
-        subprocess.run(["c++", "--version"], capture_output=True).stdout])).hexdigest()[:16]
-    def announce():
-        log("compiling pinocchio's dynamics once for this machine (a few minutes)")
-    return cached_build(f"dynamics-{key}", FMUS_DIR / "dynamics", "librobot_dynamics.a",
-                        [f"-DPINOCCHIO_INCLUDE={prefix / 'include'}", f"-DEIGEN_INCLUDE={eigen}",
-                         f"-DCOMPONENTS={components_dir()}"], "pinocchio's dynamics", announce)
-
-
 def cached_build(name: str, source_dir: Path, product: str, options: list[str], what: str,
                  announce=lambda: None) -> Path:
     """The CMake project at source_dir built once into the cache folder `name` (its key in
@@ -150,8 +118,6 @@ def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 
     for req in requests:
         for v in fmi_versions:
             blocks.append((codegen.load(req.block, req.n, req.starts), v))
-    needs_dynamics = any("robot_dynamics.cpp" in b.sources for b, _ in blocks)
-    dynamics = robot_dynamics_library(log) if needs_dynamics else None
     with tempfile.TemporaryDirectory(prefix="robocosim-build-") as tmp:
         tmp = Path(tmp)
         gen = tmp / "generated"
@@ -166,8 +132,6 @@ def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 
         logf = tmp / "build.log"
         args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(tmp / "build"), f"-DGENERATED={gen}",
                 f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}"]
-        if dynamics:
-            args.append(f"-DROBOT_DYNAMICS={dynamics}")
         try:
             _run(args, logf, "configuring the FMU build")
             _run([_cmake(), "--build", str(tmp / "build"), "-j", str(os.cpu_count() or 2)], logf,

@@ -2,12 +2,11 @@
 # `cosim build` writes together with each block's generated model.h. Not meant to be run by
 # hand: `cosim build` configures it, builds it and packs the .fmu files.
 cmake_minimum_required(VERSION 3.16)
-project(robocosim_fmus C CXX)
+project(robocosim_fmus C)
 
 set(FMI_HEADERS "" CACHE PATH "folder with fmi2Functions.h and fmi3Functions.h (fmpy/c-code)")
 set(GENERATED "" CACHE PATH "folder with blocks.cmake and one <Block>_fmi<v>/model.h per FMU")
 set(COMPONENTS "${CMAKE_CURRENT_SOURCE_DIR}/../components" CACHE PATH "the block equations")
-set(ROBOT_DYNAMICS "" CACHE FILEPATH "librobot_dynamics.a (fmus/dynamics), for blocks that use it")
 
 set(CMAKE_C_STANDARD 99)
 set(CMAKE_C_STANDARD_REQUIRED ON)
@@ -22,13 +21,8 @@ set(SHELL_DIR "${CMAKE_CURRENT_SOURCE_DIR}/shell")
 function(robocosim_fmu block version)
   set(target ${block}_fmi${version})
   set(sources ${SHELL_DIR}/instance.c ${SHELL_DIR}/fmi${version}.c)
-  set(needs_dynamics OFF)
   foreach(src ${ARGN})
-    if(src STREQUAL "robot_dynamics.cpp")
-      set(needs_dynamics ON)
-    else()
-      list(APPEND sources ${COMPONENTS}/${src})
-    endif()
+    list(APPEND sources ${COMPONENTS}/${src})
   endforeach()
   add_library(${target} MODULE ${sources})
   target_include_directories(${target} PRIVATE ${GENERATED}/${target} ${COMPONENTS} ${SHELL_DIR})
@@ -36,10 +30,6 @@ function(robocosim_fmu block version)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Werror -fvisibility=hidden)
   target_link_options(${target} PRIVATE -Wl,--version-script=${SHELL_DIR}/exports.map
                       -Wl,--no-undefined -Wl,--as-needed)
-  if(needs_dynamics)
-    # C++ inside: libstdc++ and libgcc_s at run time, nothing else
-    target_link_libraries(${target} PRIVATE ${ROBOT_DYNAMICS} stdc++)
-  endif()
   target_link_libraries(${target} PRIVATE m)
   set_target_properties(${target} PROPERTIES PREFIX "" OUTPUT_NAME ${block}
                         LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/${target})

@@ -40,17 +40,24 @@ def test_fmu_carries_its_sources(janus, fmi):
     assert ("sources/buildDescription.xml" in names) == (fmi == 3)
 
 
-def test_sources_rebuild_the_binary(janus, fmi, tmp_path):
-    """An importer rebuilds the FMU from sources/ alone (FMPy's build_platform_binary)."""
+@pytest.mark.parametrize("block", BLOCKS)
+def test_sources_rebuild_the_binary(janus, block, fmi, tmp_path):
+    """An importer rebuilds every FMU from its sources/ alone (FMPy's build_platform_binary,
+    a C compiler and nothing else) and the rebuilt binary loads and runs as the shipped one."""
     from fmpy.build import build_platform_binary
-    unzipped = tmp_path / "PID"
-    fmpy.extract(str(janus.path("PID", fmi)), str(unzipped))
+    unzipped = tmp_path / block
+    fmpy.extract(str(janus.path(block, fmi)), str(unzipped))
     shutil.rmtree(unzipped / "binaries")
     (tmp_path / "build").mkdir()
     build_platform_binary(unzipped, build_dir=tmp_path / "build")
-    assert list((unzipped / "binaries").glob("*/PID.so"))
-    result = fmpy.simulate_fmu(str(unzipped), stop_time=0.1, start_values={"Kp": 2.0, "Ref": 1.0})
-    assert result["Out"][0] == pytest.approx(2.0)
+    assert list((unzipped / "binaries").glob(f"*/{block}.so"))
+    rebuilt = fmpy.simulate_fmu(str(unzipped), stop_time=0.1, output_interval=0.01)
+    shipped = fmpy.simulate_fmu(str(janus.path(block, fmi)), stop_time=0.1, output_interval=0.01)
+    for name in rebuilt.dtype.names:
+        assert rebuilt[name] == pytest.approx(shipped[name], rel=1e-12, abs=1e-12), name
+    if block == "PID":
+        result = fmpy.simulate_fmu(str(unzipped), stop_time=0.1, start_values={"Kp": 2.0, "Ref": 1.0})
+        assert result["Out"][0] == pytest.approx(2.0)
 
 
 def test_guid_is_compiled_into_the_binary(janus, fmi):

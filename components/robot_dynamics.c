@@ -1,0 +1,418 @@
+/* Rigid-body dynamics of a kinematic tree in plain C: Featherstone's recursive Newton-Euler
+ * (RNEA), articulated-body (ABA) and composite-rigid-body (CRBA) algorithms, with the same
+ * joint model as pinocchio's RevoluteUnaligned / PrismaticUnaligned joints and its armature.
+ * Plain C so that an FMU's sources/ rebuild it with nothing but a C compiler; the tests check
+ * it against pinocchio's aba, rnea and crba.
+ *
+ * Spatial vectors are (angular; linear) in the body's joint frame, about its origin. A body's
+ * pose in its parent's frame is (R, p): x_parent = R x_child + p. */
+#include "robot_dynamics.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef double Mat6[36]; /* row-major */
+
+typedef struct {
+    int parent, type;
+    double axis[3];     /* unit */
+    double R0[9], p0[3]; /* placement of the joint frame in the parent's at q = 0 */
+    Mat6 inertia;       /* spatial inertia in the joint frame */
+    double armature;
+} Body;
+
+struct RobotDynamics {
+    int n;
+    double gravity[3];
+    Body *body;
+    /* workspace, per body */
+    Mat6 *X;            /* motion transform parent -> body at the current q */
+    double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6], (*S)[6];
+    Mat6 *IA;
+    double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_locked */
+    int *idx;
+};
+
+/* ------------------------------------------------------------------ small linear algebra */
+
+static void rot_axis(const double a[3], double q, double R[9]) { /* Rodrigues */
+    const double c = cos(q), s = sin(q), t = 1 - c;
+    R[0] = t * a[0] * a[0] + c;        R[1] = t * a[0] * a[1] - s * a[2]; R[2] = t * a[0] * a[2] + s * a[1];
+    R[3] = t * a[0] * a[1] + s * a[2]; R[4] = t * a[1] * a[1] + c;        R[5] = t * a[1] * a[2] - s * a[0];
+    R[6] = t * a[0] * a[2] - s * a[1]; R[7] = t * a[1] * a[2] + s * a[0]; R[8] = t * a[2] * a[2] + c;
+}
+
+static void mat3_mul(const double A[9], const double B[9], double C[9]) {
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++)
+            C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
+}
+
+static void mat6_mul(const double *A, const double *B, double *C) {
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 6; j++) {
+            double s = 0;
+            for (int k = 0; k < 6; k++) s += A[6 * i + k] * B[6 * k + j];
+            C[6 * i + j] = s;
+        }
+}
+
+static void mat6_vec(const double *A, const double *x, double *y) {
+    for (int i = 0; i < 6; i++) {
+        double s = 0;
+        for (int k = 0; k < 6; k++) s += A[6 * i + k] * x[k];
+        y[i] = s;
+    }
+}
+
+static void mat6T_vec(const double *A, const double *x, double *y) { /* A^T x */
+    for (int i = 0; i < 6; i++) {
+        double s = 0;
+        for (int k = 0; k < 6; k++) s += A[6 * k + i] * x[k];
+        y[i] = s;
+    }
+}
+
+/* B += X^T A X: a spatial inertia A of a body moved into its parent's frame */
+static void add_congruent(const double *X, const double *A, double *B) {
+    Mat6 AX;
+    mat6_mul(A, X, AX);
+    for (int i = 0; i < 6; i++)
+        for (int j = 0; j < 6; j++) {
+            double s = 0;
+            for (int k = 0; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
+            B[6 * i + j] += s;
+        }
+}
+
+static double dot6(const double *a, const double *b) {
+    double s = 0;
+    for (int k = 0; k < 6; k++) s += a[k] * b[k];
+    return s;
+}
+
+static void cross3(const double *a, const double *b, double *c) {
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
+}
+
+/* v x u for motions: (w x uw; w x uv + vv x uw) */
+static void cross_motion(const double *v, const double *u, double *out) {
+    double t[3];
+    cross3(v, u, out);
+    cross3(v, u + 3, out + 3);
+    cross3(v + 3, u, t);
+    for (int k = 0; k < 3; k++) out[3 + k] += t[k];
+}
+
+/* v x* f for forces: (w x fn + vv x ff; w x ff) */
+static void cross_force(const double *v, const double *f, double *out) {
+    double t[3];
+    cross3(v, f, out);
+    cross3(v + 3, f + 3, t);
+    for (int k = 0; k < 3; k++) out[k] += t[k];
+    cross3(v, f + 3, out + 3);
+}
+
+/* The motion transform from the parent's frame to a child at pose (R, p):
+ * w_c = R^T w_p, v_c = R^T (v_p - p x w_p). */
+static void motion_transform(const double R[9], const double p[3], double *X) {
+    memset(X, 0, sizeof(Mat6));
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) X[6 * i + j] = X[6 * (i + 3) + j + 3] = R[3 * j + i];
+    const double px[9] = {0, -p[2], p[1], p[2], 0, -p[0], -p[1], p[0], 0};
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) {
+            double s = 0;
+            for (int k = 0; k < 3; k++) s += R[3 * k + i] * px[3 * k + j];
+            X[6 * (i + 3) + j] = -s;
+        }
+}
+
+/* ------------------------------------------------------------------------------ the model */
+
+RobotDynamics *rd_create(int n, const int *parent, const int *type, const double *axis,
+                         const double *origin, const double *inertia, const double *armature,
+                         const double *gravity, char *error, int len) {
+    if (n < 1) {
+        snprintf(error, (size_t)len, "no joints");
+        return NULL;
+    }
+    RobotDynamics *rd = calloc(1, sizeof *rd);
+    if (!rd) goto out_of_memory;
+    rd->n = n;
+    memcpy(rd->gravity, gravity, sizeof rd->gravity);
+    const size_t N = (size_t)n;
+    rd->body = calloc(N, sizeof *rd->body);
+    rd->X = calloc(N, sizeof *rd->X);
+    rd->IA = calloc(N, sizeof *rd->IA);
+    rd->v = calloc(N, sizeof *rd->v);
+    rd->a = calloc(N, sizeof *rd->a);
+    rd->f = calloc(N, sizeof *rd->f);
+    rd->c = calloc(N, sizeof *rd->c);
+    rd->U = calloc(N, sizeof *rd->U);
+    rd->S = calloc(N, sizeof *rd->S);
+    rd->D = calloc(N, sizeof *rd->D);
+    rd->u = calloc(N, sizeof *rd->u);
+    rd->M = calloc(N * N, sizeof *rd->M);
+    rd->rhs = calloc(N, sizeof *rd->rhs);
+    rd->A = calloc(N * N, sizeof *rd->A);
+    rd->idx = calloc(N, sizeof *rd->idx);
+    if (!rd->body || !rd->X || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
+        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx)
+        goto out_of_memory;
+    for (int j = 0; j < n; j++) {
+        Body *b = &rd->body[j];
+        if (parent[j] < -1 || parent[j] >= j) {
+            snprintf(error, (size_t)len, "joint %d: parent %d must be 0 (the base) or a joint "
+                     "before it", j + 1, parent[j] + 1);
+            goto invalid;
+        }
+        if (type[j] != RD_REVOLUTE && type[j] != RD_PRISMATIC) {
+            snprintf(error, (size_t)len, "joint %d: unknown joint type %d", j + 1, type[j]);
+            goto invalid;
+        }
+        b->parent = parent[j];
+        b->type = type[j];
+        const double *ax = axis + 3 * j;
+        const double norm = sqrt(ax[0] * ax[0] + ax[1] * ax[1] + ax[2] * ax[2]);
+        if (!(norm >= 1e-12) || !isfinite(norm)) {
+            snprintf(error, (size_t)len, "joint %d: the axis is zero or not finite", j + 1);
+            goto invalid;
+        }
+        for (int k = 0; k < 3; k++) b->axis[k] = ax[k] / norm;
+        double *S = rd->S[j];
+        for (int k = 0; k < 3; k++) {
+            S[k] = b->type == RD_REVOLUTE ? b->axis[k] : 0.0;
+            S[3 + k] = b->type == RD_PRISMATIC ? b->axis[k] : 0.0;
+        }
+        /* URDF's rpy: R = Rz(yaw) Ry(pitch) Rx(roll) */
+        const double *o = origin + 6 * j;
+        const double ex[3] = {1, 0, 0}, ey[3] = {0, 1, 0}, ez[3] = {0, 0, 1};
+        double Rx[9], Ry[9], Rz[9], Rzy[9];
+        rot_axis(ex, o[3], Rx);
+        rot_axis(ey, o[4], Ry);
+        rot_axis(ez, o[5], Rz);
+        mat3_mul(Rz, Ry, Rzy);
+        mat3_mul(Rzy, Rx, b->R0);
+        memcpy(b->p0, o, 3 * sizeof(double));
+        const double *in = inertia + 10 * j;
+        const double m = in[0], *c = in + 1;
+        if (!(m >= 0)) {
+            snprintf(error, (size_t)len, "joint %d: negative mass", j + 1);
+            goto invalid;
+        }
+        /* about the origin: I_o = I_c + m (|c|^2 1 - c c^T); coupling m [c]x */
+        const double Ic[9] = {in[4], in[5], in[7], in[5], in[6], in[8], in[7], in[8], in[9]};
+        const double cx[9] = {0, -c[2], c[1], c[2], 0, -c[0], -c[1], c[0], 0};
+        const double cc = c[0] * c[0] + c[1] * c[1] + c[2] * c[2];
+        double *I = b->inertia;
+        for (int r = 0; r < 3; r++)
+            for (int k = 0; k < 3; k++) {
+                I[6 * r + k] = Ic[3 * r + k] + m * ((r == k) * cc - c[r] * c[k]);
+                I[6 * r + k + 3] = m * cx[3 * r + k];
+                I[6 * (r + 3) + k] = -m * cx[3 * r + k];
+                I[6 * (r + 3) + k + 3] = m * (r == k);
+            }
+        b->armature = armature[j];
+    }
+    return rd;
+out_of_memory:
+    snprintf(error, (size_t)len, "out of memory");
+invalid:
+    rd_free(rd);
+    return NULL;
+}
+
+void rd_free(RobotDynamics *rd) {
+    if (!rd) return;
+    free(rd->body);
+    free(rd->X);
+    free(rd->IA);
+    free(rd->v);
+    free(rd->a);
+    free(rd->f);
+    free(rd->c);
+    free(rd->U);
+    free(rd->S);
+    free(rd->D);
+    free(rd->u);
+    free(rd->M);
+    free(rd->rhs);
+    free(rd->A);
+    free(rd->idx);
+    free(rd);
+}
+
+/* X[j] for the configuration q: the placement, then the joint's own motion */
+static void kinematics(RobotDynamics *rd, const double *q) {
+    for (int j = 0; j < rd->n; j++) {
+        const Body *b = &rd->body[j];
+        double R[9], p[3];
+        if (b->type == RD_REVOLUTE) {
+            double Rq[9];
+            rot_axis(b->axis, q[j], Rq);
+            mat3_mul(b->R0, Rq, R);
+            memcpy(p, b->p0, sizeof p);
+        } else {
+            memcpy(R, b->R0, sizeof R);
+            for (int k = 0; k < 3; k++)
+                p[k] = b->p0[k] + q[j] * (b->R0[3 * k] * b->axis[0] + b->R0[3 * k + 1] * b->axis[1] +
+                                          b->R0[3 * k + 2] * b->axis[2]);
+        }
+        motion_transform(R, p, rd->X[j]);
+    }
+}
+
+/* the base's spatial acceleration: gravity as an upward acceleration of the base */
+static void base_acceleration(const RobotDynamics *rd, double *a0) {
+    a0[0] = a0[1] = a0[2] = 0;
+    for (int k = 0; k < 3; k++) a0[3 + k] = -rd->gravity[k];
+}
+
+void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
+                double *tau) {
+    const int n = rd->n;
+    kinematics(rd, q);
+    double a0[6], zero[6] = {0}, t[6], Iv[6];
+    base_acceleration(rd, a0);
+    for (int j = 0; j < n; j++) {
+        const int p = rd->body[j].parent;
+        const double *S = rd->S[j];
+        double *v = rd->v[j], *a = rd->a[j];
+        mat6_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
+        mat6_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
+        double vJ[6];
+        for (int k = 0; k < 6; k++) {
+            vJ[k] = S[k] * qd[j];
+            v[k] += vJ[k];
+            a[k] += S[k] * qdd[j];
+        }
+        cross_motion(v, vJ, t);
+        for (int k = 0; k < 6; k++) a[k] += t[k];
+        mat6_vec(rd->body[j].inertia, a, rd->f[j]);
+        mat6_vec(rd->body[j].inertia, v, Iv);
+        cross_force(v, Iv, t);
+        for (int k = 0; k < 6; k++) rd->f[j][k] += t[k];
+    }
+    for (int j = n - 1; j >= 0; j--) {
+        tau[j] = dot6(rd->S[j], rd->f[j]) + rd->body[j].armature * qdd[j];
+        const int p = rd->body[j].parent;
+        if (p >= 0) {
+            mat6T_vec(rd->X[j], rd->f[j], t);
+            for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
+        }
+    }
+}
+
+void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                double *qdd) {
+    const int n = rd->n;
+    kinematics(rd, q);
+    double zero[6] = {0}, t[6], Iv[6];
+    for (int j = 0; j < n; j++) { /* velocities, bias accelerations and forces */
+        const int p = rd->body[j].parent;
+        double *v = rd->v[j], vJ[6];
+        mat6_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
+        for (int k = 0; k < 6; k++) {
+            vJ[k] = rd->S[j][k] * qd[j];
+            v[k] += vJ[k];
+        }
+        cross_motion(v, vJ, rd->c[j]);
+        memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
+        mat6_vec(rd->body[j].inertia, v, Iv);
+        cross_force(v, Iv, rd->f[j]); /* the articulated bias force pA */
+    }
+    for (int j = n - 1; j >= 0; j--) { /* articulated inertias, tip to base */
+        const double *S = rd->S[j];
+        double *U = rd->U[j];
+        mat6_vec(rd->IA[j], S, U);
+        rd->D[j] = dot6(S, U) + rd->body[j].armature;
+        rd->u[j] = tau[j] - dot6(S, rd->f[j]);
+        const int p = rd->body[j].parent;
+        if (p < 0) continue;
+        Mat6 Ia;
+        double pa[6];
+        for (int r = 0; r < 6; r++)
+            for (int k = 0; k < 6; k++) Ia[6 * r + k] = rd->IA[j][6 * r + k] - U[r] * U[k] / rd->D[j];
+        mat6_vec(Ia, rd->c[j], pa);
+        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * rd->u[j] / rd->D[j];
+        add_congruent(rd->X[j], Ia, rd->IA[p]);
+        mat6T_vec(rd->X[j], pa, t);
+        for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
+    }
+    double a0[6];
+    base_acceleration(rd, a0);
+    for (int j = 0; j < n; j++) { /* accelerations, base to tip */
+        const int p = rd->body[j].parent;
+        double *a = rd->a[j];
+        mat6_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
+        for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
+        qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) / rd->D[j];
+        for (int k = 0; k < 6; k++) a[k] += rd->S[j][k] * qdd[j];
+    }
+}
+
+/* The joint-space inertia M(q) into rd->M (n x n, row-major), by CRBA. */
+static void mass_matrix(RobotDynamics *rd, const double *q) {
+    const int n = rd->n;
+    kinematics(rd, q);
+    for (int j = 0; j < n; j++) memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
+    for (int j = n - 1; j >= 0; j--) /* composite inertias */
+        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->IA[j], rd->IA[rd->body[j].parent]);
+    for (int j = 0; j < n; j++) {
+        double F[6], t[6];
+        mat6_vec(rd->IA[j], rd->S[j], F);
+        rd->M[j * n + j] = dot6(rd->S[j], F) + rd->body[j].armature;
+        for (int i = j; rd->body[i].parent >= 0;) {
+            mat6T_vec(rd->X[i], F, t);
+            memcpy(F, t, sizeof F);
+            i = rd->body[i].parent;
+            rd->M[i * n + j] = rd->M[j * n + i] = dot6(rd->S[i], F);
+        }
+    }
+}
+
+void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                       const int *locked, double *qdd) {
+    const int n = rd->n;
+    /* bias = C qd + g with the locked joints' velocities already zero (the caller's job) */
+    for (int j = 0; j < n; j++) rd->rhs[j] = 0;
+    rd_inverse(rd, q, qd, rd->rhs, qdd); /* qdd holds the bias for now */
+    mass_matrix(rd, q);
+    int nf = 0, *idx = rd->idx;
+    double *A = rd->A;
+    for (int j = 0; j < n; j++)
+        if (!locked[j]) idx[nf++] = j;
+    for (int r = 0; r < nf; r++) {
+        rd->rhs[r] = tau[idx[r]] - qdd[idx[r]];
+        for (int k = 0; k < nf; k++) A[r * nf + k] = rd->M[idx[r] * n + idx[k]];
+    }
+    /* Cholesky of the reduced (symmetric positive definite) mass matrix */
+    int ok = 1;
+    for (int r = 0; r < nf && ok; r++) {
+        for (int k = 0; k <= r; k++) {
+            double s = A[r * nf + k];
+            for (int m = 0; m < k; m++) s -= A[r * nf + m] * A[k * nf + m];
+            if (k < r) A[r * nf + k] = s / A[k * nf + k];
+            else if (s > 0) A[r * nf + r] = sqrt(s);
+            else ok = 0;
+        }
+    }
+    for (int j = 0; j < n; j++) qdd[j] = ok ? 0.0 : NAN; /* NaN: singular, the shell says so */
+    if (ok) {
+        double *x = rd->rhs;
+        for (int r = 0; r < nf; r++) { /* L y = b, then L^T x = y */
+            for (int m = 0; m < r; m++) x[r] -= A[r * nf + m] * x[m];
+            x[r] /= A[r * nf + r];
+        }
+        for (int r = nf - 1; r >= 0; r--) {
+            for (int m = r + 1; m < nf; m++) x[r] -= A[m * nf + r] * x[m];
+            x[r] /= A[r * nf + r];
+        }
+        for (int r = 0; r < nf; r++) qdd[idx[r]] = x[r];
+    }
+}

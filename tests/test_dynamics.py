@@ -1,0 +1,107 @@
+"""components/robot_dynamics.c (the plain-C ABA, RNEA and CRBA inside the Plant and RobotModel
+FMUs) against pinocchio on random kinematic trees: branching, revolute and prismatic joints on
+unaligned axes, rotated placements, armature, gravity in any direction, locked joints."""
+import ctypes as C
+import subprocess
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cosim.build import components_dir
+
+
+@pytest.fixture(scope="module")
+def rd(tmp_path_factory):
+    so = tmp_path_factory.mktemp("rd") / "rd.so"
+    subprocess.run(["cc", "-O2", "-Wall", "-Wextra", "-Werror", "-shared", "-fPIC", "-o", str(so),
+                    str(components_dir() / "robot_dynamics.c"), f"-I{components_dir()}", "-lm"],
+                   check=True)
+    lib = C.CDLL(str(so))
+    lib.rd_create.restype = C.c_void_p
+    for f in ("rd_free", "rd_forward", "rd_inverse", "rd_forward_locked"):
+        getattr(lib, f).restype = None
+    return lib
+
+
+def _array(x, ctype=C.c_double):
+    return (ctype * len(x))(*x)
+
+
+def random_robot(rng, n):
+    """A random tree as the FMUs' parameters and the same tree as a pinocchio model."""
+    parent = [int(rng.integers(-1, j)) if j else -1 for j in range(n)]
+    kind = [int(rng.random() < 0.3) for _ in range(n)]
+    axis = rng.normal(size=3 * n)
+    origin = rng.uniform(-1, 1, 6 * n)
+    armature = rng.uniform(0, 0.5, n)
+    gravity = rng.normal(size=3) * 5
+    inertia = []
+    model = pin.Model()
+    for j in range(n):
+        m, c = rng.uniform(0.1, 3), rng.uniform(-0.5, 0.5, 3)
+        A = rng.normal(size=(3, 3))
+        Ic = A @ A.T + 0.1 * np.eye(3)
+        inertia += [m, *c, Ic[0, 0], Ic[0, 1], Ic[1, 1], Ic[0, 2], Ic[1, 2], Ic[2, 2]]
+        ax = axis[3 * j:3 * j + 3] / np.linalg.norm(axis[3 * j:3 * j + 3])
+        o = origin[6 * j:6 * j + 6]
+        placement = pin.SE3(pin.rpy.rpyToMatrix(o[3], o[4], o[5]), o[:3])
+        joint = pin.JointModelPrismaticUnaligned(ax) if kind[j] else pin.JointModelRevoluteUnaligned(ax)
+        jid = model.addJoint(parent[j] + 1, joint, placement, f"j{j}")
+        model.appendBodyToJoint(jid, pin.Inertia(m, c, Ic), pin.SE3.Identity())
+    model.armature[:] = armature
+    model.gravity.linear = gravity
+    params = (parent, kind, axis, origin, inertia, armature, gravity)
+    return model, params
+
+
+def test_matches_pinocchio_on_random_trees(rd):
+    rng = np.random.default_rng(1)
+    for _ in range(60):
+        n = int(rng.integers(1, 8))
+        model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
+        data = model.createData()
+        error = C.create_string_buffer(256)
+        handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
+                                         _array(axis), _array(origin), _array(inertia),
+                                         _array(armature), _array(gravity), error, 256))
+        assert handle.value, error.value
+        out = (C.c_double * n)()
+        for _ in range(4):
+            q, qd, qdd, tau = (rng.uniform(-2, 2, n) for _ in range(4))
+            rd.rd_inverse(handle, _array(q), _array(qd), _array(qdd), out)
+            expected = pin.rnea(model, data, q, qd, qdd)
+            assert np.linalg.norm(np.array(out) - expected) <= 1e-12 * np.linalg.norm(expected)
+            rd.rd_forward(handle, _array(q), _array(qd), _array(tau), out)
+            expected = pin.aba(model, data, q, qd, tau)
+            assert np.linalg.norm(np.array(out) - expected) <= 1e-12 * np.linalg.norm(expected)
+            # locked joints: the free joints' reduced mass matrix, M by columns of RNEA
+            # (pinocchio's crba assumes depth-first joint order, which random trees lack)
+            locked = (rng.random(n) < 0.4).astype(int)
+            v = qd * (1 - locked)
+            rd.rd_forward_locked(handle, _array(q), _array(v), _array(tau), _array(list(locked), C.c_int), out)
+            bias = pin.rnea(model, data, q, v, np.zeros(n))
+            M = np.column_stack([pin.rnea(model, data, q, np.zeros(n), e) - pin.rnea(model, data, q, np.zeros(n), np.zeros(n))
+                                 for e in np.eye(n)])
+            free = np.flatnonzero(locked == 0)
+            expected = np.zeros(n)
+            expected[free] = np.linalg.solve(M[np.ix_(free, free)], (tau - bias)[free])
+            assert np.linalg.norm(np.array(out) - expected) <= 1e-11 * max(1.0, np.linalg.norm(expected))
+        rd.rd_free(handle)
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda p: p[0].__setitem__(1, 1), b"parent"),
+    (lambda p: p[1].__setitem__(0, 7), b"joint type"),
+    (lambda p: p[2].__setitem__(slice(0, 3), [0, 0, 0]), b"axis"),
+    (lambda p: p[4].__setitem__(0, -1.0), b"negative mass"),
+])
+def test_refuses_invalid_descriptions(rd, change, message):
+    _, params = random_robot(np.random.default_rng(5), 2)
+    params = [list(p) for p in params]
+    change(params)
+    parent, kind, axis, origin, inertia, armature, gravity = params
+    error = C.create_string_buffer(256)
+    assert not rd.rd_create(2, _array(parent, C.c_int), _array(kind, C.c_int), _array(axis),
+                            _array(origin), _array(inertia), _array(armature), _array(gravity), error, 256)
+    assert message in error.value
