@@ -174,6 +174,7 @@ static const double RA[3][3] = {
 #define MAX_NEWTON 20
 #define FINE 20 /* substeps per substep where a joint reverses */
 #define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
+#define MAX_SUBSTEPS 100000 /* per communication step: about a second of CPU */
 
 /* LU with partial pivoting of the m x m matrix a (row-major), in place; 0 if singular */
 static int lu(double *a, int *piv, int m) {
@@ -314,8 +315,16 @@ BlockStatus block_step(Block *b, double h) {
         p->switches = pattern;
         p->newton_dt = 0;
     }
-    int n = (int)ceil(h / b->r[V_max_substep] - 1e-9);
-    if (n < 1) n = 1;
+    const double substeps = ceil(h / b->r[V_max_substep] - 1e-9);
+    if (!(substeps <= MAX_SUBSTEPS)) { /* a step that would run for hours, or overflow */
+        char msg[200];
+        snprintf(msg, sizeof msg, "Plant: a step of %g s needs %.3g substeps of max_substep = %g s, "
+                 "more than %d: take shorter steps or a larger max_substep", h, substeps,
+                 b->r[V_max_substep], MAX_SUBSTEPS);
+        b->log(b, BLOCK_ERROR, msg);
+        return BLOCK_ERROR;
+    }
+    const int n = substeps < 1 ? 1 : (int)substeps;
     const double dt = h / n;
     double x[NX], y[NX];
     int index[NJ] = {0};

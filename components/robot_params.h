@@ -11,8 +11,16 @@
 static RobotDynamics *robot_from_parameters(Block *b, const double *armature) {
     int parent[N_JOINTS], type[N_JOINTS];
     double inertia[10 * N_JOINTS];
+    char msg[300];
     for (int j = 0; j < N_JOINTS; j++) {
-        parent[j] = b->i[V_parent + j] - 1; /* the parameter counts joints from 1, 0 is the base */
+        const int32_t p = b->i[V_parent + j]; /* counts joints from 1, 0 is the base */
+        if (p < 0 || p > j) {
+            snprintf(msg, sizeof msg, "%s: parent[%d] = %d must be 0 (the base) or a joint before "
+                     "it", MODEL_NAME, j + 1, (int)p);
+            b->log(b, BLOCK_ERROR, msg);
+            return NULL;
+        }
+        parent[j] = p - 1;
         type[j] = b->i[V_joint_type + j];
         inertia[10 * j] = b->r[V_mass + j];
         for (int k = 0; k < 3; k++) inertia[10 * j + 1 + k] = b->r[V_com + 3 * j + k];
@@ -22,7 +30,6 @@ static RobotDynamics *robot_from_parameters(Block *b, const double *armature) {
     RobotDynamics *rd = rd_create(N_JOINTS, parent, type, &b->r[V_axis], &b->r[V_origin], inertia,
                                   armature, &b->r[V_gravity], error, (int)sizeof error);
     if (!rd) {
-        char msg[300];
         snprintf(msg, sizeof msg, "%s: robot data: %s", MODEL_NAME, error);
         b->log(b, BLOCK_ERROR, msg);
     }

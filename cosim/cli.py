@@ -3,6 +3,7 @@ a non-zero exit, never a traceback."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 
@@ -64,6 +65,28 @@ def cmd_validate(args) -> int:
     return 1 if failed else 0
 
 
+def output_folder(path: str) -> Path:
+    out = Path(path)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {path}: a file of that name exists; give a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise UsageError(f"--out {path}: cannot create the folder ({e.strerror})") from None
+    return out
+
+
+def positive_seconds(text: str) -> float:
+    """argparse type of --stop-time: a finite, positive number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text!r}")
+    return value
+
+
 def cmd_run(args) -> int:
     import json
 
@@ -75,11 +98,16 @@ def cmd_run(args) -> int:
     else:
         spec = system.load(args.system, args.fmus)
     sc = scenario.load(args.scenario) if args.scenario else None
-    stop = args.stop_time or (sc.stop_time if sc else None) or spec.stop_time
+    stop = next((s for s in (args.stop_time, sc.stop_time if sc else None, spec.stop_time)
+                 if s is not None), None)
     if stop is None:
         raise UsageError("no stop time: give --stop-time, or stop_time in the system or scenario file")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(args.out)
+    if sc:
+        late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
+        if late:
+            print(f"cosim run: {len(late)} scenario command(s) after the stop time {stop:g} s are "
+                  f"not run (the first at {late[0]:g} s)", file=sys.stderr)
     components = system.instantiate(spec)
     try:
         sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
@@ -90,29 +118,40 @@ def cmd_run(args) -> int:
     record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
     desired = [f"{c}.{p}" for c, p in spec.desired]
     measured = [f"{c}.{p}" for c, p in spec.measured]
+    info = {"system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
+            "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
+            "stop_time": stop, "desired": desired, "measured": measured, "status": "running"}
+
+    def write_info(**update):  # first, so that a killed run says what it was
+        info.update(update)
+        (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
+    write_info()
     progress = None
     if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
         progress = results.Progress(stop, sys.stderr)
+    csv = results.ResultsFile(out / "results.csv", [f"{c}.{p}" for c, p in record])
     failure = None
     try:
-        res = sampler.run(stop, record, sc, progress, profile=args.profile, realtime=args.realtime)
+        res = sampler.run(stop, record, sc, progress, profile=args.profile,
+                          realtime=args.realtime, sink=csv.update)
     except master.RunError as e:
-        res, failure = e.results, str(e)
+        res, failure = e.results, e
+    except Exception as e:  # refused before the first sample
+        csv.close(None, 0)
+        write_info(status=f"refused: {e}", samples=0)
+        raise
     finally:
         if progress:
             progress.close()
-    res.write_csv(out / "results.csv")
-    (out / "run.json").write_text(json.dumps({
-        "system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
-        "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
-        "stop_time": stop, "desired": desired, "measured": measured}, indent=2) + "\n")
+    csv.close(res.rows, len(res))
+    write_info(status=f"stopped: {failure}" if failure else "completed", samples=len(res))
     if res.timing is not None and len(res):
         res.timing.write_csv(out / "timing.csv", res.time)
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
     if failure:
         print(f"cosim run: {failure} (the {len(res)} samples before it are in "
               f"{out / 'results.csv'})", file=sys.stderr)
-        return 1
+        return failure.exit_status
     print(f"{spec.name}: {len(res)} samples to {stop:g} s ({args.algorithm}), results in {out}")
     if desired:
         stats = results.tracking(res, desired, measured)
@@ -182,7 +221,8 @@ def parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a system of components")
     r.add_argument("system", help="system file (TOML) or SSP package (.ssp)")
     r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
-    r.add_argument("--stop-time", type=float, help="s (default: from the scenario or the system file)")
+    r.add_argument("--stop-time", type=positive_seconds,
+                   help="s (default: from the scenario or the system file)")
     r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
     r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
@@ -207,29 +247,41 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     import os
+    import signal
 
-    from .component import ComponentError
+    from .component import ComponentError, ConfigurationError
+    from .master import Stopped
     from .robot import RobotError
     from .system import SystemFileError
 
     args = parser().parse_args(argv)
+
+    def terminate(signum, frame):  # SIGTERM as Ctrl-C: stop, keep the results, clean up
+        raise Stopped("terminated (SIGTERM)")
+    previous = signal.signal(signal.SIGTERM, terminate)
     try:
         return args.func(args)
-    except (UsageError, SystemFileError, RobotError) as e:
+    except (UsageError, SystemFileError, RobotError, ConfigurationError) as e:
         print(f"cosim {args.command}: {e}", file=sys.stderr)
         return 2
     except ComponentError as e:
         print(f"cosim {args.command}: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print(f"cosim {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except BrokenPipeError:  # the reader went away (| head): nothing more to say to it
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except KeyboardInterrupt as e:
+        stopped = isinstance(e, Stopped)
+        print(f"cosim {args.command}: {e if stopped else 'interrupted'}", file=sys.stderr)
+        return 143 if stopped else 130
     except Exception as e:  # a bug of ours or a library's: still one line, unless debugging
         if os.environ.get("COSIM_DEBUG"):
             raise
         print(f"cosim {args.command}: internal error: {type(e).__name__}: {e} "
               "(COSIM_DEBUG=1 shows where)", file=sys.stderr)
         return 1
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":

@@ -9,6 +9,7 @@ FMU preallocates its value-reference arrays.
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
@@ -19,6 +20,11 @@ class ComponentError(RuntimeError):
     """A component refused a call or failed; the message names the component."""
 
 
+class ConfigurationError(ComponentError):
+    """What the user asked for cannot be set up (an unknown parameter, a value of the wrong type
+    or out of range, a run too long to record): bad input, not a failure while running."""
+
+
 @dataclass(frozen=True)
 class Port:
     name: str
@@ -27,6 +33,27 @@ class Port:
     unit: str | None = None
     start: object = None
     description: str = ""
+
+
+INT32 = (-2 ** 31, 2 ** 31 - 1)
+
+
+def convert(owner: str, port: Port, value):
+    """value as the port's type, or a ConfigurationError: no silent truncation of an Integer
+    beyond 32 bits, no infinite or NaN Real."""
+    name, type_ = port.name, port.type
+    ok = not isinstance(value, bool) and isinstance(value, (int, float))
+    if type_ == "Real" and ok and math.isfinite(value):
+        return float(value)
+    if type_ == "Integer" and ok and (isinstance(value, int) or value.is_integer()):
+        if INT32[0] <= value <= INT32[1]:
+            return int(value)
+        raise ConfigurationError(f"{owner}: {name} = {value!r} is outside the 32-bit range "
+                                 "of an FMI Integer")
+    if type_ == "Boolean" and isinstance(value, bool):
+        return value
+    raise ConfigurationError(f"{owner}: {name} is {'an' if type_[0] in 'I' else 'a'} "
+                             f"{type_}{', finite' if type_ == 'Real' else ''}, not {value!r}")
 
 
 class Component(abc.ABC):

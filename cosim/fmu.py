@@ -3,18 +3,15 @@ FMPy. One `FMU` (the file, unpacked once) gives many `FMUComponent`s (instances 
 own parameters), as the paper instantiates many PIDs from one component model."""
 from __future__ import annotations
 
-import atexit
 import ctypes
 import itertools
 import logging
-import shutil
-import tempfile
 import weakref
 from collections import deque
 from pathlib import Path
 from typing import Sequence
 
-from .component import TYPES, Component, ComponentError, Port
+from .component import TYPES, Component, ComponentError, ConfigurationError, Port, convert
 
 log = logging.getLogger("cosim.fmu")
 log.addHandler(logging.NullHandler())  # the FMUs' messages reach the user inside ComponentError
@@ -80,8 +77,14 @@ class FMU:
         self.fmi_version = int(md.fmiVersion[0])
         if self.fmi_version not in (2, 3):
             raise ComponentError(f"{self.path}: FMI {md.fmiVersion} is not supported (2.0 or 3.0)")
-        self.unzipdir = tempfile.mkdtemp(prefix="cosim-fmu-")
-        atexit.register(shutil.rmtree, self.unzipdir, True)
+        import zipfile
+
+        from .unpack import entry_problems, scratch_dir
+        with zipfile.ZipFile(self.path) as zf:
+            problems = entry_problems(zf)
+        if problems:
+            raise ComponentError(f"{self.path}: refused: {'; '.join(problems)}")
+        self.unzipdir = str(scratch_dir("cosim-fmu-"))
         fmpy.extract(str(self.path), self.unzipdir)
         self.variables = {v.name: v for v in md.modelVariables}
         unsupported = [v.name for v in md.modelVariables if v.causality in ("input", "output")
@@ -122,10 +125,10 @@ class FMUComponent(Component):
         for key, value in (parameters or {}).items():
             port = self.ports.get(key)
             if port is None:
-                raise ComponentError(f"{name}: {fmu.path.name} has no parameter {key!r}")
+                raise ConfigurationError(f"{name}: {fmu.path.name} has no parameter {key!r}")
             if port.causality not in ("parameter", "input"):
-                raise ComponentError(f"{name}: {key!r} is an {port.causality}, not a parameter")
-            self.parameters[key] = _convert(name, key, port.type, value)
+                raise ConfigurationError(f"{name}: {key!r} is an {port.causality}, not a parameter")
+            self.parameters[key] = convert(name, port, value)
         md = fmu.model_description
         kwargs = dict(modelIdentifier=md.coSimulation.modelIdentifier, unzipDirectory=fmu.unzipdir,
                       instanceName=name)
@@ -285,23 +288,3 @@ class FMUComponent(Component):
             except Exception:
                 pass  # a failed instance may refuse terminate; it is freed all the same
         self._fmu.freeInstance()
-
-
-def _convert(component: str, name: str, type_: str, value):
-    try:
-        if type_ == "Real":
-            if isinstance(value, bool):
-                raise TypeError
-            return float(value)
-        if type_ == "Integer":
-            if isinstance(value, bool) or int(value) != value:
-                raise TypeError
-            return int(value)
-        if type_ == "Boolean":
-            if not isinstance(value, bool):
-                raise TypeError
-            return value
-    except (TypeError, ValueError):
-        pass
-    raise ComponentError(f"{component}: {name} is {'an' if type_[0] in 'I' else 'a'} {type_}, "
-                         f"not {value!r}")

@@ -24,9 +24,16 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .component import Component, ComponentError
+from .component import Component, ComponentError, ConfigurationError, convert
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
+#: the recorded samples are kept in memory (for the plots and the summary): a bound on them
+MAX_RESULTS_BYTES = 4 * 2 ** 30
+
+
+class Stopped(KeyboardInterrupt):
+    """A request to stop a run (SIGTERM: `cosim run` installs a handler that raises it); the
+    text says what asked."""
 
 
 class AlgebraicLoop(ComponentError):
@@ -34,11 +41,13 @@ class AlgebraicLoop(ComponentError):
 
 
 class RunError(ComponentError):
-    """A component failed mid-run; `results` holds the samples computed before."""
+    """A run that stopped early (a component failed, or a signal); `results` holds the samples
+    computed before, `exit_status` is what a command exits with (1, or 128 + the signal)."""
 
-    def __init__(self, message: str, results):
+    def __init__(self, message: str, results, exit_status: int = 1):
         super().__init__(message)
         self.results = results
+        self.exit_status = exit_status
 
 
 @dataclass
@@ -199,17 +208,32 @@ class Sampler:
 
     def run(self, stop_time: float, record: Sequence[tuple[str, str]] = (),
             scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0,
-            profile: bool = False, realtime: bool = False):
+            profile: bool = False, realtime: bool = False,
+            sink: Callable[[np.ndarray, int], None] | None = None):
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
-        paced to the wall clock and the results carry `pacing`."""
+        paced to the wall clock and the results carry `pacing`. sink(rows, n) is called as the
+        run goes (at least every 0.2 s of wall time) with rows[:n] complete: results.csv is
+        written from it, so that a killed run loses at most its last second.
+
+        SIGINT (KeyboardInterrupt) or a `Stopped` raised by a signal handler ends the run after
+        the sample in which it arrived, in the Python loop and the compiled cycle alike; it and
+        any failure come as a RunError that says when and holds the samples before it."""
         from .results import Results
         from .timing import Pacer, Profile
         h = self.period
+        if not (math.isfinite(stop_time) and math.isfinite(start_time)):
+            raise ConfigurationError(f"the stop time {stop_time:g} s is not finite")
         steps = int(round((stop_time - start_time) / h))
         if steps < 1 or abs(start_time + steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
-            raise ComponentError(f"the stop time {stop_time:g} s is not a positive multiple of the "
-                                 f"period {h:g} s")
+            raise ConfigurationError(f"the stop time {stop_time:g} s is not a positive multiple of "
+                                     f"the period {h:g} s")
+        size = (steps + 1) * (len(record) + 1) * 8
+        if size > MAX_RESULTS_BYTES:
+            raise ConfigurationError(
+                f"a run to {stop_time:g} s at a period of {h:g} s is {steps + 1:.3g} samples: "
+                f"{size / 2 ** 30:.3g} GiB of results, more than the {MAX_RESULTS_BYTES / 2 ** 30:g} "
+                "GiB that are kept in memory (record fewer signals, or run in parts)")
         names = [f"{c}.{p}" for c, p in record]
         by_comp = defaultdict(list)
         for k, (c, p) in enumerate(record):
@@ -229,7 +253,8 @@ class Sampler:
             timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
             op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
         pacer = Pacer(h, steps + 1) if realtime else None
-        done = 0
+        done = 0     # samples complete in rows
+        current = 0  # the sample being computed
 
         def results(n):
             r = Results(names, rows[:n])
@@ -242,6 +267,7 @@ class Sampler:
 
         def python_sample(k, t):
             """One sample through the Python loop (no step after the last)."""
+            nonlocal done
             if timing:
                 timing.exchange(k, self.calls)
             else:
@@ -251,7 +277,6 @@ class Sampler:
             for read, columns in readers:
                 for col, v in zip(columns, read()):
                     row[col + 1] = v
-            nonlocal done
             done = k + 1
             if k == steps:
                 return
@@ -261,42 +286,40 @@ class Sampler:
                 for comp in components:
                     comp.step(t, h)
 
-        chunk = max(1, steps // 100) if progress else steps + 1
-        current = 0  # the sample being computed
         try:
             for comp in components:
                 comp.initialize(start_time, h)
             next_action = 0
-            k = 0
-            while k <= steps:
+            while current <= steps:
+                k = current
                 t = start_time + k * h
                 if pacer:
                     pacer.wait(k)
                 while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
                     actions[next_action][1]()
                     next_action += 1
-                if cycle is None or pacer:
-                    n = 1
-                else:  # natively up to the next command or progress report
-                    n = min(chunk, steps + 1 - k)
+                if cycle is None:
+                    python_sample(k, t)
+                    current = k + 1
+                else:  # natively up to the next command, for at most 0.2 s
+                    n = 1 if pacer else steps + 1 - k
                     if next_action < len(actions):
                         due = int(math.ceil((actions[next_action][0] - start_time) / h - 1e-9))
                         n = min(n, max(1, due - k))
-                if cycle is None:
-                    current = k
-                    python_sample(k, t)
-                else:
-                    done, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
-                                              op_ns if profile else None)
-                    done += k
+                    written, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
+                                                 op_ns if profile else None)
+                    done = current = k + written
                     if failure is not None:
                         current = failure[1]
                         raise self.components[failure[0]].error("an FMI call")
-                k += n
+                if sink is not None:
+                    sink(rows, done)
                 if progress is not None:
-                    progress(start_time + min(k, steps) * h)
-        except KeyboardInterrupt:
-            raise RunError(f"interrupted at t = {start_time + current * h:g} s", results(done)) from None
+                    progress(start_time + min(current, steps) * h)
+        except KeyboardInterrupt as e:
+            why, status = (str(e), 143) if isinstance(e, Stopped) else ("interrupted", 130)
+            raise RunError(f"{why} at t = {start_time + current * h:g} s", results(done),
+                           status) from None
         except Exception as e:  # a Python component may raise anything: keep what was computed
             text = str(e) if isinstance(e, ComponentError) else f"{type(e).__name__}: {e}"
             raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
@@ -339,9 +362,10 @@ def _scenario_actions(components, scenario):
             comp_name, _, port = signal.partition(".")
             comp = components.get(comp_name)
             if comp is None or port not in comp.ports:
-                raise ComponentError(f"scenario: set {signal!r}: no such port")
+                raise ConfigurationError(f"scenario: set {signal!r}: no such port")
             if comp.ports[port].causality not in ("input", "parameter"):
-                raise ComponentError(f"scenario: set {signal!r}: it is an {comp.ports[port].causality}")
+                raise ConfigurationError(f"scenario: set {signal!r}: it is an {comp.ports[port].causality}")
+            value = convert(f"scenario: set at t = {cmd.time:g} s: {comp_name}", comp.ports[port], value)
             write = comp.writer([port])
             actions.append((cmd.time, lambda write=write, value=value: write([value])))
     actions.sort(key=lambda a: a[0])

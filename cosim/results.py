@@ -2,6 +2,7 @@
 tracking summary, and the paper's figures (19: desired and measured positions, 21: errors)."""
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,8 +25,7 @@ class Results:
         return len(self.rows)
 
     def write_csv(self, path: str | Path) -> None:
-        header = ",".join(['"time"'] + [f'"{n}"' for n in self.names])
-        np.savetxt(path, self.rows, delimiter=",", header=header, comments="", fmt="%.17g")
+        ResultsFile(path, self.names).close(self.rows, len(self))
 
     @classmethod
     def read_csv(cls, path: str | Path) -> "Results":
@@ -34,6 +34,34 @@ class Results:
         names = list(data.dtype.names)
         rows = np.column_stack([data[n].astype(float) for n in names]) if len(data) else np.empty((0, len(names)))
         return cls(names[1:], rows)
+
+
+class ResultsFile:
+    """results.csv written while a run goes: the header at once, then the new rows whenever
+    `interval` seconds of wall time have passed since the last write, and the rest at close,
+    each write flushed to the operating system, so that a killed process (SIGKILL, out of
+    memory) loses at most the last interval."""
+
+    def __init__(self, path: str | Path, names: list[str], interval: float = 1.0):
+        self.file = open(path, "w")
+        self.file.write(",".join(['"time"'] + [f'"{n}"' for n in names]) + "\n")
+        self.file.flush()
+        self.interval, self.written, self.last = interval, 0, time.monotonic()
+
+    def update(self, rows: np.ndarray, n: int) -> None:
+        """rows[:n] are complete."""
+        if n > self.written and time.monotonic() - self.last >= self.interval:
+            self._write(rows, n)
+
+    def _write(self, rows, n):
+        np.savetxt(self.file, rows[self.written:n], delimiter=",", fmt="%.17g")
+        self.file.flush()
+        self.written, self.last = n, time.monotonic()
+
+    def close(self, rows: np.ndarray | None, n: int) -> None:
+        if n > self.written:
+            self._write(rows, n)
+        self.file.close()
 
 
 def tracking(results: Results, desired: list[str], measured: list[str]) -> list[dict]:

@@ -44,6 +44,10 @@ def load(path: str | Path) -> Scenario:
         raise SystemFileError(f"{path}: unknown keys {sorted(unknown)}")
     stop = data.get("stop_time")
     stop = number(path, "stop_time", stop, 0, strict=True) if stop is not None else None
+    if not isinstance(data.get("command", []), list):
+        raise SystemFileError(f"{path}: command must be an array of tables ([[command]])")
+    if not isinstance(data.get("generator", ""), str):
+        raise SystemFileError(f"{path}: generator must be a component name, not {data['generator']!r}")
     commands = []
     for k, c in enumerate(data.get("command", []), start=1):
         where = f"command {k}"

@@ -14,8 +14,6 @@ FMPy runs it with
 """
 from __future__ import annotations
 
-import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -131,34 +129,45 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
 
 
 def load(path: str | Path) -> SystemSpec:
-    """An SSP package (ours or another tool's) as a system the master runs. The FMUs are
-    unpacked into a temporary folder that lives as long as the process."""
-    import atexit
-
+    """An SSP package (ours or another tool's) as a system the master runs. Only what the
+    SystemStructure.ssd references (the components' FMUs, parameter sets) is unpacked, into a
+    temporary folder that lives as long as the process; a reference must stay inside the
+    package, and sizes are bounded (cosim.unpack)."""
     from lxml import etree
+
+    from .unpack import PackageError, entry_problems, extract, member, scratch_dir
     path = Path(path)
     if not path.is_file():
         raise SystemFileError(f"SSP file not found: {path}")
     try:
         with zipfile.ZipFile(path) as z:
-            root = etree.fromstring(z.read("SystemStructure.ssd"))
-            folder = Path(tempfile.mkdtemp(prefix="cosim-ssp-"))
-            atexit.register(shutil.rmtree, folder, True)
-            z.extractall(folder)
-    except (zipfile.BadZipFile, KeyError, etree.XMLSyntaxError) as e:
+            ssd = member(z, "SystemStructure.ssd", "the system structure")
+            if entry_problems(z, [ssd]):
+                raise PackageError("; ".join(entry_problems(z, [ssd])))
+            root = etree.fromstring(z.read(ssd))
+            system = root.find("ssd:System", NS)
+            if system is None:
+                raise SystemFileError(f"{path}: SystemStructure.ssd has no System")
+            if system.find("ssd:Elements/ssd:System", NS) is not None:
+                raise SystemFileError(f"{path}: nested systems are not supported")
+            sources = {}
+            for c in system.findall("ssd:Elements/ssd:Component", NS):
+                if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
+                    raise SystemFileError(f"{path}: component {c.get('name')} is not an FMU")
+                sources[c] = member(z, c.get("source", ""), f"component {c.get('name')}: source")
+            for b in system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+                if b.get("source"):
+                    sources[b] = member(z, b.get("source"), "parameter binding: source")
+            folder = scratch_dir("cosim-ssp-")
+            extract(z, sorted(set(sources.values())), folder)
+    except (zipfile.BadZipFile, etree.XMLSyntaxError) as e:
         raise SystemFileError(f"{path}: not an SSP package ({e})") from None
-    system = root.find("ssd:System", NS)
-    if system is None:
-        raise SystemFileError(f"{path}: SystemStructure.ssd has no System")
-    if system.find("ssd:Elements/ssd:System", NS) is not None:
-        raise SystemFileError(f"{path}: nested systems are not supported")
+    except PackageError as e:
+        raise SystemFileError(f"{path}: {e}") from None
     components = {}
     for c in system.findall("ssd:Elements/ssd:Component", NS):
-        source = c.get("source", "")
-        if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
-            raise SystemFileError(f"{path}: component {c.get('name')} is not an FMU")
-        components[c.get("name")] = ComponentSpec(c.get("name"), folder / source, None, {})
-    parameters = _parameters(system, folder, path)
+        components[c.get("name")] = ComponentSpec(c.get("name"), folder / sources[c], None, {})
+    parameters = _parameters(system, folder, path, sources)
     for name, value in parameters.items():
         comp, _, port = name.partition(".")
         if comp not in components:
@@ -188,7 +197,7 @@ def load(path: str | Path) -> SystemSpec:
                       components, connections, desired, measured, list(dict.fromkeys(signals)))
 
 
-def _parameters(system, folder: Path, path: Path) -> dict:
+def _parameters(system, folder: Path, path: Path, sources: dict) -> dict:
     from lxml import etree
     values = {}
     for b in system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
@@ -196,7 +205,7 @@ def _parameters(system, folder: Path, path: Path) -> dict:
         sets = b.findall("ssd:ParameterValues/ssv:ParameterSet", NS)
         if b.get("source"):
             try:
-                sets.append(etree.parse(str(folder / b.get("source"))).getroot())
+                sets.append(etree.parse(str(folder / sources[b])).getroot())
             except (OSError, etree.XMLSyntaxError) as e:
                 raise SystemFileError(f"{path}: parameter set {b.get('source')}: {e}") from None
         for s in sets:
@@ -204,7 +213,11 @@ def _parameters(system, folder: Path, path: Path) -> dict:
                 for t, convert in (("Real", float), ("Integer", int), ("Boolean", lambda x: x == "true")):
                     e = p.find(f"ssv:{t}", NS)
                     if e is not None:
-                        values[prefix + p.get("name")] = convert(e.get("value"))
+                        try:
+                            values[prefix + p.get("name")] = convert(e.get("value"))
+                        except (TypeError, ValueError):
+                            raise SystemFileError(f"{path}: parameter {p.get('name')}: {e.get('value')!r} "
+                                                  f"is not a{'n' if t[0] == 'I' else ''} {t}") from None
     return values
 
 

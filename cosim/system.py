@@ -34,7 +34,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .component import Component, ComponentError
+from .component import Component
 
 
 class SystemFileError(ValueError):
@@ -105,6 +105,10 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     period = number(path, "period (s)", data.get("period"), 0, strict=True)
     stop = data.get("stop_time")
     stop = number(path, "stop_time", stop, 0, strict=True) if stop is not None else None
+    if not isinstance(data.get("fmu_dir", "."), str):
+        raise SystemFileError(f"{path}: fmu_dir must be a folder name, not {data['fmu_dir']!r}")
+    if not isinstance(data.get("name", ""), str):
+        raise SystemFileError(f"{path}: name must be a string, not {data['name']!r}")
     base = Path(fmu_dir) if fmu_dir is not None else path.parent / data.get("fmu_dir", ".")
     comps = {}
     raw = data.get("components")
@@ -124,12 +128,18 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
         if not isinstance(params, dict):
             raise SystemFileError(f"{path}: components.{name}.parameters must be a table")
         fmu = None
+        if "python" in c and not (isinstance(c["python"], str) and
+                                  re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", c["python"])):
+            raise SystemFileError(f"{path}: components.{name}.python must be 'package.module:Class', "
+                                  f"not {c['python']!r}")
         if "fmu" in c:
             if not isinstance(c["fmu"], str):
                 raise SystemFileError(f"{path}: components.{name}.fmu must be a file name")
             fmu = base / c["fmu"]
         comps[name] = ComponentSpec(name, fmu, c.get("python"), params)
     connections = []
+    if not isinstance(data.get("connections", []), list):
+        raise SystemFileError(f"{path}: connections must be a list of 'a.port -> b.port'")
     for text in data.get("connections", []):
         m = _CONNECTION.match(text) if isinstance(text, str) else None
         if not m:
@@ -170,7 +180,7 @@ def instantiate(spec: SystemSpec) -> dict[str, Component]:
                 components[name] = fmus[key].instantiate(name, c.parameters)
             else:
                 components[name] = _python_component(spec.path, name, c)
-    except ComponentError:
+    except Exception:
         for comp in components.values():
             comp.terminate()
         raise
@@ -178,15 +188,17 @@ def instantiate(spec: SystemSpec) -> dict[str, Component]:
 
 
 def _python_component(path: Path, name: str, c: ComponentSpec) -> Component:
+    """The class named by `python = "module:Class"`. Importing the module runs its code (a
+    system file is code, as a Makefile is); the class must be a Component before it is called."""
     module, _, attr = c.python.partition(":")
     try:
         cls = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError, ValueError) as e:
-        raise ComponentError(f"{path}: components.{name}: cannot load {c.python!r} ({e})") from None
+        raise SystemFileError(f"{path}: components.{name}: cannot load {c.python!r} ({e})") from None
+    if not (isinstance(cls, type) and issubclass(cls, Component)):
+        raise SystemFileError(f"{path}: components.{name}: {c.python} is not a cosim Component "
+                              "class (cosim.component.Component)")
     try:
-        comp = cls(name, **c.parameters)
-    except TypeError as e:
-        raise ComponentError(f"{path}: components.{name}: {e}") from None
-    if not isinstance(comp, Component):
-        raise ComponentError(f"{path}: components.{name}: {c.python} is not a cosim Component")
-    return comp
+        return cls(name, **c.parameters)
+    except TypeError as e:  # parameters its constructor does not take
+        raise SystemFileError(f"{path}: components.{name}: {e}") from None

@@ -75,13 +75,18 @@ def validate(path: str | Path, simulate: bool = True) -> list[str]:
     from fmpy.util import read_csv, write_csv
     from fmpy.validation import validate_fmu
 
+    from .unpack import entry_problems
+
     path = Path(path)
     if not path.is_file():
         return ["no such file"]
     try:
-        zipfile.ZipFile(path).close()
+        with zipfile.ZipFile(path) as zf:
+            unsafe = entry_problems(zf)
     except zipfile.BadZipFile:
         return ["not an FMU (not a zip file)"]
+    if unsafe:  # nothing of it is unpacked, not even to look further
+        return [f"unsafe zip entry: {p}" for p in unsafe]
     problems = [f"modelDescription.xml: {p}" for p in validate_fmu(str(path))]
     if problems:
         return problems

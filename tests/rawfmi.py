@@ -122,6 +122,11 @@ class Raw:
         f = self.lib.fmi2SetDebugLogging if self.version == 2 else self.lib.fmi3SetDebugLogging
         return f(h, on, len(categories), arr)
 
+    def reset(self, h):
+        f = self.lib.fmi2Reset if self.version == 2 else self.lib.fmi3Reset
+        f.argtypes = [C.c_void_p]
+        return f(h)
+
     def free(self, h):
         (self.lib.fmi2FreeInstance if self.version == 2 else self.lib.fmi3FreeInstance)(h)
 

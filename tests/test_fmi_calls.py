@@ -18,6 +18,10 @@ def test_do_step_before_initialization(raw):
     h = raw.instantiate()
     assert raw.do_step(h, 0.0, 0.01) == ERROR
     assert any("not allowed in state Instantiated" in m for m in raw.errors())
+    # a call in the wrong state is an error like any other: the instance is in Error
+    assert raw.initialize(h) == ERROR
+    assert any("not allowed in state Error" in m for m in raw.errors())
+    assert raw.reset(h) == 0 and raw.initialize(h) == 0
     raw.free(h)
 
 
@@ -121,6 +125,8 @@ def test_fmi3_null_log_message(janus, tmp_path):
     h = raw.instantiate(null_logger=True)
     assert h
     assert raw.do_step(h, 0.0, 0.01) == ERROR  # no logger to tell, still no crash
+    assert raw.initialize(h) == ERROR  # after an error, only get, reset and free
+    assert raw.reset(h) == 0
     assert raw.initialize(h) == 0
     assert raw.get_real(h, 99999)[0] == ERROR
     raw.free(h)

@@ -259,8 +259,7 @@ def test_system_file_with_a_python_component(janus, tmp_path):
     res = sampler.run(0.1, spec.signals)
     assert list(res["demux.Voltage[1]"]) == list(range(11))
     (tmp_path / "s.toml").write_text((tmp_path / "s.toml").read_text().replace("test_master:Sink", "nosuch:Thing"))
-    from cosim.component import ComponentError
-    with pytest.raises(ComponentError, match="cannot load 'nosuch:Thing'"):
+    with pytest.raises(system.SystemFileError, match="cannot load 'nosuch:Thing'"):
         system.instantiate(system.load(tmp_path / "s.toml"))
 
 

@@ -10,6 +10,7 @@ import ctypes as C
 import hashlib
 import logging
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -31,7 +32,12 @@ class _Component(C.Structure):
 
 class _Op(C.Structure):
     _fields_ = [("kind", C.c_int), ("comp", C.c_int), ("type", C.c_int), ("n", C.c_int),
-                ("vr", C.POINTER(C.c_uint)), ("slot", C.POINTER(C.c_int))]
+                ("vr", C.POINTER(C.c_uint)), ("slot", C.POINTER(C.c_int)), ("values", C.c_void_p)]
+
+
+# the C type of one value in an FMI call, by schedule.c's type and the FMI version
+_VALUE_TYPES = {(0, 2): C.c_double, (1, 2): C.c_int32, (2, 2): C.c_int,
+                (0, 3): C.c_double, (1, 3): C.c_int32, (2, 3): C.c_bool}
 
 
 _library = None
@@ -56,7 +62,7 @@ def library():
     dll.rc_run.argtypes = [C.POINTER(_Component), C.POINTER(_Op), C.c_int, C.c_int,
                            C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
                            C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
-                           C.c_void_p, C.POINTER(C.c_int)]
+                           C.c_void_p, C.c_int64, C.POINTER(C.c_int), C.POINTER(C.c_int)]
     _library = dll
     return dll
 
@@ -99,8 +105,9 @@ class NativeCycle:
             for t, (vrs, tslots) in by_type.items():
                 vr = (C.c_uint * len(vrs))(*vrs)
                 sl = (C.c_int * len(tslots))(*tslots)
-                keep.extend([vr, sl])
-                ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl))
+                values = (_VALUE_TYPES[t, sampler.components[comp].fmu.fmi_version] * len(vrs))()
+                keep.extend([vr, sl, values])
+                ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
                 self.op_components.append(comp)
         for kind, comp, ports, slots in sampler.plan:
             add(READ if kind == "read" else WRITE, comp, ports, slots)
@@ -127,17 +134,21 @@ class NativeCycle:
         self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
 
     def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
-            op_ns: np.ndarray | None = None) -> tuple[int, tuple[str, int] | None]:
-        """Samples k0 .. k0+n-1 into rows[k0:]. Returns the rows written and, if an FMI call
-        failed, (the component, the sample it failed in)."""
-        failed = C.c_int(-1)
+            op_ns: np.ndarray | None = None, seconds: float = 0.2) -> tuple[int, tuple[str, int] | None]:
+        """Samples k0 .. k0+n-1 into rows[k0:], or fewer: it returns after about `seconds` of
+        wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
+        handler then runs). Returns the rows written and, if an FMI call failed, (the
+        component, the sample it failed in)."""
+        failed, stopped = C.c_int(-1), C.c_int(0)
+        deadline = time.monotonic_ns() + int(seconds * 1e9)
         target = rows[k0:]
         assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1
         ns = None if op_ns is None else op_ns[k0:].ctypes.data
         done = self.lib.rc_run(self._comps, self._ops, self.nops, self.first_step,
                                self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
                                self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
-                               t0, h, k0, n, int(last_step), target.ctypes.data, ns, C.byref(failed))
+                               t0, h, k0, n, int(last_step), target.ctypes.data, ns, deadline,
+                               C.byref(failed), C.byref(stopped))
         if failed.value < 0:
             return done, None
         in_step = failed.value >= self.first_step  # its sample's row was written

@@ -1,9 +1,12 @@
 /* The Sampler's cycle in C: the port-order schedule that cosim/master.py plans, compiled into
  * one call per run of samples. Each op is one FMI call on one component with an array of
  * value references, as the Python loop makes them, without the interpreter in between. */
+#define _POSIX_C_SOURCE 200809L
+#include <signal.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <string.h>
 #include <time.h>
 
 enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2 };
@@ -21,6 +24,7 @@ typedef struct {
     int kind, comp, type, n;
     const unsigned *vr; /* n value references */
     const int *slot;    /* n slots of the buffer of that type */
+    void *values;       /* n values of the FMI call's C type (FMI 3 Booleans are bool) */
 } Op;
 
 typedef int (*Get2)(void *, const unsigned *, size_t, void *);
@@ -36,10 +40,6 @@ static int64_t now_ns(void) {
 
 static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints, int *bools,
                   double t, double h) {
-    double rv[256];
-    int32_t iv[256];
-    int bv[256];
-    bool b3[256];
     const int n = op->n;
     if (op->kind == OP_STEP) {
         if (c->version == 2) return ((Step2)c->do_step)(c->instance, t, h, 1);
@@ -47,9 +47,11 @@ static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints
         double last;
         return ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, &early, &last);
     }
-    if (n > 256) return 3;
-    void *values = op->type == T_REAL ? (void *)rv : op->type == T_INTEGER ? (void *)iv
-                   : c->version == 3 ? (void *)b3 : (void *)bv;
+    void *values = op->values;
+    double *rv = values;
+    int32_t *iv = values;
+    int *bv = values;
+    bool *b3 = values;
     if (op->kind == OP_WRITE) {
         for (int k = 0; k < n; k++) {
             const int s = op->slot[k];
@@ -89,24 +91,67 @@ static int run_ops(const Component *comps, const Op *ops, int from, int to, doub
     return 0;
 }
 
+/* SIGINT and SIGTERM while the cycle runs: a flag the cycle looks at after every sample, then
+ * the handler that was there (Python's, which raises in the interpreter once rc_run returns).
+ * Only signals that already have a handler are watched, so an ignored signal stays ignored. */
+static volatile sig_atomic_t stop_requested;
+static struct sigaction previous[2];
+static const int watched[2] = {SIGINT, SIGTERM};
+
+static int has_handler(const struct sigaction *a) {
+    return !(a->sa_flags & SA_SIGINFO) && a->sa_handler != SIG_DFL && a->sa_handler != SIG_IGN;
+}
+
+static void on_signal(int sig) {
+    stop_requested = 1;
+    const struct sigaction *old = &previous[sig == SIGTERM];
+    if (has_handler(old)) old->sa_handler(sig);
+}
+
+static int watch_signals(void) {
+    int watching = 0;
+    stop_requested = 0;
+    for (int k = 0; k < 2; k++) {
+        struct sigaction old, mine;
+        if (sigaction(watched[k], NULL, &old) || !has_handler(&old)) continue;
+        memset(&mine, 0, sizeof mine);
+        mine.sa_handler = on_signal;
+        mine.sa_flags = old.sa_flags;
+        mine.sa_mask = old.sa_mask;
+        previous[k] = old;
+        if (!sigaction(watched[k], &mine, NULL)) watching |= 1 << k;
+    }
+    return watching;
+}
+
+static void unwatch_signals(int watching) {
+    for (int k = 0; k < 2; k++)
+        if (watching & (1 << k)) sigaction(watched[k], &previous[k], NULL);
+}
+
 /* Runs samples k0 .. k0 + n - 1 at t = t0 + k h. Each sample runs the ops before first_step
  * (the exchange, then the reads of the recorded signals), copies the recorded slots
  * (record_type[r], record_slot[r]) into rows[s][1 + r] with the time in rows[s][0], then runs
  * the step ops -- except in the last sample when last_step is 0. op_ns (NULL, or n * nops)
- * receives each op's nanoseconds, the clock read once between consecutive ops. Returns the
- * number of rows written; *failed is the index of a failed op, or -1. */
+ * receives each op's nanoseconds, the clock read once between consecutive ops. After a whole
+ * sample it returns early once the monotonic clock passes deadline_ns, or when SIGINT or
+ * SIGTERM arrived (*stopped = 1), so that the master flushes results and honours signals.
+ * Returns the number of rows written; *failed is the index of a failed op, or -1. */
 int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
            int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
            double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
-           int *failed) {
+           int64_t deadline_ns, int *failed, int *stopped) {
     *failed = -1;
-    for (int s = 0; s < n; s++) {
+    *stopped = 0;
+    const int watching = watch_signals();
+    int s = 0;
+    while (s < n) {
         const double t = t0 + (double)(k0 + s) * h;
         int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
         int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns);
         if (e) {
             *failed = e - 1;
-            return s;
+            break;
         }
         double *row = rows + (size_t)s * (size_t)(nrecord + 1);
         row[0] = t;
@@ -116,12 +161,22 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
                          : record_type[r] == T_INTEGER ? (double)ints[slot]
                                                        : (double)bools[slot];
         }
-        if (s == n - 1 && !last_step) return n;
+        if (s == n - 1 && !last_step) {
+            s++;
+            break;
+        }
         e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns);
+        s++; /* the row of sample s is there, even if its step failed */
         if (e) {
             *failed = e - 1;
-            return s + 1; /* the row of sample s is there, its step failed */
+            break;
         }
+        if (stop_requested) {
+            *stopped = 1;
+            break;
+        }
+        if (now_ns() > deadline_ns) break;
     }
-    return n;
+    unwatch_signals(watching);
+    return s;
 }

@@ -73,8 +73,10 @@ void fmi2FreeInstance(fmi2Component c) { instance_free(c, "fmi2FreeInstance"); }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
     ENTER("fmi2SetupExperiment", ST_INSTANTIATED);
+    if (instance_check_experiment(inst, "fmi2SetupExperiment", toleranceDefined, tolerance,
+                                  startTime, stopTimeDefined, stopTime))
+        return fmi2Error;
     inst->block.time = startTime;
     return fmi2OK;
 }
@@ -217,8 +219,13 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
     ENTER("fmi2GetStatus", ANY_MODE);
     return (fmi2Status)instance_error(inst, "fmi2GetStatus: no asynchronous steps");
 }
+/* out-pointers the standard requires: NULL is an error, not a crash */
+#define NEED(p, function)                                                           \
+    if (!(p)) return (fmi2Status)instance_error(inst, function ": " #p " is NULL")
+
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     ENTER("fmi2GetRealStatus", ANY_MODE);
+    NEED(value, "fmi2GetRealStatus");
     if (s == fmi2LastSuccessfulTime) { *value = inst->block.time; return fmi2OK; }
     return (fmi2Status)instance_error(inst, "fmi2GetRealStatus: status kind %d not supported", s);
 }
@@ -229,6 +236,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 }
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
     ENTER("fmi2GetBooleanStatus", ANY_MODE);
+    NEED(value, "fmi2GetBooleanStatus");
     if (s == fmi2Terminated) { *value = fmi2False; return fmi2OK; }
     return (fmi2Status)instance_error(inst, "fmi2GetBooleanStatus: status kind %d not supported", s);
 }
@@ -253,6 +261,7 @@ fmi2Status fmi2EnterEventMode(fmi2Component c) {
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
     ME_ENTER("fmi2NewDiscreteStates", ST_EVENT);
+    NEED(info, "fmi2NewDiscreteStates");
     int changed, defined;
     double next;
     Status s = instance_event_update(inst, &changed, &defined, &next);
@@ -275,6 +284,8 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStat
                                        fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
     (void)noSetFMUStatePriorToCurrentPoint;
     ME_ENTER("fmi2CompletedIntegratorStep", ST_CONTINUOUS);
+    NEED(enterEventMode, "fmi2CompletedIntegratorStep");
+    NEED(terminateSimulation, "fmi2CompletedIntegratorStep");
     *enterEventMode = fmi2False;
     *terminateSimulation = fmi2False;
     return fmi2OK;

@@ -27,6 +27,10 @@ static fmi3Status finish(Instance *inst, Status s) {
     Instance *inst = instance_enter(instance, function, allowed);    \
     if (!inst) return fmi3Error
 
+/* out-pointers the standard requires: NULL is an error, not a crash */
+#define NEED(p, function)                                                           \
+    if (!(p)) return (fmi3Status)instance_error(inst, function ": " #p " is NULL")
+
 /* FMI 3 passes arrays with a separate count of values: with scalars only they must agree */
 #define CHECK_COUNTS(function)                                                                   \
     if (nValues != nValueReferences)                                                             \
@@ -103,8 +107,10 @@ void fmi3FreeInstance(fmi3Instance instance) { instance_free(instance, "fmi3Free
 fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean toleranceDefined,
                                        fmi3Float64 tolerance, fmi3Float64 startTime,
                                        fmi3Boolean stopTimeDefined, fmi3Float64 stopTime) {
-    (void)toleranceDefined, (void)tolerance, (void)stopTimeDefined, (void)stopTime;
     ENTER("fmi3EnterInitializationMode", ST_INSTANTIATED);
+    if (instance_check_experiment(inst, "fmi3EnterInitializationMode", toleranceDefined, tolerance,
+                                  startTime, stopTimeDefined, stopTime))
+        return fmi3Error;
     return (fmi3Status)instance_enter_initialization(inst, startTime);
 }
 
@@ -341,6 +347,8 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
     (void)noSetFMUStatePriorToCurrentPoint;
     ME_ENTER("fmi3CompletedIntegratorStep", ST_CONTINUOUS);
+    NEED(enterEventMode, "fmi3CompletedIntegratorStep");
+    NEED(terminateSimulation, "fmi3CompletedIntegratorStep");
     *enterEventMode = fmi3False;
     *terminateSimulation = fmi3False;
     return fmi3OK;
@@ -386,12 +394,14 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
     ENTER("fmi3GetNumberOfEventIndicators", ANY_MODE);
+    NEED(nEventIndicators, "fmi3GetNumberOfEventIndicators");
     *nEventIndicators = 0;
     return fmi3OK;
 }
 
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
     ENTER("fmi3GetNumberOfContinuousStates", ANY_MODE);
+    NEED(nContinuousStates, "fmi3GetNumberOfContinuousStates");
     *nContinuousStates = NUM_STATES;
     return fmi3OK;
 }

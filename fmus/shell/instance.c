@@ -99,6 +99,9 @@ void instance_log(Instance *inst, Status status, const char *category, const cha
     inst->emit(inst, status, category, msg);
 }
 
+/* One rule for every error, the standard's (FMI 2.0 2.1.3, FMI 3.0 2.2.3): after fmiError,
+ * illegal arguments and calls in the wrong state included, the simulation cannot go on with
+ * this instance; only getters, reset and free are allowed. */
 Status instance_error(Instance *inst, const char *fmt, ...) {
     char msg[1024];
     va_list ap;
@@ -106,6 +109,7 @@ Status instance_error(Instance *inst, const char *fmt, ...) {
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
     instance_log(inst, S_ERROR, "logStatusError", "%s", msg);
+    if (inst->magic == MAGIC && inst->state != ST_FATAL) inst->state = ST_ERROR;
     return S_ERROR;
 }
 
@@ -121,6 +125,7 @@ static void block_log(const Block *b, BlockStatus status, const char *message) {
 
 Status instance_set_logging(Instance *inst, int on, size_t n, const char *const categories[]) {
     unsigned bits = 0;
+    if (n && !categories) return instance_error(inst, "setDebugLogging: categories is NULL");
     for (size_t k = 0; k < n; k++) {
         const char *c = categories[k];
         if (!c) return instance_error(inst, "setDebugLogging: category %zu is NULL", k);
@@ -256,12 +261,28 @@ static Status ensure_init(Instance *inst) {
     return (Status)s;
 }
 
+static const char *nonfinite_name(double x) { return isnan(x) ? "NaN" : x > 0 ? "+Inf" : "-Inf"; }
+
+/* A block's equations never hand a non-finite value on with an OK status: an overflow (inputs
+ * too large, a singular mass matrix, a solver gone astray) is an error naming the variable. */
+static Status check_finite(Instance *inst, const char *after) {
+    for (size_t k = 1; k < NUM_VARIABLES; k++) {
+        const VariableInfo *v = &VARIABLES[k];
+        if (v->type == TYPE_REAL && v->offset >= 0 && !isfinite(inst->r[v->offset]))
+            return instance_error(inst, "%s: \"%s\" became %s %s (an input or parameter out of "
+                                  "range?)", MODEL_NAME, v->name,
+                                  nonfinite_name(inst->r[v->offset]), after);
+    }
+    return S_OK;
+}
+
 static Status ensure_outputs(Instance *inst) {
     Status s = ensure_init(inst);
     if (s > S_WARNING) return s;
     if (inst->dirty) {
         BlockStatus b = block_outputs(&inst->block);
         if (b == BLOCK_ERROR) return S_ERROR;
+        if (check_finite(inst, "computing the outputs")) return S_ERROR;
         inst->dirty = 0;
         if ((Status)b > s) s = (Status)b;
     }
@@ -337,8 +358,9 @@ static int settable(Instance *inst, const char *function, const VariableInfo *v)
     }
 
 DEFINE_SET(instance_set_real, double, TYPE_REAL, r,
-           if (isnan(values[k])) return instance_error(inst, "%s: \"%s\" set to NaN", function,
-                                                       v->name))
+           if (!isfinite(values[k])) return instance_error(inst, "%s: \"%s\" set to %s (not a "
+                                                           "finite number)", function, v->name,
+                                                           nonfinite_name(values[k])))
 DEFINE_SET(instance_set_integer, int32_t, TYPE_INTEGER, i, (void)0)
 
 Status instance_set_boolean(Instance *inst, const char *function, unsigned vr, int value) {
@@ -389,6 +411,18 @@ Status instance_get_boolean(Instance *inst, const char *function, unsigned vr, i
 
 /* ------------------------------------------------------------------------- simulation */
 
+Status instance_check_experiment(Instance *inst, const char *function, int tolerance_defined,
+                                 double tolerance, double start, int stop_defined, double stop) {
+    if (!isfinite(start))
+        return instance_error(inst, "%s: startTime %g is not finite", function, start);
+    if (stop_defined && !(isfinite(stop) && stop >= start))
+        return instance_error(inst, "%s: stopTime %g is not a finite time after startTime %g",
+                              function, stop, start);
+    if (tolerance_defined && !(isfinite(tolerance) && tolerance > 0))
+        return instance_error(inst, "%s: tolerance %g is not positive", function, tolerance);
+    return S_OK;
+}
+
 Status instance_enter_initialization(Instance *inst, double start_time) {
     inst->block.time = start_time;
     inst->state = ST_INITIALIZATION;
@@ -412,8 +446,10 @@ Status instance_exit_initialization(Instance *inst) {
 }
 
 Status instance_do_step(Instance *inst, double t, double h) {
-    if (!(h > 0) || !isfinite(h))
-        return instance_error(inst, "doStep: communication step size %g must be positive", h);
+    if (!isfinite(t))
+        return instance_error(inst, "doStep: currentCommunicationPoint %g is not finite", t);
+    if (!(h > 0) || !isfinite(h) || !isfinite(t + h))
+        return instance_error(inst, "doStep: communication step size %g must be positive and finite", h);
     const double tol = 1e-9 * fmax(1.0, fabs(t));
     if (fabs(t - inst->block.time) > tol)
         return instance_error(inst, "doStep: currentCommunicationPoint %.17g is not the instance's "
@@ -425,6 +461,7 @@ Status instance_do_step(Instance *inst, double t, double h) {
         inst->state = ST_ERROR;
         return S_ERROR;
     }
+    if (check_finite(inst, "in doStep")) return S_ERROR;
     inst->block.time = t + h;
     inst->dirty = 1;
     return (Status)b > s ? (Status)b : s;
@@ -441,6 +478,7 @@ Status instance_reset(Instance *inst) {
 /* ------------------------------------------------------------------ Model Exchange */
 
 Status instance_set_time(Instance *inst, double t) {
+    if (!isfinite(t)) return instance_error(inst, "setTime: time %g is not finite", t);
     inst->block.time = t;
     inst->dirty = 1;
     return S_OK;
@@ -466,7 +504,8 @@ Status instance_event_update(Instance *inst, int *states_changed, int *next_defi
     return S_OK;
 }
 
-static Status check_nx(Instance *inst, size_t nx, const char *function) {
+static Status check_nx(Instance *inst, size_t nx, const void *x, const char *function) {
+    if (nx && !x) return instance_error(inst, "%s: the array is NULL", function);
     if (nx != NUM_STATES)
         return instance_error(inst, "%s: %zu states asked for, the model has %d", function, nx,
                               NUM_STATES);
@@ -474,7 +513,7 @@ static Status check_nx(Instance *inst, size_t nx, const char *function) {
 }
 
 Status instance_get_states(Instance *inst, double x[], size_t nx) {
-    if (check_nx(inst, nx, "getContinuousStates")) return S_ERROR;
+    if (check_nx(inst, nx, x, "getContinuousStates")) return S_ERROR;
     Status s = ensure_init(inst);
     if (s > S_WARNING) return s;
     for (size_t k = 0; k < nx; k++) x[k] = inst->r[STATE_OFFSETS[k]];
@@ -482,9 +521,11 @@ Status instance_get_states(Instance *inst, double x[], size_t nx) {
 }
 
 Status instance_set_states(Instance *inst, const double x[], size_t nx) {
-    if (check_nx(inst, nx, "setContinuousStates")) return S_ERROR;
+    if (check_nx(inst, nx, x, "setContinuousStates")) return S_ERROR;
     for (size_t k = 0; k < nx; k++) {
-        if (isnan(x[k])) return instance_error(inst, "setContinuousStates: state %zu is NaN", k);
+        if (!isfinite(x[k]))
+            return instance_error(inst, "setContinuousStates: state %zu set to %s (not a finite "
+                                  "number)", k, nonfinite_name(x[k]));
         inst->r[STATE_OFFSETS[k]] = x[k];
     }
     inst->dirty = 1;
@@ -492,7 +533,7 @@ Status instance_set_states(Instance *inst, const double x[], size_t nx) {
 }
 
 Status instance_get_derivatives(Instance *inst, double dx[], size_t nx) {
-    if (check_nx(inst, nx, "getDerivatives")) return S_ERROR;
+    if (check_nx(inst, nx, dx, "getDerivatives")) return S_ERROR;
     Status s = ensure_outputs(inst);
     if (s > S_WARNING) return s;
     for (size_t k = 0; k < nx; k++) dx[k] = inst->r[DERIVATIVE_OFFSETS[k]];
@@ -500,7 +541,7 @@ Status instance_get_derivatives(Instance *inst, double dx[], size_t nx) {
 }
 
 Status instance_get_nominals(Instance *inst, double x[], size_t nx) {
-    if (check_nx(inst, nx, "getNominalsOfContinuousStates")) return S_ERROR;
+    if (check_nx(inst, nx, x, "getNominalsOfContinuousStates")) return S_ERROR;
     for (size_t k = 0; k < nx; k++) x[k] = 1.0;
     return S_OK;
 }

@@ -98,6 +98,9 @@ Status instance_get_integer(Instance *inst, const char *function, const unsigned
                             int32_t values[]);
 Status instance_get_boolean(Instance *inst, const char *function, unsigned vr, int *value);
 
+/* setupExperiment's / enterInitializationMode's arguments: finite times, stop after start. */
+Status instance_check_experiment(Instance *inst, const char *function, int tolerance_defined,
+                                 double tolerance, double start, int stop_defined, double stop);
 Status instance_enter_initialization(Instance *inst, double start_time);
 Status instance_exit_initialization(Instance *inst);
 Status instance_do_step(Instance *inst, double t, double h);
