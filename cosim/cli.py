@@ -103,11 +103,6 @@ def cmd_run(args) -> int:
     if stop is None:
         raise UsageError("no stop time: give --stop-time, or stop_time in the system or scenario file")
     out = output_folder(args.out)
-    if sc:
-        late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
-        if late:
-            print(f"cosim run: {len(late)} scenario command(s) after the stop time {stop:g} s are "
-                  f"not run (the first at {late[0]:g} s)", file=sys.stderr)
     components = system.instantiate(spec)
     try:
         sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
@@ -126,6 +121,11 @@ def cmd_run(args) -> int:
         info.update(update)
         (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
     write_info()
+    if sc:  # said once the run is set up, as it starts
+        late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
+        if late:
+            print(f"cosim run: {len(late)} scenario command(s) after the stop time {stop:g} s are "
+                  f"not run (the first at {late[0]:g} s)", file=sys.stderr)
     progress = None
     if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
         progress = results.Progress(stop, sys.stderr)
@@ -257,7 +257,7 @@ def main(argv=None) -> int:
     args = parser().parse_args(argv)
 
     def terminate(signum, frame):  # SIGTERM as Ctrl-C: stop, keep the results, clean up
-        raise Stopped("terminated (SIGTERM)")
+        raise Stopped(signum)
     previous = signal.signal(signal.SIGTERM, terminate)
     try:
         return args.func(args)
@@ -273,7 +273,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt as e:
         stopped = isinstance(e, Stopped)
         print(f"cosim {args.command}: {e if stopped else 'interrupted'}", file=sys.stderr)
-        return 143 if stopped else 130
+        return e.exit_status if stopped else 130
     except Exception as e:  # a bug of ours or a library's: still one line, unless debugging
         if os.environ.get("COSIM_DEBUG"):
             raise

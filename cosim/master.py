@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 import re
+import signal
+import threading
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -32,8 +34,40 @@ MAX_RESULTS_BYTES = 4 * 2 ** 30
 
 
 class Stopped(KeyboardInterrupt):
-    """A request to stop a run (SIGTERM: `cosim run` installs a handler that raises it); the
-    text says what asked."""
+    """A request to stop (SIGINT, SIGTERM); the text says which, exit_status is 128 + it."""
+
+    def __init__(self, signum: int):
+        super().__init__("interrupted" if signum == signal.SIGINT else
+                         f"terminated ({signal.Signals(signum).name})")
+        self.exit_status = 128 + signum
+
+
+class _StopRequests:
+    """While a run goes (in the main thread): SIGINT and SIGTERM only note that a stop was
+    asked for, and the loop stops after the sample in which it came, so that no component
+    call or results write is cut in the middle. The previous handlers are restored after."""
+
+    def __init__(self):
+        self.signum = None
+        self._previous = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+                    self._previous[sig] = signal.signal(sig, self._note)
+        return self
+
+    def _note(self, signum, frame):
+        self.signum = signum
+
+    def check(self):
+        if self.signum is not None:
+            raise Stopped(self.signum)
+
+    def __exit__(self, *exc):
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
 
 
 class AlgebraicLoop(ComponentError):
@@ -216,9 +250,9 @@ class Sampler:
         run goes (at least every 0.2 s of wall time) with rows[:n] complete: results.csv is
         written from it, so that a killed run loses at most its last second.
 
-        SIGINT (KeyboardInterrupt) or a `Stopped` raised by a signal handler ends the run after
-        the sample in which it arrived, in the Python loop and the compiled cycle alike; it and
-        any failure come as a RunError that says when and holds the samples before it."""
+        SIGINT or SIGTERM ends the run after the sample in which it arrived, in the Python loop
+        and the compiled cycle alike; that and any failure come as a RunError that says when,
+        holds the samples before it and the exit status a command should give."""
         from .results import Results
         from .timing import Pacer, Profile
         h = self.period
@@ -286,46 +320,48 @@ class Sampler:
                 for comp in components:
                     comp.step(t, h)
 
-        try:
-            for comp in components:
-                comp.initialize(start_time, h)
-            next_action = 0
-            while current <= steps:
-                k = current
-                t = start_time + k * h
-                if pacer:
-                    pacer.wait(k)
-                while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
-                    actions[next_action][1]()
-                    next_action += 1
-                if cycle is None:
-                    python_sample(k, t)
-                    current = k + 1
-                else:  # natively up to the next command, for at most 0.2 s
-                    n = 1 if pacer else steps + 1 - k
-                    if next_action < len(actions):
-                        due = int(math.ceil((actions[next_action][0] - start_time) / h - 1e-9))
-                        n = min(n, max(1, due - k))
-                    written, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
-                                                 op_ns if profile else None)
-                    done = current = k + written
-                    if failure is not None:
-                        current = failure[1]
-                        raise self.components[failure[0]].error("an FMI call")
-                if sink is not None:
-                    sink(rows, done)
-                if progress is not None:
-                    progress(start_time + min(current, steps) * h)
-        except KeyboardInterrupt as e:
-            why, status = (str(e), 143) if isinstance(e, Stopped) else ("interrupted", 130)
-            raise RunError(f"{why} at t = {start_time + current * h:g} s", results(done),
-                           status) from None
-        except Exception as e:  # a Python component may raise anything: keep what was computed
-            text = str(e) if isinstance(e, ComponentError) else f"{type(e).__name__}: {e}"
-            raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
-        finally:
-            for comp in components:
-                comp.terminate()
+        with _StopRequests() as stop:
+            try:
+                for comp in components:
+                    comp.initialize(start_time, h)
+                next_action = 0
+                while current <= steps:
+                    k = current
+                    t = start_time + k * h
+                    if pacer:
+                        pacer.wait(k)
+                    while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
+                        actions[next_action][1]()
+                        next_action += 1
+                    if cycle is None:
+                        python_sample(k, t)
+                        current = k + 1
+                    else:  # natively up to the next command, for at most 0.2 s
+                        n = 1 if pacer else steps + 1 - k
+                        if next_action < len(actions):
+                            due = int(math.ceil((actions[next_action][0] - start_time) / h - 1e-9))
+                            n = min(n, max(1, due - k))
+                        written, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
+                                                     op_ns if profile else None)
+                        done = current = k + written
+                        if failure is not None:
+                            current = failure[1]
+                            raise self.components[failure[0]].error("an FMI call")
+                    if sink is not None:
+                        sink(rows, done)
+                    if progress is not None:
+                        progress(start_time + min(current, steps) * h)
+                    stop.check()
+            except KeyboardInterrupt as e:  # ours, or one raised before the handlers were in place
+                why, status = (str(e), e.exit_status) if isinstance(e, Stopped) else ("interrupted", 130)
+                raise RunError(f"{why} at t = {start_time + current * h:g} s", results(done),
+                               status) from None
+            except Exception as e:  # a Python component may raise anything: keep what was computed
+                text = str(e) if isinstance(e, ComponentError) else f"{type(e).__name__}: {e}"
+                raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
+            finally:
+                for comp in components:
+                    comp.terminate()
         return results(steps + 1)
 
     def native_cycle(self, record):
@@ -358,13 +394,13 @@ def _scenario_actions(components, scenario):
                 counter[0] += 1
                 write(values + [counter[0]])
             actions.append((cmd.time, move))
-        for signal, value in cmd.set.items():
-            comp_name, _, port = signal.partition(".")
+        for target, value in cmd.set.items():
+            comp_name, _, port = target.partition(".")
             comp = components.get(comp_name)
             if comp is None or port not in comp.ports:
-                raise ConfigurationError(f"scenario: set {signal!r}: no such port")
+                raise ConfigurationError(f"scenario: set {target!r}: no such port")
             if comp.ports[port].causality not in ("input", "parameter"):
-                raise ConfigurationError(f"scenario: set {signal!r}: it is an {comp.ports[port].causality}")
+                raise ConfigurationError(f"scenario: set {target!r}: it is an {comp.ports[port].causality}")
             value = convert(f"scenario: set at t = {cmd.time:g} s: {comp_name}", comp.ports[port], value)
             write = comp.writer([port])
             actions.append((cmd.time, lambda write=write, value=value: write([value])))

@@ -2,6 +2,7 @@
 tracking summary, and the paper's figures (19: desired and measured positions, 21: errors)."""
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,7 +55,9 @@ class ResultsFile:
             self._write(rows, n)
 
     def _write(self, rows, n):
-        np.savetxt(self.file, rows[self.written:n], delimiter=",", fmt="%.17g")
+        text = io.StringIO()
+        np.savetxt(text, rows[self.written:n], delimiter=",", fmt="%.17g")
+        self.file.write(text.getvalue())  # one write of whole rows: a kill leaves no half row
         self.file.flush()
         self.written, self.last = n, time.monotonic()
 

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import shutil
+
 import pytest
 
 from cosim import build, robot
@@ -10,6 +12,7 @@ from cosim import build, robot
 ROOT = Path(__file__).resolve().parent.parent
 JANUS_URDF = ROOT / "examples" / "janus" / "janus.urdf"
 ARM7_URDF = ROOT / "examples" / "arm7" / "arm7.urdf"
+JANUS = ROOT / "examples" / "janus"
 
 
 class Built:
@@ -39,3 +42,25 @@ def arm7(tmp_path_factory) -> Built:
 @pytest.fixture(params=[2, 3], ids=["fmi2", "fmi3"])
 def fmi(request) -> int:
     return request.param
+
+
+@pytest.fixture
+def workdir(janus, tmp_path):
+    """The Janus system files and FMUs in a scratch folder, to be broken by each test."""
+    for f in ("pid.toml", "table2.toml"):
+        shutil.copy(JANUS / f, tmp_path / f)
+    fmus = tmp_path / "fmus"
+    fmus.mkdir()
+    for p in janus.paths:
+        shutil.copy(p, fmus / p.name)
+    text = (tmp_path / "pid.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    (tmp_path / "pid.toml").write_text(text)
+    return tmp_path
+
+
+def edit(path: Path, old: str, new: str):
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new, 1))
+
+

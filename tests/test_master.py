@@ -1,6 +1,5 @@
 """The master algorithm: port order, Jacobi, the python-control LTI check, Table 2, and bad
 input through the `cosim` command."""
-import shutil
 import textwrap
 from pathlib import Path
 
@@ -11,6 +10,7 @@ from cosim import build, master, robot, scenario, system
 from cosim.cli import main
 from cosim.component import Port, PythonComponent
 from cosim.fmu import FMU
+from conftest import edit
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -132,26 +132,6 @@ def test_table2_pidff_beats_pid_on_both_joints(janus, tmp_path):
 
 
 # ------------------------------------------------------------------------ bad input
-
-
-@pytest.fixture
-def workdir(janus, tmp_path):
-    """The Janus system files and FMUs in a scratch folder, to be broken by each test."""
-    for f in ("pid.toml", "table2.toml"):
-        shutil.copy(JANUS / f, tmp_path / f)
-    fmus = tmp_path / "fmus"
-    fmus.mkdir()
-    for p in janus.paths:
-        shutil.copy(p, fmus / p.name)
-    text = (tmp_path / "pid.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
-    (tmp_path / "pid.toml").write_text(text)
-    return tmp_path
-
-
-def edit(path: Path, old: str, new: str):
-    text = path.read_text()
-    assert old in text
-    path.write_text(text.replace(old, new, 1))
 
 
 def run_cli(workdir, capsys, *extra):

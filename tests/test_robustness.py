@@ -1,0 +1,272 @@
+"""Nothing lost, nothing crashes: runs stopped by SIGINT, SIGTERM and SIGKILL keep what they
+computed, in the compiled cycle and the Python loop; bad input of every kind is a one-line
+message and exit 2; hostile packages are refused."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import textwrap
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim import build, master, system
+from cosim.cli import main
+from cosim.fmu import FMU
+from cosim.results import Results
+from conftest import edit
+
+TESTS = Path(__file__).resolve().parent
+H = 0.01
+
+
+# ------------------------------------------------------------------------------ signals
+
+def start(workdir, *extra, stop="3600"):
+    env = dict(os.environ, PYTHONPATH=str(TESTS))
+    return subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"),
+                             "--out", str(workdir / "out"), "--stop-time", stop, *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            cwd=workdir)  # not the source tree: the installed package
+
+
+def wait_for_rows(path: Path, rows: int, proc, timeout=60.0):
+    """Until results.csv holds this many rows (it is flushed every second of wall time)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if path.exists() and path.read_text().count("\n") > rows:
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    raise AssertionError(f"{path} has no {rows} rows after {timeout} s")
+
+
+def python_loop(workdir):
+    """A Python component in the system: the run goes through the Python loop."""
+    with open(workdir / "pid.toml", "a") as f:
+        f.write('\n[components.probe]\npython = "pycomponents:Gain"\n')
+
+
+def unpack_dirs(pid):
+    return list(Path(tempfile.gettempdir()).glob(f"cosim-fmu-{pid}-*"))
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+@pytest.mark.parametrize("sig, status, word", [(signal.SIGINT, 130, "interrupted"),
+                                                (signal.SIGTERM, 143, "terminated (SIGTERM)")])
+def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, status, word):
+    if loop == "python":
+        python_loop(workdir)
+    proc = start(workdir)  # stderr is a pipe, not a terminal: no progress reports to wait on
+    wait_for_rows(workdir / "out" / "results.csv", 10, proc)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == status, err
+    m = re.fullmatch(rf"cosim run: {re.escape(word)} at t = ([\d.]+) s \(the (\d+) samples before "
+                     r"it are in .*results.csv\)\n", err)
+    assert m, err
+    t, samples = float(m.group(1)), int(m.group(2))
+    assert 0 < t < 3600 and samples == round(t / H)
+    res = Results.read_csv(workdir / "out" / "results.csv")
+    assert len(res) == samples
+    assert np.allclose(res.time, np.arange(samples) * H, atol=1e-9)
+    info = json.loads((workdir / "out" / "run.json").read_text())
+    assert info["samples"] == samples and info["status"].startswith(f"stopped: {word}")
+    assert not unpack_dirs(proc.pid)
+
+
+def test_sigkill_loses_at_most_the_last_second(workdir):
+    proc = start(workdir)
+    csv = workdir / "out" / "results.csv"
+    wait_for_rows(csv, 10, proc)
+    time.sleep(1.5)
+    before = csv.read_text().count("\n") - 1  # rows on disk now; another flush may follow
+    proc.kill()
+    proc.communicate()
+    res = Results.read_csv(csv)  # whole rows only: each flush is one write
+    assert len(res) >= before > 0
+    assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
+    assert json.loads((workdir / "out" / "run.json").read_text())["status"] == "running"
+    # the killed process's unpacked FMUs are removed by the next one that unpacks any
+    assert unpack_dirs(proc.pid)
+    FMU(next((workdir / "fmus").glob("PID_fmi2.fmu")))
+    assert not unpack_dirs(proc.pid)
+
+
+# ------------------------------------------------------------------------- master edges
+
+def test_compiled_cycle_has_no_limit_on_values_per_call(tmp_path):
+    """Generator for 300 joints: 900 outputs read in one call, in both loops alike."""
+    gen = FMU(build.build([build.Request("Generator", 300)], tmp_path, (2,), log=lambda m: None)[0])
+    record = [("g", f"reference[{k}]") for k in range(1, 901)]
+    results = []
+    for native in (True, False):
+        comps = {"g": gen.instantiate("g", {f"InitialPos[{j}]": 0.001 * j for j in range(1, 301)})}
+        sampler = master.Sampler(comps, [], H, native=native)
+        assert (sampler.native_cycle(record) is not None) == native
+        results.append(sampler.run(0.05, record).rows)
+    assert np.array_equal(results[0], results[1])
+    assert results[0][-1, 300] == pytest.approx(0.3)
+
+
+def test_failing_scenario_set_says_when(workdir, capsys):
+    sc = workdir / "late.toml"
+    sc.write_text(textwrap.dedent("""
+        [[command]]
+        time = 0.5
+        set = { "joint1.GearRatio" = 10.0 }
+
+        [[command]]
+        time = 7.0
+        moveTo = [1.0, 1.0]
+        duration = 1.0
+    """))
+    code = main(["run", str(workdir / "pid.toml"), "--scenario", str(sc), "--out", str(workdir / "out"),
+                 "--stop-time", "1"])
+    err = capsys.readouterr().err
+    assert code == 1
+    assert "1 scenario command(s) after the stop time 1 s are not run (the first at 7 s)" in err
+    assert "at t = 0.5 s" in err and "GearRatio" in err and "50 samples" in err
+    assert len(Results.read_csv(workdir / "out" / "results.csv")) == 50
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--stop-time", "0"], "must be a positive number of seconds, not '0'"),
+    (["--stop-time", "nan"], "not 'nan'"),
+    (["--stop-time", "inf"], "not 'inf'"),
+    (["--stop-time", "-1"], "not '-1'"),
+    (["--stop-time", "1e12"], "GiB of results"),
+    (["--stop-time", "0.015"], "not a positive multiple of the period"),
+])
+def test_bad_stop_times(workdir, capsys, args, message):
+    try:
+        code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), *args])
+    except SystemExit as e:  # argparse's usage error
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and message in err, err
+    assert "internal error" not in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("file, old, new, message", [
+    ("pid.toml", "CountsPerRev = 2000", "CountsPerRev = 4294969296", "outside the 32-bit range"),
+    ("pid.toml", "CountsPerRev = 2000", "CountsPerRev = inf", "CountsPerRev is an Integer, not inf"),
+    ("pid.toml", "GearRatio = 66.0", "GearRatio = inf", "GearRatio is a Real, finite, not inf"),
+    ("pid.toml", "GearRatio = 66.0", "GearRatio = nan", "GearRatio is a Real, finite, not nan"),
+    ("pid.toml", 'fmu_dir = "fmus"', "fmu_dir = 5", "fmu_dir must be a folder name"),
+    ("pid.toml", 'fmu = "PID_fmi2.fmu"', "python = 5", "must be 'package.module:Class'"),
+    ("pid.toml", 'fmu = "PID_fmi2.fmu"', 'python = "os:system"', "os:system is not a cosim Component class"),
+    ("pid.toml", "[record]", "connections = 5\n[record]", "unknown keys"),
+    ("table2.toml", None, "command = 5", "command must be an array of tables"),
+    ("table2.toml", 'generator = "generator"', "generator = 5", "generator must be a component name"),
+    ("table2.toml", None, '[[command]]\ntime = 0.5\nset = { "pid1.Kp" = "fast" }', "Kp is a Real, finite, not 'fast'"),
+])
+def test_bad_files_are_usage_errors(workdir, capsys, file, old, new, message):
+    if old is None:
+        (workdir / file).write_text(new)
+    else:
+        edit(workdir / file, old, new)
+    code = main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"),
+                 "--out", str(workdir / "out"), "--stop-time", "1"])
+    err = capsys.readouterr().err
+    assert code == 2 and message in err, err
+    assert len(err.strip().splitlines()) == 1 and "internal error" not in err
+
+
+def test_python_target_is_checked_before_it_is_called(workdir, capsys, monkeypatch):
+    """Naming a function instead of a Component class must not call it."""
+    monkeypatch.syspath_prepend(str(TESTS))
+    monkeypatch.setenv("ROBOCOSIM_TEST_MARKER", str(workdir / "called"))
+    with open(workdir / "pid.toml", "a") as f:
+        f.write('\n[components.probe]\npython = "pycomponents:side_effect"\n')
+    code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), "--stop-time", "1"])
+    assert code == 2 and "not a cosim Component class" in capsys.readouterr().err
+    assert not (workdir / "called").exists()
+
+
+def test_out_naming_a_file(workdir, capsys):
+    (workdir / "file").write_text("")
+    assert main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "file"), "--stop-time", "1"]) == 2
+    assert "a file of that name exists" in capsys.readouterr().err
+
+
+def test_output_to_a_closed_pipe(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--joints", "1", "--fmi", "2",
+                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            cwd=tmp_path)
+    proc.stdout.close()  # as `| head -0` does
+    err = proc.stderr.read().decode()
+    proc.wait()
+    assert proc.returncode == 141 and err == "", err
+
+
+# ---------------------------------------------------------------------- hostile packages
+
+def ssp_copy(source: Path, target: Path, change=None, extra=()):
+    """A copy of an SSP package with its SSD edited by change(text) and extra entries."""
+    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(target, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "SystemStructure.ssd" and change:
+                data = change(data.decode()).encode()
+            zout.writestr(item, data)
+        for name, data in extra:
+            zout.writestr(name, data)
+    return target
+
+
+@pytest.fixture
+def janus_ssp(workdir):
+    from cosim import ssp
+    return ssp.export(system.load(workdir / "pid.toml"), workdir / "janus.ssp")
+
+
+def test_ssp_unpacks_only_what_it_references(janus_ssp, tmp_path):
+    from cosim import ssp
+    bomb = ssp_copy(janus_ssp, tmp_path / "b.ssp", extra=[("resources/junk.bin", b"\0" * (64 * 2 ** 20))])
+    assert bomb.stat().st_size < 2 ** 20
+    spec = ssp.load(bomb)
+    folder = next(iter(spec.components.values())).fmu.parent.parent
+    assert not (folder / "resources" / "junk.bin").exists()
+    assert {p.name for p in (folder / "resources").iterdir()} == \
+        {"parameters.ssv"} | {c.fmu.name for c in spec.components.values()}
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda t: t.replace('source="resources/PID_fmi2.fmu"', 'source="../PID_fmi2.fmu"'), "points outside the package"),
+    (lambda t: t.replace('source="resources/PID_fmi2.fmu"', 'source="/etc/PID_fmi2.fmu"'), "points outside the package"),
+    (lambda t: t.replace('source="resources/PID_fmi2.fmu"', 'source="file:///tmp/PID_fmi2.fmu"'), "points outside the package"),
+    (lambda t: t.replace('source="resources/parameters.ssv"', 'source="../../etc/passwd"'), "points outside the package"),
+    (lambda t: t.replace('source="resources/parameters.ssv"', 'source="resources/missing.ssv"'), "is not in the package"),
+])
+def test_ssp_references_stay_inside(janus_ssp, tmp_path, capsys, change, message):
+    bad = ssp_copy(janus_ssp, tmp_path / "bad.ssp", change)
+    assert main(["run", str(bad), "--out", str(tmp_path / "out"), "--stop-time", "0.1"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1
+
+
+def test_ssp_bomb_in_a_referenced_entry_is_refused(janus_ssp, tmp_path, capsys):
+    bad = ssp_copy(janus_ssp, tmp_path / "bad.ssp",
+                   lambda t: t.replace('source="resources/parameters.ssv"', 'source="resources/big.ssv"'),
+                   extra=[("resources/big.ssv", b" " * (64 * 2 ** 20))])
+    assert main(["run", str(bad), "--out", str(tmp_path / "out"), "--stop-time", "0.1"]) == 2
+    assert "a ratio above" in capsys.readouterr().err
+
+
+def test_validate_refuses_unsafe_zip_entries(janus, tmp_path, capsys):
+    bad = tmp_path / "PID.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            zout.writestr(item, zin.read(item.filename))
+        zout.writestr("../../evil.txt", "x")
+    assert main(["validate", "--no-simulate", str(bad)]) == 1
+    assert "unsafe zip entry: ../../evil.txt: a path outside the package" in capsys.readouterr().out
+    with pytest.raises(Exception, match="a path outside the package"):
+        FMU(bad)
