@@ -67,7 +67,7 @@ def main():
             r = robot.load(ROOT / "examples" / "janus" / "janus.urdf")
             reqs = [build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
             reqs += [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS]
-            build.build(reqs, fmus, (2,), log=lambda m: None)
+            build.build(reqs, fmus, (2,))
         spec = janus_system(fmus)
         package = ssp.export(spec, tmp / "janus.ssp")
         program = monolithic.compile_program(spec, tmp / "monolithic")

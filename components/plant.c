@@ -86,6 +86,8 @@ static int32_t encoder_count(const Block *b, int j, double q) {
 
 static int crossed(double before, double after, double at) { return (before < at) != (after < at); }
 
+static int unit_sign(int32_t s) { return s == 1 || s == -1; } /* not abs(): INT32_MIN */
+
 BlockStatus block_init(Block *b) {
     const double *r = b->r;
     char msg[160];
@@ -93,8 +95,8 @@ BlockStatus block_init(Block *b) {
         const char *bad = !(r[V_R + j] > 0) ? "R" : !(r[V_L + j] > 0) ? "L"
                           : !(r[V_GearRatio + j] != 0) ? "GearRatio" : !(r[V_V_max + j] > 0) ? "V_max"
                           : !(r[V_Jm + j] >= 0) ? "Jm" : b->i[V_CountsPerRev + j] <= 0 ? "CountsPerRev"
-                          : abs(b->i[V_MotorPolarity + j]) != 1 ? "MotorPolarity"
-                          : abs(b->i[V_EncoderPolarity + j]) != 1 ? "EncoderPolarity" : NULL;
+                          : !unit_sign(b->i[V_MotorPolarity + j]) ? "MotorPolarity"
+                          : !unit_sign(b->i[V_EncoderPolarity + j]) ? "EncoderPolarity" : NULL;
         if (bad) {
             snprintf(msg, sizeof msg, "Plant: %s[%d] is out of range", bad, j + 1);
             b->log(b, BLOCK_ERROR, msg);

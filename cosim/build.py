@@ -108,9 +108,10 @@ def cached_build(name: str, source_dir: Path, product: str, options: list[str], 
 
 
 def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 3),
-          log=print, resources: dict[str, dict[str, Path]] | None = None) -> list[Path]:
+          resources: dict[str, dict[str, Path]] | None = None, sanitize: bool = False) -> list[Path]:
     """Build one FMU per request and FMI version into out_dir; returns their paths.
-    resources maps a block to files to put in the FMU's resources/ folder."""
+    resources maps a block to files to put in the FMU's resources/ folder; sanitize builds
+    the binaries with AddressSanitizer and UBSan (they then load only with libasan preloaded)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     resources = resources or {}
@@ -131,7 +132,8 @@ def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 
         (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
         logf = tmp / "build.log"
         args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(tmp / "build"), f"-DGENERATED={gen}",
-                f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}"]
+                f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}",
+                f"-DSANITIZE={'ON' if sanitize else 'OFF'}"]
         try:
             _run(args, logf, "configuring the FMU build")
             _run([_cmake(), "--build", str(tmp / "build"), "-j", str(os.cpu_count() or 2)], logf,

@@ -39,7 +39,7 @@ def cmd_build(args) -> int:
     requests = [build.Request(b, n) for b in build.CONTROL_BLOCKS] + requests
     try:
         paths = build.build(requests, args.out, _fmi_versions(args.fmi),
-                            log=lambda m: print(m, file=sys.stderr), resources=resources)
+                            resources=resources)
     except (build.BuildError, SpecError) as e:
         print(f"cosim build: {e}", file=sys.stderr)
         return 1

@@ -152,7 +152,7 @@ class FMUComponent(Component):
         get, set_, _ = _FUNCTIONS[fmu.fmi_version]
         self._get = {t: getattr(self._fmu, f) for t, f in get.items()}  # FMPy's checked wrappers
         self._set = {t: getattr(self._fmu, f) for t, f in set_.items()}
-        self._initialized = self._terminated = False
+        self._initialized = self._terminated = self._failed = False
 
     # -- logging: the FMU's messages are kept for error reports and passed to `logging`
     def _record(self, status: int, category: bytes, message: bytes) -> None:
@@ -264,6 +264,7 @@ class FMUComponent(Component):
                 [address(set_[t]) for t in TYPES], address(step))
 
     def error(self, what: str) -> ComponentError:
+        self._failed = True  # after fmiError the standard allows only getters, reset and free
         return ComponentError(f"{self.name}: {what} failed{self._last_errors()}")
 
     def step(self, t: float, h: float) -> None:
@@ -282,9 +283,9 @@ class FMUComponent(Component):
         if self._terminated:
             return
         self._terminated = True
-        if self._initialized:
+        if self._initialized and not self._failed:
             try:
                 self._fmu.terminate()
             except Exception:
-                pass  # a failed instance may refuse terminate; it is freed all the same
+                pass  # it is freed all the same
         self._fmu.freeInstance()

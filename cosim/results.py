@@ -30,10 +30,17 @@ class Results:
 
     @classmethod
     def read_csv(cls, path: str | Path) -> "Results":
-        from fmpy.util import read_csv
-        data = read_csv(str(path))
-        names = list(data.dtype.names)
-        rows = np.column_stack([data[n].astype(float) for n in names]) if len(data) else np.empty((0, len(names)))
+        """A results.csv, also one whose writer was killed in the middle of a line (the cut
+        line is left out)."""
+        lines = Path(path).read_text().splitlines(keepends=True)
+        if not lines:
+            raise ValueError(f"{path} is empty")
+        if not lines[-1].endswith("\n") and len(lines) > 1:
+            lines.pop()
+        names = [n.strip().strip('"') for n in lines[0].split(",")]
+        rows = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.empty((0, len(names)))
+        if rows.shape[1] != len(names):
+            raise ValueError(f"{path}: {rows.shape[1]} columns under {len(names)} names")
         return cls(names[1:], rows)
 
 
@@ -41,7 +48,8 @@ class ResultsFile:
     """results.csv written while a run goes: the header at once, then the new rows whenever
     `interval` seconds of wall time have passed since the last write, and the rest at close,
     each write flushed to the operating system, so that a killed process (SIGKILL, out of
-    memory) loses at most the last interval."""
+    memory) loses at most the last interval (and may leave its last line cut, which
+    Results.read_csv leaves out)."""
 
     def __init__(self, path: str | Path, names: list[str], interval: float = 1.0):
         self.file = open(path, "w")

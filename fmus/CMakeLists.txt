@@ -7,6 +7,7 @@ project(robocosim_fmus C)
 set(FMI_HEADERS "" CACHE PATH "folder with fmi2Functions.h and fmi3Functions.h (fmpy/c-code)")
 set(GENERATED "" CACHE PATH "folder with blocks.cmake and one <Block>_fmi<v>/model.h per FMU")
 set(COMPONENTS "${CMAKE_CURRENT_SOURCE_DIR}/../components" CACHE PATH "the block equations")
+option(SANITIZE "build with AddressSanitizer and UndefinedBehaviorSanitizer (the tests' fuzzer)" OFF)
 
 set(CMAKE_C_STANDARD 99)
 set(CMAKE_C_STANDARD_REQUIRED ON)
@@ -30,6 +31,11 @@ function(robocosim_fmu block version)
   target_compile_options(${target} PRIVATE -Wall -Wextra -Werror -fvisibility=hidden)
   target_link_options(${target} PRIVATE -Wl,--version-script=${SHELL_DIR}/exports.map
                       -Wl,--no-undefined -Wl,--as-needed)
+  if(SANITIZE)
+    target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-sanitize-recover=all
+                           -fno-omit-frame-pointer -O1 -g)
+    target_link_options(${target} PRIVATE -fsanitize=address,undefined)
+  endif()
   target_link_libraries(${target} PRIVATE m)
   set_target_properties(${target} PROPERTIES PREFIX "" OUTPUT_NAME ${block}
                         LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/${target})

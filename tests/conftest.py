@@ -22,7 +22,7 @@ class Built:
         self.robot = robot.load(urdf)
         requests = [build.Request(b, self.robot.n) for b in build.CONTROL_BLOCKS]
         requests += [build.Request(b, self.robot.n, self.robot.starts(b)) for b in build.ROBOT_BLOCKS]
-        self.paths = build.build(requests, out, (2, 3), log=lambda m: None)
+        self.paths = build.build(requests, out, (2, 3))
 
     def path(self, block: str, version: int) -> Path:
         p = next(p for p in self.paths if p.name == f"{block}_fmi{version}.fmu")

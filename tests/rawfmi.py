@@ -85,6 +85,16 @@ class Raw:
         return self.lib.fmi3InstantiateCoSimulation(name, token, resources, False, logging_on,
                                                     False, False, None, 0, None, logger, None)
 
+    def instantiate_me(self, name=b"x"):
+        """A model-exchange instance (the Plant's)."""
+        if self.version == 2:
+            return self.lib.fmi2Instantiate(name, 0, self.token, None, C.byref(self.callbacks), 0, 0)
+        f = self.lib.fmi3InstantiateModelExchange
+        f.restype = C.c_void_p
+        f.argtypes = [C.c_char_p, C.c_char_p, C.c_char_p, C.c_bool, C.c_bool, C.c_void_p,
+                      type(self.log3)]
+        return f(name, self.token, None, False, False, None, self.log3)
+
     def initialize(self, h):
         if self.version == 2:
             s = self.lib.fmi2SetupExperiment(h, 0, 0.0, 0.0, 0, 0.0)

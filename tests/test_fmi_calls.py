@@ -1,6 +1,7 @@
 """Illegal calls return an error status with a logged message and never crash, in both
 shells; logging honours loggingOn and the categories; resources are located per standard."""
 import math
+import re
 
 import pytest
 
@@ -132,3 +133,117 @@ def test_fmi3_null_log_message(janus, tmp_path):
     raw.free(h)
     raw.free(h)
     assert raw.messages == []
+
+
+# ------------------------------------------------------------- edges that once gave status OK
+
+def _raw(janus, block, fmi, tmp_path):
+    return Raw(janus.path(block, fmi), tmp_path)
+
+
+@pytest.mark.parametrize("t, h", [(math.nan, 0.01), (math.inf, 0.01), (-math.inf, 0.01),
+                                  (0.0, math.nan), (0.0, math.inf), (0.0, 0.0)])
+def test_do_step_refuses_non_finite_times(raw, t, h):
+    h_ = raw.instantiate()
+    assert raw.initialize(h_) == 0
+    assert raw.do_step(h_, t, h) == ERROR
+    assert any("not finite" in m or "must be positive" in m for m in raw.errors())
+    raw.free(h_)
+
+
+@pytest.mark.parametrize("start", [math.nan, math.inf])
+def test_start_time_must_be_finite(raw, start):
+    h = raw.instantiate()
+    if raw.version == 2:
+        status = raw.lib.fmi2SetupExperiment(h, 0, 0.0, start, 0, 0.0)
+    else:
+        status = raw.lib.fmi3EnterInitializationMode(h, False, 0.0, start, False, 0.0)
+    assert status == ERROR and any("startTime" in m and "not finite" in m for m in raw.errors())
+    raw.free(h)
+
+
+def test_set_time_must_be_finite(janus, fmi, tmp_path):
+    import ctypes as C
+    raw = _raw(janus, "Plant", fmi, tmp_path)
+    f = getattr(raw.lib, f"fmi{fmi}SetTime")
+    f.argtypes = [C.c_void_p, C.c_double]
+    inst = raw.instantiate_me()
+    assert raw.initialize(inst) == 0
+    assert f(inst, math.nan) == ERROR and any("setTime: time nan is not finite" in m for m in raw.errors())
+    raw.free(inst)
+
+
+@pytest.mark.parametrize("value", [math.inf, -math.inf])
+def test_infinite_inputs_are_refused(raw, value):
+    h = raw.instantiate()
+    assert raw.set_real(h, raw.vr["Voltage"], value) == ERROR
+    assert any('"Voltage" set to' in m and "Inf (not a finite number)" in m for m in raw.errors())
+    raw.free(h)
+
+
+def test_overflow_is_an_error_naming_the_variable(janus, fmi, tmp_path):
+    """PID with Ref = 1e308, Sen = -1e308: the error e overflows; once it gave NaN with OK."""
+    raw = _raw(janus, "PID", fmi, tmp_path)
+    h = raw.instantiate()
+    assert raw.initialize(h) == 0
+    assert raw.set_real(h, raw.vr["Ref"], 1e308) == 0 and raw.set_real(h, raw.vr["Sen"], -1e308) == 0
+    status, _ = raw.get_real(h, raw.vr["Out"])
+    assert status == ERROR
+    assert any(re.match(r'PID: "(Out|e)" became (NaN|\+Inf) computing the outputs', m)
+               for m in raw.errors()), raw.errors()
+    raw.free(h)
+
+
+@pytest.mark.parametrize("max_substep, h, message", [
+    (1e-300, 0.01, "1e+298 substeps of max_substep = 1e-300 s"),
+    (5e-3, 1e7, "2e+09 substeps of max_substep = 0.005 s"),
+])
+def test_plant_refuses_steps_it_cannot_honour(janus, fmi, tmp_path, max_substep, h, message):
+    import time
+    raw = _raw(janus, "Plant", fmi, tmp_path)
+    inst = raw.instantiate()
+    assert raw.set_real(inst, raw.vr["max_substep"], max_substep) == 0
+    assert raw.initialize(inst) == 0
+    start = time.monotonic()
+    assert raw.do_step(inst, 0.0, h) == ERROR
+    assert time.monotonic() - start < 5  # refused, not run for hours
+    assert any(message in m for m in raw.errors()), raw.errors()
+    raw.free(inst)
+
+
+def test_parent_out_of_range_is_refused(janus, fmi, tmp_path):
+    raw = _raw(janus, "RobotModel", fmi, tmp_path)
+    h = raw.instantiate()
+    assert raw.set_integer(h, raw.vr["parent[2]"], -2 ** 31) == 0
+    assert raw.initialize(h) == ERROR
+    assert any("parent[2] = -2147483648 must be 0 (the base) or a joint before it" in m
+               for m in raw.errors()), raw.errors()
+    raw.free(h)
+
+
+def test_null_out_pointers_are_errors(janus, fmi, tmp_path):
+    import ctypes as C
+    raw = _raw(janus, "Plant", fmi, tmp_path)
+    L = raw.lib
+    inst = raw.instantiate_me()
+    assert raw.initialize(inst) == 0
+    calls = []
+    if fmi == 2:
+        calls = [("fmi2GetRealStatus", [C.c_void_p, C.c_int, C.c_void_p], (inst, 2, None)),
+                 ("fmi2GetBooleanStatus", [C.c_void_p, C.c_int, C.c_void_p], (inst, 4, None)),
+                 ("fmi2SetDebugLogging", [C.c_void_p, C.c_int, C.c_size_t, C.c_void_p], (inst, 1, 2, None)),
+                 ("fmi2NewDiscreteStates", [C.c_void_p, C.c_void_p], (inst, None)),
+                 ("fmi2GetContinuousStates", [C.c_void_p, C.c_void_p, C.c_size_t], (inst, None, 6)),
+                 ("fmi2GetDerivatives", [C.c_void_p, C.c_void_p, C.c_size_t], (inst, None, 6))]
+    else:
+        calls = [("fmi3GetNumberOfContinuousStates", [C.c_void_p, C.c_void_p], (inst, None)),
+                 ("fmi3GetNumberOfEventIndicators", [C.c_void_p, C.c_void_p], (inst, None)),
+                 ("fmi3SetDebugLogging", [C.c_void_p, C.c_bool, C.c_size_t, C.c_void_p], (inst, True, 2, None)),
+                 ("fmi3GetContinuousStates", [C.c_void_p, C.c_void_p, C.c_size_t], (inst, None, 6))]
+    for name, argtypes, args in calls:
+        f = getattr(L, name)
+        f.argtypes = argtypes
+        assert f(*args) == ERROR, name
+        assert raw.errors() and "NULL" in raw.errors()[-1], (name, raw.errors())
+        assert raw.reset(inst) == 0 and raw.initialize(inst) == 0
+    raw.free(inst)

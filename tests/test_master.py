@@ -84,7 +84,7 @@ def test_lti_closed_loop_matches_python_control(tmp_path):
     urdf = ROOT / "tests" / "data" / "one_joint.urdf"
     r = robot.load(urdf)
     paths = build.build([build.Request("Plant", 1, r.starts("Plant")), build.Request("PID", 1)],
-                        tmp_path, (2,), log=lambda m: None)
+                        tmp_path, (2,))
     kp, ki, kd = 20.0, 0.4, 5.0
     comps = {"plant": FMU(paths[0]).instantiate("plant"),
              "pid": FMU(paths[1]).instantiate("pid", {"Kp": kp, "Ki": ki, "Kd": kd, "u_min": -1e3,

@@ -103,7 +103,7 @@ def test_sigkill_loses_at_most_the_last_second(workdir):
 
 def test_compiled_cycle_has_no_limit_on_values_per_call(tmp_path):
     """Generator for 300 joints: 900 outputs read in one call, in both loops alike."""
-    gen = FMU(build.build([build.Request("Generator", 300)], tmp_path, (2,), log=lambda m: None)[0])
+    gen = FMU(build.build([build.Request("Generator", 300)], tmp_path, (2,))[0])
     record = [("g", f"reference[{k}]") for k in range(1, 901)]
     results = []
     for native in (True, False):

@@ -92,7 +92,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    ENTER("fmi2Terminate", ST_STEP_COMPLETE | ST_EVENT | ST_CONTINUOUS | ST_ERROR);
+    ENTER("fmi2Terminate", ST_STEP_COMPLETE | ST_EVENT | ST_CONTINUOUS);
     inst->state = ST_TERMINATED;
     return fmi2OK;
 }

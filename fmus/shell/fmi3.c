@@ -128,7 +128,7 @@ fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
-    ENTER("fmi3Terminate", ST_STEP_COMPLETE | ST_EVENT | ST_CONTINUOUS | ST_ERROR);
+    ENTER("fmi3Terminate", ST_STEP_COMPLETE | ST_EVENT | ST_CONTINUOUS);
     inst->state = ST_TERMINATED;
     return fmi3OK;
 }
