@@ -1,10 +1,12 @@
 """--profile and --realtime: consistency of the timings, not speed thresholds."""
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from cosim import master, scenario, system
+from cosim.component import Port, PythonComponent
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -15,24 +17,58 @@ def janus_sampler(janus, name="pid.toml"):
     return spec, master.Sampler(system.instantiate(spec), spec.connections, spec.period)
 
 
-def test_profile_adds_up(janus, tmp_path):
-    spec, sampler = janus_sampler(janus, "pidff.toml")
-    res = sampler.run(1.0, spec.measured, scenario.load(JANUS / "table2.toml"), profile=True)
+class Slow(PythonComponent):
+    """A component of known cost: each step takes at least `ms`."""
+
+    def __init__(self, name, ms=2.0):
+        super().__init__(name, [Port("u", "Real", "input", start=0.0)])
+        self.seconds = ms / 1e3
+
+    def step(self, t, h):
+        time.sleep(self.seconds)
+        super().step(t, h)
+
+
+def test_profile_against_an_independent_clock(janus, tmp_path):
+    """A component that sleeps 2 ms in its step sits in the Janus loop: the profile must charge
+    those 2 ms to it and to nobody else, and the profiled times must fit inside the wall time
+    the run took on a clock that the profile does not read."""
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    comps = system.instantiate(spec)
+    comps["slow"] = Slow("slow")
+    connections = spec.connections + [("generator", "reference[1]", "slow", "u")]
+    sampler = master.Sampler(comps, connections, spec.period)
+    samples = 50
+    start = time.monotonic()
+    res = sampler.run(samples * spec.period - spec.period, spec.measured, profile=True)
+    wall = time.monotonic() - start
     timing = res.timing
-    assert timing.samples == len(res) == 101
+    assert timing.samples == len(res) == samples
     shares = timing.component_cycle_us()
-    assert set(shares) == set(spec.components)
-    total = sum(shares.values())
+    assert set(shares) == set(comps)
     # the clock is read once between consecutive calls: the shares partition the cycle
-    assert np.max(np.abs(total - timing.cycle_us)) <= 1e-6
-    assert np.all(timing.cycle_us > 0) and np.all(timing.step_ns[:-1].sum(axis=1) > 0)
+    assert np.max(np.abs(sum(shares.values()) - timing.cycle_us)) <= 1e-6
+    slow_step = timing.step_ns[:-1, timing.names.index("slow")] / 1e3
+    assert np.all(slow_step >= 2000)
+    others = [timing.step_ns[:-1, j] / 1e3 for j, n in enumerate(timing.names) if n != "slow"]
+    assert np.median(np.sum(others, axis=0)) < np.median(slow_step)
+    profiled = (timing.exchange_ns.sum() + timing.step_ns.sum()) / 1e9
+    assert 2e-3 * (samples - 1) <= profiled <= wall
     timing.write_csv(tmp_path / "timing.csv", res.time)
     timing.plot_timeline(tmp_path / "timeline.png")
     from fmpy.util import read_csv
     data = read_csv(str(tmp_path / "timing.csv"))
-    assert len(data) == 101 and "plant_us" in data.dtype.names and "step.plant_us" in data.dtype.names
+    assert len(data) == samples and "slow_us" in data.dtype.names and "step.plant_us" in data.dtype.names
     assert (tmp_path / "timeline.png").stat().st_size > 0
     assert "p99" in timing.summary()
+
+
+def test_compiled_cycle_profile(janus):
+    """The compiled cycle times its calls in C: every call of every sample is there."""
+    spec, sampler = janus_sampler(janus, "pidff.toml")
+    res = sampler.run(1.0, spec.measured, scenario.load(JANUS / "table2.toml"), profile=True)
+    assert res.timing.samples == len(res) == 101
+    assert np.all(res.timing.cycle_us > 0) and np.all(res.timing.step_ns[:-1].sum(axis=1) > 0)
 
 
 def test_realtime_paces_to_the_wall_clock(janus):
