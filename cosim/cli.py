@@ -87,10 +87,10 @@ def positive_seconds(text: str) -> float:
     return value
 
 
-def cmd_run(args) -> int:
-    import json
-
-    from . import master, results, scenario, system
+def load_run(args):
+    """What `cosim run` (and `hil run`) runs: the system, the scenario, the stop time and the
+    output folder, all checked."""
+    from . import scenario, system
 
     if args.system.lower().endswith(".ssp"):
         from . import ssp
@@ -102,10 +102,22 @@ def cmd_run(args) -> int:
                  if s is not None), None)
     if stop is None:
         raise UsageError("no stop time: give --stop-time, or stop_time in the system or scenario file")
-    out = output_folder(args.out)
+    return spec, sc, stop, output_folder(args.out)
+
+
+def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
+    """Instantiate and run the system, keep everything (see the README's "Bad input"), write
+    the results, plots and summary. setup(components, sampler), before the run, may return an
+    inbox for the run (hil's console); after(components, results, failure) adds what the
+    caller keeps (hil's trace and timing). Returns the exit status."""
+    import json
+
+    from . import master, results, system
+
     components = system.instantiate(spec)
     try:
         sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
+        inbox = setup(components, sampler) if setup else None
     except Exception:
         for c in components.values():
             c.terminate()
@@ -124,7 +136,7 @@ def cmd_run(args) -> int:
     if sc:  # said once the run is set up, as it starts
         late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
         if late:
-            print(f"cosim run: {len(late)} scenario command(s) after the stop time {stop:g} s are "
+            print(f"{_prog(args)}: {len(late)} scenario command(s) after the stop time {stop:g} s are "
                   f"not run (the first at {late[0]:g} s)", file=sys.stderr)
     progress = None
     if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
@@ -133,7 +145,7 @@ def cmd_run(args) -> int:
     failure = None
     try:
         res = sampler.run(stop, record, sc, progress, profile=args.profile,
-                          realtime=args.realtime, sink=csv.update)
+                          realtime=args.realtime, sink=csv.update, inbox=inbox)
     except master.RunError as e:
         res, failure = e.results, e
     except Exception as e:  # refused before the first sample
@@ -148,12 +160,17 @@ def cmd_run(args) -> int:
     if res.timing is not None and len(res):
         res.timing.write_csv(out / "timing.csv", res.time)
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
-    if failure:
-        print(f"cosim run: {failure} (the {len(res)} samples before it are in "
+    if failure and failure.exit_status:
+        print(f"{_prog(args)}: {failure} (the {len(res)} samples before it are in "
               f"{out / 'results.csv'})", file=sys.stderr)
+        if after is not None:
+            after(components, res, failure)
         return failure.exit_status
-    print(f"{spec.name}: {len(res)} samples to {stop:g} s ({args.algorithm}), results in {out}")
-    if desired:
+    if failure:  # a stop that is no failure (the console's `stop`)
+        print(f"{_prog(args)}: {failure}")
+    print(f"{spec.name}: {len(res)} samples to {res.time[-1] if len(res) else 0:g} s ({args.algorithm}), "
+          f"results in {out}")
+    if desired and len(res):
         stats = results.tracking(res, desired, measured)
         text = results.summary_text(stats)
         (out / "summary.txt").write_text(text + "\n")
@@ -164,7 +181,30 @@ def cmd_run(args) -> int:
         print(res.timing.summary())
     if res.pacing is not None:
         print(res.pacing.summary())
+    if after is not None:
+        after(components, res, failure)
     return 0
+
+
+def _prog(args) -> str:
+    return f"{getattr(args, 'prog', 'cosim')} {args.command}"
+
+
+def cmd_run(args) -> int:
+    return execute_run(args, *load_run(args))
+
+
+def add_run_options(r) -> None:
+    """The options `cosim run` and `hil run` share."""
+    r.add_argument("system", help="system file (TOML) or SSP package (.ssp)")
+    r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+    r.add_argument("--stop-time", type=positive_seconds,
+                   help="s (default: from the scenario or the system file)")
+    r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
+    r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+    r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    r.add_argument("--profile", action="store_true",
+                   help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
 
 
 def cmd_export_ssp(args) -> int:
@@ -219,15 +259,7 @@ def parser() -> argparse.ArgumentParser:
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="run a system of components")
-    r.add_argument("system", help="system file (TOML) or SSP package (.ssp)")
-    r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
-    r.add_argument("--stop-time", type=positive_seconds,
-                   help="s (default: from the scenario or the system file)")
-    r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
-    r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
-    r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
-    r.add_argument("--profile", action="store_true",
-                   help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
+    add_run_options(r)
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
     r.set_defaults(func=cmd_run)
 
@@ -246,6 +278,12 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    return dispatch(parser().parse_args(argv))
+
+
+def dispatch(args, prog: str = "cosim", usage_errors: tuple = ()) -> int:
+    """Run args.func(args) as a command: every failure a one-line message and an exit status
+    (2 bad input, 1 a failure, 130/143 a signal, 141 a closed pipe), never a traceback."""
     import os
     import signal
 
@@ -254,30 +292,30 @@ def main(argv=None) -> int:
     from .robot import RobotError
     from .system import SystemFileError
 
-    args = parser().parse_args(argv)
+    args.prog = prog
 
     def terminate(signum, frame):  # SIGTERM as Ctrl-C: stop, keep the results, clean up
-        raise Stopped(signum)
+        raise Stopped.by_signal(signum)
     previous = signal.signal(signal.SIGTERM, terminate)
     try:
         return args.func(args)
-    except (UsageError, SystemFileError, RobotError, ConfigurationError) as e:
-        print(f"cosim {args.command}: {e}", file=sys.stderr)
+    except (UsageError, SystemFileError, RobotError, ConfigurationError, *usage_errors) as e:
+        print(f"{prog} {args.command}: {e}", file=sys.stderr)
         return 2
     except ComponentError as e:
-        print(f"cosim {args.command}: {e}", file=sys.stderr)
+        print(f"{prog} {args.command}: {e}", file=sys.stderr)
         return 1
     except BrokenPipeError:  # the reader went away (| head): nothing more to say to it
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
     except KeyboardInterrupt as e:
         stopped = isinstance(e, Stopped)
-        print(f"cosim {args.command}: {e if stopped else 'interrupted'}", file=sys.stderr)
+        print(f"{prog} {args.command}: {e if stopped else 'interrupted'}", file=sys.stderr)
         return e.exit_status if stopped else 130
     except Exception as e:  # a bug of ours or a library's: still one line, unless debugging
         if os.environ.get("COSIM_DEBUG"):
             raise
-        print(f"cosim {args.command}: internal error: {type(e).__name__}: {e} "
+        print(f"{prog} {args.command}: internal error: {type(e).__name__}: {e} "
               "(COSIM_DEBUG=1 shows where)", file=sys.stderr)
         return 1
     finally:

@@ -34,12 +34,16 @@ MAX_RESULTS_BYTES = 4 * 2 ** 30
 
 
 class Stopped(KeyboardInterrupt):
-    """A request to stop (SIGINT, SIGTERM); the text says which, exit_status is 128 + it."""
+    """A request to stop a run: a signal (exit status 128 + it) or a console's `stop`."""
 
-    def __init__(self, signum: int):
-        super().__init__("interrupted" if signum == signal.SIGINT else
-                         f"terminated ({signal.Signals(signum).name})")
-        self.exit_status = 128 + signum
+    def __init__(self, why: str, exit_status: int):
+        super().__init__(why)
+        self.exit_status = exit_status
+
+    @classmethod
+    def by_signal(cls, signum: int) -> "Stopped":
+        return cls("interrupted" if signum == signal.SIGINT else
+                   f"terminated ({signal.Signals(signum).name})", 128 + signum)
 
 
 class _StopRequests:
@@ -63,7 +67,7 @@ class _StopRequests:
 
     def check(self):
         if self.signum is not None:
-            raise Stopped(self.signum)
+            raise Stopped.by_signal(self.signum)
 
     def __exit__(self, *exc):
         for sig, handler in self._previous.items():
@@ -243,12 +247,14 @@ class Sampler:
     def run(self, stop_time: float, record: Sequence[tuple[str, str]] = (),
             scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0,
             profile: bool = False, realtime: bool = False,
-            sink: Callable[[np.ndarray, int], None] | None = None):
+            sink: Callable[[np.ndarray, int], None] | None = None, inbox=None):
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
         paced to the wall clock and the results carry `pacing`. sink(rows, n) is called as the
         run goes (at least every 0.2 s of wall time) with rows[:n] complete: results.csv is
-        written from it, so that a killed run loses at most its last second.
+        written from it, so that a killed run loses at most its last second. inbox (a
+        queue.Queue of functions: a console's commands) is emptied at the start of every
+        sample, each function called there.
 
         SIGINT or SIGTERM ends the run after the sample in which it arrived, in the Python loop
         and the compiled cycle alike; that and any failure come as a RunError that says when,
@@ -286,7 +292,7 @@ class Sampler:
         else:
             timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
             op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
-        pacer = Pacer(h, steps + 1) if realtime else None
+        pacer = self.pacer = Pacer(h, steps + 1) if realtime else None
         done = 0     # samples complete in rows
         current = 0  # the sample being computed
 
@@ -330,6 +336,8 @@ class Sampler:
                     t = start_time + k * h
                     if pacer:
                         pacer.wait(k)
+                    while inbox is not None and not inbox.empty():
+                        inbox.get_nowait()()
                     while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
                         actions[next_action][1]()
                         next_action += 1

@@ -60,6 +60,7 @@ class SystemSpec:
     desired: list[tuple[str, str]]
     measured: list[tuple[str, str]]
     signals: list[tuple[str, str]]
+    fmu_dir: Path | None = None                    # where the fmu names were looked up
 
 
 _CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
@@ -163,7 +164,7 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     if len(lists["desired"]) != len(lists["measured"]):
         raise SystemFileError(f"{path}: record.desired and record.measured must pair up, one per joint")
     return SystemSpec(path, data.get("name", path.stem), period, stop, comps, connections,
-                      lists["desired"], lists["measured"], lists["signals"])
+                      lists["desired"], lists["measured"], lists["signals"], base)
 
 
 def instantiate(spec: SystemSpec) -> dict[str, Component]:
@@ -198,7 +199,11 @@ def _python_component(path: Path, name: str, c: ComponentSpec) -> Component:
     if not (isinstance(cls, type) and issubclass(cls, Component)):
         raise SystemFileError(f"{path}: components.{name}: {c.python} is not a cosim Component "
                               "class (cosim.component.Component)")
+    parameters = dict(c.parameters)
+    for key in getattr(cls, "path_parameters", ()):  # files, named relative to the system file
+        if isinstance(parameters.get(key), str):
+            parameters[key] = str(path.parent / parameters[key])
     try:
-        return cls(name, **c.parameters)
+        return cls(name, **parameters)
     except TypeError as e:  # parameters its constructor does not take
         raise SystemFileError(f"{path}: components.{name}: {e}") from None

@@ -1,0 +1,225 @@
+"""Hardware in the loop: run a system against joint cards on a CAN bus or emulated ones.
+
+`hil run` paces a system file's Sampler in real time with a CAN gateway as its plant, `hil
+emulate` plays the cards for another process, `hil console` attaches to a running loop."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from cosim.cli import UsageError, add_run_options, dispatch, execute_run, load_run
+
+from .emulator import CardEmulator, Faults
+from .protocol import ProtocolError
+
+
+def _gateways(spec):
+    """The system's components that are CAN gateways (spec entries)."""
+    import importlib
+
+    from .gateway import Gateway
+    found = []
+    for name, c in spec.components.items():
+        if c.python:
+            module, _, attr = c.python.partition(":")
+            try:
+                cls = getattr(importlib.import_module(module), attr)
+            except (ImportError, AttributeError):
+                continue  # system.instantiate reports it
+            if isinstance(cls, type) and issubclass(cls, Gateway):
+                found.append(name)
+    return found
+
+
+def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
+    from cosim.fmu import FMU
+    path = fmus / name
+    if not path.is_file():
+        raise UsageError(f"{path} not found: the emulator runs the Plant FMU of `cosim build --robot` "
+                         "(give --fmus DIR)")
+    return FMU(path).instantiate("emulated-cards", parameters or {})
+
+
+def cmd_run(args) -> int:
+    import can
+
+    from .console import Console
+    from .realtime import cpu_times, rt_priority, steal_fraction
+
+    spec, sc, stop, out = load_run(args)
+    gateways = _gateways(spec)
+    if not gateways:
+        raise UsageError(f"{args.system} has no hil.gateway component: nothing talks to the cards")
+    if args.emulate and (args.interface or args.channel):
+        raise UsageError("--emulate runs its own bus: give it or --interface/--channel, not both")
+    faults = Faults.parse(args.fault) if args.fault else None
+    if faults and not args.emulate:
+        raise UsageError("--fault injects faults into emulated cards: it needs --emulate")
+    bus = {"interface": "virtual", "channel": f"robocosim-emulated-{os.getpid()}"} if args.emulate else \
+        {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+    for name in gateways:
+        spec.components[name].parameters.update(bus)
+    plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
+    if args.rt_priority is not None:
+        why = rt_priority(args.rt_priority)
+        if why:
+            print(f"hil run: {why}", file=sys.stderr)
+    args.realtime = True
+    held = {"trace": can.Logger(str(out / args.trace)), "cpu": cpu_times()}
+
+    def setup(components, sampler):
+        for name in gateways:
+            components[name].listeners.append(held["trace"])
+        if plant is not None:  # the cards of the first gateway, listening before it sends
+            held["emulator"] = CardEmulator(plant, components[gateways[0]].protocol, spec.period, bus,
+                                            free_run=args.free_run, faults=faults).start()
+        if args.console:
+            console = held["console"] = Console(sampler, sc.generator if sc else "generator")
+            console.serve_socket(out / "console.sock")
+            if sys.stdin.isatty() or args.console_stdin:
+                console.serve_stdin()
+            return console.inbox
+        return None
+
+    def after(components, res, failure):
+        steal = steal_fraction(held["cpu"], cpu_times())
+        gws = [components[n] for n in gateways]
+        _write_timing(out / "hil_timing.csv", gws, spec.period)
+        for g in gws:
+            print(_summary(g, spec.period, steal))
+            if g.safe is False:
+                print(f"hil run: {g.name}: the cards did not confirm the safe state within "
+                      f"{g.safe_timeout:g} s: check them", file=sys.stderr)
+
+    try:
+        return execute_run(args, spec, sc, stop, out, setup, after)
+    finally:
+        held["trace"].stop()
+        if "console" in held:
+            held["console"].close()
+        if "emulator" in held:
+            held["emulator"].stop()
+        elif plant is not None:
+            plant.terminate()
+
+
+def _write_timing(path: Path, gateways, period: float) -> None:
+    import numpy as np
+    cols, names = [], []
+    for g in gateways:
+        st = g.stats
+        n = min(len(st.reply), len(st.compute) + 1, len(st.bits) + 1)
+        pad = lambda x: np.array((list(x) + [np.nan])[:n], dtype=float)  # noqa: E731
+        cols += [pad(st.reply) * 1e6, pad(st.compute) * 1e6, pad(st.codec) * 1e6,
+                 pad(st.bits) / (g.protocol.bitrate * period) * 100]
+        names += [f"{g.name}.{x}" for x in ("reply_us", "compute_us", "codec_us", "bus_load_pct")]
+    if not cols:
+        return
+    n = min(len(c) for c in cols)
+    data = np.column_stack([np.arange(n) * period] + [c[:n] for c in cols])
+    np.savetxt(path, data, delimiter=",", header=",".join(f'"{x}"' for x in ["time"] + names),
+               comments="", fmt="%.6g")
+
+
+def _summary(g, period: float, steal) -> str:
+    import numpy as np
+    st = g.stats
+    if not st.reply:
+        return f"{g.name}: no cycle completed"
+    reply = np.array(st.reply) * 1e6
+    load = np.array(st.bits) / (g.protocol.bitrate * period) * 100 if st.bits else np.array([0.0])
+    codec = np.array(st.codec) * 1e6 if st.codec else np.array([0.0])
+    text = (f"{g.name}: request -> last reply p50 {np.median(reply):.0f} us, p99 "
+            f"{np.percentile(reply, 99):.0f} us, max {reply.max():.0f} us; gateway encode+decode p50 "
+            f"{np.median(codec):.0f} us for {g.n} cards; bus load {np.median(load):.1f} % at "
+            f"{g.protocol.bitrate / 1e6:g} Mbit/s; {st.stale} stale replies")
+    if st.compute:
+        compute = np.array(st.compute) * 1e6
+        text += f"; last reply -> voltages out p50 {np.median(compute):.0f} us"
+    if steal is not None:
+        text += f"; host CPU steal {100 * steal:.1f} %"
+    return text
+
+
+def cmd_emulate(args) -> int:
+    import tempfile
+    import time
+
+    from .protocol import Protocol
+    if bool(args.robot) == bool(args.fmus):
+        raise UsageError("give --robot URDF or --fmus DIR")
+    with tempfile.TemporaryDirectory(prefix="hil-emulate-") as tmp:
+        if args.robot:
+            from cosim import build, robot
+            data = robot.load(args.robot, args.motors)
+            build.build([build.Request("Plant", data.n, data.starts("Plant"))], tmp, (2,))
+            fmus = Path(tmp)
+        else:
+            fmus = Path(args.fmus)
+        plant = _plant(fmus)
+        n = sum(1 for p in plant.ports if p.startswith("encoder["))
+        protocol = Protocol(args.mapping, n)
+        bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+        emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run,
+                                faults=Faults.parse(args.fault or []))
+        with emulator:
+            print(f"hil emulate: {n} cards (nodes {', '.join(str(j.node) for j in protocol.joints)}) on "
+                  f"{bus or 'python-can config'}, {'free-running' if args.free_run else 'synchronous'} "
+                  f"at {args.period * 1e3:g} ms; Ctrl-C stops", flush=True)
+            while emulator.error is None:
+                time.sleep(0.2)
+    print(f"hil emulate: {emulator.error}", file=sys.stderr)
+    return 1
+
+
+def cmd_console(args) -> int:
+    from .console import attach
+    return attach(args.socket)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="hil", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("run", help="run a system against the joint cards, paced in real time")
+    add_run_options(r)
+    r.add_argument("--interface", help="python-can interface (socketcan, pcan, udp_multicast, ...); "
+                                       "default: python-can's configuration")
+    r.add_argument("--channel", help="python-can channel (can0, ...)")
+    r.add_argument("--emulate", action="store_true", help="emulated cards on a virtual bus, in this process")
+    r.add_argument("--free-run", action="store_true", help="the emulated cards run on the wall clock")
+    r.add_argument("--fault", action="append", help="inject a fault into the emulated cards: drop=P, "
+                   "delay=S, silent=NODE@T, stuck=NODE@T, corrupt=NODE@T, bus_off=T, seed=N")
+    r.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
+    r.add_argument("--trace", default="can.blf", help="the CAN trace in the output folder (.blf or .asc)")
+    r.add_argument("--console", action="store_true",
+                   help="commands on stdin (a terminal) and on DIR/console.sock (hil console)")
+    r.add_argument("--console-stdin", action="store_true", help=argparse.SUPPRESS)
+    r.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("emulate", help="emulate the joint cards of a robot on a CAN bus")
+    e.add_argument("--robot", help="URDF (builds its Plant FMU)")
+    e.add_argument("--motors", help="drive data (default: <robot>.motors.toml)")
+    e.add_argument("--fmus", help="folder with Plant_fmi2.fmu instead of --robot")
+    e.add_argument("--interface", help="python-can interface (default: python-can's configuration)")
+    e.add_argument("--channel", help="python-can channel")
+    e.add_argument("--mapping", help="the cards' protocol and nodes (default: hil/aic.toml)")
+    e.add_argument("--period", type=float, default=0.01, help="s, the Sampler's period")
+    e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
+    e.add_argument("--fault", action="append", help="as for hil run")
+    e.set_defaults(func=cmd_emulate)
+
+    c = sub.add_parser("console", help="attach to a running `hil run --console`")
+    c.add_argument("socket", help="DIR/console.sock of the run")
+    c.set_defaults(func=cmd_console)
+    return p
+
+
+def main(argv=None) -> int:
+    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, ValueError))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

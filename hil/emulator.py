@@ -1,0 +1,199 @@
+"""Joint cards emulated: the Plant FMU behind the cards' CAN protocol, one emulated card per
+joint, so that every HIL path runs without hardware (python-can's virtual bus in one process,
+udp_multicast across processes, or a real interface).
+
+Synchronous mode (the default): the plant advances by one period at each new cycle's sensor
+request, with the voltages received during the cycle before, and every card replies with what
+its encoder latched: exactly the order of `cosim run`, so a HIL run against the emulator equals
+the simulation but for the voltage frames' 1 mV resolution. Free-running mode advances the
+plant on the wall clock, as real cards do.
+
+A card's watchdog: no VoltageSet for 3 periods switches its power stage off and applies its
+brake until a ClearFault command. The bits on the wire are counted (frame_bits) for the bus load.
+Faults are injected by `Faults`."""
+from __future__ import annotations
+
+import random
+import threading
+import time
+from dataclasses import dataclass
+
+from .protocol import Protocol, frame_bits
+
+WATCHDOG_PERIODS = 3
+
+
+@dataclass
+class Faults:
+    """What goes wrong, and from when (plant time, s). Nodes are card nodes."""
+    drop: float = 0.0                  # probability that a reply is lost (from `start`)
+    delay: float = 0.0                 # s before every reply (from `start`)
+    start: float = 0.0                 # t from which drop and delay apply
+    silent: tuple | None = None        # (node, t): the card stops replying from t
+    stuck: tuple | None = None         # (node, t): the card's encoder stops counting from t
+    corrupt: tuple | None = None       # (node, t): the card's encoder reports garbage from t
+    bus_off: float | None = None       # t: every card goes off the bus
+    seed: int = 0
+
+    @classmethod
+    def parse(cls, texts: list[str]) -> "Faults":
+        """From `--fault` options: drop=0.05, delay=0.004, start=1, silent=2@1.5, stuck=1@2,
+        corrupt=2@3, bus_off=4, seed=7."""
+        f = cls()
+        for text in texts:
+            key, _, value = text.partition("=")
+            key = key.strip().replace("-", "_")
+            if key not in cls.__dataclass_fields__ or not value:
+                raise ValueError(f"--fault {text!r}: one of {', '.join(cls.__dataclass_fields__)}=VALUE")
+            try:
+                if key in ("silent", "stuck", "corrupt"):
+                    node, _, t = value.partition("@")
+                    setattr(f, key, (int(node), float(t or 0)))
+                else:
+                    setattr(f, key, int(value) if key == "seed" else float(value))
+            except ValueError:
+                raise ValueError(f"--fault {text!r}: {key} takes "
+                                 f"{'NODE@TIME' if key in ('silent', 'stuck', 'corrupt') else 'a number'}") from None
+        return f
+
+
+class Card:
+    """What one card holds."""
+
+    def __init__(self, node: int, joint: int):
+        self.node, self.joint = node, joint
+        self.voltage = 0.0
+        self.enable, self.brake = True, False
+        self.since_voltage = 0
+        self.watchdog = False
+        self.stuck_at = None
+
+
+class CardEmulator:
+    """The cards of one robot on one bus, in a thread of their own."""
+
+    def __init__(self, plant, protocol: Protocol, period: float, bus_config: dict | None = None,
+                 free_run: bool = False, faults: Faults | None = None, start_time: float = 0.0):
+        self.plant = plant  # a cosim Component with the Plant's ports, not yet initialized
+        self.protocol = protocol
+        self.period = period
+        self.bus_config = bus_config or {}
+        self.free_run = free_run
+        self.faults = faults or Faults()
+        self.t = start_time
+        self.cards = {joint.node: Card(joint.node, j) for j, joint in enumerate(protocol.joints)}
+        self.bits = 0
+        self.cycles = 0
+        self.error = None
+        self._rng = random.Random(self.faults.seed)
+        self._stop = threading.Event()
+        self._sequence = None
+        n = len(protocol.joints)
+        self._set = plant.writer([f"{k}[{j}]" for k in ("voltage", "enable", "brake") for j in range(1, n + 1)])
+        self._get = plant.reader([f"{k}[{j}]" for k in ("encoder", "index") for j in range(1, n + 1)])
+
+    def start(self) -> "CardEmulator":
+        import can
+        self.plant.initialize(self.t, self.period)
+        self.bus = can.Bus(**self.bus_config)
+        self._thread = threading.Thread(target=self._run, name="card-emulator", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=5)
+        self.bus.shutdown()
+        self.plant.terminate()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # -- the cards' loop
+    def _run(self):
+        try:
+            next_tick = time.perf_counter() + self.period
+            while not self._stop.is_set():
+                timeout = max(0.0, next_tick - time.perf_counter()) if self.free_run else 0.05
+                msg = self.bus.recv(timeout=timeout)
+                if msg is not None:
+                    self._handle(msg)
+                if self.free_run and time.perf_counter() >= next_tick:
+                    self._advance()
+                    next_tick += self.period
+        except Exception as e:  # the test or the console hears of it; the cards just stop
+            self.error = f"{type(e).__name__}: {e}"
+
+    def _handle(self, msg):
+        p = self.protocol
+        self.bits += frame_bits(len(msg.data))
+        fid = msg.arbitration_id
+        if p.sync and fid == p.frame_id("sync", 0):
+            self._cycle(p.codec["sync"].decode(msg.data)[p.signal["sequence"]], list(self.cards.values()))
+            return
+        for role in ("request", "command", "voltage"):
+            node = p.node_of(role, fid)
+            if node in self.cards:
+                card = self.cards[node]
+                values = p.codec[role].decode(msg.data)
+                if role == "request":
+                    self._cycle(values[p.signal["sequence"]], [card])
+                elif role == "command":
+                    card.enable = bool(values[p.signal["actuator_on"]])
+                    card.brake = bool(values[p.signal["brake_apply"]])
+                    if values.get(p.signal["clear_fault"]):
+                        card.watchdog, card.since_voltage = False, 0
+                elif not card.watchdog:
+                    card.voltage = p.joints[card.joint].polarity * values[p.signal["voltage"]]
+                    card.since_voltage = 0
+                return
+
+    def _cycle(self, sequence, cards):
+        """A sensor request: a new cycle advances the plant first (synchronous mode)."""
+        if sequence != self._sequence:
+            if self._sequence is not None and not self.free_run:
+                self._advance()
+            self._sequence = sequence
+        for card in cards:
+            self._reply(card, sequence)
+
+    def _advance(self):
+        """One period of the plant under the voltages held, and the watchdogs."""
+        cards = sorted(self.cards.values(), key=lambda c: c.joint)
+        for c in cards:
+            c.since_voltage += 1
+            if c.since_voltage >= WATCHDOG_PERIODS and c.enable:
+                c.watchdog = True
+        self._set([c.voltage for c in cards] + [c.enable and not c.watchdog for c in cards] +
+                  [c.brake or c.watchdog for c in cards])
+        self.plant.step(self.t, self.period)
+        self.t += self.period
+        self.cycles += 1
+
+    def _reply(self, card, sequence):
+        import can
+        f, p, s = self.faults, self.protocol, self.protocol.signal
+        if (f.bus_off is not None and self.t >= f.bus_off) or \
+                (f.silent and f.silent[0] == card.node and self.t >= f.silent[1]) or \
+                (f.drop and self.t >= f.start and self._rng.random() < f.drop):
+            return
+        values = self._get()
+        n = len(self.cards)
+        count, index = values[card.joint], values[n + card.joint]
+        if f.stuck and f.stuck[0] == card.node and self.t >= f.stuck[1]:
+            card.stuck_at = count if card.stuck_at is None else card.stuck_at
+            count = card.stuck_at
+        if f.corrupt and f.corrupt[0] == card.node and self.t >= f.corrupt[1]:
+            count ^= 0x5A5A5A5A
+        if f.delay and self.t >= f.start:
+            time.sleep(f.delay)
+        data = p.codec["reply"].encode({
+            s["encoder"]: count, s["index"]: int(index), s["actuator_on"]: int(card.enable and not card.watchdog),
+            s["brake_on"]: int(card.brake or card.watchdog), s["fault"]: 0, s["watchdog"]: int(card.watchdog),
+            s["sequence"]: sequence})
+        msg = can.Message(arbitration_id=p.frame_id("reply", card.node), data=data, is_extended_id=False)
+        self.bus.send(msg)
+        self.bits += frame_bits(len(data))

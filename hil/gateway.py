@@ -1,0 +1,316 @@
+"""The CAN gateway: a component with exactly the Plant FMU's ports that talks to the joint
+cards instead of integrating a model, so that a system switches to hardware by changing its
+`plant` entry (examples/janus/pid-hil.toml against pid.toml).
+
+Per sample, when the master first reads its outputs, it asks every card for its sensors (one
+request per card, as in the paper, or one SyncSensor broadcast) and waits for one reply per
+card until a deadline (a fraction of the period); in its step, after the controller has run, it
+sends the voltages, clamped to each motor's maximum, and a command frame to every card whose
+enable or brake changed. q and qd are what the encoders say (the card has no other sensor);
+tau_motor is estimated from the voltage and the measured speed with the steady-state motor
+model, G Kt (v - Kb G qd) / R.
+
+Any fault -- a reply missing past the deadline, a bus error, a card reporting a fault or a
+tripped watchdog, a non-finite voltage, an encoder jump no joint can make in one period, an
+encoder that does not count under half the motor's voltage or more for stall_time, a joint
+past its soft limit -- raises HilFault. Whatever ends a run (a fault, an exception in any
+component, Ctrl-C, SIGTERM, the end) ends in `terminate`, which puts every card in the safe
+state at once: power stage off and brake on, repeated until the cards' status confirms it or
+`safe_timeout` passes.
+
+The bus is a python-can Bus: `interface`, `channel` and any other keyword of can.Bus from the
+parameters, else python-can's own configuration (CAN_INTERFACE / CAN_CHANNEL, ~/.canrc,
+~/can.conf), so every interface python-can supports works.
+"""
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+from cosim.component import Component, ComponentError, Port
+
+from .protocol import Protocol, frame_bits
+
+
+class HilFault(ComponentError):
+    """A fault on the bus or at a card: the robot goes to the safe state."""
+
+
+def plant_ports(n: int) -> list[Port]:
+    """The Plant FMU's inputs and outputs for n joints, from its declaration."""
+    from cosim.fmus import codegen
+    block = codegen.load("Plant", n)
+    return [Port(v.name, v.type, v.causality, v.unit, v.start, v.description)
+            for v in block.variables if v.causality in ("input", "output")]
+
+
+@dataclass
+class CycleStats:
+    """Per sample: seconds from the first request to the last reply, from the last reply to the
+    voltages going out (the controller's computation and the master's exchange), the gateway's
+    own encode/decode time, and the bits on the wire."""
+    reply: list = field(default_factory=list)
+    compute: list = field(default_factory=list)
+    codec: list = field(default_factory=list)
+    bits: list = field(default_factory=list)
+    stale: int = 0
+
+
+class Gateway(Component):
+    #: parameters that are files, resolved relative to the system file
+    path_parameters = ("robot", "motors", "mapping")
+
+    def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
+                 deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
+                 stall_time=0.2, **bus_options):
+        from cosim import robot as robots
+        self.name = name
+        self.robot = robots.load(robot, motors)
+        n = self.n = self.robot.n
+        self.protocol = Protocol(mapping, n)
+        self.ports = {p.name: p for p in plant_ports(n)}
+        self.values = {p.name: p.start for p in self.ports.values()}
+        self.bus_config = {k: v for k, v in dict(interface=interface, channel=channel, **bus_options).items()
+                           if v is not None}
+        if not 0 < float(deadline) <= 10:  # beyond 1 only for unpaced runs (tests on a busy machine)
+            raise ComponentError(f"{name}: deadline is a fraction of the period, in (0, 10], not {deadline!r}")
+        self.deadline_fraction = float(deadline)
+        self.safe_timeout = float(safe_timeout)
+        self.stall_time = float(stall_time)
+        d = self.robot.drives
+        self.v_max = [min(x["V_max"], self.protocol.voltage_limit) for x in d]
+        self.rad_per_count = [2 * math.pi / (x["GearRatio"] * x["CountsPerRev"]) for x in d]
+        # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
+        self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
+        self.limits = None
+        if soft_limits:
+            model = self.robot.pinocchio_model()
+            self.limits = list(zip(model.lowerPositionLimit, model.upperPositionLimit))
+        self.initial = [float(x) for x in (initial_position or [0.0] * n)]  # where count 0 is
+        if len(self.initial) != n:
+            raise ComponentError(f"{name}: initial_position needs {n} values")
+        self.bus = None
+        self.listeners = []      # python-can Listeners that get every frame (the CAN trace)
+        self.stats = CycleStats()
+        self.override = {}       # console: ("enable" | "brake", joint) -> bool
+        self.safe = None         # after terminate: whether the cards confirmed the safe state
+        self.status = [{} for _ in range(n)]
+
+    # -- the component interface
+    def dependencies(self):
+        return {p: () for p in self.outputs()}  # the card's sensors: no feedthrough
+
+    def initialize(self, start_time: float, step: float) -> None:
+        import can
+        self.period = step
+        self.deadline = self.deadline_fraction * step
+        try:
+            self.bus = can.Bus(**self.bus_config)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            raise HilFault(f"{self.name}: cannot open the CAN bus {self.bus_config or '(python-can config)'}: {e}") from None
+        self.sequence = 0
+        self.counts = [None] * self.n  # the last count, and the count unwrapped since 0
+        self.unwrapped = [0] * self.n
+        self.stalled = [0] * self.n           # periods at high voltage without a count
+        self.sent = [None] * self.n          # (enable, brake) last commanded per card
+        self.last_reply = None
+        self._stale = True
+        self._bits = 0
+        self._codec = 0.0
+        self._commands(clear=True)
+
+    def reader(self, names):
+        for n in names:
+            self.port(n)
+        values = self.values
+
+        def read():
+            if self._stale:
+                self._sense()
+                self._stale = False
+            return [values[n] for n in names]
+        return read
+
+    def writer(self, names):
+        for n in names:
+            if self.port(n).causality != "input":
+                raise ComponentError(f"{self.name}: {n!r} is an output, not an input")
+        values = self.values
+
+        def write(vals):
+            for n, v in zip(names, vals):
+                values[n] = v
+        return write
+
+    def step(self, t: float, h: float) -> None:
+        start = time.perf_counter()
+        if self.last_reply is not None:
+            self.stats.compute.append(start - self.last_reply)
+        self._commands()
+        p = self.protocol
+        for j, joint in enumerate(p.joints):
+            v = self.values[f"voltage[{j + 1}]"]
+            if not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise HilFault(f"{self.name}: voltage[{j + 1}] is {v!r} at t = {t:g} s")
+            v = max(-self.v_max[j], min(self.v_max[j], v))
+            self._send("voltage", joint.node, {p.signal["voltage"]: joint.polarity * v})
+        self.stats.codec.append(self._codec)
+        self.stats.bits.append(self._bits)
+        self._codec, self._bits = 0.0, 0
+        self._stale = True
+
+    def terminate(self) -> None:
+        if self.bus is None:
+            return
+        try:
+            self.safe = self.safe_state()
+        finally:
+            self.bus.shutdown()
+            self.bus = None
+
+    # -- the protocol
+    def _send(self, role: str, node: int, signals: dict) -> None:
+        import can
+        c0 = time.perf_counter()
+        codec = self.protocol.codec[role]
+        msg = can.Message(arbitration_id=self.protocol.frame_id(role, node), data=codec.encode(signals),
+                          is_extended_id=False, timestamp=time.time())
+        self._codec += time.perf_counter() - c0
+        try:
+            self.bus.send(msg)
+        except can.CanError as e:
+            raise HilFault(f"{self.name}: bus error sending {codec.name} to card {node}: {e}") from None
+        self._bits += frame_bits(len(msg.data))
+        for listener in self.listeners:
+            listener(msg)
+
+    def _commands(self, clear=False):
+        """A command frame to every card whose enable or brake changed (all of them first)."""
+        p = self.protocol
+        for j, joint in enumerate(p.joints):
+            enable = bool(self.override.get(("enable", j), self.values[f"enable[{j + 1}]"]))
+            brake = bool(self.override.get(("brake", j), self.values[f"brake[{j + 1}]"]))
+            if clear or self.sent[j] != (enable, brake):
+                signals = {p.signal["actuator_on"]: int(enable), p.signal["brake_apply"]: int(brake)}
+                if p.signal["clear_fault"] in p.codec["command"].signals:
+                    signals[p.signal["clear_fault"]] = int(clear)
+                self._send("command", joint.node, signals)
+                self.sent[j] = (enable, brake)
+
+    def _request(self):
+        p = self.protocol
+        self.sequence = (self.sequence + 1) % 256
+        seq = {p.signal["sequence"]: self.sequence}
+        if p.sync:
+            self._send("sync", 0, seq)
+        else:
+            for joint in p.joints:
+                self._send("request", joint.node, seq)
+
+    def _collect(self, deadline: float) -> dict:
+        """One reply per card with this cycle's sequence, before the deadline."""
+        import can
+        p = self.protocol
+        want = {joint.node: j for j, joint in enumerate(p.joints)}
+        replies = {}
+        while len(replies) < len(want):
+            left = deadline - time.perf_counter()
+            if left <= 0:
+                break
+            try:
+                msg = self.bus.recv(timeout=left)
+            except can.CanError as e:
+                raise HilFault(f"{self.name}: bus error receiving: {e}") from None
+            if msg is None:
+                break
+            if msg.is_error_frame:
+                raise HilFault(f"{self.name}: error frame on the bus")
+            node = p.node_of("reply", msg.arbitration_id)
+            if node not in want:
+                continue
+            for listener in self.listeners:
+                listener(msg)
+            self._bits += frame_bits(len(msg.data))
+            c0 = time.perf_counter()
+            reply = p.codec["reply"].decode(msg.data)
+            self._codec += time.perf_counter() - c0
+            if reply[p.signal["sequence"]] != self.sequence:
+                self.stats.stale += 1  # the answer to an earlier request, too late
+                continue
+            replies[node] = reply
+        missing = [n for n in want if n not in replies]
+        if missing:
+            joints = ", ".join(f"card {n} (joint {want[n] + 1})" for n in missing)
+            raise HilFault(f"{self.name}: no sensor reply from {joints} within "
+                           f"{self.deadline * 1e3:g} ms")
+        return {want[n]: r for n, r in replies.items()}
+
+    def _sense(self) -> None:
+        start = time.perf_counter()
+        self._request()
+        replies = self._collect(start + self.deadline)
+        self.last_reply = time.perf_counter()
+        self.stats.reply.append(self.last_reply - start)
+        p, s, h = self.protocol, self.protocol.signal, self.period
+        for j in range(self.n):
+            r = replies[j]
+            self.status[j] = r
+            if r.get(s["fault"]) or r.get(s["watchdog"]):
+                what = "a tripped watchdog" if r.get(s["watchdog"]) else "a fault"
+                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}")
+            count = int(r[s["encoder"]])
+            if self.counts[j] is None:
+                delta, self.unwrapped[j] = 0, count
+            else:
+                delta = ((count - self.counts[j] + 2 ** 31) % 2 ** 32) - 2 ** 31  # it wraps
+                self.unwrapped[j] += delta
+            dq = delta * self.rad_per_count[j]
+            if abs(dq) > self.max_speed[j] * h:
+                raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
+                               f"({dq:.3g} rad) in one period: no joint moves that fast")
+            self.counts[j] = count
+            self._stall(j, delta)
+            q = self.initial[j] + self.unwrapped[j] * self.rad_per_count[j]
+            if self.limits and not self.limits[j][0] <= q <= self.limits[j][1]:
+                raise HilFault(f"{self.name}: joint {j + 1} at {q:.4g} rad is past its soft "
+                               f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")
+            d = self.robot.drives[j]
+            qd = dq / h
+            v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
+            on = self.values[f"enable[{j + 1}]"]
+            self.values.update({
+                f"encoder[{j + 1}]": count, f"index[{j + 1}]": bool(r[s["index"]]),
+                f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
+                f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
+
+    def _stall(self, j: int, delta: int) -> None:
+        """An encoder that does not count while its motor gets half its voltage or more, for
+        stall_time: stuck, or a joint blocked; either way not a loop to go on with."""
+        v = self.values[f"voltage[{j + 1}]"] or 0.0
+        on = self.values[f"enable[{j + 1}]"] and not self.values[f"brake[{j + 1}]"]
+        self.stalled[j] = self.stalled[j] + 1 if delta == 0 and on and abs(v) >= 0.5 * self.v_max[j] else 0
+        if self.stall_time and self.stalled[j] * self.period >= self.stall_time:
+            raise HilFault(f"{self.name}: joint {j + 1}'s encoder has not counted for {self.stall_time:g} s "
+                           f"at {v:+.1f} V: stuck encoder or blocked joint")
+
+    def safe_state(self) -> bool:
+        """Power stages off and brakes on at every card, now; repeated every period until every
+        card's status confirms it or safe_timeout passes. Returns whether they confirmed."""
+        p = self.protocol
+        end = time.perf_counter() + self.safe_timeout
+        while True:
+            try:  # a bus error now must not stop the repetition
+                for joint in p.joints:
+                    self._send("command", joint.node, {p.signal["actuator_on"]: 0, p.signal["brake_apply"]: 1})
+                    self._send("voltage", joint.node, {p.signal["voltage"]: 0.0})
+                self._request()
+                replies = self._collect(min(end, time.perf_counter() + self.deadline))
+            except HilFault:
+                replies = {}
+                time.sleep(min(self.period, max(0.0, end - time.perf_counter())))
+            if len(replies) == self.n and all(not r[p.signal["actuator_on"]] and r[p.signal["brake_on"]]
+                                               for r in replies.values()):
+                return True
+            if time.perf_counter() >= end:
+                return False

@@ -1,0 +1,162 @@
+"""The joint cards' CAN protocol as data: a DBC file (read with cantools) and a mapping (TOML)
+that says which DBC message plays which role, which signal carries which quantity, and which
+card node drives which joint. The gateway and the card emulator share it.
+
+Identifiers: DBC has no convention for per-node messages, so each message is defined once at its
+base identifier and card n uses base + n (n = 1..127), as CANopen's COB-IDs do.
+
+Codec: for little-endian (Intel) signals, which the AIC cards use, each message is encoded and
+decoded with integer shifts prepared from the DBC (about 1-2 us a frame, against cantools' 10-30
+us); messages with big-endian signals go through cantools itself.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+DEFAULT_MAPPING = HERE / "aic.toml"
+ROLES = ("sync", "request", "reply", "command", "voltage")
+SIGNALS = ("sequence", "encoder", "index", "actuator_on", "brake_on", "fault", "watchdog",
+           "brake_apply", "clear_fault", "voltage")
+
+
+class ProtocolError(ValueError):
+    """A DBC or mapping file that cannot describe the cards; the message says where."""
+
+
+@dataclass(frozen=True)
+class Signal:
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+
+    def raw(self, value) -> int:
+        """The raw integer of a physical value, saturated to the signal's range."""
+        r = round((value - self.offset) / self.scale)
+        lo, hi = (-(1 << (self.length - 1)), (1 << (self.length - 1)) - 1) if self.signed else \
+            (0, (1 << self.length) - 1)
+        return lo if r < lo else hi if r > hi else r
+
+
+class Codec:
+    """One DBC message: encode(dict) -> bytes, decode(bytes) -> dict."""
+
+    def __init__(self, message):
+        self.message = message
+        self.name = message.name
+        self.base = message.frame_id
+        self.length = message.length
+        self.fast = all(s.byte_order == "little_endian" for s in message.signals)
+        self.signals = {s.name: Signal(s.name, s.start, s.length, s.is_signed, float(s.scale),
+                                       float(s.offset), s.minimum, s.maximum)
+                        for s in message.signals}
+
+    def encode(self, values: dict) -> bytes:
+        if not self.fast:
+            return self.message.encode(values, scaling=True, strict=False)
+        raw = 0
+        for name, v in values.items():
+            s = self.signals[name]
+            raw |= (s.raw(v) & ((1 << s.length) - 1)) << s.start
+        return raw.to_bytes(self.length, "little")
+
+    def decode(self, data: bytes) -> dict:
+        if len(data) < self.length:
+            raise ProtocolError(f"{self.name}: {len(data)} bytes, the DBC says {self.length}")
+        if not self.fast:
+            return self.message.decode(data, decode_choices=False, scaling=True)
+        raw = int.from_bytes(data[:self.length], "little")
+        out = {}
+        for name, s in self.signals.items():
+            v = (raw >> s.start) & ((1 << s.length) - 1)
+            if s.signed and v >> (s.length - 1):
+                v -= 1 << s.length
+            out[name] = v * s.scale + s.offset if (s.scale != 1.0 or s.offset) else v
+        return out
+
+
+@dataclass
+class Joint:
+    node: int
+    polarity: int
+
+
+class Protocol:
+    """A mapping file and its DBC."""
+
+    def __init__(self, mapping: str | Path | None = None, joints: int | None = None):
+        import cantools
+        path = Path(mapping) if mapping else DEFAULT_MAPPING
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ProtocolError(f"card mapping not found: {path}") from None
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise ProtocolError(f"{path}: {e}") from None
+        self.path = path
+        dbc = path.parent / data.get("dbc", "aic.dbc")
+        try:
+            db = cantools.database.load_file(str(dbc))
+        except FileNotFoundError:
+            raise ProtocolError(f"{path}: DBC file not found: {dbc}") from None
+        except Exception as e:  # cantools raises its own parse errors
+            raise ProtocolError(f"{dbc}: not a DBC file cantools reads ({e})") from None
+        self.bitrate = float(data.get("bitrate", 1_000_000))
+        self.sync = bool(data.get("sync", False))
+        roles = {**dict(zip(ROLES, ("SensorSync", "SensorRequest", "SensorReply", "Command", "VoltageSet"))),
+                 **data.get("roles", {})}
+        self.signal = {**{k: k for k in SIGNALS}, **_default_signals(), **data.get("signals", {})}
+        self.codec = {}
+        for role, name in roles.items():
+            try:
+                self.codec[role] = Codec(db.get_message_by_name(name))
+            except KeyError:
+                if role == "sync" and not self.sync:
+                    continue
+                raise ProtocolError(f"{path}: role {role}: {dbc.name} has no message {name!r}") from None
+        for role, keys in (("reply", ("encoder", "index", "sequence", "actuator_on", "brake_on")),
+                           ("request", ("sequence",)), ("command", ("actuator_on", "brake_apply")),
+                           ("voltage", ("voltage",))):
+            missing = [self.signal[k] for k in keys if self.signal[k] not in self.codec[role].signals]
+            if missing:
+                raise ProtocolError(f"{path}: {self.codec[role].name} has no signal {missing[0]!r}")
+        table = data.get("joint", [])
+        if joints is not None and table and len(table) != joints:
+            raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {joints} joints")
+        self.joints = [Joint(int(t.get("node", k + 1)), int(t.get("polarity", 1))) for k, t in enumerate(table)] \
+            or [Joint(k + 1, 1) for k in range(joints or 0)]
+        nodes = [j.node for j in self.joints]
+        if len(set(nodes)) != len(nodes) or not all(1 <= n <= 127 for n in nodes):
+            raise ProtocolError(f"{path}: card nodes {nodes} must be distinct, 1 to 127")
+        if not all(j.polarity in (1, -1) for j in self.joints):
+            raise ProtocolError(f"{path}: a polarity must be +1 or -1")
+        v = self.codec["voltage"].signals[self.signal["voltage"]]
+        self.voltage_limit = min(abs(v.minimum or math.inf), abs(v.maximum or math.inf))
+
+    def frame_id(self, role: str, node: int) -> int:
+        return self.codec[role].base + (0 if role == "sync" else node)
+
+    def node_of(self, role: str, frame_id: int) -> int | None:
+        """The node a frame of this role comes from, or None if it is not one."""
+        n = frame_id - self.codec[role].base
+        return n if 1 <= n <= 127 else None
+
+
+def _default_signals():
+    return {"sequence": "Sequence", "encoder": "Encoder", "index": "Index", "actuator_on": "ActuatorOn",
+            "brake_on": "BrakeOn", "fault": "Fault", "watchdog": "Watchdog", "brake_apply": "BrakeApply",
+            "clear_fault": "ClearFault", "voltage": "Voltage"}
+
+
+def frame_bits(dlc: int) -> float:
+    """Bits on the wire of a standard data frame with dlc bytes: 47 + 8 dlc (interframe
+    space included), plus the worst-case stuff bits, (34 + 8 dlc - 1) / 4."""
+    return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4

@@ -1,0 +1,331 @@
+"""HIL on python-can's virtual bus: the gateway against the emulated cards equals the simulation,
+every fault ends in the safe state within one period with the results and the trace kept, the
+protocol round-trips at its extremes, python-can's configuration is honoured, the console
+steers a running loop."""
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+import pytest
+
+from cosim import master, scenario, system
+from cosim.component import Component
+from cosim.fmu import FMU
+from cosim.results import Results
+from hil import CardEmulator, Faults, Gateway, Protocol
+from hil.gateway import plant_ports
+from hil.protocol import frame_bits
+
+ROOT = Path(__file__).resolve().parent.parent
+JANUS = ROOT / "examples" / "janus"
+H = 0.01
+
+
+@pytest.fixture
+def fmus(janus):
+    return janus.paths[0].parent
+
+
+def record(spec):
+    return list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
+
+
+def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None):
+    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
+    spec = system.load(JANUS / "pid-hil.toml", fmus)
+    # unpaced on a shared machine: a reply may come late without a fault (but where one is tested)
+    options = {"deadline": 10.0, **(gateway or {})} if faults is None else gateway or {}
+    spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
+    comps = system.instantiate(spec)
+    comps.update(extra or {})
+    gw = comps["plant"]
+    trace = []
+    gw.listeners.append(trace.append)
+    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), gw.protocol, spec.period,
+                            dict(interface="virtual", channel=channel), faults=faults)
+    with emulator:
+        try:
+            res = master.Sampler(comps, spec.connections, spec.period).run(stop, record(spec), sc)
+        except master.RunError as e:
+            res = e
+    assert emulator.error is None
+    return res, gw, trace
+
+
+def test_hil_against_emulated_cards_equals_the_simulation(fmus):
+    """Table 2, 60 s. The voltage frames carry 1 mV: the trajectories differ by a fraction of an
+    encoder count, so the positions the Joints measure agree to one count, 2 pi / (G CPR)."""
+    sc = scenario.load(JANUS / "table2.toml")
+    spec = system.load(JANUS / "pid.toml", fmus)
+    ref = master.Sampler(system.instantiate(spec), spec.connections, spec.period).run(60.0, record(spec), sc)
+    res, gw, trace = hil_run(fmus, "equivalence", 60.0, sc)
+    assert not isinstance(res, master.RunError), str(res)
+    assert len(res) == len(ref) == 6001 and np.array_equal(res.time, ref.time)
+    for j, gear in ((1, 66.0), (2, 111.0)):
+        count = 2 * math.pi / (gear * 2000)
+        assert np.max(np.abs(res[f"joint{j}.Position"] - ref[f"joint{j}.Position"])) <= 1.01 * count
+        # the gateway's q is the encoder's, within half a count of the Plant's exact one
+        assert np.max(np.abs(res[f"plant.q[{j}]"] - ref[f"plant.q[{j}]"])) <= 1.51 * count
+        assert np.max(np.abs(res[f"actuator.Voltage[{j}]"] - ref[f"actuator.Voltage[{j}]"])) < 0.05
+    assert gw.safe is True
+    # the paper's protocol: per card and cycle a request, a reply and a voltage, no more
+    assert np.median(gw.stats.bits) == 2 * (frame_bits(1) + frame_bits(6) + frame_bits(2))
+
+
+def safe_frames(trace, protocol, after):
+    """For every card, the time of the first actuator-off + brake-on command at or after `after`."""
+    first = {}
+    s = protocol.signal
+    for m in trace:
+        node = protocol.node_of("command", m.arbitration_id)
+        if node is None or m.timestamp < after:
+            continue
+        v = protocol.codec["command"].decode(m.data)
+        if not v[s["actuator_on"]] and v[s["brake_apply"]]:
+            first.setdefault(node, m.timestamp)
+    return first
+
+
+@pytest.mark.parametrize("faults, gateway, message", [
+    (Faults(silent=(2, 0.5)), {}, "no sensor reply from card 2 (joint 2)"),
+    (Faults(bus_off=0.5), {}, "no sensor reply from card 1 (joint 1), card 2 (joint 2)"),
+    (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
+    (Faults(delay=0.006, start=0.5), {}, "within 5 ms"),
+    (Faults(drop=0.02, start=0.3, seed=3), {}, "no sensor reply"),
+    (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
+], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
+def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, faults, gateway, message):
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].duration = 0.1, 0.6  # moving fast when the fault comes
+    res, gw, trace = hil_run(fmus, f"fault-{id(faults)}", 3.0, sc, faults, gateway=gateway)
+    assert isinstance(res, master.RunError), "the fault went unnoticed"
+    assert message in str(res) and "\n" not in str(res)
+    samples = len(res.results)
+    assert 0 < samples < 300  # what came before the fault is kept
+    # the sample in which the fault was found began with its requests (two cards)
+    requests = [m.timestamp for m in trace if gw.protocol.node_of("request", m.arbitration_id)]
+    faulty = requests[2 * samples]
+    first = safe_frames(trace, gw.protocol, faulty)
+    assert set(first) == {1, 2}, "every card gets actuator off and brake on"
+    assert all(t - faulty <= H for t in first.values()), (first, faulty)
+
+
+class Boom(Component):
+    """Raises in its step at t = 0.3 s."""
+
+    def __init__(self, name):
+        self.name, self.ports = name, {}
+
+    def dependencies(self):
+        return {}
+
+    def initialize(self, t, h):
+        pass
+
+    def reader(self, names):
+        return lambda: []
+
+    def writer(self, names):
+        return lambda values: None
+
+    def step(self, t, h):
+        if t >= 0.3:
+            raise RuntimeError("a component failed")
+
+
+def test_an_exception_in_any_component_ends_in_the_safe_state(fmus):
+    res, gw, trace = hil_run(fmus, "exception", 2.0, extra={"boom": Boom("boom")})
+    assert isinstance(res, master.RunError) and "RuntimeError: a component failed" in str(res)
+    assert len(res.results) == 31
+    assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def test_the_emulated_watchdog_trips_when_voltages_stop(fmus):
+    """Requests without voltages: after 3 periods the card reports its watchdog and holds the
+    joint (power stage off, brake on) until ClearFault."""
+    protocol = Protocol(None, 2)
+    with CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), protocol, H,
+                      dict(interface="virtual", channel="watchdog")) as emulator, \
+            can.Bus(interface="virtual", channel="watchdog") as bus:
+        s = protocol.signal
+        replies = []
+        for k in range(6):
+            bus.send(can.Message(arbitration_id=protocol.frame_id("request", 1), is_extended_id=False,
+                                 data=protocol.codec["request"].encode({s["sequence"]: k})))
+            msg = bus.recv(timeout=1)
+            replies.append(protocol.codec["reply"].decode(msg.data))
+        assert [r[s["watchdog"]] for r in replies] == [0, 0, 0, 1, 1, 1]
+        assert replies[-1][s["actuator_on"]] == 0 and replies[-1][s["brake_on"]] == 1
+        assert emulator.cycles == 5
+
+
+def test_protocol_round_trips_at_its_extremes():
+    import cantools
+    p = Protocol(None, 2)
+    s = p.signal
+    db = cantools.database.load_file(str(Path(p.path).parent / "aic.dbc"))
+    cases = {"reply": [{s["encoder"]: e, s["index"]: i, s["actuator_on"]: 1, s["brake_on"]: 0, s["fault"]: 0,
+                        s["watchdog"]: i, s["sequence"]: q}
+                       for e, i, q in ((2 ** 31 - 1, 1, 255), (-2 ** 31, 0, 0), (-1, 1, 7), (0, 0, 128))],
+             "voltage": [{s["voltage"]: v} for v in (0.0, 24.0, -24.0, 32.767, -32.768, 0.0015, -0.0004)],
+             "command": [{s["actuator_on"]: a, s["brake_apply"]: b, s["clear_fault"]: c}
+                         for a in (0, 1) for b in (0, 1) for c in (0, 1)],
+             "request": [{s["sequence"]: q} for q in (0, 1, 255)]}
+    for role, values in cases.items():
+        codec = p.codec[role]
+        ref = db.get_message_by_name(codec.name)
+        for v in values:
+            data = codec.encode(v)
+            assert data == ref.encode(v, scaling=True, strict=False), (role, v)
+            back = codec.decode(data)
+            assert back == pytest.approx(ref.decode(data, decode_choices=False)), (role, v)
+    # saturation: a voltage beyond the signal's range is clamped, not wrapped
+    assert p.codec["voltage"].decode(p.codec["voltage"].encode({s["voltage"]: 100.0}))[s["voltage"]] == pytest.approx(32.767)
+    assert p.codec["voltage"].decode(p.codec["voltage"].encode({s["voltage"]: -100.0}))[s["voltage"]] == pytest.approx(-32.768)
+    # the encoder's 32-bit wrap: the gateway unwraps it
+    assert p.frame_id("reply", 2) == 0x182 and p.node_of("reply", 0x182) == 2 and p.node_of("request", 0x182) is None
+
+
+def test_gateway_ports_equal_the_plants(janus, arm7):
+    import fmpy
+    for built in (janus, arm7):
+        md = fmpy.read_model_description(str(built.path("Plant", 2)))
+        plant = {(v.name, {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean"}[v.type], v.causality)
+                 for v in md.modelVariables if v.causality in ("input", "output")}
+        gw = Gateway("plant", str(built.robot.urdf))
+        assert {(p.name, p.type, p.causality) for p in gw.ports.values()} == plant
+        assert {(p.name, p.type, p.causality) for p in plant_ports(built.robot.n)} == plant
+        assert all(not deps for deps in gw.dependencies().values())
+
+
+@pytest.mark.parametrize("how", ["environment", "config file"])
+def test_python_can_configuration_is_honoured(monkeypatch, tmp_path, how):
+    """A gateway with no interface or channel takes python-can's own configuration."""
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.delenv("CAN_INTERFACE", raising=False)
+    monkeypatch.delenv("CAN_CHANNEL", raising=False)
+    monkeypatch.delenv("CAN_CONFIG", raising=False)
+    channel = f"from-{how.replace(' ', '-')}"
+    if how == "environment":
+        monkeypatch.setenv("CAN_INTERFACE", "virtual")
+        monkeypatch.setenv("CAN_CHANNEL", channel)
+    else:
+        (tmp_path / "can.conf").write_text(f"[default]\ninterface = virtual\nchannel = {channel}\n")
+    gw = Gateway("plant", str(JANUS / "janus.urdf"))
+    with can.Bus(interface="virtual", channel=channel) as listener:
+        gw.initialize(0.0, H)
+        try:
+            msg = listener.recv(timeout=1)  # the first command frame
+            assert msg is not None and gw.protocol.node_of("command", msg.arbitration_id) == 1
+        finally:
+            gw.safe_timeout = 0.0
+            gw.terminate()
+
+
+# --------------------------------------------------------------------- the command line
+
+def hil_cli(workdir, *extra):
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    return subprocess.Popen([sys.executable, "-m", "hil.cli", "run", str(workdir / "pid-hil.toml"), "--emulate",
+                             "--out", str(workdir / "out"), *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=env, cwd=workdir)
+
+
+@pytest.fixture
+def hilwork(workdir):
+    import shutil
+    for f in ("pid-hil.toml", "janus.urdf", "janus.motors.toml"):
+        shutil.copy(JANUS / f, workdir / f)
+    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    (workdir / "pid-hil.toml").write_text(text)
+    return workdir
+
+
+def test_hil_run_emulate_equals_cosim_run(hilwork, fmus):
+    proc = hil_cli(hilwork, "--stop-time", "2", "--scenario", str(hilwork / "table2.toml"))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert "request -> last reply" in out and "bus load" in out and "host CPU steal" in out
+    res = Results.read_csv(hilwork / "out" / "results.csv")
+    spec = system.load(JANUS / "pid.toml", fmus)
+    ref = master.Sampler(system.instantiate(spec), spec.connections, spec.period).run(
+        2.0, record(spec), scenario.load(JANUS / "table2.toml"))
+    assert len(res) == len(ref) == 201
+    assert np.max(np.abs(res["joint1.Position"] - ref["joint1.Position"])) <= 1.01 * 2 * math.pi / (66 * 2000)
+    frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
+    assert len(frames) >= 201 * 6
+    for f in ("hil_timing.csv", "positions.png", "summary.txt", "run.json"):
+        assert (hilwork / "out" / f).exists(), f
+
+
+def test_hil_run_sigterm_gives_the_safe_state(hilwork):
+    proc = hil_cli(hilwork, "--stop-time", "30")
+    csv = hilwork / "out" / "results.csv"
+    end = time.monotonic() + 30
+    while not (csv.exists() and csv.read_text().count("\n") > 50) and time.monotonic() < end:
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143 and "terminated (SIGTERM) at t = " in err, err
+    protocol = Protocol(None, 2)
+    frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
+    assert set(safe_frames(frames, protocol, 0)) == {1, 2}
+    assert len(Results.read_csv(csv)) > 50
+
+
+def test_hil_run_fault_is_a_one_line_cause(hilwork):
+    proc = hil_cli(hilwork, "--stop-time", "5", "--fault", "silent=1@0.5")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 1
+    cause, *rest = err.strip().splitlines()
+    assert cause.startswith("hil run: at t = 0.5 s: plant: no sensor reply from card 1 (joint 1)")
+    # a silent card cannot confirm its safe state, and the run says so
+    assert rest == ["hil run: plant: the cards did not confirm the safe state within 0.2 s: check them"]
+    assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 50
+
+
+def test_console_steers_a_running_loop(hilwork):
+    proc = hil_cli(hilwork, "--stop-time", "60", "--console")
+    sock_path = hilwork / "out" / "console.sock"
+    end = time.monotonic() + 30
+    while not sock_path.exists() and time.monotonic() < end:
+        time.sleep(0.05)
+    time.sleep(0.3)
+    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    s.connect(str(sock_path))
+    f = s.makefile("rw")
+
+    def ask(line):
+        f.write(line + "\n")
+        f.flush()
+        out = []
+        for text in f:
+            if text == "\x00\n":
+                break
+            out.append(text.rstrip("\n"))
+        return "\n".join(out)
+    assert "pid1.Kp" in ask("names").split()
+    assert ask("set pid1.Kp 40") == "ok"
+    assert ask("set pid1.Kp fast").startswith("error")
+    assert ask("moveTo 0.5 -0.3 1") == "ok"
+    time.sleep(1.5)
+    status = ask("status")
+    q1 = float(status.split("joint 1: q ")[1].split()[0])
+    assert abs(q1 - 0.5) < 0.05, status
+    assert "card on" in status
+    assert ask("brake 2 on") == "ok" and ask("disable") == "ok"
+    time.sleep(0.1)
+    assert "card off, brake on" in ask("status").splitlines()[1]
+    assert ask("stop").startswith("stopping")
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "stopped from the console" in out
+    frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
+    assert set(safe_frames(frames, Protocol(None, 2), 0)) == {1, 2}
