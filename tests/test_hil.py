@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -329,3 +330,113 @@ def test_console_steers_a_running_loop(hilwork):
     assert "stopped from the console" in out
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     assert set(safe_frames(frames, Protocol(None, 2), 0)) == {1, 2}
+
+
+def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus):
+    """`hil emulate` in one process, `hil run` in another, over python-can's udp_multicast on
+    the loopback of a network namespace of this test's own (nothing reaches the machine's
+    network). Needs root and unshare; skipped with the reason otherwise."""
+    import shutil
+    if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("ip"):
+        pytest.skip("needs root, unshare and ip for a network namespace")
+    probe = subprocess.run(["unshare", "-n", "true"], capture_output=True)
+    if probe.returncode:
+        pytest.skip(f"unshare -n is refused here: {probe.stderr.decode().strip()}")
+    # across processes the multicast loop is slower than the virtual bus: a deadline of a period
+    text = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 1.0 }')
+    (hilwork / "pid-hil.toml").write_text(text)
+    hil = [sys.executable, "-m", "hil.cli"]
+    bus = "--interface udp_multicast --channel 239.74.163.2"
+    script = textwrap.dedent(f"""
+        ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo || exit 97
+        {' '.join(hil)} emulate --fmus {fmus} {bus} > emulate.log 2>&1 &
+        for k in $(seq 100); do grep -q "Ctrl-C stops" emulate.log && break; sleep 0.1; done
+        {' '.join(hil)} run pid-hil.toml {bus} --stop-time 2 --scenario table2.toml --out out
+        code=$?
+        kill -TERM $!
+        wait
+        exit $code
+    """)
+    r = subprocess.run(["unshare", "-n", "sh", "-c", script], capture_output=True, text=True, cwd=hilwork,
+                       timeout=120)
+    if r.returncode == 97:
+        pytest.skip("no multicast route on the namespace's loopback")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "request -> last reply" in r.stdout
+    assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 201
+    assert "terminated (SIGTERM)" in (hilwork / "emulate.log").read_text()
+
+
+class Saboteur(Component):
+    """At t >= 0.5 s does something to the gateway that a broken driver or a dead sender would."""
+
+    def __init__(self, name, act):
+        self.name, self.ports, self.act, self.gateway = name, {}, act, None
+
+    def dependencies(self):
+        return {}
+
+    def initialize(self, t, h):
+        pass
+
+    def reader(self, names):
+        return lambda: []
+
+    def writer(self, names):
+        return lambda values: None
+
+    def step(self, t, h):
+        if t >= 0.5:
+            self.act(self.gateway)
+
+
+def _bus_error(gw):
+    def send(msg, timeout=None):
+        raise can.CanOperationError("transmit buffer full")
+    gw.bus.send = send
+
+
+def _nan_voltage(gw):
+    gw.writer(["voltage[1]"])([math.nan])
+    gw.step(0.5, H)
+
+
+def _no_more_voltages(gw):
+    gw.step = lambda t, h: setattr(gw, "_stale", True)  # a sender that died: requests, no voltages
+
+
+@pytest.mark.parametrize("act, gateway, message", [
+    (_bus_error, {}, "bus error sending"),
+    (_nan_voltage, {}, "voltage[1] is nan"),
+    (_no_more_voltages, {}, "card 1 (joint 1) reports a tripped watchdog"),
+    (None, {"soft_limits": True}, "past its soft limits"),
+], ids=["bus-error", "nan-voltage", "watchdog", "soft-limit"])
+def test_gateway_faults_end_in_the_safe_state(fmus, act, gateway, message):
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to = 0.1, [5.5, 5.5]  # beyond Janus's limits (5 rad)
+    extra = {"saboteur": Saboteur("saboteur", act)} if act else {}
+    res, gw, trace = _with_saboteur(fmus, sc, extra, gateway)
+    assert isinstance(res, master.RunError) and message in str(res), str(res)
+    assert 0 < len(res.results) < 1500
+    if act is not _bus_error:  # a bus that cannot send cannot carry the safe state either
+        assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def _with_saboteur(fmus, sc, extra, gateway):
+    spec = system.load(JANUS / "pid-hil.toml", fmus)
+    spec.components["plant"].parameters.update(interface="virtual", channel=f"sabotage-{id(extra)}", **gateway)
+    comps = system.instantiate(spec)
+    gw = comps["plant"]
+    for c in extra.values():
+        c.gateway = gw
+    comps.update(extra)
+    trace = []
+    gw.listeners.append(trace.append)
+    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), gw.protocol, spec.period,
+                            dict(interface="virtual", channel=spec.components["plant"].parameters["channel"]))
+    with emulator:
+        try:
+            res = master.Sampler(comps, spec.connections, spec.period).run(15.0, record(spec), sc)
+        except master.RunError as e:
+            res = e
+    return res, gw, trace
