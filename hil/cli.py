@@ -11,7 +11,8 @@ from pathlib import Path
 
 from cosim.cli import UsageError, add_run_options, dispatch, execute_run, load_run
 
-from .emulator import CardEmulator, Faults
+from .emulator import CardEmulator, Faults, FaultSpecError
+from .gateway import _profile
 from .protocol import ProtocolError
 
 
@@ -73,8 +74,8 @@ def cmd_run(args) -> int:
         for name in gateways:
             components[name].listeners.append(held["trace"])
         if plant is not None:  # the cards of the first gateway, listening before it sends
-            held["emulator"] = CardEmulator(plant, components[gateways[0]].protocol, spec.period, bus,
-                                            free_run=args.free_run, faults=faults).start()
+            held["emulator"] = components[gateways[0]].emulator(plant, spec.period, bus, free_run=args.free_run,
+                                                                faults=faults).start()
         if args.console:
             console = held["console"] = Console(sampler, sc.generator if sc else "generator")
             console.serve_socket(out / "console.sock")
@@ -160,10 +161,15 @@ def cmd_emulate(args) -> int:
             fmus = Path(args.fmus)
         plant = _plant(fmus)
         n = sum(1 for p in plant.ports if p.startswith("encoder["))
-        protocol = Protocol(args.mapping, n)
         bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
-        emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run,
-                                faults=Faults.parse(args.fault or []))
+        faults = Faults.parse(args.fault or [])
+        if args.mapping and _profile(args.mapping) == "cia402":
+            from .drive402 import Cia402Profile, Drive402Emulator
+            protocol = Cia402Profile.load(args.mapping, n)
+            emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults)
+        else:
+            protocol = Protocol(args.mapping, n)
+            emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run, faults=faults)
         with emulator:
             print(f"hil emulate: {n} cards (nodes {', '.join(str(j.node) for j in protocol.joints)}) on "
                   f"{bus or 'python-can config'}, {'free-running' if args.free_run else 'synchronous'} "
@@ -218,7 +224,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, ValueError))
+    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))
 
 
 if __name__ == "__main__":

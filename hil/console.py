@@ -136,14 +136,13 @@ class Console:
     def _status(self) -> str:
         lines = []
         for g in self.gateways:
-            s = g.protocol.signal
             for j in range(g.n):
                 r = g.status[j]
+                card = "no reply yet" if r is None else \
+                    f"card {'on' if r.actuator_on else 'off'}, brake {'on' if r.brake_on else 'off'}" + \
+                    (", watchdog" if r.watchdog else "") + (", fault" if r.fault else "")
                 lines.append(f"{g.name} joint {j + 1}: q {g.values[f'q[{j + 1}]']:+.4f} rad, "
-                             f"voltage {g.values[f'voltage[{j + 1}]']:+.3f} V, card "
-                             f"{'on' if r.get(s['actuator_on']) else 'off'}, brake "
-                             f"{'on' if r.get(s['brake_on']) else 'off'}"
-                             f"{', watchdog' if r.get(s['watchdog']) else ''}")
+                             f"voltage {g.values[f'voltage[{j + 1}]']:+.3f} V, {card}")
         pacer = getattr(self.sampler, "pacer", None)
         if pacer is not None:
             lines.append(f"overruns: {pacer.overruns}")

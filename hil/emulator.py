@@ -23,6 +23,10 @@ from .protocol import Protocol, frame_bits
 WATCHDOG_PERIODS = 3
 
 
+class FaultSpecError(ValueError):
+    """A --fault option that does not parse."""
+
+
 @dataclass
 class Faults:
     """What goes wrong, and from when (plant time, s). Nodes are card nodes."""
@@ -44,7 +48,7 @@ class Faults:
             key, _, value = text.partition("=")
             key = key.strip().replace("-", "_")
             if key not in cls.__dataclass_fields__ or not value:
-                raise ValueError(f"--fault {text!r}: one of {', '.join(cls.__dataclass_fields__)}=VALUE")
+                raise FaultSpecError(f"--fault {text!r}: one of {', '.join(cls.__dataclass_fields__)}=VALUE")
             try:
                 if key in ("silent", "stuck", "corrupt"):
                     node, _, t = value.partition("@")
@@ -52,7 +56,7 @@ class Faults:
                 else:
                     setattr(f, key, int(value) if key == "seed" else float(value))
             except ValueError:
-                raise ValueError(f"--fault {text!r}: {key} takes "
+                raise FaultSpecError(f"--fault {text!r}: {key} takes "
                                  f"{'NODE@TIME' if key in ('silent', 'stuck', 'corrupt') else 'a number'}") from None
         return f
 
@@ -173,13 +177,13 @@ class CardEmulator:
         self.t += self.period
         self.cycles += 1
 
-    def _reply(self, card, sequence):
-        import can
-        f, p, s = self.faults, self.protocol, self.protocol.signal
+    def _reading(self, card):
+        """(count, index) that the card reports now, faults applied; None if it stays silent."""
+        f = self.faults
         if (f.bus_off is not None and self.t >= f.bus_off) or \
                 (f.silent and f.silent[0] == card.node and self.t >= f.silent[1]) or \
                 (f.drop and self.t >= f.start and self._rng.random() < f.drop):
-            return
+            return None
         values = self._get()
         n = len(self.cards)
         count, index = values[card.joint], values[n + card.joint]
@@ -190,6 +194,15 @@ class CardEmulator:
             count ^= 0x5A5A5A5A
         if f.delay and self.t >= f.start:
             time.sleep(f.delay)
+        return count, index
+
+    def _reply(self, card, sequence):
+        import can
+        p, s = self.protocol, self.protocol.signal
+        reading = self._reading(card)
+        if reading is None:
+            return
+        count, index = reading
         data = p.codec["reply"].encode({
             s["encoder"]: count, s["index"]: int(index), s["actuator_on"]: int(card.enable and not card.watchdog),
             s["brake_on"]: int(card.brake or card.watchdog), s["fault"]: 0, s["watchdog"]: int(card.watchdog),

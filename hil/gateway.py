@@ -33,6 +33,14 @@ from cosim.component import Component, ComponentError, Port
 from .protocol import Protocol, frame_bits
 
 
+def _profile(mapping) -> str:
+    import tomllib
+    try:
+        return tomllib.loads(open(mapping).read()).get("profile", "aic")
+    except (OSError, tomllib.TOMLDecodeError):
+        return "aic"  # Protocol says what is wrong with it
+
+
 class HilFault(ComponentError):
     """A fault on the bus or at a card: the robot goes to the safe state."""
 
@@ -43,6 +51,17 @@ def plant_ports(n: int) -> list[Port]:
     block = codegen.load("Plant", n)
     return [Port(v.name, v.type, v.causality, v.unit, v.start, v.description)
             for v in block.variables if v.causality in ("input", "output")]
+
+
+@dataclass
+class Reading:
+    """What one card says in a cycle, whatever its protocol."""
+    count: int
+    index: bool
+    actuator_on: bool
+    brake_on: bool
+    fault: bool = False
+    watchdog: bool = False
 
 
 @dataclass
@@ -61,6 +80,13 @@ class Gateway(Component):
     #: parameters that are files, resolved relative to the system file
     path_parameters = ("robot", "motors", "mapping")
 
+    def __new__(cls, name, robot, motors=None, mapping=None, **options):
+        """The card profile is the mapping's: `profile = "cia402"` gives CiA 402 drives."""
+        if cls is Gateway and mapping and _profile(mapping) == "cia402":
+            from .drive402 import Cia402Gateway
+            cls = Cia402Gateway
+        return super().__new__(cls)
+
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
                  stall_time=0.2, **bus_options):
@@ -68,7 +94,7 @@ class Gateway(Component):
         self.name = name
         self.robot = robots.load(robot, motors)
         n = self.n = self.robot.n
-        self.protocol = Protocol(mapping, n)
+        self.protocol = self.load_protocol(mapping, n)
         self.ports = {p.name: p for p in plant_ports(n)}
         self.values = {p.name: p.start for p in self.ports.values()}
         self.bus_config = {k: v for k, v in dict(interface=interface, channel=channel, **bus_options).items()
@@ -95,30 +121,32 @@ class Gateway(Component):
         self.stats = CycleStats()
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
         self.safe = None         # after terminate: whether the cards confirmed the safe state
-        self.status = [{} for _ in range(n)]
+        self.status: list[Reading | None] = [None] * n
+
+    @staticmethod
+    def load_protocol(mapping, n):
+        return Protocol(mapping, n)
+
+    def emulator(self, plant, period: float, bus_config: dict, **options):
+        """Emulated cards of this gateway's profile on bus_config, running the Plant FMU."""
+        from .emulator import CardEmulator
+        return CardEmulator(plant, self.protocol, period, bus_config, **options)
 
     # -- the component interface
     def dependencies(self):
         return {p: () for p in self.outputs()}  # the card's sensors: no feedthrough
 
     def initialize(self, start_time: float, step: float) -> None:
-        import can
         self.period = step
         self.deadline = self.deadline_fraction * step
-        try:
-            self.bus = can.Bus(**self.bus_config)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise HilFault(f"{self.name}: cannot open the CAN bus {self.bus_config or '(python-can config)'}: {e}") from None
-        self.sequence = 0
         self.counts = [None] * self.n  # the last count, and the count unwrapped since 0
         self.unwrapped = [0] * self.n
         self.stalled = [0] * self.n           # periods at high voltage without a count
-        self.sent = [None] * self.n          # (enable, brake) last commanded per card
         self.last_reply = None
         self._stale = True
         self._bits = 0
         self._codec = 0.0
-        self._commands(clear=True)
+        self._open()
 
     def reader(self, names):
         for n in names:
@@ -147,14 +175,13 @@ class Gateway(Component):
         start = time.perf_counter()
         if self.last_reply is not None:
             self.stats.compute.append(start - self.last_reply)
-        self._commands()
-        p = self.protocol
-        for j, joint in enumerate(p.joints):
+        volts = []
+        for j in range(self.n):
             v = self.values[f"voltage[{j + 1}]"]
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise HilFault(f"{self.name}: voltage[{j + 1}] is {v!r} at t = {t:g} s")
-            v = max(-self.v_max[j], min(self.v_max[j], v))
-            self._send("voltage", joint.node, {p.signal["voltage"]: joint.polarity * v})
+            volts.append(max(-self.v_max[j], min(self.v_max[j], v)))
+        self._write_cards(volts, self._switches())
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
         self._codec, self._bits = 0.0, 0
@@ -166,10 +193,48 @@ class Gateway(Component):
         try:
             self.safe = self.safe_state()
         finally:
-            self.bus.shutdown()
+            self._close()
             self.bus = None
 
-    # -- the protocol
+    def _switches(self) -> list[tuple[bool, bool]]:
+        """(enable, brake) per joint: the inputs, unless the console overrides them."""
+        return [(bool(self.override.get(("enable", j), self.values[f"enable[{j + 1}]"])),
+                 bool(self.override.get(("brake", j), self.values[f"brake[{j + 1}]"]))) for j in range(self.n)]
+
+    # -- the card profile: the AIC cards (hil/aic.dbc); drive402.py is the CiA 402 one
+    def _open(self) -> None:
+        import can
+        try:
+            self.bus = can.Bus(**self.bus_config)
+        except (can.CanError, OSError, ValueError, ImportError) as e:
+            raise HilFault(f"{self.name}: cannot open the CAN bus {self.bus_config or '(python-can config)'}: {e}") from None
+        self.sequence = 0
+        self.sent = [None] * self.n  # (enable, brake) last commanded per card
+        self._commands(self._switches(), clear=True)
+
+    def _close(self) -> None:
+        self.bus.shutdown()
+
+    def _read_cards(self, deadline: float) -> list[Reading]:
+        self._request()
+        s = self.protocol.signal
+        replies = self._collect(deadline)
+        return [Reading(int(r[s["encoder"]]), bool(r[s["index"]]), bool(r[s["actuator_on"]]),
+                        bool(r[s["brake_on"]]), bool(r.get(s["fault"])), bool(r.get(s["watchdog"])))
+                for r in (replies[j] for j in range(self.n))]
+
+    def _write_cards(self, volts, switches) -> None:
+        p = self.protocol
+        self._commands(switches)
+        for joint, v in zip(p.joints, volts):
+            self._send("voltage", joint.node, {p.signal["voltage"]: joint.polarity * v})
+
+    def _safe_round(self) -> None:
+        p = self.protocol
+        for joint in p.joints:
+            self._send("command", joint.node, {p.signal["actuator_on"]: 0, p.signal["brake_apply"]: 1})
+            self._send("voltage", joint.node, {p.signal["voltage"]: 0.0})
+
     def _send(self, role: str, node: int, signals: dict) -> None:
         import can
         c0 = time.perf_counter()
@@ -185,12 +250,10 @@ class Gateway(Component):
         for listener in self.listeners:
             listener(msg)
 
-    def _commands(self, clear=False):
+    def _commands(self, switches, clear=False):
         """A command frame to every card whose enable or brake changed (all of them first)."""
         p = self.protocol
-        for j, joint in enumerate(p.joints):
-            enable = bool(self.override.get(("enable", j), self.values[f"enable[{j + 1}]"]))
-            brake = bool(self.override.get(("brake", j), self.values[f"brake[{j + 1}]"]))
+        for j, (joint, (enable, brake)) in enumerate(zip(p.joints, switches)):
             if clear or self.sent[j] != (enable, brake):
                 signals = {p.signal["actuator_on"]: int(enable), p.signal["brake_apply"]: int(brake)}
                 if p.signal["clear_fault"] in p.codec["command"].signals:
@@ -248,18 +311,16 @@ class Gateway(Component):
 
     def _sense(self) -> None:
         start = time.perf_counter()
-        self._request()
-        replies = self._collect(start + self.deadline)
+        readings = self._read_cards(start + self.deadline)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
-        p, s, h = self.protocol, self.protocol.signal, self.period
-        for j in range(self.n):
-            r = replies[j]
+        p, h = self.protocol, self.period
+        for j, r in enumerate(readings):
             self.status[j] = r
-            if r.get(s["fault"]) or r.get(s["watchdog"]):
-                what = "a tripped watchdog" if r.get(s["watchdog"]) else "a fault"
+            if r.fault or r.watchdog:
+                what = "a tripped watchdog" if r.watchdog else "a fault"
                 raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}")
-            count = int(r[s["encoder"]])
+            count = r.count
             if self.counts[j] is None:
                 delta, self.unwrapped[j] = 0, count
             else:
@@ -280,7 +341,7 @@ class Gateway(Component):
             v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
             on = self.values[f"enable[{j + 1}]"]
             self.values.update({
-                f"encoder[{j + 1}]": count, f"index[{j + 1}]": bool(r[s["index"]]),
+                f"encoder[{j + 1}]": count, f"index[{j + 1}]": r.index,
                 f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
 
@@ -297,20 +358,15 @@ class Gateway(Component):
     def safe_state(self) -> bool:
         """Power stages off and brakes on at every card, now; repeated every period until every
         card's status confirms it or safe_timeout passes. Returns whether they confirmed."""
-        p = self.protocol
         end = time.perf_counter() + self.safe_timeout
         while True:
             try:  # a bus error now must not stop the repetition
-                for joint in p.joints:
-                    self._send("command", joint.node, {p.signal["actuator_on"]: 0, p.signal["brake_apply"]: 1})
-                    self._send("voltage", joint.node, {p.signal["voltage"]: 0.0})
-                self._request()
-                replies = self._collect(min(end, time.perf_counter() + self.deadline))
+                self._safe_round()
+                readings = self._read_cards(min(end, time.perf_counter() + self.deadline))
             except HilFault:
-                replies = {}
+                readings = []
                 time.sleep(min(self.period, max(0.0, end - time.perf_counter())))
-            if len(replies) == self.n and all(not r[p.signal["actuator_on"]] and r[p.signal["brake_on"]]
-                                               for r in replies.values()):
+            if readings and all(not r.actuator_on and r.brake_on for r in readings):
                 return True
             if time.perf_counter() >= end:
                 return False

@@ -20,6 +20,8 @@ from cosim import master, scenario, system
 from cosim.component import Component
 from cosim.fmu import FMU
 from cosim.results import Results
+import hil
+import hil.drive402
 from hil import CardEmulator, Faults, Gateway, Protocol
 from hil.gateway import plant_ports
 from hil.protocol import frame_bits
@@ -38,19 +40,31 @@ def record(spec):
     return list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
 
 
-def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None):
+CIA402 = str(Path(hil.__file__).parent / "cia402.toml")
+PROFILES = {"aic": {}, "cia402": {"mapping": CIA402}}
+
+
+@pytest.fixture(params=list(PROFILES))
+def profile(request):
+    """The card profile: the AIC cards of the paper, or CiA 402 drives."""
+    return request.param
+
+
+def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic"):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
     # unpaced on a shared machine: a reply may come late without a fault (but where one is tested)
-    options = {"deadline": 10.0, **(gateway or {})} if faults is None else gateway or {}
+    options = {**PROFILES[profile], **({"deadline": 10.0} if faults is None else {}), **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
     comps = system.instantiate(spec)
     comps.update(extra or {})
     gw = comps["plant"]
     trace = []
     gw.listeners.append(trace.append)
-    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), gw.protocol, spec.period,
-                            dict(interface="virtual", channel=channel), faults=faults)
+    emulator = gw.emulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), spec.period,
+                           dict(interface="virtual", channel=channel), faults=faults)
+    for c in (extra or {}).values():
+        c.gateway = gw
     with emulator:
         try:
             res = master.Sampler(comps, spec.connections, spec.period).run(stop, record(spec), sc)
@@ -60,13 +74,13 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None)
     return res, gw, trace
 
 
-def test_hil_against_emulated_cards_equals_the_simulation(fmus):
+def test_hil_against_emulated_cards_equals_the_simulation(fmus, profile):
     """Table 2, 60 s. The voltage frames carry 1 mV: the trajectories differ by a fraction of an
     encoder count, so the positions the Joints measure agree to one count, 2 pi / (G CPR)."""
     sc = scenario.load(JANUS / "table2.toml")
     spec = system.load(JANUS / "pid.toml", fmus)
     ref = master.Sampler(system.instantiate(spec), spec.connections, spec.period).run(60.0, record(spec), sc)
-    res, gw, trace = hil_run(fmus, "equivalence", 60.0, sc)
+    res, gw, trace = hil_run(fmus, f"equivalence-{profile}", 60.0, sc, profile=profile)
     assert not isinstance(res, master.RunError), str(res)
     assert len(res) == len(ref) == 6001 and np.array_equal(res.time, ref.time)
     for j, gear in ((1, 66.0), (2, 111.0)):
@@ -76,13 +90,22 @@ def test_hil_against_emulated_cards_equals_the_simulation(fmus):
         assert np.max(np.abs(res[f"plant.q[{j}]"] - ref[f"plant.q[{j}]"])) <= 1.51 * count
         assert np.max(np.abs(res[f"actuator.Voltage[{j}]"] - ref[f"actuator.Voltage[{j}]"])) < 0.05
     assert gw.safe is True
-    # the paper's protocol: per card and cycle a request, a reply and a voltage, no more
-    assert np.median(gw.stats.bits) == 2 * (frame_bits(1) + frame_bits(6) + frame_bits(2))
+    # per card and cycle no more frames than the paper's request, reply and voltage
+    frames = {"aic": 2 * (frame_bits(1) + frame_bits(6) + frame_bits(2)),
+              "cia402": frame_bits(0) + 2 * (frame_bits(6) + frame_bits(4))}  # SYNC, TPDO, RPDO
+    assert np.median(gw.stats.bits) == frames[profile]
 
 
 def safe_frames(trace, protocol, after):
     """For every card, the time of the first actuator-off + brake-on command at or after `after`."""
     first = {}
+    if not hasattr(protocol, "signal"):  # CiA 402: RPDO1 with "disable voltage" and the brake bit
+        for m in trace:
+            node = m.arbitration_id - 0x200
+            cw = int.from_bytes(bytes(m.data[:2]), "little") if 1 <= node <= 127 and len(m.data) >= 2 else None
+            if cw is not None and m.timestamp >= after and cw & 0x0F == 0 and cw & 0x8000:
+                first.setdefault(node, m.timestamp)
+        return first
     s = protocol.signal
     for m in trace:
         node = protocol.node_of("command", m.arbitration_id)
@@ -94,25 +117,31 @@ def safe_frames(trace, protocol, after):
     return first
 
 
+NO_REPLY = {"aic": "no sensor reply from card", "cia402": "no TPDO from drive"}
+
+
 @pytest.mark.parametrize("faults, gateway, message", [
-    (Faults(silent=(2, 0.5)), {}, "no sensor reply from card 2 (joint 2)"),
-    (Faults(bus_off=0.5), {}, "no sensor reply from card 1 (joint 1), card 2 (joint 2)"),
+    (Faults(silent=(2, 0.5)), {}, "{no_reply} 2 (joint 2)"),
+    (Faults(bus_off=0.5), {}, "{no_reply} 1 (joint 1), "),
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
     (Faults(delay=0.006, start=0.5), {}, "within 5 ms"),
-    (Faults(drop=0.02, start=0.3, seed=3), {}, "no sensor reply"),
+    (Faults(drop=0.02, start=0.3, seed=3), {}, "{no_reply}"),
     (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
-def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, faults, gateway, message):
+def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, faults, gateway, message):
+    message = message.format(no_reply=NO_REPLY[profile])
     sc = scenario.load(JANUS / "table2.toml")
     sc.commands[0].time, sc.commands[0].duration = 0.1, 0.6  # moving fast when the fault comes
-    res, gw, trace = hil_run(fmus, f"fault-{id(faults)}", 3.0, sc, faults, gateway=gateway)
+    res, gw, trace = hil_run(fmus, f"fault-{profile}-{id(faults)}", 3.0, sc, faults, gateway=gateway,
+                             profile=profile)
     assert isinstance(res, master.RunError), "the fault went unnoticed"
     assert message in str(res) and "\n" not in str(res)
     samples = len(res.results)
     assert 0 < samples < 300  # what came before the fault is kept
-    # the sample in which the fault was found began with its requests (two cards)
-    requests = [m.timestamp for m in trace if gw.protocol.node_of("request", m.arbitration_id)]
-    faulty = requests[2 * samples]
+    # the sample in which the fault was found began with its requests (a SYNC for CiA 402)
+    requests = [m.timestamp for m in trace if m.arbitration_id == 0x80] if profile == "cia402" else \
+        [m.timestamp for m in trace if gw.protocol.node_of("request", m.arbitration_id)][::2]
+    faulty = requests[samples]
     first = safe_frames(trace, gw.protocol, faulty)
     assert set(first) == {1, 2}, "every card gets actuator off and brake on"
     assert all(t - faulty <= H for t in first.values()), (first, faulty)
@@ -141,8 +170,8 @@ class Boom(Component):
             raise RuntimeError("a component failed")
 
 
-def test_an_exception_in_any_component_ends_in_the_safe_state(fmus):
-    res, gw, trace = hil_run(fmus, "exception", 2.0, extra={"boom": Boom("boom")})
+def test_an_exception_in_any_component_ends_in_the_safe_state(fmus, profile):
+    res, gw, trace = hil_run(fmus, f"exception-{profile}", 2.0, extra={"boom": Boom("boom")}, profile=profile)
     assert isinstance(res, master.RunError) and "RuntimeError: a component failed" in str(res)
     assert len(res.results) == 31
     assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
@@ -408,35 +437,31 @@ def _no_more_voltages(gw):
 @pytest.mark.parametrize("act, gateway, message", [
     (_bus_error, {}, "bus error sending"),
     (_nan_voltage, {}, "voltage[1] is nan"),
-    (_no_more_voltages, {}, "card 1 (joint 1) reports a tripped watchdog"),
+    (_no_more_voltages, {}, "card 1 (joint 1) reports a {watchdog}"),
     (None, {"soft_limits": True}, "past its soft limits"),
 ], ids=["bus-error", "nan-voltage", "watchdog", "soft-limit"])
-def test_gateway_faults_end_in_the_safe_state(fmus, act, gateway, message):
+def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, message):
+    message = message.format(watchdog="tripped watchdog" if profile == "aic" else "fault")
     sc = scenario.load(JANUS / "table2.toml")
     sc.commands[0].time, sc.commands[0].move_to = 0.1, [5.5, 5.5]  # beyond Janus's limits (5 rad)
     extra = {"saboteur": Saboteur("saboteur", act)} if act else {}
-    res, gw, trace = _with_saboteur(fmus, sc, extra, gateway)
+    res, gw, trace = hil_run(fmus, f"sabotage-{profile}-{id(extra)}", 15.0, sc, extra=extra,
+                             gateway={"deadline": 0.5, **gateway}, profile=profile)
     assert isinstance(res, master.RunError) and message in str(res), str(res)
     assert 0 < len(res.results) < 1500
     if act is not _bus_error:  # a bus that cannot send cannot carry the safe state either
         assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
 
 
-def _with_saboteur(fmus, sc, extra, gateway):
-    spec = system.load(JANUS / "pid-hil.toml", fmus)
-    spec.components["plant"].parameters.update(interface="virtual", channel=f"sabotage-{id(extra)}", **gateway)
-    comps = system.instantiate(spec)
-    gw = comps["plant"]
-    for c in extra.values():
-        c.gateway = gw
-    comps.update(extra)
-    trace = []
-    gw.listeners.append(trace.append)
-    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), gw.protocol, spec.period,
-                            dict(interface="virtual", channel=spec.components["plant"].parameters["channel"]))
-    with emulator:
-        try:
-            res = master.Sampler(comps, spec.connections, spec.period).run(15.0, record(spec), sc)
-        except master.RunError as e:
-            res = e
-    return res, gw, trace
+def test_hil_run_emulate_with_cia402_drives(hilwork):
+    """The same system file with the CiA 402 profile chosen by the mapping: nothing else."""
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }',
+                                                          f'robot = "janus.urdf", mapping = "{CIA402}" }}')
+    (hilwork / "pid-hil.toml").write_text(edit)
+    proc = hil_cli(hilwork, "--stop-time", "1", "--scenario", str(hilwork / "table2.toml"))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 101
+    frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
+    assert sum(1 for f in frames if f.arbitration_id == 0x80) >= 101  # a SYNC per cycle
+    assert set(safe_frames(frames, hil.drive402.Cia402Profile.load(CIA402, 2), 0)) == {1, 2}
