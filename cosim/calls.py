@@ -151,6 +151,23 @@ class Binary:
         return getattr(self.lib, f"fmi{self.version}{name}", None)
 
 
+def fmi2_callbacks(record):
+    """FMI 2 callback functions whose logger hands record(status, category, message) the
+    formatted message (FMPy's C proxy formats the variadic call). That proxy keeps one logger
+    per process: the newest callbacks get every instance's messages (cosim.fmu dispatches)."""
+    import fmpy.fmi2 as f2
+    from fmpy.logging import addLoggerProxy
+
+    def logger(env, instance, status, category, message):
+        record(status, (category or b"").decode(errors="replace"), (message or b"").decode(errors="replace"))
+    cb = f2.fmi2CallbackFunctions()
+    cb.logger = f2.fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
+    cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
+    addLoggerProxy(C.byref(cb))
+    return cb
+
+
 class Instance:
     """One instance of a Binary and the shadow of its state; `call` makes one Call."""
 
@@ -160,16 +177,7 @@ class Instance:
         self._keep = []
         out = self.outcome
         if binary.version == 2:
-            import fmpy.fmi2 as f2
-            from fmpy.logging import addLoggerProxy
-
-            def logger(env, inst, status, category, message):
-                out.messages.append((message or b"").decode(errors="replace"))
-            cb = f2.fmi2CallbackFunctions()
-            cb.logger = f2.fmi2CallbackLoggerTYPE(logger)
-            cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
-            cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
-            addLoggerProxy(C.byref(cb))
+            cb = fmi2_callbacks(lambda status, category, message: out.messages.append(message))
             self._keep.append(cb)
             self.handle = binary.function("Instantiate")(name.encode(), 0 if interface == "ME" else 1,
                                                          binary.token, None, C.byref(cb), 0, 0)

@@ -196,34 +196,48 @@ class Console:
                 os.unlink(path)
 
 
+class Client:
+    """A connection to a running console: ask(line) returns its answer."""
+
+    def __init__(self, path):
+        self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        self.sock.connect(str(path))
+        self.file = self.sock.makefile("rw")
+
+    def ask(self, line: str) -> str:
+        self.file.write(line.strip() + "\n")
+        self.file.flush()
+        out = []
+        for text in self.file:
+            if text == "\x00\n":  # the end of one answer
+                break
+            out.append(text.rstrip("\n"))
+        return "\n".join(out)
+
+
 def attach(path) -> int:
     """`hil console SOCKET`: a prompt with history and completion, against a running loop."""
     try:
         import readline
     except ImportError:
         readline = None
-    sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
     try:
-        sock.connect(str(path))
+        client = Client(path)
     except OSError as e:
         print(f"hil console: cannot connect to {path} ({e.strerror}): is `hil run --console` running?",
               file=sys.stderr)
         return 2
-    f = sock.makefile("rw")
-
-    def ask(line):
-        f.write(line + "\n")
-        f.flush()
-        out = []
-        for text in f:
-            if text == "\x00\n":
-                break
-            out.append(text.rstrip("\n"))
-        return "\n".join(out)
+    history = os.path.expanduser("~/.hil_history")
     if readline is not None:
-        words = ask("names").split()
+        words = client.ask("names").split()
         readline.set_completer(lambda text, k: ([w for w in words if w.startswith(text)] + [None])[k])
         readline.parse_and_bind("tab: complete")
+        try:
+            readline.read_history_file(history)
+        except OSError:
+            pass
+        import atexit
+        atexit.register(readline.write_history_file, history)
     while True:
         try:
             line = input("hil> ")
@@ -232,7 +246,7 @@ def attach(path) -> int:
             return 0
         if not line.strip():
             continue
-        answer = ask(line)
+        answer = client.ask(line)
         print(answer)
         if line.strip() == "stop" or not answer:
             return 0

@@ -23,16 +23,8 @@ class Raw:
         self._keep = []
         L = self.lib
         if self.version == 2:
-            import fmpy.fmi2 as f2
-            from fmpy.logging import addLoggerProxy
-
-            def logger(env, name, status, category, message):
-                self.messages.append((status, category.decode(), message.decode()))
-            cb = f2.fmi2CallbackFunctions()
-            cb.logger = f2.fmi2CallbackLoggerTYPE(logger)
-            cb.allocateMemory = f2.fmi2CallbackAllocateMemoryTYPE(f2.calloc)
-            cb.freeMemory = f2.fmi2CallbackFreeMemoryTYPE(f2.free)
-            addLoggerProxy(C.byref(cb))
+            from cosim.calls import fmi2_callbacks
+            cb = fmi2_callbacks(lambda status, category, message: self.messages.append((status, category, message)))
             self._keep.append(cb)
             self.callbacks = cb
             L.fmi2Instantiate.restype = C.c_void_p

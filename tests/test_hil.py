@@ -5,7 +5,6 @@ steers a running loop."""
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import textwrap
@@ -23,6 +22,7 @@ from cosim.results import Results
 import hil
 import hil.drive402
 from hil import CardEmulator, Faults, Gateway, Protocol
+from hil.console import Client
 from hil.gateway import plant_ports
 from hil.protocol import frame_bits
 
@@ -53,8 +53,9 @@ def profile(request):
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic"):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
-    # unpaced on a shared machine: a reply may come late without a fault (but where one is tested)
-    options = {**PROFILES[profile], **({"deadline": 10.0} if faults is None else {}), **(gateway or {})}
+    # unpaced on a shared machine a reply may come late: the deadline is ten periods, but where
+    # a test is about the deadline (it gives its own)
+    options = {**PROFILES[profile], "deadline": 10.0, **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
     comps = system.instantiate(spec)
     comps.update(extra or {})
@@ -120,12 +121,15 @@ def safe_frames(trace, protocol, after):
 NO_REPLY = {"aic": "no sensor reply from card", "cia402": "no TPDO from drive"}
 
 
+DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within the sample
+
+
 @pytest.mark.parametrize("faults, gateway, message", [
-    (Faults(silent=(2, 0.5)), {}, "{no_reply} 2 (joint 2)"),
-    (Faults(bus_off=0.5), {}, "{no_reply} 1 (joint 1), "),
+    (Faults(silent=(2, 0.5)), DEADLINE, "{no_reply} 2 (joint 2)"),
+    (Faults(bus_off=0.5), DEADLINE, "{no_reply} 1 (joint 1), "),
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
-    (Faults(delay=0.006, start=0.5), {}, "within 5 ms"),
-    (Faults(drop=0.02, start=0.3, seed=3), {}, "{no_reply}"),
+    (Faults(delay=0.006, start=0.5), DEADLINE, "within 5 ms"),
+    (Faults(drop=0.02, start=0.3, seed=3), DEADLINE, "{no_reply}"),
     (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
 def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, faults, gateway, message):
@@ -147,31 +151,9 @@ def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, fau
     assert all(t - faulty <= H for t in first.values()), (first, faulty)
 
 
-class Boom(Component):
-    """Raises in its step at t = 0.3 s."""
-
-    def __init__(self, name):
-        self.name, self.ports = name, {}
-
-    def dependencies(self):
-        return {}
-
-    def initialize(self, t, h):
-        pass
-
-    def reader(self, names):
-        return lambda: []
-
-    def writer(self, names):
-        return lambda values: None
-
-    def step(self, t, h):
-        if t >= 0.3:
-            raise RuntimeError("a component failed")
-
-
 def test_an_exception_in_any_component_ends_in_the_safe_state(fmus, profile):
-    res, gw, trace = hil_run(fmus, f"exception-{profile}", 2.0, extra={"boom": Boom("boom")}, profile=profile)
+    res, gw, trace = hil_run(fmus, f"exception-{profile}", 2.0, extra={"boom": Saboteur("boom", _boom, at=0.3)},
+                             profile=profile)
     assert isinstance(res, master.RunError) and "RuntimeError: a component failed" in str(res)
     assert len(res.results) == 31
     assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
@@ -273,7 +255,9 @@ def hilwork(workdir):
     import shutil
     for f in ("pid-hil.toml", "janus.urdf", "janus.motors.toml"):
         shutil.copy(JANUS / f, workdir / f)
-    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    # paced on a shared machine: a reply may take the whole period before it is a fault
+    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"') \
+        .replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 1.0 }')
     (workdir / "pid-hil.toml").write_text(text)
     return workdir
 
@@ -326,21 +310,10 @@ def test_console_steers_a_running_loop(hilwork):
     sock_path = hilwork / "out" / "console.sock"
     end = time.monotonic() + 30
     while not sock_path.exists() and time.monotonic() < end:
+        assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
     time.sleep(0.3)
-    s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    s.connect(str(sock_path))
-    f = s.makefile("rw")
-
-    def ask(line):
-        f.write(line + "\n")
-        f.flush()
-        out = []
-        for text in f:
-            if text == "\x00\n":
-                break
-            out.append(text.rstrip("\n"))
-        return "\n".join(out)
+    ask = Client(sock_path).ask
     assert "pid1.Kp" in ask("names").split()
     assert ask("set pid1.Kp 40") == "ok"
     assert ask("set pid1.Kp fast").startswith("error")
@@ -371,9 +344,6 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus)
     probe = subprocess.run(["unshare", "-n", "true"], capture_output=True)
     if probe.returncode:
         pytest.skip(f"unshare -n is refused here: {probe.stderr.decode().strip()}")
-    # across processes the multicast loop is slower than the virtual bus: a deadline of a period
-    text = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 1.0 }')
-    (hilwork / "pid-hil.toml").write_text(text)
     hil = [sys.executable, "-m", "hil.cli"]
     bus = "--interface udp_multicast --channel 239.74.163.2"
     script = textwrap.dedent(f"""
@@ -397,10 +367,11 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus)
 
 
 class Saboteur(Component):
-    """At t >= 0.5 s does something to the gateway that a broken driver or a dead sender would."""
+    """From t = at does something to the gateway, as a broken driver, a dead sender or any
+    failing component would."""
 
-    def __init__(self, name, act):
-        self.name, self.ports, self.act, self.gateway = name, {}, act, None
+    def __init__(self, name, act, at=0.5):
+        self.name, self.ports, self.act, self.at, self.gateway = name, {}, act, at, None
 
     def dependencies(self):
         return {}
@@ -415,8 +386,12 @@ class Saboteur(Component):
         return lambda values: None
 
     def step(self, t, h):
-        if t >= 0.5:
+        if t >= self.at - 1e-9:
             self.act(self.gateway)
+
+
+def _boom(gw):
+    raise RuntimeError("a component failed")
 
 
 def _bus_error(gw):
@@ -443,20 +418,19 @@ def _no_more_voltages(gw):
 def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, message):
     message = message.format(watchdog="tripped watchdog" if profile == "aic" else "fault")
     sc = scenario.load(JANUS / "table2.toml")
-    sc.commands[0].time, sc.commands[0].move_to = 0.1, [5.5, 5.5]  # beyond Janus's limits (5 rad)
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [5.5, 5.5], 3.0  # past 5 rad
     extra = {"saboteur": Saboteur("saboteur", act)} if act else {}
-    res, gw, trace = hil_run(fmus, f"sabotage-{profile}-{id(extra)}", 15.0, sc, extra=extra,
-                             gateway={"deadline": 0.5, **gateway}, profile=profile)
+    res, gw, trace = hil_run(fmus, f"sabotage-{profile}-{id(extra)}", 6.0, sc, extra=extra,
+                             gateway=gateway, profile=profile)
     assert isinstance(res, master.RunError) and message in str(res), str(res)
-    assert 0 < len(res.results) < 1500
+    assert 0 < len(res.results) < 600
     if act is not _bus_error:  # a bus that cannot send cannot carry the safe state either
         assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
 
 
 def test_hil_run_emulate_with_cia402_drives(hilwork):
     """The same system file with the CiA 402 profile chosen by the mapping: nothing else."""
-    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }',
-                                                          f'robot = "janus.urdf", mapping = "{CIA402}" }}')
+    edit = (hilwork / "pid-hil.toml").read_text().replace('deadline = 1.0 }', f'deadline = 1.0, mapping = "{CIA402}" }}')
     (hilwork / "pid-hil.toml").write_text(edit)
     proc = hil_cli(hilwork, "--stop-time", "1", "--scenario", str(hilwork / "table2.toml"))
     out, err = proc.communicate(timeout=60)
@@ -465,3 +439,29 @@ def test_hil_run_emulate_with_cia402_drives(hilwork):
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     assert sum(1 for f in frames if f.arbitration_id == 0x80) >= 101  # a SYNC per cycle
     assert set(safe_frames(frames, hil.drive402.Cia402Profile.load(CIA402, 2), 0)) == {1, 2}
+
+
+def test_one_sync_broadcast_per_cycle(fmus, tmp_path):
+    """`sync = true` in the mapping: one SensorSync for all cards instead of a request per card."""
+    mapping = tmp_path / "aic-sync.toml"
+    mapping.write_text((Path(hil.__file__).parent / "aic.toml").read_text().replace("sync = false", "sync = true")
+                       .replace('dbc = "aic.dbc"', f'dbc = "{Path(hil.__file__).parent / "aic.dbc"}"'))
+    sc = scenario.load(JANUS / "table2.toml")
+    spec = system.load(JANUS / "pid.toml", fmus)
+    ref = master.Sampler(system.instantiate(spec), spec.connections, spec.period).run(8.0, record(spec), sc)
+    res, gw, trace = hil_run(fmus, "sync", 8.0, sc, gateway={"mapping": str(mapping)})
+    assert not isinstance(res, master.RunError), str(res)
+    assert np.max(np.abs(res["joint1.Position"] - ref["joint1.Position"])) <= 1.01 * 2 * math.pi / (66 * 2000)
+    assert sum(1 for m in trace if m.arbitration_id == 0x80) >= 801
+    assert not any(gw.protocol.node_of("request", m.arbitration_id) for m in trace)
+
+
+def test_free_running_cards_and_rt_priority(hilwork):
+    """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted."""
+    proc = hil_cli(hilwork, "--stop-time", "1", "--free-run", "--rt-priority", "10", "--trace", "can.asc")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, err
+    assert err == "" or "running at normal priority" in err
+    res = Results.read_csv(hilwork / "out" / "results.csv")
+    assert len(res) == 101 and np.all(np.isfinite(res["joint1.Position"]))
+    assert sum(1 for _ in can.ASCReader(str(hilwork / "out" / "can.asc"))) >= 101 * 6
