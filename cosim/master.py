@@ -262,18 +262,7 @@ class Sampler:
         from .results import Results
         from .timing import Pacer, Profile
         h = self.period
-        if not (math.isfinite(stop_time) and math.isfinite(start_time)):
-            raise ConfigurationError(f"the stop time {stop_time:g} s is not finite")
-        steps = int(round((stop_time - start_time) / h))
-        if steps < 1 or abs(start_time + steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
-            raise ConfigurationError(f"the stop time {stop_time:g} s is not a positive multiple of "
-                                     f"the period {h:g} s")
-        size = (steps + 1) * (len(record) + 1) * 8
-        if size > MAX_RESULTS_BYTES:
-            raise ConfigurationError(
-                f"a run to {stop_time:g} s at a period of {h:g} s is {steps + 1:.3g} samples: "
-                f"{size / 2 ** 30:.3g} GiB of results, more than the {MAX_RESULTS_BYTES / 2 ** 30:g} "
-                "GiB that are kept in memory (record fewer signals, or run in parts)")
+        steps = self._steps(start_time, stop_time, len(record))
         names = [f"{c}.{p}" for c, p in record]
         by_comp = defaultdict(list)
         for k, (c, p) in enumerate(record):
@@ -371,6 +360,24 @@ class Sampler:
                 for comp in components:
                     comp.terminate()
         return results(steps + 1)
+
+    def _steps(self, start_time: float, stop_time: float, signals: int) -> int:
+        """The number of steps to stop_time, refused if it is no whole number of periods or
+        would record more than MAX_RESULTS_BYTES."""
+        h = self.period
+        if not (math.isfinite(stop_time) and math.isfinite(start_time)):
+            raise ConfigurationError(f"the stop time {stop_time:g} s is not finite")
+        steps = int(round((stop_time - start_time) / h))
+        if steps < 1 or abs(start_time + steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
+            raise ConfigurationError(f"the stop time {stop_time:g} s is not a positive multiple of "
+                                     f"the period {h:g} s")
+        size = (steps + 1) * (signals + 1) * 8
+        if size > MAX_RESULTS_BYTES:
+            raise ConfigurationError(
+                f"a run to {stop_time:g} s at a period of {h:g} s is {steps + 1:.3g} samples: "
+                f"{size / 2 ** 30:.3g} GiB of results, more than the {MAX_RESULTS_BYTES / 2 ** 30:g} "
+                "GiB that are kept in memory (record fewer signals, or run in parts)")
+        return steps
 
     def native_cycle(self, record):
         """The compiled cycle, if every component is an FMU and it builds here; else None."""
