@@ -207,6 +207,48 @@ def add_run_options(r) -> None:
                    help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
 
 
+def cmd_sweep(args) -> int:
+    import os
+    import time
+
+    from . import sweep as sw
+    out = output_folder(args.out)
+    start = time.monotonic()
+
+    def progress(done, total, row):
+        if sys.stderr.isatty():
+            eta = (time.monotonic() - start) / max(1, done) * (total - done)
+            sys.stderr.write(f"\r{done}/{total} points, {eta:5.0f} s to go ")
+            sys.stderr.flush()
+    try:
+        table = sw.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
+                         out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
+                         args.fmus, args.stop_time, args.algorithm, args.keep_runs, progress)
+    except sw.SweepError as e:
+        raise UsageError(str(e)) from None
+    if sys.stderr.isatty():
+        sys.stderr.write("\n")
+    ok = table[table["status"] == "ok"]
+    params = table.attrs["parameters"]
+    lines = []
+    for m in dict.fromkeys(c.split("[")[0] for c in table.columns if c.split("[")[0] in sw.METRICS):
+        cols = [c for c in table.columns if c.startswith(m + "[")]
+        if len(ok):
+            best = ok.loc[ok[cols].mean(axis=1).idxmin()]
+            lines.append(f"best {m}: point {int(best['point'])}, " +
+                         ", ".join(f"{p} = {best[p]:g}" for p in params) +
+                         f" ({', '.join(f'{best[c]:.3g}' for c in cols)})")
+    (out / "best.txt").write_text("\n".join(lines) + "\n")
+    if len(ok) and params:
+        sw.plot(table, params, out / ("heatmap.png" if len(params) == 2 else "pairs.png"))
+    failed = len(table) - len(ok)
+    print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
+          f"table in {out / 'sweep.csv'}")
+    for line in lines:
+        print(line)
+    return 0
+
+
 def cmd_export_ssp(args) -> int:
     from . import ssp, system
 
@@ -262,6 +304,24 @@ def parser() -> argparse.ArgumentParser:
     add_run_options(r)
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
     r.set_defaults(func=cmd_run)
+
+    w = sub.add_parser("sweep", help="run a system for many parameter values (grids, samples)")
+    w.add_argument("system", help="system file (TOML)")
+    w.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+    w.add_argument("--out", required=True, help="folder for sweep.csv, best.txt and the plot")
+    w.add_argument("--grid", action="append", metavar="NAME=VALUES",
+                   help="pid1.Kp=10:100:10 (first:last:step), pid*.Kd=0,0.5,1, pid1.Ki=log:1e-3:1:4")
+    w.add_argument("--file", help="sweep file (TOML): [grid], [sample] (random/lhs/sobol, n, seed, bounds), metrics")
+    w.add_argument("--metric", action="append", choices=["rms", "max", "iae", "ise", "itae", "overshoot",
+                                                         "settling", "energy"], help="per joint (default rms)")
+    w.add_argument("--workers", type=int, help="processes (default: the CPU count)")
+    w.add_argument("--scheduler", help="a Dask scheduler, tcp://HOST:PORT")
+    w.add_argument("--dask-local", action="store_true", help="a Dask LocalCluster of --workers processes")
+    w.add_argument("--keep-runs", action="store_true", help="each point's results in DIR/runs/")
+    w.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
+    w.add_argument("--fmus", help="folder to find the system's FMU files in")
+    w.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+    w.set_defaults(func=cmd_sweep)
 
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
     e.add_argument("system", help="system file (TOML)")

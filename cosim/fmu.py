@@ -153,6 +153,7 @@ class FMUComponent(Component):
         self._get = {t: getattr(self._fmu, f) for t, f in get.items()}  # FMPy's checked wrappers
         self._set = {t: getattr(self._fmu, f) for t, f in set_.items()}
         self._initialized = self._terminated = self._failed = False
+        self.reusable = False
 
     # -- logging: the FMU's messages are kept for error reports and passed to `logging`
     def _record(self, status: int, category: bytes, message: bytes) -> None:
@@ -280,6 +281,8 @@ class FMUComponent(Component):
             raise self.error(f"{e.function} at t = {t:g} s") from None
 
     def terminate(self) -> None:
+        """End of a run: fmiTerminate, and the instance freed unless `reusable` (a sweep's
+        worker resets it for the next point instead)."""
         if self._terminated:
             return
         self._terminated = True
@@ -288,4 +291,19 @@ class FMUComponent(Component):
                 self._fmu.terminate()
             except Exception:
                 pass  # it is freed all the same
-        self._fmu.freeInstance()
+        if not self.reusable:
+            self.free()
+
+    def free(self) -> None:
+        if self._fmu is not None:
+            self._fmu.freeInstance()
+            self._fmu = None
+
+    def reset(self, parameters: dict | None = None) -> None:
+        """Back to the state after instantiation (fmiReset), with these parameters for the
+        next initialize: what a new instance would be, without loading it again."""
+        if self._fmu is None:
+            raise ComponentError(f"{self.name}: the instance was freed")
+        self._call(self._fmu.reset, "reset")
+        self.parameters = {k: convert(self.name, self.ports[k], v) for k, v in (parameters or {}).items()}
+        self._initialized = self._terminated = self._failed = False
