@@ -249,6 +249,39 @@ def cmd_sweep(args) -> int:
     return 0
 
 
+def cmd_tune(args) -> int:
+    import os
+
+    from . import sweep as sw
+    out = output_folder(args.out)
+    try:
+        best, score, table = sw.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
+                                     args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
+                                     args.stop_time, args.algorithm, args.seed)
+        from . import system
+        names = list(system.load(args.system, args.fmus).components)
+    except sw.SweepError as e:
+        raise UsageError(str(e)) from None
+    print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} (mean over the joints), "
+          f"trace in {out / 'sweep.csv'}")
+    print("# the best point, to merge into the system file:")
+    print(sw.snippet(best, names))
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from . import analyze, system
+    spec = system.load(args.system, args.fmus)
+    at = [float(x) for x in args.at.split(",")] if args.at else None
+    out = output_folder(args.out)
+    r = analyze.analyze(spec, args.joint, args.pid, at, args.step, args.duration, args.wn, args.damping, out)
+    text = analyze.report(r)
+    (out / "analysis.txt").write_text(text + "\n")
+    print(text)
+    print(f"plots: {out / 'bode.png'}, {out / 'step.png'}")
+    return 0
+
+
 def cmd_export_ssp(args) -> int:
     from . import ssp, system
 
@@ -322,6 +355,35 @@ def parser() -> argparse.ArgumentParser:
     w.add_argument("--fmus", help="folder to find the system's FMU files in")
     w.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     w.set_defaults(func=cmd_sweep)
+
+    t = sub.add_parser("tune", help="search parameters for the lowest metric (scipy.optimize)")
+    t.add_argument("system", help="system file (TOML)")
+    t.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+    t.add_argument("--out", required=True, help="folder for the trace (sweep.csv)")
+    t.add_argument("--bound", action="append", metavar="NAME=LOW:HIGH", help="pid1.Kp=10:100 (wildcards link)")
+    t.add_argument("--metric", default="rms", choices=["rms", "max", "iae", "ise", "itae", "overshoot",
+                                                       "settling", "energy"], help="mean over the joints")
+    t.add_argument("--method", default="nelder-mead", choices=["nelder-mead", "differential-evolution"])
+    t.add_argument("--budget", type=int, default=40, help="the most runs")
+    t.add_argument("--seed", type=int, default=0, help="differential evolution's seed")
+    t.add_argument("--workers", type=int, help="processes for differential evolution's generations")
+    t.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
+    t.add_argument("--fmus", help="folder to find the system's FMU files in")
+    t.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+    t.set_defaults(func=cmd_tune)
+
+    a = sub.add_parser("analyze", help="one joint linearised with its PID (python-control): poles, margins, step")
+    a.add_argument("system", help="system file (TOML)")
+    a.add_argument("--joint", type=int, required=True, help="1-based")
+    a.add_argument("--pid", help="the joint's PID component (default pid<joint>)")
+    a.add_argument("--at", help="operating point q0, one position per joint, comma-separated (default InitialPos)")
+    a.add_argument("--step", type=float, default=0.1, help="rad, the step compared with a co-simulation")
+    a.add_argument("--duration", type=positive_seconds, default=2.0, help="s")
+    a.add_argument("--wn", type=float, help="wanted closed-loop natural frequency (rad/s): suggests gains")
+    a.add_argument("--damping", type=float, default=0.7, help="wanted damping ratio with --wn")
+    a.add_argument("--fmus", help="folder to find the system's FMU files in")
+    a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
+    a.set_defaults(func=cmd_analyze)
 
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
     e.add_argument("system", help="system file (TOML)")

@@ -416,3 +416,132 @@ def plot(table, params, path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+# ---------------------------------------------------------------------------- tuning
+
+def parse_bound(text: str) -> tuple[str, tuple[float, float]]:
+    name, sep, spec = text.partition("=")
+    lo, _, hi = spec.partition(":")
+    try:
+        bounds = (float(lo), float(hi))
+    except ValueError:
+        bounds = None
+    if not sep or "." not in name or bounds is None or not all(map(math.isfinite, bounds)) or bounds[0] >= bounds[1]:
+        raise SweepError(f"--bound {text!r}: give component.parameter=LOW:HIGH with LOW < HIGH")
+    return name.strip(), bounds
+
+
+def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", budget=40, out=None,
+         workers=1, fmus=None, stop_time=None, algorithm="port-order", seed=0):
+    """Search the bounds for the lowest `metric` (mean over the joints) with scipy.optimize,
+    in at most `budget` runs: Nelder-Mead from the middle of the bounds, or differential
+    evolution, whose generations run on `workers` processes. Returns (best point, its value,
+    the table of every point evaluated, as `sweep` gives it)."""
+    import pandas as pd
+    from scipy import optimize
+    if metric not in METRICS:
+        raise SweepError(f"unknown metric {metric!r} (one of {', '.join(METRICS)})")
+    bounds = dict(parse_bound(b) if isinstance(b, str) else b for b in bounds)
+    if not bounds:
+        raise SweepError("nothing to tune: give --bound NAME=LOW:HIGH")
+    job = Job(str(system), str(scenario) if scenario else None, str(fmus) if fmus else None, stop_time,
+              algorithm, [metric])
+    runner = Runner(job)
+    for name in bounds:
+        runner.targets(name)
+    names = list(bounds)
+    columns = ["point"] + names + [f"{metric}[{j}]" for j in range(1, len(runner.pairs) + 1)] + \
+        ["status", "message", "wall_s"]
+    out = Path(out) if out else None
+    writer = None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "sweep.csv").unlink(missing_ok=True)  # a search's trace is its own, not resumed
+        writer = _Appender(out / "sweep.csv", columns)
+    rows = []
+
+    def value(row):
+        cols = [c for c in row if c.startswith(metric + "[")]
+        v = float(np.mean([row[c] for c in cols])) if row["status"] == "ok" else math.inf
+        return v if math.isfinite(v) else math.inf
+
+    def record(row):
+        rows.append(row)
+        if writer:
+            writer.write(row)
+
+    from concurrent.futures import ProcessPoolExecutor
+    pool = ProcessPoolExecutor(max_workers=workers) if workers > 1 else None
+
+    def evaluate(points):
+        """The points' rows (in this process, or on the pool), recorded in order."""
+        first = len(rows)
+        if pool is None or len(points) == 1:
+            results = [runner.run(p, first + k) for k, p in enumerate(points)]
+        else:
+            results = list(pool.map(_run_point, [job] * len(points), points,
+                                    range(first, first + len(points))))
+        for row in results:
+            record(row)
+        return [value(row) for row in results]
+
+    class Budget(Exception):
+        pass
+
+    def objective(x):
+        if len(rows) >= budget:
+            raise Budget
+        return evaluate([dict(zip(names, map(float, x)))])[0]
+
+    lo = np.array([bounds[n][0] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+    try:
+        if method == "nelder-mead":
+            optimize.minimize(objective, (lo + hi) / 2, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                              options={"maxfev": budget, "xatol": 1e-6, "fatol": 1e-12})
+        elif method == "differential-evolution":
+            popsize = max(2, min(15, budget // (4 * len(names)) or 1))
+
+            def generation(func, xs):  # a population at once, on the workers
+                xs = list(xs)
+                if len(rows) + len(xs) > budget:  # a generation runs whole, or not at all
+                    if not rows:
+                        raise SweepError(f"a budget of {budget} runs is smaller than one generation ({len(xs)})")
+                    raise Budget
+                return evaluate([dict(zip(names, map(float, x))) for x in xs])
+            optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
+                                            maxiter=max(1, budget // (popsize * len(names))), polish=False,
+                                            updating="deferred", workers=generation)
+        else:
+            raise SweepError(f"method {method!r}: nelder-mead or differential-evolution")
+    except Budget:
+        pass
+    finally:
+        if pool is not None:
+            pool.shutdown()
+        if writer:
+            writer.close()
+        for c in runner.components.values():
+            c.reusable = False
+            c.terminate()
+    table = pd.DataFrame(rows, columns=columns)
+    table.attrs["parameters"] = names
+    if not rows:
+        raise SweepError("no point was evaluated")
+    scores = [value(r) for r in rows]
+    best = int(np.argmin(scores))
+    return {n: rows[best][n] for n in names}, scores[best], table
+
+
+def snippet(point: dict, components) -> str:
+    """A point as the system file's [components.NAME] parameters (wildcards expanded)."""
+    by = {}
+    for name, value in point.items():
+        comp, _, port = name.partition(".")
+        for c in components:
+            if fnmatch.fnmatchcase(c, comp):
+                by.setdefault(c, {})[port] = value
+    return "\n\n".join(f"[components.{c}]\nparameters = {{ " +
+                       ", ".join(f"{k} = {v:.6g}" for k, v in params.items()) + " }"
+                       for c, params in by.items())

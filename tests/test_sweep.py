@@ -134,3 +134,69 @@ def test_unreachable_scheduler(workdir, capsys):
     err = capsys.readouterr().err
     assert code == 2 and "cannot reach the Dask scheduler tcp://127.0.0.1:9" in err, err
     assert len(err.strip().splitlines()) == 1
+
+
+def test_tune_searches_within_the_budget(workdir, capsys):
+    import tomllib
+    code = main(["tune", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+                 "--bound", "pid1.Kp=5:60", "--budget", "15", "--workers", "1", "--out", str(workdir / "tu")])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    trace = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert 3 <= len(trace) <= 15 and list(trace.columns)[:2] == ["point", "pid1.Kp"]
+    assert trace["pid1.Kp"].between(5, 60).all()
+    snippet = tomllib.loads(out.split("system file:\n", 1)[1])
+    best = snippet["components"]["pid1"]["parameters"]["Kp"]
+    score = trace[["rms[1]", "rms[2]"]].mean(axis=1)
+    assert best == pytest.approx(trace.loc[score.idxmin(), "pid1.Kp"], rel=1e-5)
+    # no better point on a grid over the same bounds than what the search found (within 5 %)
+    assert main(["sweep", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+                 "--grid", "pid1.Kp=5:60:5", "--workers", "1", "--out", str(workdir / "grid")]) == 0
+    grid = pd.read_csv(workdir / "grid" / "sweep.csv")
+    assert score.min() <= 1.05 * grid[["rms[1]", "rms[2]"]].mean(axis=1).min()
+
+
+def test_differential_evolution_is_the_same_on_one_worker_and_two(workdir):
+    traces = []
+    for workers in (1, 2):
+        best, score, t = sw.tune(workdir / "pid.toml", workdir / "table2.toml", ["pid*.Kp=5:60", "pid1.Ki=0:1"],
+                                 "iae", "differential-evolution", 24, workdir / f"de{workers}", workers, stop_time=4.0)
+        traces.append(t.drop(columns=["wall_s"]))
+    pd.testing.assert_frame_equal(traces[0], traces[1], check_exact=True)
+    assert len(traces[0]) <= 24
+
+
+def test_analyze_predicts_the_co_simulated_step(tmp_path, capsys):
+    """The linear one-joint system (no gravity, no Coulomb friction): python-control's
+    discrete closed loop and the co-simulation of the Plant and PID FMUs agree to 1e-6 rad (the
+    encoder and the solver's tolerance); the suggested gains give the damping asked for."""
+    from cosim import analyze, build, robot, system
+    from conftest import ROOT
+    urdf = ROOT / "tests" / "data" / "one_joint.urdf"
+    r = robot.load(urdf)
+    build.build([build.Request("Plant", 1, r.starts("Plant")), build.Request("PID", 1)], tmp_path, (2,),
+                resources={"Plant": {urdf.name: urdf}})
+    (tmp_path / "one.toml").write_text(
+        'period = 0.01\nconnections = ["plant.q[1] -> pid1.Sen", "pid1.Out -> plant.voltage[1]"]\n'
+        '[components.plant]\nfmu = "Plant_fmi2.fmu"\n'
+        '[components.pid1]\nfmu = "PID_fmi2.fmu"\n'
+        'parameters = { Kp = 20.0, Ki = 0.4, Kd = 5.0, u_min = -1000.0, u_max = 1000.0 }\n')
+    spec = system.load(tmp_path / "one.toml")
+    a = analyze.analyze(spec, 1, step=1.0, duration=5.0, wn=15.0, zeta=0.8, out=tmp_path / "an")
+    assert a["stable"] and np.max(np.abs(a["predicted"] - a["simulated"])) <= 1e-6
+    assert a["phase_margin"] > 0 and a["bandwidth"] > 0
+    assert (tmp_path / "an" / "bode.png").exists() and (tmp_path / "an" / "step.png").exists()
+    # the suggested gains: a step with little overshoot (zeta = 0.8) and a rise time of about
+    # 1.8 / wn, the second-order rule, within the integral's and the sampling's part
+    import control
+    g, T = a["suggested"], 0.01
+    closed = control.feedback(control.series(analyze.pid_tf(g["Kp"], g["Ki"], g["Kd"], T),
+                                             control.c2d(a["model"].plant(), T, "zoh")), 1)
+    t = np.arange(0, 3, T)
+    _, y = control.forced_response(closed, t, np.ones_like(t))
+    assert np.all(np.abs(a["suggested_poles"]) < 1)
+    assert y.max() < 1.1
+    rise = t[np.argmax(y >= 0.9)] - t[np.argmax(y >= 0.1)]
+    assert 0.5 * 1.8 / 15 <= rise <= 2 * 1.8 / 15
+    assert main(["analyze", str(tmp_path / "one.toml"), "--joint", "1", "--step", "1", "--out", str(tmp_path / "cli")]) == 0
+    assert "phase margin" in capsys.readouterr().out
