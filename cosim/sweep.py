@@ -399,13 +399,17 @@ def plot(table, params, path) -> None:
     if len(params) == 2:
         grid = ok.assign(v=value).pivot_table(index=params[1], columns=params[0], values="v")
         fig, ax = plt.subplots(figsize=(7, 5))
+        from matplotlib.colors import LogNorm
+        v = grid.values[np.isfinite(grid.values)]
+        wide = len(v) and v.min() > 0 and v.max() > 10 * v.min()  # then a log scale shows the valley
         im = ax.imshow(grid.values, origin="lower", aspect="auto", cmap="viridis",
-                       extent=None)
+                       norm=LogNorm() if wide else None)
         ax.set_xticks(range(len(grid.columns)), [f"{x:g}" for x in grid.columns], rotation=45)
         ax.set_yticks(range(len(grid.index)), [f"{y:g}" for y in grid.index])
         ax.set_xlabel(params[0])
         ax.set_ylabel(params[1])
         fig.colorbar(im, ax=ax, label=f"{name}, mean over joints")
+        ax.set_title(f"{name} over {params[0]} and {params[1]}")
     else:
         fig, axes = plt.subplots(1, len(params), figsize=(4 * len(params), 3.5), squeeze=False)
         for ax, p in zip(axes[0], params):
