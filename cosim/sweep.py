@@ -186,6 +186,41 @@ class Job:
     algorithm: str
     metrics: list
     keep_runs: str | None = None
+    package: dict | None = None  # for Dask: the files themselves, {name: bytes}, see shipped()
+    digest: str = ""             # of the package
+
+    def key(self) -> tuple:
+        return (self.system, self.scenario, self.fmus, self.stop_time, self.algorithm,
+                tuple(self.metrics), self.keep_runs, self.digest)
+
+    def shipped(self) -> "Job":
+        """The same job with its system file, scenario and FMUs inside, so that a worker on
+        another machine needs robocosim, not the files."""
+        from . import system
+        spec = system.load(self.system, self.fmus)
+        files = {"system.toml": Path(self.system).read_bytes()}
+        for c in spec.components.values():
+            if c.fmu is not None:
+                files[f"fmus/{c.fmu.name}"] = c.fmu.read_bytes()
+        if self.scenario:
+            files["scenario.toml"] = Path(self.scenario).read_bytes()
+        import hashlib
+        digest = hashlib.sha256(b"".join(k.encode() + v for k, v in sorted(files.items()))).hexdigest()[:16]
+        return Job("system.toml", "scenario.toml" if self.scenario else None, "fmus", self.stop_time,
+                   self.algorithm, self.metrics, self.keep_runs, files, digest)
+
+    def unpacked(self) -> "Job":
+        """Where a worker finds a shipped job's files (written once per worker and job)."""
+        if not self.package:
+            return self
+        import tempfile
+        folder = Path(tempfile.gettempdir()) / f"cosim-sweep-{self.digest}"
+        for name, data in self.package.items():
+            (folder / name).parent.mkdir(parents=True, exist_ok=True)
+            if not (folder / name).exists():
+                (folder / name).write_bytes(data)
+        return Job(str(folder / self.system), str(folder / self.scenario) if self.scenario else None,
+                   str(folder / self.fmus), self.stop_time, self.algorithm, self.metrics, self.keep_runs)
 
 
 class Runner:
@@ -193,7 +228,7 @@ class Runner:
 
     def __init__(self, job: Job):
         from . import master, scenario, system
-        self.job = job
+        self.job = job = job.unpacked()
         self.spec = system.load(job.system, job.fmus)
         self.scenario = scenario.load(job.scenario) if job.scenario else None
         self.stop = job.stop_time or (self.scenario.stop_time if self.scenario else None) or self.spec.stop_time
@@ -261,7 +296,7 @@ _runners: dict = {}
 
 def _run_point(job: Job, point: dict, index: int) -> dict:
     """A point in a worker process (local pool or Dask): its Runner is made once."""
-    key = repr(job)
+    key = job.key()
     if key not in _runners:
         _runners[key] = Runner(job)
     return _runners[key].run(point, index)
@@ -348,12 +383,8 @@ def _execute(job, todo, workers, scheduler, dask_local, runner):
     if scheduler or dask_local:
         yield from _dask(job, todo, workers, scheduler)
     elif workers <= 1:
-        _runners[repr(job)] = runner  # this process is the worker
-        try:
-            for k, p in todo:
-                yield runner.run(p, k)
-        finally:
-            _runners.pop(repr(job), None)
+        for k, p in todo:  # this process is the worker
+            yield runner.run(p, k)
     else:
         from concurrent.futures import ProcessPoolExecutor, as_completed
         with ProcessPoolExecutor(max_workers=workers) as pool:
@@ -379,7 +410,8 @@ def _dask(job, todo, workers, scheduler):
                                    dashboard_address=None)
             client = Client(cluster)
         with client:
-            futures = [client.submit(_run_point, job, p, k, pure=False, retries=2) for k, p in todo]
+            shipped = client.scatter(job.shipped(), broadcast=True)  # the files, once per worker
+            futures = [client.submit(_run_point, shipped, p, k, pure=False, retries=2) for k, p in todo]
             for f in as_completed(futures):
                 yield f.result()
     finally:
