@@ -3,7 +3,9 @@ pinocchio reads them (fixed links merged into their parents), plus the drive dat
 actuated joint from a TOML file (examples/janus/janus.motors.toml documents the keys)."""
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,12 +56,36 @@ class Robot:
         return model
 
 
-def _axis(joint) -> list[float]:
-    short = joint.shortname()
-    for suffix, axis in (("X", [1.0, 0.0, 0.0]), ("Y", [0.0, 1.0, 0.0]), ("Z", [0.0, 0.0, 1.0])):
-        if short in (f"JointModelR{suffix}", f"JointModelP{suffix}", f"JointModelRUB{suffix}"):
-            return axis
-    return [float(a) for a in joint.extract().axis]
+def _axis(model, j: int, prismatic: bool) -> list[float]:
+    """The joint's axis in its frame, from its motion subspace (any revolute, continuous or
+    prismatic joint, aligned or not: pinocchio's unaligned joint models expose no axis)."""
+    import numpy as np
+    import pinocchio as pin
+    joint = model.joints[j]
+    data = joint.createData()
+    joint.calc(data, pin.neutral(model))
+    S = np.array(data.S).ravel()  # (linear; angular)
+    return [float(x) for x in (S[:3] if prismatic else S[3:])]
+
+
+@contextlib.contextmanager
+def _stderr_captured():
+    """The process's file descriptor 2 (C++ libraries write there) into a buffer; yields a
+    function that returns the captured lines after the block."""
+    import sys
+    import tempfile
+    sys.stderr.flush()
+    saved = os.dup(2)
+    captured = []
+    with tempfile.TemporaryFile(mode="w+b") as buffer:
+        os.dup2(buffer.fileno(), 2)
+        try:
+            yield lambda: captured
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            buffer.seek(0)
+            captured.extend(buffer.read().decode(errors="replace").splitlines())
 
 
 def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
@@ -68,10 +94,15 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
     urdf = Path(urdf)
     if not urdf.is_file():
         raise RobotError(f"URDF not found: {urdf}")
-    try:
-        model = pin.buildModelFromUrdf(str(urdf))
-    except Exception as e:
-        raise RobotError(f"{urdf}: pinocchio cannot read it: {e}") from None
+    with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
+        try:
+            model = pin.buildModelFromUrdf(str(urdf))
+            error = None
+        except Exception as e:
+            error = e
+    if error is not None:
+        detail = " ".join(line.strip() for line in said() if line.strip())
+        raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
     names, parent, jtype, axis, origin, mass, com, inertia = [], [], [], [], [], [], [], []
     for j in range(1, model.njoints):
         joint = model.joints[j]
@@ -82,7 +113,7 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
         names.append(model.names[j])
         parent.append(int(model.parents[j]))  # 0 is the base, as the FMUs count
         jtype.append(1 if short.startswith("JointModelP") else 0)
-        axis += _axis(joint)
+        axis += _axis(model, j, jtype[-1] == 1)
         M = model.jointPlacements[j]
         origin += [float(x) for x in M.translation] + [float(x) for x in pin.rpy.matrixToRpy(M.rotation)]
         body = model.inertias[j]

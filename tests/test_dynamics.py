@@ -105,3 +105,24 @@ def test_refuses_invalid_descriptions(rd, change, message):
     assert not rd.rd_create(2, _array(parent, C.c_int), _array(kind, C.c_int), _array(axis),
                             _array(origin), _array(inertia), _array(armature), _array(gravity), error, 256)
     assert message in error.value
+
+
+def test_axes_of_every_joint_kind_from_the_urdf(tmp_path):
+    """A continuous joint on an unaligned axis (a wheel's 0 -1 0) crashed the build once;
+    the axis now comes from the joint's motion subspace, for every kind."""
+    from cosim import robot
+    joints = [("continuous", "0 -1 0", [0.0, -1.0, 0.0]), ("revolute", "0 0 2", [0.0, 0.0, 1.0]),
+              ("prismatic", "1 1 0", [2 ** -0.5, 2 ** -0.5, 0.0]), ("continuous", "0 0 1", [0.0, 0.0, 1.0])]
+    links = "".join(f'<link name="l{k}"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" '
+                    f'iyy="0.01" iyz="0" izz="0.01"/></inertial></link>' for k in range(len(joints)))
+    chain = "".join(f'<joint name="j{k}" type="{kind}"><parent link="{"base" if k == 0 else f"l{k - 1}"}"/>'
+                    f'<child link="l{k}"/><origin xyz="0 0 0.1"/><axis xyz="{axis}"/>'
+                    f'<limit lower="-1" upper="1" effort="5" velocity="5"/></joint>'
+                    for k, (kind, axis, _) in enumerate(joints))
+    urdf = tmp_path / "kinds.urdf"
+    urdf.write_text(f'<?xml version="1.0"?><robot name="kinds"><link name="base"/>{links}{chain}</robot>')
+    (tmp_path / "kinds.motors.toml").write_text("".join(f"[j{k}]\nR = 1.0\nL = 1e-3\nKt = 0.05\nKb = 0.05\n"
+                                                        for k in range(len(joints))))
+    r = robot.load(urdf)
+    assert r.rigid_body["joint_type"] == [0, 0, 1, 0]
+    assert np.allclose(r.rigid_body["axis"], np.concatenate([a for _, _, a in joints]))

@@ -270,3 +270,14 @@ def test_validate_refuses_unsafe_zip_entries(janus, tmp_path, capsys):
     assert "unsafe zip entry: ../../evil.txt: a path outside the package" in capsys.readouterr().out
     with pytest.raises(Exception, match="a path outside the package"):
         FMU(bad)
+
+
+def test_an_unreadable_urdf_is_one_line(tmp_path):
+    """urdfdom prints its complaints on stderr itself: they become part of the one line."""
+    bad = tmp_path / "bad.urdf"
+    bad.write_text("<robot name='x'><link name='a'/><joint name='j' type='revolute'><parent link='a'/>"
+                   "<child link='nope'/></joint></robot>")
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(bad), "--out", str(tmp_path / "o")],
+                       capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "does not specify limits" in r.stderr, r.stderr
