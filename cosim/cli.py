@@ -338,38 +338,35 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
     r.set_defaults(func=cmd_run)
 
+    from .sweep import METRICS
+
+    def many_runs(q, out_help):  # what sweep and tune share
+        q.add_argument("system", help="system file (TOML)")
+        q.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+        q.add_argument("--out", required=True, help=out_help)
+        q.add_argument("--workers", type=int, help="processes (default: the CPU count)")
+        q.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
+        q.add_argument("--fmus", help="folder to find the system's FMU files in")
+        q.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+
     w = sub.add_parser("sweep", help="run a system for many parameter values (grids, samples)")
-    w.add_argument("system", help="system file (TOML)")
-    w.add_argument("--scenario", help="scenario file of timed commands (TOML)")
-    w.add_argument("--out", required=True, help="folder for sweep.csv, best.txt and the plot")
+    many_runs(w, "folder for sweep.csv, best.txt and the plot")
     w.add_argument("--grid", action="append", metavar="NAME=VALUES",
                    help="pid1.Kp=10:100:10 (first:last:step), pid*.Kd=0,0.5,1, pid1.Ki=log:1e-3:1:4")
     w.add_argument("--file", help="sweep file (TOML): [grid], [sample] (random/lhs/sobol, n, seed, bounds), metrics")
-    w.add_argument("--metric", action="append", choices=["rms", "max", "iae", "ise", "itae", "overshoot",
-                                                         "settling", "energy"], help="per joint (default rms)")
-    w.add_argument("--workers", type=int, help="processes (default: the CPU count)")
+    w.add_argument("--metric", action="append", choices=METRICS, help="per joint (default rms)")
     w.add_argument("--scheduler", help="a Dask scheduler, tcp://HOST:PORT")
     w.add_argument("--dask-local", action="store_true", help="a Dask LocalCluster of --workers processes")
     w.add_argument("--keep-runs", action="store_true", help="each point's results in DIR/runs/")
-    w.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
-    w.add_argument("--fmus", help="folder to find the system's FMU files in")
-    w.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     w.set_defaults(func=cmd_sweep)
 
     t = sub.add_parser("tune", help="search parameters for the lowest metric (scipy.optimize)")
-    t.add_argument("system", help="system file (TOML)")
-    t.add_argument("--scenario", help="scenario file of timed commands (TOML)")
-    t.add_argument("--out", required=True, help="folder for the trace (sweep.csv)")
+    many_runs(t, "folder for the trace (sweep.csv)")
     t.add_argument("--bound", action="append", metavar="NAME=LOW:HIGH", help="pid1.Kp=10:100 (wildcards link)")
-    t.add_argument("--metric", default="rms", choices=["rms", "max", "iae", "ise", "itae", "overshoot",
-                                                       "settling", "energy"], help="mean over the joints")
+    t.add_argument("--metric", default="rms", choices=METRICS, help="mean over the joints")
     t.add_argument("--method", default="nelder-mead", choices=["nelder-mead", "differential-evolution"])
     t.add_argument("--budget", type=int, default=40, help="the most runs")
     t.add_argument("--seed", type=int, default=0, help="differential evolution's seed")
-    t.add_argument("--workers", type=int, help="processes for differential evolution's generations")
-    t.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
-    t.add_argument("--fmus", help="folder to find the system's FMU files in")
-    t.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     t.set_defaults(func=cmd_tune)
 
     a = sub.add_parser("analyze", help="one joint linearised with its PID (python-control): poles, margins, step")

@@ -18,9 +18,12 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_MAPPING = HERE / "aic.toml"
-ROLES = ("sync", "request", "reply", "command", "voltage")
-SIGNALS = ("sequence", "encoder", "index", "actuator_on", "brake_on", "fault", "watchdog",
-           "brake_apply", "clear_fault", "voltage")
+#: the DBC message of each role and the signal of each quantity, unless the mapping says others
+ROLES = {"sync": "SensorSync", "request": "SensorRequest", "reply": "SensorReply", "command": "Command",
+         "voltage": "VoltageSet"}
+SIGNALS = {"sequence": "Sequence", "encoder": "Encoder", "index": "Index", "actuator_on": "ActuatorOn",
+           "brake_on": "BrakeOn", "fault": "Fault", "watchdog": "Watchdog", "brake_apply": "BrakeApply",
+           "clear_fault": "ClearFault", "voltage": "Voltage"}
 
 
 class ProtocolError(ValueError):
@@ -111,9 +114,8 @@ class Protocol:
             raise ProtocolError(f"{dbc}: not a DBC file cantools reads ({e})") from None
         self.bitrate = float(data.get("bitrate", 1_000_000))
         self.sync = bool(data.get("sync", False))
-        roles = {**dict(zip(ROLES, ("SensorSync", "SensorRequest", "SensorReply", "Command", "VoltageSet"))),
-                 **data.get("roles", {})}
-        self.signal = {**{k: k for k in SIGNALS}, **_default_signals(), **data.get("signals", {})}
+        roles = {**ROLES, **data.get("roles", {})}
+        self.signal = {**SIGNALS, **data.get("signals", {})}
         self.codec = {}
         for role, name in roles.items():
             try:
@@ -148,12 +150,6 @@ class Protocol:
         """The node a frame of this role comes from, or None if it is not one."""
         n = frame_id - self.codec[role].base
         return n if 1 <= n <= 127 else None
-
-
-def _default_signals():
-    return {"sequence": "Sequence", "encoder": "Encoder", "index": "Index", "actuator_on": "ActuatorOn",
-            "brake_on": "BrakeOn", "fault": "Fault", "watchdog": "Watchdog", "brake_apply": "BrakeApply",
-            "clear_fault": "ClearFault", "voltage": "Voltage"}
 
 
 def frame_bits(dlc: int) -> float:
