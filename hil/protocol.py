@@ -16,6 +16,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from cosim.system import SystemFileError
+
 HERE = Path(__file__).resolve().parent
 DEFAULT_MAPPING = HERE / "aic.toml"
 #: the DBC message of each role and the signal of each quantity, unless the mapping says others
@@ -26,8 +28,9 @@ SIGNALS = {"sequence": "Sequence", "encoder": "Encoder", "index": "Index", "actu
            "clear_fault": "ClearFault", "voltage": "Voltage"}
 
 
-class ProtocolError(ValueError):
-    """A DBC or mapping file that cannot describe the cards; the message says where."""
+class ProtocolError(SystemFileError):
+    """A DBC or mapping file that cannot describe the cards; the message says where (bad
+    input, as a bad system file is)."""
 
 
 @dataclass(frozen=True)
