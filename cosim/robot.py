@@ -153,4 +153,30 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
     extra = [k for k, v in data.items() if not isinstance(v, dict) and k != "FrictionVelocity"]
     if extra:
         raise RobotError(f"{motors}: unknown keys {extra}")
+    _check_inertia(model, names, [d["Jm"] * d["GearRatio"] ** 2 for d in drives], urdf)
     return Robot(model.name, names, rigid, drives, float(data.get("FrictionVelocity", 0.01)), urdf)
+
+
+def _check_inertia(model, names, armature, urdf) -> None:
+    """Refuse a robot whose joint-space inertia is singular (a joint that moves nothing with
+    mass and has no rotor behind it): its accelerations would be infinite. Checked at the
+    neutral configuration and at a few others, since a singularity may depend on the pose."""
+    import numpy as np
+    import pinocchio as pin
+    model = model.copy()
+    model.armature[:] = armature
+    data = model.createData()
+    configurations = [pin.neutral(model)]
+    if model.nq == model.nv:  # plain angles and lengths: a few poses besides
+        rng = np.random.default_rng(0)
+        configurations += [rng.uniform(-np.pi, np.pi, model.nq) for _ in range(3)]
+    for q in configurations:
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        scale = max(1e-300, float(np.max(np.abs(np.diag(M)))))
+        if np.linalg.eigvalsh(M).min() > 1e-12 * scale:
+            continue
+        weak = [names[j] for j in range(model.nv) if M[j, j] <= 1e-12 * scale] or names
+        raise RobotError(f"{urdf}: the joint-space inertia is singular at {', '.join(weak)}: nothing "
+                         "with mass or inertia moves with the joint and no rotor is behind it; give its "
+                         "link an <inertial> or its drive a rotor inertia Jm")

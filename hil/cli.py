@@ -94,9 +94,15 @@ def cmd_run(args) -> int:
                 print(f"hil run: {g.name}: the cards did not confirm the safe state within "
                       f"{g.safe_timeout:g} s: check them", file=sys.stderr)
 
+    import gc
+    gc.collect()
+    gc.freeze()    # what is loaded stays out of the collector's way,
+    gc.disable()   # and no collection stops the loop (and the emulated cards) mid-cycle
     try:
         return execute_run(args, spec, sc, stop, out, setup, after)
     finally:
+        gc.enable()
+        gc.unfreeze()
         held["trace"].stop()
         if "console" in held:
             held["console"].close()

@@ -126,3 +126,26 @@ def test_axes_of_every_joint_kind_from_the_urdf(tmp_path):
     r = robot.load(urdf)
     assert r.rigid_body["joint_type"] == [0, 0, 1, 0]
     assert np.allclose(r.rigid_body["axis"], np.concatenate([a for _, _, a in joints]))
+
+
+def test_a_singular_inertia_is_refused_at_build(tmp_path):
+    from cosim import robot
+    urdf = tmp_path / "massless.urdf"
+    urdf.write_text('<?xml version="1.0"?><robot name="m"><link name="base"/>'
+                    '<joint name="a" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>'
+                    '<limit lower="-1" upper="1" effort="5" velocity="5"/></joint><link name="l1"/>'
+                    '<joint name="b" type="revolute"><parent link="l1"/><child link="l2"/><axis xyz="0 0 1"/>'
+                    '<origin xyz="0.3 0 0"/><limit lower="-1" upper="1" effort="5" velocity="5"/></joint>'
+                    '<link name="l2"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" '
+                    'iyz="0" izz="0.01"/></inertial></link></robot>')
+    drives = "[a]\nR = 1.0\nL = 1e-3\nKt = 0.05\nKb = 0.05\nJm = {jm}\n[b]\nR = 1.0\nL = 1e-3\nKt = 0.05\nKb = 0.05\nJm = {jm}\n"
+    (tmp_path / "massless.motors.toml").write_text(drives.format(jm=0.0))
+    # joint a carries link l2 at 0.3 m: not singular; a massless tip would be
+    r = robot.load(urdf)
+    assert r.n == 2
+    urdf.write_text(urdf.read_text().replace('<inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" '
+                                             'iyy="0.01" iyz="0" izz="0.01"/></inertial>', ""))
+    with pytest.raises(robot.RobotError, match="singular at a, b: nothing with mass"):
+        robot.load(urdf)
+    (tmp_path / "massless.motors.toml").write_text(drives.format(jm=1e-6))
+    assert robot.load(urdf).n == 2  # rotors behind both joints: regular
