@@ -475,7 +475,6 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
     evolution, whose generations run on `workers` processes. Returns (best point, its value,
     the table of every point evaluated, as `sweep` gives it)."""
     import pandas as pd
-    from scipy import optimize
     if metric not in METRICS:
         raise SweepError(f"unknown metric {metric!r} (one of {', '.join(METRICS)})")
     bounds = dict(parse_bound(b) if isinstance(b, str) else b for b in bounds)
@@ -522,37 +521,8 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
             record(row)
         return [value(row) for row in results]
 
-    class Budget(Exception):
-        pass
-
-    def objective(x):
-        if len(rows) >= budget:
-            raise Budget
-        return evaluate([dict(zip(names, map(float, x)))])[0]
-
-    lo = np.array([bounds[n][0] for n in names])
-    hi = np.array([bounds[n][1] for n in names])
     try:
-        if method == "nelder-mead":
-            optimize.minimize(objective, (lo + hi) / 2, method="Nelder-Mead", bounds=list(zip(lo, hi)),
-                              options={"maxfev": budget, "xatol": 1e-6, "fatol": 1e-12})
-        elif method == "differential-evolution":
-            popsize = max(2, min(15, budget // (4 * len(names)) or 1))
-
-            def generation(func, xs):  # a population at once, on the workers
-                xs = list(xs)
-                if len(rows) + len(xs) > budget:  # a generation runs whole, or not at all
-                    if not rows:
-                        raise SweepError(f"a budget of {budget} runs is smaller than one generation ({len(xs)})")
-                    raise Budget
-                return evaluate([dict(zip(names, map(float, x))) for x in xs])
-            optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
-                                            maxiter=max(1, budget // (popsize * len(names))), polish=False,
-                                            updating="deferred", workers=generation)
-        else:
-            raise SweepError(f"method {method!r}: nelder-mead or differential-evolution")
-    except Budget:
-        pass
+        _search(evaluate, lambda: len(rows), names, bounds, method, budget, seed)
     finally:
         if pool is not None:
             pool.shutdown()
@@ -568,6 +538,43 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
     scores = [value(r) for r in rows]
     best = int(np.argmin(scores))
     return {n: rows[best][n] for n in names}, scores[best], table
+
+
+class _Budget(Exception):
+    """The search has used its runs."""
+
+
+def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
+    """scipy.optimize's search over evaluate(points) -> values, until the budget of runs."""
+    from scipy import optimize
+    lo = np.array([bounds[n][0] for n in names])
+    hi = np.array([bounds[n][1] for n in names])
+
+    def objective(x):
+        if runs() >= budget:
+            raise _Budget
+        return evaluate([dict(zip(names, map(float, x)))])[0]
+
+    def generation(func, xs):  # differential evolution's population at once, on the workers
+        xs = list(xs)
+        if runs() + len(xs) > budget:  # a generation runs whole, or not at all
+            if not runs():
+                raise SweepError(f"a budget of {budget} runs is smaller than one generation ({len(xs)})")
+            raise _Budget
+        return evaluate([dict(zip(names, map(float, x))) for x in xs])
+    try:
+        if method == "nelder-mead":
+            optimize.minimize(objective, (lo + hi) / 2, method="Nelder-Mead", bounds=list(zip(lo, hi)),
+                              options={"maxfev": budget, "xatol": 1e-6, "fatol": 1e-12})
+        elif method == "differential-evolution":
+            popsize = max(2, min(15, budget // (4 * len(names)) or 1))
+            optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
+                                            maxiter=max(1, budget // (popsize * len(names))), polish=False,
+                                            updating="deferred", workers=generation)
+        else:
+            raise SweepError(f"method {method!r}: nelder-mead or differential-evolution")
+    except _Budget:
+        pass
 
 
 def snippet(point: dict, components) -> str:
