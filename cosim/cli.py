@@ -53,13 +53,14 @@ def cmd_validate(args) -> int:
 
     failed = 0
     for path in args.fmus:
-        problems = validate(path, simulate=not args.no_simulate)
+        notes: list[str] = []
+        problems = validate(path, simulate=not args.no_simulate, notes=notes)
         if problems:
             failed += 1
             for p in problems:
                 print(f"{path}: {p}")
         else:
-            print(f"{path}: ok")
+            print(f"{path}: ok" + "".join(f" ({n})" for n in notes))
     if failed:
         print(f"cosim validate: {failed} of {len(args.fmus)} FMUs have problems", file=sys.stderr)
     return 1 if failed else 0
@@ -87,16 +88,105 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def _start_value(text: str, kind: str | None):
+    """A --start-values value: TOML's literals (3, 2.5, true, "text"), else the text itself
+    (an Enumeration item's name, a String, Binary as hex digits)."""
+    import tomllib
+    if kind in ("String", "Binary"):
+        return text
+    try:
+        return tomllib.loads(f"v = {text}")["v"]
+    except tomllib.TOMLDecodeError:
+        return text
+
+
+def start_values(args, spec, model: str | None = None) -> None:
+    """--start-values NAME=VALUE (COMPONENT.NAME=VALUE for a system; names of the model's
+    variables for a run of one FMU) into the spec."""
+    import fmpy
+    for item in getattr(args, "start_values", None) or ():
+        name, eq, text = item.partition("=")
+        if not eq or not name:
+            raise UsageError(f"--start-values {item!r}: expected NAME=VALUE")
+        comp, dot, var = name.partition(".")
+        if model is not None:
+            comp, var = model, name
+        elif not dot or comp not in spec.components:
+            raise UsageError(f"--start-values {item!r}: give COMPONENT.NAME, one of "
+                             f"{', '.join(spec.components)}")
+        c = spec.components[comp]
+        kind = None
+        if c.fmu is not None and c.fmu.is_file():
+            try:
+                md = fmpy.read_model_description(str(c.fmu), validate=False)
+                kind = next((v.type for v in md.modelVariables if v.name == var.split("[")[0]), None)
+            except Exception:
+                pass  # instantiating it says what is wrong
+        c.parameters[var] = _start_value(text, kind)
+
+
+def single_fmu(args):
+    """`cosim run MODEL.fmu`: one FMU as a system, its inputs fed from --input (a CSV file,
+    columns named as the inputs), every numeric output recorded."""
+    import fmpy
+
+    from . import system
+    from .fmu import element_names
+    from .source import read_table
+    path = Path(args.system)
+    if not path.is_file():
+        raise UsageError(f"FMU file not found: {path}")
+    try:
+        md = fmpy.read_model_description(str(path), validate=False)
+    except Exception as e:
+        raise UsageError(f"{path}: not a readable FMU ({e})") from None
+    interface = md.coSimulation or md.modelExchange
+    name = interface.modelIdentifier if interface else md.modelName
+    de = md.defaultExperiment
+    period = args.step or (float(de.stepSize) if de is not None and de.stepSize else None)
+    if period is None:
+        raise UsageError(f"{path}: no DefaultExperiment stepSize: give --step")
+    stop = float(de.stopTime) if de is not None and de.stopTime else None
+    components = {name: system.ComponentSpec(name, path, None, {})}
+    connections = []
+    if args.input:
+        _, columns = read_table(args.input)
+        inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+        used = [c for c in columns if c in inputs or c.split("[")[0] in inputs]
+        unused = [c for c in columns if c not in used]
+        if not used:
+            raise UsageError(f"--input {args.input}: no column is named as an input of {path.name} "
+                             f"(its inputs: {', '.join(sorted(inputs)) or 'none'})")
+        if unused:
+            print(f"cosim run: --input {args.input}: columns that are no input, not used: "
+                  f"{', '.join(unused)}", file=sys.stderr)
+        components["input"] = system.ComponentSpec("input", None, None, {}, Path(args.input))
+        connections = [("input", c, name, c) for c in used]
+    outputs = [v for v in md.modelVariables if v.causality == "output"
+               and v.type not in ("String", "Binary", "Clock")]
+    signals = [(name, n) for v in outputs for n in element_names(v)]
+    return system.SystemSpec(path, md.modelName, period, stop, components, connections, [], [], signals,
+                             path.parent)
+
+
 def load_run(args):
     """What `cosim run` (and `hil run`) runs: the system, the scenario, the stop time and the
     output folder, all checked."""
     from . import scenario, system
 
-    if args.system.lower().endswith(".ssp"):
+    model = None
+    if args.system.lower().endswith(".fmu"):
+        spec = single_fmu(args)
+        model = next(iter(spec.components))
+    elif getattr(args, "step", None) or getattr(args, "input", None):
+        raise UsageError("--step and --input apply to an FMU run (cosim run MODEL.fmu); a system "
+                         "file has its period, and feeds inputs from a `source` component")
+    elif args.system.lower().endswith(".ssp"):
         from . import ssp
         spec = ssp.load(args.system)
     else:
         spec = system.load(args.system, args.fmus)
+    start_values(args, spec, model)
     sc = scenario.load(args.scenario) if args.scenario else None
     stop = next((s for s in (args.stop_time, sc.stop_time if sc else None, spec.stop_time)
                  if s is not None), None)
@@ -114,7 +204,11 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
 
     from . import master, results, system
 
-    components = system.instantiate(spec)
+    components = system.instantiate(spec, validate=not getattr(args, "no_validate", False))
+    for fmu in {id(c.fmu): c.fmu for c in components.values() if getattr(c, "fmu", None)}.values():
+        if fmu.problems:
+            print(f"{_prog(args)}: warning: {fmu.path.name}: modelDescription.xml fails validation, "
+                  f"loaded anyway (--no-validate): {'; '.join(fmu.problems)}", file=sys.stderr)
     try:
         sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
         inbox = setup(components, sampler) if setup else None
@@ -196,7 +290,7 @@ def cmd_run(args) -> int:
 
 def add_run_options(r) -> None:
     """The options `cosim run` and `hil run` share."""
-    r.add_argument("system", help="system file (TOML) or SSP package (.ssp)")
+    r.add_argument("system", help="system file (TOML), SSP package (.ssp) or one FMU (.fmu)")
     r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
     r.add_argument("--stop-time", type=positive_seconds,
                    help="s (default: from the scenario or the system file)")
@@ -205,6 +299,10 @@ def add_run_options(r) -> None:
     r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
     r.add_argument("--profile", action="store_true",
                    help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
+    r.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
+                   help="start values of any variable FMI lets you set (COMPONENT.NAME in a system)")
+    r.add_argument("--no-validate", action="store_true",
+                   help="load FMUs whose modelDescription.xml fails validation (one warning line)")
 
 
 def cmd_sweep(args) -> int:
@@ -333,9 +431,12 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--no-simulate", action="store_true", help="skip the standalone simulation")
     v.set_defaults(func=cmd_validate)
 
-    r = sub.add_parser("run", help="run a system of components")
+    r = sub.add_parser("run", help="run a system of components, or one FMU")
     add_run_options(r)
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
+    r.add_argument("--input", help="with an FMU: a CSV file of its inputs over time (first column the time)")
+    r.add_argument("--step", type=positive_seconds, help="with an FMU: the communication step (default: "
+                   "its DefaultExperiment stepSize)")
     r.set_defaults(func=cmd_run)
 
     from .sweep import METRICS

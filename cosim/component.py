@@ -10,14 +10,26 @@ from __future__ import annotations
 
 import abc
 import math
+import re
 from dataclasses import dataclass
 from typing import Callable, Sequence
 
-TYPES = ("Real", "Integer", "Boolean")
+TYPES = ("Real", "Integer", "Boolean")  # what the compiled cycle and the results carry
+KINDS = TYPES + ("String", "Binary")     # what ports may carry
 
 
 class ComponentError(RuntimeError):
     """A component refused a call or failed; the message names the component."""
+
+
+class TerminateRequested(Exception):
+    """A component asked to end the run (FMI's terminateSimulation / fmi2Terminated): not a
+    failure. `time` is when it stopped (its last successful time)."""
+
+    def __init__(self, component: str, how: str, time: float | None = None):
+        super().__init__(f"{component} asked to terminate the simulation ({how})")
+        self.component = component
+        self.time = time
 
 
 class ConfigurationError(ComponentError):
@@ -28,32 +40,71 @@ class ConfigurationError(ComponentError):
 @dataclass(frozen=True)
 class Port:
     name: str
-    type: str             # Real | Integer | Boolean
+    type: str             # Real | Integer | Boolean | String | Binary
     causality: str        # input | output | parameter | local | ...
     unit: str | None = None
     start: object = None
     description: str = ""
+    fmi_type: str | None = None   # the FMU's own type (Float32, UInt8, Enumeration...)
+    items: tuple = ()             # an Enumeration's (name, value) pairs
 
 
 INT32 = (-2 ** 31, 2 ** 31 - 1)
 
 
+def integer_range(fmi_type: str | None) -> tuple[int, int]:
+    """The values an FMI integer type holds (Integer, FMI 2's Enumeration: 32 bits; an
+    Enumeration is checked against its items)."""
+    m = re.fullmatch(r"(U?)Int(8|16|32|64)", fmi_type or "")
+    if not m:
+        return INT32
+    bits = int(m.group(2))
+    return (0, 2 ** bits - 1) if m.group(1) else (-2 ** (bits - 1), 2 ** (bits - 1) - 1)
+
+
+def _article(word: str) -> str:
+    return "an" if word[0] in "AEIOU" else "a"
+
+
 def convert(owner: str, port: Port, value):
-    """value as the port's type, or a ConfigurationError: no silent truncation of an Integer
-    beyond 32 bits, no infinite or NaN Real."""
+    """value as the port's type, or a ConfigurationError: no silent truncation of an integer
+    beyond its type's range, no infinite or NaN Real; Enumerations by item name or value,
+    Binary from bytes or hex text."""
     name, type_ = port.name, port.type
     ok = not isinstance(value, bool) and isinstance(value, (int, float))
+    if type_ == "Integer" and port.items and isinstance(value, str):
+        found = dict(port.items).get(value)
+        if found is None:
+            raise ConfigurationError(f"{owner}: {name} is an Enumeration of "
+                                     f"{', '.join(n for n, _ in port.items)}, not {value!r}")
+        return int(found)
     if type_ == "Real" and ok and math.isfinite(value):
+        if port.fmi_type == "Float32" and abs(value) > 3.4028234663852886e38:
+            raise ConfigurationError(f"{owner}: {name} = {value!r} is beyond the range of a Float32")
         return float(value)
     if type_ == "Integer" and ok and (isinstance(value, int) or value.is_integer()):
-        if INT32[0] <= value <= INT32[1]:
+        low, high = integer_range(port.fmi_type)
+        if port.items and int(value) not in {int(v) for _, v in port.items}:
+            raise ConfigurationError(f"{owner}: {name} = {value!r} is no item of its Enumeration "
+                                     f"({', '.join(f'{n}={v}' for n, v in port.items)})")
+        if low <= value <= high:
             return int(value)
-        raise ConfigurationError(f"{owner}: {name} = {value!r} is outside the 32-bit range "
-                                 "of an FMI Integer")
+        raise ConfigurationError(f"{owner}: {name} = {value!r} is outside the range "
+                                 f"[{low}, {high}] of an FMI {port.fmi_type or 'Integer'}")
     if type_ == "Boolean" and isinstance(value, bool):
         return value
-    raise ConfigurationError(f"{owner}: {name} is {'an' if type_[0] in 'I' else 'a'} "
-                             f"{type_}{', finite' if type_ == 'Real' else ''}, not {value!r}")
+    if type_ == "String" and isinstance(value, str):
+        return value
+    if type_ == "Binary" and isinstance(value, (bytes, bytearray)):
+        return bytes(value)
+    if type_ == "Binary" and isinstance(value, str):
+        try:
+            return bytes.fromhex(value)
+        except ValueError:
+            pass
+    what = port.fmi_type if port.fmi_type in ("Enumeration", "Float32") else type_
+    hint = {"Real": ", finite", "Binary": " (bytes or hex digits)"}.get(type_, "")
+    raise ConfigurationError(f"{owner}: {name} is {_article(what)} {what}{hint}, not {value!r}")
 
 
 class Component(abc.ABC):

@@ -26,7 +26,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .component import Component, ComponentError, ConfigurationError, convert
+from .component import Component, ComponentError, ConfigurationError, TerminateRequested, convert
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
 #: the recorded samples are kept in memory (for the plots and the summary): a bound on them
@@ -258,7 +258,10 @@ class Sampler:
 
         SIGINT or SIGTERM ends the run after the sample in which it arrived, in the Python loop
         and the compiled cycle alike; that and any failure come as a RunError that says when,
-        holds the samples before it and the exit status a command should give."""
+        holds the samples before it and the exit status a command should give. A component
+        that asks to terminate (FMI's terminateSimulation) ends the run as FMPy does: every
+        component finishes the step, a last row is recorded at the time it stopped, and the
+        RunError has exit status 0."""
         from .results import Results
         from .timing import Pacer, Profile
         h = self.period
@@ -268,15 +271,29 @@ class Sampler:
         for k, (c, p) in enumerate(record):
             if c not in self.components:
                 raise ComponentError(f"record: no component {c!r}")
-            self.components[c].port(p)
+            port = self.components[c].port(p)
+            if port.type not in ("Real", "Integer", "Boolean"):
+                raise ConfigurationError(f"record: {c}.{p} is {'an' if port.type[0] in 'AEIOU' else 'a'} "
+                                         f"{port.fmi_type or port.type}: the results hold numbers only")
             by_comp[c].append((k, p))
         actions = _scenario_actions(self.components, scenario) if scenario else []
         rows = np.zeros((steps + 1, len(names) + 1))
         components = list(self.components.values())
         cycle = self.native_cycle(record)
-        if cycle is None:  # one read per component of the recorded signals
-            readers = [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
-                       for c, items in by_comp.items()]
+        # one read per component of the recorded signals (the compiled cycle has its own)
+        readers = [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
+                   for c, items in by_comp.items()]
+        requests: list[TerminateRequested] = []
+
+        def stepper(comp):  # comp.step, a request to terminate noted for after the step
+            def step(t, h):
+                try:
+                    comp.step(t, h)
+                except TerminateRequested as e:
+                    requests.append(e)
+            return step
+        steppers = [stepper(c) for c in components]
+        if cycle is None:
             timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1) if profile else None
         else:
             timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
@@ -294,6 +311,13 @@ class Sampler:
             r.pacing = pacer.trimmed(n) if pacer else None
             return r
 
+        def record_row(k, t):
+            row = rows[k]
+            row[0] = t
+            for read, columns in readers:
+                for col, v in zip(columns, read()):
+                    row[col + 1] = v
+
         def python_sample(k, t):
             """One sample through the Python loop (no step after the last)."""
             nonlocal done
@@ -301,19 +325,15 @@ class Sampler:
                 timing.exchange(k, self.calls)
             else:
                 self.exchange()
-            row = rows[k]
-            row[0] = t
-            for read, columns in readers:
-                for col, v in zip(columns, read()):
-                    row[col + 1] = v
+            record_row(k, t)
             done = k + 1
             if k == steps:
                 return
             if timing:
-                timing.step(k, t, h, components)
+                timing.step(k, t, h, steppers)
             else:
-                for comp in components:
-                    comp.step(t, h)
+                for step in steppers:
+                    step(t, h)
 
         with _StopRequests() as stop:
             try:
@@ -342,8 +362,23 @@ class Sampler:
                                                      op_ns if profile else None)
                         done = current = k + written
                         if failure is not None:
-                            current = failure[1]
-                            raise self.components[failure[0]].error("an FMI call")
+                            current = failure.sample
+                            if not failure.step:
+                                raise failure.error()
+                            requests.append(failure.step_outcome())  # or raised, if a failure
+                            for step in steppers[failure.index + 1:]:  # the rest of the step
+                                step(start_time + current * h, h)
+                            current += 1
+                    if requests:  # the last row: what the components hold when they stopped
+                        first = requests[0]
+                        grid = start_time + current * h  # the sample after the step
+                        stopped_at = grid if first.time is None or abs(first.time - grid) <= 1e-9 * h else first.time
+                        if done <= steps:
+                            record_row(done, stopped_at)
+                            done += 1
+                        if sink is not None:
+                            sink(rows, done)
+                        raise Stopped(f"{first} at t = {stopped_at:g} s", 0)
                     if sink is not None:
                         sink(rows, done)
                     if progress is not None:
@@ -351,10 +386,11 @@ class Sampler:
                     stop.check()
             except KeyboardInterrupt as e:  # ours, or one raised before the handlers were in place
                 why, status = (str(e), e.exit_status) if isinstance(e, Stopped) else ("interrupted", 130)
-                raise RunError(f"{why} at t = {start_time + current * h:g} s", results(done),
-                               status) from None
+                if not requests:
+                    why += f" at t = {start_time + current * h:g} s"
+                raise RunError(why, results(done), status) from None
             except Exception as e:  # a Python component may raise anything: keep what was computed
-                text = str(e) if isinstance(e, ComponentError) else f"{type(e).__name__}: {e}"
+                text = str(e) if isinstance(e, (ComponentError, TerminateRequested)) else f"{type(e).__name__}: {e}"
                 raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
             finally:
                 for comp in components:

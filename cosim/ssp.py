@@ -1,9 +1,15 @@
 """SSP 1.0: a system as one file for other tools, and other tools' systems for `cosim run`.
 
 The package holds the FMUs (resources/), SystemStructure.ssd with the components, their
-connected ports and the connections, and resources/parameters.ssv with the parameters of the
-system file, bound to the system. The Sampler's period and what to record travel in an
-annotation (type "org.robocosim.sampler"), which other tools ignore.
+connected ports and the connections, and the parameters of the system file twice: bound to each
+component (inline, as libcosim and OMSimulator read them) and to the system in
+resources/parameters.ssv (as FMPy reads them). Inside the system, annotations carry the
+Sampler's period and what to record (type "org.robocosim.sampler") and, for OMSimulator, its
+fixed-step master and step size (type "org.openmodelica"); other tools ignore both.
+
+No SSP says in which order a master moves values: masters that exchange values only between
+steps (Jacobi: FMPy, libcosim, `cosim run --algorithm jacobi`) add a sample of delay per block
+to the loop the controller was tuned for in port order (see the README's interop table).
 
 FMPy runs it with
     from fmpy.ssp.simulation import simulate_ssp
@@ -26,16 +32,35 @@ NS = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
       "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues"}
 ANNOTATION = "org.robocosim.sampler"
 ROBOCOSIM_NS = "urn:robocosim:sampler"
-_SSC_TYPE = {"Real": "Real", "Float64": "Real", "Integer": "Integer", "Int32": "Integer",
-             "Boolean": "Boolean"}
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+_SSC_TYPE = {"Real": "Real", "Float64": "Real", "Float32": "Real", "Integer": "Integer",
+             "Boolean": "Boolean", "String": "String",
+             **{f"{u}Int{b}": "Integer" for u in ("", "U") for b in (8, 16, 32)}}
 
 
 def _literal(type_: str, value) -> str:
+    if type_ == "String":
+        return str(value)
     if type_ == "Boolean":
         return "true" if value else "false"
     if type_ == "Integer":
         return str(int(value))
     return repr(float(value))
+
+
+def identifier(text: str) -> str:
+    """text as an identifier (letters, digits, _; not starting with a digit)."""
+    import re
+    name = re.sub(r"\W+", "_", text).strip("_") or "system"
+    return f"_{name}" if name[0].isdigit() else name
+
+
+def _parameter_set(name: str, items, indent: str) -> list[str]:
+    """An ssv:ParameterSet of (name, SSC type, literal) items."""
+    return ([f'{indent}<ssv:ParameterSet version="1.0" name={quoteattr(name)}>', f"{indent}  <ssv:Parameters>"]
+            + [f'{indent}    <ssv:Parameter name={quoteattr(n)}><ssv:{t} value={quoteattr(v)}/></ssv:Parameter>'
+               for n, t, v in items]
+            + [f"{indent}  </ssv:Parameters>", f"{indent}</ssv:ParameterSet>"])
 
 
 def export(spec: SystemSpec, target: str | Path) -> Path:
@@ -73,10 +98,23 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
             v = descriptions[comp][p]
             if v.causality == "output":
                 used[comp].setdefault(p, "output")  # FMPy records connectors only
+    parameters = {}  # component -> (name, SSC type, literal)
+    for name, c in spec.components.items():
+        parameters[name] = []
+        for key, value in c.parameters.items():
+            v = descriptions[name].get(key)
+            if v is None:
+                raise ComponentError(f"{name}: {c.fmu.name} has no parameter {key!r}")
+            t = _SSC_TYPE.get(v.type)
+            if t is None:
+                raise ComponentError(f"{name}.{key}: a {v.type} parameter has no SSP 1.0 type here")
+            parameters[name].append((key, t, _literal(t, value)))
+    system_name = identifier(spec.path.stem)
     ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
            f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
-           f'version="1.0" name={quoteattr(spec.name)} generationTool="robocosim">',
-           f'  <ssd:System name="{spec.path.stem}">',
+           f'xmlns:ssv="{NS["ssv"]}" version="1.0" name="{identifier(spec.name)}" '
+           f'description={quoteattr(spec.name)} generationTool="robocosim">',
+           f'  <ssd:System name="{system_name}">',
            '    <ssd:ParameterBindings><ssd:ParameterBinding source="resources/parameters.ssv"/>'
            '</ssd:ParameterBindings>',
            '    <ssd:Elements>']
@@ -89,6 +127,10 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
                 t = _SSC_TYPE[descriptions[name][port].type]
                 ssd.append(f'          <ssd:Connector name={quoteattr(port)} kind="{kind}"><ssc:{t}/></ssd:Connector>')
             ssd.append("        </ssd:Connectors>")
+        if parameters[name]:
+            ssd += ["        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>",
+                    *_parameter_set(name, parameters[name], "          "),
+                    "        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"]
         ssd.append("      </ssd:Component>")
     ssd.append("    </ssd:Elements>")
     if connections:
@@ -96,28 +138,25 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
         ssd += [f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(o)} '
                 f'endElement="{d}" endConnector={quoteattr(i)}/>' for s, o, d, i in connections]
         ssd.append("    </ssd:Connections>")
-    ssd.append("  </ssd:System>")
-    stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
-    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
 
     def signals(tag, items):
         return "".join(f'<rc:{tag} name={quoteattr(f"{c}.{p}")}/>' for c, p in items)
-    ssd.append(f'  <ssd:Annotations><ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
-               f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
-               f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation></ssd:Annotations>')
+    ssd += ["    <ssd:Annotations>",
+            f'      <ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
+            f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
+            f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation>',
+            f'      <ssc:Annotation type="org.openmodelica"><oms:Annotations xmlns:oms="{OMS_NS}">'
+            f'<oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="{spec.period!r}" '
+            'absoluteTolerance="0.0001" relativeTolerance="0.0001"/></oms:SimulationInformation>'
+            '</oms:Annotations></ssc:Annotation>',
+            "    </ssd:Annotations>",
+            "  </ssd:System>"]
+    stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
+    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
     ssd.append("</ssd:SystemStructureDescription>")
-    ssv = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" version="1.0" name="{spec.path.stem}">',
-           "  <ssv:Parameters>"]
-    for name, c in spec.components.items():
-        for key, value in c.parameters.items():
-            v = descriptions[name].get(key)
-            if v is None:
-                raise ComponentError(f"{name}: {c.fmu.name} has no parameter {key!r}")
-            t = _SSC_TYPE.get(v.type)
-            ssv.append(f'    <ssv:Parameter name={quoteattr(f"{name}.{key}")}><ssv:{t} '
-                       f'value="{_literal(t, value)}"/></ssv:Parameter>')
-    ssv += ["  </ssv:Parameters>", "</ssv:ParameterSet>"]
+    items = [(f"{name}.{n}", t, v) for name, ps in parameters.items() for n, t, v in ps]
+    ssv = ['<?xml version="1.0" encoding="UTF-8"?>'] + _parameter_set(system_name, items, "")
+    ssv[1] = ssv[1].replace("<ssv:ParameterSet ", f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" ')
     tmp = target.with_suffix(target.suffix + ".tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("SystemStructure.ssd", "\n".join(ssd) + "\n")
@@ -155,7 +194,9 @@ def load(path: str | Path) -> SystemSpec:
                 if c.get("type", "application/x-fmu-sharedlibrary") != "application/x-fmu-sharedlibrary":
                     raise SystemFileError(f"{path}: component {c.get('name')} is not an FMU")
                 sources[c] = member(z, c.get("source", ""), f"component {c.get('name')}: source")
-            for b in system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+            bindings = system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS) + \
+                system.findall("ssd:Elements/ssd:Component/ssd:ParameterBindings/ssd:ParameterBinding", NS)
+            for b in bindings:
                 if b.get("source"):
                     sources[b] = member(z, b.get("source"), "parameter binding: source")
             folder = scratch_dir("cosim-ssp-")
@@ -167,12 +208,13 @@ def load(path: str | Path) -> SystemSpec:
     components = {}
     for c in system.findall("ssd:Elements/ssd:Component", NS):
         components[c.get("name")] = ComponentSpec(c.get("name"), folder / sources[c], None, {})
-    parameters = _parameters(system, folder, path, sources)
-    for name, value in parameters.items():
+    for name, value in _parameters(system, folder, path, sources).items():  # COMPONENT.NAME
         comp, _, port = name.partition(".")
         if comp not in components:
             raise SystemFileError(f"{path}: parameter {name!r} of no component")
         components[comp].parameters[port] = value
+    for c in system.findall("ssd:Elements/ssd:Component", NS):  # the component's own names
+        components[c.get("name")].parameters.update(_parameters(c, folder, path, sources))
     connections = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
                     c.get("endConnector")) for c in system.findall("ssd:Connections/ssd:Connection", NS)]
     for s, o, d, i in connections:
@@ -180,7 +222,10 @@ def load(path: str | Path) -> SystemSpec:
             raise SystemFileError(f"{path}: connection {s}.{o} -> {d}.{i} to the system's own "
                                   "connectors is not supported")
     period, desired, measured, signals = None, [], [], []
-    sampler = root.find(f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION}']/{{{ROBOCOSIM_NS}}}Sampler", NS)
+    where = f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION}']/{{{ROBOCOSIM_NS}}}Sampler"
+    sampler = system.find(where, NS)
+    if sampler is None:
+        sampler = root.find(where, NS)  # where earlier exports wrote it
     if sampler is not None:
         period = float(sampler.get("period"))
         for tag, items in (("Desired", desired), ("Measured", measured), ("Signal", signals)):
@@ -193,14 +238,16 @@ def load(path: str | Path) -> SystemSpec:
         signals = [(s, o) for s, o, _, _ in connections]
     experiment = root.find("ssd:DefaultExperiment", NS)
     stop = experiment.get("stopTime") if experiment is not None else None
-    return SystemSpec(path, root.get("name") or path.stem, period, float(stop) if stop else None,
+    return SystemSpec(path, root.get("description") or root.get("name") or path.stem, period,
+                      float(stop) if stop else None,
                       components, connections, desired, measured, list(dict.fromkeys(signals)))
 
 
-def _parameters(system, folder: Path, path: Path, sources: dict) -> dict:
+def _parameters(element, folder: Path, path: Path, sources: dict) -> dict:
+    """The values of the parameter bindings of a system or a component, by name."""
     from lxml import etree
     values = {}
-    for b in system.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
+    for b in element.findall("ssd:ParameterBindings/ssd:ParameterBinding", NS):
         prefix = b.get("prefix", "")
         sets = b.findall("ssd:ParameterValues/ssv:ParameterSet", NS)
         if b.get("source"):
@@ -210,7 +257,8 @@ def _parameters(system, folder: Path, path: Path, sources: dict) -> dict:
                 raise SystemFileError(f"{path}: parameter set {b.get('source')}: {e}") from None
         for s in sets:
             for p in s.findall("ssv:Parameters/ssv:Parameter", NS):
-                for t, convert in (("Real", float), ("Integer", int), ("Boolean", lambda x: x == "true")):
+                for t, convert in (("Real", float), ("Integer", int), ("Boolean", lambda x: x == "true"),
+                                   ("String", str)):
                     e = p.find(f"ssv:{t}", NS)
                     if e is not None:
                         try:

@@ -20,6 +20,9 @@ A system file is TOML (examples/janus/pid.toml is the reference):
     python = "hil.gateway:Gateway"
     parameters = { channel = "vcan0" }
 
+    [components.inputs]            # signals from a CSV file (cosim.source)
+    source = "inputs.csv"
+
     [record]
     desired = ["generator.reference[1]", "generator.reference[2]"]   # one per joint
     measured = ["joint1.Position", "joint2.Position"]
@@ -47,6 +50,7 @@ class ComponentSpec:
     fmu: Path | None
     python: str | None
     parameters: dict
+    source: Path | None = None     # a CSV file of signals (cosim.source.InputFile)
 
 
 @dataclass
@@ -120,11 +124,14 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
             raise SystemFileError(f"{path}: component name {name!r} is not an identifier")
         if not isinstance(c, dict):
             raise SystemFileError(f"{path}: components.{name} must be a table")
-        bad = set(c) - {"fmu", "python", "parameters"}
+        bad = set(c) - {"fmu", "python", "source", "parameters"}
         if bad:
             raise SystemFileError(f"{path}: components.{name}: unknown keys {sorted(bad)}")
-        if ("fmu" in c) == ("python" in c):
-            raise SystemFileError(f"{path}: components.{name} needs exactly one of fmu or python")
+        if sum(k in c for k in ("fmu", "python", "source")) != 1:
+            raise SystemFileError(f"{path}: components.{name} needs exactly one of fmu, python or source")
+        if "source" in c and (not isinstance(c["source"], str) or c.get("parameters")):
+            raise SystemFileError(f"{path}: components.{name}.source must be a CSV file name "
+                                  "(and takes no parameters)")
         params = c.get("parameters", {})
         if not isinstance(params, dict):
             raise SystemFileError(f"{path}: components.{name}.parameters must be a table")
@@ -137,7 +144,8 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
             if not isinstance(c["fmu"], str):
                 raise SystemFileError(f"{path}: components.{name}.fmu must be a file name")
             fmu = base / c["fmu"]
-        comps[name] = ComponentSpec(name, fmu, c.get("python"), params)
+        source = path.parent / c["source"] if "source" in c else None
+        comps[name] = ComponentSpec(name, fmu, c.get("python"), params, source)
     connections = []
     if not isinstance(data.get("connections", []), list):
         raise SystemFileError(f"{path}: connections must be a list of 'a.port -> b.port'")
@@ -167,8 +175,10 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
                       lists["desired"], lists["measured"], lists["signals"], base)
 
 
-def instantiate(spec: SystemSpec) -> dict[str, Component]:
-    """The components of the system, each FMU file loaded once."""
+def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]:
+    """The components of the system, each FMU file loaded once (with validate=False also one
+    whose model description fails validation: its FMU's `problems` say what is wrong). Input
+    files come last: their columns take the types of the inputs they feed."""
     from .fmu import FMU
     fmus: dict[Path, FMU] = {}
     components: dict[str, Component] = {}
@@ -177,15 +187,42 @@ def instantiate(spec: SystemSpec) -> dict[str, Component]:
             if c.fmu is not None:
                 key = c.fmu.resolve()
                 if key not in fmus:
-                    fmus[key] = FMU(c.fmu)
+                    fmus[key] = FMU(c.fmu, validate=validate)
                 components[name] = fmus[key].instantiate(name, c.parameters)
-            else:
+            elif c.python is not None:
                 components[name] = _python_component(spec.path, name, c)
+        for name, c in spec.components.items():
+            if c.source is not None:
+                from .source import InputFile
+                components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
     except Exception:
         for comp in components.values():
             comp.terminate()
         raise
-    return components
+    return dict(sorted(components.items(), key=lambda kv: list(spec.components).index(kv[0])))
+
+
+def _source_kinds(spec: SystemSpec, name: str, c: ComponentSpec, components) -> dict:
+    """For each column of an input file that is connected: (the type of the input it feeds,
+    whether it is held rather than interpolated: not a continuous Real)."""
+    from .master import vector_elements
+    from .source import read_table
+    columns = read_table(c.source)[1]
+    kinds = {}
+    for src, out, dst, inp in spec.connections:
+        if src != name or dst not in components:
+            continue
+        target = components[dst]
+        outs, ins = vector_elements(columns, out), vector_elements(target.ports, inp)
+        if not outs:
+            raise SystemFileError(f"{spec.path}: connection {src}.{out} -> {dst}.{inp}: "
+                                  f"{c.source.name} has no column {out!r}")
+        for o, i in zip(outs, ins):
+            port = target.ports[i]
+            variable = getattr(target, "fmu", None) and target.fmu.elements.get(i, (None,))[0]
+            discrete = getattr(variable, "variability", "continuous") != "continuous"
+            kinds[o] = (port.type, discrete or port.type != "Real")
+    return kinds
 
 
 def _python_component(path: Path, name: str, c: ComponentSpec) -> Component:

@@ -45,8 +45,9 @@ class Profile:
     def exchange(self, k: int, calls) -> None:
         self._time(self.exchange_ns[k], (call for _, call in calls))
 
-    def step(self, k: int, t: float, h: float, components) -> None:
-        self._time(self.step_ns[k], (functools.partial(c.step, t, h) for c in components))
+    def step(self, k: int, t: float, h: float, steps) -> None:
+        """steps: one function f(t, h) per component, in the order of the names."""
+        self._time(self.step_ns[k], (functools.partial(f, t, h) for f in steps))
 
     def trimmed(self, n: int) -> "Profile":
         p = Profile(self.call_components, self.names, 0)

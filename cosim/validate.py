@@ -8,6 +8,8 @@ FMI 2.0 / 3.0 FMU for Linux.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import re
 import subprocess
 import tempfile
@@ -48,29 +50,39 @@ def check_binary(path: Path) -> list[str]:
 
 def input_signals(md, stop_time: float, step: float) -> np.ndarray:
     """A structured array of the FMU's inputs over time, as fmpy.simulate_fmu takes it: each
-    Real input steps from its start value to start + 1 halfway, Booleans and Integers keep
-    their start values (Booleans as 0/1, which read_csv reads back)."""
-    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    Real input (Float32/Float64, arrays element by element) steps from its start value to
+    start + 1 halfway; Booleans and integers keep their start values (Booleans as 0/1, which
+    read_csv reads back). String and Binary inputs keep their start values: FMPy's input
+    table has no column type for them."""
     t = np.array([0.0, stop_time / 2, stop_time / 2, stop_time])
     dtype = [("time", np.float64)]
     columns = [t]
-    for v in inputs:
-        start = v.start if v.start is not None else 0
+    for v in md.modelVariables:
+        if v.causality != "input" or v.type in ("String", "Binary", "Clock"):
+            continue
+        shape = tuple(getattr(v, "shape", None) or ())
+        size = int(np.prod(shape)) if shape else 1
+        text = v.start.split() if isinstance(v.start, str) else [v.start]
+        starts = [0 if x is None else x for x in text]
+        starts = (starts * size)[:size] if len(starts) == 1 else starts[:size]
         if v.type in ("Real", "Float64", "Float32"):
-            start = float(start)
-            columns.append(np.array([start, start, start + 1.0, start + 1.0]))
-            dtype.append((v.name, np.float64))
-        elif v.type == "Boolean":
-            columns.append(np.full(4, int(start in (True, "true", "1", 1))))  # CSV: 0/1
-            dtype.append((v.name, np.int32))
+            start = np.array([float(x) for x in starts])
+            values = [start, start, start + 1.0, start + 1.0]
+            kind = np.float64
+        elif v.type == "Boolean":  # CSV: 0/1
+            values = [np.array([int(x in (True, "true", "1", 1)) for x in starts])] * 4
+            kind = np.int32
         else:
-            columns.append(np.full(4, int(start)))
-            dtype.append((v.name, np.int32))
+            values = [np.array([int(float(x)) for x in starts])] * 4
+            kind = np.int64
+        columns.append(np.array([x if shape else x[0] for x in values]))
+        dtype.append((v.name, kind, shape) if shape else (v.name, kind))
     return np.array(list(zip(*columns)), dtype=dtype)
 
 
-def validate(path: str | Path, simulate: bool = True) -> list[str]:
-    """Everything wrong with the FMU at path (an empty list: it passed)."""
+def validate(path: str | Path, simulate: bool = True, notes: list | None = None) -> list[str]:
+    """Everything wrong with the FMU at path (an empty list: it passed). What was not tried,
+    and why, is appended to notes."""
     import fmpy
     from fmpy.util import read_csv, write_csv
     from fmpy.validation import validate_fmu
@@ -91,7 +103,9 @@ def validate(path: str | Path, simulate: bool = True) -> list[str]:
     if problems:
         return problems
     md = fmpy.read_model_description(str(path))
-    identifiers = {i.modelIdentifier for i in (md.coSimulation, md.modelExchange) if i}
+    notes = notes if notes is not None else []
+    identifiers = {i.modelIdentifier for i in (md.coSimulation, md.modelExchange,
+                                               getattr(md, "scheduledExecution", None)) if i}
     with tempfile.TemporaryDirectory() as tmp:
         with zipfile.ZipFile(path) as zf:
             binaries = _binaries(zf, identifiers)
@@ -102,24 +116,32 @@ def validate(path: str | Path, simulate: bool = True) -> list[str]:
                 problems += [f"{name}: {p}" for p in check_binary(Path(tmp) / name)]
         if not simulate:
             return problems
+        if md.coSimulation is None and md.modelExchange is None:
+            notes.append("not simulated: Scheduled Execution only, which fmpy.simulate_fmu does not run")
+            return problems
         de = md.defaultExperiment
         step = float(de.stepSize) if de is not None and de.stepSize else 0.01
         stop = 100 * step
         csv = Path(tmp) / "inputs.csv"
-        write_csv(str(csv), input_signals(md, stop, step))
+        signals = input_signals(md, stop, step)
+        if any(signals.dtype[n].shape for n in signals.dtype.names):
+            inputs = signals  # read_csv does not read arrays back
+        else:
+            write_csv(str(csv), signals)
+            inputs = read_csv(str(csv))
         for kind, interface in (("CoSimulation", md.coSimulation), ("ModelExchange", md.modelExchange)):
             if interface is None:
                 continue
             try:
-                result = fmpy.simulate_fmu(str(path), fmi_type=kind, stop_time=stop,
-                                           output_interval=step, step_size=step,
-                                           input=read_csv(str(csv)))
+                with contextlib.redirect_stdout(io.StringIO()):  # FMPy prints its warnings
+                    result = fmpy.simulate_fmu(str(path), fmi_type=kind, stop_time=stop,
+                                               output_interval=step, step_size=step, input=inputs)
             except Exception as e:  # the FMU's own message comes through the logger as well
                 problems.append(f"simulate_fmu ({kind}) failed: {e}")
                 continue
             if len(result) < 2:
                 problems.append(f"simulate_fmu ({kind}) returned {len(result)} rows")
             for name in result.dtype.names:
-                if result[name].dtype.kind == "f" and not np.all(np.isfinite(result[name])):
+                if result[name].dtype.kind == "f" and not np.all(np.isfinite(result[name])):  # arrays too
                     problems.append(f"simulate_fmu ({kind}): {name} is not finite")
     return problems

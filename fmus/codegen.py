@@ -237,6 +237,36 @@ LOG_CATEGORIES = [("logEvents", "Events, initialization and resources"),
                   ("logCalls", "Every FMI call")]
 
 
+def initial_dependencies(block: Block, v: Variable) -> list[Variable]:
+    """The knowns an InitialUnknown depends on (FMI 2 section 2.2.8, FMI 3 section 2.4.8: the
+    inputs, the parameters and the continuous states with initial exact): its inputs exactly as
+    at run time (`depends`, followed through variables that are not knowns), every input for a
+    derivative (the state equations), and every parameter, conservatively: a parameter closes
+    no loop between blocks, an undeclared dependency would mean "on every input"."""
+    states = {d.derivative_of for d in block.derivatives}
+
+    def known(u: Variable) -> bool:
+        return (u.causality == "input" or (u.causality == "parameter" and u.initial in (None, "exact"))
+                or (u.name in states and u.initial == "exact"))
+    found, seen = set(), {v.name}
+
+    def follow(u: Variable) -> None:
+        for name in u.depends:
+            if name in seen:
+                continue
+            seen.add(name)
+            d = block.variable(name)
+            if known(d):
+                found.add(name)
+            else:
+                follow(d)
+    follow(v)
+    if v.derivative_of:
+        found |= {u.name for u in block.variables if u.causality == "input"}
+    found |= {u.name for u in block.variables if u.causality == "parameter" and known(u)}
+    return [u for u in block.variables if u.name in found]
+
+
 def model_description(block: Block, fmi: int, sources: list[str]) -> str:
     """The modelDescription.xml text for FMI version `fmi` (2 or 3)."""
     mid = block.name
@@ -305,6 +335,9 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
     def deps(v):
         return " ".join(ref(d) for d in v.depends)
 
+    def initial_deps(v):
+        return " ".join(ref(d.name) for d in initial_dependencies(block, v))
+
     outputs = [v for v in block.variables if v.causality == "output"]
     initial_unknowns = [v for v in outputs if v.initial in ("approx", "calculated")]
     initial_unknowns += [v for v in block.variables if v.causality == "calculatedParameter"]
@@ -324,12 +357,14 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
             out.append("    </Derivatives>")
         if initial_unknowns:
             out.append("    <InitialUnknowns>")
-            out += [f'      <Unknown index="{ref(v.name)}"/>' for v in initial_unknowns]
+            out += [f'      <Unknown index="{ref(v.name)}" dependencies="{initial_deps(v)}"/>'
+                    for v in initial_unknowns]
             out.append("    </InitialUnknowns>")
     else:
         out += [f'    <Output valueReference="{v.vr}" dependencies="{deps(v)}"/>' for v in outputs]
         out += [f'    <ContinuousStateDerivative valueReference="{v.vr}"/>' for v in block.derivatives]
-        out += [f'    <InitialUnknown valueReference="{v.vr}"/>' for v in initial_unknowns]
+        out += [f'    <InitialUnknown valueReference="{v.vr}" dependencies="{initial_deps(v)}"/>'
+                for v in initial_unknowns]
     out.append("  </ModelStructure>")
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"

@@ -155,7 +155,8 @@ def test_bad_stop_times(workdir, capsys, args, message):
 
 
 @pytest.mark.parametrize("file, old, new, message", [
-    ("pid.toml", "CountsPerRev = 2000", "CountsPerRev = 4294969296", "outside the 32-bit range"),
+    ("pid.toml", "CountsPerRev = 2000", "CountsPerRev = 4294969296",
+     "outside the range [-2147483648, 2147483647] of an FMI Integer"),
     ("pid.toml", "CountsPerRev = 2000", "CountsPerRev = inf", "CountsPerRev is an Integer, not inf"),
     ("pid.toml", "GearRatio = 66.0", "GearRatio = inf", "GearRatio is a Real, finite, not inf"),
     ("pid.toml", "GearRatio = 66.0", "GearRatio = nan", "GearRatio is a Real, finite, not nan"),

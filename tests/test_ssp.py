@@ -1,5 +1,4 @@
 """SSP export and import, against FMPy's SSP master; FMUs this project did not build."""
-import subprocess
 import zipfile
 from collections import defaultdict
 from pathlib import Path
@@ -10,6 +9,8 @@ import pytest
 from cosim import master, ssp, system
 from cosim.component import Port, PythonComponent
 from cosim.fmu import FMU
+
+import testfmus
 
 ROOT = Path(__file__).resolve().parent.parent
 H = 0.01
@@ -68,6 +69,141 @@ def test_fmpy_runs_the_export_as_our_jacobi_mode(janus_ssp):
     assert np.max(np.abs(theirs["plant.q[1]"])) > 0.1  # the system did move
 
 
+def libcosim_reference(spec, steps, record):
+    """Our Jacobi mode, started the way libcosim (OSP) starts: in Initialization Mode the
+    values go round the connections once per component (so that initial values propagate),
+    and each row is observed after the step, before the values are moved."""
+    comps = system.instantiate(spec)
+    sampler = master.Sampler(comps, spec.connections, spec.period, master.JACOBI)
+    for c in comps.values():
+        if c.parameters:
+            c.writer(list(c.parameters))(list(c.parameters.values()))
+        c._fmu.setupExperiment(startTime=0.0)
+        c._fmu.enterInitializationMode()
+    for _ in comps:
+        sampler.exchange()
+    for c in comps.values():
+        c._fmu.exitInitializationMode()
+    readers = [comps[c].reader([p]) for c, p in record]
+    rows = []
+    for k in range(steps):
+        for c in comps.values():
+            c.step(k * spec.period, spec.period)
+        rows.append([r()[0] for r in readers])
+        sampler.exchange()
+    for c in comps.values():
+        c.terminate()
+    return np.array(rows, dtype=float)
+
+
+def test_libcosim_runs_the_export_with_its_parameters(janus_ssp):
+    """libcosim reads parameter bindings on components only: the export has them there."""
+    pytest.importorskip("libcosimpy")
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+    log_output_level(CosimLogLevel.ERROR)
+    spec, path = janus_ssp
+    steps = 200
+    record = [("plant", "q[1]"), ("plant", "q[2]"), ("joint1", "Position"), ("pid1", "Out"), ("pid2", "Kp")]
+    execution = CosimExecution.from_ssp_file(str(path), step_size=int(round(spec.period * 1e9)))
+    index = {s.name.decode(): s.index for s in execution.slave_infos()}
+    refs = {n: {v.name.decode(): v.reference for v in execution.slave_variables(i)} for n, i in index.items()}
+    observer = CosimObserver.create_last_value()
+    execution.add_observer(observer)
+    theirs = []
+    for _ in range(steps):
+        execution.step()
+        theirs.append([observer.last_real_values(index[c], [refs[c][p]])[0] for c, p in record])
+    ours = libcosim_reference(spec, steps, record)
+    assert np.max(np.abs(np.array(theirs) - ours)) <= 1e-9
+    assert theirs[-1][4] == 50.0 and np.max(np.abs(ours[:, 0])) > 0.1  # applied; it moved
+
+
+def test_the_export_is_what_other_ssp_tools_need(janus_ssp):
+    from lxml import etree
+    spec, path = janus_ssp
+    with zipfile.ZipFile(path) as z:
+        root = etree.fromstring(z.read("SystemStructure.ssd"))
+    assert root.get("name") == "Janus_independent_PID_per_joint"   # an identifier
+    assert root.get("description") == spec.name
+    assert root.find("ssd:Annotations", ssp.NS) is None           # annotations inside the system
+    system_ = root.find("ssd:System", ssp.NS)
+    types = [a.get("type") for a in system_.findall("ssd:Annotations/ssc:Annotation", ssp.NS)]
+    assert types == [ssp.ANNOTATION, "org.openmodelica"]
+    master_ = system_.find(".//{%s}FixedStepMaster" % ssp.OMS_NS)
+    assert float(master_.get("stepSize")) == spec.period
+    for c in system_.findall("ssd:Elements/ssd:Component", ssp.NS):
+        own = {p.get("name"): (etree.QName(p[0]).localname, p[0].get("value")) for p in c.findall(
+            "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/"
+            "ssv:Parameters/ssv:Parameter", ssp.NS)}
+        declared = spec.components[c.get("name")].parameters
+        assert own == {n: (own[n][0], ssp._literal(own[n][0], v)) for n, v in declared.items()}
+    loaded = ssp.load(path)  # each value read once from the component, once from the system
+    assert {n: c.parameters for n, c in loaded.components.items()} == \
+        {n: c.parameters for n, c in spec.components.items()}
+
+
+def _knowns(md):
+    """FMI 2 section 2.2.8: what an InitialUnknown may depend on."""
+    states = {d.variable.derivative.name for d in md.derivatives if d.variable.derivative}
+    return {v.name for v in md.modelVariables
+            if v.causality == "input" or (v.causality == "parameter" and v.initial == "exact")
+            or (v.name in states and v.initial == "exact")}
+
+
+def test_every_initial_unknown_declares_its_dependencies(janus):
+    """Without `dependencies` an InitialUnknown depends on every known, which makes an importer
+    that sorts the initialization (OMSimulator) see loops between the blocks."""
+    import fmpy
+    for path in janus.paths:
+        md = fmpy.read_model_description(str(path))
+        knowns = _knowns(md)
+        inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+        runtime = {u.variable.name: {d.name for d in u.dependencies} for u in md.outputs}
+        assert md.initialUnknowns, path.name
+        for u in md.initialUnknowns:
+            assert u.dependencies is not None, f"{path.name}: {u.variable.name}"
+            deps = {d.name for d in u.dependencies}
+            assert deps <= knowns, f"{path.name}: {u.variable.name} on {deps - knowns}"
+            if u.variable.name in runtime:  # an output: the inputs it reads, as declared
+                assert deps & inputs == runtime[u.variable.name] & inputs, f"{path.name}: {u.variable.name}"
+
+
+@pytest.mark.parametrize("file", ["pid.toml", "pidff.toml"])
+def test_initialization_has_no_loop_between_the_blocks(janus, file):
+    """The initialization graph of the Janus systems (connections, and each block's declared
+    InitialUnknown dependencies) is acyclic; with undeclared dependencies it would not be."""
+    import fmpy
+    spec = system.load(ROOT / "examples" / "janus" / file, fmu_dir=janus.paths[0].parent)
+    comps = system.instantiate(spec)
+    connections = master.expand(comps, spec.connections)
+    for c in comps.values():
+        c.terminate()
+
+    def has_cycle(inner):
+        edges = defaultdict(set)
+        for c in connections:
+            edges[(c.source, c.output)].add((c.target, c.input))
+        for name, comp in spec.components.items():
+            md = fmpy.read_model_description(str(comp.fmu))
+            for u in md.initialUnknowns:
+                for d in inner(md, u):
+                    edges[(name, d)].add((name, u.variable.name))
+        state = {}
+
+        def visit(node):
+            state[node] = "active"
+            for nxt in edges.get(node, ()):
+                if state.get(nxt) == "active" or (nxt not in state and visit(nxt)):
+                    return True
+            state[node] = "done"
+            return False
+        return any(visit(n) for n in list(edges) if n not in state)
+    assert not has_cycle(lambda md, u: [d.name for d in u.dependencies])
+    assert has_cycle(lambda md, u: sorted(_knowns(md)))  # "depends on every known"
+
+
 def test_cosim_runs_the_ssp_like_the_system_file(janus_ssp):
     spec, path = janus_ssp
     from_ssp = ssp.load(path)
@@ -104,29 +240,7 @@ def test_ssp_command_line(janus_ssp, tmp_path, capsys):
 
 def build_decay_fmu(tmp_path) -> Path:
     """An FMU written without robocosim: tests/data/decay.c and a hand-written description."""
-    from cosim.build import fmi_headers, fmi_platform
-    so = tmp_path / "Decay.so"
-    r = subprocess.run(["cc", "-shared", "-fPIC", "-O2", f"-I{fmi_headers()}", "-o", str(so),
-                        str(ROOT / "tests" / "data" / "decay.c"), "-lm"], capture_output=True, text=True)
-    assert r.returncode == 0, r.stderr
-    md = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription fmiVersion="2.0" modelName="Decay" guid="{8c4e810f-3df3-4a00-8276-176fa3c9f000}">
-  <CoSimulation modelIdentifier="Decay" canHandleVariableCommunicationStepSize="true"/>
-  <DefaultExperiment startTime="0" stopTime="2" stepSize="0.01"/>
-  <ModelVariables>
-    <ScalarVariable name="time" valueReference="0" causality="independent" variability="continuous"><Real/></ScalarVariable>
-    <ScalarVariable name="k" valueReference="1" causality="parameter" variability="fixed" initial="exact"><Real start="2"/></ScalarVariable>
-    <ScalarVariable name="u" valueReference="2" causality="input" variability="continuous"><Real start="0"/></ScalarVariable>
-    <ScalarVariable name="x" valueReference="3" causality="output" variability="continuous" initial="exact"><Real start="1"/></ScalarVariable>
-  </ModelVariables>
-  <ModelStructure><Outputs><Unknown index="4" dependencies=""/></Outputs></ModelStructure>
-</fmiModelDescription>
-"""
-    fmu = tmp_path / "Decay.fmu"
-    with zipfile.ZipFile(fmu, "w") as z:
-        z.writestr("modelDescription.xml", md)
-        z.write(so, f"binaries/{fmi_platform(2)}/Decay.so")
-    return fmu
+    return testfmus.build(tmp_path, "decay")
 
 
 class Sine(PythonComponent):

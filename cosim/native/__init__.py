@@ -13,6 +13,8 @@ import subprocess
 import time
 from pathlib import Path
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..component import TYPES as component_types
@@ -23,6 +25,7 @@ log.addHandler(logging.NullHandler())
 HERE = Path(__file__).resolve().parent
 TYPES = {t: k for k, t in enumerate(component_types)}  # schedule.c's T_REAL, T_INTEGER, T_BOOLEAN
 READ, WRITE, STEP = 0, 1, 2
+RC_TERMINATE = 100  # schedule.c: an FMI 3 doStep that asked to terminate
 
 
 class _Component(C.Structure):
@@ -62,9 +65,35 @@ def library():
     dll.rc_run.argtypes = [C.POINTER(_Component), C.POINTER(_Op), C.c_int, C.c_int,
                            C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
                            C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
-                           C.c_void_p, C.c_int64, C.POINTER(C.c_int), C.POINTER(C.c_int)]
+                           C.c_void_p, C.c_int64, C.POINTER(C.c_int), C.POINTER(C.c_int),
+                           C.POINTER(C.c_int)]
     _library = dll
     return dll
+
+
+@dataclass
+class Failure:
+    """An op of the compiled cycle that did not return OK or Warning."""
+    component: object    # the FMUComponent
+    index: int           # its place in the step order
+    function: str        # the FMI function of the op
+    status: int
+    sample: int
+    time: float
+    h: float
+    step: bool           # a doStep (its sample's row is there)
+
+    def error(self):
+        return self.component.error(self.function, self.status, self.time)
+
+    def step_outcome(self):
+        """A doStep's: TerminateRequested if the FMU asked to end the run, else raised."""
+        from ..component import TerminateRequested
+        outcome = self.component.step_status(0 if self.status == RC_TERMINATE else self.status,
+                                             self.time, self.h)
+        if not isinstance(outcome, TerminateRequested):
+            raise outcome
+        return outcome
 
 
 class NativeCycle:
@@ -72,12 +101,14 @@ class NativeCycle:
 
     def __init__(self, sampler, record):
         from ..fmu import FMUComponent
+        from ..fmu import function_name
         self.lib = library()
         comps = list(sampler.components.values())
         if self.lib is None or not all(isinstance(c, FMUComponent) for c in comps):
             raise LookupError("no native cycle for this system")
         index = {c.name: k for k, c in enumerate(comps)}
         self.names = [c.name for c in comps]
+        self.comps = comps
         self._comps = (_Component * len(comps))()
         for k, c in enumerate(comps):
             version, instance, get, set_, step = c.native_functions()
@@ -93,14 +124,16 @@ class NativeCycle:
                 typed[slot] = (t, counts[t])
                 counts[t] += 1
             return typed[slot]
-        ops, self.op_components, keep = [], [], []
+        ops, self.op_components, self.op_functions, keep = [], [], [], []
+        fmi_types = [("Real", "Integer", "Boolean"), ("Float64", "Int32", "Boolean")]
 
         def add(kind, comp, ports, slots):
             by_type = {}
             for port, s in zip(ports, slots):
+                vr = sampler.components[comp].native_reference(port)  # LookupError: not native
                 t, ts = typed_slot(comp, port, s) if kind != WRITE else typed[s]
                 by_type.setdefault(t, ([], []))
-                by_type[t][0].append(sampler.components[comp].value_reference(port))
+                by_type[t][0].append(vr)
                 by_type[t][1].append(ts)
             for t, (vrs, tslots) in by_type.items():
                 vr = (C.c_uint * len(vrs))(*vrs)
@@ -109,6 +142,8 @@ class NativeCycle:
                 keep.extend([vr, sl, values])
                 ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
                 self.op_components.append(comp)
+                version = sampler.components[comp].fmu.fmi_version
+                self.op_functions.append(function_name(version, fmi_types[version - 2][t], kind == READ))
         for kind, comp, ports, slots in sampler.plan:
             add(READ if kind == "read" else WRITE, comp, ports, slots)
         self.exchange_ops = len(ops)
@@ -124,6 +159,7 @@ class NativeCycle:
         for comp in comps:
             ops.append(_Op(STEP, index[comp.name], 0, 0, None, None))
             self.op_components.append(comp.name)
+            self.op_functions.append(f"fmi{comp.fmu.fmi_version}DoStep")
         self._ops = (_Op * len(ops))(*ops)
         self._keep = keep
         self.nops = len(ops)
@@ -134,12 +170,12 @@ class NativeCycle:
         self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
 
     def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
-            op_ns: np.ndarray | None = None, seconds: float = 0.2) -> tuple[int, tuple[str, int] | None]:
+            op_ns: np.ndarray | None = None, seconds: float = 0.2) -> tuple[int, Failure | None]:
         """Samples k0 .. k0+n-1 into rows[k0:], or fewer: it returns after about `seconds` of
         wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
-        handler then runs). Returns the rows written and, if an FMI call failed, (the
-        component, the sample it failed in)."""
-        failed, stopped = C.c_int(-1), C.c_int(0)
+        handler then runs). Returns the rows written and, if an FMI call failed or a doStep
+        asked to terminate, what and where."""
+        failed, status, stopped = C.c_int(-1), C.c_int(0), C.c_int(0)
         deadline = time.monotonic_ns() + int(seconds * 1e9)
         target = rows[k0:]
         assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1
@@ -148,8 +184,12 @@ class NativeCycle:
                                self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
                                self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
                                t0, h, k0, n, int(last_step), target.ctypes.data, ns, deadline,
-                               C.byref(failed), C.byref(stopped))
+                               C.byref(failed), C.byref(status), C.byref(stopped))
         if failed.value < 0:
             return done, None
-        in_step = failed.value >= self.first_step  # its sample's row was written
-        return done, (self.op_components[failed.value], k0 + done - (1 if in_step else 0))
+        op = failed.value
+        in_step = op >= self.first_step  # its sample's row was written
+        sample = k0 + done - (1 if in_step else 0)
+        index = self.names.index(self.op_components[op])
+        return done, Failure(self.comps[index], index, self.op_functions[op], status.value, sample,
+                             t0 + sample * h, h, in_step)

@@ -11,6 +11,8 @@
 
 enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2 };
 enum { T_REAL = 0, T_INTEGER = 1, T_BOOLEAN = 2 };
+/* what an op returns beyond the FMI statuses: an FMI 3 doStep that asked to terminate */
+enum { RC_TERMINATE = 100 };
 
 typedef struct {
     int version;    /* 2 or 3 */
@@ -43,9 +45,10 @@ static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints
     const int n = op->n;
     if (op->kind == OP_STEP) {
         if (c->version == 2) return ((Step2)c->do_step)(c->instance, t, h, 1);
-        bool ev, term, early;
-        double last;
-        return ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, &early, &last);
+        bool ev = false, term = false, early = false;
+        double last = t;
+        const int status = ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, &early, &last);
+        return status <= 1 && term ? RC_TERMINATE : status;
     }
     void *values = op->values;
     double *rv = values;
@@ -75,9 +78,10 @@ static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints
     return status;
 }
 
-/* Runs ops [from, to) of sample s; returns 0, or 1 + the index of the op that failed. */
+/* Runs ops [from, to) of sample s; returns 0, or 1 + the index of the op that failed (or asked
+ * to terminate), its status in *status. */
 static int run_ops(const Component *comps, const Op *ops, int from, int to, double *reals,
-                   int32_t *ints, int *bools, double t, double h, int64_t *ns) {
+                   int32_t *ints, int *bools, double t, double h, int64_t *ns, int *status_out) {
     int64_t before = ns ? now_ns() : 0;
     for (int j = from; j < to; j++) {
         const int status = run_op(&comps[ops[j].comp], &ops[j], reals, ints, bools, t, h);
@@ -86,7 +90,10 @@ static int run_ops(const Component *comps, const Op *ops, int from, int to, doub
             ns[j] = after - before;
             before = after;
         }
-        if (status > 1) return 1 + j; /* fmiDiscard or worse */
+        if (status > 1) { /* fmiDiscard or worse, or a request to terminate */
+            *status_out = status;
+            return 1 + j;
+        }
     }
     return 0;
 }
@@ -136,19 +143,21 @@ static void unwatch_signals(int watching) {
  * receives each op's nanoseconds, the clock read once between consecutive ops. After a whole
  * sample it returns early once the monotonic clock passes deadline_ns, or when SIGINT or
  * SIGTERM arrived (*stopped = 1), so that the master flushes results and honours signals.
- * Returns the number of rows written; *failed is the index of a failed op, or -1. */
+ * Returns the number of rows written; *failed is the index of a failed op (or of a step that
+ * asked to terminate), or -1, and *status what it returned. */
 int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
            int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
            double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
-           int64_t deadline_ns, int *failed, int *stopped) {
+           int64_t deadline_ns, int *failed, int *status, int *stopped) {
     *failed = -1;
+    *status = 0;
     *stopped = 0;
     const int watching = watch_signals();
     int s = 0;
     while (s < n) {
         const double t = t0 + (double)(k0 + s) * h;
         int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
-        int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns);
+        int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
         if (e) {
             *failed = e - 1;
             break;
@@ -165,7 +174,7 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
             s++;
             break;
         }
-        e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns);
+        e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns, status);
         s++; /* the row of sample s is there, even if its step failed */
         if (e) {
             *failed = e - 1;
