@@ -24,7 +24,7 @@ from cosim import build, master, robot  # noqa: E402
 from cosim.fmu import FMU  # noqa: E402
 from hil import CardEmulator, Gateway  # noqa: E402
 from hil.protocol import frame_bits  # noqa: E402
-from hil.realtime import cpu_times, steal_fraction  # noqa: E402
+from cosim.timing import cpu_times, steal_fraction  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE = 0.9  # of the period: at 1 ms the emulator's own Python latency needs most of it

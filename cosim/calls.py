@@ -1,5 +1,6 @@
 """FMI call sequences on any FMU's binary, checked against the standard's state machine: the
-engine under the robustness fuzzer of the test suite (and of the conformance checks to come).
+engine under the robustness fuzzer of the test suite and of `cosim validate --conformance`
+(cosim.conformance).
 
 A sequence is a list of calls (`Call`), made on one instance through ctypes with nothing in
 between (no FMPy checks), while a shadow of the standard's state machine follows them. Each
@@ -8,7 +9,8 @@ call is checked for what the standard makes certain, whatever the FMU:
 - a call the state machine forbids in the current state returns Error (FMI 2.0 section 2.1.3,
   FMI 3.0 section 2.2.3), and after an Error only getters, reset and free are allowed;
 - a Real output, local, state or derivative read with status OK is finite (but in the Error
-  state, where the standard leaves getters only for debugging).
+  state, where the standard leaves getters only for debugging);
+- a get or set of a value reference that is no variable's returns Error.
 Where the standard leaves the FMU a choice (refusing a value, say), any status is accepted and
 the shadow follows what the FMU answered. The calls are chosen by a `Chooser`: random with a
 seed, or hypothesis's data for shrinking to the shortest failing sequence.
@@ -103,7 +105,8 @@ class Binary:
         ident = (md.coSimulation or md.modelExchange).modelIdentifier
         self.lib = C.CDLL(str(next(self.dir.glob(f"binaries/*/{ident}.so"))))
         self.variables = [Variable(v.name, v.valueReference, _TYPES[v.type], v.causality, v.variability)
-                          for v in md.modelVariables if v.type in _TYPES]
+                          for v in md.modelVariables if v.type in _TYPES and not getattr(v, "shape", None)]
+        self.all_vrs = {v.valueReference for v in md.modelVariables}
         self.nx = len(md.derivatives)
         self.nz = md.numberOfEventIndicators or 0
         self._declare()
@@ -174,6 +177,7 @@ class Instance:
     def __init__(self, binary: Binary, interface: str = "CS", name: str = "fuzzed"):
         self.bin, self.interface, self.outcome = binary, interface, Outcome()
         self.state, self.time = INSTANTIATED, 0.0
+        self.discrete_needed, self.next_event, self.step_event = False, None, False
         self._keep = []
         out = self.outcome
         if binary.version == 2:
@@ -223,6 +227,11 @@ class Instance:
                     (kind == "do_step" and self.interface == "ME")
         if forbidden and status < ERROR:
             found.append(f"{call} in state {before} returned {status}, not Error")
+        if kind in ("get", "set") and status < ERROR:
+            unknown = [vr for vr in call.args[1] if vr not in self.bin.all_vrs]
+            if unknown:
+                found.append(f"{call} in {before}: unknown value reference {unknown[0]} accepted "
+                             f"with status {status}, not Error")
         if status >= ERROR:
             self.state = FAILED
         elif status <= WARNING and values is not None and before != FAILED:  # Error: debugging values
@@ -343,20 +352,31 @@ class Instance:
         return None if f is None else f(self.handle)
 
     def _update_discrete(self):
+        """The event iteration's call; `discrete_needed` and `next_event` (None: not defined)
+        keep what it answered."""
         if self.bin.version == 2:
             import fmpy.fmi2 as f2
             info = f2.fmi2EventInfo()
-            return self._f("NewDiscreteStates")(self.handle, C.byref(info))
-        flags = [C.c_bool() for _ in range(5)]
-        nxt = C.c_double()
-        return self._f("UpdateDiscreteStates")(self.handle, *[C.byref(x) for x in flags], C.byref(nxt))
+            status = self._f("NewDiscreteStates")(self.handle, C.byref(info))
+            needed, defined, nxt = info.newDiscreteStatesNeeded, info.nextEventTimeDefined, info.nextEventTime
+        else:
+            flags = [C.c_bool() for _ in range(5)]
+            t = C.c_double()
+            status = self._f("UpdateDiscreteStates")(self.handle, *[C.byref(x) for x in flags], C.byref(t))
+            needed, defined, nxt = flags[0].value, flags[4].value, t.value
+        self.discrete_needed = bool(needed) and status <= WARNING
+        self.next_event = nxt if defined and status <= WARNING else None
+        return status
 
     def _completed_step(self):
+        """`step_event` keeps whether the FMU asked for Event Mode."""
         f = self._f("CompletedIntegratorStep")
         if f is None:
             return None
         flags = [(C.c_int if self.bin.version == 2 else C.c_bool)() for _ in range(2)]
-        return f(self.handle, True, *[C.byref(x) for x in flags])
+        status = f(self.handle, True, *[C.byref(x) for x in flags])
+        self.step_event = bool(flags[0].value) and status <= WARNING
+        return status
 
 
 #: what a master would call next in each state; the fuzzer mostly follows it, so that it goes
@@ -379,8 +399,8 @@ def random_call(inst: Instance, choose) -> Call:
         type_ = choose.pick(sorted({v.type for v in b.variables}))
         pool = [v.vr for v in b.variables if v.type == type_]
         computed = [v.vr for v in b.variables if v.type == type_ and v.causality in ("output", "local")]
-        bogus = [2 ** 31, 99999]  # one value reference in ten is no variable's
-        vrs = [choose.pick(pool * (4 * len(pool) // len(bogus) + 1) + bogus) for _ in range(choose.integer(0, 3))]
+        bogus = [vr for vr in (2 ** 31, 99999) if vr not in b.all_vrs]  # one in ten is no variable's
+        vrs = [choose.pick(pool * (4 * len(pool) // max(1, len(bogus)) + 1) + bogus) for _ in range(choose.integer(0, 3))]
         if kind == "get":
             return Call(kind, (type_, vrs + computed))
         values = [choose.real() if type_ == "Real" else

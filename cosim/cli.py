@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from pathlib import Path
 
 
@@ -49,20 +50,42 @@ def cmd_build(args) -> int:
 
 
 def cmd_validate(args) -> int:
+    import json
+
+    from . import conformance as cf
     from .validate import validate
 
-    failed = 0
+    results: list[cf.Result] = []
     for path in args.fmus:
         notes: list[str] = []
+        begin = time.monotonic()
         problems = validate(path, simulate=not args.no_simulate, notes=notes)
-        if problems:
-            failed += 1
-            for p in problems:
-                print(f"{path}: {p}")
-        else:
+        results.append(cf.Result(str(path), "", "validate", cf.WRONG if problems else cf.PASS,
+                                 problems, time.monotonic() - begin))
+        for p in problems:
+            print(f"{path}: {p}")
+        if args.conformance and Path(path).is_file() and not any("unsafe zip entry" in p for p in problems):
+            try:
+                found = cf.conformance(path, args.seed, args.timeout)
+            except (ValueError, OSError) as e:
+                raise UsageError(str(e)) from None
+            results += found
+            for r in found:
+                if r.verdict != cf.PASS:
+                    problems.append(r.check)
+                    print(f"{path} ({r.interface}): {r.check}: {r.verdict}: "
+                          f"{r.findings[0] if r.findings else ''}")
+            print(f"{path}: {len(found)} conformance checks, "
+                  f"{sum(r.verdict != cf.PASS for r in found)} failed (seed {args.seed})")
+        if not problems:
             print(f"{path}: ok" + "".join(f" ({n})" for n in notes))
+    if args.junit:
+        cf.junit(results, Path(args.junit))
+    if args.json:
+        Path(args.json).write_text(json.dumps(cf.as_json(results), indent=1) + "\n")
+    failed = sorted({r.fmu for r in results if r.verdict != cf.PASS})
     if failed:
-        print(f"cosim validate: {failed} of {len(args.fmus)} FMUs have problems", file=sys.stderr)
+        print(f"cosim validate: {len(failed)} of {len(args.fmus)} FMUs have problems", file=sys.stderr)
     return 1 if failed else 0
 
 
@@ -307,7 +330,6 @@ def add_run_options(r) -> None:
 
 def cmd_sweep(args) -> int:
     import os
-    import time
 
     from . import sweep as sw
     out = output_folder(args.out)
@@ -380,6 +402,38 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def cmd_timing(args) -> int:
+    import json
+
+    from . import timing
+    target = Path(args.target)
+    if target.suffix.lower() == ".fmu":
+        if args.scenario:
+            raise UsageError("--scenario applies to a system; an FMU takes --inputs")
+        if not target.is_file():
+            raise UsageError(f"FMU file not found: {target}")
+        comps, connections, name = timing.fmu_harness(target, args.inputs)
+        de = comps[name].fmu.model_description.defaultExperiment
+        step = args.step or args.period or (float(de.stepSize) if de is not None and de.stepSize else 1e-3)
+        budget = timing.measure(target.name, comps, connections, step, args.samples, args.period or step,
+                                [name], percentile=args.percentile)
+    else:
+        from . import scenario, system
+        if args.inputs or args.step:
+            raise UsageError("--inputs and --step apply to an FMU; a system has its period and sources")
+        spec = system.load(target, args.fmus)
+        sc = scenario.load(args.scenario) if args.scenario else None
+        budget = timing.measure(target.name, system.instantiate(spec), spec.connections, spec.period,
+                                args.samples, args.period or spec.period, scenario=sc,
+                                percentile=args.percentile)
+    print(budget.text())
+    if args.junit:
+        budget.junit(args.junit)
+    if args.json:
+        Path(args.json).write_text(json.dumps(budget.as_dict(), indent=1) + "\n")
+    return 0 if budget.fits else 1
+
+
 def cmd_export_ssp(args) -> int:
     from . import ssp, system
 
@@ -429,6 +483,13 @@ def parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check FMUs for compliance")
     v.add_argument("fmus", nargs="+", help=".fmu files")
     v.add_argument("--no-simulate", action="store_true", help="skip the standalone simulation")
+    v.add_argument("--conformance", action="store_true",
+                   help="also the FMI call-sequence conformance checks, each FMU in a child process")
+    v.add_argument("--seed", type=int, default=0, help="of the random call sequences (a failure replays with it)")
+    v.add_argument("--timeout", type=positive_seconds, default=10.0,
+                   help="s a conformance check may take before it counts as a hang")
+    v.add_argument("--junit", help="write the verdicts as JUnit XML (one testcase per check)")
+    v.add_argument("--json", help="write the verdicts as JSON")
     v.set_defaults(func=cmd_validate)
 
     r = sub.add_parser("run", help="run a system of components, or one FMU")
@@ -482,6 +543,20 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--fmus", help="folder to find the system's FMU files in")
     a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
     a.set_defaults(func=cmd_analyze)
+
+    m = sub.add_parser("timing", help="the cost of every FMI call per sample, and a verdict against a period")
+    m.add_argument("target", help="an FMU, or a system file (TOML)")
+    m.add_argument("--period", type=positive_seconds, help="the budget, s (default: the step)")
+    m.add_argument("--step", type=positive_seconds,
+                   help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")
+    m.add_argument("--inputs", help="an FMU's inputs over time, CSV (default: held at their start values)")
+    m.add_argument("--samples", type=int, default=10000, help="samples measured (default 10000)")
+    m.add_argument("--percentile", type=float, default=99.9, help="of the samples' totals, for the verdict")
+    m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
+    m.add_argument("--fmus", help="folder to find a system's FMU files in")
+    m.add_argument("--junit", help="write the verdict as JUnit XML")
+    m.add_argument("--json", help="write every figure as JSON")
+    m.set_defaults(func=cmd_timing)
 
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
     e.add_argument("system", help="system file (TOML)")

@@ -294,9 +294,11 @@ class Sampler:
             return step
         steppers = [stepper(c) for c in components]
         if cycle is None:
-            timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1) if profile else None
+            labels = [f"{kind} ({len(ports)})" for kind, _, ports, _ in self.plan]
+            timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1, labels) if profile else None
         else:
-            timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1) if profile else None
+            timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1,
+                             cycle.op_functions[:cycle.exchange_ops]) if profile else None
             op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
         pacer = self.pacer = Pacer(h, steps + 1) if realtime else None
         done = 0     # samples complete in rows

@@ -17,6 +17,7 @@ In a system file:
 Each column's type and interpolation follow the input it is connected to."""
 from __future__ import annotations
 
+import ctypes as C
 import math
 from pathlib import Path
 
@@ -77,24 +78,38 @@ def value_at(time: float, t: np.ndarray, y: np.ndarray, hold: bool):
     return y0 + (y1 - y0) * (time - t0) / (t1 - t0)
 
 
+class _Table(C.Structure):  # schedule.c's Table
+    _fields_ = [("n_times", C.c_int), ("n_columns", C.c_int), ("t", C.POINTER(C.c_double)),
+                ("y", C.POINTER(C.c_double)), ("hold", C.POINTER(C.c_int)), ("time", C.c_double)]
+
+
 class InputFile(PythonComponent):
-    """The columns of a CSV file as outputs. kinds: column -> (port type, held), from the
-    inputs they feed; a column not in kinds is a continuous Real."""
+    """The columns of a CSV file (or of a table given as times and columns) as outputs.
+    kinds: column -> (port type, held), from the inputs they feed; a column not in kinds is a
+    continuous Real. absorb: inputs it takes and ignores (`cosim timing` closes an FMU's loop
+    with them). In the compiled cycle, schedule.c's table does what outputs_changed does."""
 
     path_parameters = ("source",)
 
-    def __init__(self, name: str, source: str, kinds: dict | None = None):
-        self.source = Path(source)
-        self.t, self.columns = read_table(source)
+    def __init__(self, name: str, source: str | None = None, kinds: dict | None = None,
+                 table: tuple | None = None, absorb: tuple = ()):
+        if table is not None:
+            self.source, (self.t, self.columns) = Path(name), table
+        else:
+            self.source = Path(source)
+            self.t, self.columns = read_table(source)
         kinds = kinds or {}
         unknown = sorted(set(kinds) - set(self.columns))
         if unknown:
             raise ComponentError(f"{name}: {self.source.name} has no column {unknown[0]!r} "
                                  f"(its columns: {', '.join(self.columns)})")
         self.kinds = {n: kinds.get(n, ("Real", False)) for n in self.columns}
-        super().__init__(name, [Port(n, self.kinds[n][0], "output", description=f"column of {self.source.name}")
-                                for n in self.columns])
+        ports = [Port(n, self.kinds[n][0], "output", description=f"column of {self.source.name}")
+                 for n in self.columns]
+        ports += [Port(n, type_, "input", start=start) for n, type_, start in absorb]
+        super().__init__(name, ports)
         self.time = 0.0
+        self._table = None
 
     def outputs_changed(self) -> None:
         for n, (type_, hold) in self.kinds.items():
@@ -104,3 +119,29 @@ class InputFile(PythonComponent):
     def initialize(self, start_time: float, step: float) -> None:
         super().initialize(start_time, step)
         self._stale = True
+        if self._table is not None:
+            self._table.time = start_time
+
+    # -- the compiled cycle
+    def native_functions(self):
+        from .native import library
+        lib = library()
+        if lib is None:
+            raise LookupError("the native cycle is not available")
+        names = list(self.columns)
+        self._arrays = (np.ascontiguousarray(self.t, dtype=float),
+                        np.ascontiguousarray(np.array([self.columns[n] for n in names], dtype=float).reshape(len(names), -1)),
+                        np.ascontiguousarray([int(self.kinds[n][1] or self.kinds[n][0] != "Real") for n in names], dtype=np.int32))
+        t, y, hold = self._arrays
+        self._table = _Table(len(t), len(names), t.ctypes.data_as(C.POINTER(C.c_double)),
+                             y.ctypes.data_as(C.POINTER(C.c_double)), hold.ctypes.data_as(C.POINTER(C.c_int)),
+                             self.time)
+
+        def address(f):
+            return C.cast(getattr(lib, f), C.c_void_p).value
+        get = [address(f"rc_table_get_{k}") for k in ("real", "integer", "boolean")]
+        return (2, C.addressof(self._table), get, [address("rc_table_set")] * 3, address("rc_table_do_step"))
+
+    def native_reference(self, name: str) -> int:
+        names = list(self.columns)
+        return names.index(name) if name in self.columns else 0  # an absorbed input: ignored

@@ -45,9 +45,10 @@ def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
 
 def cmd_run(args) -> int:
     import can
+    from cosim.timing import cpu_times, steal_fraction
 
     from .console import Console
-    from .realtime import cpu_times, rt_priority, steal_fraction
+    from .realtime import rt_priority
 
     spec, sc, stop, out = load_run(args)
     gateways = _gateways(spec)

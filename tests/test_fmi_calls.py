@@ -1,5 +1,8 @@
-"""Illegal calls return an error status with a logged message and never crash, in both
-shells; logging honours loggingOn and the categories; resources are located per standard."""
+"""What our shells say and refuse beyond the standard's rules: the messages of illegal calls,
+logging that honours loggingOn and the categories, resources located per standard, the
+refusals that once gave status OK. The standard's rules themselves (Error for a call in the
+wrong state or an unknown value reference, independent instances, NULL arrays...) are the
+conformance suite's, run on every FMU in tests/test_conformance.py."""
 import math
 import re
 
@@ -35,15 +38,6 @@ def test_fixed_parameter_after_initialization(raw):
     raw.free(h)
 
 
-def test_unknown_value_reference(raw):
-    h = raw.instantiate()
-    assert raw.initialize(h) == 0
-    status, _ = raw.get_real(h, 99999)
-    assert status == ERROR
-    assert any("unknown value reference 99999" in m for m in raw.errors())
-    raw.free(h)
-
-
 @pytest.mark.parametrize("port, value, message", [
     ("DisplacementSensor", 1.0, "is an Integer, not a Real"),
     ("Position", 1.0, "is computed by the model"),
@@ -71,21 +65,6 @@ def test_free_twice_and_use_after_free(raw):
     assert any('instance "joint1" was already freed' in m for m in raw.errors())
     assert raw.do_step(h, 0.0, 0.01) == ERROR
     assert raw.set_real(h, raw.vr["Voltage"], 1.0) == ERROR
-
-
-def test_many_instances_do_not_interfere(raw):
-    a, b = raw.instantiate(b"a"), raw.instantiate(b"b")
-    raw.set_integer(a, raw.vr["SensorSign"], -1)
-    assert raw.initialize(a) == 0 and raw.initialize(b) == 0
-    raw.set_integer(a, raw.vr["DisplacementSensor"], 1000)
-    raw.set_integer(b, raw.vr["DisplacementSensor"], 1000)
-    _, pa = raw.get_real(a, raw.vr["Position"])
-    _, pb = raw.get_real(b, raw.vr["Position"])
-    assert pa == -pb != 0
-    raw.free(a)
-    _, pb2 = raw.get_real(b, raw.vr["Position"])
-    assert pb2 == pb
-    raw.free(b)
 
 
 def test_logging_honours_logging_on_and_categories(raw):

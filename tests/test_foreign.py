@@ -172,6 +172,15 @@ def test_a_csv_drives_the_inputs_as_fmpy_input_does(fmus, tmp_path, capsys):
                                input=read_csv(str(csv)), start_values={"k": 3})
     assert np.array_equal(ours.time, theirs["time"])
     assert same(ours["Decay.x"], theirs["x"])
+    # the compiled cycle ran it (schedule.c's table); the Python loop gives the same, to the bit
+    from cosim import cli, system
+    args = cli.parser().parse_args(["run", str(fmus["decay"]), "--input", str(csv), "--out", str(tmp_path)])
+    spec = cli.single_fmu(args)
+    spec.components["Decay"].parameters["k"] = 3
+    for native in (True, False):
+        sampler = master.Sampler(system.instantiate(spec), spec.connections, 0.05, native=native)
+        assert (sampler.native_cycle(spec.signals) is not None) == native
+        assert np.array_equal(sampler.run(1.0, spec.signals).rows, ours.rows)
 
 
 def test_a_system_file_source_holds_discrete_inputs_and_interpolates_continuous_ones(fmus, tmp_path):

@@ -74,7 +74,7 @@ def library():
 @dataclass
 class Failure:
     """An op of the compiled cycle that did not return OK or Warning."""
-    component: object    # the FMUComponent
+    component: object    # the component (an FMUComponent: a table never fails)
     index: int           # its place in the step order
     function: str        # the FMI function of the op
     status: int
@@ -100,18 +100,19 @@ class NativeCycle:
     """A Sampler's plan, its recorded signals and its steps as ops for schedule.c."""
 
     def __init__(self, sampler, record):
-        from ..fmu import FMUComponent
         from ..fmu import function_name
         self.lib = library()
         comps = list(sampler.components.values())
-        if self.lib is None or not all(isinstance(c, FMUComponent) for c in comps):
+        if self.lib is None or not all(hasattr(c, "native_functions") for c in comps):
             raise LookupError("no native cycle for this system")
         index = {c.name: k for k, c in enumerate(comps)}
         self.names = [c.name for c in comps]
         self.comps = comps
         self._comps = (_Component * len(comps))()
-        for k, c in enumerate(comps):
+        versions = {}
+        for k, c in enumerate(comps):  # LookupError: this one cannot
             version, instance, get, set_, step = c.native_functions()
+            versions[c.name] = version
             self._comps[k] = _Component(version, instance, (C.c_void_p * 3)(*get),
                                         (C.c_void_p * 3)(*set_), step)
         # the global slots of the Python plan become slots of one buffer per type
@@ -138,12 +139,13 @@ class NativeCycle:
             for t, (vrs, tslots) in by_type.items():
                 vr = (C.c_uint * len(vrs))(*vrs)
                 sl = (C.c_int * len(tslots))(*tslots)
-                values = (_VALUE_TYPES[t, sampler.components[comp].fmu.fmi_version] * len(vrs))()
+                values = (_VALUE_TYPES[t, versions[comp]] * len(vrs))()
                 keep.extend([vr, sl, values])
                 ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
                 self.op_components.append(comp)
-                version = sampler.components[comp].fmu.fmi_version
-                self.op_functions.append(function_name(version, fmi_types[version - 2][t], kind == READ))
+                version = versions[comp]
+                self.op_functions.append(f"{function_name(version, fmi_types[version - 2][t], kind == READ)} "
+                                         f"({len(vrs)})")
         for kind, comp, ports, slots in sampler.plan:
             add(READ if kind == "read" else WRITE, comp, ports, slots)
         self.exchange_ops = len(ops)
@@ -159,7 +161,7 @@ class NativeCycle:
         for comp in comps:
             ops.append(_Op(STEP, index[comp.name], 0, 0, None, None))
             self.op_components.append(comp.name)
-            self.op_functions.append(f"fmi{comp.fmu.fmi_version}DoStep")
+            self.op_functions.append(f"fmi{versions[comp.name]}DoStep")
         self._ops = (_Op * len(ops))(*ops)
         self._keep = keep
         self.nops = len(ops)

@@ -2,6 +2,7 @@
  * one call per run of samples. Each op is one FMI call on one component with an array of
  * value references, as the Python loop makes them, without the interpreter in between. */
 #define _POSIX_C_SOURCE 200809L
+#include <math.h>
 #include <signal.h>
 #include <stdbool.h>
 #include <stddef.h>
@@ -188,4 +189,76 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
     }
     unwatch_signals(watching);
     return s;
+}
+
+/* A table of signals as a component of the cycle (cosim.source.InputFile): its outputs are the
+ * table's columns at the component's time, interpolated as FMPy does (linear for continuous
+ * Reals, else held; at a repeated time, the value after it); its inputs are taken and ignored
+ * (the environment of an FMU under `cosim timing`). Called through the FMI 2 signatures. */
+typedef struct {
+    int n_times, n_columns;
+    const double *t;    /* n_times */
+    const double *y;    /* n_columns rows of n_times values */
+    const int *hold;    /* n_columns: 1 held, 0 linear */
+    double time;
+} Table;
+
+static int close_to(double a, double b) { return fabs(a - b) <= 1e-9 * fmax(fabs(a), fabs(b)); }
+
+static double table_value(const Table *tb, int c, double time) {
+    const double *t = tb->t, *y = tb->y + (size_t)c * (size_t)tb->n_times;
+    const int n = tb->n_times;
+    if (n < 2) return y[0];
+    int i0 = 0; /* the first index with t[i0] >= time (numpy's searchsorted, left) */
+    while (i0 < n && t[i0] < time) i0++;
+    if (i0 == 0) return y[0];
+    if (i0 == n) return y[n - 1];
+    if (tb->hold[c]) {
+        int i = i0 - 1;
+        while (i + 1 < n && (t[i + 1] < time || close_to(time, t[i + 1]))) i++;
+        return y[i];
+    }
+    if (close_to(time, t[i0])) {
+        while (i0 < n - 1 && close_to(t[i0], t[i0 + 1])) i0++;
+        return y[i0];
+    }
+    return y[i0 - 1] + (y[i0] - y[i0 - 1]) * (time - t[i0 - 1]) / (t[i0] - t[i0 - 1]);
+}
+
+static int table_ok(const Table *tb, const unsigned *vr, size_t n) {
+    for (size_t k = 0; k < n; k++)
+        if (vr[k] >= (unsigned)tb->n_columns) return 0;
+    return 1;
+}
+
+int rc_table_get_real(void *inst, const unsigned *vr, size_t n, double *v) {
+    const Table *tb = inst;
+    if (!table_ok(tb, vr, n)) return 3;
+    for (size_t k = 0; k < n; k++) v[k] = table_value(tb, (int)vr[k], tb->time);
+    return 0;
+}
+
+int rc_table_get_integer(void *inst, const unsigned *vr, size_t n, int32_t *v) {
+    const Table *tb = inst;
+    if (!table_ok(tb, vr, n)) return 3;
+    for (size_t k = 0; k < n; k++) v[k] = (int32_t)llround(table_value(tb, (int)vr[k], tb->time));
+    return 0;
+}
+
+int rc_table_get_boolean(void *inst, const unsigned *vr, size_t n, int *v) {
+    const Table *tb = inst;
+    if (!table_ok(tb, vr, n)) return 3;
+    for (size_t k = 0; k < n; k++) v[k] = table_value(tb, (int)vr[k], tb->time) != 0.0;
+    return 0;
+}
+
+int rc_table_set(void *inst, const unsigned *vr, size_t n, const void *v) {
+    (void)inst, (void)vr, (void)n, (void)v;
+    return 0;
+}
+
+int rc_table_do_step(void *inst, double t, double h, int no_set_prior) {
+    (void)no_set_prior;
+    ((Table *)inst)->time = t + h;
+    return 0;
 }
