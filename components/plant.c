@@ -2,8 +2,10 @@
  *
  * State x = [q; qd; current]. Per joint i (gear ratio G, joint side unless noted):
  *   L di/dt = v - R i - Kb G qd                   (v: polarity * voltage, clamped to V_max)
- *   tau     = G Kt i - Fv qd - Fc tanh(qd / FrictionVelocity)
+ *   tau     = sat(G Kt i, EffortLimit) - Fv qd - Fc tanh(qd / FrictionVelocity) + stop(q, qd)
  *   qdd     = ABA(q, qd, tau), the rotor inertia Jm G^2 added on the joint axis (armature)
+ * stop(q, qd): with HasStops, beyond PosMax (below PosMin) a spring StopStiffness times the
+ * depth and a damping StopDamping times qd that never pulls the joint into the stop.
  * A disabled power stage means no current (i = 0, di/dt = 0). An engaged brake holds its
  * joint (qd = 0, qdd = 0) against any torque, the other joints move under the reduced
  * dynamics. These two switches act at the start of a co-simulation step or at an event.
@@ -36,6 +38,21 @@ typedef struct {
     unsigned switches; /* enable/brake pattern W was made with */
 } Plant;
 
+/* The motor's torque at joint j for a current: G Kt i, saturated at the effort limit. */
+static double motor_torque(const Block *b, int j, double current) {
+    const double motor = b->r[V_GearRatio + j] * b->r[V_Kt + j] * current, limit = b->r[V_EffortLimit + j];
+    return limit > 0 ? fmax(-limit, fmin(limit, motor)) : motor;
+}
+
+/* The torque of joint j's end stops: zero between them. */
+static double end_stop(const Block *b, int j, double q, double qd) {
+    if (!b->b[V_HasStops + j]) return 0.0;
+    const double k = b->r[V_StopStiffness + j], d = b->r[V_StopDamping + j];
+    if (q > b->r[V_PosMax + j]) return fmin(0.0, -k * (q - b->r[V_PosMax + j]) - d * qd);
+    if (q < b->r[V_PosMin + j]) return fmax(0.0, -k * (q - b->r[V_PosMin + j]) - d * qd);
+    return 0.0;
+}
+
 static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
     const double *r = b->r;
     const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
@@ -48,8 +65,8 @@ static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
         dx[2 * NJ + j] = b->b[V_enable + j]
                              ? (v - r[V_R + j] * cur[j] - r[V_Kb + j] * G * qd[j]) / r[V_L + j]
                              : 0.0;
-        tau[j] = G * r[V_Kt + j] * cur[j] - r[V_Fv + j] * qd[j] -
-                 r[V_Fc + j] * tanh(qd[j] / r[V_FrictionVelocity]);
+        tau[j] = motor_torque(b, j, cur[j]) - r[V_Fv + j] * qd[j] -
+                 r[V_Fc + j] * tanh(qd[j] / r[V_FrictionVelocity]) + end_stop(b, j, q[j], qd[j]);
         dx[j] = p->locked[j] ? 0.0 : qd[j];
     }
     if (p->any_locked)
@@ -95,6 +112,9 @@ BlockStatus block_init(Block *b) {
         const char *bad = !(r[V_R + j] > 0) ? "R" : !(r[V_L + j] > 0) ? "L"
                           : !(r[V_GearRatio + j] != 0) ? "GearRatio" : !(r[V_V_max + j] > 0) ? "V_max"
                           : !(r[V_Jm + j] >= 0) ? "Jm" : b->i[V_CountsPerRev + j] <= 0 ? "CountsPerRev"
+                          : !(r[V_EffortLimit + j] >= 0) ? "EffortLimit"
+                          : !(r[V_StopStiffness + j] >= 0) ? "StopStiffness" : !(r[V_StopDamping + j] >= 0) ? "StopDamping"
+                          : b->b[V_HasStops + j] && !(r[V_PosMin + j] < r[V_PosMax + j]) ? "PosMin"
                           : !unit_sign(b->i[V_MotorPolarity + j]) ? "MotorPolarity"
                           : !unit_sign(b->i[V_EncoderPolarity + j]) ? "EncoderPolarity" : NULL;
         if (bad) {
@@ -160,7 +180,7 @@ BlockStatus block_outputs(Block *b) {
         b->r[V_der_q + j] = dx[j];
         b->r[V_der_qd + j] = dx[NJ + j];
         b->r[V_der_current + j] = dx[2 * NJ + j];
-        b->r[V_tau_motor + j] = b->r[V_GearRatio + j] * b->r[V_Kt + j] * x[2 * NJ + j];
+        b->r[V_tau_motor + j] = motor_torque(b, j, x[2 * NJ + j]);
     }
     return BLOCK_OK;
 }

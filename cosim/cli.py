@@ -25,7 +25,9 @@ def cmd_build(args) -> int:
     resources = {}
     if args.robot:
         from . import robot
-        data = robot.load(args.robot, args.motors)
+        data = robot.load(args.robot, args.motors, args.fixed_base)
+        if data.note:
+            print(f"cosim build: {data.note}", file=sys.stderr)
         if args.joints is not None and args.joints != data.n:
             raise UsageError(f"--joints {args.joints} contradicts the {data.n} actuated joints of {args.robot}")
         n = data.n
@@ -46,6 +48,35 @@ def cmd_build(args) -> int:
         return 1
     for p in paths:
         print(p)
+    return 0
+
+
+def cmd_system(args) -> int:
+    import os
+
+    from . import generate, robot
+    data = robot.load(args.robot, args.drives, args.fixed_base)
+    if data.note:
+        print(f"cosim system: {data.note}", file=sys.stderr)
+    target = Path(args.output)
+    fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
+    command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
+    text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
+                                command=command)
+    target.write_text(text)
+    print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
+    return 0
+
+
+def cmd_drives(args) -> int:
+    from . import robot
+    data = robot.load(args.robot, fixed_base=args.fixed_base, generic=True)
+    text = robot.drives_toml(data)
+    if args.output == "-":
+        sys.stdout.write(text)
+    else:
+        Path(args.output).write_text(text)
+        print(f"{args.output}: the drives of {data.n} joints")
     return 0
 
 
@@ -476,9 +507,30 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--joints", type=int, help="number of joints N (or take it from --robot)")
     b.add_argument("--robot", help="URDF of the robot: also builds Plant, RobotModel, ControllerPIDFF")
     b.add_argument("--motors", help="TOML file with the motor/encoder data (default: <robot>.motors.toml)")
+    b.add_argument("--fixed-base", action="store_true",
+                   help="weld the URDF's root link to the world (a root with mass is otherwise a floating base)")
     b.add_argument("--fmi", choices=["2", "3", "both"], default="both", help="FMI version(s)")
     b.add_argument("--out", required=True, help="folder for the .fmu files")
     b.set_defaults(func=cmd_build)
+
+    g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
+    g.add_argument("--robot", required=True, help="URDF")
+    g.add_argument("--controller", choices=["pid", "pidff"], default="pid",
+                   help="independent PIDs, or PID with feedforward from the RobotModel")
+    g.add_argument("--drives", "--motors", dest="drives",
+                   help="the drive data (default: <robot>.motors.toml, else generic drives)")
+    g.add_argument("--fixed-base", action="store_true", help="weld the URDF's root link to the world")
+    g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
+    g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
+    g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")
+    g.add_argument("-o", "--output", required=True, help="the system file to write")
+    g.set_defaults(func=cmd_system)
+
+    d = sub.add_parser("drives", help="generic drive data for a URDF's joints, sized from its limits, to edit")
+    d.add_argument("robot", help="URDF")
+    d.add_argument("-o", "--output", required=True, help="the TOML file to write (- for stdout)")
+    d.add_argument("--fixed-base", action="store_true", help="weld the URDF's root link to the world")
+    d.set_defaults(func=cmd_drives)
 
     v = sub.add_parser("validate", help="check FMUs for compliance")
     v.add_argument("fmus", nargs="+", help=".fmu files")

@@ -27,7 +27,7 @@ from pathlib import Path
 
 from .calls import (AFTER_ERROR, ALLOWED, CONTINUOUS, ERROR, EVENT, FAILED, INITIALIZATION,
                     INSTANTIATED, ME_ONLY, STEP, TERMINATED, WARNING, Binary, Call, Chooser,
-                    Instance, random_call)
+                    Instance, run_sequence)
 
 PASS, WRONG, CRASH, HANG, LEAK = "pass", "wrong status", "crash", "hang", "leak"
 
@@ -56,6 +56,7 @@ class Context:
         self.h = float(de.stepSize) if de is not None and de.stepSize else 0.01
         self.findings: list[str] = []   # the check's own; the instances' are added at the end
         self.instances: list[Instance] = []
+        self.failing_calls: list[str] = []  # the calls that led to the check's own findings
 
     def instance(self, name: str = "conformance") -> Instance:
         inst = Instance(self.bin, self.interface, name)
@@ -64,7 +65,7 @@ class Context:
 
     def report(self) -> tuple[list[str], list[str]]:
         """All findings, and the calls of the first instance with one (for replay)."""
-        failing = next((i.outcome.calls for i in self.instances if i.outcome.findings), [])
+        failing = self.failing_calls or next((i.outcome.calls for i in self.instances if i.outcome.findings), [])
         return self.findings + [f for i in self.instances for f in i.outcome.findings], failing
 
     def call(self, inst: Instance, kind: str, *args) -> int | None:
@@ -442,18 +443,12 @@ def check_random_sequences(ctx: Context, count: int = 25, length: int = 30) -> s
     """Random call sequences (mostly legal progress, with bad arguments and calls in the wrong
     state mixed in), seeded: each is replayable from the seed printed with a finding."""
     for k in range(count):
-        seed = ctx.seed * 1000 + k
-        choose = Chooser(seed)
-        inst = ctx.instance(f"random{k}")
-        try:
-            if inst.handle:
-                for _ in range(length):
-                    inst.call(random_call(inst, choose))
-        finally:
-            inst.free()
-        if inst.outcome.findings:
-            inst.outcome.findings[0] += f" (random sequence {k} of seed {ctx.seed})"
-            return None  # one failing sequence is enough to report
+        outcome = run_sequence(ctx.bin, ctx.interface, Chooser(ctx.seed * 1000 + k), length)
+        if outcome.findings:  # one failing sequence is enough to report
+            ctx.findings += [f"{outcome.findings[0]} (random sequence {k} of seed {ctx.seed})",
+                             *outcome.findings[1:]]
+            ctx.failing_calls = outcome.calls
+            return None
     return None
 
 

@@ -1,6 +1,23 @@
 """A robot for the Plant, RobotModel and ControllerPIDFF FMUs: the URDF's rigid bodies as
-pinocchio reads them (fixed links merged into their parents), plus the drive data of each
-actuated joint from a TOML file (examples/janus/janus.motors.toml documents the keys)."""
+pinocchio reads them (fixed links merged into their parents), its joints' limits and
+dynamics, plus the drive data of each actuated joint from a TOML file
+(examples/janus/janus.motors.toml documents the keys).
+
+What the URDF says beyond the bodies:
+- `<limit lower upper>` of a revolute or prismatic joint: end stops in the Plant, a stiff
+  spring-damper acting only inside the stop (`StopStiffness` = M_jj w^2, `StopDamping` =
+  2 M_jj w, w = 2 pi 50 rad/s: a critically damped 50 Hz contact on the joint's own inertia M_jj
+  at the neutral pose, rotor included);
+- `<limit effort>`: the motor torque at the joint saturates there (`EffortLimit`);
+- `<dynamics damping friction>`: the default of the drive's viscous (Fv) and Coulomb (Fc)
+  friction, joint side;
+- the root link: fixed if it is named `world` or has no `<inertial>` (a massless root is a frame,
+  not a body); else the robot has a floating base (legged robots, humanoids), which is refused
+  unless `fixed_base` (`--fixed-base`) welds it to the world.
+
+Without a drive file, every joint gets a generic DC drive sized from its effort and velocity
+limits (`generic_drive`, the rule is in its docstring); `cosim drives URDF -o FILE` writes that
+table to edit."""
 from __future__ import annotations
 
 import contextlib
@@ -10,13 +27,34 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-#: per-joint drive data and their defaults where a robot's file leaves one out
+#: per-joint drive data and their defaults where a robot's file leaves one out (Fv and Fc:
+#: the URDF's <dynamics damping friction>, else 0)
 DRIVE_KEYS = {"R": None, "L": None, "Kt": None, "Kb": None, "Jm": 0.0, "GearRatio": 1.0,
               "Fv": 0.0, "Fc": 0.0, "V_max": 24.0, "CountsPerRev": 2000, "IndexPos": 0.0}
+MAX_JOINTS = 64
+#: the end stops' contact: a critically damped spring at this angular frequency (rad/s)
+STOP_OMEGA = 2 * math.pi * 50
+#: what generic_drive assumes where the URDF gives no <limit effort velocity>
+DEFAULT_EFFORT = {0: 10.0, 1: 100.0}      # N.m (revolute), N (prismatic)
+DEFAULT_VELOCITY = {0: 2.0, 1: 0.5}       # rad/s, m/s
 
 
 class RobotError(ValueError):
     """The URDF or the drive data cannot be used."""
+
+
+@dataclass
+class UrdfJoint:
+    """What the URDF says about one joint beyond the bodies pinocchio reads."""
+    name: str
+    type: str
+    lower: float | None = None
+    upper: float | None = None
+    effort: float | None = None
+    velocity: float | None = None
+    damping: float = 0.0
+    friction: float = 0.0
+    mimic: tuple | None = None   # (leader, multiplier, offset)
 
 
 @dataclass
@@ -27,6 +65,8 @@ class Robot:
     drives: list[dict]        # DRIVE_KEYS per joint
     friction_velocity: float
     urdf: Path
+    limits: dict              # the Plant's HasStops, PosMin, PosMax, Stop*, EffortLimit
+    note: str | None = None   # what was assumed (generic drives), said once by the commands
 
     @property
     def n(self) -> int:
@@ -39,7 +79,7 @@ class Robot:
         """Start values of block's parameters for this robot."""
         if block == "Plant":
             return {**self.rigid_body, **{k: self.drive(k) for k in DRIVE_KEYS},
-                    "FrictionVelocity": self.friction_velocity}
+                    "FrictionVelocity": self.friction_velocity, **self.limits}
         if block == "RobotModel":
             return {**self.rigid_body, "armature": [d["Jm"] * d["GearRatio"] ** 2 for d in self.drives]}
         if block == "ControllerPIDFF":
@@ -88,12 +128,92 @@ def _stderr_captured():
             captured.extend(buffer.read().decode(errors="replace").splitlines())
 
 
-def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
-    """Read a URDF and its drive data (default: <urdf stem>.motors.toml beside it)."""
+def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
+    """The root link, the joints (name -> UrdfJoint) and the links with an <inertial>."""
+    import xml.etree.ElementTree as ET
+    try:
+        root = ET.parse(urdf).getroot()
+    except (ET.ParseError, OSError) as e:
+        raise RobotError(f"{urdf}: not a readable URDF ({e})") from None
+
+    def number(element, key, default=None):
+        text = element.get(key) if element is not None else None
+        try:
+            return float(text) if text is not None else default
+        except ValueError:
+            raise RobotError(f"{urdf}: {element.tag} {key}={text!r} is not a number") from None
+    joints, children = {}, set()
+    for j in root.findall("joint"):
+        name = j.get("name", "")
+        limit, dynamics, mimic = j.find("limit"), j.find("dynamics"), j.find("mimic")
+        joints[name] = UrdfJoint(name, j.get("type", ""), number(limit, "lower"), number(limit, "upper"),
+                                 number(limit, "effort"), number(limit, "velocity"),
+                                 number(dynamics, "damping", 0.0), number(dynamics, "friction", 0.0),
+                                 (mimic.get("joint"), number(mimic, "multiplier", 1.0), number(mimic, "offset", 0.0))
+                                 if mimic is not None else None)
+        child = j.find("child")
+        if child is not None:
+            children.add(child.get("link"))
+    links = [link.get("name") for link in root.findall("link")]
+    roots = [name for name in links if name not in children]
+    if len(roots) != 1:
+        raise RobotError(f"{urdf}: {len(roots)} root links ({', '.join(roots[:5])}): a URDF is one tree")
+    massive = {link.get("name") for link in root.findall("link") if link.find("inertial") is not None}
+    return roots[0], joints, massive
+
+
+def generic_drive(kind: int, effort: float | None, velocity: float | None) -> dict:
+    """A DC drive for a joint with this effort limit (N.m or N) and velocity limit (rad/s or
+    m/s), by a fixed rule:
+    - V_max = 48 V; GearRatio 100 (revolute), or 2 pi / 0.01 m (prismatic: a 10 mm lead screw);
+    - Kt = Kb = V_max / (1.5 velocity GearRatio): the no-load speed at V_max is 1.5 times the
+      velocity limit;
+    - R = GearRatio Kt V_max / (3 effort): the stall torque at V_max is 3 times the effort limit
+      (which then saturates it);
+    - L = R x 0.5 ms (the electrical time constant); Jm = 0.01 s Kt Kb / R (a 10 ms mechanical
+      time constant of the bare motor); CountsPerRev 4096.
+    Without limits: DEFAULT_EFFORT and DEFAULT_VELOCITY."""
+    effort = effort if effort and effort > 0 else DEFAULT_EFFORT[kind]
+    velocity = velocity if velocity and velocity > 0 else DEFAULT_VELOCITY[kind]
+    v_max, gear = 48.0, (100.0 if kind == 0 else 2 * math.pi / 0.01)
+    kt = v_max / (1.5 * velocity * gear)
+    r = gear * kt * v_max / (3 * effort)
+    return {"R": r, "L": r * 5e-4, "Kt": kt, "Kb": kt, "Jm": 0.01 * kt * kt / r, "GearRatio": gear,
+            "Fv": 0.0, "Fc": 0.0, "V_max": v_max, "CountsPerRev": 4096, "IndexPos": 0.0}
+
+
+def drives_toml(robot: Robot) -> str:
+    """The robot's drive table as a file to edit (`cosim drives`)."""
+    lines = [f"# Drive data of {robot.name} ({robot.urdf.name}): generic DC drives sized from the URDF's",
+             "# effort and velocity limits by cosim.robot.generic_drive (48 V, 1.5 x the velocity",
+             "# limit at no load, 3 x the effort limit at stall); Fv and Fc from <dynamics>. Edit to",
+             "# the real motors; units as in examples/janus/janus.motors.toml.", "",
+             f"FrictionVelocity = {robot.friction_velocity!r}"]
+    for name, d in zip(robot.joint_names, robot.drives):
+        lines += ["", f"[{name}]"] + [f"{k} = {int(v) if k == 'CountsPerRev' else float(v)!r}" for k, v in d.items()]
+    return "\n".join(lines) + "\n"
+
+
+def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = False,
+         generic: bool = False) -> Robot:
+    """Read a URDF and its drive data (default: <urdf stem>.motors.toml beside it; without
+    one, or with generic, generic drives from the URDF's limits)."""
     import pinocchio as pin
     urdf = Path(urdf)
     if not urdf.is_file():
         raise RobotError(f"URDF not found: {urdf}")
+    root, urdf_joints, massive = read_urdf(urdf)
+    floating = [j.name for j in urdf_joints.values() if j.type in ("floating", "planar")]
+    if floating or (root != "world" and root in massive and not fixed_base):
+        what = f"joint {floating[0]!r} is {urdf_joints[floating[0]].type}" if floating else \
+            f"its root link {root!r} is a body (it has an <inertial>) not attached to a link named world"
+        raise RobotError(f"{urdf}: {what}: a floating base (a legged robot's, a humanoid's) is not "
+                         f"supported; if the robot stands fixed, --fixed-base welds {root!r} to the world")
+    mimics = [j for j in urdf_joints.values() if j.mimic is not None]
+    if mimics:
+        j = mimics[0]
+        raise RobotError(f"{urdf}: joint {j.name!r} mimics {j.mimic[0]!r}: mimic joints are not supported "
+                         "yet (they would move independently, not follow their leader)")
     with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
         try:
             model = pin.buildModelFromUrdf(str(urdf))
@@ -123,18 +243,38 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
         inertia += [float(I[a, b]) for a, b in ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))]
     if not names:
         raise RobotError(f"{urdf}: no actuated joints")
+    if len(names) > MAX_JOINTS:
+        raise RobotError(f"{urdf}: {len(names)} actuated joints, more than the {MAX_JOINTS} the FMUs take")
     g = model.gravity.linear
     rigid = {"parent": parent, "joint_type": jtype, "axis": axis, "origin": origin, "mass": mass,
              "com": com, "inertia": inertia, "gravity": [float(x) for x in g]}
+    joints = [urdf_joints.get(n, UrdfJoint(n, "revolute")) for n in names]
+    drives, friction_velocity, note = _drives(urdf, motors, names, joints, jtype, generic)
+    armature = [d["Jm"] * d["GearRatio"] ** 2 for d in drives]
+    diagonal = _check_inertia(model, names, armature, urdf)
+    limits = _limits(joints, diagonal)
+    return Robot(model.name, names, rigid, drives, friction_velocity, urdf, limits, note)
+
+
+def _drives(urdf: Path, motors, names, joints, jtype, generic: bool):
+    """The drive data: the file's, else generic ones; (drives, FrictionVelocity, note)."""
+    given = motors is not None
     motors = Path(motors) if motors else urdf.with_suffix(".motors.toml")
-    if not motors.is_file():
-        raise RobotError(f"drive data not found: {motors} (give --motors FILE)")
+    if generic or not motors.is_file():
+        if given and not generic:
+            raise RobotError(f"drive data not found: {motors}")
+        drives = [generic_drive(k, j.effort, j.velocity) for k, j in zip(jtype, joints)]
+        for d, j in zip(drives, joints):
+            d.update(Fv=j.damping, Fc=j.friction)
+        note = (f"no drive data ({motors.name}): generic DC drives sized from the URDF's effort and "
+                f"velocity limits; `cosim drives {urdf} -o {motors.name}` writes them to edit")
+        return drives, 0.01, note
     try:
         data = tomllib.loads(motors.read_text())
     except tomllib.TOMLDecodeError as e:
         raise RobotError(f"{motors}: {e}") from None
     drives = []
-    for name in names:
+    for name, joint in zip(names, joints):
         table = data.get(name)
         if not isinstance(table, dict):
             raise RobotError(f"{motors}: no table [{name}] for the URDF's joint {name!r}")
@@ -142,7 +282,8 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
         if unknown:
             raise RobotError(f"{motors}: [{name}] has unknown keys {sorted(unknown)}")
         drive = {}
-        for key, default in DRIVE_KEYS.items():
+        defaults = {**DRIVE_KEYS, "Fv": joint.damping, "Fc": joint.friction}
+        for key, default in defaults.items():
             value = table.get(key, default)
             if value is None:
                 raise RobotError(f"{motors}: [{name}] needs {key}")
@@ -153,14 +294,26 @@ def load(urdf: str | Path, motors: str | Path | None = None) -> Robot:
     extra = [k for k, v in data.items() if not isinstance(v, dict) and k != "FrictionVelocity"]
     if extra:
         raise RobotError(f"{motors}: unknown keys {extra}")
-    _check_inertia(model, names, [d["Jm"] * d["GearRatio"] ** 2 for d in drives], urdf)
-    return Robot(model.name, names, rigid, drives, float(data.get("FrictionVelocity", 0.01)), urdf)
+    return drives, float(data.get("FrictionVelocity", 0.01)), None
 
 
-def _check_inertia(model, names, armature, urdf) -> None:
+def _limits(joints: list[UrdfJoint], diagonal: list[float]) -> dict:
+    """The Plant's end stops and effort limits from the URDF (see the module's docstring)."""
+    stops = [j.type in ("revolute", "prismatic") and j.lower is not None and j.upper is not None
+             and j.lower < j.upper for j in joints]
+    return {"HasStops": stops,
+            "PosMin": [j.lower if s else 0.0 for j, s in zip(joints, stops)],
+            "PosMax": [j.upper if s else 0.0 for j, s in zip(joints, stops)],
+            "StopStiffness": [m * STOP_OMEGA ** 2 for m in diagonal],
+            "StopDamping": [2 * m * STOP_OMEGA for m in diagonal],
+            "EffortLimit": [j.effort if j.effort and j.effort > 0 else 0.0 for j in joints]}
+
+
+def _check_inertia(model, names, armature, urdf) -> list[float]:
     """Refuse a robot whose joint-space inertia is singular (a joint that moves nothing with
     mass and has no rotor behind it): its accelerations would be infinite. Checked at the
-    neutral configuration and at a few others, since a singularity may depend on the pose."""
+    neutral configuration and at a few others, since a singularity may depend on the pose.
+    Returns the diagonal at the neutral configuration."""
     import numpy as np
     import pinocchio as pin
     model = model.copy()
@@ -170,9 +323,12 @@ def _check_inertia(model, names, armature, urdf) -> None:
     if model.nq == model.nv:  # plain angles and lengths: a few poses besides
         rng = np.random.default_rng(0)
         configurations += [rng.uniform(-np.pi, np.pi, model.nq) for _ in range(3)]
+    diagonal = None
     for q in configurations:
         M = pin.crba(model, data, q)
         M = np.triu(M) + np.triu(M, 1).T
+        if diagonal is None:
+            diagonal = [float(x) for x in np.diag(M)]
         scale = max(1e-300, float(np.max(np.abs(np.diag(M)))))
         if np.linalg.eigvalsh(M).min() > 1e-12 * scale:
             continue
@@ -180,3 +336,4 @@ def _check_inertia(model, names, armature, urdf) -> None:
         raise RobotError(f"{urdf}: the joint-space inertia is singular at {', '.join(weak)}: nothing "
                          "with mass or inertia moves with the joint and no rotor is behind it; give its "
                          "link an <inertial> or its drive a rotor inertia Jm")
+    return diagonal

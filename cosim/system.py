@@ -195,11 +195,41 @@ def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]
             if c.source is not None:
                 from .source import InputFile
                 components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
+        check_conversions(spec, components)
     except Exception:
         for comp in components.values():
             comp.terminate()
         raise
     return dict(sorted(components.items(), key=lambda kv: list(spec.components).index(kv[0])))
+
+
+#: what a Joint converts with, and the Plant's parameter of its joint that must agree
+_CONVERSIONS = (("GearRatio", "GearRatio"), ("CountsPerRev", "CountsPerRev"), ("InitialPos", "InitialPos"),
+                ("SensorSign", "EncoderPolarity"), ("ActuatorSign", "MotorPolarity"))
+
+
+def check_conversions(spec: SystemSpec, components: dict[str, Component]) -> None:
+    """A Joint fed by the Plant's encoder[i] must convert as the Plant counts: the same gear
+    ratio, counts per revolution, initial position and wiring. A Joint left at its defaults
+    (a gear ratio of 1, 2000 counts) would run and report nonsense."""
+    from .component import ConfigurationError
+
+    def value(comp, name):
+        c = spec.components[comp]
+        return c.parameters.get(name, components[comp].ports[name].start)
+    for src, out, dst, inp in spec.connections:
+        m = re.fullmatch(r"encoder\[(\d+)\]", out)
+        if not m or inp != "DisplacementSensor":
+            continue
+        for joint_name, plant_name in _CONVERSIONS:
+            plant_port = f"{plant_name}[{m.group(1)}]"
+            if joint_name not in components[dst].ports or plant_port not in components[src].ports:
+                continue
+            a, b = value(dst, joint_name), value(src, plant_port)
+            if a is not None and b is not None and float(a) != float(b):
+                raise ConfigurationError(
+                    f"{spec.path}: {dst}.{joint_name} = {a!r} but {src}.{plant_port} = {b!r}: the Joint "
+                    f"converts {src}.{out} as the Plant counts it (set {dst}'s {joint_name} to {b!r})")
 
 
 def _source_kinds(spec: SystemSpec, name: str, c: ComponentSpec, components) -> dict:

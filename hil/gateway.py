@@ -89,10 +89,10 @@ class Gateway(Component):
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
-                 stall_time=0.2, **bus_options):
+                 stall_time=0.2, fixed_base=False, **bus_options):
         from cosim import robot as robots
         self.name = name
-        self.robot = robots.load(robot, motors)
+        self.robot = robots.load(robot, motors, fixed_base)
         n = self.n = self.robot.n
         self.protocol = self.load_protocol(mapping, n)
         self.ports = {p.name: p for p in plant_ports(n)}

@@ -9,6 +9,15 @@ import numpy as np
 import pinocchio as pin
 
 
+def configuration(model, q):
+    """pinocchio's configuration of joint angles or lengths q (one per joint): a continuous
+    joint's is (cos q, sin q)."""
+    out = []
+    for j, value in zip(range(1, model.njoints), q):
+        out += [np.cos(value), np.sin(value)] if model.joints[j].nq == 2 else [value]
+    return np.array(out)
+
+
 class PlantODE:
     def __init__(self, robot, **drive_overrides):
         self.robot = robot
@@ -22,16 +31,33 @@ class PlantODE:
         self.model.armature[:] = d["Jm"] * d["GearRatio"] ** 2
         self.vc = robot.friction_velocity
 
-    def torque(self, qd, current):
-        d = self.d
-        return d["GearRatio"] * d["Kt"] * current - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
+    def torque(self, qd, current, q=None):
+        """The joint torques: the motor's saturated at the URDF's effort limit, friction, and
+        (given q) the end stops: a spring and a damper that never pulls, inside a stop only."""
+        d, lim = self.d, self.robot.limits
+        motor = d["GearRatio"] * d["Kt"] * current
+        effort = np.array(lim["EffortLimit"])
+        motor = np.where(effort > 0, np.clip(motor, -effort, effort), motor)
+        tau = motor - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
+        if q is not None:
+            k, c = np.array(lim["StopStiffness"]), np.array(lim["StopDamping"])
+            hi, lo = np.array(lim["PosMax"]), np.array(lim["PosMin"])
+            on = np.array(lim["HasStops"], dtype=bool)
+            above = np.minimum(0.0, -k * (q - hi) - c * qd)
+            below = np.maximum(0.0, -k * (q - lo) - c * qd)
+            tau = tau + np.where(on & (q > hi), above, 0.0) + np.where(on & (q < lo), below, 0.0)
+        return tau
+
+    def configuration(self, q):
+        """pinocchio's configuration of joint angles q: a continuous joint is (cos, sin)."""
+        return configuration(self.model, q)
 
     def f(self, x, voltage):
         n, d = self.n, self.d
         q, qd, i = x[:n], x[n:2 * n], x[2 * n:]
         v = np.clip(voltage, -d["V_max"], d["V_max"])
         di = (v - d["R"] * i - d["Kb"] * d["GearRatio"] * qd) / d["L"]
-        qdd = pin.aba(self.model, self.data, q, qd, self.torque(qd, i))
+        qdd = pin.aba(self.model, self.data, self.configuration(q), qd, self.torque(qd, i, q))
         return np.concatenate([qd, qdd, di])
 
     def energy(self, q, qd):

@@ -39,7 +39,7 @@ def test_me_accelerations_match_pinocchio_aba(built, fmi, tmp_path):
         M = pin.crba(ref.model, ref.data, q)
         M = np.triu(M) + np.triu(M, 1).T
         b = pin.rnea(ref.model, ref.data, q, qd, np.zeros(n))
-        assert np.linalg.solve(M, ref.torque(qd, i) - b) == pytest.approx(qdd, rel=1e-8, abs=1e-9)
+        assert np.linalg.solve(M, ref.torque(qd, i, q) - b) == pytest.approx(qdd, rel=1e-8, abs=1e-9)
     me.close()
 
 

@@ -3,6 +3,8 @@
      the size of a light collaborative robot; masses and inertias are rounded estimates of
      solid aluminium links. It exercises N = 7 and a 3-D, coupled inertia matrix. -->
 <robot name="arm7">
+  <link name="world"/>  <!-- the base is bolted down: a fixed joint to the world -->
+  <joint name="world_to_base" type="fixed"><parent link="world"/><child link="base_link"/></joint>
   <link name="base_link"><inertial><mass value="5"/><inertia ixx="0.03" ixy="0" ixz="0" iyy="0.03" iyz="0" izz="0.03"/></inertial></link>
   <joint name="joint1" type="revolute"><parent link="base_link"/><child link="link1"/><origin xyz="0 0 0.15" rpy="0 0 0"/><axis xyz="0 0 1"/><limit lower="-2.9" upper="2.9" effort="150" velocity="2"/></joint>
   <link name="link1"><inertial><origin xyz="0 0.01 0.1"/><mass value="4.0"/><inertia ixx="0.015833" ixy="0" ixz="0" iyy="0.015833" iyz="0" izz="0.005000"/></inertial></link>

@@ -5,6 +5,8 @@
      aluminium pan-tilt head with two small industrial cameras (about 150 g each); the paper
      gives none. The joint ranges admit Table 2's moves (up to 4 rad). -->
 <robot name="janus">
+  <link name="world"/>  <!-- the base is bolted down: a fixed joint to the world -->
+  <joint name="world_to_base" type="fixed"><parent link="world"/><child link="base_link"/></joint>
   <link name="base_link">
     <inertial>
       <origin xyz="0 0 0.04"/>

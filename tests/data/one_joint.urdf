@@ -1,6 +1,7 @@
 <?xml version="1.0"?>
 <!-- One joint turning about the vertical axis: no gravity torque, so with Coulomb friction
-     left out the plant is linear (the python-control test). -->
+     left out the plant is linear (the python-control test): its effort limit is beyond any
+     torque the motor makes, and its stops beyond any motion of the tests. -->
 <robot name="one_joint">
   <link name="base"/>
   <joint name="axis" type="revolute">
@@ -8,7 +9,7 @@
     <child link="disc"/>
     <origin xyz="0 0 0.1"/>
     <axis xyz="0 0 1"/>
-    <limit lower="-10" upper="10" effort="10" velocity="10"/>
+    <limit lower="-100" upper="100" effort="1000" velocity="10"/>
   </joint>
   <link name="disc">
     <inertial>
