@@ -259,10 +259,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     from . import master, results, system
 
     components = system.instantiate(spec, validate=not getattr(args, "no_validate", False))
-    for fmu in {id(c.fmu): c.fmu for c in components.values() if getattr(c, "fmu", None)}.values():
-        if fmu.problems:
-            print(f"{_prog(args)}: warning: {fmu.path.name}: modelDescription.xml fails validation, "
-                  f"loaded anyway (--no-validate): {'; '.join(fmu.problems)}", file=sys.stderr)
+    _warn_unvalidated(args, components)
     try:
         sampler = master.Sampler(components, spec.connections, spec.period, args.algorithm)
         inbox = setup(components, sampler) if setup else None
@@ -332,6 +329,14 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     if after is not None:
         after(components, res, failure)
     return 0
+
+
+def _warn_unvalidated(args, components) -> None:
+    """One line per FMU loaded with --no-validate whose model description fails validation."""
+    for fmu in {id(c.fmu): c.fmu for c in components.values() if getattr(c, "fmu", None)}.values():
+        if fmu.problems:
+            print(f"{_prog(args)}: warning: {fmu.path.name}: modelDescription.xml fails validation, "
+                  f"loaded anyway (--no-validate): {'; '.join(fmu.problems)}", file=sys.stderr)
 
 
 def _prog(args) -> str:
@@ -499,10 +504,8 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cosim", description=__doc__.split("\n")[0])
-    sub = p.add_subparsers(dest="command", required=True)
-
+def _fmu_commands(sub) -> None:
+    """build, system, drives, validate, timing: making FMUs and testing them."""
     b = sub.add_parser("build", help="build the blocks' FMUs")
     b.add_argument("--joints", type=int, help="number of joints N (or take it from --robot)")
     b.add_argument("--robot", help="URDF of the robot: also builds Plant, RobotModel, ControllerPIDFF")
@@ -544,6 +547,24 @@ def parser() -> argparse.ArgumentParser:
     v.add_argument("--json", help="write the verdicts as JSON")
     v.set_defaults(func=cmd_validate)
 
+    m = sub.add_parser("timing", help="the cost of every FMI call per sample, and a verdict against a period")
+    m.add_argument("target", help="an FMU, or a system file (TOML)")
+    m.add_argument("--period", type=positive_seconds, help="the budget, s (default: the step)")
+    m.add_argument("--step", type=positive_seconds,
+                   help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")
+    m.add_argument("--inputs", help="an FMU's inputs over time, CSV (default: held at their start values)")
+    m.add_argument("--samples", type=int, default=10000, help="samples measured (default 10000)")
+    m.add_argument("--percentile", type=float, default=99.9, help="of the samples' totals, for the verdict")
+    m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
+    m.add_argument("--fmus", help="folder to find a system's FMU files in")
+    m.add_argument("--junit", help="write the verdict as JUnit XML")
+    m.add_argument("--json", help="write every figure as JSON")
+    m.set_defaults(func=cmd_timing)
+
+
+
+def _run_commands(sub) -> None:
+    """run, sweep, tune, analyze: running systems."""
     r = sub.add_parser("run", help="run a system of components, or one FMU")
     add_run_options(r)
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
@@ -596,20 +617,10 @@ def parser() -> argparse.ArgumentParser:
     a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
     a.set_defaults(func=cmd_analyze)
 
-    m = sub.add_parser("timing", help="the cost of every FMI call per sample, and a verdict against a period")
-    m.add_argument("target", help="an FMU, or a system file (TOML)")
-    m.add_argument("--period", type=positive_seconds, help="the budget, s (default: the step)")
-    m.add_argument("--step", type=positive_seconds,
-                   help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")
-    m.add_argument("--inputs", help="an FMU's inputs over time, CSV (default: held at their start values)")
-    m.add_argument("--samples", type=int, default=10000, help="samples measured (default 10000)")
-    m.add_argument("--percentile", type=float, default=99.9, help="of the samples' totals, for the verdict")
-    m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
-    m.add_argument("--fmus", help="folder to find a system's FMU files in")
-    m.add_argument("--junit", help="write the verdict as JUnit XML")
-    m.add_argument("--json", help="write every figure as JSON")
-    m.set_defaults(func=cmd_timing)
 
+
+def _file_commands(sub) -> None:
+    """export-ssp, compare: files for other tools and of earlier runs."""
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
     e.add_argument("system", help="system file (TOML)")
     e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
@@ -621,6 +632,14 @@ def parser() -> argparse.ArgumentParser:
     c.add_argument("b", help="output folder of the second run")
     c.add_argument("--out", help="plot file (default: comparison.png beside the first folder)")
     c.set_defaults(func=cmd_compare)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="cosim", description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="command", required=True)
+    _fmu_commands(sub)
+    _run_commands(sub)
+    _file_commands(sub)
     return p
 
 

@@ -267,32 +267,13 @@ class Sampler:
         h = self.period
         steps = self._steps(start_time, stop_time, len(record))
         names = [f"{c}.{p}" for c, p in record]
-        by_comp = defaultdict(list)
-        for k, (c, p) in enumerate(record):
-            if c not in self.components:
-                raise ComponentError(f"record: no component {c!r}")
-            port = self.components[c].port(p)
-            if port.type not in ("Real", "Integer", "Boolean"):
-                raise ConfigurationError(f"record: {c}.{p} is {'an' if port.type[0] in 'AEIOU' else 'a'} "
-                                         f"{port.fmi_type or port.type}: the results hold numbers only")
-            by_comp[c].append((k, p))
+        readers = self._record_readers(record)
         actions = _scenario_actions(self.components, scenario) if scenario else []
         rows = np.zeros((steps + 1, len(names) + 1))
         components = list(self.components.values())
         cycle = self.native_cycle(record)
-        # one read per component of the recorded signals (the compiled cycle has its own)
-        readers = [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
-                   for c, items in by_comp.items()]
         requests: list[TerminateRequested] = []
-
-        def stepper(comp):  # comp.step, a request to terminate noted for after the step
-            def step(t, h):
-                try:
-                    comp.step(t, h)
-                except TerminateRequested as e:
-                    requests.append(e)
-            return step
-        steppers = [stepper(c) for c in components]
+        steppers = [_stepper(c, requests) for c in components]
         if cycle is None:
             labels = [f"{kind} ({len(ports)})" for kind, _, ports, _ in self.plan]
             timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1, labels) if profile else None
@@ -314,11 +295,7 @@ class Sampler:
             return r
 
         def record_row(k, t):
-            row = rows[k]
-            row[0] = t
-            for read, columns in readers:
-                for col, v in zip(columns, read()):
-                    row[col + 1] = v
+            _record_row(rows[k], t, readers)
 
         def python_sample(k, t):
             """One sample through the Python loop (no step after the last)."""
@@ -372,15 +349,13 @@ class Sampler:
                                 step(start_time + current * h, h)
                             current += 1
                     if requests:  # the last row: what the components hold when they stopped
-                        first = requests[0]
-                        grid = start_time + current * h  # the sample after the step
-                        stopped_at = grid if first.time is None or abs(first.time - grid) <= 1e-9 * h else first.time
+                        stopped_at = _stop_time(requests[0], start_time + current * h, h)
                         if done <= steps:
                             record_row(done, stopped_at)
                             done += 1
                         if sink is not None:
                             sink(rows, done)
-                        raise Stopped(f"{first} at t = {stopped_at:g} s", 0)
+                        raise Stopped(f"{requests[0]} at t = {stopped_at:g} s", 0)
                     if sink is not None:
                         sink(rows, done)
                     if progress is not None:
@@ -398,6 +373,21 @@ class Sampler:
                 for comp in components:
                     comp.terminate()
         return results(steps + 1)
+
+    def _record_readers(self, record):
+        """One read per component of the recorded signals, each with the columns it fills
+        (the compiled cycle has its own; the Python loop and a last row use these)."""
+        by_comp = defaultdict(list)
+        for k, (c, p) in enumerate(record):
+            if c not in self.components:
+                raise ComponentError(f"record: no component {c!r}")
+            port = self.components[c].port(p)
+            if port.type not in ("Real", "Integer", "Boolean"):
+                raise ConfigurationError(f"record: {c}.{p} is {'an' if port.type[0] in 'AEIOU' else 'a'} "
+                                         f"{port.fmi_type or port.type}: the results hold numbers only")
+            by_comp[c].append((k, p))
+        return [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
+                for c, items in by_comp.items()]
 
     def _steps(self, start_time: float, stop_time: float, signals: int) -> int:
         """The number of steps to stop_time, refused if it is no whole number of periods or
@@ -426,6 +416,29 @@ class Sampler:
             return NativeCycle(self, record)
         except LookupError:
             return None
+
+
+def _record_row(row, t: float, readers) -> None:
+    row[0] = t
+    for read, columns in readers:
+        for col, v in zip(columns, read()):
+            row[col + 1] = v
+
+
+def _stop_time(request: TerminateRequested, grid: float, h: float) -> float:
+    """When a terminate request's run ends: the component's last successful time, or the
+    sample after the step (grid) where that is it, or it gave none."""
+    return grid if request.time is None or abs(request.time - grid) <= 1e-9 * h else request.time
+
+
+def _stepper(comp: Component, requests: list):
+    """comp.step, a request to terminate noted in requests for after the step."""
+    def step(t, h):
+        try:
+            comp.step(t, h)
+        except TerminateRequested as e:
+            requests.append(e)
+    return step
 
 
 def _scenario_actions(components, scenario):

@@ -63,6 +63,22 @@ def _parameter_set(name: str, items, indent: str) -> list[str]:
             + [f"{indent}  </ssv:Parameters>", f"{indent}</ssv:ParameterSet>"])
 
 
+def _annotations(spec: SystemSpec) -> list[str]:
+    """The system's annotations: ours (the period, what to record) and OMSimulator's (its
+    fixed-step master at the period)."""
+    def signals(tag, items):
+        return "".join(f'<rc:{tag} name={quoteattr(f"{c}.{p}")}/>' for c, p in items)
+    return ["    <ssd:Annotations>",
+            f'      <ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
+            f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
+            f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation>',
+            f'      <ssc:Annotation type="org.openmodelica"><oms:Annotations xmlns:oms="{OMS_NS}">'
+            f'<oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="{spec.period!r}" '
+            'absoluteTolerance="0.0001" relativeTolerance="0.0001"/></oms:SimulationInformation>'
+            '</oms:Annotations></ssc:Annotation>',
+            "    </ssd:Annotations>"]
+
+
 def export(spec: SystemSpec, target: str | Path) -> Path:
     """Write spec as an SSP package at target."""
     import fmpy
@@ -138,19 +154,7 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
         ssd += [f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(o)} '
                 f'endElement="{d}" endConnector={quoteattr(i)}/>' for s, o, d, i in connections]
         ssd.append("    </ssd:Connections>")
-
-    def signals(tag, items):
-        return "".join(f'<rc:{tag} name={quoteattr(f"{c}.{p}")}/>' for c, p in items)
-    ssd += ["    <ssd:Annotations>",
-            f'      <ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
-            f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
-            f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation>',
-            f'      <ssc:Annotation type="org.openmodelica"><oms:Annotations xmlns:oms="{OMS_NS}">'
-            f'<oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="{spec.period!r}" '
-            'absoluteTolerance="0.0001" relativeTolerance="0.0001"/></oms:SimulationInformation>'
-            '</oms:Annotations></ssc:Annotation>',
-            "    </ssd:Annotations>",
-            "  </ssd:System>"]
+    ssd += _annotations(spec) + ["  </ssd:System>"]
     stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
     ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
     ssd.append("</ssd:SystemStructureDescription>")
