@@ -41,6 +41,10 @@ def _profile(mapping) -> str:
         return "aic"  # Protocol says what is wrong with it
 
 
+#: s the cards have to answer the first request of a run
+STARTUP_GRACE = 1.0
+
+
 class HilFault(ComponentError):
     """A fault on the bus or at a card: the robot goes to the safe state."""
 
@@ -311,7 +315,9 @@ class Gateway(Component):
 
     def _sense(self) -> None:
         start = time.perf_counter()
-        readings = self._read_cards(start + self.deadline)
+        # the first request gets STARTUP_GRACE: the cards (or their emulator) may be coming up
+        wait = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
+        readings = self._read_cards(start + wait)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
         p, h = self.protocol, self.period

@@ -131,7 +131,7 @@ DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within t
 
 
 @pytest.mark.parametrize("faults, gateway, message", [
-    (Faults(silent=(2, 0.5)), DEADLINE, "{no_reply} 2 (joint 2)"),
+    (Faults(silent=(2, 0.5)), DEADLINE, ("{no_reply}", "2 (joint 2) within")),  # card 1 too if the host stalls
     (Faults(bus_off=0.5), DEADLINE, "{no_reply} 1 (joint 1), "),
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
     (Faults(delay=0.006, start=0.5), DEADLINE, "within 5 ms"),
@@ -139,13 +139,14 @@ DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within t
     (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
 def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, faults, gateway, message):
-    message = message.format(no_reply=NO_REPLY[profile])
     sc = scenario.load(JANUS / "table2.toml")
     sc.commands[0].time, sc.commands[0].duration = 0.1, 0.6  # moving fast when the fault comes
     res, gw, trace = hil_run(fmus, f"fault-{profile}-{id(faults)}", 3.0, sc, faults, gateway=gateway,
                              profile=profile)
     assert isinstance(res, master.RunError), "the fault went unnoticed"
-    assert message in str(res) and "\n" not in str(res)
+    for part in (message if isinstance(message, tuple) else (message,)):
+        assert part.format(no_reply=NO_REPLY[profile]) in str(res)
+    assert "\n" not in str(res)
     samples = len(res.results)
     assert 0 < samples < 300  # what came before the fault is kept
     # the sample in which the fault was found began with its requests (a SYNC for CiA 402)
