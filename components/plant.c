@@ -29,6 +29,7 @@
 
 typedef struct {
     RobotDynamics *rd;
+    Coupling coupling; /* mimic joints: the bodies that follow the actuated joints */
     int locked[NJ];
     int any_locked;
     double jacobian[NX * NX];
@@ -37,6 +38,27 @@ typedef struct {
     double newton_dt; /* the substep W was factorized for, 0: none */
     unsigned switches; /* enable/brake pattern W was made with */
 } Plant;
+
+/* The actuated joints' accelerations with mimic joints (and locked joints) in the tree: the
+ * reduced dynamics of the free joints' coordinates (rd_forward_coupled). */
+static void forward_coupled(Plant *p, const double *q, const double *qd, const double *tau,
+                            double *qdd) {
+    const Coupling *c = &p->coupling;
+    double qb[N_BODIES], qdb[N_BODIES], taub[N_BODIES], T[N_BODIES * NJ] = {0}, x[NJ];
+    int free_joint[NJ], m = 0;
+    couple(c, q, 1, qb);
+    couple(c, qd, 0, qdb);
+    for (int i = 0; i < N_BODIES; i++) taub[i] = 0.0;
+    for (int j = 0; j < NJ; j++) {
+        taub[c->body[j]] = tau[j];
+        qdd[j] = 0.0;
+        if (!p->locked[j]) free_joint[m++] = j;
+    }
+    for (int i = 0; i < N_BODIES; i++)
+        for (int r = 0; r < m; r++) T[i * m + r] = c->T[i * NJ + free_joint[r]];
+    rd_forward_coupled(p->rd, qb, qdb, taub, T, m, x);
+    for (int r = 0; r < m; r++) qdd[free_joint[r]] = x[r];
+}
 
 /* The motor's torque at joint j for a current: G Kt i, saturated at the effort limit. */
 static double motor_torque(const Block *b, int j, double current) {
@@ -69,7 +91,9 @@ static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
                  r[V_Fc + j] * tanh(qd[j] / r[V_FrictionVelocity]) + end_stop(b, j, q[j], qd[j]);
         dx[j] = p->locked[j] ? 0.0 : qd[j];
     }
-    if (p->any_locked)
+    if (p->coupling.mimic)
+        forward_coupled(p, q, qd, tau, dx + NJ);
+    else if (p->any_locked)
         rd_forward_locked(p->rd, q, qd, tau, p->locked, dx + NJ);
     else
         rd_forward(p->rd, q, qd, tau, dx + NJ);
@@ -131,7 +155,7 @@ BlockStatus block_init(Block *b) {
     if (!p) return BLOCK_ERROR;
     double armature[NJ];
     for (int j = 0; j < NJ; j++) armature[j] = r[V_Jm + j] * r[V_GearRatio + j] * r[V_GearRatio + j];
-    p->rd = robot_from_parameters(b, armature);
+    if (coupling_from_parameters(b, &p->coupling)) p->rd = robot_from_parameters(b, &p->coupling, armature);
     if (!p->rd) {
         free(p);
         return BLOCK_ERROR;

@@ -31,7 +31,8 @@ struct RobotDynamics {
     Mat6 *X;            /* motion transform parent -> body at the current q */
     double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6], (*S)[6];
     Mat6 *IA;
-    double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_locked */
+    double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
+    double *T, *bias, *xdd;        /* rd_forward_locked's coupling, the bias forces, its result */
     int *idx;
 };
 
@@ -161,8 +162,11 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->rhs = calloc(N, sizeof *rd->rhs);
     rd->A = calloc(N * N, sizeof *rd->A);
     rd->idx = calloc(N, sizeof *rd->idx);
+    rd->T = calloc(N * N, sizeof *rd->T);
+    rd->bias = calloc(N, sizeof *rd->bias);
+    rd->xdd = calloc(N, sizeof *rd->xdd);
     if (!rd->body || !rd->X || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
-        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx)
+        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
         Body *b = &rd->body[j];
@@ -229,6 +233,9 @@ invalid:
 
 void rd_free(RobotDynamics *rd) {
     if (!rd) return;
+    free(rd->T);
+    free(rd->bias);
+    free(rd->xdd);
     free(rd->body);
     free(rd->X);
     free(rd->IA);
@@ -376,43 +383,63 @@ static void mass_matrix(RobotDynamics *rd, const double *q) {
     }
 }
 
-void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
-                       const int *locked, double *qdd) {
+void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                        const double *T, int m, double *x) {
     const int n = rd->n;
-    /* bias = C qd + g with the locked joints' velocities already zero (the caller's job) */
+    double *bias = rd->bias, *A = rd->A, *M = rd->M;
     for (int j = 0; j < n; j++) rd->rhs[j] = 0;
-    rd_inverse(rd, q, qd, rd->rhs, qdd); /* qdd holds the bias for now */
+    rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
     mass_matrix(rd, q);
-    int nf = 0, *idx = rd->idx;
-    double *A = rd->A;
-    for (int j = 0; j < n; j++)
-        if (!locked[j]) idx[nf++] = j;
-    for (int r = 0; r < nf; r++) {
-        rd->rhs[r] = tau[idx[r]] - qdd[idx[r]];
-        for (int k = 0; k < nf; k++) A[r * nf + k] = rd->M[idx[r] * n + idx[k]];
+    for (int r = 0; r < m; r++) { /* A = T' M T, x = T' (tau - bias) */
+        double b = 0;
+        for (int i = 0; i < n; i++) b += T[i * m + r] * (tau[i] - bias[i]);
+        x[r] = b;
+        for (int k = 0; k <= r; k++) {
+            double s = 0;
+            for (int i = 0; i < n; i++) {
+                if (T[i * m + r] == 0) continue;
+                double Mt = 0;
+                for (int l = 0; l < n; l++) Mt += M[i * n + l] * T[l * m + k];
+                s += T[i * m + r] * Mt;
+            }
+            A[r * m + k] = A[k * m + r] = s;
+        }
     }
     /* Cholesky of the reduced (symmetric positive definite) mass matrix */
     int ok = 1;
-    for (int r = 0; r < nf && ok; r++) {
+    for (int r = 0; r < m && ok; r++) {
         for (int k = 0; k <= r; k++) {
-            double s = A[r * nf + k];
-            for (int m = 0; m < k; m++) s -= A[r * nf + m] * A[k * nf + m];
-            if (k < r) A[r * nf + k] = s / A[k * nf + k];
-            else if (s > 0) A[r * nf + r] = sqrt(s);
+            double s = A[r * m + k];
+            for (int l = 0; l < k; l++) s -= A[r * m + l] * A[k * m + l];
+            if (k < r) A[r * m + k] = s / A[k * m + k];
+            else if (s > 0) A[r * m + r] = sqrt(s);
             else ok = 0;
         }
     }
-    for (int j = 0; j < n; j++) qdd[j] = ok ? 0.0 : NAN; /* NaN: singular, the shell says so */
-    if (ok) {
-        double *x = rd->rhs;
-        for (int r = 0; r < nf; r++) { /* L y = b, then L^T x = y */
-            for (int m = 0; m < r; m++) x[r] -= A[r * nf + m] * x[m];
-            x[r] /= A[r * nf + r];
-        }
-        for (int r = nf - 1; r >= 0; r--) {
-            for (int m = r + 1; m < nf; m++) x[r] -= A[m * nf + r] * x[m];
-            x[r] /= A[r * nf + r];
-        }
-        for (int r = 0; r < nf; r++) qdd[idx[r]] = x[r];
+    if (!ok) { /* NaN: singular, the shell says so */
+        for (int r = 0; r < m; r++) x[r] = NAN;
+        return;
     }
+    for (int r = 0; r < m; r++) { /* L y = b, then L^T x = y */
+        for (int l = 0; l < r; l++) x[r] -= A[r * m + l] * x[l];
+        x[r] /= A[r * m + r];
+    }
+    for (int r = m - 1; r >= 0; r--) {
+        for (int l = r + 1; l < m; l++) x[r] -= A[l * m + r] * x[l];
+        x[r] /= A[r * m + r];
+    }
+}
+
+void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                       const int *locked, double *qdd) {
+    const int n = rd->n;
+    int nf = 0, *idx = rd->idx;
+    for (int j = 0; j < n; j++)
+        if (!locked[j]) idx[nf++] = j;
+    double *T = rd->T; /* the free joints' columns of the identity */
+    memset(T, 0, (size_t)n * (size_t)(nf ? nf : 1) * sizeof *T);
+    for (int r = 0; r < nf; r++) T[idx[r] * nf + r] = 1.0;
+    rd_forward_coupled(rd, q, qd, tau, T, nf, rd->xdd);
+    for (int j = 0; j < n; j++) qdd[j] = 0.0;
+    for (int r = 0; r < nf; r++) qdd[idx[r]] = rd->xdd[r];
 }

@@ -29,6 +29,12 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
  * singular). */
 void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                        const int *locked, double *qdd);
+/* Forward dynamics of m coordinates x coupled to the joints by qd = T xd (T: n x m, row-major,
+ * constant): xdd = (T' M T)^-1 T' (tau - C(q,qd) qd - g(q)), as for mimic joints that follow a
+ * leader (q = multiplier q_leader + offset) or locked joints (T the free joints' columns). NaN
+ * if T' M T is singular. */
+void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                        const double *T, int m, double *xdd);
 /* Inverse dynamics (RNEA): tau = M(q) qdd + C(q,qd) qd + g(q). */
 void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
                 double *tau);

@@ -103,7 +103,7 @@ def _value(starts: dict, name: str, joint: int) -> float:
 
 def joint_model(starts: dict, urdf: str, joint: int, q0) -> JointModel:
     import pinocchio as pin
-    model = pin.buildModelFromXML(urdf)
+    model = pin.buildModelFromXML(urdf, mimic=True)  # mimic joints follow, as in the Plant
     n = model.nv
     if not 1 <= joint <= n:
         raise ConfigurationError(f"joint {joint}: the plant has {n} joints")

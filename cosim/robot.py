@@ -13,7 +13,10 @@ What the URDF says beyond the bodies:
   friction, joint side;
 - the root link: fixed if it is named `world` or has no `<inertial>` (a massless root is a frame,
   not a body); else the robot has a floating base (legged robots, humanoids), which is refused
-  unless `fixed_base` (`--fixed-base`) welds it to the world.
+  unless `fixed_base` (`--fixed-base`) welds it to the world;
+- `<mimic joint multiplier offset>`: the joint follows its leader (q = multiplier q_leader +
+  offset), is not actuated and needs no drive. Every URDF joint is a body of the FMUs' model
+  (NB of them); the N actuated joints are the FMUs' joints.
 
 Without a drive file, every joint gets a generic DC drive sized from its effort and velocity
 limits (`generic_drive`, the rule is in its docstring); `cosim drives URDF -o FILE` writes that
@@ -26,6 +29,8 @@ import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 #: per-joint drive data and their defaults where a robot's file leaves one out (Fv and Fc:
 #: the URDF's <dynamics damping friction>, else 0)
@@ -87,13 +92,48 @@ class Robot:
                     "FrictionVelocity": self.friction_velocity}
         return {}
 
+    @property
+    def bodies(self) -> list[int]:
+        """The body (0-based) of each actuated joint: every URDF joint is a body, a mimic joint's
+        follows its leader."""
+        return [i for i, lead in enumerate(self.rigid_body["mimic_leader"]) if lead == 0]
+
+    def coupling(self):
+        """(T, offset): the bodies' positions q_bodies = T q + offset of the actuated joints' q
+        (T is NB x N; the identity without mimic joints)."""
+        import numpy as np
+        leader = self.rigid_body["mimic_leader"]
+        column = {b: k for k, b in enumerate(self.bodies)}
+        T = np.zeros((len(leader), self.n))
+        for i, lead in enumerate(leader):
+            if lead == 0:
+                T[i, column[i]] = 1.0
+            else:
+                T[i, column[lead - 1]] = self.rigid_body["mimic_multiplier"][i]
+        return T, np.array(self.rigid_body["mimic_offset"], dtype=float)
+
     def pinocchio_model(self, with_armature: bool = True):
-        """The robot as a pinocchio model, as the FMUs build it (the tests' reference)."""
+        """The robot as a pinocchio model of its bodies, mimic joints as joints of their own, the
+        rotor inertias on the actuated joints (the FMUs' model; the tests' reference)."""
         import pinocchio as pin
         model = pin.buildModelFromUrdf(str(self.urdf))
         if with_armature:
-            model.armature[:] = [d["Jm"] * d["GearRatio"] ** 2 for d in self.drives]
+            model.armature[:] = 0.0
+            for b, d in zip(self.bodies, self.drives):
+                model.armature[b] = d["Jm"] * d["GearRatio"] ** 2
         return model
+
+    def joint_inertia(self, q=None):
+        """The joint-space inertia of the actuated joints (T' M T, rotors included) at the
+        bodies' configuration q (default: the actuated joints at 0)."""
+        import pinocchio as pin
+        model = self.pinocchio_model()
+        T, offset = self.coupling()
+        if q is None:
+            q = T @ ([0.0] * self.n) + offset
+        M = pin.crba(model, model.createData(), _configuration(model, q))
+        M = np.triu(M) + np.triu(M, 1).T
+        return T.T @ M @ T
 
 
 def _axis(model, j: int, prismatic: bool) -> list[float]:
@@ -209,11 +249,6 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
             f"its root link {root!r} is a body (it has an <inertial>) not attached to a link named world"
         raise RobotError(f"{urdf}: {what}: a floating base (a legged robot's, a humanoid's) is not "
                          f"supported; if the robot stands fixed, --fixed-base welds {root!r} to the world")
-    mimics = [j for j in urdf_joints.values() if j.mimic is not None]
-    if mimics:
-        j = mimics[0]
-        raise RobotError(f"{urdf}: joint {j.name!r} mimics {j.mimic[0]!r}: mimic joints are not supported "
-                         "yet (they would move independently, not follow their leader)")
     with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
         try:
             model = pin.buildModelFromUrdf(str(urdf))
@@ -223,14 +258,14 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     if error is not None:
         detail = " ".join(line.strip() for line in said() if line.strip())
         raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
-    names, parent, jtype, axis, origin, mass, com, inertia = [], [], [], [], [], [], [], []
+    bodies, parent, jtype, axis, origin, mass, com, inertia = [], [], [], [], [], [], [], []
     for j in range(1, model.njoints):
         joint = model.joints[j]
         short = joint.shortname()
         if joint.nv != 1 or not short.startswith(("JointModelR", "JointModelP")):
             raise RobotError(f"{urdf}: joint {model.names[j]!r} is a {short}: only revolute, "
                              "continuous and prismatic joints are supported")
-        names.append(model.names[j])
+        bodies.append(model.names[j])
         parent.append(int(model.parents[j]))  # 0 is the base, as the FMUs count
         jtype.append(1 if short.startswith("JointModelP") else 0)
         axis += _axis(model, j, jtype[-1] == 1)
@@ -241,19 +276,40 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
         com += [float(x) for x in body.lever]
         I = body.inertia
         inertia += [float(I[a, b]) for a, b in ((0, 0), (0, 1), (1, 1), (0, 2), (1, 2), (2, 2))]
+    leader, multiplier, offset = _mimic(urdf, bodies, urdf_joints)
+    names = [b for b, lead in zip(bodies, leader) if lead == 0]
     if not names:
         raise RobotError(f"{urdf}: no actuated joints")
     if len(names) > MAX_JOINTS:
         raise RobotError(f"{urdf}: {len(names)} actuated joints, more than the {MAX_JOINTS} the FMUs take")
     g = model.gravity.linear
     rigid = {"parent": parent, "joint_type": jtype, "axis": axis, "origin": origin, "mass": mass,
-             "com": com, "inertia": inertia, "gravity": [float(x) for x in g]}
+             "com": com, "inertia": inertia, "gravity": [float(x) for x in g],
+             "mimic_leader": leader, "mimic_multiplier": multiplier, "mimic_offset": offset}
     joints = [urdf_joints.get(n, UrdfJoint(n, "revolute")) for n in names]
-    drives, friction_velocity, note = _drives(urdf, motors, names, joints, jtype, generic)
-    armature = [d["Jm"] * d["GearRatio"] ** 2 for d in drives]
-    diagonal = _check_inertia(model, names, armature, urdf)
-    limits = _limits(joints, diagonal)
-    return Robot(model.name, names, rigid, drives, friction_velocity, urdf, limits, note)
+    kinds = [k for k, lead in zip(jtype, leader) if lead == 0]
+    drives, friction_velocity, note = _drives(urdf, motors, names, joints, kinds, generic)
+    robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note)
+    robot.limits = _limits(joints, _check_inertia(robot, urdf))
+    return robot
+
+
+def _mimic(urdf: Path, bodies: list[str], urdf_joints: dict) -> tuple[list, list, list]:
+    """Per body: the 1-based body its joint follows (0: actuated), the multiplier, the offset."""
+    leader, multiplier, offset = [], [], []
+    for name in bodies:
+        j = urdf_joints.get(name)
+        if j is None or j.mimic is None:
+            leader.append(0), multiplier.append(1.0), offset.append(0.0)
+            continue
+        lead, mult, off = j.mimic
+        if lead not in bodies:
+            raise RobotError(f"{urdf}: joint {name!r} mimics {lead!r}, which is no actuated joint")
+        if urdf_joints[lead].mimic is not None:
+            raise RobotError(f"{urdf}: joint {name!r} mimics {lead!r}, itself a mimic joint: "
+                             "follow the joint that leads them both")
+        leader.append(bodies.index(lead) + 1), multiplier.append(float(mult)), offset.append(float(off))
+    return leader, multiplier, offset
 
 
 def _drives(urdf: Path, motors, names, joints, jtype, generic: bool):
@@ -309,30 +365,34 @@ def _limits(joints: list[UrdfJoint], diagonal: list[float]) -> dict:
             "EffortLimit": [j.effort if j.effort and j.effort > 0 else 0.0 for j in joints]}
 
 
-def _check_inertia(model, names, armature, urdf) -> list[float]:
+def _configuration(model, q):
+    """pinocchio's configuration of one value per joint (a continuous joint's: cos, sin)."""
+    import numpy as np
+    out = []
+    for j, value in zip(range(1, model.njoints), q):
+        out += [math.cos(value), math.sin(value)] if model.joints[j].nq == 2 else [value]
+    return np.array(out)
+
+
+def _check_inertia(robot: Robot, urdf) -> list[float]:
     """Refuse a robot whose joint-space inertia is singular (a joint that moves nothing with
     mass and has no rotor behind it): its accelerations would be infinite. Checked at the
     neutral configuration and at a few others, since a singularity may depend on the pose.
     Returns the diagonal at the neutral configuration."""
     import numpy as np
-    import pinocchio as pin
-    model = model.copy()
-    model.armature[:] = armature
-    data = model.createData()
-    configurations = [pin.neutral(model)]
-    if model.nq == model.nv:  # plain angles and lengths: a few poses besides
-        rng = np.random.default_rng(0)
-        configurations += [rng.uniform(-np.pi, np.pi, model.nq) for _ in range(3)]
+    T, offset = robot.coupling()
+    configurations = [np.zeros(robot.n)]
+    rng = np.random.default_rng(0)
+    configurations += [rng.uniform(-np.pi, np.pi, robot.n) for _ in range(3)]
     diagonal = None
     for q in configurations:
-        M = pin.crba(model, data, q)
-        M = np.triu(M) + np.triu(M, 1).T
+        M = robot.joint_inertia(T @ q + offset)
         if diagonal is None:
             diagonal = [float(x) for x in np.diag(M)]
         scale = max(1e-300, float(np.max(np.abs(np.diag(M)))))
         if np.linalg.eigvalsh(M).min() > 1e-12 * scale:
             continue
-        weak = [names[j] for j in range(model.nv) if M[j, j] <= 1e-12 * scale] or names
+        weak = [robot.joint_names[j] for j in range(robot.n) if M[j, j] <= 1e-12 * scale] or robot.joint_names
         raise RobotError(f"{urdf}: the joint-space inertia is singular at {', '.join(weak)}: nothing "
                          "with mass or inertia moves with the joint and no rotor is behind it; give its "
                          "link an <inertial> or its drive a rotor inertia Jm")

@@ -68,6 +68,7 @@ class Block:
     n: int
     variables: list[Variable]
     token: str = ""
+    bodies: int = 0    # NB: the rigid bodies of _robot.toml (N, plus a robot's mimic joints)
 
     def variable(self, name: str) -> Variable:
         for v in self.variables:
@@ -110,7 +111,8 @@ def _c_name(base: str) -> str:
 
 def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCKS_DIR) -> Block:
     """Expand the declaration of block `name` for n joints; `starts` overrides start values
-    (a scalar or one value per element), e.g. the robot data of the Plant."""
+    (a scalar or one value per element), e.g. the robot data of the Plant. NB, the number of
+    rigid bodies, is the length of starts' `parent` (N without one)."""
     path = Path(blocks_dir) / f"{name}.toml"
     try:
         spec = tomllib.loads(path.read_text())
@@ -118,8 +120,9 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
         raise SpecError(f"{path}: {e}") from None
     starts = dict(starts or {})
     continuous = spec.get("interface", "discrete") == "continuous"
+    nb = len(starts["parent"]) if isinstance(starts.get("parent"), list) else n
     block = Block(spec["name"], spec.get("description", ""), list(spec.get("sources", [])),
-                  continuous, float(spec.get("step", 0.01)), n, [])
+                  continuous, float(spec.get("step", 0.01)), n, [], bodies=nb)
     offsets = {"Real": 0, "Integer": 0, "Boolean": 0}
     declared = {}
     variables = []
@@ -134,7 +137,7 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
             raise SpecError(f"{name}.{base}: unknown type {type_}")
         if caus not in CAUSALITIES:
             raise SpecError(f"{name}.{base}: unknown causality {caus}")
-        size = None if d.get("size") is None else _arithmetic(d["size"], {"N": n}, f"{name}.{base} size")
+        size = None if d.get("size") is None else _arithmetic(d["size"], {"N": n, "NB": nb}, f"{name}.{base} size")
         if caus in ("parameter", "calculatedParameter"):
             variability = d.get("variability", "fixed")
         elif type_ == "Real" and continuous and d.get("variability") != "discrete":
@@ -400,6 +403,7 @@ def c_header(block: Block) -> str:
              f'#define MODEL_NAME "{block.name}"',
              f'#define INSTANTIATION_TOKEN "{block.token}"',
              f"#define N_JOINTS {block.n}",
+             f"#define N_BODIES {block.bodies}",
              f"#define NUM_REALS {nr}", f"#define NUM_INTEGERS {ni}", f"#define NUM_BOOLEANS {nb}",
              f"#define NUM_STATES {len(block.states)}",
              f"#define NUM_VARIABLES {len(block.variables) + 1}",

@@ -114,9 +114,10 @@ class Gateway(Component):
         # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
         self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
         self.limits = None
-        if soft_limits:
-            model = self.robot.pinocchio_model()
-            self.limits = list(zip(model.lowerPositionLimit, model.upperPositionLimit))
+        if soft_limits:  # the URDF's <limit lower upper> of each actuated joint
+            lim = self.robot.limits
+            self.limits = [(lo, hi) if stops else (-math.inf, math.inf)
+                           for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
         self.initial = [float(x) for x in (initial_position or [0.0] * n)]  # where count 0 is
         if len(self.initial) != n:
             raise ComponentError(f"{name}: initial_position needs {n} values")

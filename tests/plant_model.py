@@ -10,11 +10,14 @@ import pinocchio as pin
 
 
 def configuration(model, q):
-    """pinocchio's configuration of joint angles or lengths q (one per joint): a continuous
-    joint's is (cos q, sin q)."""
-    out = []
-    for j, value in zip(range(1, model.njoints), q):
-        out += [np.cos(value), np.sin(value)] if model.joints[j].nq == 2 else [value]
+    """pinocchio's configuration of joint angles or lengths q (one per joint with a coordinate):
+    a continuous joint's is (cos q, sin q)."""
+    out, values = [], iter(q)
+    for j in range(1, model.njoints):
+        nq = model.joints[j].nq  # 0 for a mimic joint of a model built with mimic=True
+        if nq:
+            value = next(values)
+            out += [np.cos(value), np.sin(value)] if nq == 2 else [value]
     return np.array(out)
 
 
@@ -28,7 +31,10 @@ class PlantODE:
         for k, v in drive_overrides.items():
             d[k] = np.broadcast_to(np.asarray(v, dtype=float), (self.n,)).copy()
         self.d = d
-        self.model.armature[:] = d["Jm"] * d["GearRatio"] ** 2
+        self.model.armature[:] = 0.0
+        for b, a in zip(robot.bodies, d["Jm"] * d["GearRatio"] ** 2):
+            self.model.armature[b] = a
+        self.T, self.offset = robot.coupling()  # mimic joints: the bodies follow the joints
         self.vc = robot.friction_velocity
 
     def torque(self, qd, current, q=None):
@@ -57,7 +63,17 @@ class PlantODE:
         q, qd, i = x[:n], x[n:2 * n], x[2 * n:]
         v = np.clip(voltage, -d["V_max"], d["V_max"])
         di = (v - d["R"] * i - d["Kb"] * d["GearRatio"] * qd) / d["L"]
-        qdd = pin.aba(self.model, self.data, self.configuration(q), qd, self.torque(qd, i, q))
+        tau = self.torque(qd, i, q)
+        if self.T.shape[0] == n:  # no mimic joints
+            qdd = pin.aba(self.model, self.data, self.configuration(q), qd, tau)
+        else:  # the reduced dynamics of the actuated joints: (T' M T) qdd = T' (tau_bodies - nle)
+            qb = self.configuration(self.T @ q + self.offset)
+            M = pin.crba(self.model, self.data, qb)
+            M = np.triu(M) + np.triu(M, 1).T
+            nle = pin.rnea(self.model, self.data, qb, self.T @ qd, np.zeros(self.T.shape[0]))
+            tau_b = np.zeros(self.T.shape[0])
+            tau_b[self.robot.bodies] = tau
+            qdd = np.linalg.solve(self.T.T @ M @ self.T, self.T.T @ (tau_b - nle))
         return np.concatenate([qd, qdd, di])
 
     def energy(self, q, qd):

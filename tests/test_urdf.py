@@ -54,6 +54,11 @@ FIXTURES = {
     # links without <inertial> inside the chain, carried by a massive tip
     "no-inertial": joint("j1", "revolute", "world", "a") + link("a", 0) + joint("j2", "revolute", "a", "b", axis="0 1 0")
                    + link("b"),
+    # a gripper: the right finger follows the left one (q_right = -q_left + 0.01)
+    "mimic": joint("wrist", "revolute", "world", "a") + link("a")
+             + joint("left", "prismatic", "a", "l", axis="0 1 0", xyz="0 0.05 0.1") + link("l", 0.2)
+             + joint("right", "prismatic", "a", "r", axis="0 1 0", xyz="0 -0.05 0.1",
+                     extra='<mimic joint="left" multiplier="-1" offset="0.01"/>') + link("r", 0.3),
 }
 
 
@@ -83,7 +88,8 @@ def test_each_joint_kind_against_pinocchio(built, name):
         assert np.linalg.norm(dx[n:2 * n] - expected[n:2 * n]) <= 1e-9 * max(1.0, np.linalg.norm(expected[n:2 * n]))
     model = FMU(paths["RobotModel"]).instantiate("m")
     model.initialize(0.0, 0.01)
-    pm = r.pinocchio_model()
+    pm = pin.buildModelFromUrdf(str(r.urdf), mimic=True)  # pinocchio's own mimic joints
+    pm.armature[:] = [d["Jm"] * d["GearRatio"] ** 2 for d in r.drives]
     data = pm.createData()
     for _ in range(5):
         x = rng.uniform(-1, 1, 3 * n)
@@ -94,9 +100,62 @@ def test_each_joint_kind_against_pinocchio(built, name):
     model.terminate()
 
 
+def test_a_mimic_joint_follows_its_leader(built):
+    """The gripper's right finger is no joint of the FMUs (two actuated joints, two drives);
+    the Plant's accelerations and the RobotModel's torques are pinocchio's own with its mimic
+    joints (buildModelFromUrdf(mimic=True): CRBA and RNEA)."""
+    r, paths, tmp = built["mimic"]
+    assert r.joint_names == ["wrist", "left"] and len(r.drives) == 2
+    model = pin.buildModelFromUrdf(str(r.urdf), mimic=True)
+    assert [model.joints[j].shortname() for j in range(1, model.njoints)][-1] == "JointModelMimic"
+    model.armature[:] = [d["Jm"] * d["GearRatio"] ** 2 for d in r.drives]
+    data = model.createData()
+    me = ModelExchange(paths["Plant"], tmp / "mimic-me")
+    rm = FMU(paths["RobotModel"]).instantiate("m")
+    rm.initialize(0.0, 0.01)
+    ref = PlantODE(r)
+    rng = np.random.default_rng(7)
+    for _ in range(10):
+        q, qd, i = rng.uniform(-0.5, 0.5, 2), rng.uniform(-1, 1, 2), rng.uniform(-1, 1, 2)
+        tau = ref.torque(qd, i, q)
+        M = pin.crba(model, data, q)
+        M = np.triu(M) + np.triu(M, 1).T
+        want = np.linalg.solve(M, tau - pin.rnea(model, data, q, qd, np.zeros(2)))
+        got = me.derivatives(np.concatenate([q, qd, i]))[2:4]
+        assert np.linalg.norm(got - want) <= 1e-9 * np.linalg.norm(want)
+        qdd = rng.uniform(-1, 1, 2)
+        rm.set(**{f"In[{k + 1}]": float(v) for k, v in enumerate(np.concatenate([q, qd, qdd]))})
+        assert np.allclose(rm.get("Out[1]", "Out[2]"), pin.rnea(model, data, q, qd, qdd), rtol=0, atol=1e-12)
+    rm.terminate()
+
+
+def test_two_fingers_on_one_slide_by_hand(tmp_path):
+    """Two fingers on a horizontal slide, the second mirroring the first: the motor accelerates
+    both masses and its rotor, qdd = G Kt i / (m_left + m_right + Jm G^2); in co-simulation the
+    pair moves as one finger of both masses."""
+    body = (joint("left", "prismatic", "world", "l", axis="0 1 0") + link("l", 0.2)
+            + joint("right", "prismatic", "world", "r", axis="0 1 0", extra='<mimic joint="left" multiplier="-1"/>')
+            + link("r", 0.3))
+    r = robot.load(urdf(tmp_path, "slide", body))
+    plant = build.build([build.Request("Plant", 1, r.starts("Plant"))], tmp_path / "mimic", (2,))[0]
+    me = ModelExchange(plant, tmp_path / "me")
+    d = r.drives[0]
+    qdd = me.derivatives(np.array([0.01, 0.0, 0.5]))[1]
+    assert qdd == pytest.approx(d["GearRatio"] * d["Kt"] * 0.5 / (0.2 + 0.3 + d["Jm"] * d["GearRatio"] ** 2), rel=1e-12)
+    # in co-simulation: the same run as one finger carrying both masses (the same drive)
+    lumped = urdf(tmp_path, "lumped", joint("left", "prismatic", "world", "l", axis="0 1 0") + link("l", 0.5))
+    one = build.build([build.Request("Plant", 1, robot.load(lumped).starts("Plant"))], tmp_path / "lumped", (2,))[0]
+    runs = []
+    for path in (plant, one):
+        comp = FMU(path).instantiate("plant", {"voltage[1]": 6.0, "HasStops[1]": False})
+        runs.append(master.Sampler({"plant": comp}, [], 0.01).run(0.5, [("plant", "q[1]")])["plant.q[1]"])
+    assert abs(runs[0][-1]) > 0.05 and np.max(np.abs(runs[0] - runs[1])) <= 1e-9
+
+
 @pytest.mark.parametrize("body, motors, message", [
-    (joint("j", "revolute", "world", "a") + link("a") + joint("m", "revolute", "a", "b", extra='<mimic joint="j" multiplier="-1"/>') + link("b"),
-     None, "joint 'm' mimics 'j': mimic joints are not supported yet"),
+    (joint("j", "revolute", "world", "a") + link("a") + joint("m", "revolute", "a", "b", extra='<mimic joint="j"/>')
+     + link("b") + joint("mm", "revolute", "b", "c", extra='<mimic joint="m"/>') + link("c"),
+     None, "joint 'mm' mimics 'm', itself a mimic joint"),
     (joint("free", "floating", "world", "a", limit=False) + link("a"),
      None, "joint 'free' is floating: a floating base (a legged robot's, a humanoid's) is not supported"),
     # a massless link with no rotor behind it (generic drives have one: that builds)
