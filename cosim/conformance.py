@@ -201,6 +201,13 @@ def _indicators(inst: Instance) -> list[float]:
 def _calls_for(ctx: Context) -> dict[str, tuple]:
     b = ctx.bin
     calls = {"enter_init": (0.0,), "exit_init": (), "terminate": ()}
+    settable = next((v for v in b.variables if v.causality == "input"), None)
+    if settable is not None:  # an input at its start value: refused only for the state
+        start = next((x.start for x in b.md.modelVariables if x.valueReference == settable.vr
+                      and x.name == settable.name), None)
+        value = {"Real": float, "Integer": int, "Boolean": lambda x: int(x in (True, "true", 1, "1"))}[
+            settable.type](start if start is not None else 0)
+        calls["set"] = (settable.type, [settable.vr], [value])
     if ctx.interface == "CS":
         calls["do_step"] = (0.0, ctx.h)
     else:
