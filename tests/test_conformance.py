@@ -123,3 +123,15 @@ def test_timing_agrees_with_the_profile_and_the_verdict_flips(janus, workdir, tm
     assert code == 1 and not blown["fits"] and blown["verdict"].startswith(f"does not fit {tight * 1e3:g} ms")
     suite = ET.parse(tmp_path / "tight.xml").getroot().find("testsuite")
     assert suite.get("failures") == "1" and suite.find("testcase/failure") is not None
+
+
+def test_timing_with_inputs_from_a_file(tmp_path, capsys):
+    fmu = testfmus.build(tmp_path, "decay")
+    csv = tmp_path / "in.csv"
+    csv.write_text("time,u\n0,0\n0.5,1\n1,-1\n")
+    code, report = _timing([str(fmu), "--inputs", str(csv), "--samples", "500"], tmp_path, capsys, "decay")
+    assert code == 0 and report["loop"] == "compiled cycle" and report["period"] == 0.01  # its default step
+    assert {"Decay: fmi2SetReal (1)", "Decay: fmi2GetReal (1)", "Decay: doStep"} <= set(report["calls"])
+    csv.write_text("time,nothing\n0,0\n")
+    assert main(["timing", str(fmu), "--inputs", str(csv)]) == 2
+    assert "'nothing' is no input of Decay.fmu" in capsys.readouterr().err
