@@ -333,10 +333,8 @@ class Sampler:
                         python_sample(k, t)
                         current = k + 1
                     else:  # natively up to the next command, for at most 0.2 s
-                        n = 1 if pacer else steps + 1 - k
-                        if next_action < len(actions):
-                            due = int(math.ceil((actions[next_action][0] - start_time) / h - 1e-9))
-                            n = min(n, max(1, due - k))
+                        due = actions[next_action][0] if next_action < len(actions) else None
+                        n = 1 if pacer else _samples_until(k, steps, due, start_time, h)
                         written, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
                                                      op_ns if profile else None)
                         done = current = k + written
@@ -416,6 +414,15 @@ class Sampler:
             return NativeCycle(self, record)
         except LookupError:
             return None
+
+
+def _samples_until(k: int, steps: int, due: float | None, start_time: float, h: float) -> int:
+    """How many samples from sample k the compiled cycle may run before the scenario command
+    due at `due` (None: none left), at least one."""
+    n = steps + 1 - k
+    if due is not None:
+        n = min(n, max(1, int(math.ceil((due - start_time) / h - 1e-9)) - k))
+    return n
 
 
 def _record_row(row, t: float, readers) -> None:

@@ -16,8 +16,10 @@ import numpy as np
 
 
 def percentiles(values_us: np.ndarray) -> dict:
-    return {"p50": float(np.percentile(values_us, 50)), "p99": float(np.percentile(values_us, 99)),
-            "max": float(np.max(values_us))}
+    """p50, p99, p99.9 and the maximum of a series of microseconds."""
+    out = {f"p{q:g}": float(np.percentile(values_us, q)) for q in (50, 99, 99.9)}
+    out["max"] = float(np.max(values_us))
+    return out
 
 
 class Profile:
@@ -186,16 +188,6 @@ def steal_fraction(before: list[int] | None, after: list[int] | None) -> float |
     return delta[7] / total if total > 0 else 0.0
 
 
-TAILS = (50, 99, 99.9)
-
-
-def tails(us: np.ndarray) -> dict:
-    """p50, p99, p99.9 and the maximum of a series of microseconds."""
-    out = {f"p{q:g}": float(np.percentile(us, q)) for q in TAILS}
-    out["max"] = float(np.max(us))
-    return out
-
-
 class Budget:
     """What `cosim timing` measured: every FMI call of every sample (the compiled cycle's own
     clock where it runs, the Python loop's otherwise), per component and per sample, and the
@@ -243,7 +235,7 @@ class Budget:
                  f"{'us':<44}{'p50':>9}{'p99':>9}{'p99.9':>9}{'max':>9}"]
 
         def row(label, us):
-            t = tails(us)
+            t = percentiles(us)
             return f"{label:<44}" + "".join(f"{t[k]:>9.2f}" for k in ("p50", "p99", "p99.9", "max"))
         if len(self.per_component) > 1:  # a system: per component (each call is in the JSON)
             lines += [row(f"{c} (its calls and its step)", us) for c, us in self.per_component.items()]
@@ -259,9 +251,9 @@ class Budget:
     def as_dict(self) -> dict:
         return {"target": self.target, "period": self.period, "samples": self.samples, "loop": self.loop,
                 "steal": self.steal, "percentile": self.percentile, "fits": self.fits, "over": self.over,
-                "verdict": self.verdict(), "calls": {label: tails(us) for label, us in self.calls},
-                "components": {c: tails(us) for c, us in self.per_component.items()},
-                "cycle": tails(self.exchange_us), "sample": tails(self.total_us),
+                "verdict": self.verdict(), "calls": {label: percentiles(us) for label, us in self.calls},
+                "components": {c: percentiles(us) for c, us in self.per_component.items()},
+                "cycle": percentiles(self.exchange_us), "sample": percentiles(self.total_us),
                 "cold_us": float(self.total_us[0])}
 
     def junit(self, path: str | Path) -> None:
