@@ -64,18 +64,19 @@ def _parameter_set(name: str, items, indent: str) -> list[str]:
 
 
 def _annotations(spec: SystemSpec) -> list[str]:
-    """The system's annotations: ours (the period, what to record) and OMSimulator's (its
-    fixed-step master at the period)."""
+    """The system's annotations: OMSimulator's (its fixed-step master at the period) first,
+    since OMSimulator reads only the first annotation of a system and aborts on an SSD it
+    cannot place; then ours (the period, what to record)."""
     def signals(tag, items):
         return "".join(f'<rc:{tag} name={quoteattr(f"{c}.{p}")}/>' for c, p in items)
     return ["    <ssd:Annotations>",
-            f'      <ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
-            f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
-            f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation>',
             f'      <ssc:Annotation type="org.openmodelica"><oms:Annotations xmlns:oms="{OMS_NS}">'
             f'<oms:SimulationInformation><oms:FixedStepMaster description="oms-ma" stepSize="{spec.period!r}" '
             'absoluteTolerance="0.0001" relativeTolerance="0.0001"/></oms:SimulationInformation>'
             '</oms:Annotations></ssc:Annotation>',
+            f'      <ssc:Annotation type="{ANNOTATION}"><rc:Sampler xmlns:rc="{ROBOCOSIM_NS}" '
+            f'period="{spec.period!r}">{signals("Desired", spec.desired)}{signals("Measured", spec.measured)}'
+            f'{signals("Signal", spec.signals)}</rc:Sampler></ssc:Annotation>',
             "    </ssd:Annotations>"]
 
 

@@ -1,4 +1,9 @@
 """SSP export and import, against FMPy's SSP master; FMUs this project did not build."""
+import csv
+import json
+import os
+import subprocess
+import sys
 import zipfile
 from collections import defaultdict
 from pathlib import Path
@@ -6,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import master, ssp, system
+from cosim import master, scenario, ssp, system
 from cosim.component import Port, PythonComponent
 from cosim.fmu import FMU
 
@@ -130,7 +135,7 @@ def test_the_export_is_what_other_ssp_tools_need(janus_ssp):
     assert root.find("ssd:Annotations", ssp.NS) is None           # annotations inside the system
     system_ = root.find("ssd:System", ssp.NS)
     types = [a.get("type") for a in system_.findall("ssd:Annotations/ssc:Annotation", ssp.NS)]
-    assert types == [ssp.ANNOTATION, "org.openmodelica"]
+    assert types == ["org.openmodelica", ssp.ANNOTATION]  # OMSimulator reads only the first
     master_ = system_.find(".//{%s}FixedStepMaster" % ssp.OMS_NS)
     assert float(master_.get("stepSize")) == spec.period
     for c in system_.findall("ssd:Elements/ssd:Component", ssp.NS):
@@ -298,3 +303,68 @@ def test_another_tools_ssp_runs(tmp_path):
     res = sampler.run(1.0, spec.signals + [("b", "x")])
     assert res["a.x"][-1] == pytest.approx(np.exp(-2.0), rel=1e-12)  # x' = -2 x, stepped exactly
     assert 0 < res["b.x"][-1] < 1
+
+
+#: the third-party tools the interop tests run (../shared/tools from the repository root)
+TOOLS = Path(os.environ.get("ROBOCOSIM_TOOLS", ROOT.parent / "shared" / "tools"))
+
+
+@pytest.fixture(scope="module")
+def omsimulator() -> Path:
+    home = TOOLS / "omsimulator"
+    if not (home / "bin" / "OMSimulator").is_file():
+        pytest.skip(f"OMSimulator is not at {home} (set ROBOCOSIM_TOOLS to the folder that has omsimulator/)")
+    return home
+
+
+def _port_order(spec, stop, table=None):
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period)
+    rows = sampler.run(stop, [("plant", "q[1]"), ("plant", "q[2]")], table).rows
+    return rows[:, 0], rows[:, 1:]
+
+
+def _omsimulator_csv(path: Path):
+    """Time and plant.q of OMSimulator's result file, the last row of each time (it repeats a
+    row at events)."""
+    with open(path) as f:
+        reader = csv.reader(f)
+        header = [h.strip() for h in next(reader)]
+        columns = [next(k for k, h in enumerate(header) if h.endswith(f".plant.q[{i}]")) for i in (1, 2)]
+        last = {float(r[0]): [float(r[k]) for k in columns] for r in reader}
+    times = sorted(last)
+    return np.array(times), np.array([last[t] for t in times])
+
+
+@pytest.mark.parametrize("file", ["pid.toml", "pidff.toml"])
+def test_omsimulator_runs_the_export_unchanged(janus, omsimulator, file, tmp_path):
+    """OpenModelica's OMSimulator imports the exported package as it is: 10 s from rest on its
+    command line, and the whole of Table 2 through its C API with the scenario's commands set
+    between steps. Its master (oms-ma, from our annotation) orders the blocks by their
+    connections as our port order does: the joint positions agree to 1e-6 rad."""
+    spec = system.load(ROOT / "examples" / "janus" / file, fmu_dir=janus.paths[0].parent)
+    path = ssp.export(spec, tmp_path / "janus.ssp")
+    run = subprocess.run([str(omsimulator / "bin" / "OMSimulator"), str(path), "--stopTime=10",
+                          "--stepSize=0.01", "--mode=cs", f"--resultFile={tmp_path / 'oms.csv'}"],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    said = run.stdout + run.stderr
+    assert run.returncode == 0 and "error:" not in said, said[-2000:]  # it exits 0 on errors
+    t_theirs, theirs = _omsimulator_csv(tmp_path / "oms.csv")
+    t_ours, ours = _port_order(spec, 10.0)
+    assert np.allclose(t_theirs, t_ours, rtol=0, atol=1e-9)
+    print(file, "from rest: largest difference", np.max(np.abs(theirs - ours)), "rad")
+    assert np.max(np.abs(theirs - ours)) <= 1e-9  # the motion from rest is small (PID+FF: 3 urad)
+
+    table2 = ROOT / "examples" / "janus" / "table2.toml"
+    lib = omsimulator / "lib" / "x86_64-linux-gnu" / "libOMSimulator.so"
+    run = subprocess.run([sys.executable, str(Path(__file__).parent / "omsimulator.py"), str(lib), str(path),
+                          str(table2), "60", str(tmp_path / "table2.json"), str(tmp_path)],
+                         cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0 and "error:" not in run.stdout + run.stderr, (run.stdout + run.stderr)[-2000:]
+    result = json.loads((tmp_path / "table2.json").read_text())
+    assert result["period"] == spec.period
+    t_ours, ours = _port_order(spec, 60.0, scenario.load(table2))
+    assert np.allclose(result["time"], t_ours, rtol=0, atol=1e-9)
+    theirs = np.array(result["q"])
+    print(file, "Table 2: largest difference", np.max(np.abs(theirs - ours)), "rad")
+    assert np.max(np.abs(theirs - ours)) <= 1e-6
+    assert np.max(np.abs(ours)) > 3.9  # Table 2's moves were made (4 rad at 52 s)
