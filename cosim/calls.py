@@ -4,13 +4,16 @@ engine under the robustness fuzzer of the test suite and of `cosim validate --co
 
 A sequence is a list of calls (`Call`), made on one instance through ctypes with nothing in
 between (no FMPy checks), while a shadow of the standard's state machine follows them. Each
-call is checked for what the standard makes certain, whatever the FMU:
+call is checked for what the standard makes certain, whatever the FMU, and each finding names
+the clause it rests on (`CLAUSES`):
 - the status is one of OK, Warning, Discard, Error, Fatal;
-- a call the state machine forbids in the current state returns Error (FMI 2.0 section 2.1.3,
-  FMI 3.0 section 2.2.3), and after an Error only getters, reset and free are allowed;
-- a Real output, local, state or derivative read with status OK is finite (but in the Error
-  state, where the standard leaves getters only for debugging);
-- a get or set of a value reference that is no variable's returns Error.
+- a call that the state machine does not have in the current state is not answered with OK or
+  Warning: those would claim a transition that does not exist (the refusal is Error);
+- after an Error only the calls the standard leaves open are answered with OK;
+- a get or set of a value reference that is no variable's is not answered with OK.
+Beyond the standard, and reported apart as advice (`Outcome.advice`): a Real output, local,
+state or derivative read as NaN or infinite with status OK. No FMI clause forbids it; it is
+this project's rule for its own FMUs, which the test suite holds them to.
 Where the standard leaves the FMU a choice (refusing a value, say), any status is accepted and
 the shadow follows what the FMU answered. The calls are chosen by a `Chooser`: random with a
 seed, or hypothesis's data for shrinking to the shortest failing sequence.
@@ -45,6 +48,34 @@ ALLOWED = {
 #: calls that no state forbids outright (each may still refuse its arguments)
 ANY_STATE = {"get", "reset", "set_logging", "get_states", "get_derivatives"}
 AFTER_ERROR = {"get", "reset", "set_logging", "get_states", "get_derivatives"}
+#: the clause each kind of finding rests on, per FMI version (section numbers of FMI 2.0.5 and
+#: FMI 3.0.2, with their titles)
+CLAUSES = {
+    "state": {2: "FMI 2.0.5 §3.2.3 and §4.2.4, the state machines of Model Exchange and Co-Simulation",
+              3: "FMI 3.0.2 §2.3, §3.2 and §4.2, the common, Model Exchange and Co-Simulation states"},
+    "event mode": {3: "FMI 3.0.2 §4.2.1 Step Mode: fmi3EnterEventMode must not be called when "
+                      "eventModeUsed = false"},
+    "after error": {2: "FMI 2.0.5 §2.1.3 Status Returned by Functions: after fmi2Error only fmi2Get*, "
+                       "fmi2Reset, fmi2FreeInstance and fmi2SetFMUstate",
+                    3: "FMI 3.0.2 §2.3.1 FMU State Setable: an fmi3Error takes the instance to Terminated"},
+    "status": {2: "FMI 2.0.5 §2.1.3 Status Returned by Functions", 3: "FMI 3.0.2 §2.2.3 Status Returned by Functions"},
+    "value reference": {2: "FMI 2.0.5 §2.1.7 Getting and Setting Variable Values: the value references "
+                           "of modelDescription.xml",
+                        3: "FMI 3.0.2 §2.2.6 Getting and Setting Variable Values: the value references "
+                           "of modelDescription.xml"},
+    "instantiate": {2: "FMI 2.0.5 §2.1.5 Creation, Destruction and Logging of FMU Instances",
+                    3: "FMI 3.0.2 §2.3.1 FMU State Setable: fmi3Instantiate*, fmi3FreeInstance"},
+    "legal run": {2: "FMI 2.0.5 §3.2.3 and §4.2.4: a legal calling sequence",
+                  3: "FMI 3.0.2 §2.3, §3.2 and §4.2: a legal calling sequence"},
+}
+#: what no clause requires: this project's rule for its own FMUs, reported as advice
+FINITE_RULE = "robocosim's rule for its own FMUs (no FMI clause forbids it): values read with OK are finite"
+
+
+def clause(topic: str, version: int) -> str:
+    return CLAUSES[topic].get(version) or CLAUSES[topic][max(CLAUSES[topic])]
+
+
 ME_ONLY = {"enter_event", "update_discrete", "enter_continuous", "set_time", "set_states",
            "completed_step", "get_states", "get_derivatives"}
 
@@ -71,6 +102,7 @@ class Call:
 class Outcome:
     calls: list[str] = field(default_factory=list)     # "call -> status" in order
     findings: list[str] = field(default_factory=list)  # violations of the standard
+    advice: list[str] = field(default_factory=list)    # beyond the standard (FINITE_RULE)
     messages: list[str] = field(default_factory=list)  # what the FMU logged
 
 
@@ -107,7 +139,14 @@ class Binary:
         self.variables = [Variable(v.name, v.valueReference, _TYPES[v.type], v.causality, v.variability)
                           for v in md.modelVariables if v.type in _TYPES and not getattr(v, "shape", None)]
         self.all_vrs = {v.valueReference for v in md.modelVariables}
-        self.nx = len(md.derivatives)
+        de = md.defaultExperiment
+        self.step = float(de.stepSize) if de is not None and de.stepSize else 0.01  # a master's step
+        self.nx = sum(math.prod(getattr(d.variable, "shape", None) or (1,)) for d in md.derivatives)
+        resources = self.dir / "resources"
+        # FMI 2 (§2.1.5): a file URI, mandatory; FMI 3: the folder's path with a separator at the
+        # end, or NULL when the FMU has no resources folder
+        self.resources = (resources.resolve().as_uri().encode() if self.version == 2 else
+                          (f"{resources.resolve()}/".encode() if resources.is_dir() else None))
         self.nz = md.numberOfEventIndicators or 0
         self._declare()
 
@@ -174,17 +213,23 @@ def fmi2_callbacks(record):
 class Instance:
     """One instance of a Binary and the shadow of its state; `call` makes one Call."""
 
-    def __init__(self, binary: Binary, interface: str = "CS", name: str = "fuzzed"):
+    #: called with each call's text before it is made (the conformance child tells its parent)
+    announce = None
+
+    def __init__(self, binary: Binary, interface: str = "CS", name: str = "fuzzed",
+                 token: bytes | None = None, expect_failure: bool = False):
         self.bin, self.interface, self.outcome = binary, interface, Outcome()
         self.state, self.time = INSTANTIATED, 0.0
         self.discrete_needed, self.next_event, self.step_event = False, None, False
+        self.terminate_requested = False  # FMI 3 doStep's terminateSimulation
+        token = binary.token if token is None else token
         self._keep = []
         out = self.outcome
         if binary.version == 2:
             cb = fmi2_callbacks(lambda status, category, message: out.messages.append(message))
             self._keep.append(cb)
             self.handle = binary.function("Instantiate")(name.encode(), 0 if interface == "ME" else 1,
-                                                         binary.token, None, C.byref(cb), 0, 0)
+                                                         token, binary.resources, C.byref(cb), 0, 0)
         else:
             import fmpy.fmi3 as f3
 
@@ -195,11 +240,11 @@ class Instance:
             logger = C.cast(cb, C.c_void_p)
             if interface == "ME":
                 self.handle = binary.function("InstantiateModelExchange")(
-                    name.encode(), binary.token, None, False, False, None, logger)
+                    name.encode(), token, binary.resources, False, False, None, logger)
             else:
                 self.handle = binary.function("InstantiateCoSimulation")(
-                    name.encode(), binary.token, None, False, False, False, False, None, 0, None, logger, None)
-        if not self.handle:
+                    name.encode(), token, binary.resources, False, False, False, False, None, 0, None, logger, None)
+        if not self.handle and not expect_failure:
             out.findings.append(f"instantiate ({interface}) failed: {out.messages[-1:] or 'no message'}")
 
     # ---------------------------------------------------------------------------- calls
@@ -207,6 +252,8 @@ class Instance:
         """Make the call; None if this FMU has no such function. Findings go to outcome."""
         kind = call.kind
         before = self.state
+        if Instance.announce is not None:
+            Instance.announce(f"{call}")
         result = getattr(self, f"_{kind}")(*call.args)
         if result is None:
             return None
@@ -216,30 +263,38 @@ class Instance:
         return status
 
     def _check(self, call, before, status, values):
-        found = self.outcome.findings
+        found, v = self.outcome.findings, self.bin.version
         kind = call.kind
         if status not in (OK, WARNING, DISCARD, ERROR, FATAL):
-            found.append(f"{call} in {before}: status {status} is not an FMI status")
+            found.append(f"{call} in {before}: status {status} is not an FMI status ({clause('status', v)})")
             return
-        forbidden = (kind in ALLOWED and before not in ALLOWED[kind]) or \
-                    (before == FAILED and kind not in AFTER_ERROR) or \
-                    (kind in ME_ONLY and self.interface != "ME") or \
-                    (kind == "do_step" and self.interface == "ME")
+        forbidden = self._forbidden(kind, before)
         if forbidden and status < ERROR:
-            found.append(f"{call} in state {before} returned {status}, not Error")
+            found.append(f"{call} in state {before} returned {status}, not Error ({clause(forbidden, v)})")
         if kind in ("get", "set") and status < ERROR:
             unknown = [vr for vr in call.args[1] if vr not in self.bin.all_vrs]
             if unknown:
                 found.append(f"{call} in {before}: unknown value reference {unknown[0]} accepted "
-                             f"with status {status}, not Error")
+                             f"with status {status}, not Error ({clause('value reference', v)})")
         if status >= ERROR:
             self.state = FAILED
         elif status <= WARNING and values is not None and before != FAILED:  # Error: debugging values
             for name, value in values:
                 if isinstance(value, float) and not math.isfinite(value):
-                    found.append(f"{call} in {before}: {name} = {value} with status {status}")
+                    self.outcome.advice.append(f"{call} in {before}: {name} = {value} with status {status} "
+                                               f"({FINITE_RULE})")
         if status <= WARNING and not forbidden:
             self._advance(kind, call.args)
+
+    def _forbidden(self, kind: str, before: str) -> str | None:
+        """The CLAUSES topic that forbids this call in this state, or None where it is allowed."""
+        if before == FAILED and kind not in AFTER_ERROR:
+            return "after error"
+        if (kind in ME_ONLY and self.interface != "ME") or (kind == "do_step" and self.interface == "ME"):
+            return "event mode" if kind == "enter_event" and before == STEP else "state"
+        if kind in ALLOWED and before not in ALLOWED[kind]:
+            return "state"
+        return None
 
     def _advance(self, kind, args):
         me = self.interface == "ME"
@@ -284,9 +339,11 @@ class Instance:
     def _do_step(self, t, h):
         if self.bin.version == 2:
             return self._f("DoStep")(self.handle, t, h, 1)
-        flags = [C.c_bool() for _ in range(3)]
+        flags = [C.c_bool() for _ in range(3)]  # eventHandlingNeeded, terminateSimulation, earlyReturn
         last = C.c_double()
-        return self._f("DoStep")(self.handle, t, h, True, *[C.byref(x) for x in flags], C.byref(last))
+        status = self._f("DoStep")(self.handle, t, h, True, *[C.byref(x) for x in flags], C.byref(last))
+        self.terminate_requested = bool(flags[1].value) and status <= WARNING
+        return status
 
     def _terminate(self):
         return self._f("Terminate")(self.handle)
@@ -388,9 +445,11 @@ NEXT = {INSTANTIATED: ["set", "enter_init"], INITIALIZATION: ["set", "get", "exi
         TERMINATED: ["reset", "get"], FAILED: ["reset", "reset", "get"]}
 
 
-def random_call(inst: Instance, choose) -> Call:
-    """One call for this instance: mostly the next legal one, with bad arguments, and calls in
-    the wrong state mixed in."""
+def random_call(inst: Instance, choose, hostile: bool = True) -> Call:
+    """One call for this instance: mostly the next legal one, and calls in the wrong state
+    mixed in; hostile, with arguments no importer should pass too (NaN and infinite times,
+    steps of zero, of 1e7 s, a communication point that jumps), which the standard leaves
+    undefined and a robust FMU refuses."""
     b = inst.bin
     kinds = ["get", "set", "enter_init", "exit_init", "terminate", "reset", "set_logging"]
     kinds += ["do_step"] if inst.interface == "CS" else sorted(ME_ONLY)
@@ -408,13 +467,15 @@ def random_call(inst: Instance, choose) -> Call:
                   choose.pick([0, 1]) for _ in vrs]
         return Call(kind, (type_, vrs, values))
     if kind == "enter_init":
-        return Call(kind, (choose.pick([0.0] * 8 + [1.5, -1.0, math.nan, math.inf]),))
+        return Call(kind, (choose.pick([0.0] * 8 + [1.5, -1.0] + ([math.nan, math.inf] if hostile else [])),))
     if kind == "do_step":
+        if not hostile:  # the steps of a master: its step, a tenth of it, ten of it
+            return Call(kind, (inst.time, choose.pick([inst.bin.step] * 6 + [inst.bin.step / 10, inst.bin.step * 10])))
         t = choose.pick([inst.time] * 12 + [inst.time + 1.0, math.nan, math.inf, -math.inf])
         h = choose.pick([0.01] * 8 + [0.001, 0.0, -0.01, 1e7, 1e-300, math.nan, math.inf])
         return Call(kind, (t, h))
     if kind == "set_time":
-        return Call(kind, (choose.pick([inst.time, inst.time + 0.01, math.nan, math.inf]),))
+        return Call(kind, (choose.pick([inst.time, inst.time + 0.01] + ([math.nan, math.inf] if hostile else [])),))
     if kind in ("get_states", "get_derivatives"):
         return Call(kind, (choose.pick([b.nx, b.nx, 0, b.nx + 1]),))
     if kind == "set_states":
@@ -425,13 +486,13 @@ def random_call(inst: Instance, choose) -> Call:
     return Call(kind)
 
 
-def run_sequence(binary: Binary, interface: str, choose, length: int) -> Outcome:
+def run_sequence(binary: Binary, interface: str, choose, length: int, hostile: bool = True) -> Outcome:
     """An instance, `length` chosen calls, then free (always)."""
     inst = Instance(binary, interface)
     try:
         if inst.handle:
             for _ in range(length):
-                inst.call(random_call(inst, choose))
+                inst.call(random_call(inst, choose, hostile))
     finally:
         inst.free()
     return inst.outcome

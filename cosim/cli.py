@@ -84,40 +84,62 @@ def cmd_validate(args) -> int:
     import json
 
     from . import conformance as cf
-    from .validate import validate
 
+    # absolute before any FMU is opened: FMPy's failed load can leave the process elsewhere
+    junit, report = (Path(p).resolve() if p else None for p in (args.junit, args.json))
     results: list[cf.Result] = []
     for path in args.fmus:
-        notes: list[str] = []
-        begin = time.monotonic()
-        problems = validate(path, simulate=not args.no_simulate, notes=notes)
-        results.append(cf.Result(str(path), "", "validate", cf.WRONG if problems else cf.PASS,
-                                 problems, time.monotonic() - begin))
-        for p in problems:
-            print(f"{path}: {p}")
-        if args.conformance and Path(path).is_file() and not any("unsafe zip entry" in p for p in problems):
-            try:
-                found = cf.conformance(path, args.seed, args.timeout)
-            except (ValueError, OSError) as e:
-                raise UsageError(str(e)) from None
-            results += found
-            for r in found:
-                if r.verdict != cf.PASS:
-                    problems.append(r.check)
-                    print(f"{path} ({r.interface}): {r.check}: {r.verdict}: "
-                          f"{r.findings[0] if r.findings else ''}")
-            print(f"{path}: {len(found)} conformance checks, "
-                  f"{sum(r.verdict != cf.PASS for r in found)} failed (seed {args.seed})")
-        if not problems:
-            print(f"{path}: ok" + "".join(f" ({n})" for n in notes))
-    if args.junit:
-        cf.junit(results, Path(args.junit))
-    if args.json:
-        Path(args.json).write_text(json.dumps(cf.as_json(results), indent=1) + "\n")
+        results += _validate_one(args, path)
+    if junit:
+        cf.junit(results, junit)
+    if report:
+        report.write_text(json.dumps(cf.as_json(results), indent=1) + "\n")
     failed = sorted({r.fmu for r in results if r.verdict != cf.PASS})
     if failed:
         print(f"cosim validate: {len(failed)} of {len(args.fmus)} FMUs have problems", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _validate_one(args, path: str) -> list:
+    """The verdicts on one FMU, printed as they come: whatever goes wrong with this FMU (it
+    cannot be read, its binary cannot be loaded) is its verdict, and the batch goes on in the
+    folder it started in."""
+    import os
+
+    from . import conformance as cf
+    from .validate import validate
+
+    here = os.getcwd()
+    notes: list[str] = []
+    begin = time.monotonic()
+    try:
+        problems = validate(path, simulate=not args.no_simulate, notes=notes)
+    except Exception as e:  # an FMU that FMPy cannot read or run: that is what is wrong with it
+        problems = [f"cannot be read: {type(e).__name__}: {e}"]
+    finally:
+        os.chdir(here)
+    results = [cf.Result(str(path), "", "validate", cf.WRONG if problems else cf.PASS, problems,
+                         time.monotonic() - begin)]
+    for p in problems:
+        print(f"{path}: {p}")
+    if args.conformance and Path(path).is_file() and not problems:
+        try:
+            found = cf.conformance(path, args.seed, args.timeout)
+        except Exception as e:
+            found = [cf.Result(str(path), "", "conformance", cf.CRASH, [f"{type(e).__name__}: {e}"])]
+        finally:
+            os.chdir(here)
+        results += found
+        for r in found:
+            if r.verdict != cf.PASS:
+                print(f"{path} ({r.interface}): {r.check}: {r.verdict}: {r.findings[0] if r.findings else ''}")
+            for a in r.advice[:1]:
+                print(f"{path} ({r.interface}): {r.check}: advice: {a}")
+        print(f"{path}: {len(found)} conformance checks, "
+              f"{sum(r.verdict != cf.PASS for r in found)} failed (seed {args.seed})")
+    if all(r.verdict == cf.PASS for r in results):
+        print(f"{path}: ok" + "".join(f" ({n})" for n in notes))
+    return results
 
 
 def output_folder(path: str) -> Path:

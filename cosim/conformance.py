@@ -6,10 +6,15 @@ Each check is a short program of FMI calls on fresh instances. The checks of one
 child process, one after the other, each announced before it starts: a crash (a signal, an
 abort) or a hang (no answer within the timeout) of the child is that check's verdict, and a new
 child goes on with the next check. Verdicts: pass, wrong status (the FMU answered what the
-standard does not allow: OK for a call in the wrong state or an unknown value reference, a
-non-finite output with OK, an error in a legal run...), crash, hang, leak (instances not
-freed). The random part is seeded (--seed): a failing sequence is printed with its seed and
-replays exactly.
+standard does not allow: OK for a call in the wrong state or an unknown value reference, an
+error in a legal run, a wrong instantiation token accepted...; each finding names its clause,
+cosim.calls.CLAUSES), crash, hang (no answer, the child waiting without using the CPU), slow
+(no answer, the child computing all along: an endless loop, or a call that needs more than the
+timeout), leak (instances not freed). Advice, apart from the verdict, is what no clause forbids
+but this project asks of its own FMUs (finite values with OK). The calls are those a master
+makes (its own step sizes, no NaN times): what the standard leaves undefined is the test
+suite's fuzzer's subject, not conformance. The random part is seeded (--seed): a failing
+sequence is printed with its seed and replays exactly.
 """
 from __future__ import annotations
 
@@ -26,10 +31,10 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from .calls import (AFTER_ERROR, ALLOWED, CONTINUOUS, ERROR, EVENT, FAILED, INITIALIZATION,
-                    INSTANTIATED, ME_ONLY, STEP, TERMINATED, WARNING, Binary, Call, Chooser,
-                    Instance, run_sequence)
+                    FINITE_RULE, INSTANTIATED, ME_ONLY, STEP, TERMINATED, WARNING, Binary, Call,
+                    Chooser, Instance, clause, run_sequence)
 
-PASS, WRONG, CRASH, HANG, LEAK = "pass", "wrong status", "crash", "hang", "leak"
+PASS, WRONG, CRASH, HANG, SLOW, LEAK = "pass", "wrong status", "crash", "hang", "slow", "leak"
 
 
 @dataclass
@@ -42,6 +47,7 @@ class Result:
     findings: list[str] = field(default_factory=list)
     seconds: float = 0.0
     calls: list[str] = field(default_factory=list)  # of the first failing instance, for replay
+    advice: list[str] = field(default_factory=list)  # beyond the standard: not a failure
 
 
 # ------------------------------------------------------------------ the checks (child side)
@@ -52,9 +58,9 @@ class Context:
 
     def __init__(self, binary: Binary, interface: str, seed: int):
         self.bin, self.interface, self.seed = binary, interface, seed
-        de = binary.md.defaultExperiment
-        self.h = float(de.stepSize) if de is not None and de.stepSize else 0.01
+        self.h = binary.step
         self.findings: list[str] = []   # the check's own; the instances' are added at the end
+        self.advice: list[str] = []
         self.instances: list[Instance] = []
         self.failing_calls: list[str] = []  # the calls that led to the check's own findings
 
@@ -63,10 +69,11 @@ class Context:
         self.instances.append(inst)
         return inst
 
-    def report(self) -> tuple[list[str], list[str]]:
-        """All findings, and the calls of the first instance with one (for replay)."""
+    def report(self) -> tuple[list[str], list[str], list[str]]:
+        """All findings, the calls of the first instance with one (for replay), and advice."""
         failing = self.failing_calls or next((i.outcome.calls for i in self.instances if i.outcome.findings), [])
-        return self.findings + [f for i in self.instances for f in i.outcome.findings], failing
+        return (self.findings + [f for i in self.instances for f in i.outcome.findings], failing,
+                self.advice + [a for i in self.instances for a in i.outcome.advice])
 
     def call(self, inst: Instance, kind: str, *args) -> int | None:
         return inst.call(Call(kind, args))
@@ -75,7 +82,8 @@ class Context:
         """A call the standard allows here, with good arguments: an Error is a finding."""
         status = inst.call(Call(kind, args))
         if status is not None and status >= ERROR:
-            inst.outcome.findings.append(f"{Call(kind, args)}: status {status} in a legal sequence")
+            inst.outcome.findings.append(f"{Call(kind, args)}: status {status} in a legal sequence "
+                                         f"({clause('legal run', self.bin.version)})")
         return status
 
     def drive(self, inst: Instance, state: str) -> bool:
@@ -109,10 +117,27 @@ class Context:
 
 
 def check_instantiate_and_free(ctx: Context) -> str | None:
-    """Instantiate, free; twice at once with the same instance name."""
+    """Instantiate, free; twice at once with the same instance name; free of NULL, which the
+    FMU must ignore."""
     a, b = ctx.instance("twin"), ctx.instance("twin")
     a.free()
     b.free()
+    ctx.bin.function("FreeInstance")(None)
+    return None
+
+
+def check_wrong_token(ctx: Context) -> str | None:
+    """Instantiate with a GUID / instantiationToken that is not the modelDescription's: the FMU
+    checks it and refuses (returns NULL), or it would run with a model description that is
+    not its own."""
+    wrong = b"{00000000-0000-0000-0000-000000000000}" if ctx.bin.token != b"{00000000-0000-0000-0000-000000000000}" else b"{1}"
+    inst = Instance(ctx.bin, ctx.interface, "wrong-token", token=wrong, expect_failure=True)
+    ctx.instances.append(inst)
+    if inst.handle:
+        what = "GUID" if ctx.bin.version == 2 else "instantiationToken"
+        ctx.findings.append(f"instantiated with the wrong {what} {wrong.decode()!r} "
+                            f"({clause('instantiate', ctx.bin.version)}: the {what} is there for the FMU "
+                            "to check that modelDescription.xml is its own)")
     return None
 
 
@@ -128,10 +153,11 @@ def check_a_whole_run(ctx: Context) -> str | None:
                 break
             _read_all(ctx, inst)
             status = ctx.call(inst, "do_step", k * ctx.h, ctx.h)
-            if status == 2:  # fmi2Discard: the FMU may ask to end; the run ends here
-                break
+            if status == 2 or inst.terminate_requested:  # fmi2Discard or FMI 3's terminateSimulation:
+                break                                    # the FMU asks to end; the run ends here
             if status is not None and status >= ERROR:
-                inst.outcome.findings.append(f"do_step({k * ctx.h:g}, {ctx.h:g}): status {status} in a legal run")
+                inst.outcome.findings.append(f"do_step({k * ctx.h:g}, {ctx.h:g}): status {status} in a legal run "
+                                             f"({clause('legal run', ctx.bin.version)})")
     else:
         _integrate(ctx, inst, 100)
     if inst.state in (STEP, CONTINUOUS, EVENT):
@@ -186,10 +212,10 @@ def _vector(inst: Instance, name: str, n: int) -> list[float]:
         return [0.0] * n
     status = f(inst.handle, arr, n)
     if status >= ERROR:
-        inst.outcome.findings.append(f"{name}: status {status} in a legal run")
+        inst.outcome.findings.append(f"{name}: status {status} in a legal run ({clause('legal run', inst.bin.version)})")
     for k in range(n):
         if status <= WARNING and not math.isfinite(arr[k]):
-            inst.outcome.findings.append(f"{name}[{k}] = {arr[k]} with status {status}")
+            inst.outcome.advice.append(f"{name}[{k}] = {arr[k]} with status {status} ({FINITE_RULE})")
     return list(arr[:n])
 
 
@@ -282,7 +308,8 @@ def check_null_and_wrong_counts(ctx: Context) -> str | None:
         ctx.drive(inst, INITIALIZATION)
         status = getter(inst.handle, *args)
         if status < ERROR:
-            inst.outcome.findings.append(f"get of {v.name} with {what}: status {status}, not Error")
+            inst.outcome.findings.append(f"get of {v.name} with {what}: status {status}, not Error "
+                                         f"({clause('value reference', b.version)})")
         inst.free()
     return None
 
@@ -402,7 +429,8 @@ def check_many_instances(ctx: Context) -> str | None:
         inst.free()
     if traces[0] != expected:
         ctx.findings.append("the outputs of an instance depend on the other instances "
-                                    f"(alone {expected[-1]}, among eight {traces[0][-1]})")
+                            f"(alone {expected[-1]}, among eight {traces[0][-1]}; "
+                            f"{clause('instantiate', ctx.bin.version)}: instances are independent)")
     return None
 
 
@@ -441,7 +469,8 @@ def check_repeated_instantiation(ctx: Context) -> str | None:
     per_instance = (after - before) / n
     if per_instance >= 16:
         ctx.findings.append(f"{per_instance:.0f} bytes per instance are not freed by "
-                                    f"fmi{ctx.bin.version}FreeInstance ({n} instances)")
+                            f"fmi{ctx.bin.version}FreeInstance ({n} instances; {clause('instantiate', ctx.bin.version)}: "
+                            "it frees all the memory the instance allocated)")
         return LEAK
     return None
 
@@ -450,7 +479,8 @@ def check_random_sequences(ctx: Context, count: int = 25, length: int = 30) -> s
     """Random call sequences (mostly legal progress, with bad arguments and calls in the wrong
     state mixed in), seeded: each is replayable from the seed printed with a finding."""
     for k in range(count):
-        outcome = run_sequence(ctx.bin, ctx.interface, Chooser(ctx.seed * 1000 + k), length)
+        outcome = run_sequence(ctx.bin, ctx.interface, Chooser(ctx.seed * 1000 + k), length, hostile=False)
+        ctx.advice += outcome.advice
         if outcome.findings:  # one failing sequence is enough to report
             ctx.findings += [f"{outcome.findings[0]} (random sequence {k} of seed {ctx.seed})",
                              *outcome.findings[1:]]
@@ -461,6 +491,7 @@ def check_random_sequences(ctx: Context, count: int = 25, length: int = 30) -> s
 
 CHECKS = [
     ("instantiate and free", check_instantiate_and_free),
+    ("a wrong GUID or instantiationToken", check_wrong_token),
     ("a whole run", check_a_whole_run),
     ("calls in the wrong state", check_calls_in_the_wrong_state),
     ("unknown value references", check_unknown_value_references),
@@ -477,6 +508,7 @@ CHECKS = [
 def _child(unzipdir: str, interface: str, seed: int, start: int) -> int:
     """Runs CHECKS[start:] and writes one JSON line as each starts and as it ends."""
     binary = Binary(unzipdir)
+    Instance.announce = lambda text: print(json.dumps({"call": text}), flush=True)
     for k, (name, fn) in enumerate(CHECKS[start:], start=start):
         print(json.dumps({"start": k}), flush=True)
         ctx = Context(binary, interface, seed)
@@ -484,9 +516,9 @@ def _child(unzipdir: str, interface: str, seed: int, start: int) -> int:
         verdict = fn(ctx)
         for inst in ctx.instances:
             inst.free()
-        findings, calls = ctx.report()
+        findings, calls, advice = ctx.report()
         print(json.dumps({"done": k, "verdict": verdict or (WRONG if findings else PASS),
-                          "findings": findings[:20], "calls": calls[-40:],
+                          "findings": findings[:20], "calls": calls[-40:], "advice": advice[:20],
                           "seconds": time.monotonic() - begin}), flush=True)
     return 0
 
@@ -494,21 +526,44 @@ def _child(unzipdir: str, interface: str, seed: int, start: int) -> int:
 # ------------------------------------------------------------------- the parent side
 
 def _read_line(proc, selector, deadline: float):
-    """The child's next line, None at its end, or "timeout"."""
-    buffer = proc._conformance_buffer
-    while b"\n" not in buffer:
-        left = deadline - time.monotonic()
-        if left <= 0:
-            return "timeout"
-        if not selector.select(left):
-            return "timeout"
-        chunk = os.read(proc.stdout.fileno(), 65536)
-        if not chunk:
-            return None
-        buffer += chunk
-    line, _, rest = buffer.partition(b"\n")
-    proc._conformance_buffer = rest
-    return json.loads(line)
+    """The child's next line (a check's start or end), None at its end, or "timeout". The
+    announced calls in between are kept in proc._conformance_call."""
+    while True:
+        buffer = proc._conformance_buffer
+        while b"\n" not in buffer:
+            left = deadline - time.monotonic()
+            if left <= 0 or not selector.select(left):
+                return "timeout"
+            chunk = os.read(proc.stdout.fileno(), 65536)
+            if not chunk:
+                return None
+            buffer += chunk
+        line, _, proc._conformance_buffer = buffer.partition(b"\n")
+        message = json.loads(line)
+        if "call" not in message:
+            return message
+        proc._conformance_call = message["call"]
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU time of a process (/proc/PID/stat), 0 where it cannot be read."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
+def _unanswered(proc, timeout: float) -> tuple[str, str]:
+    """The verdict and finding of a child that did not answer: slow if it is computing (its CPU
+    time grows over a second), hung if it waits for something that never comes."""
+    before = _cpu_seconds(proc.pid)
+    time.sleep(1.0)
+    computing = _cpu_seconds(proc.pid) > before
+    call = proc._conformance_call or "the check's first call"
+    how = ("still computing: an endless loop, or a call that needs more than --timeout" if computing
+           else "blocked, using no CPU")
+    return (SLOW if computing else HANG), f"no answer within {timeout:g} s from {call}: {how}"
 
 
 def _how_it_died(proc) -> str:
@@ -525,7 +580,7 @@ def run_interface(unzipdir: Path, fmu: str, interface: str, seed: int, timeout: 
     while k < len(CHECKS):
         proc = subprocess.Popen([sys.executable, "-m", "cosim.conformance", str(unzipdir), interface,
                                  str(seed), str(k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-        proc._conformance_buffer = b""
+        proc._conformance_buffer, proc._conformance_call = b"", None
         selector = selectors.DefaultSelector()
         selector.register(proc.stdout, selectors.EVENT_READ)
         current, begin = None, time.monotonic()
@@ -533,12 +588,14 @@ def run_interface(unzipdir: Path, fmu: str, interface: str, seed: int, timeout: 
             while True:
                 line = _read_line(proc, selector, time.monotonic() + (timeout if current is not None else 60))
                 if line == "timeout":
+                    if current is None:
+                        proc.kill()
+                        raise RuntimeError("the conformance child did not start")
+                    verdict, finding = _unanswered(proc, timeout)
                     proc.kill()
                     proc.wait()
-                    if current is None:
-                        raise RuntimeError("the conformance child did not start")
-                    results.append(Result(fmu, interface, CHECKS[current][0], HANG,
-                                          [f"no answer within {timeout:g} s"], time.monotonic() - begin))
+                    results.append(Result(fmu, interface, CHECKS[current][0], verdict, [finding],
+                                          time.monotonic() - begin))
                     k = current + 1
                     break
                 if line is None:  # the child ended
@@ -551,9 +608,10 @@ def run_interface(unzipdir: Path, fmu: str, interface: str, seed: int, timeout: 
                     break
                 if "start" in line:
                     current, begin = line["start"], time.monotonic()
+                    proc._conformance_call = None
                 else:
                     results.append(Result(fmu, interface, CHECKS[line["done"]][0], line["verdict"],
-                                          line["findings"], line["seconds"], line["calls"]))
+                                          line["findings"], line["seconds"], line["calls"], line["advice"]))
                     current = None
                     k = line["done"] + 1
         finally:
@@ -598,19 +656,20 @@ def junit(results: list[Result], target: Path) -> None:
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', "<testsuites>"]
     for (fmu, interface), rs in suites.items():
         failures = sum(r.verdict in (WRONG, LEAK) for r in rs)
-        errors = sum(r.verdict in (CRASH, HANG) for r in rs)
+        errors = sum(r.verdict in (CRASH, HANG, SLOW) for r in rs)
         label = f"{fmu} ({interface})" if interface else fmu
         lines.append(f'  <testsuite name={quoteattr(label)} tests="{len(rs)}" '
                      f'failures="{failures}" errors="{errors}" time="{sum(r.seconds for r in rs):.3f}">')
         for r in rs:
             case = f'    <testcase classname={quoteattr(label)} name={quoteattr(r.check)} time="{r.seconds:.3f}"'
+            advice = f"<system-out>{escape(chr(10).join(r.advice))}</system-out>" if r.advice else ""
             if r.verdict == PASS:
-                lines.append(case + "/>")
+                lines.append(case + (f">{advice}</testcase>" if advice else "/>"))
                 continue
-            tag = "error" if r.verdict in (CRASH, HANG) else "failure"
+            tag = "error" if r.verdict in (CRASH, HANG, SLOW) else "failure"
             text = escape("\n".join(r.findings + (["calls:"] + r.calls if r.calls else [])))
             lines += [case + ">", f'      <{tag} type={quoteattr(r.verdict)} message={quoteattr(r.findings[0] if r.findings else r.verdict)}>'
-                      f"{text}</{tag}>", "    </testcase>"]
+                      f"{text}</{tag}>{advice}", "    </testcase>"]
         lines.append("  </testsuite>")
     lines.append("</testsuites>")
     target.write_text("\n".join(lines) + "\n")

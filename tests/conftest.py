@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import os
 import shutil
 
 import pytest
@@ -13,6 +14,31 @@ ROOT = Path(__file__).resolve().parent.parent
 JANUS_URDF = ROOT / "examples" / "janus" / "janus.urdf"
 ARM7_URDF = ROOT / "examples" / "arm7" / "arm7.urdf"
 JANUS = ROOT / "examples" / "janus"
+
+
+#: the third-party tools of the interop tests (../shared/tools from the repository root; CI has
+#: it, a user's clone does not: the tests that need it skip, saying where they looked)
+TOOLS = Path(os.environ.get("ROBOCOSIM_TOOLS", ROOT.parent / "shared" / "tools"))
+
+
+def _tool(folder: str, marker: str) -> Path:
+    home = TOOLS / folder
+    if not (home / marker).exists():
+        pytest.skip(f"{folder} is not at {home} (set ROBOCOSIM_TOOLS to the folder that has {folder}/)")
+    return home
+
+
+@pytest.fixture(scope="session")
+def omsimulator() -> Path:
+    """OpenModelica's OMSimulator (../shared/tools/omsimulator)."""
+    return _tool("omsimulator", "bin/OMSimulator")
+
+
+@pytest.fixture(scope="session")
+def reference_fmus() -> list[Path]:
+    """The Modelica Association's Reference FMUs, FMI 2 and FMI 3."""
+    home = _tool("reference-fmus", "fmi3")
+    return sorted(home.glob("fmi*/*.fmu"))
 
 
 class Built:

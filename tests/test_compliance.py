@@ -101,3 +101,25 @@ def test_build_refuses_bad_input(tmp_path, capsys):
     assert main(["build", "--robot", str(bad), "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 2 and "Traceback" not in err
+
+
+def test_a_fixed_step_model_exchange_importer_survives_the_default_experiment(janus, fmi):
+    """An importer that integrates the Plant's Model Exchange interface with explicit Euler at
+    the DefaultExperiment's step (FMPy here, as fmuCheck does) gets a finite, moving run; where
+    the importer's own step makes Euler diverge, the derivatives are answered with Discard,
+    which FMI 2.0.5 §2.1.3 recommends ("perform a smaller step size"), never with Error."""
+    import fmpy
+    import numpy as np
+    path = janus.path("Plant", fmi)
+    md = fmpy.read_model_description(str(path))
+    step = float(md.defaultExperiment.stepSize)
+    inputs = np.array([(0.0, 6.0, -6.0), (2.0, 6.0, -6.0)],
+                      dtype=[("time", float), ("voltage[1]", float), ("voltage[2]", float)])
+    # FMPy's Euler steps from one output point to the next: the output interval is its step
+    result = fmpy.simulate_fmu(str(path), fmi_type="ModelExchange", solver="Euler", step_size=step,
+                               output_interval=step, stop_time=1.0, input=inputs, output=["q[1]", "current[1]"])
+    assert np.all(np.isfinite(result["current[1]"])) and abs(result["q[1]"][-1]) > 0.1
+    # ten times the step, beyond Euler's stability: Discard, not Error
+    with pytest.raises(Exception, match=r"status 2 \(discard\)"):
+        fmpy.simulate_fmu(str(path), fmi_type="ModelExchange", solver="Euler", step_size=10 * step,
+                          output_interval=10 * step, stop_time=1.0, input=inputs, output=["q[1]"])

@@ -19,15 +19,16 @@ def test_every_robocosim_fmu_passes_every_check(janus):
     results = [r for p in janus.paths for r in cf.conformance(p)]
     assert {r.interface for r in results} == {"CS", "ME"}  # the Plant has both
     assert len(results) == len(cf.CHECKS) * (len(janus.paths) + 2)
-    failed = [f"{Path(r.fmu).name} ({r.interface}) {r.check}: {r.verdict} {r.findings[:2]}"
-              for r in results if r.verdict != cf.PASS]
+    failed = [f"{Path(r.fmu).name} ({r.interface}) {r.check}: {r.verdict} {r.findings[:2]} {r.advice[:2]}"
+              for r in results if r.verdict != cf.PASS or r.advice]  # our FMUs keep our rule too
     assert not failed, "\n".join(failed)
 
 
 @pytest.fixture(scope="module")
 def probes(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("probes")
-    defects = ["SEGV_IN_WRONG_STATE", "HANG_IN_DO_STEP", "OK_ON_UNKNOWN_VR", "LEAK"]
+    defects = ["SEGV_IN_WRONG_STATE", "HANG_IN_DO_STEP", "SLOW_IN_DO_STEP", "OK_ON_UNKNOWN_VR", "LEAK",
+               "CRASH_ON_FREE_NULL", "ACCEPT_WRONG_GUID"]
     return {None: testfmus.build(tmp, "probe"),
             **{d: testfmus.build(tmp, "probe", [f"-D{d}"]) for d in defects}}
 
@@ -36,8 +37,11 @@ def probes(tmp_path_factory):
     (None, None, None),
     ("SEGV_IN_WRONG_STATE", "calls in the wrong state", cf.CRASH),
     ("HANG_IN_DO_STEP", "a whole run", cf.HANG),
+    ("SLOW_IN_DO_STEP", "a whole run", cf.SLOW),
     ("OK_ON_UNKNOWN_VR", "unknown value references", cf.WRONG),
     ("LEAK", "repeated instantiation (leaks)", cf.LEAK),
+    ("CRASH_ON_FREE_NULL", "instantiate and free", cf.CRASH),
+    ("ACCEPT_WRONG_GUID", "a wrong GUID or instantiationToken", cf.WRONG),
 ])
 def test_a_planted_defect_is_found_and_the_run_goes_on(probes, defect, check, verdict):
     results = cf.conformance(probes[defect], timeout=2.0)
@@ -49,13 +53,16 @@ def test_a_planted_defect_is_found_and_the_run_goes_on(probes, defect, check, ve
     assert verdicts[check].verdict == verdict, verdicts[check]
     if verdict == cf.CRASH:
         assert "SIGSEGV" in verdicts[check].findings[0]
-    if verdict == cf.HANG:
-        assert verdicts[check].findings == ["no answer within 2 s"]
+    if verdict in (cf.HANG, cf.SLOW):  # which call, and whether it was computing or waiting
+        assert verdicts[check].findings[0].startswith("no answer within 2 s from do_step(0.05, 0.01)")
+        assert ("blocked, using no CPU" if verdict == cf.HANG else "computing") in verdicts[check].findings[0]
     if verdict == cf.LEAK:
         assert "bytes per instance are not freed by fmi2FreeInstance" in verdicts[check].findings[0]
+    if verdict == cf.WRONG:  # each finding names the clause of the standard it rests on
+        assert all("FMI 2.0.5 §2.1" in f for f in verdicts[check].findings), verdicts[check].findings
     # the checks that do not touch the defect still pass
-    assert verdicts["instantiate and free"].verdict == cf.PASS
-    assert verdicts["NULL arrays and wrong counts"].verdict == cf.PASS
+    untouched = {"instantiate and free", "NULL arrays and wrong counts"} - {check}
+    assert all(verdicts[c].verdict == cf.PASS for c in untouched), [verdicts[c] for c in untouched]
 
 
 def test_the_seed_replays_the_random_sequences(tmp_path):
@@ -135,3 +142,95 @@ def test_timing_with_inputs_from_a_file(tmp_path, capsys):
     csv.write_text("time,nothing\n0,0\n")
     assert main(["timing", str(fmu), "--inputs", str(csv)]) == 2
     assert "'nothing' is no input of Decay.fmu" in capsys.readouterr().err
+
+
+#: what the Reference FMUs (v0.0.41) really do against FMI 3.0.2, and nothing else: in Model
+#: Exchange fmi3UpdateDiscreteStates answers OK outside Event Mode (§3.2); in Co-Simulation
+#: fmi3EnterEventMode answers OK in Step Mode although eventModeUsed is false (§4.2.1); fmi3Set*
+#: answers OK in Terminated, which an fmi3Error leads to (§2.3)
+AFTER_AN_ERROR = r"set\(.*\) in state (Terminated|Error) returned 0"
+TRUE_NON_CONFORMANCES = {
+    "ME": rf"^(update_discrete\(\) in state (Instantiated|Initialization|ContinuousTime|Terminated|Error) "
+          rf"returned 0|{AFTER_AN_ERROR})",
+    "CS": rf"^(enter_event\(\) in state StepComplete returned 0|{AFTER_AN_ERROR})",
+}
+
+
+def test_the_reference_fmus_verdicts_are_their_true_non_conformances(reference_fmus):
+    """The conformance suite on the Modelica Association's Reference FMUs: the FMI 2 ones pass
+    every check; the FMI 3 ones fail only for what they really do against the standard, and
+    every interface fails the wrong-state check for it. Values they compute as NaN from a NaN
+    input are advice (this project's rule), not a failure."""
+    import re
+    failures, wrong_state = [], set()
+    for path in reference_fmus:
+        for r in cf.conformance(path):
+            if r.verdict == cf.PASS:
+                continue
+            version = path.parent.name
+            if version == "fmi2" or r.verdict != cf.WRONG:
+                failures.append(f"{version}/{path.name} ({r.interface}) {r.check}: {r.verdict} {r.findings[:2]}")
+                continue
+            failures += [f"{version}/{path.name} ({r.interface}) {r.check}: {f}" for f in r.findings
+                         if not re.match(TRUE_NON_CONFORMANCES[r.interface], f)]
+            if r.check == "calls in the wrong state":
+                wrong_state.add((path.name, r.interface))
+    assert not failures, "\n".join(failures)
+    fmi3 = [p for p in reference_fmus if p.parent.name == "fmi3" and p.stem != "Clocks"]  # Clocks: SE only
+    assert wrong_state == {(p.name, i) for p in fmi3 for i in ("CS", "ME")}
+
+
+def test_advice_is_not_a_failure(reference_fmus):
+    """Feedthrough passes a NaN input through to its output with OK: no FMI clause forbids it,
+    so it is advice in a category of its own."""
+    fmu = next(p for p in reference_fmus if p.parent.name == "fmi2" and p.stem == "Feedthrough")
+    results = {(r.interface, r.check): r for r in cf.conformance(fmu)}
+    r = results[("CS", "inputs at bounds, NaN and Inf")]
+    assert r.verdict == cf.PASS and r.advice and "= nan with status 0" in r.advice[0]
+    assert "robocosim's rule" in r.advice[0]
+
+
+def _wrong_machine(fmu: Path, target: Path) -> Path:
+    """The FMU with its binary's ELF header saying AArch64 (EM_AARCH64 = 183)."""
+    import zipfile
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(target, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename.endswith(".so"):
+                data = data[:18] + (183).to_bytes(2, "little") + data[20:]
+            dst.writestr(item, data)
+    return target
+
+
+def test_an_unreadable_fmu_gets_its_verdict_and_the_batch_goes_on(janus, tmp_path, monkeypatch, capsys):
+    """Not a zip, a modelDescription.xml with entities, a binary for another machine: each gets
+    its verdict, the FMUs after them are still checked, the relative --junit lands where it was
+    asked for (FMPy's failed load once left the process in its temporary folder)."""
+    import zipfile
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "text.fmu").write_text("not a zip")
+    with zipfile.ZipFile(tmp_path / "entities.fmu", "w") as z:
+        z.writestr("modelDescription.xml", '<?xml version="1.0"?><!DOCTYPE a [<!ENTITY e "x">]>'
+                   '<fmiModelDescription fmiVersion="2.0" modelName="&e;" guid="{x}"/>')
+    arm = _wrong_machine(janus.path("PID", 2), tmp_path / "arm.fmu")
+    good = janus.path("PID", 2)
+    code = main(["validate", "--conformance", "text.fmu", "entities.fmu", str(arm), str(good),
+                 "--junit", "out.xml", "--json", "out.json"])
+    out = capsys.readouterr()
+    assert code == 1 and "internal error" not in out.err and "3 of 4 FMUs have problems" in out.err
+    assert Path.cwd() == tmp_path
+    assert f"{good}: ok" in out.out
+    report = json.loads((tmp_path / "out.json").read_text())
+    verdicts = {(Path(r["fmu"]).name, r["check"]): r for r in report}
+    for name in ("text.fmu", "entities.fmu", "arm.fmu"):
+        assert verdicts[(name, "validate")]["verdict"] != cf.PASS, name
+        assert verdicts[(name, "validate")]["findings"], name
+    assert "not a zip" in verdicts[("text.fmu", "validate")]["findings"][0]
+    ET.parse(tmp_path / "out.xml")
+
+
+def test_the_json_validate_entry_holds_only_its_own_findings(probes, tmp_path, capsys):
+    report = tmp_path / "r.json"
+    assert main(["validate", "--conformance", str(probes["OK_ON_UNKNOWN_VR"]), "--json", str(report)]) == 1
+    entries = json.loads(report.read_text())
+    assert next(e for e in entries if e["check"] == "validate")["findings"] == []

@@ -63,7 +63,9 @@ def test_random_call_sequences(request, tmp_path_factory, block, version, interf
         request.getfixturevalue("janus").path(block, version)
     b = binary(path, tmp_path_factory.getbasetemp())
     outcome = run_sequence(b, interface, DataChooser(data), data.draw(st.integers(1, 30)))
-    assert not outcome.findings, "\n".join(outcome.findings + ["calls:"] + outcome.calls)
+    # our FMUs keep the standard and this project's own rule (finite values with status OK)
+    problems = outcome.findings + outcome.advice
+    assert not problems, "\n".join(problems + ["calls:"] + outcome.calls)
 
 
 def _asan_runtime():

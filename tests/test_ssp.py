@@ -1,7 +1,6 @@
 """SSP export and import, against FMPy's SSP master; FMUs this project did not build."""
 import csv
 import json
-import os
 import subprocess
 import sys
 import zipfile
@@ -303,18 +302,6 @@ def test_another_tools_ssp_runs(tmp_path):
     res = sampler.run(1.0, spec.signals + [("b", "x")])
     assert res["a.x"][-1] == pytest.approx(np.exp(-2.0), rel=1e-12)  # x' = -2 x, stepped exactly
     assert 0 < res["b.x"][-1] < 1
-
-
-#: the third-party tools the interop tests run (../shared/tools from the repository root)
-TOOLS = Path(os.environ.get("ROBOCOSIM_TOOLS", ROOT.parent / "shared" / "tools"))
-
-
-@pytest.fixture(scope="module")
-def omsimulator() -> Path:
-    home = TOOLS / "omsimulator"
-    if not (home / "bin" / "OMSimulator").is_file():
-        pytest.skip(f"OMSimulator is not at {home} (set ROBOCOSIM_TOOLS to the folder that has omsimulator/)")
-    return home
 
 
 def _port_order(spec, stop, table=None):

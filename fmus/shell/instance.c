@@ -264,14 +264,21 @@ static Status ensure_init(Instance *inst) {
 static const char *nonfinite_name(double x) { return isnan(x) ? "NaN" : x > 0 ? "+Inf" : "-Inf"; }
 
 /* A block's equations never hand a non-finite value on with an OK status: an overflow (inputs
- * too large, a singular mass matrix, a solver gone astray) is an error naming the variable. */
+ * too large, a singular mass matrix, a solver gone astray) is an error naming the variable. In
+ * Model Exchange the states are the importer's: there it is Discard, which FMI 2.0.5 §2.1.3
+ * recommends so that the importer retries with a smaller step; the instance stays usable. */
 static Status check_finite(Instance *inst, const char *after) {
     for (size_t k = 1; k < NUM_VARIABLES; k++) {
         const VariableInfo *v = &VARIABLES[k];
-        if (v->type == TYPE_REAL && v->offset >= 0 && !isfinite(inst->r[v->offset]))
-            return instance_error(inst, "%s: \"%s\" became %s %s (an input or parameter out of "
-                                  "range?)", MODEL_NAME, v->name,
-                                  nonfinite_name(inst->r[v->offset]), after);
+        if (v->type != TYPE_REAL || v->offset < 0 || isfinite(inst->r[v->offset])) continue;
+        if (inst->model_exchange) {
+            instance_log(inst, S_DISCARD, "logStatusWarning", "%s: \"%s\" became %s %s at these "
+                         "states: discarded, try a smaller step", MODEL_NAME, v->name,
+                         nonfinite_name(inst->r[v->offset]), after);
+            return S_DISCARD;
+        }
+        return instance_error(inst, "%s: \"%s\" became %s %s (an input or parameter out of "
+                              "range?)", MODEL_NAME, v->name, nonfinite_name(inst->r[v->offset]), after);
     }
     return S_OK;
 }
@@ -282,7 +289,8 @@ static Status ensure_outputs(Instance *inst) {
     if (inst->dirty) {
         BlockStatus b = block_outputs(&inst->block);
         if (b == BLOCK_ERROR) return S_ERROR;
-        if (check_finite(inst, "computing the outputs")) return S_ERROR;
+        Status finite = check_finite(inst, "computing the outputs");
+        if (finite) return finite;  /* Discard keeps dirty: the next states are computed anew */
         inst->dirty = 0;
         if ((Status)b > s) s = (Status)b;
     }

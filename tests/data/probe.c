@@ -2,7 +2,10 @@
  * state machine: the conformance suite must find nothing in it. Compiled with one of these,
  * it has a planted defect that the suite must find, with the right verdict:
  *   -DSEGV_IN_WRONG_STATE  fmi2DoStep before initialization dereferences NULL (crash)
- *   -DHANG_IN_DO_STEP      fmi2DoStep never returns once t >= 0.05 (hang)
+ *   -DHANG_IN_DO_STEP      fmi2DoStep blocks for ever once t >= 0.05, using no CPU (hang)
+ *   -DSLOW_IN_DO_STEP      fmi2DoStep computes for ever once t >= 0.05 (slow)
+ *   -DCRASH_ON_FREE_NULL   fmi2FreeInstance(NULL) dereferences it (crash)
+ *   -DACCEPT_WRONG_GUID    fmi2Instantiate accepts any GUID
  *   -DOK_ON_UNKNOWN_VR     fmi2GetReal returns fmi2OK for an unknown value reference
  *   -DLEAK                 fmi2FreeInstance keeps the instance's memory (leaked instance)
  * y' = -k y + u (exact step), n counts the steps, b holds y at 0 while true.
@@ -13,6 +16,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 
 #include "fmi2Functions.h"
 
@@ -51,7 +55,11 @@ static int in_states(Probe *p, const char *f, const State *allowed, size_t n) {
 fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, fmi2String res,
                               const fmi2CallbackFunctions *f, fmi2Boolean visible, fmi2Boolean logging) {
     (void)res, (void)visible;
+#ifdef ACCEPT_WRONG_GUID
+    if (type != fmi2CoSimulation || !guid || !f) return NULL;
+#else
     if (type != fmi2CoSimulation || !guid || strcmp(guid, "{6d1b2c1e-probe}") || !f) return NULL;
+#endif
     Probe *p = calloc(1, sizeof *p);
     if (!p) return NULL;
     p->cb = *f;
@@ -62,6 +70,9 @@ fmi2Component fmi2Instantiate(fmi2String name, fmi2Type type, fmi2String guid, f
     return p;
 }
 void fmi2FreeInstance(fmi2Component c) {
+#ifdef CRASH_ON_FREE_NULL
+    *(volatile State *)&((Probe *)c)->state = FAILED;  /* writes through NULL when c is NULL */
+#endif
 #ifdef LEAK
     (void)c;
 #else
@@ -191,7 +202,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nos) 
     if (!isfinite(t) || !isfinite(h) || !(h > 0)) return fail(p, "fmi2DoStep: t, h must be finite, h > 0");
     if (fabs(t - p->t) > 1e-9 * (1 + fabs(t))) return fail(p, "fmi2DoStep: t = %g, not %g", t, p->t);
 #ifdef HANG_IN_DO_STEP
-    while (t >= 0.05) {
+    while (t >= 0.05) pause();
+#endif
+#ifdef SLOW_IN_DO_STEP
+    for (volatile double x = 0; t >= 0.05; x += 1) {
     }
 #endif
     const double e = exp(-p->k * h);
