@@ -164,6 +164,17 @@ def positive_seconds(text: str) -> float:
     return value
 
 
+def finite_seconds(text: str) -> float:
+    """argparse type of --start-time: a finite number of seconds."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds, not {text!r}")
+    return value
+
+
 def _start_value(text: str, kind: str | None):
     """A --start-values value: TOML's literals (3, 2.5, true, "text"), else the text itself
     (an Enumeration item's name, a String, Binary as hex digits)."""
@@ -218,11 +229,7 @@ def single_fmu(args):
         raise UsageError(f"{path}: not a readable FMU ({e})") from None
     interface = md.coSimulation or md.modelExchange
     name = interface.modelIdentifier if interface else md.modelName
-    de = md.defaultExperiment
-    period = args.step or (float(de.stepSize) if de is not None and de.stepSize else None)
-    if period is None:
-        raise UsageError(f"{path}: no DefaultExperiment stepSize: give --step")
-    stop = float(de.stopTime) if de is not None and de.stopTime else None
+    start, stop, period = _experiment(args, md)
     components = {name: system.ComponentSpec(name, path, None, {})}
     connections = []
     if args.input:
@@ -242,7 +249,26 @@ def single_fmu(args):
                and v.type not in ("String", "Binary", "Clock")]
     signals = [(name, n) for v in outputs for n in element_names(v)]
     return system.SystemSpec(path, md.modelName, period, stop, components, connections, [], [], signals,
-                             path.parent)
+                             path.parent, start_time=start, qualified=False)
+
+
+def _experiment(args, md) -> tuple[float, float, float]:
+    """Start, stop and step of a run of one FMU, as FMPy and fmusim choose them: the options,
+    else the DefaultExperiment, else 0, start + 1 s and FMPy's step for that length
+    (fmpy.util.auto_interval: 500 to 1000 steps)."""
+    from fmpy.util import auto_interval
+    de = md.defaultExperiment
+
+    def given(name):
+        value = getattr(de, name, None) if de is not None else None
+        return float(value) if value is not None else None
+    start = getattr(args, "start_time", None)
+    start = start if start is not None else given("startTime") or 0.0
+    stop = args.stop_time if args.stop_time is not None else given("stopTime")
+    stop = stop if stop is not None else start + 1.0
+    if not stop > start:
+        raise UsageError(f"the stop time {stop:g} s is not after the start time {start:g} s")
+    return start, stop, getattr(args, "step", None) or given("stepSize") or float(auto_interval(stop - start))
 
 
 def load_run(args):
@@ -254,9 +280,9 @@ def load_run(args):
     if args.system.lower().endswith(".fmu"):
         spec = single_fmu(args)
         model = next(iter(spec.components))
-    elif getattr(args, "step", None) or getattr(args, "input", None):
-        raise UsageError("--step and --input apply to an FMU run (cosim run MODEL.fmu); a system "
-                         "file has its period, and feeds inputs from a `source` component")
+    elif getattr(args, "step", None) or getattr(args, "input", None) or getattr(args, "start_time", None) is not None:
+        raise UsageError("--step, --start-time and --input apply to an FMU run (cosim run MODEL.fmu); a "
+                         "system file has its period, starts at 0, and feeds inputs from a `source` component")
     elif args.system.lower().endswith(".ssp"):
         from . import ssp
         spec = ssp.load(args.system)
@@ -290,11 +316,12 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
             c.terminate()
         raise
     record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
+    columns = [f"{c}.{p}" if spec.qualified else p for c, p in record]
     desired = [f"{c}.{p}" for c, p in spec.desired]
     measured = [f"{c}.{p}" for c, p in spec.measured]
     info = {"system": str(spec.path), "name": spec.name, "algorithm": args.algorithm,
             "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
-            "stop_time": stop, "desired": desired, "measured": measured, "status": "running"}
+            "start_time": spec.start_time, "stop_time": stop, "desired": desired, "measured": measured, "status": "running"}
 
     def write_info(**update):  # first, so that a killed run says what it was
         info.update(update)
@@ -308,10 +335,10 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     progress = None
     if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
         progress = results.Progress(stop, sys.stderr)
-    csv = results.ResultsFile(out / "results.csv", [f"{c}.{p}" for c, p in record])
+    csv = results.ResultsFile(out / "results.csv", columns)
     failure = None
     try:
-        res = sampler.run(stop, record, sc, progress, profile=args.profile,
+        res = sampler.run(stop, record, sc, progress, start_time=spec.start_time, profile=args.profile,
                           realtime=args.realtime, sink=csv.update, inbox=inbox)
     except master.RunError as e:
         res, failure = e.results, e
@@ -592,7 +619,9 @@ def _run_commands(sub) -> None:
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
     r.add_argument("--input", help="with an FMU: a CSV file of its inputs over time (first column the time)")
     r.add_argument("--step", type=positive_seconds, help="with an FMU: the communication step (default: "
-                   "its DefaultExperiment stepSize)")
+                   "its DefaultExperiment stepSize, else FMPy's choice for the run's length)")
+    r.add_argument("--start-time", type=finite_seconds, help="with an FMU: s (default: its DefaultExperiment "
+                   "startTime, else 0)")
     r.set_defaults(func=cmd_run)
 
     from .sweep import METRICS

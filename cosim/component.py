@@ -154,7 +154,7 @@ class Component(abc.ABC):
         try:
             return self.ports[name]
         except KeyError:
-            raise ComponentError(f"{self.name} has no port {name!r}") from None
+            raise ConfigurationError(f"{self.name} has no port {name!r}") from None
 
 
 class PythonComponent(Component):

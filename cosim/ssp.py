@@ -24,7 +24,7 @@ import zipfile
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
-from .component import ComponentError
+from .component import ConfigurationError
 from .system import ComponentSpec, SystemFileError, SystemSpec
 
 NS = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -87,9 +87,9 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
     descriptions = {}
     for name, c in spec.components.items():
         if c.fmu is None:
-            raise ComponentError(f"{name} is a Python component: SSP holds FMUs only")
+            raise ConfigurationError(f"{name} is a Python component: SSP holds FMUs only")
         if not c.fmu.is_file():
-            raise ComponentError(f"FMU file not found: {c.fmu}")
+            raise ConfigurationError(f"FMU file not found: {c.fmu}")
         md = fmpy.read_model_description(str(c.fmu))
         descriptions[name] = {v.name: v for v in md.modelVariables}
     from .master import vector_elements  # vector connections, as the master expands them
@@ -97,13 +97,13 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
     def elements(comp, port):
         found = vector_elements(descriptions[comp], port)
         if not found:
-            raise ComponentError(f"{comp} has no port {port!r}")
+            raise ConfigurationError(f"{comp} has no port {port!r}")
         return found
     connections = []
     for source, output, dest, input_ in spec.connections:
         outs, ins = elements(source, output), elements(dest, input_)
         if len(outs) != len(ins):
-            raise ComponentError(f"connection {source}.{output} -> {dest}.{input_}: sizes differ")
+            raise ConfigurationError(f"connection {source}.{output} -> {dest}.{input_}: sizes differ")
         connections += [(source, o, dest, i) for o, i in zip(outs, ins)]
     used = {n: {} for n in spec.components}
     for s, o, d, i in connections:
@@ -121,10 +121,10 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
         for key, value in c.parameters.items():
             v = descriptions[name].get(key)
             if v is None:
-                raise ComponentError(f"{name}: {c.fmu.name} has no parameter {key!r}")
+                raise ConfigurationError(f"{name}: {c.fmu.name} has no parameter {key!r}")
             t = _SSC_TYPE.get(v.type)
             if t is None:
-                raise ComponentError(f"{name}.{key}: a {v.type} parameter has no SSP 1.0 type here")
+                raise ConfigurationError(f"{name}.{key}: a {v.type} parameter has no SSP 1.0 type here")
             parameters[name].append((key, t, _literal(t, value)))
     system_name = identifier(spec.path.stem)
     ssd = ['<?xml version="1.0" encoding="UTF-8"?>',

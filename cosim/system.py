@@ -37,7 +37,9 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from .component import Component
+import numpy as np
+
+from .component import Component, convert
 
 
 class SystemFileError(ValueError):
@@ -65,6 +67,8 @@ class SystemSpec:
     measured: list[tuple[str, str]]
     signals: list[tuple[str, str]]
     fmu_dir: Path | None = None                    # where the fmu names were looked up
+    start_time: float = 0.0
+    qualified: bool = True   # result columns component.port; a run of one FMU names them as FMPy does
 
 
 _CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
@@ -252,6 +256,9 @@ def _source_kinds(spec: SystemSpec, name: str, c: ComponentSpec, components) -> 
             variable = getattr(target, "fmu", None) and target.fmu.elements.get(i, (None,))[0]
             discrete = getattr(variable, "variability", "continuous") != "continuous"
             kinds[o] = (port.type, discrete or port.type != "Real")
+            if port.type == "Integer":  # every value must fit the input's type: never wrapped
+                for value in np.unique(columns[o]):
+                    convert(f"{c.source.name}, column {o} -> {dst}", port, value.item())
     return kinds
 
 

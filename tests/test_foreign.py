@@ -171,7 +171,7 @@ def test_a_csv_drives_the_inputs_as_fmpy_input_does(fmus, tmp_path, capsys):
     theirs = fmpy.simulate_fmu(str(fmus["decay"]), stop_time=1, step_size=0.05, output_interval=0.05,
                                input=read_csv(str(csv)), start_values={"k": 3})
     assert np.array_equal(ours.time, theirs["time"])
-    assert same(ours["Decay.x"], theirs["x"])
+    assert same(ours["x"], theirs["x"])
     # the compiled cycle ran it (schedule.c's table); the Python loop gives the same, to the bit
     from cosim import cli, system
     args = cli.parser().parse_args(["run", str(fmus["decay"]), "--input", str(csv), "--out", str(tmp_path)])
@@ -181,6 +181,43 @@ def test_a_csv_drives_the_inputs_as_fmpy_input_does(fmus, tmp_path, capsys):
         sampler = master.Sampler(system.instantiate(spec), spec.connections, 0.05, native=native)
         assert (sampler.native_cycle(spec.signals) is not None) == native
         assert np.array_equal(sampler.run(1.0, spec.signals).rows, ours.rows)
+
+
+def test_cosim_run_of_a_reference_fmu_is_fmpys_run(reference_fmus, tmp_path, capsys):
+    """Every Reference FMU with co-simulation, run as `cosim run X.fmu` with nothing else given:
+    FMPy's start, stop and step (the DefaultExperiment's, else 0, start + 1 s and FMPy's step
+    for the length), the columns named as FMPy names them, FMPy's values."""
+    from fmpy.util import auto_interval
+    for path in reference_fmus:
+        md = fmpy.read_model_description(str(path))
+        if md.coSimulation is None:
+            continue
+        label = f"{path.parent.name}/{path.name}"
+        out = tmp_path / label.replace("/", "-")
+        de = md.defaultExperiment
+        start, stop = float(de.startTime or 0), float(de.stopTime)
+        # Roberts's experiment is 1e8 s of a stiff model on a 1 ms internal step: no tool runs
+        # that in a test; 0.1 s of it after its start time instead
+        extra = ["--stop-time", f"{start + 0.1!r}", "--step", "1e-3"] if path.stem == "Roberts" else []
+        stop = start + 0.1 if extra else stop
+        code = main(["run", str(path), "--out", str(out), *extra])
+        assert code == 0, (label, capsys.readouterr().err)
+        ours = read_csv(str(out / "results.csv"))
+        h = 1e-3 if extra else float(de.stepSize) if de.stepSize else auto_interval(stop - start)
+        theirs = fmpy.simulate_fmu(str(path), output_interval=h, stop_time=stop)  # FMPy's defaults otherwise
+        assert ours["time"][0] == theirs["time"][0] == start, label
+        assert same(ours["time"], theirs["time"], 1e-9 * stop), label
+        outputs = [v.name for v in md.modelVariables
+                   if v.causality == "output" and v.type not in ("String", "Binary", "Clock")]
+        assert {n.split("[")[0] for n in ours.dtype.names[1:]} == set(outputs), label
+        for n in ours.dtype.names[1:]:
+            base, _, index = n.partition("[")
+            want = theirs[base] if not index else theirs[base][:, int(index.rstrip("]")) - 1]
+            # FMPy's step is (k+1) h - k h: where an FMU divides it into fixed internal steps
+            # (Roberts: 1 ms), the round-off can make one more or one fewer (4e-8 on Roberts)
+            scale = max(1.0, float(np.max(np.abs(want.astype(float)))))
+            assert same(ours[n], want, (1e-7 if extra else 1e-9) * scale), (label, n)
+    capsys.readouterr()
 
 
 def test_a_system_file_source_holds_discrete_inputs_and_interpolates_continuous_ones(fmus, tmp_path):
@@ -246,3 +283,18 @@ def test_a_failed_call_says_which_call_its_status_when_and_the_fmus_message(work
     err = capsys.readouterr().err
     assert code == 1
     assert "at t = 0.5 s: joint1: fmi2SetReal returned fmi2Error; its last message: " in err
+
+
+@pytest.mark.parametrize("column, value, message", [
+    ("b_in", 300, "b_in = 300.0 is outside the range [0, 255] of an FMI UInt8"),
+    ("b_in", -1, "b_in = -1.0 is outside the range [0, 255] of an FMI UInt8"),
+    ("b_in", 2.5, "b_in is an Integer, not 2.5"),
+])
+def test_integer_inputs_beyond_their_type_are_refused(fmus, tmp_path, capsys, column, value, message):
+    """A value of --input that the input's type cannot hold is refused as --start-values
+    refuses it (exit 2, one line), never wrapped (UInt8 300 once became 44)."""
+    csv = tmp_path / "in.csv"
+    csv.write_text(f"time,{column}\n0,1\n0.5,{value}\n")
+    code = main(["run", str(fmus["kinds"]), "--input", str(csv), "--stop-time", "1", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and message in err and len(err.splitlines()) == 1, err
