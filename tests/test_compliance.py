@@ -24,7 +24,8 @@ def test_janus_fmus_are_compliant(janus, block, fmi):
         assert md.modelExchange is not None and md.coSimulation.canHandleVariableCommunicationStepSize
     else:
         assert md.modelExchange is None and not md.coSimulation.canHandleVariableCommunicationStepSize
-    assert float(md.defaultExperiment.stepSize) == 0.01
+    # the Plant's: one explicit Euler survives on its Model Exchange interface (see below)
+    assert float(md.defaultExperiment.stepSize) == (1e-4 if block == "Plant" else 0.01)
 
 
 @pytest.mark.parametrize("block", BLOCKS)
