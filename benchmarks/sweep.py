@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from cosim import master, scenario, system
-from cosim import sweep as sw
+from cosim import studies as sw
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"

@@ -1,1 +1,4 @@
 """robocosim: FMI co-simulation of component-based robot control."""
+from .studies import sweep
+
+__all__ = ["sweep"]

@@ -367,7 +367,7 @@ def add_run_options(r) -> None:
 def cmd_sweep(args) -> int:
     import os
 
-    from . import sweep as sw
+    from . import studies
     out = output_folder(args.out)
     start = time.monotonic()
 
@@ -377,51 +377,60 @@ def cmd_sweep(args) -> int:
             sys.stderr.write(f"\r{done}/{total} points, {eta:5.0f} s to go ")
             sys.stderr.flush()
     try:
-        table = sw.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
-                         out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
-                         args.fmus, args.stop_time, args.algorithm, args.keep_runs, progress)
-    except sw.SweepError as e:
+        table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
+                              out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
+                              args.fmus, args.stop_time, args.algorithm, args.keep_runs, progress,
+                              args.points or ())
+        from . import system
+        components = list(system.load(args.system, args.fmus).components)
+    except studies.SweepError as e:
         raise UsageError(str(e)) from None
     if sys.stderr.isatty():
         sys.stderr.write("\n")
-    ok = table[table["status"] == "ok"]
     params = table.attrs["parameters"]
-    lines = []
-    for m in dict.fromkeys(c.split("[")[0] for c in table.columns if c.split("[")[0] in sw.METRICS):
-        cols = [c for c in table.columns if c.startswith(m + "[")]
-        if len(ok):
-            best = ok.loc[ok[cols].mean(axis=1).idxmin()]
-            lines.append(f"best {m}: point {int(best['point'])}, " +
-                         ", ".join(f"{p} = {best[p]:g}" for p in params) +
-                         f" ({', '.join(f'{best[c]:.3g}' for c in cols)})")
+    lines = [f"best {m}: point {int(row['point'])} " +
+             f"({', '.join(f'{row[c]:.6g}' for c in table.columns if c.startswith(m + '['))}): "
+             "--start-values " + " ".join(studies.start_values({p: row[p] for p in params}, components))
+             for m, row in studies.best_points(table)]
     (out / "best.txt").write_text("\n".join(lines) + "\n")
+    ok = table[table["status"] == "ok"]
     if len(ok) and params:
-        sw.plot(table, params, out / ("heatmap.png" if len(params) == 2 else "pairs.png"))
+        studies.plot(table, params, out / ("heatmap.png" if len(params) == 2 else "pairs.png"))
     failed = len(table) - len(ok)
     print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
           f"table in {out / 'sweep.csv'}")
     for line in lines:
         print(line)
+    if not len(ok):
+        print(f"{args.prog} sweep: every point failed (the messages are in {out / 'sweep.csv'})", file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_tune(args) -> int:
     import os
 
-    from . import sweep as sw
+    from . import studies
     out = output_folder(args.out)
     try:
-        best, score, table = sw.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
-                                     args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
-                                     args.stop_time, args.algorithm, args.seed)
+        best, score, table = studies.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
+                                          args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
+                                          args.stop_time, args.algorithm, args.seed, args.scheduler)
         from . import system
         names = list(system.load(args.system, args.fmus).components)
-    except sw.SweepError as e:
+    except studies.SweepError as e:
         raise UsageError(str(e)) from None
     print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} (mean over the joints), "
           f"trace in {out / 'sweep.csv'}")
+    for name in table.attrs["on_bound"]:
+        print(f"note: the best {name} = {best[name]:g} lies on its bound: the optimum may be beyond it "
+              "(widen --bound)")
+    if not math.isfinite(score):
+        print(f"{args.prog} tune: every point failed (the messages are in {out / 'sweep.csv'})", file=sys.stderr)
+        return 1
+    (out / "best.txt").write_text("--start-values " + " ".join(studies.start_values(best, names)) + "\n")
     print("# the best point, to merge into the system file:")
-    print(sw.snippet(best, names))
+    print(studies.snippet(best, names))
     return 0
 
 
@@ -573,7 +582,7 @@ def _run_commands(sub) -> None:
                    "its DefaultExperiment stepSize)")
     r.set_defaults(func=cmd_run)
 
-    from .sweep import METRICS
+    from .studies import METRICS
 
     def many_runs(q, out_help):  # what sweep and tune share
         q.add_argument("system", help="system file (TOML)")
@@ -583,6 +592,7 @@ def _run_commands(sub) -> None:
         q.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
         q.add_argument("--fmus", help="folder to find the system's FMU files in")
         q.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+        q.add_argument("--scheduler", help="a Dask scheduler, tcp://HOST:PORT")
 
     w = sub.add_parser("sweep", help="run a system for many parameter values (grids, samples)")
     many_runs(w, "folder for sweep.csv, best.txt and the plot")
@@ -590,7 +600,8 @@ def _run_commands(sub) -> None:
                    help="pid1.Kp=10:100:10 (first:last:step), pid*.Kd=0,0.5,1, pid1.Ki=log:1e-3:1:4")
     w.add_argument("--file", help="sweep file (TOML): [grid], [sample] (random/lhs/sobol, n, seed, bounds), metrics")
     w.add_argument("--metric", action="append", choices=METRICS, help="per joint (default rms)")
-    w.add_argument("--scheduler", help="a Dask scheduler, tcp://HOST:PORT")
+    w.add_argument("--points", action="append", metavar="FILE",
+                   help="a list of points: CSV (a column per parameter, a row per point) or an SSP parameter set (.ssv)")
     w.add_argument("--dask-local", action="store_true", help="a Dask LocalCluster of --workers processes")
     w.add_argument("--keep-runs", action="store_true", help="each point's results in DIR/runs/")
     w.set_defaults(func=cmd_sweep)

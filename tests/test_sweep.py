@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim import sweep as sw
+from cosim import studies as sw
 from cosim.cli import main
 from conftest import edit
 
