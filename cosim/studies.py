@@ -228,8 +228,8 @@ def metrics(t: np.ndarray, desired: np.ndarray, measured: np.ndarray, which, pow
     """One joint's metrics from its sampled desired and measured positions (rectangle rule
     at the Sampler's period). overshoot and settling are per move: a move runs from its start
     time (in `starts`, the scenario's moveTo commands; none: the whole run, from the first
-    measured position) to the next one, from the reference at its start to the reference at
-    its end; overshoot is past that target in % of the move, settling the last time out of 2 %
+    measured position) to the next one, from the reference before its start to the reference
+    at its end; overshoot is past that target in % of the move, settling the last time out of 2 %
     of the move around the target, from the move's start (s); the worst move counts, and
     `overshoot_move` / `settling_move` say which (1-based). energy: the integral of
     |voltage * current| (power, J). A custom metric is a callable (t, desired, measured)."""
@@ -271,7 +271,10 @@ def _windows(t: np.ndarray, starts) -> list[slice]:
 
 def _move_metric(m: str, t, desired, measured, w: slice) -> float:
     tw, dw, mw = t[w], desired[w], measured[w]
-    start = mw[0] if w.start == 0 and w.stop == len(t) else dw[0]
+    if w.start == 0 and w.stop == len(t):  # the whole run: from where the joint was
+        start = mw[0]
+    else:  # from the reference before the move began
+        start = desired[max(0, w.start - 1)]
     target = dw[-1]
     move = target - start
     if not move:

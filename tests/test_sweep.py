@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -200,3 +201,280 @@ def test_analyze_predicts_the_co_simulated_step(tmp_path, capsys):
     assert 0.5 * 1.8 / 15 <= rise <= 2 * 1.8 / 15
     assert main(["analyze", str(tmp_path / "one.toml"), "--joint", "1", "--step", "1", "--out", str(tmp_path / "cli")]) == 0
     assert "phase margin" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- stopping (issue 20)
+
+LONG = ["--stop-time", "200", "--grid", "pid1.Kp=10:100:10"]  # 10 points of ~0.5 s each
+
+
+def cosim_sweep(workdir, out, *extra):
+    return [sys.executable, "-m", "cosim.cli", "sweep", str(workdir / "pid.toml"), "--out", str(out), *extra]
+
+
+def wait_rows(csv, n, proc, limit=120):
+    """Until sweep.csv holds n rows (the header aside), or the process ended."""
+    end = time.monotonic() + limit
+    while time.monotonic() < end and proc.poll() is None:
+        if csv.exists() and csv.read_text().count("\n") >= n + 1:
+            return
+        time.sleep(0.02)
+
+
+def children(pid):
+    """The processes whose parent is pid (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def running(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(workdir, sig, status):
+    args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "1")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+    time.sleep(0.1)  # into the next point's simulation
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == status, err
+    before = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert 2 <= len(before) < 10 and set(before["status"]) == {"ok"}  # the cut point is no failed row
+    r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert sorted(after["point"]) == list(range(10)) and set(after["status"]) == {"ok"}
+
+
+def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
+    args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "200",
+            "--bound", "pid1.Kp=5:60", "--budget", "8", "--workers", "1", "--out", str(workdir / "tu")]
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "tu" / "sweep.csv", 2, proc)
+    time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    before = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert set(before["status"]) == {"ok"} and len(before) < 8
+    r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert len(after) == 8 and not after.duplicated(["pid1.Kp"]).any()
+    kept = after.set_index("point").loc[before["point"]]
+    assert np.array_equal(kept["wall_s"].values, before["wall_s"].values)  # taken, not run again
+
+
+def test_a_signal_stops_the_pool_within_a_point(workdir):
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+    proc.send_signal(signal.SIGINT)
+    signalled = time.monotonic()
+    _, err = proc.communicate(timeout=120)
+    stopping = time.monotonic() - signalled
+    assert proc.returncode == 130, err
+    rows = pd.read_csv(workdir / "sw" / "sweep.csv")
+    # what computing the rest would have taken on the two workers, from the points' own times
+    rest = (19 - len(rows)) * rows["wall_s"].median() / 2
+    assert len(rows) < 19 and stopping < 0.5 * rest, (stopping, rest)
+
+
+def test_the_pool_workers_die_with_a_killed_sweep(workdir):
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_rows(workdir / "sw" / "sweep.csv", 1, proc)
+    workers = children(proc.pid)
+    assert len(workers) >= 2
+    proc.kill()
+    proc.wait()
+    end = time.monotonic() + 30
+    while any(map(running, workers)) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not any(map(running, workers))
+
+
+def test_a_sweep_whose_every_point_fails_exits_1(workdir, capsys):
+    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "sw"),
+                 "--grid", "pid1.u_min=30,40", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 1 and "every point failed" in err and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- resuming (issue 20)
+
+def short_sweep(workdir, *extra, out="sw"):
+    return main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / out),
+                 "--workers", "1", *extra])
+
+
+BASE = ["--grid", "pid1.Kp=20,40", "--stop-time", "1"]
+
+
+@pytest.mark.parametrize("args, part", [
+    (["--grid", "pid1.Kp=20,40", "--stop-time", "2"], "stop time differs"),
+    (BASE + ["--metric", "iae"], "metrics differ"),
+    (["--grid", "pid1.Kp=30", "--stop-time", "1"], "points differ"),
+    (BASE + ["--scenario", "table2.toml"], "scenario differs"),
+    (BASE + ["--algorithm", "jacobi"], "algorithm differs"),
+], ids=["stop-time", "metric", "grid", "scenario", "algorithm"])
+def test_a_resume_refuses_another_sweep_in_one_sentence(workdir, capsys, args, part):
+    sweep = ["sweep", str(workdir / "pid.toml"), "--out", str(workdir / "sw"), "--workers", "1"]
+    assert main(sweep + BASE) == 0
+    capsys.readouterr()
+    code = main(sweep + [str(workdir / a) if a.endswith(".toml") else a for a in args])
+    err = capsys.readouterr().err
+    assert code == 2 and "holds another sweep" in err and part in err and "to start afresh" in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2  # nothing lost, nothing merged
+
+
+def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40") == 0
+    edit(workdir / "pid.toml", "Kp = 50.0", "Kp = 55.0")
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40") == 2
+    assert "its system file differs" in capsys.readouterr().err
+
+
+def exact(path):
+    """sweep.csv read with Python's csv module and float(), which reads a repr back exactly."""
+    import csv
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert all(None not in r and None not in r.values() for r in rows), "a row of the wrong length"
+    return pd.DataFrame([{k: float(v) if k not in ("status", "message") else v for k, v in r.items()}
+                         for r in rows])
+
+
+def test_sampled_points_resume_exactly(workdir, capsys):
+    """Floats that a CSV parser may not read back exactly (pandas before 3 by default): the
+    resume matches points by their index and the exact text of their values."""
+    (workdir / "s.toml").write_text('[sample]\nmethod = "lhs"\nn = 5\nseed = 7\n'
+                                    '[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n"pid1.Ki" = [0.0, 1.0]\n')
+    for _ in range(3):
+        assert short_sweep(workdir, "--file", str(workdir / "s.toml")) == 0
+        assert "5 points, 5 ok" in capsys.readouterr().out
+    t = exact(workdir / "sw" / "sweep.csv")
+    assert sorted(t["point"]) == list(range(5))
+    planned = sw.sample({"pid1.Kp": (10.0, 100.0), "pid1.Ki": (0.0, 1.0)}, 5, "lhs", 7)
+    assert [p["pid1.Kp"] for p in planned] == list(t.sort_values("point")["pid1.Kp"])
+
+
+def test_a_grid_of_a_number_and_a_boolean_resumes(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,true") == 0  # true is refused by the PID: a failed row
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,true") == 0
+    assert "2 points, 1 ok, 1 failed" in capsys.readouterr().out
+
+
+def test_a_torn_last_line_is_run_again(workdir):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    whole = exact(csv)
+    text = csv.read_bytes()
+    last = text.rstrip(b"\n").rfind(b"\n") + 1
+    csv.write_bytes(text[:last + (len(text) - last) // 2])  # killed in the middle of the last row
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    again = exact(csv)
+    assert sorted(again["point"]) == [0, 1, 2]
+    cols = ["pid1.Kp", "rms[1]", "rms[2]"]
+    pd.testing.assert_frame_equal(again.sort_values("point")[cols].reset_index(drop=True), whole[cols])
+
+
+# ---------------------------------------------------------------------------- metrics, robustness (issue 20)
+
+def test_overshoot_and_settling_per_move_by_hand():
+    """Two moves, 0 -> 1 at 0 s and 1 -> 0.5 at 2 s (the second's reference ends where the
+    first began would make a whole-run 'move' of 0): each judged against its own target."""
+    h = 0.01
+    t = np.arange(0, 4 + h / 2, h)
+    desired = np.where(t < 2, 1.0, 0.5)
+    desired[0] = 0.0
+    measured = np.where(t < 2, 1 - np.exp(-t / 0.2), 0.5 + 0.5 * np.exp(-(t - 2) / 0.1))
+    measured[(t >= 1) & (t < 1.2)] = 1.1        # 10 % past the first target, until 1.2 s
+    measured[(t >= 3) & (t < 3.5)] = 0.5 - 0.02  # 4 % of the second move past its target
+    m = sw.metrics(t, desired, measured, ["overshoot", "settling"], starts=[0.0, 2.0])
+    assert m["overshoot"] == pytest.approx(10.0) and m["overshoot_move"] == 1
+    # the first move settles (within 0.02) at 1.2 s; the second leaves 0.01 of 0.5 at 3.0-3.5 s
+    assert m["settling"] == pytest.approx(1.5) and m["settling_move"] == 2
+
+
+def test_overshoot_on_table_2_is_per_move(workdir):
+    t = sw.sweep(workdir / "pid.toml", workdir / "table2.toml", grid={"pid1.Kp": [30.0]},
+                 metrics=["overshoot", "settling"], workers=1)
+    row = t.iloc[0]
+    assert row["status"] == "ok", row["message"]
+    assert 0 <= row["overshoot[1]"] < 50 and 0 <= row["overshoot[2]"] < 50
+    assert 0 < row["settling[1]"] <= 11 and 1 <= row["settling_move[1]"] <= 6  # within one move's window
+
+
+def test_a_connected_input_is_refused(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Ref=1,2") == 2
+    err = capsys.readouterr().err
+    assert "pid1.Ref is connected from controller.Ref[1]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeypatch):
+    """A Dask scheduler and a worker started by hand, the worker in an empty folder: a
+    relative --out with --keep-runs is the client's folder, not the worker's."""
+    pytest.importorskip("distributed")
+    import json
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    (workdir / "far").mkdir()
+    info = workdir / "scheduler.json"
+    scheduler = subprocess.Popen(dask + ["--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                                 cwd=workdir / "far", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        end = time.monotonic() + 60
+        while not info.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        address = json.loads(info.read_text())["address"]
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                                   "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        monkeypatch.chdir(workdir)
+        assert main(["sweep", "pid.toml", "--stop-time", "1", "--out", "rel", "--grid", "pid1.Kp=20,40",
+                     "--scheduler", address, "--keep-runs"]) == 0
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=30)
+    assert sorted(p.name for p in (workdir / "rel" / "runs").iterdir()) == ["point-00000.csv", "point-00001.csv"]
+    assert not (workdir / "far" / "rel").exists()
+
+
+def test_a_worker_holds_one_sweep_at_a_time(workdir):
+    """A long-lived worker (Dask) keeps the instances and unpacked files of the sweep it
+    runs, not of every sweep it ran."""
+    import tempfile
+    first = sw.Job(str(workdir / "pid.toml"), None, None, 1.0, "port-order", ["rms"]).shipped()
+    second = sw.Job(str(workdir / "pid.toml"), str(workdir / "table2.toml"), None, 1.0, "port-order", ["rms"]).shipped()
+    assert sw._run_point(first, {"pid1.Kp": 20}, 0)["status"] == "ok"
+    held = sw._runners[next(iter(sw._runners))][1]
+    unpacked = [Path(c.fmu.unzipdir) for c in held.components.values()]
+    assert first.folder().exists() and all(d.exists() for d in unpacked)
+    try:
+        assert sw._run_point(second, {"pid1.Kp": 20}, 0)["status"] == "ok"
+        assert len(sw._runners) == 1
+        assert not first.folder().exists() and not any(d.exists() for d in unpacked)
+    finally:
+        for thread in list(sw._runners):
+            sw._retire(thread)
+    assert not any(Path(tempfile.gettempdir()).glob(f"cosim-sweep-{second.digest}"))
