@@ -478,3 +478,36 @@ def test_a_worker_holds_one_sweep_at_a_time(workdir):
         for thread in list(sw._runners):
             sw._retire(thread)
     assert not any(Path(tempfile.gettempdir()).glob(f"cosim-sweep-{second.digest}"))
+
+
+# ---------------------------------------------------------------------------- tune (issue 20)
+
+def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, capsys):
+    """The optimum of pid1.Kp lies above 20 (the grid of test_tune_searches_within_the_budget):
+    Nelder-Mead clipped to 5:20 keeps asking for the corner, which runs once; the note says
+    so; the snippet and best.txt re-run to the same metric, bit for bit."""
+    import tomllib
+    args = ["tune", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+            "--bound", "pid1.Kp=5:20", "--budget", "12", "--workers", "1", "--out", str(workdir / "tu")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    trace = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert not trace.duplicated(["pid1.Kp"]).any()
+    assert "the best pid1.Kp = 20 lies on its bound" in out
+    best = tomllib.loads(out.split("system file:\n", 1)[1])["components"]["pid1"]["parameters"]["Kp"]
+    start_values = (workdir / "tu" / "best.txt").read_text().split()
+    assert start_values == ["--start-values", f"pid1.Kp={best!r}"]
+    assert main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+                 "--out", str(workdir / "again"), *start_values]) == 0
+    from cosim.results import Results
+    res = Results.read_csv(workdir / "again" / "results.csv")
+    e = res["generator.reference[1]"] - res["joint1.Position"]
+    row = trace.loc[trace[["rms[1]", "rms[2]"]].mean(axis=1).idxmin()]
+    assert float(np.sqrt(np.mean(e ** 2))) == row["rms[1]"]
+
+
+def test_tune_refuses_a_bound_given_twice(workdir, capsys):
+    code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
+                 "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])
+    err = capsys.readouterr().err
+    assert code == 2 and "pid1.Kp is given twice" in err and len(err.strip().splitlines()) == 1
