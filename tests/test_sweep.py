@@ -511,3 +511,39 @@ def test_tune_refuses_a_bound_given_twice(workdir, capsys):
                  "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])
     err = capsys.readouterr().err
     assert code == 2 and "pid1.Kp is given twice" in err and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- from Python, from files (issue 20)
+
+def test_the_python_api_takes_a_dict_of_lists_and_a_custom_metric(workdir):
+    import cosim
+    from cosim.results import Results
+
+    def final_error(t, desired, measured):
+        return abs(desired[-1] - measured[-1])
+    table = cosim.sweep(workdir / "pid.toml", grid={"pid*.Kp": [20, 40]}, metrics=["rms", final_error],
+                        stop_time=1.0, out=workdir / "api", keep_runs=True)
+    assert list(table["pid*.Kp"]) == [20, 40] and set(table["status"]) == {"ok"}
+    res = Results.read_csv(workdir / "api" / "runs" / "point-00001.csv")
+    assert table.loc[1, "final_error[2]"] == abs(res["generator.reference[2]"][-1] - res["joint2.Position"][-1])
+
+
+def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
+    """The points of a file are what `cosim run --start-values` gives for them."""
+    (workdir / "points.csv").write_text("pid1.Kp,pid2.Ki\n25,0.5\n35.5,1\n")
+    (workdir / "one.ssv").write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+        'version="1.0" name="one"><ssv:Parameters>'
+        '<ssv:Parameter name="pid1.Kp"><ssv:Real value="45"/></ssv:Parameter>'
+        '<ssv:Parameter name="pid2.Ki"><ssv:Real value="0.25"/></ssv:Parameter>'
+        '</ssv:Parameters></ssv:ParameterSet>\n')
+    assert short_sweep(workdir, "--points", str(workdir / "points.csv"), "--points", str(workdir / "one.ssv")) == 0
+    t = pd.read_csv(workdir / "sw" / "sweep.csv").sort_values("point")
+    assert list(t["pid1.Kp"]) == [25, 35.5, 45] and list(t["pid2.Ki"]) == [0.5, 1, 0.25]
+    from cosim.results import Results
+    assert main(["run", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "one"),
+                 "--start-values", "pid1.Kp=45.0", "pid2.Ki=0.25"]) == 0
+    res = Results.read_csv(workdir / "one" / "results.csv")
+    e = res["generator.reference[2]"] - res["joint2.Position"]
+    assert t.iloc[2]["rms[2]"] == float(np.sqrt(np.mean(e ** 2)))
