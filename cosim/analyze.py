@@ -6,7 +6,11 @@ joint's inertia M_jj(q0) from pinocchio (rotor included as armature), viscous fr
 gravity stiffness dg_j/dq_j at q0; Coulomb friction and the voltage limit are left out (they
 are not linear). State (q, qd, current), input the voltage:
 
-    L di/dt = v - R i - Kb G qd,   J qdd = G Kt i - Fv qd - Kg (q - q0)
+    L di/dt = v - R i - Kb G qd,   J qdd = G Kt i - Fv qd - Kg (q - q0) - g_j(q0)
+
+The static gravity torque g_j(q0) is a constant disturbance: the PID's integrator comes to hold
+it (the equilibrium the loop is linearised around), and the predicted step, which starts at
+rest at q0 with the integrator empty as the co-simulation does, includes the sag it causes.
 
 sampled with zero-order hold at the Sampler's period and closed with the PID of eq. (6),
 C(z) = ((Kp + Ki + Kd) - (Kp + 2 Kd) z^-1 + Kd z^-2) / (1 - z^-1), whose output is applied in
@@ -41,12 +45,21 @@ class JointModel:
     Kt: float
     Kb: float
     Fv: float
+    tau_g: float = 0.0  # the static gravity torque at q0, g_j(q0) (N m)
+
+    def _A(self):
+        return [[0, 1, 0], [-self.Kg / self.J, -self.Fv / self.J, self.G * self.Kt / self.J],
+                [0, -self.Kb * self.G / self.L, -self.R / self.L]]
 
     def plant(self):
+        """From the voltage to the position."""
         import control
-        A = [[0, 1, 0], [-self.Kg / self.J, -self.Fv / self.J, self.G * self.Kt / self.J],
-             [0, -self.Kb * self.G / self.L, -self.R / self.L]]
-        return control.ss(A, [[0], [0], [1 / self.L]], [[1, 0, 0]], [[0]])
+        return control.ss(self._A(), [[0], [0], [1 / self.L]], [[1, 0, 0]], [[0]])
+
+    def torque(self):
+        """From a torque on the joint to the position (gravity enters as -tau_g)."""
+        import control
+        return control.ss(self._A(), [[0], [1 / self.J], [0]], [[1, 0, 0]], [[0]])
 
     def gains(self, wn: float, zeta: float, period: float) -> dict:
         """PID gains (per sample) whose discrete closed loop follows the step response of a
@@ -114,10 +127,10 @@ def joint_model(starts: dict, urdf: str, joint: int, q0) -> JointModel:
     M = pin.crba(model, data, q)
     e = np.zeros(n)
     e[j] = 1e-6
-    g = [pin.rnea(model, data, x, np.zeros(n), np.zeros(n))[j] for x in (q + e, q - e)]
+    g = [pin.rnea(model, data, x, np.zeros(n), np.zeros(n))[j] for x in (q + e, q - e, q)]
     v = {k: _value(starts, k, joint) for k in ("GearRatio", "R", "L", "Kt", "Kb", "Fv")}
     return JointModel(float(M[j, j]), float((g[0] - g[1]) / 2e-6), v["GearRatio"], v["R"], v["L"], v["Kt"],
-                      v["Kb"], v["Fv"])
+                      v["Kb"], v["Fv"], float(g[2]))
 
 
 def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1, duration: float = 2.0,
@@ -146,6 +159,11 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     gm, pm, wcg, wcp = control.margin(loop)
     t = np.arange(0, duration + T / 2, T)
     _, y = control.forced_response(closed, t, np.full_like(t, step))
+    # the co-simulation starts at rest at q0 with the integrator empty: gravity pulls from t = 0
+    # until the integrator holds it (the equilibrium the linear model is taken around)
+    sag = control.series(control.c2d(model.torque(), T, "zoh"), control.feedback(1, loop))
+    _, y_g = control.forced_response(sag, t, np.full_like(t, -model.tau_g))
+    y = np.asarray(y) + np.asarray(y_g)
     simulated = _simulate(spec, plant, pid, joint, q0, step, duration, n)
     result = {"joint": joint, "gains": gains, "operating_point": q0, "model": model, "poles": poles,
               "gain_margin": gm, "phase_margin": pm, "crossover": wcp, "bandwidth": _bandwidth(closed, T),
@@ -233,7 +251,8 @@ def _plots(r, loop, out: Path) -> None:
 def report(r: dict) -> str:
     m = r["model"]
     s = [f"joint {r['joint']} at q0 = {', '.join(f'{q:g}' for q in r['operating_point'])} rad: J = {m.J:.4g} kg m2 "
-         f"(rotor included), gravity stiffness {m.Kg:.4g} N m/rad",
+         f"(rotor included), gravity torque {m.tau_g:.4g} N m (held by the integrator), "
+         f"gravity stiffness {m.Kg:.4g} N m/rad",
          f"PID: Kp = {r['gains']['Kp']:g}, Ki = {r['gains']['Ki']:g}, Kd = {r['gains']['Kd']:g} (per sample)",
          "closed-loop poles (z): " + ", ".join(f"{p:.4f}" for p in r["poles"]) +
          ("" if r["stable"] else "  -- UNSTABLE"),

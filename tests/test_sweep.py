@@ -547,3 +547,24 @@ def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
     res = Results.read_csv(workdir / "one" / "results.csv")
     e = res["generator.reference[2]"] - res["joint2.Position"]
     assert t.iloc[2]["rms[2]"] == float(np.sqrt(np.mean(e ** 2)))
+
+
+def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
+    """Janus's tilt joint carries a static gravity torque at q0; the PID's integrator comes to
+    hold it. With Coulomb friction off the rest is linear: the prediction (the step, and the
+    gravity torque as a constant disturbance from t = 0) follows the co-simulation."""
+    import zipfile
+
+    import pinocchio as pin
+    from cosim import analyze, system
+    from conftest import JANUS_URDF
+    with zipfile.ZipFile(workdir / "fmus" / "Plant_fmi2.fmu", "a") as z:  # as `cosim build --robot` packs it
+        z.write(JANUS_URDF, f"resources/{JANUS_URDF.name}")
+    spec = system.load(workdir / "pid.toml")
+    spec.components["plant"].parameters.update({"Fc[1]": 0.0, "Fc[2]": 0.0})
+    a = analyze.analyze(spec, 2, step=0.1, duration=3.0)
+    model = pin.buildModelFromUrdf(str(JANUS_URDF))
+    q0 = np.array(a["operating_point"])
+    g = pin.rnea(model, model.createData(), q0, np.zeros(2), np.zeros(2))[1]
+    assert np.max(np.abs(a["predicted"] - a["simulated"])) <= 2e-4  # 4.4e-3 without the torque
+    assert abs(g) > 0.1 and a["model"].tau_g == pytest.approx(g)  # N m
