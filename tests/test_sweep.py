@@ -25,7 +25,18 @@ def run_sweep(workdir, out, *extra):
 
 
 def table(out):
-    return pd.read_csv(out / "sweep.csv").drop(columns=["wall_s"]).sort_values("point").reset_index(drop=True)
+    return exact(out / "sweep.csv").drop(columns=["wall_s"]).sort_values("point").reset_index(drop=True)
+
+
+def exact(path):
+    """sweep.csv read with Python's csv module and float(), which reads a repr back exactly
+    (pandas' default parser did not before pandas 3)."""
+    import csv
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert all(None not in r and None not in r.values() for r in rows), "a row of the wrong length"
+    return pd.DataFrame([{k: v if k in ("status", "message") else float(v) if v else np.nan for k, v in r.items()}
+                         for r in rows])
 
 
 def test_a_row_is_a_cosim_run_bit_for_bit(workdir, capsys):
@@ -350,16 +361,6 @@ def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
     assert "its system file differs" in capsys.readouterr().err
 
 
-def exact(path):
-    """sweep.csv read with Python's csv module and float(), which reads a repr back exactly."""
-    import csv
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    assert all(None not in r and None not in r.values() for r in rows), "a row of the wrong length"
-    return pd.DataFrame([{k: float(v) if k not in ("status", "message") else v for k, v in r.items()}
-                         for r in rows])
-
-
 def test_sampled_points_resume_exactly(workdir, capsys):
     """Floats that a CSV parser may not read back exactly (pandas before 3 by default): the
     resume matches points by their index and the exact text of their values."""
@@ -491,7 +492,7 @@ def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, 
             "--bound", "pid1.Kp=5:20", "--budget", "12", "--workers", "1", "--out", str(workdir / "tu")]
     assert main(args) == 0
     out = capsys.readouterr().out
-    trace = pd.read_csv(workdir / "tu" / "sweep.csv")
+    trace = exact(workdir / "tu" / "sweep.csv")
     assert not trace.duplicated(["pid1.Kp"]).any()
     assert "the best pid1.Kp = 20 lies on its bound" in out
     best = tomllib.loads(out.split("system file:\n", 1)[1])["components"]["pid1"]["parameters"]["Kp"]
@@ -539,7 +540,7 @@ def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
         '<ssv:Parameter name="pid2.Ki"><ssv:Real value="0.25"/></ssv:Parameter>'
         '</ssv:Parameters></ssv:ParameterSet>\n')
     assert short_sweep(workdir, "--points", str(workdir / "points.csv"), "--points", str(workdir / "one.ssv")) == 0
-    t = pd.read_csv(workdir / "sw" / "sweep.csv").sort_values("point")
+    t = exact(workdir / "sw" / "sweep.csv").sort_values("point")
     assert list(t["pid1.Kp"]) == [25, 35.5, 45] and list(t["pid2.Ki"]) == [0.5, 1, 0.25]
     from cosim.results import Results
     assert main(["run", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "one"),
