@@ -394,8 +394,9 @@ def cmd_sweep(args) -> int:
              for m, row in studies.best_points(table)]
     (out / "best.txt").write_text("\n".join(lines) + "\n")
     ok = table[table["status"] == "ok"]
-    if len(ok) and params:
-        studies.plot(table, params, out / ("heatmap.png" if len(params) == 2 else "pairs.png"))
+    kind = "heatmap" if len(params) == 2 else "pairs"
+    for k, m in enumerate(studies.metric_names(table) if len(ok) and params else ()):  # the first: heatmap.png
+        studies.plot(table, params, out / (f"{kind}.png" if not k else f"{kind}-{m}.png"), m)
     failed = len(table) - len(ok)
     print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
           f"table in {out / 'sweep.csv'}")

@@ -730,7 +730,7 @@ def best_points(table) -> list[tuple[str, object]]:
     """Per metric, the ok row with the lowest mean over the joints."""
     ok = table[table["status"] == "ok"]
     found = []
-    for m in dict.fromkeys(c.split("[")[0] for c in table.columns if c.endswith("]") and "_move[" not in c):
+    for m in metric_names(table):
         cols = [c for c in table.columns if c.startswith(m + "[")]
         mean = ok[cols].astype(float).mean(axis=1)
         if len(ok) and mean.notna().any():
@@ -761,15 +761,20 @@ def _toml(v) -> str:
     return repr(v.item() if isinstance(v, np.generic) else v)
 
 
-def plot(table, params, path) -> None:
-    """The first metric over two swept parameters as a heat map, or over each parameter."""
+def metric_names(table) -> list[str]:
+    """The metrics of a sweep's table, in its columns' order."""
+    params = set(table.attrs.get("parameters", ()))
+    return list(dict.fromkeys(c.split("[")[0] for c in table.columns
+                              if c.endswith("]") and "_move[" not in c and c not in params))
+
+
+def plot(table, params, path, name: str) -> None:
+    """A metric over two swept parameters as a heat map, or over each parameter."""
     from .results import _pyplot
     plt = _pyplot()
-    metric = next(c for c in table.columns if c.split("[")[0] in METRICS)
-    name = metric.split("[")[0]
     cols = [c for c in table.columns if c.startswith(name + "[")]
     ok = table[table["status"] == "ok"]
-    value = ok[cols].mean(axis=1)
+    value = ok[cols].astype(float).mean(axis=1)
     if len(params) == 2:
         grid = ok.assign(v=value).pivot_table(index=params[1], columns=params[0], values="v")
         fig, ax = plt.subplots(figsize=(7, 5))

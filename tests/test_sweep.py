@@ -216,7 +216,7 @@ def test_analyze_predicts_the_co_simulated_step(tmp_path, capsys):
 
 # ---------------------------------------------------------------------------- stopping (issue 20)
 
-LONG = ["--stop-time", "200", "--grid", "pid1.Kp=10:100:10"]  # 10 points of ~0.5 s each
+LONG = ["--stop-time", "100", "--grid", "pid1.Kp=10:60:10"]  # 6 points of ~0.25 s each
 
 
 def cosim_sweep(workdir, out, *extra):
@@ -263,16 +263,16 @@ def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == status, err
     before = pd.read_csv(workdir / "sw" / "sweep.csv")
-    assert 2 <= len(before) < 10 and set(before["status"]) == {"ok"}  # the cut point is no failed row
+    assert 2 <= len(before) < 6 and set(before["status"]) == {"ok"}  # the cut point is no failed row
     r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     after = pd.read_csv(workdir / "sw" / "sweep.csv")
-    assert sorted(after["point"]) == list(range(10)) and set(after["status"]) == {"ok"}
+    assert sorted(after["point"]) == list(range(6)) and set(after["status"]) == {"ok"}
 
 
 def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
-    args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "200",
-            "--bound", "pid1.Kp=5:60", "--budget", "8", "--workers", "1", "--out", str(workdir / "tu")]
+    args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "100",
+            "--bound", "pid1.Kp=5:60", "--budget", "6", "--workers", "1", "--out", str(workdir / "tu")]
     proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wait_rows(workdir / "tu" / "sweep.csv", 2, proc)
     time.sleep(0.1)
@@ -280,11 +280,11 @@ def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
     before = pd.read_csv(workdir / "tu" / "sweep.csv")
-    assert set(before["status"]) == {"ok"} and len(before) < 8
+    assert set(before["status"]) == {"ok"} and len(before) < 6
     r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     after = pd.read_csv(workdir / "tu" / "sweep.csv")
-    assert len(after) == 8 and not after.duplicated(["pid1.Kp"]).any()
+    assert len(after) == 6 and not after.duplicated(["pid1.Kp"]).any()
     kept = after.set_index("point").loc[before["point"]]
     assert np.array_equal(kept["wall_s"].values, before["wall_s"].values)  # taken, not run again
 
@@ -569,3 +569,11 @@ def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     g = pin.rnea(model, model.createData(), q0, np.zeros(2), np.zeros(2))[1]
     assert np.max(np.abs(a["predicted"] - a["simulated"])) <= 2e-4  # 4.4e-3 without the torque
     assert abs(g) > 0.1 and a["model"].tau_g == pytest.approx(g)  # N m
+
+
+def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40", "--grid", "pid2.Kp=30,50", "--metric", "rms",
+                       "--metric", "iae") == 0
+    assert (workdir / "sw" / "heatmap.png").exists() and (workdir / "sw" / "heatmap-iae.png").exists()
+    with pytest.raises(sw.SweepError, match="power of two points: n = 10 is not .take 16 or 8"):
+        sw.sample({"a": (0, 1)}, 10, "sobol", 0)
