@@ -380,7 +380,7 @@ def cmd_sweep(args) -> int:
         table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
                               out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
                               args.fmus, args.stop_time, args.algorithm, args.keep_runs, progress,
-                              args.points or ())
+                              args.points or (), args.retry_failed)
         from . import system
         components = list(system.load(args.system, args.fmus).components)
     except studies.SweepError as e:
@@ -605,6 +605,7 @@ def _run_commands(sub) -> None:
                    help="a list of points: CSV (a column per parameter, a row per point) or an SSP parameter set (.ssv)")
     w.add_argument("--dask-local", action="store_true", help="a Dask LocalCluster of --workers processes")
     w.add_argument("--keep-runs", action="store_true", help="each point's results in DIR/runs/")
+    w.add_argument("--retry-failed", action="store_true", help="on a resume, run the failed points again")
     w.set_defaults(func=cmd_sweep)
 
     t = sub.add_parser("tune", help="search parameters for the lowest metric (scipy.optimize)")

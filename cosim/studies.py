@@ -647,6 +647,19 @@ class SweepFile:
             raise SweepError(f"{self.path}: its columns are not this sweep's: {afresh}")
         return [dict(zip(self.columns, r)) for r in lines[1:] if len(r) == len(self.columns)]
 
+    def drop_failed(self) -> None:
+        """The failed rows out of the file (written whole, then put in its place), to run again."""
+        self.rows = [r for r in self.rows if r["status"] != "failed"]
+        self.file.close()
+        part = self.path.with_suffix(".csv.part")
+        with open(part, "w", newline="") as f:
+            w = csv.DictWriter(f, self.columns, lineterminator="\n")
+            w.writeheader()
+            w.writerows(self.rows)
+        os.replace(part, self.path)
+        self.file = open(self.path, "a", newline="")
+        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore", lineterminator="\n")
+
     def write(self, row: dict) -> None:
         self.writer.writerow({k: cell(v) for k, v in row.items()})
         self.file.flush()
@@ -668,13 +681,14 @@ def _typed_row(text: dict, names) -> dict:
 
 def sweep(system, scenario=None, grid=(), file=None, metrics=("rms",), out=None, workers=1,
           scheduler=None, dask_local=False, fmus=None, stop_time=None, algorithm="port-order",
-          keep_runs=False, progress=None, points=()):
+          keep_runs=False, progress=None, points=(), retry_failed=False):
     """Run a sweep and return its table (a pandas DataFrame), one row per point.
 
     grid: {"pid*.Kp": [20, 40, 80]} or ["pid1.Kp=10:100:10", ...]; points: CSV or .ssv files,
     or dicts; metrics: names of METRICS or callables (t, desired, measured) -> float, per
     joint. With out: out/sweep.csv, appended as points finish, and sweep.json; the same sweep
-    run again runs only the points not there yet. progress(done, total, row) after each row."""
+    run again runs only the points not there yet (and, with retry_failed, the failed ones
+    again, their rows replaced). progress(done, total, row) after each row."""
     plan = Plan.load(file, grid, metrics if metrics else (), points)
     job = Job(str(system), str(scenario) if scenario else None, str(fmus) if fmus else None, stop_time,
               algorithm, plan.metrics, bool(keep_runs and out))
@@ -685,18 +699,20 @@ def sweep(system, scenario=None, grid=(), file=None, metrics=("rms",), out=None,
         for name in all_points[0]:
             check.targets(name)
         columns = ["point", *all_points[0], *check.columns(), "status", "message", "wall_s"]
-        return _sweep(job, check, all_points, columns, out, workers, scheduler, dask_local, progress)
+        return _sweep(job, check, all_points, columns, out, workers, scheduler, dask_local, progress, retry_failed)
     finally:
         check.close()
 
 
-def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, progress):
+def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, progress, retry_failed=False):
     import pandas as pd
     names = list(points[0])
     done, store = {}, None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         store = SweepFile(out, columns, definition(job, check.stop, points))
+        if retry_failed:
+            store.drop_failed()
         for row in store.rows:
             done.setdefault(_key(row["point"], {n: row[n] for n in names}), _typed_row(row, names))
     planned = {_key(k, p) for k, p in enumerate(points)}

@@ -577,3 +577,19 @@ def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, c
     assert (workdir / "sw" / "heatmap.png").exists() and (workdir / "sw" / "heatmap-iae.png").exists()
     with pytest.raises(sw.SweepError, match="power of two points: n = 10 is not .take 16 or 8"):
         sw.sample({"a": (0, 1)}, 10, "sobol", 0)
+
+
+def test_retry_failed_runs_the_failed_points_again(workdir, capsys):
+    """A point that failed for a passing reason (here its row marked so by hand) runs again
+    with --retry-failed; each point stays once in sweep.csv."""
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    lines[2] = lines[2].replace(",ok,,", ",failed,a worker was lost,")
+    csv.write_text("".join(lines))
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    assert "3 points, 2 ok, 1 failed" in capsys.readouterr().out
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40", "--retry-failed") == 0
+    assert "3 points, 3 ok" in capsys.readouterr().out
+    t = exact(csv)
+    assert sorted(t["point"]) == [0, 1, 2] and set(t["status"]) == {"ok"}
