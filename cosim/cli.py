@@ -416,12 +416,13 @@ def cmd_tune(args) -> int:
     try:
         best, score, table = studies.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
                                           args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
-                                          args.stop_time, args.algorithm, args.seed, args.scheduler)
+                                          args.stop_time, args.algorithm, args.seed, args.scheduler, args.weights)
         from . import system
         names = list(system.load(args.system, args.fmus).components)
     except studies.SweepError as e:
         raise UsageError(str(e)) from None
-    print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} (mean over the joints), "
+    over = f"weighted {args.weights}" if args.weights else "mean over the joints"
+    print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} ({over}), "
           f"trace in {out / 'sweep.csv'}")
     for name in table.attrs["on_bound"]:
         print(f"note: the best {name} = {best[name]:g} lies on its bound: the optimum may be beyond it "
@@ -612,6 +613,7 @@ def _run_commands(sub) -> None:
     many_runs(t, "folder for the trace (sweep.csv)")
     t.add_argument("--bound", action="append", metavar="NAME=LOW:HIGH", help="pid1.Kp=10:100 (wildcards link)")
     t.add_argument("--metric", default="rms", choices=METRICS, help="mean over the joints")
+    t.add_argument("--weights", metavar="W1,W2,...", help="the joints' weights in the objective (0 leaves one out)")
     t.add_argument("--method", default="nelder-mead", choices=["nelder-mead", "differential-evolution"])
     t.add_argument("--budget", type=int, default=40, help="the most runs")
     t.add_argument("--seed", type=int, default=0, help="differential evolution's seed")

@@ -845,8 +845,9 @@ def _bounds(given) -> dict[str, tuple[float, float]]:
 
 
 def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", budget=40, out=None,
-         workers=1, fmus=None, stop_time=None, algorithm="port-order", seed=0, scheduler=None):
-    """Search the bounds for the lowest `metric` (mean over the joints) with scipy.optimize,
+         workers=1, fmus=None, stop_time=None, algorithm="port-order", seed=0, scheduler=None, weights=None):
+    """Search the bounds for the lowest `metric` (the mean over the joints, or weighted by
+    `weights`, one per joint: 0 leaves a joint out) with scipy.optimize,
     in at most `budget` runs: Nelder-Mead from the middle of the bounds, or differential
     evolution, whose generations run on `workers` processes (or a Dask `scheduler`'s
     workers). A point the search asks for again is not run again. With out, the trace is
@@ -866,8 +867,9 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
             runner.targets(name)
         names = list(bounds)
         columns = ["point", *names, *runner.columns(), "status", "message", "wall_s"]
-        search = _Search(job, runner, names, columns, metric)
-        search.open(Path(out).resolve() if out else None, method=method, bounds=bounds, seed=seed)
+        search = _Search(job, runner, names, columns, metric, _weights(weights, len(runner.pairs)))
+        search.open(Path(out).resolve() if out else None, method=method, bounds=bounds, seed=seed,
+                    weights=search.weights)
         backend = Backend(job, runner, workers, scheduler)
         try:
             _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed)
@@ -887,12 +889,26 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
     return point, scores[best], table
 
 
+def _weights(given, joints: int) -> list[float]:
+    """The objective's weight of each joint (default: all alike, the mean)."""
+    if given is None:
+        return [1.0] * joints
+    try:
+        w = [float(x) for x in (given.split(",") if isinstance(given, str) else given)]
+    except ValueError:
+        w = []
+    if len(w) != joints or not all(math.isfinite(x) and x >= 0 for x in w) or not sum(w):
+        raise SweepError(f"--weights {given}: {joints} weights, one per joint, not negative, not all 0")
+    return w
+
+
 class _Search:
     """A search's evaluations: each distinct point run once (in the order asked for), the
     trace's rows taken instead of runs on a resume."""
 
-    def __init__(self, job, runner, names, columns, metric):
+    def __init__(self, job, runner, names, columns, metric, weights):
         self.job, self.runner, self.names, self.columns, self.metric = job, runner, names, columns, metric
+        self.weights = weights
         self.rows, self.seen, self.trace, self.store = [], {}, {}, None
 
     def open(self, out: Path | None, **settings) -> None:
@@ -907,8 +923,10 @@ class _Search:
         return tuple(cell(float(point[n])) for n in self.names)
 
     def value(self, row) -> float:
-        cols = [c for c in row if c.startswith(self.metric + "[")]
-        v = float(np.mean([float(row[c]) for c in cols])) if row["status"] == "ok" else math.inf
+        if row["status"] != "ok":
+            return math.inf
+        w = self.weights
+        v = sum(w[j] * float(row[f"{self.metric}[{j + 1}]"]) for j in range(len(w)) if w[j]) / sum(w)
         return v if math.isfinite(v) else math.inf
 
     def evaluate(self, backend):

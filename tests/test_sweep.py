@@ -593,3 +593,15 @@ def test_retry_failed_runs_the_failed_points_again(workdir, capsys):
     assert "3 points, 3 ok" in capsys.readouterr().out
     t = exact(csv)
     assert sorted(t["point"]) == [0, 1, 2] and set(t["status"]) == {"ok"}
+
+
+def test_tune_a_weighted_objective(workdir, capsys):
+    """Weights 0,1: the objective is joint 2's metric alone; a weight per joint, or refused."""
+    best, score, trace = sw.tune(workdir / "pid.toml", workdir / "table2.toml", ["pid2.Kp=10:80"], "iae",
+                                 budget=8, workers=1, stop_time=8.0, weights=[0, 1])
+    assert score == trace["iae[2]"].min()
+    assert best["pid2.Kp"] == trace.loc[trace["iae[2]"].idxmin(), "pid2.Kp"]
+    code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
+                 "--weights", "1", "--out", str(workdir / "tu")])
+    err = capsys.readouterr().err
+    assert code == 2 and "2 weights, one per joint" in err and len(err.strip().splitlines()) == 1
