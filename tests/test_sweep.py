@@ -6,12 +6,13 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from cosim import sweep as sw
+from cosim import studies as sw
 from cosim.cli import main
 from conftest import edit
 
@@ -24,7 +25,18 @@ def run_sweep(workdir, out, *extra):
 
 
 def table(out):
-    return pd.read_csv(out / "sweep.csv").drop(columns=["wall_s"]).sort_values("point").reset_index(drop=True)
+    return exact(out / "sweep.csv").drop(columns=["wall_s"]).sort_values("point").reset_index(drop=True)
+
+
+def exact(path):
+    """sweep.csv read with Python's csv module and float(), which reads a repr back exactly
+    (pandas' default parser did not before pandas 3)."""
+    import csv
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert all(None not in r and None not in r.values() for r in rows), "a row of the wrong length"
+    return pd.DataFrame([{k: v if k in ("status", "message") else float(v) if v else np.nan for k, v in r.items()}
+                         for r in rows])
 
 
 def test_a_row_is_a_cosim_run_bit_for_bit(workdir, capsys):
@@ -200,3 +212,396 @@ def test_analyze_predicts_the_co_simulated_step(tmp_path, capsys):
     assert 0.5 * 1.8 / 15 <= rise <= 2 * 1.8 / 15
     assert main(["analyze", str(tmp_path / "one.toml"), "--joint", "1", "--step", "1", "--out", str(tmp_path / "cli")]) == 0
     assert "phase margin" in capsys.readouterr().out
+
+
+# ---------------------------------------------------------------------------- stopping (issue 20)
+
+LONG = ["--stop-time", "100", "--grid", "pid1.Kp=10:60:10"]  # 6 points of ~0.25 s each
+
+
+def cosim_sweep(workdir, out, *extra):
+    return [sys.executable, "-m", "cosim.cli", "sweep", str(workdir / "pid.toml"), "--out", str(out), *extra]
+
+
+def wait_rows(csv, n, proc, limit=120):
+    """Until sweep.csv holds n rows (the header aside), or the process ended."""
+    end = time.monotonic() + limit
+    while time.monotonic() < end and proc.poll() is None:
+        if csv.exists() and csv.read_text().count("\n") >= n + 1:
+            return
+        time.sleep(0.02)
+
+
+def children(pid):
+    """The processes whose parent is pid (from /proc)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.append(int(stat.parent.name))
+    return found
+
+
+def running(pid):
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state not in ("Z", "X")
+
+
+@pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(workdir, sig, status):
+    args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "1")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+    time.sleep(0.1)  # into the next point's simulation
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == status, err
+    before = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert 2 <= len(before) < 6 and set(before["status"]) == {"ok"}  # the cut point is no failed row
+    r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert sorted(after["point"]) == list(range(6)) and set(after["status"]) == {"ok"}
+
+
+def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
+    args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "100",
+            "--bound", "pid1.Kp=5:60", "--budget", "6", "--workers", "1", "--out", str(workdir / "tu")]
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "tu" / "sweep.csv", 2, proc)
+    time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    before = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert set(before["status"]) == {"ok"} and len(before) < 6
+    r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    after = pd.read_csv(workdir / "tu" / "sweep.csv")
+    assert len(after) == 6 and not after.duplicated(["pid1.Kp"]).any()
+    kept = after.set_index("point").loc[before["point"]]
+    assert np.array_equal(kept["wall_s"].values, before["wall_s"].values)  # taken, not run again
+
+
+def test_a_signal_stops_the_pool_within_a_point(workdir):
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+    proc.send_signal(signal.SIGINT)
+    signalled = time.monotonic()
+    _, err = proc.communicate(timeout=120)
+    stopping = time.monotonic() - signalled
+    assert proc.returncode == 130, err
+    rows = pd.read_csv(workdir / "sw" / "sweep.csv")
+    # what computing the rest would have taken on the two workers, from the points' own times
+    rest = (19 - len(rows)) * rows["wall_s"].median() / 2
+    assert len(rows) < 19 and stopping < 0.5 * rest, (stopping, rest)
+
+
+def test_the_pool_workers_die_with_a_killed_sweep(workdir):
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_rows(workdir / "sw" / "sweep.csv", 1, proc)
+    workers = children(proc.pid)
+    assert len(workers) >= 2
+    proc.kill()
+    proc.wait()
+    end = time.monotonic() + 30
+    while any(map(running, workers)) and time.monotonic() < end:
+        time.sleep(0.05)
+    assert not any(map(running, workers))
+
+
+def test_a_sweep_whose_every_point_fails_exits_1(workdir, capsys):
+    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "sw"),
+                 "--grid", "pid1.u_min=30,40", "--workers", "1"])
+    err = capsys.readouterr().err
+    assert code == 1 and "every point failed" in err and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- resuming (issue 20)
+
+def short_sweep(workdir, *extra, out="sw"):
+    return main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / out),
+                 "--workers", "1", *extra])
+
+
+BASE = ["--grid", "pid1.Kp=20,40", "--stop-time", "1"]
+
+
+@pytest.mark.parametrize("args, part", [
+    (["--grid", "pid1.Kp=20,40", "--stop-time", "2"], "stop time differs"),
+    (BASE + ["--metric", "iae"], "metrics differ"),
+    (["--grid", "pid1.Kp=30", "--stop-time", "1"], "points differ"),
+    (BASE + ["--scenario", "table2.toml"], "scenario differs"),
+    (BASE + ["--algorithm", "jacobi"], "algorithm differs"),
+], ids=["stop-time", "metric", "grid", "scenario", "algorithm"])
+def test_a_resume_refuses_another_sweep_in_one_sentence(workdir, capsys, args, part):
+    sweep = ["sweep", str(workdir / "pid.toml"), "--out", str(workdir / "sw"), "--workers", "1"]
+    assert main(sweep + BASE) == 0
+    capsys.readouterr()
+    code = main(sweep + [str(workdir / a) if a.endswith(".toml") else a for a in args])
+    err = capsys.readouterr().err
+    assert code == 2 and "holds another sweep" in err and part in err and "to start afresh" in err, err
+    assert len(err.strip().splitlines()) == 1
+    assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2  # nothing lost, nothing merged
+
+
+def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40") == 0
+    edit(workdir / "pid.toml", "Kp = 50.0", "Kp = 55.0")
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40") == 2
+    assert "its system file differs" in capsys.readouterr().err
+
+
+def test_sampled_points_resume_exactly(workdir, capsys):
+    """Floats that a CSV parser may not read back exactly (pandas before 3 by default): the
+    resume matches points by their index and the exact text of their values."""
+    (workdir / "s.toml").write_text('[sample]\nmethod = "lhs"\nn = 5\nseed = 7\n'
+                                    '[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n"pid1.Ki" = [0.0, 1.0]\n')
+    for _ in range(3):
+        assert short_sweep(workdir, "--file", str(workdir / "s.toml")) == 0
+        assert "5 points, 5 ok" in capsys.readouterr().out
+    t = exact(workdir / "sw" / "sweep.csv")
+    assert sorted(t["point"]) == list(range(5))
+    planned = sw.sample({"pid1.Kp": (10.0, 100.0), "pid1.Ki": (0.0, 1.0)}, 5, "lhs", 7)
+    assert [p["pid1.Kp"] for p in planned] == list(t.sort_values("point")["pid1.Kp"])
+
+
+def test_a_grid_of_a_number_and_a_boolean_resumes(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,true") == 0  # true is refused by the PID: a failed row
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,true") == 0
+    assert "2 points, 1 ok, 1 failed" in capsys.readouterr().out
+
+
+def test_a_torn_last_line_is_run_again(workdir):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    whole = exact(csv)
+    text = csv.read_bytes()
+    last = text.rstrip(b"\n").rfind(b"\n") + 1
+    csv.write_bytes(text[:last + (len(text) - last) // 2])  # killed in the middle of the last row
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    again = exact(csv)
+    assert sorted(again["point"]) == [0, 1, 2]
+    cols = ["pid1.Kp", "rms[1]", "rms[2]"]
+    pd.testing.assert_frame_equal(again.sort_values("point")[cols].reset_index(drop=True), whole[cols])
+
+
+# ---------------------------------------------------------------------------- metrics, robustness (issue 20)
+
+def test_overshoot_and_settling_per_move_by_hand():
+    """Two moves, 0 -> 1 at 0 s and 1 -> 0.5 at 2 s (the second's reference ends where the
+    first began would make a whole-run 'move' of 0): each judged against its own target."""
+    h = 0.01
+    t = np.arange(0, 4 + h / 2, h)
+    desired = np.where(t < 2, 1.0, 0.5)
+    desired[0] = 0.0
+    measured = np.where(t < 2, 1 - np.exp(-t / 0.2), 0.5 + 0.5 * np.exp(-(t - 2) / 0.1))
+    measured[(t >= 1) & (t < 1.2)] = 1.1        # 10 % past the first target, until 1.2 s
+    measured[(t >= 3) & (t < 3.5)] = 0.5 - 0.02  # 4 % of the second move past its target
+    m = sw.metrics(t, desired, measured, ["overshoot", "settling"], starts=[0.0, 2.0])
+    assert m["overshoot"] == pytest.approx(10.0) and m["overshoot_move"] == 1
+    # the first move settles (within 0.02) at 1.2 s; the second leaves 0.01 of 0.5 at 3.0-3.5 s
+    assert m["settling"] == pytest.approx(1.5) and m["settling_move"] == 2
+
+
+def test_overshoot_on_table_2_is_per_move(workdir):
+    t = sw.sweep(workdir / "pid.toml", workdir / "table2.toml", grid={"pid1.Kp": [30.0]},
+                 metrics=["overshoot", "settling"], workers=1)
+    row = t.iloc[0]
+    assert row["status"] == "ok", row["message"]
+    assert 0 <= row["overshoot[1]"] < 50 and 0 <= row["overshoot[2]"] < 50
+    assert 0 < row["settling[1]"] <= 11 and 1 <= row["settling_move[1]"] <= 6  # within one move's window
+
+
+def test_a_connected_input_is_refused(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Ref=1,2") == 2
+    err = capsys.readouterr().err
+    assert "pid1.Ref is connected from controller.Ref[1]" in err and len(err.strip().splitlines()) == 1
+
+
+def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeypatch):
+    """A Dask scheduler and a worker started by hand, the worker in an empty folder: a
+    relative --out with --keep-runs is the client's folder, not the worker's."""
+    pytest.importorskip("distributed")
+    import json
+    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
+    (workdir / "far").mkdir()
+    info = workdir / "scheduler.json"
+    scheduler = subprocess.Popen(dask + ["--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+                                 cwd=workdir / "far", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    worker = None
+    try:
+        end = time.monotonic() + 60
+        while not info.exists() and time.monotonic() < end:
+            time.sleep(0.05)
+        time.sleep(0.2)
+        address = json.loads(info.read_text())["address"]
+        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
+                                   "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        monkeypatch.chdir(workdir)
+        assert main(["sweep", "pid.toml", "--stop-time", "1", "--out", "rel", "--grid", "pid1.Kp=20,40",
+                     "--scheduler", address, "--keep-runs"]) == 0
+    finally:
+        for p in (worker, scheduler):
+            if p is not None:
+                p.terminate()
+                p.wait(timeout=30)
+    assert sorted(p.name for p in (workdir / "rel" / "runs").iterdir()) == ["point-00000.csv", "point-00001.csv"]
+    assert not (workdir / "far" / "rel").exists()
+
+
+def test_a_worker_holds_one_sweep_at_a_time(workdir):
+    """A long-lived worker (Dask) keeps the instances and unpacked files of the sweep it
+    runs, not of every sweep it ran."""
+    import tempfile
+    first = sw.Job(str(workdir / "pid.toml"), None, None, 1.0, "port-order", ["rms"]).shipped()
+    second = sw.Job(str(workdir / "pid.toml"), str(workdir / "table2.toml"), None, 1.0, "port-order", ["rms"]).shipped()
+    assert sw._run_point(first, {"pid1.Kp": 20}, 0)["status"] == "ok"
+    held = sw._runners[next(iter(sw._runners))][1]
+    unpacked = [Path(c.fmu.unzipdir) for c in held.components.values()]
+    assert first.folder().exists() and all(d.exists() for d in unpacked)
+    try:
+        assert sw._run_point(second, {"pid1.Kp": 20}, 0)["status"] == "ok"
+        assert len(sw._runners) == 1
+        assert not first.folder().exists() and not any(d.exists() for d in unpacked)
+    finally:
+        for thread in list(sw._runners):
+            sw._retire(thread)
+    assert not any(Path(tempfile.gettempdir()).glob(f"cosim-sweep-{second.digest}"))
+
+
+# ---------------------------------------------------------------------------- tune (issue 20)
+
+def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, capsys):
+    """The optimum of pid1.Kp lies above 20 (the grid of test_tune_searches_within_the_budget):
+    Nelder-Mead clipped to 5:20 keeps asking for the corner, which runs once; the note says
+    so; the snippet and best.txt re-run to the same metric, bit for bit."""
+    import tomllib
+    args = ["tune", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+            "--bound", "pid1.Kp=5:20", "--budget", "12", "--workers", "1", "--out", str(workdir / "tu")]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    trace = exact(workdir / "tu" / "sweep.csv")
+    assert not trace.duplicated(["pid1.Kp"]).any()
+    assert "the best pid1.Kp = 20 lies on its bound" in out
+    best = tomllib.loads(out.split("system file:\n", 1)[1])["components"]["pid1"]["parameters"]["Kp"]
+    start_values = (workdir / "tu" / "best.txt").read_text().split()
+    assert start_values == ["--start-values", f"pid1.Kp={best!r}"]
+    assert main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+                 "--out", str(workdir / "again"), *start_values]) == 0
+    from cosim.results import Results
+    res = Results.read_csv(workdir / "again" / "results.csv")
+    e = res["generator.reference[1]"] - res["joint1.Position"]
+    row = trace.loc[trace[["rms[1]", "rms[2]"]].mean(axis=1).idxmin()]
+    assert float(np.sqrt(np.mean(e ** 2))) == row["rms[1]"]
+
+
+def test_tune_refuses_a_bound_given_twice(workdir, capsys):
+    code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
+                 "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])
+    err = capsys.readouterr().err
+    assert code == 2 and "pid1.Kp is given twice" in err and len(err.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- from Python, from files (issue 20)
+
+def test_the_python_api_takes_a_dict_of_lists_and_a_custom_metric(workdir):
+    import cosim
+    from cosim.results import Results
+
+    def final_error(t, desired, measured):
+        return abs(desired[-1] - measured[-1])
+    table = cosim.sweep(workdir / "pid.toml", grid={"pid*.Kp": [20, 40]}, metrics=["rms", final_error],
+                        stop_time=1.0, out=workdir / "api", keep_runs=True)
+    assert list(table["pid*.Kp"]) == [20, 40] and set(table["status"]) == {"ok"}
+    res = Results.read_csv(workdir / "api" / "runs" / "point-00001.csv")
+    assert table.loc[1, "final_error[2]"] == abs(res["generator.reference[2]"][-1] - res["joint2.Position"][-1])
+
+
+def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
+    """The points of a file are what `cosim run --start-values` gives for them."""
+    (workdir / "points.csv").write_text("pid1.Kp,pid2.Ki\n25,0.5\n35.5,1\n")
+    (workdir / "one.ssv").write_text(
+        '<?xml version="1.0" encoding="UTF-8"?>\n'
+        '<ssv:ParameterSet xmlns:ssv="http://ssp-standard.org/SSP1/SystemStructureParameterValues" '
+        'version="1.0" name="one"><ssv:Parameters>'
+        '<ssv:Parameter name="pid1.Kp"><ssv:Real value="45"/></ssv:Parameter>'
+        '<ssv:Parameter name="pid2.Ki"><ssv:Real value="0.25"/></ssv:Parameter>'
+        '</ssv:Parameters></ssv:ParameterSet>\n')
+    assert short_sweep(workdir, "--points", str(workdir / "points.csv"), "--points", str(workdir / "one.ssv")) == 0
+    t = exact(workdir / "sw" / "sweep.csv").sort_values("point")
+    assert list(t["pid1.Kp"]) == [25, 35.5, 45] and list(t["pid2.Ki"]) == [0.5, 1, 0.25]
+    from cosim.results import Results
+    assert main(["run", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "one"),
+                 "--start-values", "pid1.Kp=45.0", "pid2.Ki=0.25"]) == 0
+    res = Results.read_csv(workdir / "one" / "results.csv")
+    e = res["generator.reference[2]"] - res["joint2.Position"]
+    assert t.iloc[2]["rms[2]"] == float(np.sqrt(np.mean(e ** 2)))
+
+
+def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
+    """Janus's tilt joint carries a static gravity torque at q0; the PID's integrator comes to
+    hold it. With Coulomb friction off the rest is linear: the prediction (the step, and the
+    gravity torque as a constant disturbance from t = 0) follows the co-simulation."""
+    import zipfile
+
+    import pinocchio as pin
+    from cosim import analyze, system
+    from conftest import JANUS_URDF
+    with zipfile.ZipFile(workdir / "fmus" / "Plant_fmi2.fmu", "a") as z:  # as `cosim build --robot` packs it
+        z.write(JANUS_URDF, f"resources/{JANUS_URDF.name}")
+    spec = system.load(workdir / "pid.toml")
+    spec.components["plant"].parameters.update({"Fc[1]": 0.0, "Fc[2]": 0.0})
+    a = analyze.analyze(spec, 2, step=0.1, duration=3.0)
+    model = pin.buildModelFromUrdf(str(JANUS_URDF))
+    q0 = np.array(a["operating_point"])
+    g = pin.rnea(model, model.createData(), q0, np.zeros(2), np.zeros(2))[1]
+    assert np.max(np.abs(a["predicted"] - a["simulated"])) <= 2e-4  # 4.4e-3 without the torque
+    assert abs(g) > 0.1 and a["model"].tau_g == pytest.approx(g)  # N m
+
+
+def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,40", "--grid", "pid2.Kp=30,50", "--metric", "rms",
+                       "--metric", "iae") == 0
+    assert (workdir / "sw" / "heatmap.png").exists() and (workdir / "sw" / "heatmap-iae.png").exists()
+    with pytest.raises(sw.SweepError, match="power of two points: n = 10 is not .take 16 or 8"):
+        sw.sample({"a": (0, 1)}, 10, "sobol", 0)
+
+
+def test_retry_failed_runs_the_failed_points_again(workdir, capsys):
+    """A point that failed for a passing reason (here its row marked so by hand) runs again
+    with --retry-failed; each point stays once in sweep.csv."""
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    lines = csv.read_text().splitlines(keepends=True)
+    lines[2] = lines[2].replace(",ok,,", ",failed,a worker was lost,")
+    csv.write_text("".join(lines))
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    assert "3 points, 2 ok, 1 failed" in capsys.readouterr().out
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40", "--retry-failed") == 0
+    assert "3 points, 3 ok" in capsys.readouterr().out
+    t = exact(csv)
+    assert sorted(t["point"]) == [0, 1, 2] and set(t["status"]) == {"ok"}
+
+
+def test_tune_a_weighted_objective(workdir, capsys):
+    """Weights 0,1: the objective is joint 2's metric alone; a weight per joint, or refused."""
+    best, score, trace = sw.tune(workdir / "pid.toml", workdir / "table2.toml", ["pid2.Kp=10:80"], "iae",
+                                 budget=8, workers=1, stop_time=8.0, weights=[0, 1])
+    assert score == trace["iae[2]"].min()
+    assert best["pid2.Kp"] == trace.loc[trace["iae[2]"].idxmin(), "pid2.Kp"]
+    code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
+                 "--weights", "1", "--out", str(workdir / "tu")])
+    err = capsys.readouterr().err
+    assert code == 2 and "2 weights, one per joint" in err and len(err.strip().splitlines()) == 1
