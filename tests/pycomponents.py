@@ -20,3 +20,19 @@ class Gain(PythonComponent):
 def side_effect(name, **parameters):
     """Not a component: what a hostile system file would name. Leaves a marker if called."""
     open(os.environ["ROBOCOSIM_TEST_MARKER"], "w").close()
+
+
+class Stamps(PythonComponent):
+    """Notes, when each sample's row is recorded and it steps, the monotonic clock in a file
+    mapped into memory (the kernel keeps what it holds when the process is killed): stamp k is
+    the time by which row k had been computed."""
+
+    def __init__(self, name, path=""):
+        super().__init__(name, [Port("u", "Real", "input", start=0.0)])
+        import numpy as np
+        self.stamps = np.memmap(path, dtype=np.float64, mode="r+")
+
+    def step(self, t, h):
+        import time
+        super().step(t, h)
+        self.stamps[int(round(t / h))] = time.monotonic()

@@ -85,11 +85,11 @@ def test_fuzzer_under_address_and_undefined_behaviour_sanitizers(tmp_path):
     from conftest import JANUS_URDF
     janus = robot.load(JANUS_URDF)
     requests = [build.Request(b, janus.n, janus.starts(b) if b in build.ROBOT_BLOCKS else {}) for b in BLOCKS]
-    try:
-        build.build(requests, tmp_path, (2, 3), sanitize=True)
-    except build.BuildError as e:
-        pytest.skip(f"the sanitizers do not build here: {str(e).splitlines()[0]}")
-    env = dict(os.environ, ROBOCOSIM_FUZZ_FMUS=str(tmp_path), ROBOCOSIM_FUZZ_EXAMPLES="25",
+    build.build(requests, tmp_path, (2, 3), sanitize=True)  # the compiler has the runtime: it must build
+    # PYTHONMALLOC=malloc: Python's own allocator carves ctypes arrays out of its arenas, where a
+    # write one past the end lands in a neighbour that ASan does not guard
+    env = dict(os.environ, ROBOCOSIM_FUZZ_FMUS=str(tmp_path), PYTHONMALLOC="malloc",
+               ROBOCOSIM_FUZZ_EXAMPLES=os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", "25"),
                LD_PRELOAD=runtime, ASAN_OPTIONS="detect_leaks=0:abort_on_error=1",
                UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1")
     # -s: a sanitizer's report goes to the real stderr, not to a capture that dies with the child

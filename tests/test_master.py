@@ -154,7 +154,7 @@ def run_cli(workdir, capsys, *extra):
 def test_bad_system_files(workdir, capsys, old, new, message):
     edit(workdir / "pid.toml", old, new)
     code, err = run_cli(workdir, capsys)
-    assert code != 0
+    assert code == 2, err  # bad input, not a failure while running (1)
     assert message in err
     assert len(err.splitlines()) == 1 and "Traceback" not in err
 

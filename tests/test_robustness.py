@@ -28,12 +28,19 @@ H = 0.01
 
 # ------------------------------------------------------------------------------ signals
 
-def start(workdir, *extra, stop="3600"):
-    env = dict(os.environ, PYTHONPATH=str(TESTS))
+def default_signals():
+    """In the child: SIGINT and SIGTERM as a terminal would deliver them. A shell starts a
+    background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def start(workdir, *extra, stop="3600", **env):
+    env = dict(os.environ, PYTHONPATH=str(TESTS), **env)
     return subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"),
                              "--out", str(workdir / "out"), "--stop-time", stop, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            cwd=workdir)  # not the source tree: the installed package
+                            cwd=workdir, preexec_fn=default_signals)  # cwd: the installed package
 
 
 def wait_for_rows(path: Path, rows: int, proc, timeout=60.0):
@@ -81,19 +88,31 @@ def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, statu
     assert not unpack_dirs(proc.pid)
 
 
-def test_sigkill_loses_at_most_the_last_second(workdir):
-    proc = start(workdir)
+def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
+    """Each row's computation is stamped on the monotonic clock by a component in the loop
+    (tests/pycomponents.py: Stamps); after SIGKILL every row computed more than a second
+    (and a scheduling margin) before the kill is in results.csv, whole."""
+    stamps = workdir / "stamps.bin"
+    np.zeros(360_001).tofile(stamps)
+    with open(workdir / "pid.toml", "a") as f:
+        f.write(f'\n[components.stamps]\npython = "pycomponents:Stamps"\nparameters = {{ path = "{stamps}" }}\n')
+    private = workdir / "tmp"  # unpacked FMUs where no other cosim process sweeps them
+    private.mkdir()
+    proc = start(workdir, TMPDIR=str(private))
     csv = workdir / "out" / "results.csv"
     wait_for_rows(csv, 10, proc)
-    time.sleep(1.5)
-    before = csv.read_text().count("\n") - 1  # rows on disk now; another flush may follow
+    time.sleep(2.5)
+    killed_at = time.monotonic()
     proc.kill()
     proc.communicate()
     res = Results.read_csv(csv)  # whole rows only: each flush is one write
-    assert len(res) >= before > 0
+    s = np.fromfile(stamps)
+    old = np.flatnonzero((s > 0) & (s < killed_at - 1.0 - 0.5))
+    assert len(old) and len(res) >= old[-1] + 1, (len(res), old[-1:], killed_at)
     assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
     assert json.loads((workdir / "out" / "run.json").read_text())["status"] == "running"
     # the killed process's unpacked FMUs are removed by the next one that unpacks any
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
     assert unpack_dirs(proc.pid)
     FMU(next((workdir / "fmus").glob("PID_fmi2.fmu")))
     assert not unpack_dirs(proc.pid)

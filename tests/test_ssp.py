@@ -121,6 +121,7 @@ def test_libcosim_runs_the_export_with_its_parameters(janus_ssp):
 
 
 def test_the_export_is_what_other_ssp_tools_need(janus_ssp):
+    import fmpy
     from lxml import etree
     spec, path = janus_ssp
     with zipfile.ZipFile(path) as z:
@@ -137,8 +138,12 @@ def test_the_export_is_what_other_ssp_tools_need(janus_ssp):
         own = {p.get("name"): (etree.QName(p[0]).localname, p[0].get("value")) for p in c.findall(
             "ssd:ParameterBindings/ssd:ParameterBinding/ssd:ParameterValues/ssv:ParameterSet/"
             "ssv:Parameters/ssv:Parameter", ssp.NS)}
-        declared = spec.components[c.get("name")].parameters
-        assert own == {n: (own[n][0], ssp._literal(own[n][0], v)) for n, v in declared.items()}
+        comp = spec.components[c.get("name")]
+        types = {v.name: v.type for v in fmpy.read_model_description(str(comp.fmu)).modelVariables}
+        # each binding of the FMU's own type (FMPy's reading), its value in XML Schema's lexical form
+        assert {n: t for n, (t, _) in own.items()} == {n: types[n] for n in comp.parameters}
+        parse = {"Real": float, "Integer": int, "Boolean": {"true": True, "false": False}.__getitem__}
+        assert {n: parse[t](text) for n, (t, text) in own.items()} == comp.parameters
     loaded = ssp.load(path)  # each value read once from the component, once from the system
     assert {n: c.parameters for n, c in loaded.components.items()} == \
         {n: c.parameters for n, c in spec.components.items()}

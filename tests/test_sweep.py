@@ -84,6 +84,23 @@ def test_resume_after_sigkill_loses_only_points_in_flight(workdir):
     assert np.array_equal(kept["wall_s"].values, before["wall_s"].values)  # not run again
 
 
+def test_a_resumed_sweep_reports_and_ranks_every_point(workdir, capsys):
+    """A sweep resumed from a sweep.csv that holds 4 of its 6 points: the table, the count and
+    best.txt are of all 6, the best point the one pandas finds lowest in the whole file."""
+    out = workdir / "sw"
+    assert run_sweep(workdir, out, "--workers", "1") == 0
+    full = pd.read_csv(out / "sweep.csv")
+    lines = (out / "sweep.csv").read_text().splitlines(keepends=True)
+    (out / "sweep.csv").write_text("".join(lines[:5]))  # the header and 4 points: killed there
+    capsys.readouterr()
+    assert run_sweep(workdir, out, "--workers", "1") == 0
+    said = capsys.readouterr().out
+    assert "6 points, 6 ok" in said, said
+    assert sorted(pd.read_csv(out / "sweep.csv")["point"]) == list(range(6))
+    best = int(full.loc[full[["rms[1]", "rms[2]"]].mean(axis=1).idxmin(), "point"])
+    assert (out / "best.txt").read_text().startswith(f"best rms: point {best}, ")
+
+
 def test_metrics_against_hand_computations():
     h = 0.01
     t = np.arange(0, 2 + h / 2, h)

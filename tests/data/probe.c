@@ -5,6 +5,7 @@
  *   -DHANG_IN_DO_STEP      fmi2DoStep never returns once t >= 0.05 (hang)
  *   -DOK_ON_UNKNOWN_VR     fmi2GetReal returns fmi2OK for an unknown value reference
  *   -DLEAK                 fmi2FreeInstance keeps the instance's memory (leaked instance)
+ *   -DWARNING_IN_WRONG_STATE  fmi2DoStep before initialization returns fmi2Warning, not fmi2Error
  * y' = -k y + u (exact step), n counts the steps, b holds y at 0 while true.
  * Value references: Real 0 time, 1 k (fixed parameter), 2 u (input), 3 y (output);
  * Integer 4 n (output); Boolean 5 b (input). */
@@ -186,6 +187,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nos) 
     (void)nos;
 #ifdef SEGV_IN_WRONG_STATE
     if (p->state != STEP) *(volatile int *)NULL = 1;
+#endif
+#ifdef WARNING_IN_WRONG_STATE
+    if (p->state != STEP) return fmi2Warning;
 #endif
     if (!IN(STEP)) return fmi2Error;
     if (!isfinite(t) || !isfinite(h) || !(h > 0)) return fail(p, "fmi2DoStep: t, h must be finite, h > 0");
