@@ -132,7 +132,7 @@ class FMU:
         self.path = Path(path)
         self.problems: list[str] = []
         if not self.path.is_file():
-            raise ComponentError(f"FMU file not found: {self.path}")
+            raise ConfigurationError(f"FMU file not found: {self.path}")
         try:
             try:
                 md = fmpy.read_model_description(str(self.path))

@@ -74,7 +74,7 @@ class _StopRequests:
             signal.signal(sig, handler)
 
 
-class AlgebraicLoop(ComponentError):
+class AlgebraicLoop(ConfigurationError):
     """The direct-feedthrough graph has a cycle."""
 
 
@@ -116,7 +116,7 @@ def vector_elements(names, port: str) -> list[str]:
 def _elements(comp: Component, port: str) -> list[str]:
     found = vector_elements(comp.ports, port)
     if not found:
-        raise ComponentError(f"{comp.name} has no port {port!r}")
+        raise ConfigurationError(f"{comp.name} has no port {port!r}")
     return found
 
 
@@ -128,18 +128,18 @@ def expand(components: dict[str, Component], connections) -> list[Connection]:
         outs, ins = _elements(src, output), _elements(dst, input_)
         where = f"{source}.{output} -> {target}.{input_}"
         if len(outs) != len(ins):
-            raise ComponentError(f"connection {where}: {len(outs)} elements into {len(ins)}")
+            raise ConfigurationError(f"connection {where}: {len(outs)} elements into {len(ins)}")
         for o, i in zip(outs, ins):
             po, pi = src.ports[o], dst.ports[i]
             if po.causality != "output":
-                raise ComponentError(f"connection {where}: {source}.{o} is an {po.causality}, not an output")
+                raise ConfigurationError(f"connection {where}: {source}.{o} is an {po.causality}, not an output")
             if pi.causality != "input":
-                raise ComponentError(f"connection {where}: {target}.{i} is an {pi.causality}, not an input")
+                raise ConfigurationError(f"connection {where}: {target}.{i} is an {pi.causality}, not an input")
             if po.type != pi.type:
-                raise ComponentError(f"connection {where}: type mismatch, {source}.{o} is {po.type} "
+                raise ConfigurationError(f"connection {where}: type mismatch, {source}.{o} is {po.type} "
                                      f"and {target}.{i} is {pi.type}")
             if (target, i) in into:
-                raise ComponentError(f"{target}.{i} has two connections: {into[(target, i)]} and "
+                raise ConfigurationError(f"{target}.{i} has two connections: {into[(target, i)]} and "
                                      f"{source}.{o} -> {target}.{i}")
             c = Connection(source, o, target, i)
             into[(target, i)] = c
