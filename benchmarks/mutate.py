@@ -92,7 +92,10 @@ def installed(python: str) -> Path:
 
 
 def pytest(python: str, tests: list, cache: str) -> int:
-    env = dict(os.environ, ROBOCOSIM_CACHE=cache)  # a mutated schedule.c is compiled afresh
+    # a mutated schedule.c is compiled afresh; PYTHONSAFEPATH: every Python, the tests' children
+    # (`python -m cosim...` from the repository) included, imports the installed package, not the
+    # source tree beside it
+    env = dict(os.environ, ROBOCOSIM_CACHE=cache, PYTHONSAFEPATH="1")
     return subprocess.run([python, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests],
                           cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
 

@@ -254,8 +254,6 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     the results, plots and summary. setup(components, sampler), before the run, may return an
     inbox for the run (hil's console); after(components, results, failure) adds what the
     caller keeps (hil's trace and timing). Returns the exit status."""
-    import json
-
     from . import master, results, system
 
     components = system.instantiate(spec, validate=not getattr(args, "no_validate", False))
@@ -274,39 +272,18 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
             "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
             "stop_time": stop, "desired": desired, "measured": measured, "status": "running"}
 
-    def write_info(**update):  # first, so that a killed run says what it was
-        info.update(update)
-        (out / "run.json").write_text(json.dumps(info, indent=2) + "\n")
-    write_info()
-    if sc:  # said once the run is set up, as it starts
-        late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
-        if late:
-            print(f"{_prog(args)}: {len(late)} scenario command(s) after the stop time {stop:g} s are "
-                  f"not run (the first at {late[0]:g} s)", file=sys.stderr)
-    progress = None
-    if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
-        progress = results.Progress(stop, sys.stderr)
-    csv = results.ResultsFile(out / "results.csv", [f"{c}.{p}" for c, p in record])
-    failure = None
-    try:
-        res = sampler.run(stop, record, sc, progress, profile=args.profile,
-                          realtime=args.realtime, sink=csv.update, inbox=inbox)
-    except master.RunError as e:
-        res, failure = e.results, e
-    except Exception as e:  # refused before the first sample
-        csv.close(None, 0)
-        write_info(status=f"refused: {e}", samples=0)
-        raise
-    finally:
-        if progress:
-            progress.close()
-    csv.close(res.rows, len(res))
-    write_info(status=f"stopped: {failure}" if failure else "completed", samples=len(res))
+    res, failure, late_signal, kept = _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox)
+    if late_signal is not None and failure is None:  # after the last sample: all is written
+        print(f"{_prog(args)}: {master.Stopped.by_signal(late_signal)} after the last sample (all "
+              f"{kept} samples are in {out / 'results.csv'})", file=sys.stderr)
+        if after is not None:
+            after(components, res, master.RunError("stopped after the last sample", res, 128 + late_signal))
+        return 128 + late_signal
     if res.timing is not None and len(res):
         res.timing.write_csv(out / "timing.csv", res.time)
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
     if failure and failure.exit_status:
-        print(f"{_prog(args)}: {failure} (the {len(res)} samples before it are in "
+        print(f"{_prog(args)}: {failure} (the {kept} samples before it are in "
               f"{out / 'results.csv'})", file=sys.stderr)
         if after is not None:
             after(components, res, failure)
@@ -329,6 +306,60 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     if after is not None:
         after(components, res, failure)
     return 0
+
+
+def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
+    """The run, with run.json written first (status running) and last, results.csv as the run
+    goes. From run.json's first byte to its last SIGINT and SIGTERM are only noted: the Sampler
+    stops between samples for one that came before or during the loop, so that the status is
+    true and every computed row is kept. Returns (results, the RunError or None, a signal that
+    came after the last sample or None, the rows in results.csv)."""
+    from . import master, results
+
+    with master.StopRequests():
+        results.write_json(out / "run.json", info)
+        if sc:  # said once the run is set up, as it starts
+            late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]
+            if late:
+                print(f"{_prog(args)}: {len(late)} scenario command(s) after the stop time {stop:g} s are "
+                      f"not run (the first at {late[0]:g} s)", file=sys.stderr)
+        try:
+            csv = results.ResultsFile(out / "results.csv", [f"{c}.{p}" for c, p in record])
+        except results.ResultsError as e:
+            _write_status(args, out, info, f"failed: {e}", 0)
+            raise
+        progress = None
+        if sys.stderr.isatty() and stop / spec.period >= 1000 and not args.realtime:
+            progress = results.Progress(stop, sys.stderr)
+        failure = None
+        try:
+            res = sampler.run(stop, record, sc, progress, profile=args.profile,
+                              realtime=args.realtime, sink=csv.update, inbox=inbox)
+        except master.RunError as e:
+            res, failure = e.results, e
+        except Exception as e:  # refused before the first sample
+            csv.close(None, 0)
+            _write_status(args, out, info, f"refused: {e}", 0)
+            raise
+        finally:
+            if progress:
+                progress.close()
+        try:
+            csv.close(res.rows, len(res))
+        except results.ResultsError as e:  # no room for the last rows: those before are kept
+            failure = failure or master.RunError(str(e), res)
+        _write_status(args, out, info, f"failed: {failure}" if failure and csv.error else
+                      f"stopped: {failure}" if failure else "completed", csv.written)
+    return res, failure, master.StopRequests.pending, csv.written
+
+
+def _write_status(args, out: Path, info: dict, status: str, samples: int) -> None:
+    """run.json's last word; where even that cannot be written, stderr has it."""
+    from .results import ResultsError, write_json
+    try:
+        write_json(out / "run.json", dict(info, status=status, samples=samples))
+    except ResultsError as e:
+        print(f"{_prog(args)}: {e}; the run's status: {status}, {samples} samples kept", file=sys.stderr)
 
 
 def _warn_unvalidated(args, components) -> None:
@@ -643,26 +674,49 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def stop_on_signals() -> dict:
+    """SIGINT and SIGTERM raise Stopped (an ignored one stays ignored, as a background job's
+    SIGINT); returns the handlers they had."""
+    import signal
+
+    from .component import Stopped
+
+    def stop(signum, frame):
+        raise Stopped.by_signal(signum)
+    return {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)
+            if signal.getsignal(sig) not in (signal.SIG_IGN, None)}
+
+
+def restore_signals(previous: dict) -> None:
+    import signal
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)
+
+
 def main(argv=None) -> int:
-    return dispatch(parser().parse_args(argv))
+    previous = stop_on_signals()  # first: from here a signal ends in one line and its exit status
+    try:
+        try:
+            args = parser().parse_args(argv)
+        except KeyboardInterrupt as e:
+            print(f"cosim: {e}", file=sys.stderr)
+            return getattr(e, "exit_status", 130)
+        return dispatch(args)
+    finally:
+        restore_signals(previous)
 
 
 def dispatch(args, prog: str = "cosim", usage_errors: tuple = ()) -> int:
     """Run args.func(args) as a command: every failure a one-line message and an exit status
     (2 bad input, 1 a failure, 130/143 a signal, 141 a closed pipe), never a traceback."""
     import os
-    import signal
 
-    from .component import ComponentError, ConfigurationError
-    from .master import Stopped
+    from .component import ComponentError, ConfigurationError, Stopped
     from .robot import RobotError
     from .system import SystemFileError
 
     args.prog = prog
-
-    def terminate(signum, frame):  # SIGTERM as Ctrl-C: stop, keep the results, clean up
-        raise Stopped.by_signal(signum)
-    previous = signal.signal(signal.SIGTERM, terminate)
+    previous = stop_on_signals()  # SIGTERM as Ctrl-C: stop, keep the results, clean up
     try:
         return args.func(args)
     except (UsageError, SystemFileError, RobotError, ConfigurationError, *usage_errors) as e:
@@ -685,7 +739,7 @@ def dispatch(args, prog: str = "cosim", usage_errors: tuple = ()) -> int:
               "(COSIM_DEBUG=1 shows where)", file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        restore_signals(previous)
 
 
 if __name__ == "__main__":

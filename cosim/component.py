@@ -9,6 +9,7 @@ FMU preallocates its value-reference arrays.
 from __future__ import annotations
 
 import abc
+import signal as _signal
 import math
 import re
 from dataclasses import dataclass
@@ -30,6 +31,19 @@ class TerminateRequested(Exception):
         super().__init__(f"{component} asked to terminate the simulation ({how})")
         self.component = component
         self.time = time
+
+
+class Stopped(KeyboardInterrupt):
+    """A request to stop a run: a signal (exit status 128 + it) or a console's `stop`."""
+
+    def __init__(self, why: str, exit_status: int):
+        super().__init__(why)
+        self.exit_status = exit_status
+
+    @classmethod
+    def by_signal(cls, signum: int) -> "Stopped":
+        return cls("interrupted" if signum == _signal.SIGINT else
+                   f"terminated ({_signal.Signals(signum).name})", 128 + signum)
 
 
 class ConfigurationError(ComponentError):

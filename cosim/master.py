@@ -26,50 +26,49 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from .component import Component, ComponentError, ConfigurationError, TerminateRequested, convert
+from .component import (Component, ComponentError, ConfigurationError, Stopped, TerminateRequested,
+                        convert)
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
 #: the recorded samples are kept in memory (for the plots and the summary): a bound on them
 MAX_RESULTS_BYTES = 4 * 2 ** 30
 
 
-class Stopped(KeyboardInterrupt):
-    """A request to stop a run: a signal (exit status 128 + it) or a console's `stop`."""
-
-    def __init__(self, why: str, exit_status: int):
-        super().__init__(why)
-        self.exit_status = exit_status
-
-    @classmethod
-    def by_signal(cls, signum: int) -> "Stopped":
-        return cls("interrupted" if signum == signal.SIGINT else
-                   f"terminated ({signal.Signals(signum).name})", 128 + signum)
-
-
-class _StopRequests:
+class StopRequests:
     """While a run goes (in the main thread): SIGINT and SIGTERM only note that a stop was
     asked for, and the loop stops after the sample in which it came, so that no component
-    call or results write is cut in the middle. The previous handlers are restored after."""
+    call or results write is cut in the middle. The previous handlers are restored after.
+    Nested requests share what they noted (the command's around its writes and the Sampler's
+    around its loop): a signal just before the loop stops it, one just after is still
+    `pending` for the command."""
+
+    pending = None  # the signal noted and not yet acted on
+    _depth = 0
 
     def __init__(self):
-        self.signum = None
         self._previous = {}
 
     def __enter__(self):
+        if StopRequests._depth == 0:
+            StopRequests.pending = None
+        StopRequests._depth += 1
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 if signal.getsignal(sig) not in (signal.SIG_IGN, None):
                     self._previous[sig] = signal.signal(sig, self._note)
         return self
 
-    def _note(self, signum, frame):
-        self.signum = signum
+    @staticmethod
+    def _note(signum, frame):
+        StopRequests.pending = signum
 
     def check(self):
-        if self.signum is not None:
-            raise Stopped.by_signal(self.signum)
+        signum, StopRequests.pending = StopRequests.pending, None
+        if signum is not None:
+            raise Stopped.by_signal(signum)
 
     def __exit__(self, *exc):
+        StopRequests._depth -= 1
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
 
@@ -314,10 +313,11 @@ class Sampler:
                 for step in steppers:
                     step(t, h)
 
-        with _StopRequests() as stop:
+        with StopRequests() as stop:
             try:
                 for comp in components:
                     comp.initialize(start_time, h)
+                stop.check()  # asked for before the run: no sample
                 next_action = 0
                 while current <= steps:
                     k = current

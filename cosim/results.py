@@ -3,11 +3,15 @@ tracking summary, and the paper's figures (19: desired and measured positions, 2
 from __future__ import annotations
 
 import io
+import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from .component import ComponentError
 
 
 @dataclass
@@ -44,18 +48,28 @@ class Results:
         return cls(names[1:], rows)
 
 
+class ResultsError(ComponentError):
+    """The results cannot be written (the disk is full, the file too large, the folder gone)."""
+
+
 class ResultsFile:
     """results.csv written while a run goes: the header at once, then the new rows whenever
     `interval` seconds of wall time have passed since the last write, and the rest at close,
-    each write flushed to the operating system, so that a killed process (SIGKILL, out of
-    memory) loses at most the last interval (and may leave its last line cut, which
-    Results.read_csv leaves out)."""
+    each write straight to the operating system (no buffer), so that a killed process (SIGKILL,
+    out of memory) loses at most the last interval (and may leave its last line cut, which
+    Results.read_csv leaves out). A write that fails (a full disk) is cut back to the whole rows
+    before it and raises ResultsError; `written` counts the rows in the file, `error` says why
+    the rest is not."""
 
     def __init__(self, path: str | Path, names: list[str], interval: float = 1.0):
-        self.file = open(path, "w")
-        self.file.write(",".join(['"time"'] + [f'"{n}"' for n in names]) + "\n")
-        self.file.flush()
-        self.interval, self.written, self.last = interval, 0, time.monotonic()
+        self.path = Path(path)
+        try:
+            self.file = open(path, "wb", buffering=0)
+        except OSError as e:
+            raise ResultsError(f"cannot write {self.path} ({e.strerror})") from None
+        self.written, self.error = 0, None
+        self._out(",".join(['"time"'] + [f'"{n}"' for n in names]) + "\n")
+        self.interval, self.last = interval, time.monotonic()
 
     def update(self, rows: np.ndarray, n: int) -> None:
         """rows[:n] are complete."""
@@ -65,14 +79,50 @@ class ResultsFile:
     def _write(self, rows, n):
         text = io.StringIO()
         np.savetxt(text, rows[self.written:n], delimiter=",", fmt="%.17g")
-        self.file.write(text.getvalue())  # one write of whole rows: a kill leaves no half row
-        self.file.flush()
+        self._out(text.getvalue())
         self.written, self.last = n, time.monotonic()
 
+    def _out(self, text: str) -> None:
+        """All of text, or nothing of it: a kill leaves no half row, a full disk neither."""
+        if self.error:
+            raise ResultsError(self.error)
+        data, end = text.encode(), self.file.tell()
+        try:
+            done = 0
+            while done < len(data):
+                done += self.file.write(data[done:])
+        except OSError as e:
+            os.ftruncate(self.file.fileno(), end)
+            self.file.seek(end)
+            self.error = (f"cannot write {self.path} ({e.strerror}): the {self.written} rows before "
+                          "are kept")
+            raise ResultsError(self.error) from None
+
     def close(self, rows: np.ndarray | None, n: int) -> None:
-        if n > self.written:
-            self._write(rows, n)
-        self.file.close()
+        try:
+            if n > self.written and not self.error:
+                self._write(rows, n)
+        finally:
+            self.file.close()
+
+
+def write_json(path: Path, data: dict) -> None:
+    """data as JSON in path, whole: the new file replaces the old at once; where a full disk
+    has no room for a second file, the old one is overwritten in place (run.json fits in the
+    block it has). Refused both ways: ResultsError."""
+    text = (json.dumps(data, indent=2) + "\n").encode()
+    tmp = path.with_name(path.name + ".new")
+    try:
+        tmp.write_bytes(text)
+        os.replace(tmp, path)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        try:
+            with open(path, "r+b" if path.exists() else "wb") as f:
+                f.write(text)
+                f.truncate()
+        except OSError as e:
+            raise ResultsError(f"cannot write {path} ({e.strerror})") from None
 
 
 def tracking(results: Results, desired: list[str], measured: list[str]) -> list[dict]:

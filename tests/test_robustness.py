@@ -118,6 +118,55 @@ def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
     assert not unpack_dirs(proc.pid)
 
 
+@pytest.fixture
+def signals_delivered():
+    """SIGINT raises KeyboardInterrupt in this process, as in an interactive one (a background
+    job of a shell has it ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def signal_in(monkeypatch, method: str, sig):
+    """The signal arrives when cosim.results.ResultsFile.<method> is called: __init__ is between
+    writing run.json and the first sample, close after the last sample, before its rows are out."""
+    from cosim import results
+    real = getattr(results.ResultsFile, method)
+
+    def with_signal(self, *args):
+        os.kill(os.getpid(), sig)
+        return real(self, *args)
+    monkeypatch.setattr(results.ResultsFile, method, with_signal)
+
+
+@pytest.mark.parametrize("sig, word", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated (SIGTERM)")])
+@pytest.mark.parametrize("method", ["__init__", "close"])
+def test_a_signal_at_the_edges_of_the_run_keeps_every_row_and_says_so(workdir, capsys, monkeypatch,
+                                                                      signals_delivered, method, sig, word):
+    signal_in(monkeypatch, method, sig)
+    code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), "--stop-time", "1"])
+    err = capsys.readouterr().err
+    assert code == 128 + sig and len(err.splitlines()) == 1 and word in err, err
+    info = json.loads((workdir / "out" / "run.json").read_text())
+    res = Results.read_csv(workdir / "out" / "results.csv")
+    assert len(res) == info["samples"]
+    if method == "close":  # every sample was computed: every row is kept, and the run was complete
+        assert len(res) == 101 and info["status"] == "completed"
+        assert "after the last sample" in err and "101 samples" in err
+    else:
+        assert info["status"].startswith(f"stopped: {word}")
+
+
+def test_a_signal_while_starting_is_one_line(workdir):
+    """SIGTERM at the first line of main, before anything is imported or parsed."""
+    code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'x.toml', '--out', 'o']; "
+            "import cosim.cli as c; real = c.parser; "
+            "c.parser = lambda: (os.kill(os.getpid(), signal.SIGTERM), real())[1]; sys.exit(c.main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
+                       preexec_fn=default_signals)
+    assert r.returncode == 143 and r.stderr == "cosim: terminated (SIGTERM)\n", r.stderr
+
+
 # ------------------------------------------------------------------------- master edges
 
 def test_compiled_cycle_has_no_limit_on_values_per_call(tmp_path):
