@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -126,8 +127,9 @@ def output_folder(path: str) -> Path:
         raise UsageError(f"--out {path}: a file of that name exists; give a folder")
     try:
         out.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=out).close()  # an existing folder may be read-only
     except OSError as e:
-        raise UsageError(f"--out {path}: cannot create the folder ({e.strerror})") from None
+        raise UsageError(f"--out {path}: cannot write there ({e.strerror})") from None
     return out
 
 

@@ -61,6 +61,8 @@ class ResultsFile:
     before it and raises ResultsError; `written` counts the rows in the file, `error` says why
     the rest is not."""
 
+    BLOCK = 256  # rows per write
+
     def __init__(self, path: str | Path, names: list[str], interval: float = 1.0):
         self.path = Path(path)
         try:
@@ -77,10 +79,13 @@ class ResultsFile:
             self._write(rows, n)
 
     def _write(self, rows, n):
-        text = io.StringIO()
-        np.savetxt(text, rows[self.written:n], delimiter=",", fmt="%.17g")
-        self._out(text.getvalue())
-        self.written, self.last = n, time.monotonic()
+        for start in range(self.written, n, self.BLOCK):  # blocks: a full disk keeps what fits
+            end = min(n, start + self.BLOCK)
+            text = io.StringIO()
+            np.savetxt(text, rows[start:end], delimiter=",", fmt="%.17g")
+            self._out(text.getvalue())
+            self.written = end
+        self.last = time.monotonic()
 
     def _out(self, text: str) -> None:
         """All of text, or nothing of it: a kill leaves no half row, a full disk neither."""

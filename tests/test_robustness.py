@@ -167,6 +167,54 @@ def test_a_signal_while_starting_is_one_line(workdir):
     assert r.returncode == 143 and r.stderr == "cosim: terminated (SIGTERM)\n", r.stderr
 
 
+def test_a_full_disk_keeps_whole_rows_and_says_so(workdir):
+    """No room for results.csv after 300 kB (RLIMIT_FSIZE in the child: the write fails with
+    EFBIG as it would with ENOSPC on a full disk): the rows before are whole, run.json says the
+    run failed and how many rows it kept, one line says why, exit 1."""
+    import resource
+    limit = 300_000
+
+    def small_files():
+        default_signals()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"), "--out",
+                        str(workdir / "out"), "--stop-time", "60"], capture_output=True, text=True,
+                       cwd=workdir, env=dict(os.environ, PYTHONPATH=str(TESTS)), preexec_fn=small_files)
+    assert r.returncode == 1 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "results.csv (File too large)" in r.stderr and "internal error" not in r.stderr, r.stderr
+    csv = workdir / "out" / "results.csv"
+    assert csv.stat().st_size <= limit and csv.read_text().endswith("\n")  # whole rows only
+    res = Results.read_csv(csv)
+    info = json.loads((workdir / "out" / "run.json").read_text())
+    assert 0 < len(res) == info["samples"] < 6001 and info["status"].startswith("failed: ")
+    assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
+    assert f"the {len(res)} rows before are kept" in r.stderr
+
+
+@pytest.mark.parametrize("exists", [True, False])
+def test_an_out_folder_that_cannot_be_written_is_a_usage_error(workdir, capsys, exists):
+    parent = workdir / "locked"
+    parent.mkdir()
+    out = parent / "out"
+    if exists:
+        out.mkdir()
+    locked = out if exists else parent
+    if os.geteuid() != 0:
+        locked.chmod(0o555)
+        undo = lambda: locked.chmod(0o755)  # noqa: E731
+    elif subprocess.run(["chattr", "+i", str(locked)], capture_output=True).returncode == 0:
+        undo = lambda: subprocess.run(["chattr", "-i", str(locked)])  # noqa: E731 (root ignores modes)
+    else:
+        pytest.skip("root, and no chattr here: no folder it cannot write")
+    try:
+        code = main(["run", str(workdir / "pid.toml"), "--out", str(out), "--stop-time", "1"])
+    finally:
+        undo()
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert f"--out {out}: cannot write there (" in err and "internal error" not in err
+
+
 # ------------------------------------------------------------------------- master edges
 
 def test_compiled_cycle_has_no_limit_on_values_per_call(tmp_path):
