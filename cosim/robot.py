@@ -37,6 +37,7 @@ import numpy as np
 DRIVE_KEYS = {"R": None, "L": None, "Kt": None, "Kb": None, "Jm": 0.0, "GearRatio": 1.0,
               "Fv": 0.0, "Fc": 0.0, "V_max": 24.0, "CountsPerRev": 2000, "IndexPos": 0.0}
 MAX_JOINTS = 64
+MAX_DEPTH = 1000   # links from the root: pinocchio's URDF parser recurses once per link
 #: the end stops' contact: a critically damped spring at this angular frequency (rad/s)
 STOP_OMEGA = 2 * math.pi * 50
 #: what generic_drive assumes where the URDF gives no <limit effort velocity>
@@ -199,7 +200,78 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
     if len(roots) != 1:
         raise RobotError(f"{urdf}: {len(roots)} root links ({', '.join(roots[:5])}): a URDF is one tree")
     massive = {link.get("name") for link in root.findall("link") if link.find("inertial") is not None}
+    check_physical(urdf, root, roots[0])
     return roots[0], joints, massive
+
+
+def check_physical(urdf: Path, root, base: str) -> None:
+    """Refuse, before pinocchio reads it, a URDF that cannot be a rigid-body tree: a chain
+    deeper than MAX_DEPTH links (pinocchio's recursive parser overflows the stack near 4000), a
+    mass that is not a positive finite number, an inertia that is not finite, positive
+    semi-definite and within the triangle inequality of its principal moments (I1 + I2 >= I3),
+    a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)"""
+    depth = _depth(root, base)
+    if depth > MAX_DEPTH:
+        raise RobotError(f"{urdf}: the tree is {depth} links deep, more than the {MAX_DEPTH} that "
+                         "cosim build takes (pinocchio's URDF parser would overflow its stack)")
+    for link in root.findall("link"):
+        if link.find("inertial") is not None:
+            _check_inertial(urdf, link)
+    for j in root.findall("joint"):
+        axis = j.find("axis")
+        if axis is None or j.get("type") in ("fixed", "floating"):
+            continue
+        try:
+            xyz = [float(x) for x in axis.get("xyz", "1 0 0").split()]
+        except ValueError:
+            xyz = []
+        if len(xyz) != 3 or not all(math.isfinite(x) for x in xyz) or not any(xyz):
+            raise RobotError(f"{urdf}: joint {j.get('name')!r}: axis ({', '.join(axis.get('xyz', '').split())}) "
+                             "is not a direction")
+
+
+def _depth(root, base: str) -> int:
+    """The links on the longest path from the base (at most one more than there are links)."""
+    children: dict[str, list] = {}
+    for j in root.findall("joint"):
+        parent, child = j.find("parent"), j.find("child")
+        if parent is not None and child is not None:
+            children.setdefault(parent.get("link"), []).append(child.get("link"))
+    depth, level, links = 0, [base], len(root.findall("link"))
+    while level and depth <= links:
+        depth += 1
+        level = [c for link in level for c in children.get(link, ())]
+    return depth
+
+
+def _check_inertial(urdf: Path, link) -> None:
+    import numpy as np
+    what, inertial = f"link {link.get('name')!r}", link.find("inertial")
+
+    def number(element, key):
+        try:
+            return float(element.get(key, "0")) if element is not None else 0.0
+        except ValueError:
+            raise RobotError(f"{urdf}: {what}: {key}={element.get(key)!r} is not a number") from None
+    mass = number(inertial.find("mass"), "value")
+    if not (math.isfinite(mass) and mass > 0):
+        raise RobotError(f"{urdf}: {what}: mass {mass:g} kg is not a positive finite number "
+                         "(a link without mass has no <inertial>)")
+    keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
+    i = {k: number(inertial.find("inertia"), k) for k in keys}
+    bad = next((k for k in keys if not math.isfinite(i[k])), None)
+    if bad:
+        raise RobotError(f"{urdf}: {what}: inertia {bad} = {i[bad]:g} is not a finite number")
+    moments = np.linalg.eigvalsh([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
+                                  [i["ixz"], i["iyz"], i["izz"]]])
+    said = ", ".join(f"{m:.6g}" for m in moments)
+    tol = 1e-9 * max(1e-300, float(np.max(np.abs(moments))))
+    if moments[0] < -tol:
+        raise RobotError(f"{urdf}: {what}: its inertia is not positive semi-definite (principal "
+                         f"moments {said})")
+    if moments[0] + moments[1] < moments[2] - tol:
+        raise RobotError(f"{urdf}: {what}: its inertia's principal moments {said} break the triangle "
+                         "inequality (I1 + I2 >= I3): no rigid body has them")
 
 
 def generic_drive(kind: int, effort: float | None, velocity: float | None) -> dict:
@@ -346,11 +418,26 @@ def _drives(urdf: Path, motors, names, joints, jtype, generic: bool):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise RobotError(f"{motors}: [{name}] {key} = {value!r} is not a number")
             drive[key] = int(value) if key == "CountsPerRev" else float(value)
+        _check_drive(motors, name, drive)
         drives.append(drive)
     extra = [k for k, v in data.items() if not isinstance(v, dict) and k != "FrictionVelocity"]
     if extra:
         raise RobotError(f"{motors}: unknown keys {extra}")
     return drives, float(data.get("FrictionVelocity", 0.01)), None
+
+
+#: drive data that no motor has: these must be positive, those not negative
+POSITIVE_DRIVE_KEYS = ("R", "L", "Kt", "Kb", "GearRatio", "V_max", "CountsPerRev")
+NON_NEGATIVE_DRIVE_KEYS = ("Jm", "Fv", "Fc")
+
+
+def _check_drive(motors: Path, name: str, drive: dict) -> None:
+    for key in POSITIVE_DRIVE_KEYS:
+        if not drive[key] > 0:
+            raise RobotError(f"{motors}: [{name}] {key} = {drive[key]:g} must be positive")
+    for key in NON_NEGATIVE_DRIVE_KEYS:
+        if drive[key] < 0:
+            raise RobotError(f"{motors}: [{name}] {key} = {drive[key]:g} must not be negative")
 
 
 def _limits(joints: list[UrdfJoint], diagonal: list[float]) -> dict:

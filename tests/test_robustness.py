@@ -323,6 +323,75 @@ def test_output_to_a_closed_pipe(tmp_path):
     assert proc.returncode == 141 and err == "", err
 
 
+# ---------------------------------------------------------------------------- bad robots
+
+ONE_JOINT = TESTS / "data" / "one_joint.urdf"
+
+
+def robot_copy(tmp_path, urdf_old=None, urdf_new=None, motors_old=None, motors_new=None) -> Path:
+    """tests/data/one_joint.urdf and its drive data in tmp_path, each with one edit."""
+    urdf = tmp_path / "one_joint.urdf"
+    urdf.write_text(ONE_JOINT.read_text())
+    (tmp_path / "one_joint.motors.toml").write_text(ONE_JOINT.with_suffix(".motors.toml").read_text())
+    if urdf_old:
+        edit(urdf, urdf_old, urdf_new)
+    if motors_old:
+        edit(tmp_path / "one_joint.motors.toml", motors_old, motors_new)
+    return urdf
+
+
+def build_robot(urdf, capsys, tmp_path):
+    code = main(["build", "--robot", str(urdf), "--fmi", "2", "--out", str(tmp_path / "fmus")])
+    err = capsys.readouterr().err
+    return code, err
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('<mass value="1.0"/>', '<mass value="nan"/>', "link 'disc': mass nan kg is not a positive finite number"),
+    ('<mass value="1.0"/>', '<mass value="inf"/>', "link 'disc': mass inf kg is not a positive finite number"),
+    ('<mass value="1.0"/>', '<mass value="-1.0"/>', "link 'disc': mass -1 kg is not a positive finite number"),
+    ('ixx="0.002"', 'ixx="nan"', "link 'disc': inertia ixx = nan is not a finite number"),
+    ('ixx="0.002"', 'ixx="-0.002"', "link 'disc': its inertia is not positive semi-definite"),
+    ('izz="0.004"', 'izz="0.005"', "link 'disc': its inertia's principal moments 0.002, 0.002, 0.005 break the "
+                                   "triangle inequality"),
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', "joint 'axis': axis (0, 0, 0) is not a direction"),
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 nan 1"/>', "joint 'axis': axis (0, nan, 1) is not a direction"),
+])
+def test_a_urdf_that_cannot_be_physical_is_refused_at_build(tmp_path, capsys, old, new, message):
+    """Rigid-body inertia (mass m > 0, principal moments I1, I2, I3 >= 0 with I1 + I2 >= I3 for
+    every order): what the parser would otherwise take, or make massless without a word."""
+    code, err = build_robot(robot_copy(tmp_path, old, new), capsys, tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "fmus").exists() or not any((tmp_path / "fmus").iterdir())
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("R = 2.32", "R = -2.32", "[axis] R = -2.32 must be positive"),
+    ("GearRatio = 66.0", "GearRatio = 0.0", "[axis] GearRatio = 0 must be positive"),
+    ("Kt = 0.0234", "Kt = 0.0", "[axis] Kt = 0 must be positive"),
+    ("L = 0.238e-3", "L = -1e-3", "[axis] L = -0.001 must be positive"),
+    ("CountsPerRev = 100000000", "CountsPerRev = 0", "[axis] CountsPerRev = 0 must be positive"),
+    ("Jm = 1.08e-6", "Jm = -1e-6", "[axis] Jm = -1e-06 must not be negative"),
+])
+def test_drive_data_that_cannot_be_physical_is_refused_at_build(tmp_path, capsys, old, new, message):
+    code, err = build_robot(robot_copy(tmp_path, motors_old=old, motors_new=new), capsys, tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
+def test_a_chain_deeper_than_the_urdf_parser_takes_is_refused(tmp_path, capsys):
+    """pinocchio's recursive URDF parser overflows the stack (SIGSEGV) near 4000 links here."""
+    n = 5000
+    links = ['<link name="l0"/>'] + [f'<link name="l{i}"/>' for i in range(1, n + 1)]
+    joints = [f'<joint name="j{i}" type="fixed"><parent link="l{i - 1}"/><child link="l{i}"/></joint>'
+              for i in range(1, n + 1)]
+    urdf = tmp_path / "chain.urdf"
+    urdf.write_text("<robot name='chain'>" + "".join(links + joints) + "</robot>")
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--out",
+                        str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "5001 links deep, more than the 1000 that cosim build takes" in r.stderr, r.stderr
+
+
 # ---------------------------------------------------------------------- hostile packages
 
 def ssp_copy(source: Path, target: Path, change=None, extra=()):
