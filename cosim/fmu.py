@@ -120,6 +120,15 @@ def element_names(v) -> list[str]:
             for index in itertools.product(*[range(n) for n in shape])]
 
 
+def _check_binary(path: Path, unzipdir: str, version: int, identifier: str) -> None:
+    """The FMU carries a binary for this platform (FMI 2: linux64, FMI 3: x86_64-linux)."""
+    from fmpy import platform, platform_tuple, sharedLibraryExtension
+    folder = platform if version == 2 else platform_tuple
+    name = f"binaries/{folder}/{identifier}{sharedLibraryExtension}"
+    if not Path(unzipdir, name).is_file():
+        raise ConfigurationError(f"{path} has no binary for {folder} ({name})")
+
+
 class FMU:
     """An .fmu file: its model description, unpacked once for all its instances. With
     validate=False a model description that fails FMPy's validation is still used, and
@@ -177,7 +186,11 @@ class FMU:
         if problems:
             raise ComponentError(f"{self.path}: refused: {'; '.join(problems)}")
         self.unzipdir = str(scratch_dir("cosim-fmu-"))
-        fmpy.extract(str(self.path), self.unzipdir)
+        try:
+            fmpy.extract(str(self.path), self.unzipdir)
+        except zipfile.BadZipFile as e:
+            raise ConfigurationError(f"{self.path}: a damaged zip file ({e})") from None
+        _check_binary(self.path, self.unzipdir, self.fmi_version, self.interface.modelIdentifier)
         # every port: (the variable, the element's index in it); a scalar is its own element
         self.elements: dict[str, tuple[object, int]] = {}
         self.variables = {v.name: v for v in md.modelVariables}

@@ -401,6 +401,8 @@ def _drives(urdf: Path, motors, names, joints, jtype, generic: bool):
         data = tomllib.loads(motors.read_text())
     except tomllib.TOMLDecodeError as e:
         raise RobotError(f"{motors}: {e}") from None
+    except RecursionError:
+        raise RobotError(f"{motors}: malformed TOML: nested too deeply") from None
     drives = []
     for name, joint in zip(names, joints):
         table = data.get(name)

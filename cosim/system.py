@@ -87,6 +87,8 @@ def read_toml(path: Path, what: str) -> dict:
         raise SystemFileError(f"{path}: cannot read it ({e})") from None
     except tomllib.TOMLDecodeError as e:
         raise SystemFileError(f"{path}: malformed TOML: {e}") from None
+    except RecursionError:
+        raise SystemFileError(f"{path}: malformed TOML: nested too deeply") from None
 
 
 def number(path, where, x, minimum=None, strict=False) -> float:
@@ -259,10 +261,17 @@ def _python_component(path: Path, name: str, c: ComponentSpec) -> Component:
     """The class named by `python = "module:Class"`. Importing the module runs its code (a
     system file is code, as a Makefile is); the class must be a Component before it is called."""
     module, _, attr = c.python.partition(":")
+    where = f"{path}: components.{name}: cannot load {c.python!r}"
     try:
         cls = getattr(importlib.import_module(module), attr)
     except (ImportError, AttributeError, ValueError) as e:
-        raise SystemFileError(f"{path}: components.{name}: cannot load {c.python!r} ({e})") from None
+        raise SystemFileError(f"{where} ({e})") from None
+    except SyntaxError as e:
+        raise SystemFileError(f"{where}: SyntaxError: {e.msg} (line {e.lineno})") from None
+    except SystemExit as e:  # the module ended the process on import: it must not end the run
+        raise SystemFileError(f"{where}: importing it called sys.exit({e.code!r})") from None
+    except Exception as e:
+        raise SystemFileError(f"{where}: importing it raised {type(e).__name__}: {e}") from None
     if not (isinstance(cls, type) and issubclass(cls, Component)):
         raise SystemFileError(f"{path}: components.{name}: {c.python} is not a cosim Component "
                               "class (cosim.component.Component)")

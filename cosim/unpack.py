@@ -14,9 +14,9 @@ import zipfile
 from pathlib import Path, PurePosixPath
 from urllib.parse import unquote, urlparse
 
-#: a zip bomb's signature: a large entry that compresses far better than any FMU or XML does
+#: a zip bomb's signature: a large entry, or many, that compress far better than any FMU or XML does
 MAX_RATIO = 200
-RATIO_FROM = 16 * 2 ** 20   # entries larger than this are held to MAX_RATIO
+RATIO_FROM = 16 * 2 ** 20   # entries larger than this, and packages unpacking to more, are held to MAX_RATIO
 MAX_TOTAL = 4 * 2 ** 30     # what one package may unpack to
 
 
@@ -26,7 +26,7 @@ class PackageError(ValueError):
 
 def entry_problems(zf: zipfile.ZipFile, names=None) -> list[str]:
     """What is wrong with these entries (default: all) of an open zip file."""
-    problems, total = [], 0
+    problems, total, packed = [], 0, 0
     infos = zf.infolist() if names is None else [zf.getinfo(n) for n in names]
     for info in infos:
         name = info.filename
@@ -39,6 +39,10 @@ def entry_problems(zf: zipfile.ZipFile, names=None) -> list[str]:
             problems.append(f"{name}: unpacks to {info.file_size / 2 ** 20:.0f} MiB from "
                             f"{info.compress_size / 2 ** 20:.2f} MiB (a ratio above {MAX_RATIO})")
         total += info.file_size
+        packed += info.compress_size
+    if total > RATIO_FROM and total > MAX_RATIO * max(1, packed) and not problems:  # many smaller ones
+        problems.append(f"unpacks to {total / 2 ** 20:.0f} MiB from {packed / 2 ** 20:.2f} MiB in all "
+                        f"(a ratio above {MAX_RATIO})")
     if total > MAX_TOTAL:
         problems.append(f"unpacks to {total / 2 ** 30:.1f} GiB, more than {MAX_TOTAL / 2 ** 30:g} GiB")
     return problems

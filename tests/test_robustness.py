@@ -446,6 +446,82 @@ def test_ssp_bomb_in_a_referenced_entry_is_refused(janus_ssp, tmp_path, capsys):
     assert "a ratio above" in capsys.readouterr().err
 
 
+def test_many_entries_below_the_ratio_size_are_bounded_in_all(janus, tmp_path, capsys):
+    """20 entries of 15 MiB of zeros each (under the 16 MiB from which one entry is held to the
+    ratio): 300 MiB from under 1 MiB; the package as a whole is held to it."""
+    bomb = tmp_path / "PID.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            zout.writestr(item, zin.read(item.filename))
+        zeros = b"\0" * (15 * 2 ** 20)
+        for k in range(20):
+            zout.writestr(f"resources/zeros{k}.bin", zeros)
+    assert bomb.stat().st_size < 2 ** 20
+    assert main(["validate", "--no-simulate", str(bomb)]) == 1
+    assert "in all (a ratio above 200)" in capsys.readouterr().out
+    with pytest.raises(Exception, match="in all"):
+        FMU(bomb)
+
+
+def test_a_zip_whose_entry_lies_about_its_content_is_one_line(janus, workdir, capsys):
+    """The binary stored uncompressed with one byte changed after its CRC-32 was recorded:
+    zipfile's BadZipFile ("Bad CRC-32") while unpacking."""
+    fmu = workdir / "fmus" / "PID_fmi2.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for name in zin.namelist():
+            zout.writestr(name, zin.read(name), compress_type=zipfile.ZIP_STORED)
+    data = bytearray(fmu.read_bytes())
+    with zipfile.ZipFile(fmu) as z:
+        info = z.getinfo("binaries/linux64/PID.so")
+    start = info.header_offset + 30 + int.from_bytes(data[info.header_offset + 26:info.header_offset + 28], "little") \
+        + int.from_bytes(data[info.header_offset + 28:info.header_offset + 30], "little")  # APPNOTE 4.3.7
+    data[start + info.file_size // 2] ^= 0xFF
+    fmu.write_bytes(bytes(data))
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert "PID_fmi2.fmu: a damaged zip file (Bad CRC-32" in err, err
+
+
+def test_an_fmu_without_a_binary_for_this_platform_is_one_line(janus, workdir, capsys):
+    fmu = workdir / "fmus" / "PID_fmi2.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/"):
+                zout.writestr(item, zin.read(item.filename))
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert "PID_fmi2.fmu has no binary for linux64 (binaries/linux64/PID.so)" in err, err
+
+
+@pytest.mark.parametrize("source, message", [
+    ("import sys\nsys.exit(0)\n", "importing it called sys.exit(0)"),
+    ("def broken(:\n", "SyntaxError: invalid syntax (line 1)"),
+    ("raise RuntimeError('no bus')\n", "importing it raised RuntimeError: no bus"),
+])
+def test_a_python_component_module_that_fails_on_import_is_one_line(workdir, capsys, monkeypatch, source, message):
+    (workdir / "hostile.py").write_text(source)
+    monkeypatch.syspath_prepend(str(workdir))
+    with open(workdir / "pid.toml", "a") as f:
+        f.write('\n[components.probe]\npython = "hostile:Probe"\n')
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert "components.probe: cannot load 'hostile:Probe'" in err
+
+
+@pytest.mark.parametrize("file", ["pid.toml", "table2.toml"])
+def test_a_deeply_nested_toml_is_one_line(workdir, capsys, file):
+    (workdir / file).write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert f"{file}: malformed TOML: nested too deeply" in err, err
+
+
+def run_cli_err(workdir, capsys):
+    code = main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"),
+                 "--out", str(workdir / "out"), "--stop-time", "0.1"])
+    return code, capsys.readouterr().err
+
+
 def test_validate_refuses_unsafe_zip_entries(janus, tmp_path, capsys):
     bad = tmp_path / "PID.fmu"
     with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(bad, "w") as zout:
