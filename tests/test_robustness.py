@@ -1,5 +1,6 @@
 """Nothing lost, nothing crashes: runs stopped by SIGINT, SIGTERM and SIGKILL keep what they
-computed, in the compiled cycle and the Python loop; bad input of every kind is a one-line
+computed, in the compiled cycle and the Python loop, and so do signals at the edges of a run and
+a full disk; bad input of every kind (robots that cannot be physical included) is a one-line
 message and exit 2; hostile packages are refused."""
 import json
 import os
