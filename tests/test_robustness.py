@@ -1,5 +1,6 @@
 """Nothing lost, nothing crashes: runs stopped by SIGINT, SIGTERM and SIGKILL keep what they
-computed, in the compiled cycle and the Python loop; bad input of every kind is a one-line
+computed, in the compiled cycle and the Python loop, and so do signals at the edges of a run and
+a full disk; bad input of every kind (robots that cannot be physical included) is a one-line
 message and exit 2; hostile packages are refused."""
 import json
 import os
@@ -28,12 +29,19 @@ H = 0.01
 
 # ------------------------------------------------------------------------------ signals
 
-def start(workdir, *extra, stop="3600"):
-    env = dict(os.environ, PYTHONPATH=str(TESTS))
+def default_signals():
+    """In the child: SIGINT and SIGTERM as a terminal would deliver them. A shell starts a
+    background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def start(workdir, *extra, stop="3600", **env):
+    env = dict(os.environ, PYTHONPATH=str(TESTS), **env)
     return subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"),
                              "--out", str(workdir / "out"), "--stop-time", stop, *extra],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            cwd=workdir)  # not the source tree: the installed package
+                            cwd=workdir, preexec_fn=default_signals)  # cwd: the installed package
 
 
 def wait_for_rows(path: Path, rows: int, proc, timeout=60.0):
@@ -81,22 +89,131 @@ def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, statu
     assert not unpack_dirs(proc.pid)
 
 
-def test_sigkill_loses_at_most_the_last_second(workdir):
-    proc = start(workdir)
+def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
+    """Each row's computation is stamped on the monotonic clock by a component in the loop
+    (tests/pycomponents.py: Stamps); after SIGKILL every row computed more than a second
+    (and a scheduling margin) before the kill is in results.csv, whole."""
+    stamps = workdir / "stamps.bin"
+    np.zeros(360_001).tofile(stamps)
+    with open(workdir / "pid.toml", "a") as f:
+        f.write(f'\n[components.stamps]\npython = "pycomponents:Stamps"\nparameters = {{ path = "{stamps}" }}\n')
+    private = workdir / "tmp"  # unpacked FMUs where no other cosim process sweeps them
+    private.mkdir()
+    proc = start(workdir, TMPDIR=str(private))
     csv = workdir / "out" / "results.csv"
     wait_for_rows(csv, 10, proc)
-    time.sleep(1.5)
-    before = csv.read_text().count("\n") - 1  # rows on disk now; another flush may follow
+    time.sleep(2.5)
+    killed_at = time.monotonic()
     proc.kill()
     proc.communicate()
     res = Results.read_csv(csv)  # whole rows only: each flush is one write
-    assert len(res) >= before > 0
+    s = np.fromfile(stamps)
+    old = np.flatnonzero((s > 0) & (s < killed_at - 1.0 - 0.5))
+    assert len(old) and len(res) >= old[-1] + 1, (len(res), old[-1:], killed_at)
     assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
     assert json.loads((workdir / "out" / "run.json").read_text())["status"] == "running"
     # the killed process's unpacked FMUs are removed by the next one that unpacks any
+    monkeypatch.setattr(tempfile, "tempdir", str(private))
     assert unpack_dirs(proc.pid)
     FMU(next((workdir / "fmus").glob("PID_fmi2.fmu")))
     assert not unpack_dirs(proc.pid)
+
+
+@pytest.fixture
+def signals_delivered():
+    """SIGINT raises KeyboardInterrupt in this process, as in an interactive one (a background
+    job of a shell has it ignored)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def signal_in(monkeypatch, method: str, sig):
+    """The signal arrives when cosim.results.ResultsFile.<method> is called: __init__ is between
+    writing run.json and the first sample, close after the last sample, before its rows are out."""
+    from cosim import results
+    real = getattr(results.ResultsFile, method)
+
+    def with_signal(self, *args):
+        os.kill(os.getpid(), sig)
+        return real(self, *args)
+    monkeypatch.setattr(results.ResultsFile, method, with_signal)
+
+
+@pytest.mark.parametrize("sig, word", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated (SIGTERM)")])
+@pytest.mark.parametrize("method", ["__init__", "close"])
+def test_a_signal_at_the_edges_of_the_run_keeps_every_row_and_says_so(workdir, capsys, monkeypatch,
+                                                                      signals_delivered, method, sig, word):
+    signal_in(monkeypatch, method, sig)
+    code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), "--stop-time", "1"])
+    err = capsys.readouterr().err
+    assert code == 128 + sig and len(err.splitlines()) == 1 and word in err, err
+    info = json.loads((workdir / "out" / "run.json").read_text())
+    res = Results.read_csv(workdir / "out" / "results.csv")
+    assert len(res) == info["samples"]
+    if method == "close":  # every sample was computed: every row is kept, and the run was complete
+        assert len(res) == 101 and info["status"] == "completed"
+        assert "after the last sample" in err and "101 samples" in err
+    else:
+        assert info["status"].startswith(f"stopped: {word}")
+
+
+def test_a_signal_while_starting_is_one_line(workdir):
+    """SIGTERM at the first line of main, before anything is imported or parsed."""
+    code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'x.toml', '--out', 'o']; "
+            "import cosim.cli as c; real = c.parser; "
+            "c.parser = lambda: (os.kill(os.getpid(), signal.SIGTERM), real())[1]; sys.exit(c.main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
+                       preexec_fn=default_signals)
+    assert r.returncode == 143 and r.stderr == "cosim: terminated (SIGTERM)\n", r.stderr
+
+
+def test_a_full_disk_keeps_whole_rows_and_says_so(workdir):
+    """No room for results.csv after 300 kB (RLIMIT_FSIZE in the child: the write fails with
+    EFBIG as it would with ENOSPC on a full disk): the rows before are whole, run.json says the
+    run failed and how many rows it kept, one line says why, exit 1."""
+    import resource
+    limit = 300_000
+
+    def small_files():
+        default_signals()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"), "--out",
+                        str(workdir / "out"), "--stop-time", "60"], capture_output=True, text=True,
+                       cwd=workdir, env=dict(os.environ, PYTHONPATH=str(TESTS)), preexec_fn=small_files)
+    assert r.returncode == 1 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "results.csv (File too large)" in r.stderr and "internal error" not in r.stderr, r.stderr
+    csv = workdir / "out" / "results.csv"
+    assert csv.stat().st_size <= limit and csv.read_text().endswith("\n")  # whole rows only
+    res = Results.read_csv(csv)
+    info = json.loads((workdir / "out" / "run.json").read_text())
+    assert 0 < len(res) == info["samples"] < 6001 and info["status"].startswith("failed: ")
+    assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
+    assert f"the {len(res)} rows before are kept" in r.stderr
+
+
+@pytest.mark.parametrize("exists", [True, False])
+def test_an_out_folder_that_cannot_be_written_is_a_usage_error(workdir, capsys, exists):
+    parent = workdir / "locked"
+    parent.mkdir()
+    out = parent / "out"
+    if exists:
+        out.mkdir()
+    locked = out if exists else parent
+    if os.geteuid() != 0:
+        locked.chmod(0o555)
+        undo = lambda: locked.chmod(0o755)  # noqa: E731
+    elif subprocess.run(["chattr", "+i", str(locked)], capture_output=True).returncode == 0:
+        undo = lambda: subprocess.run(["chattr", "-i", str(locked)])  # noqa: E731 (root ignores modes)
+    else:
+        pytest.skip("root, and no chattr here: no folder it cannot write")
+    try:
+        code = main(["run", str(workdir / "pid.toml"), "--out", str(out), "--stop-time", "1"])
+    finally:
+        undo()
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1, err
+    assert f"--out {out}: cannot write there (" in err and "internal error" not in err
 
 
 # ------------------------------------------------------------------------- master edges
@@ -207,6 +324,75 @@ def test_output_to_a_closed_pipe(tmp_path):
     assert proc.returncode == 141 and err == "", err
 
 
+# ---------------------------------------------------------------------------- bad robots
+
+ONE_JOINT = TESTS / "data" / "one_joint.urdf"
+
+
+def robot_copy(tmp_path, urdf_old=None, urdf_new=None, motors_old=None, motors_new=None) -> Path:
+    """tests/data/one_joint.urdf and its drive data in tmp_path, each with one edit."""
+    urdf = tmp_path / "one_joint.urdf"
+    urdf.write_text(ONE_JOINT.read_text())
+    (tmp_path / "one_joint.motors.toml").write_text(ONE_JOINT.with_suffix(".motors.toml").read_text())
+    if urdf_old:
+        edit(urdf, urdf_old, urdf_new)
+    if motors_old:
+        edit(tmp_path / "one_joint.motors.toml", motors_old, motors_new)
+    return urdf
+
+
+def build_robot(urdf, capsys, tmp_path):
+    code = main(["build", "--robot", str(urdf), "--fmi", "2", "--out", str(tmp_path / "fmus")])
+    err = capsys.readouterr().err
+    return code, err
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('<mass value="1.0"/>', '<mass value="nan"/>', "link 'disc': mass nan kg is not a positive finite number"),
+    ('<mass value="1.0"/>', '<mass value="inf"/>', "link 'disc': mass inf kg is not a positive finite number"),
+    ('<mass value="1.0"/>', '<mass value="-1.0"/>', "link 'disc': mass -1 kg is not a positive finite number"),
+    ('ixx="0.002"', 'ixx="nan"', "link 'disc': inertia ixx = nan is not a finite number"),
+    ('ixx="0.002"', 'ixx="-0.002"', "link 'disc': its inertia is not positive semi-definite"),
+    ('izz="0.004"', 'izz="0.005"', "link 'disc': its inertia's principal moments 0.002, 0.002, 0.005 break the "
+                                   "triangle inequality"),
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 0 0"/>', "joint 'axis': axis (0, 0, 0) is not a direction"),
+    ('<axis xyz="0 0 1"/>', '<axis xyz="0 nan 1"/>', "joint 'axis': axis (0, nan, 1) is not a direction"),
+])
+def test_a_urdf_that_cannot_be_physical_is_refused_at_build(tmp_path, capsys, old, new, message):
+    """Rigid-body inertia (mass m > 0, principal moments I1, I2, I3 >= 0 with I1 + I2 >= I3 for
+    every order): what the parser would otherwise take, or make massless without a word."""
+    code, err = build_robot(robot_copy(tmp_path, old, new), capsys, tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert not (tmp_path / "fmus").exists() or not any((tmp_path / "fmus").iterdir())
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("R = 2.32", "R = -2.32", "[axis] R = -2.32 must be positive"),
+    ("GearRatio = 66.0", "GearRatio = 0.0", "[axis] GearRatio = 0 must be positive"),
+    ("Kt = 0.0234", "Kt = 0.0", "[axis] Kt = 0 must be positive"),
+    ("L = 0.238e-3", "L = -1e-3", "[axis] L = -0.001 must be positive"),
+    ("CountsPerRev = 100000000", "CountsPerRev = 0", "[axis] CountsPerRev = 0 must be positive"),
+    ("Jm = 1.08e-6", "Jm = -1e-6", "[axis] Jm = -1e-06 must not be negative"),
+])
+def test_drive_data_that_cannot_be_physical_is_refused_at_build(tmp_path, capsys, old, new, message):
+    code, err = build_robot(robot_copy(tmp_path, motors_old=old, motors_new=new), capsys, tmp_path)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
+def test_a_chain_deeper_than_the_urdf_parser_takes_is_refused(tmp_path, capsys):
+    """pinocchio's recursive URDF parser overflows the stack (SIGSEGV) near 4000 links here."""
+    n = 5000
+    links = ['<link name="l0"/>'] + [f'<link name="l{i}"/>' for i in range(1, n + 1)]
+    joints = [f'<joint name="j{i}" type="fixed"><parent link="l{i - 1}"/><child link="l{i}"/></joint>'
+              for i in range(1, n + 1)]
+    urdf = tmp_path / "chain.urdf"
+    urdf.write_text("<robot name='chain'>" + "".join(links + joints) + "</robot>")
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--out",
+                        str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "5001 links deep, more than the 1000 that cosim build takes" in r.stderr, r.stderr
+
+
 # ---------------------------------------------------------------------- hostile packages
 
 def ssp_copy(source: Path, target: Path, change=None, extra=()):
@@ -259,6 +445,82 @@ def test_ssp_bomb_in_a_referenced_entry_is_refused(janus_ssp, tmp_path, capsys):
                    extra=[("resources/big.ssv", b" " * (64 * 2 ** 20))])
     assert main(["run", str(bad), "--out", str(tmp_path / "out"), "--stop-time", "0.1"]) == 2
     assert "a ratio above" in capsys.readouterr().err
+
+
+def test_many_entries_below_the_ratio_size_are_bounded_in_all(janus, tmp_path, capsys):
+    """20 entries of 15 MiB of zeros each (under the 16 MiB from which one entry is held to the
+    ratio): 300 MiB from under 1 MiB; the package as a whole is held to it."""
+    bomb = tmp_path / "PID.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(bomb, "w", zipfile.ZIP_DEFLATED) as zout:
+        for item in zin.infolist():
+            zout.writestr(item, zin.read(item.filename))
+        zeros = b"\0" * (15 * 2 ** 20)
+        for k in range(20):
+            zout.writestr(f"resources/zeros{k}.bin", zeros)
+    assert bomb.stat().st_size < 2 ** 20
+    assert main(["validate", "--no-simulate", str(bomb)]) == 1
+    assert "in all (a ratio above 200)" in capsys.readouterr().out
+    with pytest.raises(Exception, match="in all"):
+        FMU(bomb)
+
+
+def test_a_zip_whose_entry_lies_about_its_content_is_one_line(janus, workdir, capsys):
+    """The binary stored uncompressed with one byte changed after its CRC-32 was recorded:
+    zipfile's BadZipFile ("Bad CRC-32") while unpacking."""
+    fmu = workdir / "fmus" / "PID_fmi2.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for name in zin.namelist():
+            zout.writestr(name, zin.read(name), compress_type=zipfile.ZIP_STORED)
+    data = bytearray(fmu.read_bytes())
+    with zipfile.ZipFile(fmu) as z:
+        info = z.getinfo("binaries/linux64/PID.so")
+    start = info.header_offset + 30 + int.from_bytes(data[info.header_offset + 26:info.header_offset + 28], "little") \
+        + int.from_bytes(data[info.header_offset + 28:info.header_offset + 30], "little")  # APPNOTE 4.3.7
+    data[start + info.file_size // 2] ^= 0xFF
+    fmu.write_bytes(bytes(data))
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert "PID_fmi2.fmu: a damaged zip file (Bad CRC-32" in err, err
+
+
+def test_an_fmu_without_a_binary_for_this_platform_is_one_line(janus, workdir, capsys):
+    fmu = workdir / "fmus" / "PID_fmi2.fmu"
+    with zipfile.ZipFile(janus.path("PID", 2)) as zin, zipfile.ZipFile(fmu, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/"):
+                zout.writestr(item, zin.read(item.filename))
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert "PID_fmi2.fmu has no binary for linux64 (binaries/linux64/PID.so)" in err, err
+
+
+@pytest.mark.parametrize("source, message", [
+    ("import sys\nsys.exit(0)\n", "importing it called sys.exit(0)"),
+    ("def broken(:\n", "SyntaxError: invalid syntax (line 1)"),
+    ("raise RuntimeError('no bus')\n", "importing it raised RuntimeError: no bus"),
+])
+def test_a_python_component_module_that_fails_on_import_is_one_line(workdir, capsys, monkeypatch, source, message):
+    (workdir / "hostile.py").write_text(source)
+    monkeypatch.syspath_prepend(str(workdir))
+    with open(workdir / "pid.toml", "a") as f:
+        f.write('\n[components.probe]\npython = "hostile:Probe"\n')
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert "components.probe: cannot load 'hostile:Probe'" in err
+
+
+@pytest.mark.parametrize("file", ["pid.toml", "table2.toml"])
+def test_a_deeply_nested_toml_is_one_line(workdir, capsys, file):
+    (workdir / file).write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
+    code, err = run_cli_err(workdir, capsys)
+    assert code == 2 and len(err.splitlines()) == 1 and "internal error" not in err, err
+    assert f"{file}: malformed TOML: nested too deeply" in err, err
+
+
+def run_cli_err(workdir, capsys):
+    code = main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"),
+                 "--out", str(workdir / "out"), "--stop-time", "0.1"])
+    return code, capsys.readouterr().err
 
 
 def test_validate_refuses_unsafe_zip_entries(janus, tmp_path, capsys):
