@@ -578,7 +578,8 @@ def run_interface(unzipdir: Path, fmu: str, interface: str, seed: int, timeout: 
     results: list[Result] = []
     k = 0
     while k < len(CHECKS):
-        proc = subprocess.Popen([sys.executable, "-m", "cosim.conformance", str(unzipdir), interface,
+        # -P: the installed package, not a source tree in the working directory
+        proc = subprocess.Popen([sys.executable, "-P", "-m", "cosim.conformance", str(unzipdir), interface,
                                  str(seed), str(k)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         proc._conformance_buffer, proc._conformance_call = b"", None
         selector = selectors.DefaultSelector()
