@@ -38,7 +38,7 @@ def _fmt(x) -> str:
         return "true" if x else "false"
     if isinstance(x, int):
         return str(x)
-    return f"{float(x):.6g}" if "e" not in f"{float(x):.6g}" else repr(float(x))
+    return repr(float(x))  # the shortest text that reads back as the same number
 
 
 def _table(values: dict) -> str:

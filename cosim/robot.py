@@ -26,6 +26,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -222,6 +223,13 @@ def generic_drive(kind: int, effort: float | None, velocity: float | None) -> di
             "Fv": 0.0, "Fc": 0.0, "V_max": v_max, "CountsPerRev": 4096, "IndexPos": 0.0}
 
 
+def toml_key(name: str) -> str:
+    """A joint's name as a TOML key: bare where TOML allows it, else quoted (a bare joint_0.0
+    is the table 0 inside the table joint_0)."""
+    import json
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name)
+
+
 def drives_toml(robot: Robot) -> str:
     """The robot's drive table as a file to edit (`cosim drives`)."""
     lines = [f"# Drive data of {robot.name} ({robot.urdf.name}): generic DC drives sized from the URDF's",
@@ -230,7 +238,7 @@ def drives_toml(robot: Robot) -> str:
              "# the real motors; units as in examples/janus/janus.motors.toml.", "",
              f"FrictionVelocity = {robot.friction_velocity!r}"]
     for name, d in zip(robot.joint_names, robot.drives):
-        lines += ["", f"[{name}]"] + [f"{k} = {int(v) if k == 'CountsPerRev' else float(v)!r}" for k, v in d.items()]
+        lines += ["", f"[{toml_key(name)}]"] + [f"{k} = {int(v) if k == 'CountsPerRev' else float(v)!r}" for k, v in d.items()]
     return "\n".join(lines) + "\n"
 
 
