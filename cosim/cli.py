@@ -62,7 +62,7 @@ def cmd_system(args) -> int:
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command)
+                                command=command, start=robot.start_pose(data, args.start_pose))
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
@@ -523,6 +523,9 @@ def _fmu_commands(sub) -> None:
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
     g.add_argument("--fixed-base", action="store_true", help="weld the URDF's root link to the world")
+    g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
+                   help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
+                        "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
     g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
     g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
     g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")

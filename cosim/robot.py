@@ -302,6 +302,49 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     return robot
 
 
+#: how `cosim system --start-pose` places the joints (or a TOML file of joint = position)
+START_POSES = ("inside", "mid", "zero")
+
+
+def start_pose(robot: Robot, how: str | Path = "inside") -> list[float]:
+    """The actuated joints' positions at t = 0: `zero`; `mid`, the middle of each joint's
+    limits (0 without limits); `inside` (the default), 0 where that lies inside the limits, else
+    the middle; or a TOML file of joint name = position (joints it leaves out: `inside`).
+    A position outside a joint's limits is refused: the joint would start inside its end stop."""
+    lo, hi, stops = robot.limits["PosMin"], robot.limits["PosMax"], robot.limits["HasStops"]
+    mid = [(a + b) / 2 if s else 0.0 for a, b, s in zip(lo, hi, stops)]
+    inside = [0.0 if not s or a <= 0.0 <= b else c for a, b, s, c in zip(lo, hi, stops, mid)]
+    if how in START_POSES:
+        pose = {"inside": inside, "mid": mid, "zero": [0.0] * robot.n}[how]
+    else:
+        pose = _pose_file(robot, Path(how), inside)
+    for name, q, a, b, s in zip(robot.joint_names, pose, lo, hi, stops):
+        if s and not a <= q <= b:
+            raise RobotError(f"the start pose puts joint {name!r} at {q!r}, outside its limits [{a!r}, {b!r}] "
+                             "(inside its end stop): --start-pose mid or inside starts it within them")
+    return pose
+
+
+def _pose_file(robot: Robot, path: Path, default: list[float]) -> list[float]:
+    """A start pose from a TOML file of joint name = position (rad or m)."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise RobotError(f"start pose {path}: cannot read it ({e.strerror or e}); "
+                         f"--start-pose is {', '.join(START_POSES)} or a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RobotError(f"start pose {path}: {e}") from None
+    unknown = sorted(set(data) - set(robot.joint_names))
+    if unknown:
+        raise RobotError(f"start pose {path}: no actuated joint {unknown[0]!r} in {robot.urdf.name}")
+    pose = list(default)
+    for name, q in data.items():
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not math.isfinite(q):
+            raise RobotError(f"start pose {path}: {toml_key(name)} = {q!r} is not a number")
+        pose[robot.joint_names.index(name)] = float(q)
+    return pose
+
+
 def _mimic(urdf: Path, bodies: list[str], urdf_joints: dict) -> tuple[list, list, list]:
     """Per body: the 1-based body its joint follows (0: actuated), the multiplier, the offset."""
     leader, multiplier, offset = [], [], []

@@ -38,6 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .component import Component
+from .joints import check_start
 
 
 class SystemFileError(ValueError):
@@ -196,6 +197,7 @@ def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]
                 from .source import InputFile
                 components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
         check_conversions(spec, components)
+        check_start(components, spec.connections)
     except Exception:
         for comp in components.values():
             comp.terminate()

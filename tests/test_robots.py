@@ -33,3 +33,91 @@ def test_drive_tables_of_any_joint_name_read_back(tmp_path):
     assert main(["drives", str(path), "-o", str(path.with_suffix(".motors.toml"))]) == 0
     again = robot.load(path)
     assert again.note is None and again.drives == generic.drives
+
+
+# a joint whose limits leave 0 outside (kinova's joint 2: 0.82 to 5.46 rad), on a vertical axis,
+# and one about x that gravity pulls on
+START = (joint("lift", "revolute", "world", "a", axis="0 0 1").replace('lower="-1.5" upper="1.5"', 'lower="0.8" upper="5.4"')
+         + link("a") + joint("elbow", "revolute", "a", "b", axis="1 0 0") + link("b"))
+
+
+@pytest.fixture(scope="module")
+def two(tmp_path_factory):
+    """The two-joint robot above, its FMUs (FMI 2) and its PID system with the default start."""
+    tmp = tmp_path_factory.mktemp("start")
+    path = urdf(tmp, "two", START)
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--out", str(tmp / "fmus")]) == 0
+    assert main(["system", "--robot", str(path), "--fmus", str(tmp / "fmus"), "-o", str(tmp / "pid.toml")]) == 0
+    return path, tmp
+
+
+def _refusal(capsys) -> str:
+    """The one line a refusal ends in (after what the command noted), no traceback."""
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "internal error" not in err, err
+    return err.strip().splitlines()[-1]
+
+
+def _initial(system_file):
+    c = tomllib.loads(system_file.read_text())["components"]
+    return ([c["plant"]["parameters"][f"InitialPos[{i}]"] for i in (1, 2)],
+            [c[f"joint{i}"]["parameters"]["InitialPos"] for i in (1, 2)],
+            [c["generator"]["parameters"][f"InitialPos[{i}]"] for i in (1, 2)])
+
+
+def test_the_start_pose_lies_inside_the_limits_and_reaches_every_block(two, capsys):
+    """By default a joint starts at 0 where 0 is inside its limits, else in their middle:
+    (0.8 + 5.4) / 2 = 3.1 rad; the Plant, both Joints and the Generator start there, and the
+    loop holds the robot where it starts (at 0 the stop threw the joint out)."""
+    path, tmp = two
+    plant, joints, generator = _initial(tmp / "pid.toml")
+    assert plant == joints == generator == [pytest.approx(3.1, abs=1e-15), 0.0]
+    assert main(["run", str(tmp / "pid.toml"), "--stop-time", "0.5", "--out", str(tmp / "held")]) == 0
+    from cosim.results import Results
+    res = Results.read_csv(tmp / "held" / "results.csv")
+    assert np.max(np.abs(res["plant.q[1]"] - 3.1)) < 1e-3 and np.max(np.abs(res["plant.q[2]"])) < 0.05
+
+
+def test_a_start_pose_from_a_file_or_by_rule(two, capsys):
+    path, tmp = two
+    pose = tmp / "pose.toml"
+    pose.write_text("elbow = 0.5\n")
+    out = tmp / "posed.toml"
+    assert main(["system", "--robot", str(path), "--start-pose", str(pose), "-o", str(out)]) == 0
+    assert _initial(out)[0] == [pytest.approx(3.1, abs=1e-15), 0.5]
+    assert main(["system", "--robot", str(path), "--start-pose", "mid", "-o", str(out)]) == 0
+    assert _initial(out)[2] == [pytest.approx(3.1, abs=1e-15), 0.0]
+    capsys.readouterr()
+    for bad, message in (("zero", "puts joint 'lift' at 0.0, outside its limits [0.8, 5.4]"),
+                         ("lift = 6.0\n", "puts joint 'lift' at 6.0, outside its limits [0.8, 5.4]"),
+                         ("wrist = 1.0\n", "no actuated joint 'wrist' in two.urdf")):
+        if bad != "zero":
+            pose.write_text(bad)
+        assert main(["system", "--robot", str(path), "--start-pose", bad if bad == "zero" else str(pose),
+                     "-o", str(out)]) == 2
+        assert message in _refusal(capsys)
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ('"InitialPos[1]" = 3.1', '"InitialPos[1]" = 0.0', "plant.InitialPos[1] = 0.0 starts joint 1 outside its limits [0.8, 5.4]"),
+])
+def test_a_system_that_starts_in_a_stop_is_refused(two, capsys, old, new, message):
+    path, tmp = two
+    text = (tmp / "pid.toml").read_text()
+    assert text.count(old) == 2  # the Plant's, the Generator's
+    bad = tmp / "bad.toml"
+    bad.write_text(text.replace(old, new).replace("InitialPos = 3.1", "InitialPos = 0.0"))
+    capsys.readouterr()
+    assert main(["run", str(bad), "--stop-time", "0.1", "--out", str(tmp / "bad")]) == 2
+    assert message in _refusal(capsys)
+
+
+def test_a_reference_that_starts_elsewhere_than_its_joint_is_refused(two, capsys):
+    path, tmp = two
+    text = (tmp / "pid.toml").read_text()
+    generator = text.index("[components.generator]")
+    bad = tmp / "gen.toml"
+    bad.write_text(text[:generator] + text[generator:].replace('"InitialPos[2]" = 0.0', '"InitialPos[2]" = 0.2', 1))
+    capsys.readouterr()
+    assert main(["run", str(bad), "--stop-time", "0.1", "--out", str(tmp / "gen")]) == 2
+    assert "generator.InitialPos[2] = 0.2 but joint2.InitialPos = 0.0" in _refusal(capsys)

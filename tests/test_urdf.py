@@ -225,7 +225,7 @@ def test_a_joint_that_disagrees_with_the_plant_is_refused(arm7, tmp_path, capsys
     text = (ROOT / "examples" / "arm7" / "pid.toml").read_text().replace(
         'fmu_dir = "../../out/arm7"', f'fmu_dir = "{arm7.paths[0].parent}"')
     bad = tmp_path / "bad.toml"
-    bad.write_text(text.replace("parameters = { GearRatio = 160, CountsPerRev = 4096, Brake = false }",
+    bad.write_text(text.replace("parameters = { GearRatio = 160.0, CountsPerRev = 4096, InitialPos = 0.0, Brake = false }",
                                 "parameters = { Brake = false }", 1))
     assert main(["run", str(bad), "--stop-time", "0.1", "--out", str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err

@@ -1,0 +1,101 @@
+"""Which Plant joint each Generator target drives, and that joint's limits: the paper's wiring
+target[i] -> reference[i] -> (the controller compares it with) sensor.Position[i] <- a Joint's
+Position, whose DisplacementSensor <- the Plant's encoder[m]. With it, a system's start pose
+and every moveTo target are checked against the limits of the joint they move (HasStops,
+PosMin, PosMax of the Plant, or of a gateway with the Plant's ports), at load, in a scenario
+and at a console.
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from .component import Component, ConfigurationError
+
+
+@dataclass
+class Wiring:
+    """Generator target i moves Joint `joint`, which reads the Plant `plant`'s joint m."""
+    target: int        # 1-based, as the ports count
+    joint: str
+    plant: str
+    m: int
+
+
+def value(comp: Component, name: str):
+    """The value comp was instantiated with (its start value where none was given)."""
+    given = getattr(comp, "parameters", None) or {}
+    return given.get(name, comp.ports[name].start)
+
+
+def wiring(components: dict[str, Component], connections, generator: str = "generator") -> list[Wiring]:
+    """The targets of `generator` that can be traced to a Plant joint with limits; connections
+    as (source, output, target, input) of single elements."""
+    feeds = {(dst, inp): (src, out) for src, out, dst, inp in connections}
+    gen = components.get(generator)
+    if gen is None:
+        return []
+    found = []
+    for port in gen.ports:
+        m = re.fullmatch(r"target\[(\d+)\]", port)
+        if not m:
+            continue
+        i = int(m.group(1))
+        joint = next((src for (dst, inp), (src, out) in feeds.items()
+                      if inp == f"Position[{i}]" and out == "Position"), None)
+        src, out = feeds.get((joint, "DisplacementSensor"), (None, ""))
+        e = re.fullmatch(r"encoder\[(\d+)\]", out)
+        if e and f"PosMin[{e.group(1)}]" in components[src].ports:
+            found.append(Wiring(i, joint, src, int(e.group(1))))
+    return found
+
+
+def limits(components: dict[str, Component], d: Wiring) -> tuple[float, float] | None:
+    """(lower, upper) of the Plant joint a target drives, None without end stops."""
+    plant = components[d.plant]
+    if not value(plant, f"HasStops[{d.m}]"):
+        return None
+    return float(value(plant, f"PosMin[{d.m}]")), float(value(plant, f"PosMax[{d.m}]"))
+
+
+def _what(d: Wiring) -> str:
+    return f"{d.joint} ({d.plant} joint {d.m})"
+
+
+def check_move(components: dict[str, Component], connections, targets, generator: str = "generator",
+               where: str = "moveTo") -> None:
+    """Refuse a moveTo whose target (one per generator joint, in order) lies outside the limits
+    of the joint it moves, naming the joint and its limits."""
+    for d in wiring(components, connections, generator):
+        bounds = limits(components, d)
+        if bounds is None or d.target > len(targets):
+            continue
+        x = float(targets[d.target - 1])
+        if not bounds[0] <= x <= bounds[1]:
+            raise ConfigurationError(f"{where}: target {d.target} = {x!r} moves {_what(d)} outside its limits "
+                                     f"[{bounds[0]!r}, {bounds[1]!r}]")
+
+
+def check_start(components: dict[str, Component], connections, generator: str = "generator") -> None:
+    """The start pose: every Plant joint with end stops starts inside them, and the Generator's
+    reference starts where its Joint does (else the first sample is a step, or the joint starts
+    in its stop and is thrown out)."""
+    for name, comp in components.items():
+        for port in comp.ports:
+            m = re.fullmatch(r"InitialPos\[(\d+)\]", port)
+            if not m or f"HasStops[{m.group(1)}]" not in comp.ports:
+                continue
+            d = Wiring(0, name, name, int(m.group(1)))
+            bounds, q0 = limits(components, d), float(value(comp, port))
+            if bounds is not None and not bounds[0] <= q0 <= bounds[1]:
+                raise ConfigurationError(f"{name}.{port} = {q0!r} starts joint {d.m} outside its limits "
+                                         f"[{bounds[0]!r}, {bounds[1]!r}] (inside its end stop)")
+    gen = components.get(generator)
+    for d in wiring(components, connections, generator):
+        key = f"InitialPos[{d.target}]"
+        if gen is None or key not in gen.ports or "InitialPos" not in components[d.joint].ports:
+            continue
+        a, b = float(value(gen, key)), float(value(components[d.joint], "InitialPos"))
+        if a != b:
+            raise ConfigurationError(f"{generator}.{key} = {a!r} but {d.joint}.InitialPos = {b!r}: the "
+                                     f"reference starts where the joint does (set both to the start pose)")
