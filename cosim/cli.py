@@ -17,6 +17,13 @@ def _fmi_versions(text: str) -> tuple[int, ...]:
     return {"2": (2,), "3": (3,), "both": (2, 3)}[text]
 
 
+def _said(data, command: str) -> None:
+    """What loading the robot decided (its base) and assumed (generic drives), on stderr."""
+    for line in (data.base, data.note):
+        if line:
+            print(f"cosim {command}: {line}", file=sys.stderr)
+
+
 def cmd_build(args) -> int:
     from . import build
     from .fmus.codegen import SpecError
@@ -26,8 +33,7 @@ def cmd_build(args) -> int:
     if args.robot:
         from . import robot
         data = robot.load(args.robot, args.motors, args.fixed_base)
-        if data.note:
-            print(f"cosim build: {data.note}", file=sys.stderr)
+        _said(data, "build")
         if args.joints is not None and args.joints != data.n:
             raise UsageError(f"--joints {args.joints} contradicts the {data.n} actuated joints of {args.robot}")
         n = data.n
@@ -56,8 +62,7 @@ def cmd_system(args) -> int:
 
     from . import generate, robot
     data = robot.load(args.robot, args.drives, args.fixed_base)
-    if data.note:
-        print(f"cosim system: {data.note}", file=sys.stderr)
+    _said(data, "system")
     target = Path(args.output)
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
@@ -71,6 +76,7 @@ def cmd_system(args) -> int:
 def cmd_drives(args) -> int:
     from . import robot
     data = robot.load(args.robot, fixed_base=args.fixed_base, generic=True)
+    print(f"cosim drives: {data.base}", file=sys.stderr)
     text = robot.drives_toml(data)
     if args.output == "-":
         sys.stdout.write(text)
@@ -511,7 +517,7 @@ def _fmu_commands(sub) -> None:
     b.add_argument("--robot", help="URDF of the robot: also builds Plant, RobotModel, ControllerPIDFF")
     b.add_argument("--motors", help="TOML file with the motor/encoder data (default: <robot>.motors.toml)")
     b.add_argument("--fixed-base", action="store_true",
-                   help="weld the URDF's root link to the world (a root with mass is otherwise a floating base)")
+                   help="weld the URDF's floating and planar joints to their parents (else refused)")
     b.add_argument("--fmi", choices=["2", "3", "both"], default="both", help="FMI version(s)")
     b.add_argument("--out", required=True, help="folder for the .fmu files")
     b.set_defaults(func=cmd_build)
@@ -522,7 +528,7 @@ def _fmu_commands(sub) -> None:
                    help="independent PIDs, or PID with feedforward from the RobotModel")
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
-    g.add_argument("--fixed-base", action="store_true", help="weld the URDF's root link to the world")
+    g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
     g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
                    help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
                         "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
@@ -535,7 +541,7 @@ def _fmu_commands(sub) -> None:
     d = sub.add_parser("drives", help="generic drive data for a URDF's joints, sized from its limits, to edit")
     d.add_argument("robot", help="URDF")
     d.add_argument("-o", "--output", required=True, help="the TOML file to write (- for stdout)")
-    d.add_argument("--fixed-base", action="store_true", help="weld the URDF's root link to the world")
+    d.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
     d.set_defaults(func=cmd_drives)
 
     v = sub.add_parser("validate", help="check FMUs for compliance")

@@ -11,9 +11,10 @@ What the URDF says beyond the bodies:
 - `<limit effort>`: the motor torque at the joint saturates there (`EffortLimit`);
 - `<dynamics damping friction>`: the default of the drive's viscous (Fv) and Coulomb (Fc)
   friction, joint side;
-- the root link: fixed if it is named `world` or has no `<inertial>` (a massless root is a frame,
-  not a body); else the robot has a floating base (legged robots, humanoids), which is refused
-  unless `fixed_base` (`--fixed-base`) welds it to the world;
+- the base: the root link is fixed to the world, as pinocchio and ROS read a URDF, unless a
+  `floating` or `planar` joint frees it (legged robots, humanoids, mobile bases): that is refused
+  unless `fixed_base` (`--fixed-base`) welds such joints to their parents; `Robot.base` says
+  what was decided;
 - `<mimic joint multiplier offset>`: the joint follows its leader (q = multiplier q_leader +
   offset), is not actuated and needs no drive. Every URDF joint is a body of the FMUs' model
   (NB of them); the N actuated joints are the FMUs' joints.
@@ -73,6 +74,8 @@ class Robot:
     urdf: Path
     limits: dict              # the Plant's HasStops, PosMin, PosMax, Stop*, EffortLimit
     note: str | None = None   # what was assumed (generic drives), said once by the commands
+    base: str = ""            # how the base was decided, said once by the commands
+    welded: tuple = ()        # floating or planar joints welded to their parents (--fixed-base)
 
     @property
     def n(self) -> int:
@@ -116,8 +119,7 @@ class Robot:
     def pinocchio_model(self, with_armature: bool = True):
         """The robot as a pinocchio model of its bodies, mimic joints as joints of their own, the
         rotor inertias on the actuated joints (the FMUs' model; the tests' reference)."""
-        import pinocchio as pin
-        model = pin.buildModelFromUrdf(str(self.urdf))
+        model = _pinocchio_model(self.urdf, self.welded)
         if with_armature:
             model.armature[:] = 0.0
             for b, d in zip(self.bodies, self.drives):
@@ -250,22 +252,9 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     urdf = Path(urdf)
     if not urdf.is_file():
         raise RobotError(f"URDF not found: {urdf}")
-    root, urdf_joints, massive = read_urdf(urdf)
-    floating = [j.name for j in urdf_joints.values() if j.type in ("floating", "planar")]
-    if floating or (root != "world" and root in massive and not fixed_base):
-        what = f"joint {floating[0]!r} is {urdf_joints[floating[0]].type}" if floating else \
-            f"its root link {root!r} is a body (it has an <inertial>) not attached to a link named world"
-        raise RobotError(f"{urdf}: {what}: a floating base (a legged robot's, a humanoid's) is not "
-                         f"supported; if the robot stands fixed, --fixed-base welds {root!r} to the world")
-    with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
-        try:
-            model = pin.buildModelFromUrdf(str(urdf))
-            error = None
-        except Exception as e:
-            error = e
-    if error is not None:
-        detail = " ".join(line.strip() for line in said() if line.strip())
-        raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
+    root, urdf_joints, _ = read_urdf(urdf)
+    welded, base = _base(urdf, root, urdf_joints, fixed_base)
+    model = _pinocchio_model(urdf, welded)
     bodies, parent, jtype, axis, origin, mass, com, inertia = [], [], [], [], [], [], [], []
     for j in range(1, model.njoints):
         joint = model.joints[j]
@@ -297,7 +286,7 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     joints = [urdf_joints.get(n, UrdfJoint(n, "revolute")) for n in names]
     kinds = [k for k, lead in zip(jtype, leader) if lead == 0]
     drives, friction_velocity, note = _drives(urdf, motors, names, joints, kinds, generic)
-    robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note)
+    robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note, base, welded)
     robot.limits = _limits(joints, _check_inertia(robot, urdf))
     return robot
 
@@ -343,6 +332,48 @@ def _pose_file(robot: Robot, path: Path, default: list[float]) -> list[float]:
             raise RobotError(f"start pose {path}: {toml_key(name)} = {q!r} is not a number")
         pose[robot.joint_names.index(name)] = float(q)
     return pose
+
+
+def _base(urdf: Path, root: str, urdf_joints: dict, fixed_base: bool) -> tuple[tuple, str]:
+    """(the joints to weld, the decision in one sentence). A URDF's root is fixed to the world
+    (as pinocchio and ROS read it) unless a floating or planar joint frees it; such joints are
+    refused, or welded to their parents with fixed_base. Whether the root has an <inertial>
+    says nothing: fixed arms have massive roots, floating robots massless ones."""
+    free = tuple(j.name for j in urdf_joints.values() if j.type in ("floating", "planar"))
+    if free and not fixed_base:
+        raise RobotError(f"{urdf}: joint {free[0]!r} is {urdf_joints[free[0]].type}: a floating base (a legged "
+                         "robot's, a humanoid's) is not supported; if the robot stands fixed, --fixed-base "
+                         "welds it to its parent")
+    fixed = f"the root link {root!r} is fixed to the world"
+    if free:
+        kinds = ", ".join(f"joint {n!r} ({urdf_joints[n].type})" for n in free)
+        return free, f"{kinds} welded to its parent (--fixed-base): {fixed}"
+    return (), f"{fixed} (no floating or planar joint; a legged robot or humanoid hangs welded at its root)"
+
+
+def _pinocchio_model(urdf: Path, welded: tuple = ()):
+    """pinocchio's model of the URDF's bodies, the welded joints fixed; urdfdom's complaints
+    (it prints them itself) in the one-line refusal."""
+    import pinocchio as pin
+    with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
+        try:
+            model = pin.buildModelFromXML(_welded_text(urdf, welded)) if welded else pin.buildModelFromUrdf(str(urdf))
+            error = None
+        except Exception as e:
+            error = e
+    if error is not None:
+        detail = " ".join(line.strip() for line in said() if line.strip())
+        raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
+    return model
+
+
+def _welded_text(urdf: Path, welded: tuple) -> str:
+    import xml.etree.ElementTree as ET
+    tree = ET.parse(urdf)
+    for j in tree.getroot().findall("joint"):
+        if j.get("name") in welded:
+            j.set("type", "fixed")
+    return ET.tostring(tree.getroot(), encoding="unicode")
 
 
 def _mimic(urdf: Path, bodies: list[str], urdf_joints: dict) -> tuple[list, list, list]:

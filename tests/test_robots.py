@@ -121,3 +121,45 @@ def test_a_reference_that_starts_elsewhere_than_its_joint_is_refused(two, capsys
     capsys.readouterr()
     assert main(["run", str(bad), "--stop-time", "0.1", "--out", str(tmp / "gen")]) == 2
     assert "generator.InitialPos[2] = 0.2 but joint2.InitialPos = 0.0" in _refusal(capsys)
+
+
+def _massive_root(tmp_path, name, body, root="base"):
+    path = tmp_path / f"{name}.urdf"
+    path.write_text(f'<?xml version="1.0"?><robot name="{name}"><link name="{root}">{INERTIAL.format(m=4)}</link>'
+                    f'{body}</robot>')
+    return path
+
+
+def test_a_fixed_arm_with_a_massive_root_builds_and_says_its_base_is_fixed(tmp_path, capsys):
+    """panda, kinova, so100, allegro: a root link with an <inertial> and no floating joint is a
+    fixed base, as pinocchio and ROS read a URDF; the decision is said in one line."""
+    path = _massive_root(tmp_path, "arm", joint("shoulder", "revolute", "base", "a") + link("a"))
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "arm.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "the root link 'base' is fixed to the world (no floating or planar joint;" in err
+
+
+@pytest.mark.parametrize("kind", ["floating", "planar"])
+def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind):
+    """A floating or planar joint is refused with the advice --fixed-base; with it the joint is
+    welded: the dynamics are pinocchio's of the same URDF with that joint fixed."""
+    body = (joint("free", kind, "world", "base", limit=False) + link("base", 4)
+            + joint("hip", "revolute", "base", "thigh", axis="0 1 0") + link("thigh"))
+    path = urdf(tmp_path, "legged", body)
+    out = str(tmp_path / "fmus")
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--out", out]) == 2
+    assert f"joint 'free' is {kind}" in _refusal(capsys)
+    r = robot.load(path, fixed_base=True)
+    assert r.joint_names == ["hip"] and "joint 'free' (" + kind + ") welded" in r.base
+    welded = tmp_path / "welded.urdf"
+    welded.write_text(path.read_text().replace(f'type="{kind}"', 'type="fixed"'))
+    model = pin.buildModelFromUrdf(str(welded))
+    model.armature[:] = [d["Jm"] * d["GearRatio"] ** 2 for d in r.drives]
+    from cosim import build
+    from cosim.fmu import FMU
+    rm = FMU(build.build([build.Request("RobotModel", 1, r.starts("RobotModel"))], tmp_path / "rm", (2,))[0]).instantiate("m")
+    rm.initialize(0.0, 0.01)
+    rm.set(**{"In[1]": 0.3, "In[2]": 0.7, "In[3]": -1.1})
+    want = pin.rnea(model, model.createData(), np.array([0.3]), np.array([0.7]), np.array([-1.1]))
+    assert rm.get("Out[1]") == pytest.approx(want[0], rel=1e-12) and abs(want[0]) > 0.1
+    rm.terminate()

@@ -171,17 +171,6 @@ def test_what_cannot_build_is_refused_in_one_line(tmp_path, capsys, body, motors
     assert message in err and err.count("\n") == 0, err
 
 
-def test_a_floating_base_needs_fixed_base(tmp_path, capsys):
-    body = f'{INERTIAL.format(m=12)}</link>' + joint("hip", "revolute", "pelvis", "thigh") + link("thigh")
-    path = tmp_path / "legged.urdf"
-    path.write_text(f'<?xml version="1.0"?><robot name="legged"><link name="pelvis">{body}</robot>')
-    assert main(["build", "--robot", str(path), "--out", str(tmp_path / "out")]) == 2
-    err = capsys.readouterr().err
-    assert "its root link 'pelvis' is a body" in err and "--fixed-base welds 'pelvis' to the world" in err
-    assert main(["build", "--robot", str(path), "--fixed-base", "--out", str(tmp_path / "out")]) == 0
-    assert "generic DC drives sized from the URDF's effort and velocity limits" in capsys.readouterr().err
-
-
 def test_generic_drives_follow_the_sizing_rule_and_round_trip(tmp_path, capsys):
     path = urdf(tmp_path, "two", FIXTURES["prismatic"])
     r = robot.load(path)
