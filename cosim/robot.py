@@ -178,6 +178,7 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
         root = ET.parse(urdf).getroot()
     except (ET.ParseError, OSError) as e:
         raise RobotError(f"{urdf}: not a readable URDF ({e})") from None
+    _check_format(urdf, root)
 
     def number(element, key, default=None):
         text = element.get(key) if element is not None else None
@@ -203,6 +204,23 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
         raise RobotError(f"{urdf}: {len(roots)} root links ({', '.join(roots[:5])}): a URDF is one tree")
     massive = {link.get("name") for link in root.findall("link") if link.find("inertial") is not None}
     return roots[0], joints, massive
+
+
+XACRO = "{http://www.ros.org/wiki/xacro}"
+
+
+def _check_format(urdf: Path, root) -> None:
+    """Name what a file is when it is no URDF (xacro, SDF, MJCF) and what to do."""
+    stem = urdf.stem.removesuffix(".urdf") + ("" if urdf.suffix == ".xacro" else ".expanded")
+    expand = f"{urdf}: a xacro file, not a URDF: expand it first (xacro {urdf.name} > {stem}.urdf)"
+    if urdf.suffix == ".xacro" or any(e.tag.startswith(XACRO) for e in root.iter()):
+        raise RobotError(expand)
+    other = {"sdf": "an SDF file", "mujoco": "a MuJoCo MJCF file"}
+    if root.tag in other:
+        kind = "SDF" if root.tag == "sdf" else "MJCF"
+        raise RobotError(f"{urdf}: {other[root.tag]}, not a URDF: {kind} is not read; give the robot as a URDF")
+    if root.tag != "robot":
+        raise RobotError(f"{urdf}: its root element is <{root.tag}>, not a URDF's <robot>")
 
 
 def generic_drive(kind: int, effort: float | None, velocity: float | None) -> dict:

@@ -163,3 +163,21 @@ def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind
     want = pin.rnea(model, model.createData(), np.array([0.3]), np.array([0.7]), np.array([-1.1]))
     assert rm.get("Out[1]") == pytest.approx(want[0], rel=1e-12) and abs(want[0]) > 0.1
     rm.terminate()
+
+
+@pytest.mark.parametrize("name, text, message", [
+    ("arm.urdf.xacro", '<robot name="arm" xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:property name="l" '
+     'value="0.1"/><link name="base"/></robot>', "a xacro file, not a URDF: expand it first (xacro arm.urdf.xacro > arm.urdf)"),
+    ("arm.urdf", '<robot name="arm" xmlns:xacro="http://www.ros.org/wiki/xacro"><xacro:macro name="m"/>'
+     '<link name="base"/></robot>', "a xacro file, not a URDF: expand it first (xacro arm.urdf > arm.expanded.urdf)"),
+    ("arm.sdf", '<sdf version="1.7"><model name="arm"><link name="base"/></model></sdf>',
+     "an SDF file, not a URDF: SDF is not read; give the robot as a URDF"),
+    ("arm.xml", '<mujoco model="arm"><worldbody><body name="base"/></worldbody></mujoco>',
+     "a MuJoCo MJCF file, not a URDF: MJCF is not read; give the robot as a URDF"),
+    ("arm.urdf", '<model><link name="base"/></model>', "its root element is <model>, not a URDF's <robot>"),
+])
+def test_a_file_that_is_no_urdf_is_named(tmp_path, capsys, name, text, message):
+    path = tmp_path / name
+    path.write_text(f'<?xml version="1.0"?>{text}')
+    assert main(["build", "--robot", str(path), "--out", str(tmp_path / "out")]) == 2
+    assert message in _refusal(capsys)
