@@ -66,8 +66,11 @@ def cmd_system(args) -> int:
     target = Path(args.output)
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
+    start = robot.start_pose(data, args.start_pose)
+    for line in robot.drive_fit(data, start):
+        print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=robot.start_pose(data, args.start_pose))
+                                command=command, start=start)
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0

@@ -332,6 +332,32 @@ def start_pose(robot: Robot, how: str | Path = "inside") -> list[float]:
     return pose
 
 
+def gravity(robot: Robot, pose) -> "np.ndarray":
+    """The torque (N.m, or N) each actuated joint needs to hold the robot still at pose
+    against gravity: T' g(T pose + offset), mimic joints' share included."""
+    import pinocchio as pin
+    model = robot.pinocchio_model()
+    T, offset = robot.coupling()
+    q = _configuration(model, T @ np.asarray(pose, dtype=float) + offset)
+    return T.T @ pin.computeGeneralizedGravity(model, model.createData(), q)
+
+
+def drive_fit(robot: Robot, pose) -> list[str]:
+    """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
+    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R)."""
+    unit = {0: "N.m", 1: "N"}
+    kinds = [k for k, lead in zip(robot.rigid_body["joint_type"], robot.rigid_body["mimic_leader"]) if lead == 0]
+    out = []
+    for name, g, d, limit, kind in zip(robot.joint_names, gravity(robot, pose), robot.drives,
+                                       robot.limits["EffortLimit"], kinds):
+        stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
+        most, what = (limit, "its effort limit") if 0 < limit < stall else (stall, "the motor's stall torque")
+        if abs(g) > most:
+            out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {unit[kind]}, above "
+                       f"{what} {most:.3g} {unit[kind]}: it cannot hold the robot")
+    return out
+
+
 def _pose_file(robot: Robot, path: Path, default: list[float]) -> list[float]:
     """A start pose from a TOML file of joint name = position (rad or m)."""
     try:
@@ -362,7 +388,7 @@ def _base(urdf: Path, root: str, urdf_joints: dict, fixed_base: bool) -> tuple[t
         raise RobotError(f"{urdf}: joint {free[0]!r} is {urdf_joints[free[0]].type}: a floating base (a legged "
                          "robot's, a humanoid's) is not supported; if the robot stands fixed, --fixed-base "
                          "welds it to its parent")
-    fixed = f"the root link {root!r} is fixed to the world"
+    fixed = "the root link is the world" if root == "world" else f"the root link {root!r} is fixed to the world"
     if free:
         kinds = ", ".join(f"joint {n!r} ({urdf_joints[n].type})" for n in free)
         return free, f"{kinds} welded to its parent (--fixed-base): {fixed}"

@@ -181,3 +181,30 @@ def test_a_file_that_is_no_urdf_is_named(tmp_path, capsys, name, text, message):
     path.write_text(f'<?xml version="1.0"?>{text}')
     assert main(["build", "--robot", str(path), "--out", str(tmp_path / "out")]) == 2
     assert message in _refusal(capsys)
+
+
+def _arm(tmp_path, mass, effort):
+    """One link of `mass` kg whose centre of mass lies 0.2 m out along y of a joint about x:
+    gravity (9.81 m/s2 along -z) pulls on it with mass 9.81 0.2 N.m at q = 0."""
+    limit = f'<limit lower="-1.5" upper="1.5" effort="{effort}" velocity="3"/>' if effort else ""
+    kind = "revolute" if effort else "continuous"
+    body = (f'<joint name="shoulder" type="{kind}"><parent link="world"/><child link="a"/><axis xyz="1 0 0"/>{limit}'
+            f'</joint><link name="a"><inertial><origin xyz="0 0.2 0"/><mass value="{mass}"/><inertia ixx="0.01" '
+            'ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>')
+    return urdf(tmp_path, f"arm{mass}-{effort}", body)
+
+
+@pytest.mark.parametrize("mass, effort, message", [
+    (20.0, 30, "gravity at the start pose needs 39.2 N.m, above its effort limit 30 N.m"),
+    (20.0, 50, None),
+    # no effort limit: the generic drive assumes 10 N.m, so a 30 N.m stall torque
+    (20.0, None, "gravity at the start pose needs 39.2 N.m, above the motor's stall torque 30 N.m"),
+])
+def test_drives_are_checked_against_gravity_at_the_start_pose(tmp_path, capsys, mass, effort, message):
+    path = _arm(tmp_path, mass, effort)
+    assert robot.gravity(robot.load(path), [0.0])[0] == pytest.approx(mass * 9.81 * 0.2, rel=1e-12)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "arm.toml")]) == 0
+    err = capsys.readouterr().err
+    assert (message in err) if message else "gravity" not in err, err
+    if message:
+        assert "joint 'shoulder'" in err and "cannot hold the robot" in err

@@ -1,0 +1,117 @@
+"""Every robot of example-robot-data (pip install 'robocosim[robots]') through what a new user
+does: generic drives (`cosim drives`, read back), the FMUs (`cosim build --robot`, FMI 2), the
+PID and PID+FF systems (`cosim system`, default start pose), and a run of one move of every
+joint inside its limits (a quarter of its range, or 0.5 rad / 0.05 m without limits, in 1 s,
+then 1 s at rest). Prints one row per robot: N, the largest per-joint RMS tracking error of
+each controller, the CPU time per sample of the PID+FF run, whether a joint entered its end
+stop, and what the drive check said (cosim.robot.drive_fit) — or the exact refusal.
+
+    python benchmarks/robots.py                      # all 69 URDFs: CPU-heavy, an hour or more
+    python benchmarks/robots.py ur5_robot panda z1   # the URDFs whose file name contains a word
+
+The times are CPU times of this machine while it runs; compare them only within one run.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+from cosim import build, generate, master, robot, scenario, system
+from cosim.component import ComponentError
+from cosim.results import tracking
+
+STOP, MOVE = 2.0, 1.0
+
+
+def urdfs() -> list[Path]:
+    """The URDFs example-robot-data installs (under its cmeel prefix)."""
+    try:
+        dist = metadata.distribution("example-robot-data")
+    except metadata.PackageNotFoundError:
+        sys.exit("robots.py: example-robot-data is not installed (pip install 'robocosim[robots]')")
+    files = [Path(dist.locate_file(f)) for f in dist.files or () if str(f).endswith(".urdf")]
+    return sorted(files, key=lambda p: p.name)
+
+
+def targets(r: robot.Robot, start: list[float]) -> list[float]:
+    """One move inside the limits: a quarter of each joint's range from the start, up if it
+    fits, else down; without limits 0.5 rad (revolute) or 0.05 m (prismatic)."""
+    out = []
+    kinds = [k for k, lead in zip(r.rigid_body["joint_type"], r.rigid_body["mimic_leader"]) if lead == 0]
+    for q, lo, hi, stop, kind in zip(start, r.limits["PosMin"], r.limits["PosMax"], r.limits["HasStops"], kinds):
+        if not stop:
+            out.append(q + (0.05 if kind == 1 else 0.5))
+            continue
+        step = 0.25 * (hi - lo)
+        out.append(q + step if q + step <= hi else q - step)
+    return out
+
+
+def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move) -> tuple[float, float, bool]:
+    """(largest RMS error, CPU s per sample, whether a joint entered its stop) of one run."""
+    path = tmp / f"{controller}.toml"
+    path.write_text(generate.system_toml(r, controller, fmu_dir=str(fmus), start=start))
+    spec = system.load(path)
+    components = system.instantiate(spec)
+    sampler = master.Sampler(components, spec.connections, spec.period)
+    sc = scenario.Scenario(None, STOP, "generator", [scenario.Command(0.1, move, MOVE)])
+    record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
+    begin = time.process_time()
+    try:
+        res = sampler.run(STOP, record, sc)
+    finally:
+        for c in components.values():
+            c.terminate()
+    cpu = (time.process_time() - begin) / (round(STOP / spec.period) + 1)
+    stats = tracking(res, [f"{c}.{p}" for c, p in spec.desired], [f"{c}.{p}" for c, p in spec.measured])
+    lo, hi, stops = (np.array(r.limits[k]) for k in ("PosMin", "PosMax", "HasStops"))
+    q = np.column_stack([res[f"plant.q[{i}]"] for i in range(1, r.n + 1)])
+    depth = np.maximum(lo - q, q - hi).max(axis=0)
+    in_stop = bool(np.any(stops & (depth > 1e-3 * np.maximum(hi - lo, 1e-9))))
+    return max(s["rms"] for s in stats), cpu, in_stop
+
+
+def row(urdf: Path, tmp: Path) -> str:
+    name = urdf.stem[:28]
+    try:
+        r = robot.load(urdf, generic=True)
+        motors = tmp / f"{urdf.stem}.motors.toml"
+        motors.write_text(robot.drives_toml(r))
+        r = robot.load(urdf, motors)  # the drives file reads back
+        start = robot.start_pose(r)
+        fit = robot.drive_fit(r, start) if hasattr(robot, "drive_fit") else []
+        fmus = tmp / "fmus"
+        build.build([build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
+                    + [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS], fmus, (2,))
+        move = targets(r, start)
+        pid, _, stop_a = run(r, fmus, tmp, "pid", start, move)
+        ff, cpu, stop_b = run(r, fmus, tmp, "pidff", start, move)
+    except (robot.RobotError, system.SystemFileError, ComponentError, build.BuildError) as e:
+        return f"{name:<29}{'':>3}  refused: {e}"
+    except master.RunError as e:
+        return f"{name:<29}{r.n:>3}  run failed: {e}"
+    said = f"{len(fit)} drive(s) do not fit: {fit[0]}" if fit else "drives fit"
+    return (f"{name:<29}{r.n:>3}{pid:>12.3e}{ff:>12.3e}{cpu * 1e6:>10.0f}  "
+            f"{'yes' if stop_a or stop_b else 'no':<5}{said}")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("words", nargs="*", help="only the URDFs whose file name contains one of these")
+    args = p.parse_args(argv)
+    files = [u for u in urdfs() if not args.words or any(w in u.name for w in args.words)]
+    print(f"{'robot':<29}{'N':>3}{'PID RMS':>12}{'PID+FF RMS':>12}{'us/sample':>10}  {'stop':<5}drive check")
+    for urdf in files:
+        with tempfile.TemporaryDirectory() as tmp:
+            print(row(urdf, Path(tmp)), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
