@@ -1,8 +1,8 @@
 """Every robot of example-robot-data (pip install 'robocosim[robots]') through what a new user
 does: generic drives (`cosim drives`, read back), the FMUs (`cosim build --robot`, FMI 2), the
 PID and PID+FF systems (`cosim system`, default start pose), and a run of one move of every
-joint inside its limits (a quarter of its range, or 0.5 rad / 0.05 m without limits, in 1 s,
-then 1 s at rest). Prints one row per robot: N, the largest per-joint RMS tracking error of
+joint inside its limits (a quarter of its range, at most 0.5 rad or 0.05 m, in at least 1 s and
+slow enough that no joint passes half its velocity limit; then 1 s at rest). Prints one row per robot: N, the largest per-joint RMS tracking error of
 each controller, the CPU time per sample of the PID+FF run, whether a joint entered its end
 stop, and what the drive check said (cosim.robot.drive_fit) — or the exact refusal.
 
@@ -14,6 +14,7 @@ The times are CPU times of this machine while it runs; compare them only within 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 import time
@@ -26,7 +27,8 @@ from cosim import build, generate, master, robot, scenario, system
 from cosim.component import ComponentError
 from cosim.results import tracking
 
-STOP, MOVE = 2.0, 1.0
+#: the quintic move's peak velocity is 1.875 times its mean
+PEAK = 1.875
 
 
 def urdfs() -> list[Path]:
@@ -39,36 +41,38 @@ def urdfs() -> list[Path]:
     return sorted(files, key=lambda p: p.name)
 
 
-def targets(r: robot.Robot, start: list[float]) -> list[float]:
-    """One move inside the limits: a quarter of each joint's range from the start, up if it
-    fits, else down; without limits 0.5 rad (revolute) or 0.05 m (prismatic)."""
-    out = []
-    kinds = [k for k, lead in zip(r.rigid_body["joint_type"], r.rigid_body["mimic_leader"]) if lead == 0]
-    for q, lo, hi, stop, kind in zip(start, r.limits["PosMin"], r.limits["PosMax"], r.limits["HasStops"], kinds):
-        if not stop:
-            out.append(q + (0.05 if kind == 1 else 0.5))
-            continue
-        step = 0.25 * (hi - lo)
-        out.append(q + step if q + step <= hi else q - step)
-    return out
+def targets(r: robot.Robot, start: list[float]) -> tuple[list[float], float]:
+    """One move inside the limits and its duration: a quarter of each joint's range from the
+    start (at most 0.5 rad or 0.05 m), up if it fits, else down; in at least 1 s, and slow
+    enough that every joint stays below half its velocity limit."""
+    out, duration = [], 1.0
+    for i, (q, lo, hi, stop, kind) in enumerate(zip(start, r.limits["PosMin"], r.limits["PosMax"],
+                                                    r.limits["HasStops"], r.kinds)):
+        step = min(0.25 * (hi - lo) if stop else np.inf, 0.05 if kind == 1 else 0.5)
+        out.append(q + step if not stop or q + step <= hi else q - step)
+        d = r.drives[i]  # generic: the no-load speed at V_max is 1.5 times the velocity limit
+        v = d["V_max"] / (1.5 * d["Kb"] * abs(d["GearRatio"]))
+        duration = max(duration, 2 * PEAK * step / v)
+    return out, math.ceil(duration * 10) / 10  # whole samples
 
 
-def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move) -> tuple[float, float, bool]:
+def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move, duration) -> tuple[float, float, bool]:
     """(largest RMS error, CPU s per sample, whether a joint entered its stop) of one run."""
     path = tmp / f"{controller}.toml"
     path.write_text(generate.system_toml(r, controller, fmu_dir=str(fmus), start=start))
     spec = system.load(path)
     components = system.instantiate(spec)
     sampler = master.Sampler(components, spec.connections, spec.period)
-    sc = scenario.Scenario(None, STOP, "generator", [scenario.Command(0.1, move, MOVE)])
+    stop = round(0.1 + duration + 1.0, 6)
+    sc = scenario.Scenario(None, stop, "generator", [scenario.Command(0.1, move, duration)])
     record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
     begin = time.process_time()
     try:
-        res = sampler.run(STOP, record, sc)
+        res = sampler.run(stop, record, sc)
     finally:
         for c in components.values():
             c.terminate()
-    cpu = (time.process_time() - begin) / (round(STOP / spec.period) + 1)
+    cpu = (time.process_time() - begin) / (round(stop / spec.period) + 1)
     stats = tracking(res, [f"{c}.{p}" for c, p in spec.desired], [f"{c}.{p}" for c, p in spec.measured])
     lo, hi, stops = (np.array(r.limits[k]) for k in ("PosMin", "PosMax", "HasStops"))
     q = np.column_stack([res[f"plant.q[{i}]"] for i in range(1, r.n + 1)])
@@ -89,9 +93,9 @@ def row(urdf: Path, tmp: Path) -> str:
         fmus = tmp / "fmus"
         build.build([build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
                     + [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS], fmus, (2,))
-        move = targets(r, start)
-        pid, _, stop_a = run(r, fmus, tmp, "pid", start, move)
-        ff, cpu, stop_b = run(r, fmus, tmp, "pidff", start, move)
+        move, duration = targets(r, start)
+        pid, _, stop_a = run(r, fmus, tmp, "pid", start, move, duration)
+        ff, cpu, stop_b = run(r, fmus, tmp, "pidff", start, move, duration)
     except (robot.RobotError, system.SystemFileError, ComponentError, build.BuildError) as e:
         return f"{name:<29}{'':>3}  refused: {e}"
     except master.RunError as e:

@@ -67,7 +67,7 @@ def cmd_system(args) -> int:
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
     start = robot.start_pose(data, args.start_pose)
-    for line in robot.drive_fit(data, start):
+    for line in robot.drive_fit(data, start) + generate.gain_notes(data, args.period, start):
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
                                 command=command, start=start)

@@ -8,6 +8,12 @@ at the start pose, rotor included (J qdd = (G Kt / R) v - (G^2 Kt Kb / R + Fv) q
 closed-loop natural frequency WN and damping ZETA, Kp = WN^2 / b, Kd_c = max(0, 2 ZETA WN - a) / b,
 Ki_c = Kp WN / 10, with b = G Kt / (R J) and a = (G^2 Kt Kb / R + Fv) / J, then per sample as
 eq. (6) takes them (Ki = Ki_c T, Kd = Kd_c / T). `cosim analyze` and `cosim tune` refine them.
+
+The gains keep a STEP (rad, or m for a prismatic joint) of position error inside the drive's
+limits: eq. (6) answers a step e with (Kp + Ki + Kd) e volts in its first sample, which must not
+exceed the voltage of the effort limit (EffortLimit R / (G Kt), at most V_max). Where the 5 Hz
+gains would, the loop is made slower (WN lowered, down to WN_MIN) and `gain_notes` says so; a
+joint that even WN_MIN cannot keep inside is said too (its gains are WN_MIN's).
 """
 from __future__ import annotations
 
@@ -21,16 +27,73 @@ ZETA = 0.8
 CONTROLLERS = ("pid", "pidff")
 
 
-def pid_gains(robot: Robot, joint: int, period: float, J: float) -> dict:
-    """Starting PID gains (per sample) of one joint (0-based); see the module's docstring."""
-    d = robot.drives[joint]
+WN_MIN = 2 * math.pi * 0.5
+#: the position error step the starting gains answer inside the effort limit (rad, m)
+STEP = {0: 0.02, 1: 0.002}
+
+
+def _gains(d: dict, J: float, period: float, wn: float) -> dict:
+    """The gains of a wn closed loop on the joint's motor model (the module's docstring)."""
     G = abs(d["GearRatio"])
     b = G * d["Kt"] / (d["R"] * J)
     a = (G ** 2 * d["Kt"] * d["Kb"] / d["R"] + d["Fv"]) / J
-    kp = WN ** 2 / b
-    kd = max(0.0, 2 * ZETA * WN - a) / b
-    return {"Kp": kp, "Ki": kp * WN / 10 * period, "Kd": kd / period,
+    kp = wn ** 2 / b
+    kd = max(0.0, 2 * ZETA * wn - a) / b
+    return {"Kp": kp, "Ki": kp * wn / 10 * period, "Kd": kd / period,
             "u_min": -d["V_max"], "u_max": d["V_max"]}
+
+
+def effort_voltage(robot: Robot, joint: int) -> float:
+    """The voltage at which the motor's torque reaches the joint's effort limit (V_max at most)."""
+    d, limit = robot.drives[joint], robot.limits.get("EffortLimit", [0.0] * robot.n)[joint]
+    v = limit * d["R"] / (abs(d["GearRatio"]) * d["Kt"]) if limit > 0 else math.inf
+    return min(d["V_max"], v)
+
+
+def pid_gains(robot: Robot, joint: int, period: float, J: float) -> tuple[dict, float]:
+    """Starting PID gains (per sample) of one joint (0-based) and their closed loop's natural
+    frequency: WN, or slower where WN's would answer a STEP beyond the effort limit."""
+    d = robot.drives[joint]
+    kind = robot.kinds[joint]
+    step, most = STEP[kind], effort_voltage(robot, joint)
+
+    def kick(wn):
+        g = _gains(d, J, period, wn)
+        return (g["Kp"] + g["Ki"] + g["Kd"]) * step
+    wn = WN
+    if kick(WN) > most:
+        lo, hi = WN_MIN, WN  # kick grows with wn: bisect for the fastest loop inside the limit
+        if kick(lo) > most:
+            return _gains(d, J, period, lo), lo
+        for _ in range(60):
+            mid = (lo + hi) / 2
+            lo, hi = (mid, hi) if kick(mid) <= most else (lo, mid)
+        wn = lo
+    return _gains(d, J, period, wn), wn
+
+
+def gain_notes(robot: Robot, period: float, start: list[float]) -> list[str]:
+    """Per joint whose starting gains are not WN's: what they are, and why."""
+    notes = []
+    for j, J in enumerate(_inertia(robot, start)):
+        gains, wn = pid_gains(robot, j, period, J)
+        kind = robot.kinds[j]
+        step, unit = STEP[kind], ("rad", "m")[kind]
+        name = robot.joint_names[j]
+        if wn == WN_MIN and (gains["Kp"] + gains["Ki"] + gains["Kd"]) * step > effort_voltage(robot, j):
+            notes.append(f"joint {name!r}: no starting gains keep a {step} {unit} step inside its effort limit "
+                         f"(even a {WN_MIN / 2 / math.pi:.2g} Hz loop needs more); tune them (cosim tune)")
+        elif wn < WN:
+            notes.append(f"joint {name!r}: a {wn / 2 / math.pi:.2g} Hz loop (not {WN / 2 / math.pi:.2g} Hz) keeps a "
+                         f"{step} {unit} step inside its effort limit")
+    return notes
+
+
+def _inertia(robot: Robot, start: list[float]) -> list[float]:
+    """The diagonal of the joint-space inertia at the start pose."""
+    import numpy as np
+    T, offset = robot.coupling()
+    return [float(x) for x in np.diag(robot.joint_inertia(T @ np.asarray(start) + offset))]
 
 
 def _fmt(x) -> str:
@@ -49,13 +112,11 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
                 fmi: int = 2, stop_time: float = 20.0, command: str = "", start: list[float] | None = None) -> str:
     """The system file's text; start: the start pose (default: robot.start_pose's), given to
     the Plant, every Joint and the Generator alike."""
-    import numpy as np
     if controller not in CONTROLLERS:
         raise ValueError(f"controller is one of {', '.join(CONTROLLERS)}, not {controller!r}")
     n = robot.n
     start = start_pose(robot) if start is None else start
-    T, offset = robot.coupling()
-    inertia = [float(x) for x in np.diag(robot.joint_inertia(T @ np.asarray(start) + offset))]
+    inertia = _inertia(robot, start)
     ff = controller == "pidff"
     title = f"{robot.name}, {'PID with feedforward compensation' if ff else 'independent PID per joint'}"
     out = [f"# The paper's Fig. 18 for the {n} joints of {robot.urdf.name}, generated by",
@@ -98,7 +159,7 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
         out += ["", "[components.model]", f'fmu = "RobotModel_fmi{fmi}.fmu"']
     for i in range(1, n + 1):
         out += ["", f"[components.pid{i}]", f'fmu = "PID_fmi{fmi}.fmu"',
-                "parameters = " + _table(pid_gains(robot, i - 1, period, inertia[i - 1]))]
+                "parameters = " + _table(pid_gains(robot, i - 1, period, inertia[i - 1])[0])]
     out += ["", "[components.actuator]", f'fmu = "ActuatorDemux_fmi{fmi}.fmu"', "", "[record]",
             "desired = [" + ", ".join(f'"generator.reference[{i}]"' for i in range(1, n + 1)) + "]",
             "measured = [" + ", ".join(f'"joint{i}.Position"' for i in range(1, n + 1)) + "]",

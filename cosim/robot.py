@@ -97,6 +97,11 @@ class Robot:
         return {}
 
     @property
+    def kinds(self) -> list[int]:
+        """Each actuated joint's kind: 0 revolute (or continuous), 1 prismatic."""
+        return [self.rigid_body["joint_type"][b] for b in self.bodies]
+
+    @property
     def bodies(self) -> list[int]:
         """The body (0-based) of each actuated joint: every URDF joint is a body, a mimic joint's
         follows its leader."""
@@ -320,7 +325,7 @@ def start_pose(robot: Robot, how: str | Path = "inside") -> list[float]:
     A position outside a joint's limits is refused: the joint would start inside its end stop."""
     lo, hi, stops = robot.limits["PosMin"], robot.limits["PosMax"], robot.limits["HasStops"]
     mid = [(a + b) / 2 if s else 0.0 for a, b, s in zip(lo, hi, stops)]
-    inside = [0.0 if not s or a <= 0.0 <= b else c for a, b, s, c in zip(lo, hi, stops, mid)]
+    inside = [0.0 if not s or a < 0.0 < b else c for a, b, s, c in zip(lo, hi, stops, mid)]
     if how in START_POSES:
         pose = {"inside": inside, "mid": mid, "zero": [0.0] * robot.n}[how]
     else:
@@ -346,10 +351,9 @@ def drive_fit(robot: Robot, pose) -> list[str]:
     """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
     gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R)."""
     unit = {0: "N.m", 1: "N"}
-    kinds = [k for k, lead in zip(robot.rigid_body["joint_type"], robot.rigid_body["mimic_leader"]) if lead == 0]
     out = []
     for name, g, d, limit, kind in zip(robot.joint_names, gravity(robot, pose), robot.drives,
-                                       robot.limits["EffortLimit"], kinds):
+                                       robot.limits["EffortLimit"], robot.kinds):
         stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
         most, what = (limit, "its effort limit") if 0 < limit < stall else (stall, "the motor's stall torque")
         if abs(g) > most:

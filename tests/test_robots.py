@@ -208,3 +208,27 @@ def test_drives_are_checked_against_gravity_at_the_start_pose(tmp_path, capsys, 
     assert (message in err) if message else "gravity" not in err, err
     if message:
         assert "joint 'shoulder'" in err and "cannot hold the robot" in err
+
+
+@pytest.mark.parametrize("mass, effort, message", [
+    (2.0, 15, None),   # light: the 5 Hz gains answer a 0.02 rad step inside the limit
+    (20.0, 15, "a 1.8 Hz loop (not 5 Hz) keeps a 0.02 rad step inside its effort limit"),
+    (200.0, 15, "no starting gains keep a 0.02 rad step inside its effort limit"),
+])
+def test_starting_gains_keep_a_step_inside_the_effort_limit(tmp_path, capsys, mass, effort, message):
+    """Eq. (6) answers a step e of the error with (Kp + Ki + Kd) e volts in its first sample; the
+    motor gives the effort limit at EffortLimit R / (G Kt) volts (by hand from the drive data)."""
+    path = _arm(tmp_path, mass, effort)
+    out = tmp_path / "arm.toml"
+    assert main(["system", "--robot", str(path), "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    gains = tomllib.loads(out.read_text())["components"]["pid1"]["parameters"]
+    d = robot.load(path).drives[0]
+    volts = min(d["V_max"], effort * d["R"] / (d["GearRatio"] * d["Kt"]))
+    kick = (gains["Kp"] + gains["Ki"] + gains["Kd"]) * 0.02
+    if message is None:
+        assert kick <= volts and "warning" not in err, err
+    else:
+        assert f"joint 'shoulder': {message}" in err, err
+        if "no starting gains" not in message:
+            assert kick == pytest.approx(volts, rel=1e-6)
