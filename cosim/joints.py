@@ -28,10 +28,15 @@ def value(comp: Component, name: str):
     return given.get(name, comp.ports[name].start)
 
 
+def _pairs(connections):
+    """(source, output, target, input) of 4-tuples or of the Sampler's connections."""
+    return [(c.source, c.output, c.target, c.input) if hasattr(c, "source") else tuple(c) for c in connections]
+
+
 def wiring(components: dict[str, Component], connections, generator: str = "generator") -> list[Wiring]:
     """The targets of `generator` that can be traced to a Plant joint with limits; connections
-    as (source, output, target, input) of single elements."""
-    feeds = {(dst, inp): (src, out) for src, out, dst, inp in connections}
+    (4-tuples or the Sampler's) of single elements."""
+    feeds = {(dst, inp): (src, out) for src, out, dst, inp in _pairs(connections)}
     gen = components.get(generator)
     if gen is None:
         return []

@@ -27,6 +27,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .component import Component, ComponentError, ConfigurationError, TerminateRequested, convert
+from .joints import check_move
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
 #: the recorded samples are kept in memory (for the plots and the summary): a bound on them
@@ -268,7 +269,7 @@ class Sampler:
         steps = self._steps(start_time, stop_time, len(record))
         names = [f"{c}.{p}" for c, p in record]
         readers = self._record_readers(record)
-        actions = _scenario_actions(self.components, scenario) if scenario else []
+        actions = _scenario_actions(self.components, scenario, self.connections) if scenario else []
         rows = np.zeros((steps + 1, len(names) + 1))
         components = list(self.components.values())
         cycle = self.native_cycle(record)
@@ -448,8 +449,9 @@ def _stepper(comp: Component, requests: list):
     return step
 
 
-def _scenario_actions(components, scenario):
-    """The scenario's commands as (time, function) pairs, checked before the run starts."""
+def _scenario_actions(components, scenario, connections=()):
+    """The scenario's commands as (time, function) pairs, checked before the run starts (a
+    moveTo also against the limits of the joints it moves)."""
     actions = []
     gen = components.get(scenario.generator)
     counter = [0]
@@ -461,6 +463,8 @@ def _scenario_actions(components, scenario):
             if len(targets) != len(cmd.move_to):
                 raise ComponentError(f"scenario: moveTo at t = {cmd.time:g} s has {len(cmd.move_to)} "
                                      f"targets, {scenario.generator} has {len(targets)} joints")
+            check_move(components, connections, cmd.move_to, scenario.generator,
+                       f"scenario: moveTo at t = {cmd.time:g} s")
             write = gen.writer(targets + ["duration", "command"])
 
             def move(write=write, values=list(cmd.move_to) + [cmd.duration]):

@@ -22,6 +22,7 @@ import sys
 import threading
 
 from cosim.component import ComponentError, convert
+from cosim.joints import check_move
 from cosim.master import Stopped
 
 from .gateway import Gateway
@@ -116,6 +117,7 @@ class Console:
         values = [float(a) for a in args]
         if not values[-1] > 0:
             raise ValueError("the duration must be positive")
+        check_move(self.components, self.sampler.connections, values[:-1], gen.name)
         write = gen.writer(targets + ["duration", "command"])
         read = gen.reader(["command"])
 

@@ -232,3 +232,31 @@ def test_starting_gains_keep_a_step_inside_the_effort_limit(tmp_path, capsys, ma
         assert f"joint 'shoulder': {message}" in err, err
         if "no starting gains" not in message:
             assert kick == pytest.approx(volts, rel=1e-6)
+
+
+def test_a_move_outside_the_limits_is_refused_at_load_and_at_the_console(two, capsys):
+    """lift's limits are [0.8, 5.4] rad (the URDF's): moveTo 6.0 is refused before the run
+    starts, and typed at the console, naming the joint and its limits."""
+    path, tmp = two
+    moves = tmp / "far.toml"
+    moves.write_text("[[command]]\ntime = 0.1\nmoveTo = [6.0, 0.0]\nduration = 1.0\n")
+    assert main(["run", str(tmp / "pid.toml"), "--scenario", str(moves), "--stop-time", "0.5",
+                 "--out", str(tmp / "far")]) == 2
+    assert "target 1 = 6.0 moves joint1 (plant joint 1) outside its limits [0.8, 5.4]" in _refusal(capsys)
+    moves.write_text("[[command]]\ntime = 0.1\nmoveTo = [5.4, -1.5]\nduration = 1.0\n")  # on the limits
+    assert main(["run", str(tmp / "pid.toml"), "--scenario", str(moves), "--stop-time", "0.2",
+                 "--out", str(tmp / "near")]) == 0
+    from cosim import master, system
+    from hil.console import Console
+    spec = system.load(tmp / "pid.toml")
+    components = system.instantiate(spec)
+    try:
+        console = Console(master.Sampler(components, spec.connections, spec.period))
+        replies = []
+        console.submit("moveTo 3.0 1.6 1.0", replies.append)
+        console.submit("moveTo 3.0 1.4 1.0", replies.append)
+        assert replies == ["error: moveTo: target 2 = 1.6 moves joint2 (plant joint 2) outside its limits [-1.5, 1.5]"]
+        assert console.inbox.qsize() == 1
+    finally:
+        for c in components.values():
+            c.terminate()
