@@ -33,7 +33,7 @@ struct RobotDynamics {
     Mat6 *IA;
     double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
     double *T, *bias, *xdd;        /* rd_forward_locked's coupling, the bias forces, its result */
-    int *idx;
+    int *idx, *col; /* rd_forward_locked's free joints; the coordinate each body follows */
 };
 
 /* ------------------------------------------------------------------ small linear algebra */
@@ -162,11 +162,12 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->rhs = calloc(N, sizeof *rd->rhs);
     rd->A = calloc(N * N, sizeof *rd->A);
     rd->idx = calloc(N, sizeof *rd->idx);
+    rd->col = calloc(N, sizeof *rd->col);
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
     if (!rd->body || !rd->X || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
-        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->T || !rd->bias || !rd->xdd)
+        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
         Body *b = &rd->body[j];
@@ -233,6 +234,7 @@ invalid:
 
 void rd_free(RobotDynamics *rd) {
     if (!rd) return;
+    free(rd->col);
     free(rd->T);
     free(rd->bias);
     free(rd->xdd);
@@ -390,20 +392,26 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
     for (int j = 0; j < n; j++) rd->rhs[j] = 0;
     rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
     mass_matrix(rd, q);
-    for (int r = 0; r < m; r++) { /* A = T' M T, x = T' (tau - bias) */
-        double b = 0;
-        for (int i = 0; i < n; i++) b += T[i * m + r] * (tau[i] - bias[i]);
-        x[r] = b;
-        for (int k = 0; k <= r; k++) {
-            double s = 0;
-            for (int i = 0; i < n; i++) {
-                if (T[i * m + r] == 0) continue;
-                double Mt = 0;
-                for (int l = 0; l < n; l++) Mt += M[i * n + l] * T[l * m + k];
-                s += T[i * m + r] * Mt;
-            }
-            A[r * m + k] = A[k * m + r] = s;
-        }
+    /* A = T' M T (its lower triangle, all the Cholesky reads), x = T' (tau - bias), over the
+     * one coordinate each body follows: O(n^2), where the dense product was O(m^2 n) and made
+     * mimic joints cost far more than their count */
+    int *col = rd->col;
+    for (int i = 0; i < n; i++) {
+        col[i] = -1;
+        for (int r = 0; r < m && col[i] < 0; r++)
+            if (T[i * m + r] != 0) col[i] = r;
+    }
+    for (int r = 0; r < m; r++) {
+        x[r] = 0;
+        for (int k = 0; k <= r; k++) A[r * m + k] = 0;
+    }
+    for (int i = 0; i < n; i++) {
+        const int r = col[i];
+        if (r < 0) continue;
+        const double t = T[i * m + r];
+        x[r] += t * (tau[i] - bias[i]);
+        for (int l = 0; l < n; l++)
+            if (col[l] >= 0 && col[l] <= r) A[r * m + col[l]] += t * M[i * n + l] * T[l * m + col[l]];
     }
     /* Cholesky of the reduced (symmetric positive definite) mass matrix */
     int ok = 1;

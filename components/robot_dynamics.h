@@ -31,8 +31,8 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
                        const int *locked, double *qdd);
 /* Forward dynamics of m coordinates x coupled to the joints by qd = T xd (T: n x m, row-major,
  * constant): xdd = (T' M T)^-1 T' (tau - C(q,qd) qd - g(q)), as for mimic joints that follow a
- * leader (q = multiplier q_leader + offset) or locked joints (T the free joints' columns). NaN
- * if T' M T is singular. */
+ * leader (q = multiplier q_leader + offset) or locked joints (T the free joints' columns): each
+ * row of T has at most one nonzero (a body follows one coordinate). NaN if T' M T is singular. */
 void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                         const double *T, int m, double *xdd);
 /* Inverse dynamics (RNEA): tau = M(q) qdd + C(q,qd) qd + g(q). */
