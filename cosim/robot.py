@@ -347,18 +347,33 @@ def gravity(robot: Robot, pose) -> "np.ndarray":
     return T.T @ pin.computeGeneralizedGravity(model, model.createData(), q)
 
 
+#: a drive whose no-load speed takes longer than this to reach (s) has a placeholder velocity
+REACH_TIME = 1.0
+
+
 def drive_fit(robot: Robot, pose) -> list[str]:
     """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
-    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R)."""
-    unit = {0: "N.m", 1: "N"}
+    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R);
+    reach its no-load speed V_max / (Kb G) at that torque on the joint's inertia within
+    REACH_TIME (a velocity limit of 10000 rad/s is a placeholder, and the motor made from it
+    has a torque constant of 1e-5 N.m/A)."""
+    unit = {0: ("N.m", "rad/s", "kg.m2"), 1: ("N", "m/s", "kg")}
+    T, offset = robot.coupling()
+    inertia = np.diag(robot.joint_inertia(T @ np.asarray(pose, dtype=float) + offset))
     out = []
-    for name, g, d, limit, kind in zip(robot.joint_names, gravity(robot, pose), robot.drives,
-                                       robot.limits["EffortLimit"], robot.kinds):
+    for name, g, d, limit, kind, J in zip(robot.joint_names, gravity(robot, pose), robot.drives,
+                                          robot.limits["EffortLimit"], robot.kinds, inertia):
         stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
         most, what = (limit, "its effort limit") if 0 < limit < stall else (stall, "the motor's stall torque")
+        force, speed, mass = unit[kind]
         if abs(g) > most:
-            out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {unit[kind]}, above "
-                       f"{what} {most:.3g} {unit[kind]}: it cannot hold the robot")
+            out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {force}, above "
+                       f"{what} {most:.3g} {force}: it cannot hold the robot")
+        no_load = d["V_max"] / (d["Kb"] * abs(d["GearRatio"]))
+        if J * no_load / most > REACH_TIME:
+            out.append(f"joint {name!r}: its drive's no-load speed {no_load:.3g} {speed} takes "
+                       f"{J * no_load / most:.3g} s to reach at {most:.3g} {force} on its {J:.3g} {mass}: "
+                       "is the URDF's velocity limit a placeholder? (give the drive data: cosim drives)")
     return out
 
 

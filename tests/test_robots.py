@@ -183,15 +183,15 @@ def test_a_file_that_is_no_urdf_is_named(tmp_path, capsys, name, text, message):
     assert message in _refusal(capsys)
 
 
-def _arm(tmp_path, mass, effort):
+def _arm(tmp_path, mass, effort, velocity=3):
     """One link of `mass` kg whose centre of mass lies 0.2 m out along y of a joint about x:
     gravity (9.81 m/s2 along -z) pulls on it with mass 9.81 0.2 N.m at q = 0."""
-    limit = f'<limit lower="-1.5" upper="1.5" effort="{effort}" velocity="3"/>' if effort else ""
+    limit = f'<limit lower="-1.5" upper="1.5" effort="{effort}" velocity="{velocity}"/>' if effort else ""
     kind = "revolute" if effort else "continuous"
     body = (f'<joint name="shoulder" type="{kind}"><parent link="world"/><child link="a"/><axis xyz="1 0 0"/>{limit}'
             f'</joint><link name="a"><inertial><origin xyz="0 0.2 0"/><mass value="{mass}"/><inertia ixx="0.01" '
             'ixy="0" ixz="0" iyy="0.01" iyz="0" izz="0.01"/></inertial></link>')
-    return urdf(tmp_path, f"arm{mass}-{effort}", body)
+    return urdf(tmp_path, f"arm{mass}-{effort}-{velocity}", body)
 
 
 @pytest.mark.parametrize("mass, effort, message", [
@@ -260,3 +260,18 @@ def test_a_move_outside_the_limits_is_refused_at_load_and_at_the_console(two, ca
     finally:
         for c in components.values():
             c.terminate()
+
+
+def test_a_placeholder_velocity_limit_is_said(tmp_path, capsys):
+    """velocity="10000": the generic drive's no-load speed is 15000 rad/s; at its 50 N.m on the
+    arm's 0.81 kg.m2 (20 kg at 0.2 m, 0.01 of its own, the rotor's by hand) it takes minutes."""
+    path = _arm(tmp_path, 20.0, 50, velocity=10000)
+    r = robot.load(path)
+    d = r.drives[0]
+    J = 0.01 + 20.0 * 0.2 ** 2 + d["Jm"] * d["GearRatio"] ** 2
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "arm.toml")]) == 0
+    err = capsys.readouterr().err
+    assert (f"joint 'shoulder': its drive's no-load speed 1.5e+04 rad/s takes {J * 15000 / 50:.3g} s to reach "
+            "at 50 N.m") in err, err
+    assert main(["system", "--robot", str(_arm(tmp_path, 20.0, 50)), "-o", str(tmp_path / "arm.toml")]) == 0
+    assert "no-load speed" not in capsys.readouterr().err
