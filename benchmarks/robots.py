@@ -7,7 +7,7 @@ each controller, the CPU time per sample of the PID+FF run, whether a joint ente
 stop, and what the drive check said (cosim.robot.drive_fit) — or the exact refusal.
 
     python benchmarks/robots.py                      # all 69 URDFs: CPU-heavy, an hour or more
-    python benchmarks/robots.py ur5_robot panda z1   # the URDFs whose file name contains a word
+    python benchmarks/robots.py ur5_robot panda z1   # the URDFs named so, or whose name contains a word
 
 The times are CPU times of this machine while it runs; compare them only within one run.
 """
@@ -109,7 +109,10 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("words", nargs="*", help="only the URDFs whose file name contains one of these")
     args = p.parse_args(argv)
-    files = [u for u in urdfs() if not args.words or any(w in u.name for w in args.words)]
+    every = urdfs()
+    exact = {w for w in args.words if any(w == u.stem for u in every)}
+    files = [u for u in every if not args.words or u.stem in exact
+             or any(w in u.name for w in set(args.words) - exact)]
     print(f"{'robot':<29}{'N':>3}{'PID RMS':>12}{'PID+FF RMS':>12}{'us/sample':>10}  {'stop':<5}drive check")
     for urdf in files:
         with tempfile.TemporaryDirectory() as tmp:
