@@ -354,7 +354,8 @@ REACH_TIME = 1.0
 def drive_fit(robot: Robot, pose) -> list[str]:
     """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
     gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R);
-    reach its no-load speed V_max / (Kb G) at that torque on the joint's inertia within
+    move faster than a tenth of its no-load speed V_max / (Kb G) against its friction; reach
+    that no-load speed at that torque on the joint's inertia within
     REACH_TIME (a velocity limit of 10000 rad/s is a placeholder, and the motor made from it
     has a torque constant of 1e-5 N.m/A)."""
     unit = {0: ("N.m", "rad/s", "kg.m2"), 1: ("N", "m/s", "kg")}
@@ -370,6 +371,11 @@ def drive_fit(robot: Robot, pose) -> list[str]:
             out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {force}, above "
                        f"{what} {most:.3g} {force}: it cannot hold the robot")
         no_load = d["V_max"] / (d["Kb"] * abs(d["GearRatio"]))
+        top = (most - abs(g) - d["Fc"]) / d["Fv"] if d["Fv"] > 0 else math.inf
+        if abs(g) <= most and top < 0.1 * no_load:
+            out.append(f"joint {name!r}: its friction (Fv = {d['Fv']:.3g}, Fc = {d['Fc']:.3g}) leaves it at most "
+                       f"{max(top, 0.0):.3g} {speed} at {what} {most:.3g} {force}, under a tenth of its drive's "
+                       f"no-load speed {no_load:.3g} {speed}: are the URDF's <dynamics> placeholders?")
         if J * no_load / most > REACH_TIME:
             out.append(f"joint {name!r}: its drive's no-load speed {no_load:.3g} {speed} takes "
                        f"{J * no_load / most:.3g} s to reach at {most:.3g} {force} on its {J:.3g} {mass}: "

@@ -275,3 +275,14 @@ def test_a_placeholder_velocity_limit_is_said(tmp_path, capsys):
             "at 50 N.m") in err, err
     assert main(["system", "--robot", str(_arm(tmp_path, 20.0, 50)), "-o", str(tmp_path / "arm.toml")]) == 0
     assert "no-load speed" not in capsys.readouterr().err
+
+
+def test_friction_that_leaves_a_joint_no_speed_is_said(tmp_path, capsys):
+    """The allegro hand's <dynamics damping="10" friction="12"/> on a 15 N.m joint: at the effort
+    limit the joint turns at most (15 - 12) / 10 = 0.3 rad/s (no gravity about a vertical axis)."""
+    body = joint("finger", "revolute", "world", "a", extra='<dynamics damping="10" friction="12"/>').replace(
+        'effort="20"', 'effort="15"') + link("a")
+    path = urdf(tmp_path, "finger", body)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "finger.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "joint 'finger': its friction (Fv = 10, Fc = 12) leaves it at most 0.3 rad/s at its effort limit 15 N.m" in err
