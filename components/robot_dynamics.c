@@ -393,8 +393,9 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
     rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
     mass_matrix(rd, q);
     /* A = T' M T (its lower triangle, all the Cholesky reads), x = T' (tau - bias), over the
-     * one coordinate each body follows: O(n^2), where the dense product was O(m^2 n) and made
-     * mimic joints cost far more than their count */
+     * one coordinate each body follows and the pairs of bodies on one branch (M is zero for
+     * the others): O(n depth), where the dense product was O(m^2 n) and made mimic joints
+     * cost far more than their count */
     int *col = rd->col;
     for (int i = 0; i < n; i++) {
         col[i] = -1;
@@ -410,8 +411,14 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
         if (r < 0) continue;
         const double t = T[i * m + r];
         x[r] += t * (tau[i] - bias[i]);
-        for (int l = 0; l < n; l++)
-            if (col[l] >= 0 && col[l] <= r) A[r * m + col[l]] += t * M[i * n + l] * T[l * m + col[l]];
+        A[r * m + r] += t * t * M[i * n + i];
+        for (int l = rd->body[i].parent; l >= 0; l = rd->body[l].parent) { /* (i, l) and (l, i) */
+            const int k = col[l];
+            if (k < 0) continue;
+            const double v = t * M[i * n + l] * T[l * m + k];
+            if (k == r) A[r * m + r] += 2 * v;
+            else A[(r > k ? r : k) * m + (r > k ? k : r)] += v;
+        }
     }
     /* Cholesky of the reduced (symmetric positive definite) mass matrix */
     int ok = 1;
