@@ -373,9 +373,11 @@ def drive_fit(robot: Robot, pose) -> list[str]:
         no_load = d["V_max"] / (d["Kb"] * abs(d["GearRatio"]))
         top = (most - abs(g) - d["Fc"]) / d["Fv"] if d["Fv"] > 0 else math.inf
         if abs(g) <= most and top < 0.1 * no_load:
-            out.append(f"joint {name!r}: its friction (Fv = {d['Fv']:.3g}, Fc = {d['Fc']:.3g}) leaves it at most "
-                       f"{max(top, 0.0):.3g} {speed} at {what} {most:.3g} {force}, under a tenth of its drive's "
-                       f"no-load speed {no_load:.3g} {speed}: are the URDF's <dynamics> placeholders?")
+            pull = f"its friction (Fv = {d['Fv']:.3g}, Fc = {d['Fc']:.3g})" + (
+                f" and gravity at the start pose ({abs(g):.3g} {force}) leave" if abs(g) > 1e-6 * most else " leaves")
+            out.append(f"joint {name!r}: {pull} it at most {max(top, 0.0):.3g} {speed} at {what} {most:.3g} {force}, "
+                       f"under a tenth of its drive's no-load speed {no_load:.3g} {speed}: are the URDF's "
+                       "<dynamics> placeholders, or is the drive too weak?")
         if J * no_load / most > REACH_TIME:
             out.append(f"joint {name!r}: its drive's no-load speed {no_load:.3g} {speed} takes "
                        f"{J * no_load / most:.3g} s to reach at {most:.3g} {force} on its {J:.3g} {mass}: "
