@@ -11,9 +11,10 @@ What the URDF says beyond the bodies:
 - `<limit effort>`: the motor torque at the joint saturates there (`EffortLimit`);
 - `<dynamics damping friction>`: the default of the drive's viscous (Fv) and Coulomb (Fc)
   friction, joint side;
-- the root link: fixed if it is named `world` or has no `<inertial>` (a massless root is a frame,
-  not a body); else the robot has a floating base (legged robots, humanoids), which is refused
-  unless `fixed_base` (`--fixed-base`) welds it to the world;
+- the base: the root link is fixed to the world, as pinocchio and ROS read a URDF, unless a
+  `floating` or `planar` joint frees it (legged robots, humanoids, mobile bases): that is refused
+  unless `fixed_base` (`--fixed-base`) welds such joints to their parents; `Robot.base` says
+  what was decided;
 - `<mimic joint multiplier offset>`: the joint follows its leader (q = multiplier q_leader +
   offset), is not actuated and needs no drive. Every URDF joint is a body of the FMUs' model
   (NB of them); the N actuated joints are the FMUs' joints.
@@ -26,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import math
 import os
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -73,6 +75,8 @@ class Robot:
     urdf: Path
     limits: dict              # the Plant's HasStops, PosMin, PosMax, Stop*, EffortLimit
     note: str | None = None   # what was assumed (generic drives), said once by the commands
+    base: str = ""            # how the base was decided, said once by the commands
+    welded: tuple = ()        # floating or planar joints welded to their parents (--fixed-base)
 
     @property
     def n(self) -> int:
@@ -92,6 +96,11 @@ class Robot:
             return {**{k: self.drive(k) for k in ("R", "Kt", "Kb", "GearRatio", "Fv", "Fc")},
                     "FrictionVelocity": self.friction_velocity}
         return {}
+
+    @property
+    def kinds(self) -> list[int]:
+        """Each actuated joint's kind: 0 revolute (or continuous), 1 prismatic."""
+        return [self.rigid_body["joint_type"][b] for b in self.bodies]
 
     @property
     def bodies(self) -> list[int]:
@@ -116,8 +125,7 @@ class Robot:
     def pinocchio_model(self, with_armature: bool = True):
         """The robot as a pinocchio model of its bodies, mimic joints as joints of their own, the
         rotor inertias on the actuated joints (the FMUs' model; the tests' reference)."""
-        import pinocchio as pin
-        model = pin.buildModelFromUrdf(str(self.urdf))
+        model = _pinocchio_model(self.urdf, self.welded)
         if with_armature:
             model.armature[:] = 0.0
             for b, d in zip(self.bodies, self.drives):
@@ -176,6 +184,7 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
         root = ET.parse(urdf).getroot()
     except (ET.ParseError, OSError) as e:
         raise RobotError(f"{urdf}: not a readable URDF ({e})") from None
+    _check_format(urdf, root)
 
     def number(element, key, default=None):
         text = element.get(key) if element is not None else None
@@ -274,6 +283,23 @@ def _check_inertial(urdf: Path, link) -> None:
                          "inequality (I1 + I2 >= I3): no rigid body has them")
 
 
+XACRO = "{http://www.ros.org/wiki/xacro}"
+
+
+def _check_format(urdf: Path, root) -> None:
+    """Name what a file is when it is no URDF (xacro, SDF, MJCF) and what to do."""
+    stem = urdf.stem.removesuffix(".urdf") + ("" if urdf.suffix == ".xacro" else ".expanded")
+    expand = f"{urdf}: a xacro file, not a URDF: expand it first (xacro {urdf.name} > {stem}.urdf)"
+    if urdf.suffix == ".xacro" or any(e.tag.startswith(XACRO) for e in root.iter()):
+        raise RobotError(expand)
+    other = {"sdf": "an SDF file", "mujoco": "a MuJoCo MJCF file"}
+    if root.tag in other:
+        kind = "SDF" if root.tag == "sdf" else "MJCF"
+        raise RobotError(f"{urdf}: {other[root.tag]}, not a URDF: {kind} is not read; give the robot as a URDF")
+    if root.tag != "robot":
+        raise RobotError(f"{urdf}: its root element is <{root.tag}>, not a URDF's <robot>")
+
+
 def generic_drive(kind: int, effort: float | None, velocity: float | None) -> dict:
     """A DC drive for a joint with this effort limit (N.m or N) and velocity limit (rad/s or
     m/s), by a fixed rule:
@@ -294,6 +320,13 @@ def generic_drive(kind: int, effort: float | None, velocity: float | None) -> di
             "Fv": 0.0, "Fc": 0.0, "V_max": v_max, "CountsPerRev": 4096, "IndexPos": 0.0}
 
 
+def toml_key(name: str) -> str:
+    """A joint's name as a TOML key: bare where TOML allows it, else quoted (a bare joint_0.0
+    is the table 0 inside the table joint_0)."""
+    import json
+    return name if re.fullmatch(r"[A-Za-z0-9_-]+", name) else json.dumps(name)
+
+
 def drives_toml(robot: Robot) -> str:
     """The robot's drive table as a file to edit (`cosim drives`)."""
     lines = [f"# Drive data of {robot.name} ({robot.urdf.name}): generic DC drives sized from the URDF's",
@@ -302,7 +335,7 @@ def drives_toml(robot: Robot) -> str:
              "# the real motors; units as in examples/janus/janus.motors.toml.", "",
              f"FrictionVelocity = {robot.friction_velocity!r}"]
     for name, d in zip(robot.joint_names, robot.drives):
-        lines += ["", f"[{name}]"] + [f"{k} = {int(v) if k == 'CountsPerRev' else float(v)!r}" for k, v in d.items()]
+        lines += ["", f"[{toml_key(name)}]"] + [f"{k} = {int(v) if k == 'CountsPerRev' else float(v)!r}" for k, v in d.items()]
     return "\n".join(lines) + "\n"
 
 
@@ -314,22 +347,9 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     urdf = Path(urdf)
     if not urdf.is_file():
         raise RobotError(f"URDF not found: {urdf}")
-    root, urdf_joints, massive = read_urdf(urdf)
-    floating = [j.name for j in urdf_joints.values() if j.type in ("floating", "planar")]
-    if floating or (root != "world" and root in massive and not fixed_base):
-        what = f"joint {floating[0]!r} is {urdf_joints[floating[0]].type}" if floating else \
-            f"its root link {root!r} is a body (it has an <inertial>) not attached to a link named world"
-        raise RobotError(f"{urdf}: {what}: a floating base (a legged robot's, a humanoid's) is not "
-                         f"supported; if the robot stands fixed, --fixed-base welds {root!r} to the world")
-    with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
-        try:
-            model = pin.buildModelFromUrdf(str(urdf))
-            error = None
-        except Exception as e:
-            error = e
-    if error is not None:
-        detail = " ".join(line.strip() for line in said() if line.strip())
-        raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
+    root, urdf_joints, _ = read_urdf(urdf)
+    welded, base = _base(urdf, root, urdf_joints, fixed_base)
+    model = _pinocchio_model(urdf, welded)
     bodies, parent, jtype, axis, origin, mass, com, inertia = [], [], [], [], [], [], [], []
     for j in range(1, model.njoints):
         joint = model.joints[j]
@@ -361,9 +381,142 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     joints = [urdf_joints.get(n, UrdfJoint(n, "revolute")) for n in names]
     kinds = [k for k, lead in zip(jtype, leader) if lead == 0]
     drives, friction_velocity, note = _drives(urdf, motors, names, joints, kinds, generic)
-    robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note)
+    robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note, base, welded)
     robot.limits = _limits(joints, _check_inertia(robot, urdf))
     return robot
+
+
+#: how `cosim system --start-pose` places the joints (or a TOML file of joint = position)
+START_POSES = ("inside", "mid", "zero")
+
+
+def start_pose(robot: Robot, how: str | Path = "inside") -> list[float]:
+    """The actuated joints' positions at t = 0: `zero`; `mid`, the middle of each joint's
+    limits (0 without limits); `inside` (the default), 0 where that lies inside the limits, else
+    the middle; or a TOML file of joint name = position (joints it leaves out: `inside`).
+    A position outside a joint's limits is refused: the joint would start inside its end stop."""
+    lo, hi, stops = robot.limits["PosMin"], robot.limits["PosMax"], robot.limits["HasStops"]
+    mid = [(a + b) / 2 if s else 0.0 for a, b, s in zip(lo, hi, stops)]
+    inside = [0.0 if not s or a < 0.0 < b else c for a, b, s, c in zip(lo, hi, stops, mid)]
+    if how in START_POSES:
+        pose = {"inside": inside, "mid": mid, "zero": [0.0] * robot.n}[how]
+    else:
+        pose = _pose_file(robot, Path(how), inside)
+    for name, q, a, b, s in zip(robot.joint_names, pose, lo, hi, stops):
+        if s and not a <= q <= b:
+            raise RobotError(f"the start pose puts joint {name!r} at {q!r}, outside its limits [{a!r}, {b!r}] "
+                             "(inside its end stop): --start-pose mid or inside starts it within them")
+    return pose
+
+
+def gravity(robot: Robot, pose) -> "np.ndarray":
+    """The torque (N.m, or N) each actuated joint needs to hold the robot still at pose
+    against gravity: T' g(T pose + offset), mimic joints' share included."""
+    import pinocchio as pin
+    model = robot.pinocchio_model()
+    T, offset = robot.coupling()
+    q = _configuration(model, T @ np.asarray(pose, dtype=float) + offset)
+    return T.T @ pin.computeGeneralizedGravity(model, model.createData(), q)
+
+
+#: a drive whose no-load speed takes longer than this to reach (s) has a placeholder velocity
+REACH_TIME = 1.0
+
+
+def drive_fit(robot: Robot, pose) -> list[str]:
+    """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
+    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R);
+    move faster than a tenth of its no-load speed V_max / (Kb G) against its friction; reach
+    that no-load speed at that torque on the joint's inertia within
+    REACH_TIME (a velocity limit of 10000 rad/s is a placeholder, and the motor made from it
+    has a torque constant of 1e-5 N.m/A)."""
+    unit = {0: ("N.m", "rad/s", "kg.m2"), 1: ("N", "m/s", "kg")}
+    T, offset = robot.coupling()
+    inertia = np.diag(robot.joint_inertia(T @ np.asarray(pose, dtype=float) + offset))
+    out = []
+    for name, g, d, limit, kind, J in zip(robot.joint_names, gravity(robot, pose), robot.drives,
+                                          robot.limits["EffortLimit"], robot.kinds, inertia):
+        stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
+        most, what = (limit, "its effort limit") if 0 < limit < stall else (stall, "the motor's stall torque")
+        force, speed, mass = unit[kind]
+        if abs(g) > most:
+            out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {force}, above "
+                       f"{what} {most:.3g} {force}: it cannot hold the robot")
+        no_load = d["V_max"] / (d["Kb"] * abs(d["GearRatio"]))
+        top = (most - abs(g) - d["Fc"]) / d["Fv"] if d["Fv"] > 0 else math.inf
+        if abs(g) <= most and top < 0.1 * no_load:
+            pull = f"its friction (Fv = {d['Fv']:.3g}, Fc = {d['Fc']:.3g})" + (
+                f" and gravity at the start pose ({abs(g):.3g} {force}) leave" if abs(g) > 1e-6 * most else " leaves")
+            out.append(f"joint {name!r}: {pull} it at most {max(top, 0.0):.3g} {speed} at {what} {most:.3g} {force}, "
+                       f"under a tenth of its drive's no-load speed {no_load:.3g} {speed}: are the URDF's "
+                       "<dynamics> placeholders, or is the drive too weak?")
+        if J * no_load / most > REACH_TIME:
+            out.append(f"joint {name!r}: its drive's no-load speed {no_load:.3g} {speed} takes "
+                       f"{J * no_load / most:.3g} s to reach at {most:.3g} {force} on its {J:.3g} {mass}: "
+                       "is the URDF's velocity limit a placeholder? (give the drive data: cosim drives)")
+    return out
+
+
+def _pose_file(robot: Robot, path: Path, default: list[float]) -> list[float]:
+    """A start pose from a TOML file of joint name = position (rad or m)."""
+    try:
+        data = tomllib.loads(path.read_text())
+    except OSError as e:
+        raise RobotError(f"start pose {path}: cannot read it ({e.strerror or e}); "
+                         f"--start-pose is {', '.join(START_POSES)} or a TOML file") from None
+    except tomllib.TOMLDecodeError as e:
+        raise RobotError(f"start pose {path}: {e}") from None
+    unknown = sorted(set(data) - set(robot.joint_names))
+    if unknown:
+        raise RobotError(f"start pose {path}: no actuated joint {unknown[0]!r} in {robot.urdf.name}")
+    pose = list(default)
+    for name, q in data.items():
+        if isinstance(q, bool) or not isinstance(q, (int, float)) or not math.isfinite(q):
+            raise RobotError(f"start pose {path}: {toml_key(name)} = {q!r} is not a number")
+        pose[robot.joint_names.index(name)] = float(q)
+    return pose
+
+
+def _base(urdf: Path, root: str, urdf_joints: dict, fixed_base: bool) -> tuple[tuple, str]:
+    """(the joints to weld, the decision in one sentence). A URDF's root is fixed to the world
+    (as pinocchio and ROS read it) unless a floating or planar joint frees it; such joints are
+    refused, or welded to their parents with fixed_base. Whether the root has an <inertial>
+    says nothing: fixed arms have massive roots, floating robots massless ones."""
+    free = tuple(j.name for j in urdf_joints.values() if j.type in ("floating", "planar"))
+    if free and not fixed_base:
+        raise RobotError(f"{urdf}: joint {free[0]!r} is {urdf_joints[free[0]].type}: a floating base (a legged "
+                         "robot's, a humanoid's) is not supported; if the robot stands fixed, --fixed-base "
+                         "welds it to its parent")
+    fixed = "the root link is the world" if root == "world" else f"the root link {root!r} is fixed to the world"
+    if free:
+        kinds = ", ".join(f"joint {n!r} ({urdf_joints[n].type})" for n in free)
+        return free, f"{kinds} welded to its parent (--fixed-base): {fixed}"
+    return (), f"{fixed} (no floating or planar joint; a legged robot or humanoid hangs welded at its root)"
+
+
+def _pinocchio_model(urdf: Path, welded: tuple = ()):
+    """pinocchio's model of the URDF's bodies, the welded joints fixed; urdfdom's complaints
+    (it prints them itself) in the one-line refusal."""
+    import pinocchio as pin
+    with _stderr_captured() as said:  # urdfdom prints its complaints on stderr itself
+        try:
+            model = pin.buildModelFromXML(_welded_text(urdf, welded)) if welded else pin.buildModelFromUrdf(str(urdf))
+            error = None
+        except Exception as e:
+            error = e
+    if error is not None:
+        detail = " ".join(line.strip() for line in said() if line.strip())
+        raise RobotError(f"{urdf}: pinocchio cannot read it: {error}" + (f" ({detail})" if detail else "")) from None
+    return model
+
+
+def _welded_text(urdf: Path, welded: tuple) -> str:
+    import xml.etree.ElementTree as ET
+    tree = ET.parse(urdf)
+    for j in tree.getroot().findall("joint"):
+        if j.get("name") in welded:
+            j.set("type", "fixed")
+    return ET.tostring(tree.getroot(), encoding="unicode")
 
 
 def _mimic(urdf: Path, bodies: list[str], urdf_joints: dict) -> tuple[list, list, list]:

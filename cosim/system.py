@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from .component import Component, convert
+from .joints import check_start
 
 
 class SystemFileError(ValueError):
@@ -202,6 +203,7 @@ def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]
                 from .source import InputFile
                 components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
         check_conversions(spec, components)
+        check_start(components, spec.connections)
     except Exception:
         for comp in components.values():
             comp.terminate()
