@@ -622,3 +622,16 @@ def test_tune_a_weighted_objective(workdir, capsys):
                  "--weights", "1", "--out", str(workdir / "tu")])
     err = capsys.readouterr().err
     assert code == 2 and "2 weights, one per joint" in err and len(err.strip().splitlines()) == 1
+
+
+def test_the_python_api_runs_from_the_repository_root(workdir):
+    """The README's snippet in a notebook opened at the repository's root: `import cosim`
+    takes the source folder there, which must find the FMUs' sources (fmus/, components/)
+    as the installed package does."""
+    root = Path(__file__).resolve().parent.parent
+    code = ("import cosim, cosim.build\n"
+            f"assert cosim.__file__.startswith({str(root)!r}), cosim.__file__\n"
+            f"t = cosim.sweep({str(workdir / 'pid.toml')!r}, grid={{'pid1.Kp': [20, 40]}}, stop_time=0.2)\n"
+            "assert list(t['status']) == ['ok', 'ok'], t\n")
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
