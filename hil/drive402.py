@@ -31,6 +31,7 @@ from .gateway import Gateway, HilFault, Reading
 from .protocol import Joint, ProtocolError, frame_bits
 
 BRAKE_BIT, INDEX_BIT, BRAKE_ON_BIT = 1 << 15, 1 << 15, 1 << 14
+LOCKSTEP_WAIT = 60.0  # s: in lockstep only a hang ends a wait
 STATUS = {state: value for state, (mask, value) in State402.SW_MASK.items()}
 
 
@@ -68,23 +69,31 @@ def _state(statusword: int) -> str:
 
 
 class _Network:
-    """A canopen Network whose own frames reach the trace listeners too."""
+    """A canopen Network whose frames, sent (Tx, stamped by `clock`) and received (Rx), reach the
+    trace listeners too; then `counted(msg)` (a received frame: after it was acted on)."""
 
-    def __new__(cls, bus, listeners):
+    def __new__(cls, bus, listeners, clock=time.time, counted=None, channel=None):
         import can
         import canopen
 
         class Traced(canopen.Network):
             def send_message(self, can_id, data, remote=False):
-                super().send_message(can_id, data, remote)
                 msg = can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=can_id > 0x7FF,
-                                  timestamp=time.time())
+                                  is_remote_frame=remote, timestamp=clock(), is_rx=False, channel=channel)
+                with self.send_lock:
+                    bus.send(msg)
+                self.check()
                 for listener in listeners:
                     listener(msg)
+                if counted is not None:
+                    counted(msg)
+
         class Forward(can.Listener):  # to the trace, but a Notifier's stop must not close it
             def on_message_received(self, msg):
                 for listener in listeners:
                     listener(msg)
+                if counted is not None:
+                    counted(msg)
 
             def stop(self):
                 pass
@@ -104,7 +113,19 @@ class Cia402Gateway(Gateway):
     def emulator(self, plant, period: float, bus_config: dict, free_run: bool = False, **options):
         if free_run:
             raise HilFault(f"{self.name}: the emulated CiA 402 drives run on SYNC only")
-        return Drive402Emulator(plant, self.protocol, period, bus_config, **options)
+        return self._attach(Drive402Emulator(plant, self.protocol, period, bus_config, **options), bus_config)
+
+    def _clock(self) -> float:
+        self.stamped = time.time()  # the last frame sent: the SYNC's, read after it went
+        return self.stamped
+
+    def _count(self, msg) -> None:  # in the caller's or canopen's notifier thread
+        with self._arrived:
+            if msg.is_rx:
+                self.frames_received += 1
+            else:
+                self.frames_sent += 1
+            self._arrived.notify_all()
 
     def _open(self) -> None:
         import can
@@ -113,12 +134,15 @@ class Cia402Gateway(Gateway):
             self.bus = can.Bus(**self.bus_config)
         except (can.CanError, OSError, ValueError, ImportError) as e:
             raise HilFault(f"{self.name}: cannot open the CAN bus: {e}") from None
-        self.network = _Network(self.bus, self.listeners)
         self.drives = []
         self._tpdo = {}
         self._arrived = threading.Condition()
+        self.network = _Network(self.bus, self.listeners, self._clock, self._count, self.bus_config.get("channel"))
         for joint in self.protocol.joints:
             node = BaseNode402(joint.node, str(self.protocol.eds))
+            if self.lockstep is not None:  # canopen's own waits must not be deadlines here
+                node.sdo.RESPONSE_TIMEOUT = node.TIMEOUT_SWITCH_STATE_FINAL = LOCKSTEP_WAIT
+                node.TIMEOUT_SWITCH_STATE_SINGLE = node.TIMEOUT_RESET_FAULT = LOCKSTEP_WAIT
             self.network.add_node(node)
             node.tpdo.read(from_od=True)
             node.rpdo.read(from_od=True)
@@ -143,35 +167,54 @@ class Cia402Gateway(Gateway):
     def _on_tpdo(self, pdo_map) -> None:  # in canopen's notifier thread
         with self._arrived:
             self._tpdo[pdo_map.cob_id - 0x180] = (int(pdo_map["Statusword"].raw),
-                                                  int(pdo_map["Position actual value"].raw))
-            self._arrived.notify()
+                                                  int(pdo_map["Position actual value"].raw), pdo_map.timestamp)
 
     def _read_cards(self, deadline: float) -> list[Reading]:
         want = [j.node for j in self.protocol.joints]
         with self._arrived:
             self._tpdo.clear()
         self._transmit(self.network.sync.transmit, "SYNC")
+        self.requested[0] = self.stamped
         self._bits += frame_bits(0)
-        with self._arrived:
-            while not all(n in self._tpdo for n in want):
-                left = deadline - time.perf_counter()
-                if left <= 0 or not self._arrived.wait(left):
-                    break
-            got = dict(self._tpdo)
-        missing = [n for n in want if n not in got]
+        got = self._wait_tpdos(want, deadline)
+        late = {n: got[n][2] - self.requested[0] for n in got if got[n][2] - self.requested[0] > self.deadline}
+        missing = [n for n in want if n not in got or n in late]
         if missing:
-            joints = ", ".join(f"drive {n} (joint {want.index(n) + 1})" for n in missing)
-            raise HilFault(f"{self.name}: no TPDO from {joints} within {self.deadline * 1e3:g} ms")
+            raise HilFault(self._no_tpdo(missing, want, late))
         self._bits += len(want) * frame_bits(6)
         c0 = time.perf_counter()
         readings = []
         for n in want:
-            status, count = got[n]
+            status, count, _ = got[n]
             state = _state(status)
             readings.append(Reading(count, bool(status & INDEX_BIT), state == "OPERATION ENABLED",
                                     bool(status & BRAKE_ON_BIT), state in ("FAULT", "FAULT REACTION ACTIVE")))
         self._codec += time.perf_counter() - c0
         return readings
+
+    def _wait_tpdos(self, want, deadline: float) -> dict:
+        """The TPDOs of this SYNC: until the deadline on the host's clock, or in lockstep until
+        the emulator has answered and every frame it sent has been received."""
+        if self.lockstep is not None:
+            answered = self._settle()
+            with self._arrived:
+                self._arrived.wait_for(lambda: self.frames_received >= answered, LOCKSTEP_WAIT)
+                return dict(self._tpdo)
+        with self._arrived:
+            self._arrived.wait_for(lambda: all(n in self._tpdo for n in want),
+                                   max(0.0, deadline - time.perf_counter()))
+            return dict(self._tpdo)
+
+    def _no_tpdo(self, missing, want, late) -> str:
+        drive = lambda n: f"drive {n} (joint {want.index(n) + 1})"  # noqa: E731
+        if self.emulated is not None and self.emulated.error:
+            return f"{self.name}: the drive emulator failed: {self.emulated.error}"
+        silent = [drive(n) for n in missing if n not in late]
+        text = [f"no TPDO from {', '.join(silent)} within {self.deadline * 1e3:g} ms"] if silent else []
+        text += [f"{drive(n)} replied {late[n] * 1e3:.1f} ms after the SYNC, past the "
+                 f"{self.deadline * 1e3:g} ms deadline" for n in missing if n in late]
+        return f"{self.name}: {'; '.join(text)} (deadline = {self.deadline_fraction:g} of the period: " \
+               "raise it if the drives are this slow)"
 
     def _write_cards(self, volts, switches) -> None:
         for node, joint, v, (enable, brake) in zip(self.drives, self.protocol.joints, volts, switches):
@@ -212,8 +255,9 @@ class Drive402Emulator(CardEmulator):
         import can
         import canopen
         self.plant.initialize(self.t, self.period)
-        self.bus = can.Bus(**self.bus_config)
-        self.network = _Network(self.bus, [])
+        self.bus = can.Bus(**self.bus_options())
+        self.network = _Network(self.bus, [], lambda: self._stamp_now() + (self._latency() if self.lockstep else 0.0),
+                                self._counted, self.bus_config.get("channel"))
         self.nodes = {}
         for node_id, card in self.cards.items():
             node = canopen.LocalNode(node_id, str(self.protocol.eds))
@@ -232,16 +276,31 @@ class Drive402Emulator(CardEmulator):
         self.bus.shutdown()
         self.plant.terminate()
 
+    def _counted(self, msg) -> None:
+        if msg.is_rx:
+            self._done()
+        else:
+            self.sent += 1
+
     def _on_write(self, card, index, data):  # an SDO download (the state machine before the run)
         if index == 0x6040:
-            self._controlword(card, int.from_bytes(data[:2], "little"))
+            self._guarded(self._controlword, card, int.from_bytes(data[:2], "little"))
 
     def _on_rpdo(self, card, pdo_map):
-        if card.watchdog:
-            return
+        if not card.watchdog:
+            self._guarded(self._rpdo, card, pdo_map)
+
+    def _rpdo(self, card, pdo_map):
         self._controlword(card, int(pdo_map["Controlword"].raw))
         card.voltage = self.protocol.joints[card.joint].polarity * pdo_map["Target voltage"].raw / 1000.0
         card.since_voltage = 0
+
+    def _guarded(self, act, *args):
+        """In canopen's notifier thread: a failure is the emulator's, reported as such."""
+        try:
+            act(*args)
+        except Exception as e:
+            self._fail(e)
 
     def _controlword(self, card, cw: int) -> None:
         """The CiA 402 transitions (the drive's side of canopen's State402 table)."""
@@ -275,6 +334,7 @@ class Drive402Emulator(CardEmulator):
         return status
 
     def _on_sync(self, can_id, data, timestamp):  # in canopen's notifier thread
+        self._stamp = timestamp
         try:
             if self._sequence is not None:  # the first SYNC finds the plant where it starts
                 self._advance()  # counts the periods without RPDO: the watchdog
@@ -290,8 +350,8 @@ class Drive402Emulator(CardEmulator):
                 tpdo["Statusword"].raw = self._publish(card, count, index)
                 tpdo["Position actual value"].raw = count
                 tpdo.transmit()
-        except Exception as e:  # the test hears of it; the drives just stop
-            self.error = f"{type(e).__name__}: {e}"
+        except Exception as e:  # the gateway or the test hears of it; the drives just stop
+            self._fail(e)
 
 
 __all__ = ["Cia402Gateway", "Cia402Profile", "Drive402Emulator"]

@@ -8,8 +8,15 @@ its encoder latched: exactly the order of `cosim run`, so a HIL run against the 
 the simulation but for the voltage frames' 1 mV resolution. Free-running mode advances the
 plant on the wall clock, as real cards do.
 
+Lockstep (synchronous mode with the gateway in the same process, on the virtual bus): the
+gateway waits until the emulator has handled every frame it sent (`settle`), not for a time,
+and the cards answer in zero time on the bus's clock: a reply is stamped with its request's
+timestamp (plus an injected delay). Nothing then depends on how busy the host is, and a
+deadline is judged on the frames' timestamps, as the gateway judges real cards.
+
 A card's watchdog: no VoltageSet for 3 periods switches its power stage off and applies its
-brake until a ClearFault command. The bits on the wire are counted (frame_bits) for the bus load.
+brake until a ClearFault command; periods of the plant, and outside lockstep also of the wall
+clock, so that cards whose gateway was killed still trip. The bits on the wire are counted (frame_bits) for the bus load.
 Faults are injected by `Faults`."""
 from __future__ import annotations
 
@@ -69,6 +76,7 @@ class Card:
         self.voltage = 0.0
         self.enable, self.brake = True, False
         self.since_voltage = 0
+        self.last_voltage = None  # when the last VoltageSet came (wall clock), once one came
         self.watchdog = False
         self.stuck_at = None
 
@@ -89,6 +97,12 @@ class CardEmulator:
         self.bits = 0
         self.cycles = 0
         self.error = None
+        self.lockstep = False
+        self.handled = 0    # frames received and acted on
+        self.sent = 0       # frames sent
+        self._settled = threading.Condition()
+        self._stamp = None  # lockstep: the timestamp of the request being answered
+        self.on_trip = None  # called with a sentence when a card's watchdog trips
         self._rng = random.Random(self.faults.seed)
         self._stop = threading.Event()
         self._sequence = None
@@ -96,10 +110,38 @@ class CardEmulator:
         self._set = plant.writer([f"{k}[{j}]" for k in ("voltage", "enable", "brake") for j in range(1, n + 1)])
         self._get = plant.reader([f"{k}[{j}]" for k in ("encoder", "index") for j in range(1, n + 1)])
 
+    def bus_options(self) -> dict:
+        """Lockstep stamps frames itself: the virtual bus must keep the stamps."""
+        return {**self.bus_config, "preserve_timestamps": True} if self.lockstep else self.bus_config
+
+    def settle(self, sent: int, timeout: float = 60.0) -> tuple[str | None, int]:
+        """Lockstep: wait until every one of the `sent` frames of the gateway was handled;
+        returns (the emulator's failure or None, the frames it has sent). The timeout only
+        guards against a hang: it is no deadline."""
+        with self._settled:
+            self._settled.wait_for(lambda: self.handled >= sent or self.error is not None, timeout)
+            if self.error is None and self.handled < sent:
+                return f"no answer to {sent - self.handled} frame(s) within {timeout:g} s", self.sent
+            return self.error, self.sent
+
+    def _done(self, received: int = 1) -> None:
+        with self._settled:
+            self.handled += received
+            self._settled.notify_all()
+
+    def _fail(self, e: Exception) -> None:
+        with self._settled:
+            self.error = f"{type(e).__name__}: {e}"
+            self._settled.notify_all()
+
+    def _stamp_now(self) -> float:
+        """The timestamp of a frame sent now: the request's, in lockstep (zero time on the bus)."""
+        return self._stamp if self.lockstep and self._stamp is not None else time.time()
+
     def start(self) -> "CardEmulator":
         import can
         self.plant.initialize(self.t, self.period)
-        self.bus = can.Bus(**self.bus_config)
+        self.bus = can.Bus(**self.bus_options())
         self._thread = threading.Thread(target=self._run, name="card-emulator", daemon=True)
         self._thread.start()
         return self
@@ -121,20 +163,38 @@ class CardEmulator:
         try:
             next_tick = time.perf_counter() + self.period
             while not self._stop.is_set():
-                timeout = max(0.0, next_tick - time.perf_counter()) if self.free_run else 0.05
+                timeout = max(0.0, next_tick - time.perf_counter()) if self.free_run else self.period
                 msg = self.bus.recv(timeout=timeout)
                 if msg is not None:
                     self._handle(msg)
+                    self._done()
                 if self.free_run and time.perf_counter() >= next_tick:
                     self._advance()
                     next_tick += self.period
-        except Exception as e:  # the test or the console hears of it; the cards just stop
-            self.error = f"{type(e).__name__}: {e}"
+                elif not self.lockstep:
+                    self._wall_watchdog()
+        except Exception as e:  # the gateway, the test or `hil emulate` hears of it
+            self._fail(e)
+
+    def _wall_watchdog(self) -> None:
+        """Synchronous cards whose gateway stopped sending anything still trip on time."""
+        now = time.perf_counter()
+        for c in self.cards.values():
+            if c.enable and not c.watchdog and c.last_voltage is not None and \
+                    now - c.last_voltage >= WATCHDOG_PERIODS * self.period:
+                self._trip(c)
+
+    def _trip(self, card) -> None:
+        card.watchdog = True
+        if self.on_trip is not None:
+            self.on_trip(f"card {card.node} (joint {card.joint + 1}): watchdog tripped at t = {self.t:g} s, "
+                         "power stage off, brake on")
 
     def _handle(self, msg):
         p = self.protocol
         self.bits += frame_bits(len(msg.data))
         fid = msg.arbitration_id
+        self._stamp = msg.timestamp
         if p.sync and fid == p.frame_id("sync", 0):
             self._cycle(p.codec["sync"].decode(msg.data)[p.signal["sequence"]], list(self.cards.values()))
             return
@@ -149,10 +209,11 @@ class CardEmulator:
                     card.enable = bool(values[p.signal["actuator_on"]])
                     card.brake = bool(values[p.signal["brake_apply"]])
                     if values.get(p.signal["clear_fault"]):
-                        card.watchdog, card.since_voltage = False, 0
+                        card.watchdog, card.since_voltage, card.last_voltage = False, 0, None
                 elif not card.watchdog:
                     card.voltage = p.joints[card.joint].polarity * values[p.signal["voltage"]]
                     card.since_voltage = 0
+                    card.last_voltage = time.perf_counter()
                 return
 
     def _cycle(self, sequence, cards):
@@ -169,8 +230,8 @@ class CardEmulator:
         cards = sorted(self.cards.values(), key=lambda c: c.joint)
         for c in cards:
             c.since_voltage += 1
-            if c.since_voltage >= WATCHDOG_PERIODS and c.enable:
-                c.watchdog = True
+            if c.since_voltage >= WATCHDOG_PERIODS and c.enable and not c.watchdog:
+                self._trip(c)
         self._set([c.voltage for c in cards] + [c.enable and not c.watchdog for c in cards] +
                   [c.brake or c.watchdog for c in cards])
         self.plant.step(self.t, self.period)
@@ -192,9 +253,14 @@ class CardEmulator:
             count = card.stuck_at
         if f.corrupt and f.corrupt[0] == card.node and self.t >= f.corrupt[1]:
             count ^= 0x5A5A5A5A
-        if f.delay and self.t >= f.start:
+        if f.delay and self.t >= f.start and not self.lockstep:
             time.sleep(f.delay)
         return count, index
+
+    def _latency(self) -> float:
+        """Lockstep: the injected delay, as time on the bus's clock."""
+        f = self.faults
+        return f.delay if f.delay and self.t >= f.start else 0.0
 
     def _reply(self, card, sequence):
         import can
@@ -207,6 +273,8 @@ class CardEmulator:
             s["encoder"]: count, s["index"]: int(index), s["actuator_on"]: int(card.enable and not card.watchdog),
             s["brake_on"]: int(card.brake or card.watchdog), s["fault"]: 0, s["watchdog"]: int(card.watchdog),
             s["sequence"]: sequence})
-        msg = can.Message(arbitration_id=p.frame_id("reply", card.node), data=data, is_extended_id=False)
+        msg = can.Message(arbitration_id=p.frame_id("reply", card.node), data=data, is_extended_id=False,
+                          timestamp=self._stamp_now() + (self._latency() if self.lockstep else 0.0))
         self.bus.send(msg)
+        self.sent += 1
         self.bits += frame_bits(len(data))

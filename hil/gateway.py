@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 
 from cosim.component import Component, ComponentError, Port
 
-from .protocol import Protocol, frame_bits
+from .protocol import Protocol, ProtocolError, frame_bits
 
 
 def _profile(mapping) -> str:
@@ -47,6 +47,13 @@ STARTUP_GRACE = 1.0
 
 class HilFault(ComponentError):
     """A fault on the bus or at a card: the robot goes to the safe state."""
+
+
+def _stamp(msg) -> float:
+    """A received frame's timestamp on the host's clock: the interface's, unless its clock is
+    not the host's (then now)."""
+    now = time.time()
+    return msg.timestamp if abs(msg.timestamp - now) < 3600 else now
 
 
 def plant_ports(n: int) -> list[Port]:
@@ -78,6 +85,7 @@ class CycleStats:
     codec: list = field(default_factory=list)
     bits: list = field(default_factory=list)
     stale: int = 0
+    stalls: list = field(default_factory=list)  # s past the deadline, with the replies on time
 
 
 class Gateway(Component):
@@ -127,6 +135,8 @@ class Gateway(Component):
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
         self.safe = None         # after terminate: whether the cards confirmed the safe state
         self.status: list[Reading | None] = [None] * n
+        self.lockstep = None     # an emulator in this process that the gateway waits for
+        self.emulated = None     # the emulator in this process, if any (its failures are reported)
 
     @staticmethod
     def load_protocol(mapping, n):
@@ -135,7 +145,18 @@ class Gateway(Component):
     def emulator(self, plant, period: float, bus_config: dict, **options):
         """Emulated cards of this gateway's profile on bus_config, running the Plant FMU."""
         from .emulator import CardEmulator
-        return CardEmulator(plant, self.protocol, period, bus_config, **options)
+        return self._attach(CardEmulator(plant, self.protocol, period, bus_config, **options), bus_config)
+
+    def _attach(self, emulator, bus_config: dict):
+        """The emulator in this process: synchronous on this gateway's virtual bus, it runs in
+        lockstep with the gateway (hil/emulator.py)."""
+        self.emulated = emulator
+        same = {k: self.bus_config.get(k) for k in ("interface", "channel")} == \
+            {k: bus_config.get(k) for k in ("interface", "channel")}
+        if same and bus_config.get("interface") == "virtual" and not emulator.free_run:
+            emulator.lockstep, self.lockstep = True, emulator
+            self.bus_config["preserve_timestamps"] = True  # the requests keep the stamps recorded
+        return emulator
 
     # -- the component interface
     def dependencies(self):
@@ -151,6 +172,8 @@ class Gateway(Component):
         self._stale = True
         self._bits = 0
         self._codec = 0.0
+        self.frames_sent = self.frames_received = 0
+        self.requested = {}  # node (0: a broadcast) -> timestamp of the last request
         self._open()
 
     def reader(self, names):
@@ -220,6 +243,7 @@ class Gateway(Component):
     def _close(self) -> None:
         self.bus.shutdown()
 
+
     def _read_cards(self, deadline: float) -> list[Reading]:
         self._request()
         s = self.protocol.signal
@@ -245,13 +269,20 @@ class Gateway(Component):
         c0 = time.perf_counter()
         codec = self.protocol.codec[role]
         msg = can.Message(arbitration_id=self.protocol.frame_id(role, node), data=codec.encode(signals),
-                          is_extended_id=False, timestamp=time.time())
+                          is_extended_id=False, timestamp=time.time(), is_rx=False,
+                          channel=self.bus_config.get("channel"))
         self._codec += time.perf_counter() - c0
+        if role in ("request", "sync"):
+            self.requested[node] = msg.timestamp
         try:
             self.bus.send(msg)
         except can.CanError as e:
             raise HilFault(f"{self.name}: bus error sending {codec.name} to card {node}: {e}") from None
+        self.frames_sent += 1
         self._bits += frame_bits(len(msg.data))
+        self._trace(msg)
+
+    def _trace(self, msg) -> None:
         for listener in self.listeners:
             listener(msg)
 
@@ -276,43 +307,86 @@ class Gateway(Component):
             for joint in p.joints:
                 self._send("request", joint.node, seq)
 
+    def _settle(self) -> int:
+        """Lockstep: wait until the emulator has handled every frame sent (no deadline);
+        returns how many frames it has sent."""
+        if self.lockstep is None:
+            return 0
+        error, answered = self.lockstep.settle(self.frames_sent)
+        if error:
+            raise HilFault(f"{self.name}: the card emulator failed: {error}")
+        return answered
+
     def _collect(self, deadline: float) -> dict:
-        """One reply per card with this cycle's sequence, before the deadline."""
-        import can
-        p = self.protocol
-        want = {joint.node: j for j, joint in enumerate(p.joints)}
-        replies = {}
+        """One reply per card with this cycle's sequence: the frames received until the deadline
+        on the host's clock (in lockstep: once the emulator has answered), then every frame
+        already received, so that a host that woke late does not miss replies that came in time.
+        A reply is on time if its receive timestamp is within the deadline of its request."""
+        want = {joint.node: j for j, joint in enumerate(self.protocol.joints)}
+        self._settle()
+        replies, late = {}, {}
         while len(replies) < len(want):
-            left = deadline - time.perf_counter()
-            if left <= 0:
-                break
-            try:
-                msg = self.bus.recv(timeout=left)
-            except can.CanError as e:
-                raise HilFault(f"{self.name}: bus error receiving: {e}") from None
+            left = 0.0 if self.lockstep is not None else max(0.0, deadline - time.perf_counter())
+            msg = self._receive(left)
             if msg is None:
                 break
-            if msg.is_error_frame:
-                raise HilFault(f"{self.name}: error frame on the bus")
-            node = p.node_of("reply", msg.arbitration_id)
-            if node not in want:
-                continue
-            for listener in self.listeners:
-                listener(msg)
-            self._bits += frame_bits(len(msg.data))
-            c0 = time.perf_counter()
-            reply = p.codec["reply"].decode(msg.data)
-            self._codec += time.perf_counter() - c0
-            if reply[p.signal["sequence"]] != self.sequence:
-                self.stats.stale += 1  # the answer to an earlier request, too late
-                continue
-            replies[node] = reply
+            self._take(msg, want, replies, late)
+        stall = time.time() - (max(self.requested.values()) + self.deadline)
         missing = [n for n in want if n not in replies]
         if missing:
-            joints = ", ".join(f"card {n} (joint {want[n] + 1})" for n in missing)
-            raise HilFault(f"{self.name}: no sensor reply from {joints} within "
-                           f"{self.deadline * 1e3:g} ms")
+            raise HilFault(self._no_reply(missing, want, late, stall))
+        if stall > 0:  # the replies came in time; the gateway did not
+            self.stats.stalls.append(stall)
         return {want[n]: r for n, r in replies.items()}
+
+    def _receive(self, timeout: float):
+        import can
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except can.CanError as e:
+            raise HilFault(f"{self.name}: bus error receiving: {e}") from None
+        if msg is not None:
+            self.frames_received += 1
+        return msg
+
+    def _take(self, msg, want, replies, late) -> None:
+        """One received frame: the trace gets it; a reply of this cycle on time counts."""
+        p = self.protocol
+        self._trace(msg)
+        if msg.is_error_frame:
+            raise HilFault(f"{self.name}: error frame on the bus")
+        node = p.node_of("reply", msg.arbitration_id)
+        if node not in want:
+            return
+        self._bits += frame_bits(len(msg.data))
+        c0 = time.perf_counter()
+        try:
+            reply = p.codec["reply"].decode(msg.data)
+        except ProtocolError as e:
+            raise HilFault(f"{self.name}: card {node} (joint {want[node] + 1}) sent a malformed reply: {e}") from None
+        self._codec += time.perf_counter() - c0
+        if reply[p.signal["sequence"]] != self.sequence:
+            self.stats.stale += 1  # the answer to an earlier request, too late
+            return
+        lag = _stamp(msg) - self.requested[0 if p.sync else node]
+        if lag > self.deadline:
+            late[node] = lag
+        else:
+            replies[node] = reply
+
+    def _no_reply(self, missing, want, late, stall) -> str:
+        """Which cards did not answer in time, and what to raise if they are just slow."""
+        card = lambda n: f"card {n} (joint {want[n] + 1})"  # noqa: E731
+        if self.emulated is not None and self.emulated.error:
+            return f"{self.name}: the card emulator failed: {self.emulated.error}"
+        silent = [card(n) for n in missing if n not in late]
+        text = [f"no sensor reply from {', '.join(silent)} within {self.deadline * 1e3:g} ms"] if silent else []
+        text += [f"{card(n)} replied {late[n] * 1e3:.1f} ms after its request, past the "
+                 f"{self.deadline * 1e3:g} ms deadline" for n in missing if n in late]
+        advice = f" (deadline = {self.deadline_fraction:g} of the period: raise it if the cards are this slow)"
+        if stall > self.deadline:
+            advice += f"; the gateway itself was {stall * 1e3:.1f} ms late (a host stall)"
+        return f"{self.name}: {'; '.join(text)}{advice}"
 
     def _sense(self) -> None:
         start = time.perf_counter()

@@ -54,9 +54,8 @@ def profile(request):
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic"):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
-    # unpaced on a shared machine a reply may come late: the deadline is ten periods, but where
-    # a test is about the deadline (it gives its own)
-    options = {**PROFILES[profile], "deadline": 10.0, **(gateway or {})}
+    # the emulator runs in lockstep with the gateway: nothing here depends on the host's load
+    options = {**PROFILES[profile], **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
     comps = system.instantiate(spec)
     comps.update(extra or {})
@@ -104,23 +103,25 @@ def test_hil_against_emulated_cards_equals_the_simulation(fmus, profile):
 
 
 def safe_frames(trace, protocol, after):
-    """For every card, the time of the first actuator-off + brake-on command at or after `after`."""
+    """For every card, the place in the trace of the first actuator-off + brake-on command at
+    or after place `after` (the order of the frames, not their times: no test here depends on
+    how busy the host is)."""
     first = {}
     if not hasattr(protocol, "signal"):  # CiA 402: RPDO1 with "disable voltage" and the brake bit
-        for m in trace:
+        for k, m in enumerate(trace):
             node = m.arbitration_id - 0x200
             cw = int.from_bytes(bytes(m.data[:2]), "little") if 1 <= node <= 127 and len(m.data) >= 2 else None
-            if cw is not None and m.timestamp >= after and cw & 0x0F == 0 and cw & 0x8000:
-                first.setdefault(node, m.timestamp)
+            if cw is not None and k >= after and cw & 0x0F == 0 and cw & 0x8000:
+                first.setdefault(node, k)
         return first
     s = protocol.signal
-    for m in trace:
+    for k, m in enumerate(trace):
         node = protocol.node_of("command", m.arbitration_id)
-        if node is None or m.timestamp < after:
+        if node is None or k < after:
             continue
         v = protocol.codec["command"].decode(m.data)
         if not v[s["actuator_on"]] and v[s["brake_apply"]]:
-            first.setdefault(node, m.timestamp)
+            first.setdefault(node, k)
     return first
 
 
@@ -134,7 +135,7 @@ DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within t
     (Faults(silent=(2, 0.5)), DEADLINE, ("{no_reply}", "2 (joint 2) within")),  # card 1 too if the host stalls
     (Faults(bus_off=0.5), DEADLINE, "{no_reply} 1 (joint 1), "),
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
-    (Faults(delay=0.006, start=0.5), DEADLINE, "within 5 ms"),
+    (Faults(delay=0.006, start=0.5), DEADLINE, ("replied 6.0 ms after", "past the 5 ms deadline")),
     (Faults(drop=0.02, start=0.3, seed=3), DEADLINE, "{no_reply}"),
     (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
@@ -149,13 +150,14 @@ def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, fau
     assert "\n" not in str(res)
     samples = len(res.results)
     assert 0 < samples < 300  # what came before the fault is kept
-    # the sample in which the fault was found began with its requests (a SYNC for CiA 402)
-    requests = [m.timestamp for m in trace if m.arbitration_id == 0x80] if profile == "cia402" else \
-        [m.timestamp for m in trace if gw.protocol.node_of("request", m.arbitration_id)][::2]
+    # the sample in which the fault was found began with its requests (a SYNC for CiA 402); the
+    # safe state comes before another sample's
+    requests = [k for k, m in enumerate(trace) if m.arbitration_id == 0x80] if profile == "cia402" else \
+        [k for k, m in enumerate(trace) if gw.protocol.node_of("request", m.arbitration_id)][::2]
     faulty = requests[samples]
     first = safe_frames(trace, gw.protocol, faulty)
     assert set(first) == {1, 2}, "every card gets actuator off and brake on"
-    assert all(t - faulty <= H for t in first.values()), (first, faulty)
+    assert requests[samples + 1:samples + 2] == [] or max(first.values()) < requests[samples + 1], (first, faulty)
 
 
 def test_an_exception_in_any_component_ends_in_the_safe_state(fmus, profile):
@@ -262,9 +264,8 @@ def hilwork(workdir):
     import shutil
     for f in ("pid-hil.toml", "janus.urdf", "janus.motors.toml"):
         shutil.copy(JANUS / f, workdir / f)
-    # paced on a shared machine a reply may come late: two periods before it is a fault here
-    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"') \
-        .replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 2.0 }')
+    # `--emulate` runs the cards in lockstep with the gateway: no deadline depends on the load
+    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
     (workdir / "pid-hil.toml").write_text(text)
     return workdir
 
@@ -437,7 +438,7 @@ def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, messa
 
 def test_hil_run_emulate_with_cia402_drives(hilwork):
     """The same system file with the CiA 402 profile chosen by the mapping: nothing else."""
-    edit = (hilwork / "pid-hil.toml").read_text().replace('deadline = 2.0 }', f'deadline = 2.0, mapping = "{CIA402}" }}')
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', f'robot = "janus.urdf", mapping = "{CIA402}" }}')
     (hilwork / "pid-hil.toml").write_text(edit)
     proc = hil_cli(hilwork, "--stop-time", "1", "--scenario", str(hilwork / "table2.toml"))
     out, err = proc.communicate(timeout=60)
