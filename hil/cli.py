@@ -173,10 +173,12 @@ def cmd_emulate(args) -> int:
         if args.mapping and _profile(args.mapping) == "cia402":
             from .drive402 import Cia402Profile, Drive402Emulator
             protocol = Cia402Profile.load(args.mapping, n)
-            emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults)
+            emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults, watchdog=args.watchdog)
         else:
             protocol = Protocol(args.mapping, n)
-            emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run, faults=faults)
+            emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run, faults=faults,
+                                    watchdog=args.watchdog)
+        emulator.on_trip = lambda text: print(f"hil emulate: {text}", flush=True)
         with emulator:
             print(f"hil emulate: {n} cards (nodes {', '.join(str(j.node) for j in protocol.joints)}) on "
                   f"{bus or 'python-can config'}, {'free-running' if args.free_run else 'synchronous'} "
@@ -222,6 +224,8 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--period", type=float, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
     e.add_argument("--fault", action="append", help="as for hil run")
+    e.add_argument("--watchdog", type=int, default=3, metavar="N",
+                   help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)
 
     c = sub.add_parser("console", help="attach to a running `hil run --console`")

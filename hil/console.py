@@ -160,8 +160,9 @@ class Console:
         if os.path.exists(path):
             os.unlink(path)
         server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-        server.bind(str(path))
+        server.bind(f"{path}.new")
         server.listen(4)
+        os.replace(f"{path}.new", path)  # it appears only once it accepts
         self._server = (server, path)
 
         def client(conn):

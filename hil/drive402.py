@@ -246,8 +246,9 @@ class Drive402Emulator(CardEmulator):
     """Emulated CiA 402 drives, one canopen LocalNode per joint, on one bus."""
 
     def __init__(self, plant, profile: Cia402Profile, period: float, bus_config=None, faults=None,
-                 start_time: float = 0.0):
-        super().__init__(plant, profile, period, bus_config, faults=faults, start_time=start_time)
+                 start_time: float = 0.0, watchdog: int = 3):
+        super().__init__(plant, profile, period, bus_config, faults=faults, start_time=start_time,
+                         watchdog=watchdog)
         for card in self.cards.values():
             card.enable, card.brake, card.state = False, True, "SWITCH ON DISABLED"
 

@@ -85,12 +85,14 @@ class CardEmulator:
     """The cards of one robot on one bus, in a thread of their own."""
 
     def __init__(self, plant, protocol: Protocol, period: float, bus_config: dict | None = None,
-                 free_run: bool = False, faults: Faults | None = None, start_time: float = 0.0):
+                 free_run: bool = False, faults: Faults | None = None, start_time: float = 0.0,
+                 watchdog: int = WATCHDOG_PERIODS):
         self.plant = plant  # a cosim Component with the Plant's ports, not yet initialized
         self.protocol = protocol
         self.period = period
         self.bus_config = bus_config or {}
         self.free_run = free_run
+        self.watchdog_periods = watchdog
         self.faults = faults or Faults()
         self.t = start_time
         self.cards = {joint.node: Card(joint.node, j) for j, joint in enumerate(protocol.joints)}
@@ -181,7 +183,7 @@ class CardEmulator:
         now = time.perf_counter()
         for c in self.cards.values():
             if c.enable and not c.watchdog and c.last_voltage is not None and \
-                    now - c.last_voltage >= WATCHDOG_PERIODS * self.period:
+                    now - c.last_voltage >= self.watchdog_periods * self.period:
                 self._trip(c)
 
     def _trip(self, card) -> None:
@@ -230,7 +232,7 @@ class CardEmulator:
         cards = sorted(self.cards.values(), key=lambda c: c.joint)
         for c in cards:
             c.since_voltage += 1
-            if c.since_voltage >= WATCHDOG_PERIODS and c.enable and not c.watchdog:
+            if c.since_voltage >= self.watchdog_periods and c.enable and not c.watchdog:
                 self._trip(c)
         self._set([c.voltage for c in cards] + [c.enable and not c.watchdog for c in cards] +
                   [c.brake or c.watchdog for c in cards])

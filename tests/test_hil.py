@@ -313,6 +313,20 @@ def test_hil_run_fault_is_a_one_line_cause(hilwork):
     assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 50
 
 
+def until(ask, line, done, guard=60.0):
+    """Ask again until the answer is as wanted: the run is paced, a busy host only slows it
+    (the guard is against a hang, no deadline)."""
+    end = time.monotonic() + guard
+    while not done(answer := ask(line)):
+        assert time.monotonic() < end, answer
+        time.sleep(0.05)
+    return answer
+
+
+def _q1(status):
+    return float(status.split("joint 1: q ")[1].split()[0])
+
+
 def test_console_steers_a_running_loop(hilwork):
     proc = hil_cli(hilwork, "--stop-time", "60", "--console")
     sock_path = hilwork / "out" / "console.sock"
@@ -320,20 +334,15 @@ def test_console_steers_a_running_loop(hilwork):
     while not sock_path.exists() and time.monotonic() < end:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
-    time.sleep(0.3)
     ask = Client(sock_path).ask
     assert "pid1.Kp" in ask("names").split()
     assert ask("set pid1.Kp 40") == "ok"
     assert ask("set pid1.Kp fast").startswith("error")
     assert ask("moveTo 0.5 -0.3 1") == "ok"
-    time.sleep(1.5)
-    status = ask("status")
-    q1 = float(status.split("joint 1: q ")[1].split()[0])
-    assert abs(q1 - 0.5) < 0.05, status
+    status = until(ask, "status", lambda text: abs(_q1(text) - 0.5) < 0.05)
     assert "card on" in status
     assert ask("brake 2 on") == "ok" and ask("disable") == "ok"
-    time.sleep(0.1)
-    assert "card off, brake on" in ask("status").splitlines()[1]
+    until(ask, "status", lambda text: "card off, brake on" in text.splitlines()[1])
     assert ask("stop").startswith("stopping")
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
@@ -354,9 +363,12 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus)
         pytest.skip(f"unshare -n is refused here: {probe.stderr.decode().strip()}")
     hil = [sys.executable, "-m", "hil.cli"]
     bus = "--interface udp_multicast --channel 239.74.163.2"
+    # across processes there is no lockstep: generous deadlines, so that the load does not decide
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
+    (hilwork / "pid-hil.toml").write_text(edit)
     script = textwrap.dedent(f"""
         ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo || exit 97
-        {' '.join(hil)} emulate --fmus {fmus} {bus} > emulate.log 2>&1 &
+        {' '.join(hil)} emulate --fmus {fmus} {bus} --watchdog 100 > emulate.log 2>&1 &
         for k in $(seq 100); do grep -q "Ctrl-C stops" emulate.log && break; sleep 0.1; done
         {' '.join(hil)} run pid-hil.toml {bus} --stop-time 2 --scenario table2.toml --out out
         code=$?
@@ -465,7 +477,10 @@ def test_one_sync_broadcast_per_cycle(fmus, tmp_path):
 
 
 def test_free_running_cards_and_rt_priority(hilwork):
-    """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted."""
+    """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted. Cards
+    on the wall clock cannot be in lockstep: the deadline is the longest there is."""
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
+    (hilwork / "pid-hil.toml").write_text(edit)
     proc = hil_cli(hilwork, "--stop-time", "1", "--free-run", "--rt-priority", "10", "--trace", "can.asc")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
