@@ -177,7 +177,7 @@ class Cia402Gateway(Gateway):
         self.requested[0] = self.stamped
         self._bits += frame_bits(0)
         got = self._wait_tpdos(want, deadline)
-        late = {n: got[n][2] - self.requested[0] for n in got if got[n][2] - self.requested[0] > self.deadline}
+        late = {n: got[n][2] - self.requested[0] for n in got if got[n][2] - self.requested[0] > self.allowed}
         missing = [n for n in want if n not in got or n in late]
         if missing:
             raise HilFault(self._no_tpdo(missing, want, late))
@@ -210,9 +210,9 @@ class Cia402Gateway(Gateway):
         if self.emulated is not None and self.emulated.error:
             return f"{self.name}: the drive emulator failed: {self.emulated.error}"
         silent = [drive(n) for n in missing if n not in late]
-        text = [f"no TPDO from {', '.join(silent)} within {self.deadline * 1e3:g} ms"] if silent else []
+        text = [f"no TPDO from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
         text += [f"{drive(n)} replied {late[n] * 1e3:.1f} ms after the SYNC, past the "
-                 f"{self.deadline * 1e3:g} ms deadline" for n in missing if n in late]
+                 f"{self.allowed * 1e3:g} ms deadline" for n in missing if n in late]
         return f"{self.name}: {'; '.join(text)} (deadline = {self.deadline_fraction:g} of the period: " \
                "raise it if the drives are this slow)"
 

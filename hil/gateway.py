@@ -165,6 +165,7 @@ class Gateway(Component):
     def initialize(self, start_time: float, step: float) -> None:
         self.period = step
         self.deadline = self.deadline_fraction * step
+        self.allowed = self.deadline  # s a reply may take in this cycle (more for the first)
         self.counts = [None] * self.n  # the last count, and the count unwrapped since 0
         self.unwrapped = [0] * self.n
         self.stalled = [0] * self.n           # periods at high voltage without a count
@@ -325,13 +326,13 @@ class Gateway(Component):
         want = {joint.node: j for j, joint in enumerate(self.protocol.joints)}
         self._settle()
         replies, late = {}, {}
-        while len(replies) < len(want):
+        while len(replies) + len(late) < len(want):
             left = 0.0 if self.lockstep is not None else max(0.0, deadline - time.perf_counter())
             msg = self._receive(left)
             if msg is None:
                 break
             self._take(msg, want, replies, late)
-        stall = time.time() - (max(self.requested.values()) + self.deadline)
+        stall = time.time() - (max(self.requested.values()) + self.allowed)
         missing = [n for n in want if n not in replies]
         if missing:
             raise HilFault(self._no_reply(missing, want, late, stall))
@@ -369,7 +370,7 @@ class Gateway(Component):
             self.stats.stale += 1  # the answer to an earlier request, too late
             return
         lag = _stamp(msg) - self.requested[0 if p.sync else node]
-        if lag > self.deadline:
+        if lag > self.allowed:
             late[node] = lag
         else:
             replies[node] = reply
@@ -380,19 +381,19 @@ class Gateway(Component):
         if self.emulated is not None and self.emulated.error:
             return f"{self.name}: the card emulator failed: {self.emulated.error}"
         silent = [card(n) for n in missing if n not in late]
-        text = [f"no sensor reply from {', '.join(silent)} within {self.deadline * 1e3:g} ms"] if silent else []
+        text = [f"no sensor reply from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
         text += [f"{card(n)} replied {late[n] * 1e3:.1f} ms after its request, past the "
-                 f"{self.deadline * 1e3:g} ms deadline" for n in missing if n in late]
+                 f"{self.allowed * 1e3:g} ms deadline" for n in missing if n in late]
         advice = f" (deadline = {self.deadline_fraction:g} of the period: raise it if the cards are this slow)"
-        if stall > self.deadline:
+        if stall > self.allowed:
             advice += f"; the gateway itself was {stall * 1e3:.1f} ms late (a host stall)"
         return f"{self.name}: {'; '.join(text)}{advice}"
 
     def _sense(self) -> None:
         start = time.perf_counter()
         # the first request gets STARTUP_GRACE: the cards (or their emulator) may be coming up
-        wait = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
-        readings = self._read_cards(start + wait)
+        self.allowed = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
+        readings = self._read_cards(start + self.allowed)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
         p, h = self.protocol, self.period
@@ -443,6 +444,7 @@ class Gateway(Component):
         while True:
             try:  # a bus error now must not stop the repetition
                 self._safe_round()
+                self.allowed = self.deadline
                 readings = self._read_cards(min(end, time.perf_counter() + self.deadline))
             except HilFault:
                 readings = []

@@ -488,3 +488,55 @@ def test_free_running_cards_and_rt_priority(hilwork):
     res = Results.read_csv(hilwork / "out" / "results.csv")
     assert len(res) == 101 and np.all(np.isfinite(res["joint1.Position"]))
     assert sum(1 for _ in can.ASCReader(str(hilwork / "out" / "can.asc"))) >= 101 * 6
+
+
+def hand_cards(gw, lag: float, stall: float):
+    """The gateway's cards played by hand on its virtual bus: each request answered at once,
+    the reply stamped `lag` s after the request's own timestamp (as an interface that stamps
+    frames on reception does); then the gateway sleeps `stall` s before it reads (a host stall)."""
+    cards = can.Bus(interface="virtual", channel=gw.bus_config["channel"], preserve_timestamps=True)
+    p, s = gw.protocol, gw.protocol.signal
+    request = gw._request
+
+    def answered():
+        request()
+        while (msg := cards.recv(timeout=0)) is not None:
+            node = p.node_of("request", msg.arbitration_id)
+            if node is None:
+                continue
+            seq = p.codec["request"].decode(msg.data)[s["sequence"]]
+            data = p.codec["reply"].encode({s["encoder"]: 0, s["index"]: 0, s["actuator_on"]: 1, s["brake_on"]: 0,
+                                            s["fault"]: 0, s["watchdog"]: 0, s["sequence"]: seq})
+            cards.send(can.Message(arbitration_id=p.frame_id("reply", node), data=data, is_extended_id=False,
+                                   timestamp=msg.timestamp + lag))
+        time.sleep(stall)
+    gw._request = answered
+    return cards
+
+
+@pytest.mark.parametrize("lag, stall, late", [(1e-4, 0.006, False), (0.0049, 0.0, False), (0.0051, 0.0, True)],
+                         ids=["host-stall", "just-in-time", "just-late"])
+def test_lateness_is_judged_by_the_frames_timestamps(lag, stall, late):
+    """Safety 2: a reply is late if its receive timestamp is past the deadline after its
+    request, whenever the gateway wakes. A gateway stalled 6 ms after its requests, with both
+    replies on the bus 0.1 ms after them, counts a host stall and goes on."""
+    channel = f"stamps-{lag}-{stall}"
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=channel, deadline=0.5,
+                 preserve_timestamps=True)  # the requests' stamps as the gateway took them
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, lag, stall)
+    read = gw.reader(["encoder[1]"])
+    try:
+        read()  # the first cycle, with the start-up grace
+        gw._stale = True
+        if late:
+            with pytest.raises(hil.HilFault, match=r"card 1 \(joint 1\) replied 5\.1 ms after its request, "
+                                                   r"past the 5 ms deadline.*raise it"):
+                read()
+        else:
+            read()
+            assert len(gw.stats.stalls) >= 1 or not stall
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        cards.shutdown()
