@@ -12,8 +12,8 @@ model, G Kt (v - Kb G qd) / R.
 
 Any fault -- a reply missing past the deadline, a bus error, a card reporting a fault or a
 tripped watchdog, a non-finite voltage, an encoder jump no joint can make in one period, an
-encoder that does not count under half the motor's voltage or more for stall_time, a joint
-past its soft limit -- raises HilFault. Whatever ends a run (a fault, an exception in any
+encoder that does not count where the motor's model says the joint must have turned
+(hil/motion.py), a joint past its soft limit -- raises HilFault. Whatever ends a run (a fault, an exception in any
 component, Ctrl-C, SIGTERM, the end) ends in `terminate`, which puts every card in the safe
 state at once: power stage off and brake on, repeated until the cards' status confirms it or
 `safe_timeout` passes.
@@ -30,6 +30,7 @@ from dataclasses import dataclass, field
 
 from cosim.component import Component, ComponentError, Port
 
+from .motion import StuckEncoder, bounds
 from .protocol import Protocol, ProtocolError, frame_bits
 
 
@@ -43,6 +44,8 @@ def _profile(mapping) -> str:
 
 #: s the cards have to answer the first request of a run
 STARTUP_GRACE = 1.0
+#: rad from an end stop within which a joint pushed towards it may rightly not turn
+STOP_MARGIN = 0.02
 
 
 class HilFault(ComponentError):
@@ -101,7 +104,7 @@ class Gateway(Component):
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
-                 stall_time=0.2, fixed_base=False, **bus_options):
+                 fixed_base=False, **bus_options):
         from cosim import robot as robots
         self.name = name
         self.robot = robots.load(robot, motors, fixed_base)
@@ -115,17 +118,16 @@ class Gateway(Component):
             raise ComponentError(f"{name}: deadline is a fraction of the period, in (0, 10], not {deadline!r}")
         self.deadline_fraction = float(deadline)
         self.safe_timeout = float(safe_timeout)
-        self.stall_time = float(stall_time)
         d = self.robot.drives
         self.v_max = [min(x["V_max"], self.protocol.voltage_limit) for x in d]
         self.rad_per_count = [2 * math.pi / (x["GearRatio"] * x["CountsPerRev"]) for x in d]
         # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
         self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
-        self.limits = None
-        if soft_limits:  # the URDF's <limit lower upper> of each actuated joint
-            lim = self.robot.limits
-            self.limits = [(lo, hi) if stops else (-math.inf, math.inf)
-                           for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
+        self.motion = [StuckEncoder(b) for b in bounds(self.robot)]
+        lim = self.robot.limits  # the end stops, where a joint rightly does not turn
+        self.stops = [(lo, hi) if stops else (-math.inf, math.inf)
+                      for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
+        self.limits = self.stops if soft_limits else None  # the URDF's <limit lower upper>
         self.initial = [float(x) for x in (initial_position or [0.0] * n)]  # where count 0 is
         if len(self.initial) != n:
             raise ComponentError(f"{name}: initial_position needs {n} values")
@@ -168,7 +170,6 @@ class Gateway(Component):
         self.allowed = self.deadline  # s a reply may take in this cycle (more for the first)
         self.counts = [None] * self.n  # the last count, and the count unwrapped since 0
         self.unwrapped = [0] * self.n
-        self.stalled = [0] * self.n           # periods at high voltage without a count
         self.last_reply = None
         self._stale = True
         self._bits = 0
@@ -413,8 +414,8 @@ class Gateway(Component):
                 raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
                                f"({dq:.3g} rad) in one period: no joint moves that fast")
             self.counts[j] = count
-            self._stall(j, delta)
             q = self.initial[j] + self.unwrapped[j] * self.rad_per_count[j]
+            self._stuck(j, delta, q, r)
             if self.limits and not self.limits[j][0] <= q <= self.limits[j][1]:
                 raise HilFault(f"{self.name}: joint {j + 1} at {q:.4g} rad is past its soft "
                                f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")
@@ -427,15 +428,18 @@ class Gateway(Component):
                 f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
 
-    def _stall(self, j: int, delta: int) -> None:
-        """An encoder that does not count while its motor gets half its voltage or more, for
-        stall_time: stuck, or a joint blocked; either way not a loop to go on with."""
-        v = self.values[f"voltage[{j + 1}]"] or 0.0
-        on = self.values[f"enable[{j + 1}]"] and not self.values[f"brake[{j + 1}]"]
-        self.stalled[j] = self.stalled[j] + 1 if delta == 0 and on and abs(v) >= 0.5 * self.v_max[j] else 0
-        if self.stall_time and self.stalled[j] * self.period >= self.stall_time:
-            raise HilFault(f"{self.name}: joint {j + 1}'s encoder has not counted for {self.stall_time:g} s "
-                           f"at {v:+.1f} V: stuck encoder or blocked joint")
+    def _stuck(self, j: int, delta: int, q: float, reading: Reading) -> None:
+        """An encoder that does not count where the motor's model says the free joint must have
+        turned (hil/motion.py): stuck, or a joint blocked; either way not a loop to go on with.
+        Not free: disabled or braked (by the system or the operator), or pushed into a stop."""
+        v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
+        enable, brake = self._switches()[j]
+        lo, hi = self.stops[j]
+        in_stop = (v > 0 and q >= hi - STOP_MARGIN) or (v < 0 and q <= lo + STOP_MARGIN)
+        free = enable and not brake and reading.actuator_on and not reading.brake_on and not in_stop
+        why = self.motion[j].sample(delta, v, free, self.period)
+        if why:
+            raise HilFault(f"{self.name}: joint {j + 1}'s encoder {why}")
 
     def safe_state(self) -> bool:
         """Power stages off and brakes on at every card, now; repeated every period until every

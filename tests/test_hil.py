@@ -137,7 +137,7 @@ DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within t
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
     (Faults(delay=0.006, start=0.5), DEADLINE, ("replied 6.0 ms after", "past the 5 ms deadline")),
     (Faults(drop=0.02, start=0.3, seed=3), DEADLINE, "{no_reply}"),
-    (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
+    (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
 def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, faults, gateway, message):
     sc = scenario.load(JANUS / "table2.toml")
@@ -540,3 +540,30 @@ def test_lateness_is_judged_by_the_frames_timestamps(lag, stall, late):
         gw.safe_timeout = 0.0
         gw.terminate()
         cards.shutdown()
+
+
+@pytest.mark.parametrize("node", [1, 2])
+def test_a_stuck_encoder_trips_within_a_tenth_of_a_second(fmus, node):
+    """Safety 1: Table 2 with a card's encoder stuck at 6 s, in the middle of the first move:
+    the motor's model (the torque of the voltage against the most gravity and friction can
+    hold, the most inertia it can move) says the joint must have counted, and the gateway trips
+    before the joint runs away: the pan by 6.1 s of simulated time; the tilt, whose PID gives
+    0.5 V there against the 0.44 V that gravity and friction can hold, by 6.35 s."""
+    sc = scenario.load(JANUS / "table2.toml")
+    res, gw, trace = hil_run(fmus, f"stuck-{node}", 6.5, sc, Faults(stuck=(node, 6.0)))
+    assert isinstance(res, master.RunError), "the stuck encoder went unnoticed"
+    assert f"joint {node}'s encoder has not counted" in str(res) and "stuck encoder or blocked joint" in str(res)
+    assert len(res.results) <= {1: 611, 2: 636}[node], str(res)
+    assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def test_no_stuck_encoder_fault_in_the_stops_or_braked(fmus):
+    """Safety 1, no false trips: both joints driven past their URDF stops at 5 rad (the PID
+    saturated against them, no soft limits), then joint 2 braked by the operator in a move
+    (the console's `brake 2 on`): the encoders rightly do not count, and no fault is raised."""
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [5.5, 5.5], 2.0
+    brake = Saboteur("brake", lambda gw: gw.override.__setitem__(("brake", 1), True), at=3.0)
+    res, gw, trace = hil_run(fmus, "stops", 4.0, sc, extra={"brake": brake})
+    assert not isinstance(res, master.RunError), str(res)
+    assert res["plant.q[1]"][-1] > 4.95 and abs(res["actuator.Voltage[1]"][-1]) > 10  # pushing into its stop
