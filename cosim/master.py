@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import sys
 import threading
 from collections import defaultdict
 from dataclasses import dataclass
@@ -368,8 +369,13 @@ class Sampler:
                 text = str(e) if isinstance(e, (ComponentError, TerminateRequested)) else f"{type(e).__name__}: {e}"
                 raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
             finally:
-                for comp in components:
-                    comp.terminate()
+                shutdown = _terminate_all(components)
+                stopping = sys.exc_info()[1]
+                if shutdown and isinstance(stopping, RunError):  # said after the cause
+                    stopping.args = (f"{stopping}; then {shutdown}",)
+                    shutdown = None
+        if shutdown:
+            raise RunError(f"at the end of the run: {shutdown}", results(steps + 1))
         return results(steps + 1)
 
     def _record_readers(self, record):
@@ -414,6 +420,18 @@ class Sampler:
             return NativeCycle(self, record)
         except LookupError:
             return None
+
+
+def _terminate_all(components) -> str | None:
+    """Every component's terminate, whatever the others' do (a HIL gateway's safe state must not
+    depend on a component before it); what failed, said after all of them ran, or None."""
+    failed = []
+    for comp in components:
+        try:
+            comp.terminate()
+        except Exception as e:
+            failed.append(f"{getattr(comp, 'name', '?')}: terminate failed: {e}")
+    return "; ".join(failed) or None
 
 
 def _samples_until(k: int, steps: int, due: float | None, start_time: float, h: float) -> int:

@@ -446,11 +446,11 @@ class Gateway(Component):
         card's status confirms it or safe_timeout passes. Returns whether they confirmed."""
         end = time.perf_counter() + self.safe_timeout
         while True:
-            try:  # a bus error now must not stop the repetition
+            try:  # nothing that goes wrong now may stop the repetition
                 self._safe_round()
                 self.allowed = self.deadline
                 readings = self._read_cards(min(end, time.perf_counter() + self.deadline))
-            except HilFault:
+            except Exception:
                 readings = []
                 time.sleep(min(self.period, max(0.0, end - time.perf_counter())))
             if readings and all(not r.actuator_on and r.brake_on for r in readings):

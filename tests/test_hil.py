@@ -51,14 +51,14 @@ def profile(request):
     return request.param
 
 
-def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic"):
-    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
+def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None):
+    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
+    trace). extra components come after the system's, `before` ones before them."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
     # the emulator runs in lockstep with the gateway: nothing here depends on the host's load
     options = {**PROFILES[profile], **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
-    comps = system.instantiate(spec)
-    comps.update(extra or {})
+    comps = {**(before or {}), **system.instantiate(spec), **(extra or {})}
     gw = comps["plant"]
     trace = []
     gw.listeners.append(trace.append)
@@ -490,7 +490,7 @@ def test_free_running_cards_and_rt_priority(hilwork):
     assert sum(1 for _ in can.ASCReader(str(hilwork / "out" / "can.asc"))) >= 101 * 6
 
 
-def hand_cards(gw, lag: float, stall: float):
+def hand_cards(gw, lag: float, stall: float, length: int | None = None):
     """The gateway's cards played by hand on its virtual bus: each request answered at once,
     the reply stamped `lag` s after the request's own timestamp (as an interface that stamps
     frames on reception does); then the gateway sleeps `stall` s before it reads (a host stall)."""
@@ -506,7 +506,7 @@ def hand_cards(gw, lag: float, stall: float):
                 continue
             seq = p.codec["request"].decode(msg.data)[s["sequence"]]
             data = p.codec["reply"].encode({s["encoder"]: 0, s["index"]: 0, s["actuator_on"]: 1, s["brake_on"]: 0,
-                                            s["fault"]: 0, s["watchdog"]: 0, s["sequence"]: seq})
+                                            s["fault"]: 0, s["watchdog"]: 0, s["sequence"]: seq})[:length]
             cards.send(can.Message(arbitration_id=p.frame_id("reply", node), data=data, is_extended_id=False,
                                    timestamp=msg.timestamp + lag))
         time.sleep(stall)
@@ -567,3 +567,38 @@ def test_no_stuck_encoder_fault_in_the_stops_or_braked(fmus):
     res, gw, trace = hil_run(fmus, "stops", 4.0, sc, extra={"brake": brake})
     assert not isinstance(res, master.RunError), str(res)
     assert res["plant.q[1]"][-1] > 4.95 and abs(res["actuator.Voltage[1]"][-1]) > 10  # pushing into its stop
+
+
+class FailingTerminate(Saboteur):
+    def terminate(self):
+        raise RuntimeError("cannot close its log")
+
+
+def test_the_safe_state_does_not_depend_on_other_components(fmus):
+    """Safety 4: a component listed before the gateway whose terminate raises: the gateway's
+    safe state still runs to confirmation, and the failure is reported after it."""
+    res, gw, trace = hil_run(fmus, "terminate-fails", 0.5, before={"log": FailingTerminate("log", None)})
+    assert isinstance(res, master.RunError) and len(res.results) == 51
+    assert str(res) == "at the end of the run: log: terminate failed: cannot close its log"
+    assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state():
+    """Safety 4: a card that sends 4 bytes where the DBC says 6 is a card fault (one sentence),
+    and the safe state goes on repeating until its timeout rather than giving up after a round."""
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="short-reply",
+                 preserve_timestamps=True, safe_timeout=1.0)
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, 1e-4, 0.0, length=4)
+    trace = []
+    gw.listeners.append(trace.append)
+    try:
+        with pytest.raises(hil.HilFault, match=r"card 1 \(joint 1\) sent a malformed reply: SensorReply: 4 bytes, "
+                                               r"the DBC says 6"):
+            gw.reader(["encoder[1]"])()
+    finally:
+        gw.terminate()
+        cards.shutdown()
+    assert gw.safe is False  # the cards never said they were safe
+    rounds = [k for k, m in enumerate(trace) if gw.protocol.node_of("command", m.arbitration_id) == 1]
+    assert len(rounds) >= 3  # the first command, and safe rounds over the whole second
