@@ -297,7 +297,10 @@ class Drive402Emulator(CardEmulator):
         card.since_voltage = 0
 
     def _guarded(self, act, *args):
-        """In canopen's notifier thread: a failure is the emulator's, reported as such."""
+        """In canopen's notifier thread: a failure is the emulator's, reported as such; a drive
+        off the bus hears nothing."""
+        if self._off_bus():
+            return
         try:
             act(*args)
         except Exception as e:

@@ -86,13 +86,14 @@ class CardEmulator:
 
     def __init__(self, plant, protocol: Protocol, period: float, bus_config: dict | None = None,
                  free_run: bool = False, faults: Faults | None = None, start_time: float = 0.0,
-                 watchdog: int = WATCHDOG_PERIODS):
+                 watchdog: int = WATCHDOG_PERIODS, clock=time.perf_counter):
         self.plant = plant  # a cosim Component with the Plant's ports, not yet initialized
         self.protocol = protocol
         self.period = period
         self.bus_config = bus_config or {}
         self.free_run = free_run
         self.watchdog_periods = watchdog
+        self.clock = clock  # the wall clock of the watchdog outside lockstep (a test's own)
         self.faults = faults or Faults()
         self.t = start_time
         self.cards = {joint.node: Card(joint.node, j) for j, joint in enumerate(protocol.joints)}
@@ -180,7 +181,7 @@ class CardEmulator:
 
     def _wall_watchdog(self) -> None:
         """Synchronous cards whose gateway stopped sending anything still trip on time."""
-        now = time.perf_counter()
+        now = self.clock()
         for c in self.cards.values():
             if c.enable and not c.watchdog and c.last_voltage is not None and \
                     now - c.last_voltage >= self.watchdog_periods * self.period:
@@ -197,6 +198,8 @@ class CardEmulator:
         self.bits += frame_bits(len(msg.data))
         fid = msg.arbitration_id
         self._stamp = msg.timestamp
+        if self._off_bus():
+            return  # a card off the bus hears nothing either
         if p.sync and fid == p.frame_id("sync", 0):
             self._cycle(p.codec["sync"].decode(msg.data)[p.signal["sequence"]], list(self.cards.values()))
             return
@@ -215,7 +218,7 @@ class CardEmulator:
                 elif not card.watchdog:
                     card.voltage = p.joints[card.joint].polarity * values[p.signal["voltage"]]
                     card.since_voltage = 0
-                    card.last_voltage = time.perf_counter()
+                    card.last_voltage = self.clock()
                 return
 
     def _cycle(self, sequence, cards):
@@ -240,10 +243,13 @@ class CardEmulator:
         self.t += self.period
         self.cycles += 1
 
+    def _off_bus(self) -> bool:
+        return self.faults.bus_off is not None and self.t >= self.faults.bus_off
+
     def _reading(self, card):
         """(count, index) that the card reports now, faults applied; None if it stays silent."""
         f = self.faults
-        if (f.bus_off is not None and self.t >= f.bus_off) or \
+        if self._off_bus() or \
                 (f.silent and f.silent[0] == card.node and self.t >= f.silent[1]) or \
                 (f.drop and self.t >= f.start and self._rng.random() < f.drop):
             return None

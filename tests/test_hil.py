@@ -51,7 +51,8 @@ def profile(request):
     return request.param
 
 
-def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None):
+def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
+            emulator_fails=False):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
     trace). extra components come after the system's, `before` ones before them."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
@@ -76,7 +77,7 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
                 res = e
     finally:
         gc.enable()
-    assert emulator.error is None
+    assert (emulator.error is None) != emulator_fails, emulator.error
     return res, gw, trace
 
 
@@ -602,3 +603,55 @@ def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state():
     assert gw.safe is False  # the cards never said they were safe
     rounds = [k for k, m in enumerate(trace) if gw.protocol.node_of("command", m.arbitration_id) == 1]
     assert len(rounds) >= 3  # the first command, and safe rounds over the whole second
+
+
+def test_an_emulator_failure_is_reported_as_such(fmus, tmp_path):
+    """Safety 5: a mapping whose watchdog signal the DBC does not have kills the emulator's
+    thread; the run says the emulator failed and why, not that a card is silent."""
+    mapping = tmp_path / "aic-wd.toml"
+    here = Path(hil.__file__).parent
+    mapping.write_text((here / "aic.toml").read_text().replace('dbc = "aic.dbc"', f'dbc = "{here / "aic.dbc"}"')
+                       .replace('watchdog = "Watchdog"', 'watchdog = "WD"'))
+    res, gw, trace = hil_run(fmus, "emulator-fails", 1.0, gateway={"mapping": str(mapping)}, emulator_fails=True)
+    assert isinstance(res, master.RunError)
+    assert "plant: the card emulator failed: KeyError: 'WD'" in str(res), str(res)
+
+
+def test_the_emulated_watchdog_counts_the_wall_clock_and_bus_off_hears_nothing(fmus):
+    """Safety 5: outside lockstep the cards' watchdog trips on time when no voltage comes (a
+    gateway killed: no request either), on a clock the test drives; a card off the bus acts on
+    no command."""
+    protocol, now = Protocol(None, 2), [0.0]
+    trips = []
+    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), protocol, H,
+                            dict(interface="virtual", channel="wall-watchdog"), clock=lambda: now[0])
+    emulator.on_trip = trips.append
+    s = protocol.signal
+    with emulator, can.Bus(interface="virtual", channel="wall-watchdog") as bus:
+        for node in (1, 2):
+            bus.send(can.Message(arbitration_id=protocol.frame_id("voltage", node), is_extended_id=False,
+                                 data=protocol.codec["voltage"].encode({s["voltage"]: 1.0})))
+        _settled(emulator, 2)
+        now[0] = 0.029  # 2.9 periods: not yet
+        _settled(emulator, 2, extra_loop=True)
+        assert not any(c.watchdog for c in emulator.cards.values())
+        now[0] = 0.031
+        end = time.monotonic() + 30  # a guard against a hang, no deadline
+        while not all(c.watchdog for c in emulator.cards.values()):
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        assert trips[0].startswith("card 1 (joint 1): watchdog tripped")
+        emulator.faults.bus_off = 0.0
+        bus.send(can.Message(arbitration_id=protocol.frame_id("command", 1), is_extended_id=False,
+                             data=protocol.codec["command"].encode({s["actuator_on"]: 0, s["brake_apply"]: 1,
+                                                                    s["clear_fault"]: 1})))
+        _settled(emulator, 3)
+        assert emulator.cards[1].watchdog and emulator.cards[1].enable  # the command went unheard
+
+
+def _settled(emulator, frames, extra_loop=False):
+    """Until the emulator has handled `frames` frames (and, with extra_loop, gone round its
+    loop once more); a guard against a hang, no deadline."""
+    assert emulator.settle(frames)[0] is None
+    if extra_loop:
+        time.sleep(3 * H)  # its loop wakes every period to look at the watchdog
