@@ -3,15 +3,23 @@
 
     moveTo 1.0 1.0 10       the generator's moveTo: a target per joint, then the duration (s)
     status                  per joint: position, voltage, the card's status; overruns
-    enable | disable        the power stages: disable switches every card off, enable gives
-                            them back to the controller
-    brake N on|off          hold joint N with its brake, or give it back to the controller
+    enable | disable        the power stages: disable switches every card off and applies the
+                            brakes of the joints that have one; enable gives them back
+    brake N|all on|off      hold joint N (or every joint with a brake) with its brake, or
+                            give it back to the controller
     set pid1.Kp 40          any input or tunable parameter of any component
     stop                    the safe state, and the run ends
     names                   the components and ports (what completion offers)
 
 A line is checked as it arrives and carried out by the Sampler at the start of the next sample
 (cosim.master's inbox), so a command never lands in the middle of a cycle.
+
+What `disable` and `brake ... on` do to the loop: the gateway sends 0 V to every joint that is
+switched off or braked (a brake is never driven against), the move in progress stops where the
+joints are (the generator's targets become their positions), so the controllers see no error
+grow and wind up nothing while the joints are held; `enable` and `brake ... off` give the
+joints back to the controllers from there. The gateway's fault checks know what the operator
+commanded (a braked joint is not a stuck encoder).
 """
 from __future__ import annotations
 
@@ -79,13 +87,12 @@ class Console:
             return stop
         if cmd == "status":
             return self._status
-        if cmd in ("enable", "disable"):
-            return lambda: self._override("enable", None, None if cmd == "enable" else False)
+        if cmd == "enable":
+            return lambda: self._override("enable", None, None)
+        if cmd == "disable":
+            return self._disable
         if cmd == "brake":
-            if len(args) != 2 or args[1] not in ("on", "off") or not args[0].isdigit():
-                raise ValueError("brake N on|off")
-            joint = int(args[0])
-            return lambda: self._override("brake", joint, True if args[1] == "on" else None)
+            return self._brake(args)
         if cmd == "set":
             if len(args) != 2 or "." not in args[0]:
                 raise ValueError("set component.port value")
@@ -93,9 +100,10 @@ class Console:
             comp = self.components.get(name)
             if comp is None or port not in comp.ports:
                 raise ValueError(f"no port {args[0]}")
+            why = _not_settable(comp, port)
+            if why:
+                raise ValueError(f"{args[0]} {why}: a running loop takes inputs and tunable parameters only")
             p = comp.ports[port]
-            if p.causality not in ("input", "parameter"):
-                raise ValueError(f"{args[0]} is an {p.causality}")
             text = args[1]
             value = {"true": True, "false": False}.get(text.lower()) if p.type == "Boolean" else \
                 int(text) if p.type == "Integer" else float(text)
@@ -123,6 +131,61 @@ class Console:
             write(values + [int(read()[0]) + 1])  # a new command number starts the move
         return move
 
+    def _brake(self, args):
+        """`brake N|all on|off`, checked now: joint N must exist and have a brake."""
+        if len(args) != 2 or args[1] not in ("on", "off") or not (args[0].isdigit() or args[0] == "all"):
+            raise ValueError("brake N|all on|off")
+        on = True if args[1] == "on" else None
+        if args[0] == "all":
+            joints = [(g, j) for g in self.gateways for j in range(g.n) if self._has_brake(g, j)]
+        else:
+            joint = int(args[0])
+            if not any(1 <= joint <= g.n for g in self.gateways):
+                raise ValueError(f"no joint {joint}: the joints are 1 to {max((g.n for g in self.gateways), default=0)}"
+                                 " (brake all on|off for every joint)")
+            joints = [(g, joint - 1) for g in self.gateways if joint <= g.n]
+            if not all(self._has_brake(g, j) for g, j in joints):
+                raise ValueError(f"joint {joint} has no brake")
+
+        def brake():
+            if on:
+                self._hold()
+            for g, j in joints:
+                self._set(g, "brake", j, on)
+        return brake
+
+    def _disable(self) -> None:
+        self._hold()
+        for g in self.gateways:
+            for j in range(g.n):
+                self._set(g, "enable", j, False)
+                if self._has_brake(g, j):
+                    self._set(g, "brake", j, True)
+
+    def _has_brake(self, gateway, j: int) -> bool:
+        """Unless the component that drives the gateway's brake[j] says Brake = false."""
+        for c in getattr(self.sampler, "connections", []):
+            if c.target == gateway.name and c.input == f"brake[{j + 1}]":
+                return bool(getattr(self.components[c.source], "parameters", {}).get("Brake", True))
+        return True
+
+    def _hold(self) -> None:
+        """The move in progress stops where the joints are: no error for a controller to wind up."""
+        gen = self.generator
+        targets = [p for p in gen.ports if p.startswith("target[")] if gen is not None else []
+        q = [g.values[f"q[{j + 1}]"] for g in self.gateways for j in range(g.n)]
+        if not targets or len(targets) != len(q):
+            return
+        read = gen.reader(["command"])
+        gen.writer(targets + ["duration", "command"])(q + [self.sampler.period, int(read()[0]) + 1])
+
+    @staticmethod
+    def _set(gateway, what, j, value) -> None:
+        if value is None:
+            gateway.override.pop((what, j), None)
+        else:
+            gateway.override[(what, j)] = value
+
     def _override(self, what, joint, value):
         for g in self.gateways:
             for j in ([joint - 1] if joint else range(g.n)):
@@ -143,6 +206,8 @@ class Console:
                     (", watchdog" if r.watchdog else "") + (", fault" if r.fault else "")
                 lines.append(f"{g.name} joint {j + 1}: q {g.values[f'q[{j + 1}]']:+.4f} rad, "
                              f"voltage {g.values[f'voltage[{j + 1}]']:+.3f} V, {card}")
+        if self.gateways:
+            lines.append(f"t = {self.gateways[0].time:g} s")
         pacer = getattr(self.sampler, "pacer", None)
         if pacer is not None:
             lines.append(f"overruns: {pacer.overruns}")
@@ -197,6 +262,19 @@ class Console:
                 os.unlink(path)
 
 
+def _not_settable(comp, port) -> str | None:
+    """Why a console may not set comp.port while the loop runs (None: it may)."""
+    p = comp.ports[port]
+    if p.causality == "input":
+        return None
+    if p.causality != "parameter":
+        return f"is an {p.causality}" if p.causality[0] in "aeiou" else f"is a {p.causality}"
+    elements = getattr(getattr(comp, "fmu", None), "elements", {})
+    if port in elements and elements[port][0].variability == "tunable":
+        return None
+    return "is a fixed parameter"
+
+
 class Client:
     """A connection to a running console: ask(line) returns its answer."""
 
@@ -248,6 +326,9 @@ def attach(path) -> int:
         if not line.strip():
             continue
         answer = client.ask(line)
+        if not answer:
+            print(f"hil console: the run at {path} has ended")
+            return 0
         print(answer)
-        if line.strip() == "stop" or not answer:
+        if line.strip() == "stop":
             return 0

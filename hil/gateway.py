@@ -137,6 +137,7 @@ class Gateway(Component):
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
         self.safe = None         # after terminate: whether the cards confirmed the safe state
         self.status: list[Reading | None] = [None] * n
+        self.time = 0.0          # the time of the sample the cards' voltages are for
         self.lockstep = None     # an emulator in this process that the gateway waits for
         self.emulated = None     # the emulator in this process, if any (its failures are reported)
 
@@ -211,7 +212,11 @@ class Gateway(Component):
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise HilFault(f"{self.name}: voltage[{j + 1}] is {v!r} at t = {t:g} s")
             volts.append(max(-self.v_max[j], min(self.v_max[j], v)))
-        self._write_cards(volts, self._switches())
+        switches = self._switches()
+        # a joint switched off or braked gets no voltage: a brake is never driven against
+        volts = [v if enable and not brake else 0.0 for v, (enable, brake) in zip(volts, switches)]
+        self._write_cards(volts, switches)
+        self.time = t + h
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
         self._codec, self._bits = 0.0, 0

@@ -328,6 +328,10 @@ def _q1(status):
     return float(status.split("joint 1: q ")[1].split()[0])
 
 
+def _t(status):
+    return float(status.split("t = ")[1].split()[0])
+
+
 def test_console_steers_a_running_loop(hilwork):
     proc = hil_cli(hilwork, "--stop-time", "60", "--console")
     sock_path = hilwork / "out" / "console.sock"
@@ -339,17 +343,32 @@ def test_console_steers_a_running_loop(hilwork):
     assert "pid1.Kp" in ask("names").split()
     assert ask("set pid1.Kp 40") == "ok"
     assert ask("set pid1.Kp fast").startswith("error")
+    # a fixed parameter, a joint 0, a brake where there is none: refused, and the run goes on
+    assert ask("set joint1.GearRatio 10").startswith("error: joint1.GearRatio is a fixed parameter")
+    assert ask("brake 0 on").startswith("error: no joint 0") and ask("brake 1 on") == "error: joint 1 has no brake"
     assert ask("moveTo 0.5 -0.3 1") == "ok"
     status = until(ask, "status", lambda text: abs(_q1(text) - 0.5) < 0.05)
     assert "card on" in status
-    assert ask("brake 2 on") == "ok" and ask("disable") == "ok"
-    until(ask, "status", lambda text: "card off, brake on" in text.splitlines()[1])
+    # braked in the middle of a move: the move stops, no voltage on the brake, no fault
+    assert ask("moveTo 0 0 2") == "ok" and ask("brake 2 on") == "ok"
+    braked = until(ask, "status", lambda text: "card on, brake on" in text.splitlines()[1])
+    until(ask, "status", lambda text: _t(text) > _t(braked) + 0.5)
+    assert ask("disable") == "ok"
+    until(ask, "status", lambda text: "card off, brake off" in text.splitlines()[0]
+          and "card off, brake on" in text.splitlines()[1])
     assert ask("stop").startswith("stopping")
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert "stopped from the console" in out
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
-    assert set(safe_frames(frames, Protocol(None, 2), 0)) == {1, 2}
+    protocol = Protocol(None, 2)
+    assert set(safe_frames(frames, protocol, 0)) == {1, 2}
+    # from the brake on, joint 2's card got 0 V only
+    brake = next(k for k, m in enumerate(frames) if protocol.node_of("command", m.arbitration_id) == 2
+                 and protocol.codec["command"].decode(m.data)[protocol.signal["brake_apply"]])
+    volts = [protocol.codec["voltage"].decode(m.data)[protocol.signal["voltage"]] for m in frames[brake:]
+             if protocol.node_of("voltage", m.arbitration_id) == 2]
+    assert volts and max(map(abs, volts)) == 0.0
 
 
 def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus):
