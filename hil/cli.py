@@ -5,8 +5,10 @@ emulate` plays the cards for another process, `hil console` attaches to a runnin
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
+import time
 from pathlib import Path
 
 from cosim.cli import UsageError, add_run_options, dispatch, execute_run, load_run
@@ -69,7 +71,7 @@ def cmd_run(args) -> int:
         if why:
             print(f"hil run: {why}", file=sys.stderr)
     args.realtime = True
-    held = {"trace": can.Logger(str(out / args.trace)), "cpu": cpu_times()}
+    held = {"trace": Trace(out / args.trace), "cpu": cpu_times()}
 
     def setup(components, sampler):
         for name in gateways:
@@ -111,6 +113,32 @@ def cmd_run(args) -> int:
             held["emulator"].stop()
         elif plant is not None:
             plant.terminate()
+
+
+class Trace:
+    """The CAN trace (.blf or .asc, python-can's writers): the frames in the order the gateway
+    saw them, timestamps that never go backwards, written out every second so that a killed run
+    loses at most its last second."""
+
+    def __init__(self, path: Path):
+        import can
+        self.writer = can.Logger(str(path))
+        self.last = 0.0
+        self.written = time.monotonic()
+
+    def __call__(self, msg) -> None:
+        if msg.timestamp < self.last:  # a reply stamped by its card before the gateway's last frame
+            msg = copy.copy(msg)
+            msg.timestamp = self.last
+        self.last = msg.timestamp
+        self.writer(msg)
+        if time.monotonic() - self.written >= 1.0:
+            self.written = time.monotonic()
+            getattr(self.writer, "_flush", lambda: None)()  # BLF: the container it holds
+            self.writer.file.flush()
+
+    def stop(self) -> None:
+        self.writer.stop()
 
 
 def _write_timing(path: Path, gateways, period: float) -> None:

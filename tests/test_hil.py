@@ -284,6 +284,14 @@ def test_hil_run_emulate_equals_cosim_run(hilwork, fmus):
     assert np.max(np.abs(res["joint1.Position"] - ref["joint1.Position"])) <= 1.01 * 2 * math.pi / (66 * 2000)
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     assert len(frames) >= 201 * 6
+    # python-can's reader: sent frames Tx, the cards' Rx, on one channel, in time order
+    protocol = Protocol(None, 2)
+    role = lambda m: next((r for r in ("request", "reply", "command", "voltage")  # noqa: E731
+                           if protocol.node_of(r, m.arbitration_id)), None)
+    assert {(role(m), m.is_rx) for m in frames} == {("request", False), ("command", False), ("voltage", False),
+                                                     ("reply", True)}
+    assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
+    assert len({m.channel for m in frames}) == 1
     for f in ("hil_timing.csv", "positions.png", "summary.txt", "run.json"):
         assert (hilwork / "out" / f).exists(), f
 
@@ -301,6 +309,21 @@ def test_hil_run_sigterm_gives_the_safe_state(hilwork):
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     assert set(safe_frames(frames, protocol, 0)) == {1, 2}
     assert len(Results.read_csv(csv)) > 50
+
+
+def test_a_killed_run_keeps_its_trace_but_the_last_second(hilwork):
+    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before."""
+    proc = hil_cli(hilwork, "--stop-time", "60")
+    csv = hilwork / "out" / "results.csv"
+    end = time.monotonic() + 60
+    while not (csv.exists() and csv.read_text().count("\n") > 300) and time.monotonic() < end:
+        time.sleep(0.1)
+    proc.kill()
+    proc.communicate(timeout=30)
+    rows = csv.read_text().count("\n") - 1
+    requests = sum(1 for m in can.BLFReader(str(hilwork / "out" / "can.blf"))
+                   if Protocol(None, 2).node_of("request", m.arbitration_id) == 1)
+    assert requests >= rows - 100 - 20, (requests, rows)  # a second of samples, and the CSV's 0.2 s
 
 
 def test_hil_run_fault_is_a_one_line_cause(hilwork):
