@@ -220,6 +220,24 @@ def cmd_emulate(args) -> int:
     return 1
 
 
+def cmd_dbc(args) -> int:
+    from .protocol import Protocol, per_node_dbc
+    text = per_node_dbc(Protocol(args.mapping), _nodes(args.nodes))
+    Path(args.out).write_text(text)
+    return 0
+
+
+def _nodes(text: str) -> list[int]:
+    """1..N, or a list 1,2,5."""
+    try:
+        if ".." in text:
+            lo, _, hi = text.partition("..")
+            return list(range(int(lo), int(hi) + 1))
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--nodes {text!r}: give 1..N or a list such as 1,2,5") from None
+
+
 def cmd_console(args) -> int:
     from .console import attach
     return attach(args.socket)
@@ -258,6 +276,12 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--watchdog", type=int, default=3, metavar="N",
                    help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)
+
+    d = sub.add_parser("dbc", help="the cards' DBC with per-node messages expanded, for cantools and analysers")
+    d.add_argument("--mapping", help="the cards' protocol (default: hil/aic.toml)")
+    d.add_argument("--nodes", required=True, help="the card nodes: 1..N or a list 1,2,5")
+    d.add_argument("-o", "--out", required=True, help="the DBC file to write")
+    d.set_defaults(func=cmd_dbc)
 
     c = sub.add_parser("console", help="attach to a running `hil run --console`")
     c.add_argument("socket", help="DIR/console.sock of the run")

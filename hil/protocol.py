@@ -108,7 +108,7 @@ class Protocol:
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise ProtocolError(f"{path}: {e}") from None
         self.path = path
-        dbc = path.parent / data.get("dbc", "aic.dbc")
+        dbc = self.dbc = path.parent / data.get("dbc", "aic.dbc")
         try:
             db = cantools.database.load_file(str(dbc))
         except FileNotFoundError:
@@ -159,3 +159,26 @@ def frame_bits(dlc: int) -> float:
     """Bits on the wire of a standard data frame with dlc bytes: 47 + 8 dlc (interframe
     space included), plus the worst-case stuff bits, (34 + 8 dlc - 1) / 4."""
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def per_node_dbc(protocol: Protocol, nodes) -> str:
+    """The protocol's DBC with every per-node message expanded for these nodes (Name_n at base
+    + n; the SYNC broadcast stays as it is), for tools that know no base + node convention:
+    `cantools decode`, a bus analyser."""
+    import copy
+
+    import cantools
+    db = cantools.database.load_file(str(protocol.dbc))
+    sync = protocol.codec["sync"].name if "sync" in protocol.codec else ROLES["sync"]
+    messages = []
+    for m in db.messages:
+        if m.name == sync:
+            messages.append(m)
+            continue
+        for n in nodes:
+            if not 1 <= n <= 127:
+                raise ProtocolError(f"node {n}: the nodes are 1 to 127")
+            c = copy.deepcopy(m)
+            c.frame_id, c.name = m.frame_id + n, f"{m.name}_{n}"
+            messages.append(c)
+    return cantools.database.Database(messages, db.nodes, db.buses, version=db.version).as_dbc_string()

@@ -697,3 +697,23 @@ def _settled(emulator, frames, extra_loop=False):
     assert emulator.settle(frames)[0] is None
     if extra_loop:
         time.sleep(3 * H)  # its loop wakes every period to look at the watchdog
+
+
+def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
+    """`hil dbc --nodes 1..2`: the DBC with SensorReply_1, SensorReply_2, ... at base + node;
+    cantools (not our codec) decodes every frame of a run's trace with it, and the encoder
+    counts it reads are the gateway's."""
+    import cantools
+    from hil.cli import main
+    out = tmp_path / "aic-nodes.dbc"
+    assert main(["dbc", "--nodes", "1..2", "-o", str(out)]) == 0
+    db = cantools.database.load_file(str(out))
+    assert db.get_message_by_name("SensorReply_2").frame_id == 0x182
+    res, gw, trace = hil_run(fmus, "per-node-dbc", 0.2)
+    decoded = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))
+               for m in trace]
+    replies = [v["Encoder"] for name, v in decoded if name == "SensorReply_2"]
+    count = 2 * math.pi / (111 * 2000)
+    assert len(replies) == 22  # 21 samples, and the safe state's
+    assert replies[20] == round(res["plant.q[2]"][-1] / count) and replies[20] != 0
+    assert main(["dbc", "--nodes", "1..x", "-o", str(out)]) == 2
