@@ -63,6 +63,8 @@ def cmd_run(args) -> int:
         raise UsageError("--fault injects faults into emulated cards: it needs --emulate")
     bus = {"interface": "virtual", "channel": f"robocosim-emulated-{os.getpid()}"} if args.emulate else \
         {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+    if args.bitrate:
+        bus["bitrate"] = args.bitrate
     for name in gateways:
         spec.components[name].parameters.update(bus)
     plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
@@ -199,7 +201,8 @@ def cmd_emulate(args) -> int:
             fmus = Path(args.fmus)
         plant = _plant(fmus)
         n = sum(1 for p in plant.ports if p.startswith("encoder["))
-        bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+        bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel), ("bitrate", args.bitrate))
+               if v}
         faults = Faults.parse(args.fault or [])
         if args.mapping and _profile(args.mapping) == "cia402":
             from .drive402 import Cia402Profile, Drive402Emulator
@@ -252,6 +255,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--interface", help="python-can interface (socketcan, pcan, udp_multicast, ...); "
                                        "default: python-can's configuration")
     r.add_argument("--channel", help="python-can channel (can0, ...)")
+    r.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's bitrate, 1 Mbit/s for the AIC cards)")
     r.add_argument("--emulate", action="store_true", help="emulated cards on a virtual bus, in this process")
     r.add_argument("--free-run", action="store_true", help="the emulated cards run on the wall clock")
     r.add_argument("--fault", action="append", help="inject a fault into the emulated cards: drop=P, "
@@ -268,7 +272,8 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--motors", help="drive data (default: <robot>.motors.toml)")
     e.add_argument("--fmus", help="folder with Plant_fmi2.fmu instead of --robot")
     e.add_argument("--interface", help="python-can interface (default: python-can's configuration)")
-    e.add_argument("--channel", help="python-can channel")
+    e.add_argument("--channel", help="python-can channel (udp_multicast: default 239.74.163.2, IPv4)")
+    e.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's)")
     e.add_argument("--mapping", help="the cards' protocol and nodes (default: hil/aic.toml)")
     e.add_argument("--period", type=float, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
@@ -290,7 +295,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))
+    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))  # BusConfigError too
 
 
 if __name__ == "__main__":

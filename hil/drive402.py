@@ -28,7 +28,7 @@ from canopen.profiles.p402 import State402
 
 from .emulator import CardEmulator
 from .gateway import Gateway, HilFault, Reading
-from .protocol import Joint, ProtocolError, frame_bits
+from .protocol import Joint, ProtocolError, frame_bits, open_bus
 
 BRAKE_BIT, INDEX_BIT, BRAKE_ON_BIT = 1 << 15, 1 << 15, 1 << 14
 LOCKSTEP_WAIT = 60.0  # s: in lockstep only a hang ends a wait
@@ -128,12 +128,8 @@ class Cia402Gateway(Gateway):
             self._arrived.notify_all()
 
     def _open(self) -> None:
-        import can
         from canopen.profiles.p402 import BaseNode402
-        try:
-            self.bus = can.Bus(**self.bus_config)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise HilFault(f"{self.name}: cannot open the CAN bus: {e}") from None
+        self.bus = self._open_bus()
         self.drives = []
         self._tpdo = {}
         self._arrived = threading.Condition()
@@ -253,10 +249,9 @@ class Drive402Emulator(CardEmulator):
             card.enable, card.brake, card.state = False, True, "SWITCH ON DISABLED"
 
     def start(self) -> "Drive402Emulator":
-        import can
         import canopen
         self.plant.initialize(self.t, self.period)
-        self.bus = can.Bus(**self.bus_options())
+        self.bus = open_bus(self.bus_options())
         self.network = _Network(self.bus, [], lambda: self._stamp_now() + (self._latency() if self.lockstep else 0.0),
                                 self._counted, self.bus_config.get("channel"))
         self.nodes = {}

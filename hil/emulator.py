@@ -25,7 +25,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .protocol import Protocol, frame_bits
+from .protocol import Protocol, frame_bits, open_bus
 
 WATCHDOG_PERIODS = 3
 
@@ -115,7 +115,8 @@ class CardEmulator:
 
     def bus_options(self) -> dict:
         """Lockstep stamps frames itself: the virtual bus must keep the stamps."""
-        return {**self.bus_config, "preserve_timestamps": True} if self.lockstep else self.bus_config
+        config = {"bitrate": int(self.protocol.bitrate), **self.bus_config}
+        return {**config, "preserve_timestamps": True} if self.lockstep else config
 
     def settle(self, sent: int, timeout: float = 60.0) -> tuple[str | None, int]:
         """Lockstep: wait until every one of the `sent` frames of the gateway was handled;
@@ -142,9 +143,8 @@ class CardEmulator:
         return self._stamp if self.lockstep and self._stamp is not None else time.time()
 
     def start(self) -> "CardEmulator":
-        import can
         self.plant.initialize(self.t, self.period)
-        self.bus = can.Bus(**self.bus_options())
+        self.bus = open_bus(self.bus_options())
         self._thread = threading.Thread(target=self._run, name="card-emulator", daemon=True)
         self._thread.start()
         return self

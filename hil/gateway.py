@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from cosim.component import Component, ComponentError, Port
 
 from .motion import StuckEncoder, bounds
-from .protocol import Protocol, ProtocolError, frame_bits
+from .protocol import BusConfigError, Protocol, ProtocolError, frame_bits, open_bus
 
 
 def _profile(mapping) -> str:
@@ -114,6 +114,7 @@ class Gateway(Component):
         self.values = {p.name: p.start for p in self.ports.values()}
         self.bus_config = {k: v for k, v in dict(interface=interface, channel=channel, **bus_options).items()
                            if v is not None}
+        self.bus_config.setdefault("bitrate", int(self.protocol.bitrate))  # the mapping's, unless given
         if not 0 < float(deadline) <= 10:  # beyond 1 only for unpaced runs (tests on a busy machine)
             raise ComponentError(f"{name}: deadline is a fraction of the period, in (0, 10], not {deadline!r}")
         self.deadline_fraction = float(deadline)
@@ -238,17 +239,19 @@ class Gateway(Component):
 
     # -- the card profile: the AIC cards (hil/aic.dbc); drive402.py is the CiA 402 one
     def _open(self) -> None:
-        import can
-        try:
-            self.bus = can.Bus(**self.bus_config)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise HilFault(f"{self.name}: cannot open the CAN bus {self.bus_config or '(python-can config)'}: {e}") from None
+        self.bus = self._open_bus()
         self.sequence = 0
         self.sent = [None] * self.n  # (enable, brake) last commanded per card
         self._commands(self._switches(), clear=True)
 
     def _close(self) -> None:
         self.bus.shutdown()
+
+    def _open_bus(self):
+        try:
+            return open_bus(self.bus_config)
+        except BusConfigError as e:
+            raise HilFault(f"{self.name}: {e}") from None
 
 
     def _read_cards(self, deadline: float) -> list[Reading]:

@@ -33,6 +33,38 @@ class ProtocolError(SystemFileError):
     input, as a bad system file is)."""
 
 
+class BusConfigError(ProtocolError):
+    """A CAN bus that cannot be opened as configured: the sentence says what to set or install."""
+
+
+#: udp_multicast's IPv4 group, for hosts without IPv6 multicast (python-can defaults to IPv6)
+UDP_GROUP = "239.74.163.2"
+
+
+def open_bus(config: dict):
+    """A python-can Bus from these keywords, else python-can's own configuration; what is
+    missing (an interface, a vendor library) said in one sentence."""
+    import can
+    import can.util
+    try:
+        interface = can.util.load_config(config=dict(config)).get("interface")
+    except can.CanInterfaceNotImplementedError as e:
+        if "None" in str(e):
+            raise BusConfigError("no CAN interface is set: give --interface (and --channel), the gateway's "
+                                 "`interface` parameter, or python-can's CAN_INTERFACE or ~/can.conf") from None
+        raise BusConfigError(f"{e}: python-can's interfaces are {', '.join(sorted(can.VALID_INTERFACES))}") from None
+    if interface == "udp_multicast" and "channel" not in config:
+        config = {**config, "channel": UDP_GROUP}
+    try:
+        return can.Bus(**config)
+    except (ImportError, NameError, AttributeError, can.CanInterfaceNotImplementedError) as e:
+        raise BusConfigError(f"the CAN interface {interface!r} cannot be used here ({type(e).__name__}: {e}): "
+                             "install its vendor driver and library (python-can's page of the interface says which)") from None
+    except (can.CanError, OSError, ValueError, TypeError) as e:
+        vendor = ": install its vendor library" if "librar" in str(e).lower() else ""
+        raise BusConfigError(f"cannot open the CAN bus {config or '(python-can configuration)'}: {e}{vendor}") from None
+
+
 @dataclass(frozen=True)
 class Signal:
     name: str

@@ -717,3 +717,35 @@ def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
     assert len(replies) == 22  # 21 samples, and the safe state's
     assert replies[20] == round(res["plant.q[2]"][-1] / count) and replies[20] != 0
     assert main(["dbc", "--nodes", "1..x", "-o", str(out)]) == 2
+
+
+def test_a_bus_that_cannot_open_says_what_to_set_or_install(monkeypatch, tmp_path):
+    """No interface anywhere, an interface whose vendor library is missing: one sentence each
+    (python-can's own errors are a NameError and 'Unknown interface type "None"')."""
+    from hil.protocol import BusConfigError, open_bus
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(BusConfigError, match="no CAN interface is set: give --interface"):
+        open_bus({})
+    try:
+        open_bus({"interface": "kvaser", "channel": 0}).shutdown()
+        pytest.skip("Kvaser's library is installed here")
+    except BusConfigError as e:
+        assert "'kvaser' cannot be used here" in str(e) and "install its vendor driver" in str(e)
+    from hil.cli import main
+    assert main(["emulate", "--fmus", str(tmp_path)]) == 2  # no Plant FMU there: refused, no traceback
+
+
+def test_the_mappings_bitrate_reaches_the_bus(monkeypatch):
+    """The gateway opens can.Bus with the mapping's bitrate (PCAN and Kvaser default to 500
+    kbit/s), unless it is given."""
+    opened = []
+    real = can.Bus
+    monkeypatch.setattr(can, "Bus", lambda **kw: opened.append(kw) or real(**kw))
+    for given, expected in (({}, 1_000_000), ({"bitrate": 250_000}, 250_000)):
+        gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=f"bitrate-{expected}", **given)
+        gw.initialize(0.0, H)
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        assert opened[-1]["bitrate"] == expected
