@@ -115,6 +115,10 @@ class Cia402Gateway(Gateway):
             raise HilFault(f"{self.name}: the emulated CiA 402 drives run on SYNC only")
         return self._attach(Drive402Emulator(plant, self.protocol, period, bus_config, **options), bus_config)
 
+    def cycle_bits(self) -> float:
+        """One SYNC, a TPDO1 (6 bytes) and an RPDO1 (4 bytes) per drive."""
+        return frame_bits(0) + self.n * (frame_bits(6) + frame_bits(4))
+
     def _clock(self) -> float:
         self.stamped = time.time()  # the last frame sent: the SYNC's, read after it went
         return self.stamped

@@ -178,7 +178,24 @@ class Gateway(Component):
         self._codec = 0.0
         self.frames_sent = self.frames_received = 0
         self.requested = {}  # node (0: a broadcast) -> timestamp of the last request
+        self._fits(step)
         self._open()
+
+    def cycle_bits(self) -> float:
+        """Bits on the wire per cycle: the requests (or one SYNC), a reply and a voltage per card."""
+        c = self.protocol.codec
+        request = frame_bits(c["sync"].length) if self.protocol.sync else self.n * frame_bits(c["request"].length)
+        return request + self.n * (frame_bits(c["reply"].length) + frame_bits(c["voltage"].length))
+
+    def _fits(self, period: float) -> None:
+        """Refused before the run: a cycle's frames that do not fit the period at the bitrate
+        (a virtual bus would carry them anyway)."""
+        wire = self.cycle_bits() / self.protocol.bitrate
+        if wire > period:
+            raise HilFault(f"{self.name}: {self.n} cards need {wire * 1e6:.0f} us of the bus per cycle at "
+                           f"{self.protocol.bitrate / 1e6:g} Mbit/s, {100 * wire / period:.0f} % of the "
+                           f"{period * 1e3:g} ms period: a longer period, a higher bitrate"
+                           f"{' or sync = true in the mapping' if not self.protocol.sync else ''}")
 
     def reader(self, names):
         for n in names:

@@ -749,3 +749,21 @@ def test_the_mappings_bitrate_reaches_the_bus(monkeypatch):
         gw.safe_timeout = 0.0
         gw.terminate()
         assert opened[-1]["bitrate"] == expected
+
+
+@pytest.mark.parametrize("cards, period, fits", [(7, 0.001, False), (7, 0.01, True), (2, 0.001, True)])
+def test_frames_that_do_not_fit_the_period_are_refused_before_the_run(cards, period, fits):
+    """7 AIC cards at 1 ms need 7 x (request + reply + voltage) = 1785 bits, 178 % of 1 Mbit/s
+    (frame_bits: 47 + 8 dlc bits and the worst-case stuff bits): refused before any frame."""
+    urdf = ROOT / "examples" / ("arm7/arm7.urdf" if cards == 7 else "janus/janus.urdf")
+    gw = Gateway("plant", str(urdf), interface="virtual", channel=f"fit-{cards}-{period}")
+    assert gw.cycle_bits() == cards * (frame_bits(1) + frame_bits(6) + frame_bits(2))
+    if fits:
+        gw.initialize(0.0, period)
+        gw.safe_timeout = 0.0
+        gw.terminate()
+    else:
+        with pytest.raises(hil.HilFault, match=r"7 cards need 1785 us of the bus per cycle at 1 Mbit/s, 178 % of "
+                                               r"the 1 ms period"):
+            gw.initialize(0.0, period)
+        assert gw.bus is None
