@@ -173,6 +173,11 @@ def _summary(g, period: float, steal) -> str:
             f"{np.percentile(reply, 99):.0f} us, max {reply.max():.0f} us; gateway encode+decode p50 "
             f"{np.median(codec):.0f} us for {g.n} cards; bus load {np.median(load):.1f} % at "
             f"{g.protocol.bitrate / 1e6:g} Mbit/s; {st.stale} stale replies")
+    if st.error_frames:
+        from .protocol import BUS_STATES
+        text += f"; {st.error_frames} error frames, the bus at worst {BUS_STATES[st.bus_state]}"
+        if st.counters:
+            text += f" (error counters: transmit {st.counters[0]}, receive {st.counters[1]})"
     if st.stalls:
         text += (f"; {len(st.stalls)} host stalls (the replies on time, the gateway up to "
                  f"{max(st.stalls) * 1e3:.1f} ms past its deadline)")

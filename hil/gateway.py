@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from cosim.component import Component, ComponentError, Port
 
 from .motion import StuckEncoder, bounds
-from .protocol import BusConfigError, Protocol, ProtocolError, frame_bits, open_bus
+from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
 
 
 def _profile(mapping) -> str:
@@ -89,6 +89,9 @@ class CycleStats:
     bits: list = field(default_factory=list)
     stale: int = 0
     stalls: list = field(default_factory=list)  # s past the deadline, with the replies on time
+    error_frames: int = 0
+    bus_state: int = 0           # the worst seen, an index in protocol.BUS_STATES
+    counters: tuple | None = None  # the last (transmit, receive) error counters an error frame gave
 
 
 class Gateway(Component):
@@ -381,7 +384,8 @@ class Gateway(Component):
         p = self.protocol
         self._trace(msg)
         if msg.is_error_frame:
-            raise HilFault(f"{self.name}: error frame on the bus")
+            self._error_frame(msg)
+            return
         node = p.node_of("reply", msg.arbitration_id)
         if node not in want:
             return
@@ -400,6 +404,18 @@ class Gateway(Component):
             late[node] = lag
         else:
             replies[node] = reply
+
+    def _error_frame(self, msg) -> None:
+        """Counted, the bus state and error counters kept; only bus-off stops the loop (a
+        warning or error passive still carries the frames, and a lost reply stops it anyway)."""
+        e = decode_error(msg)
+        st = self.stats
+        st.error_frames += 1
+        st.bus_state = max(st.bus_state, e.state)
+        if e.counters:
+            st.counters = e.counters
+        if e.state == 3:
+            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
 
     def _no_reply(self, missing, want, late, stall) -> str:
         """Which cards did not answer in time, and what to raise if they are just slow."""

@@ -214,3 +214,36 @@ def per_node_dbc(protocol: Protocol, nodes) -> str:
             c.frame_id, c.name = m.frame_id + n, f"{m.name}_{n}"
             messages.append(c)
     return cantools.database.Database(messages, db.nodes, db.buses, version=db.version).as_dbc_string()
+
+
+#: SocketCAN's error frame (linux/can/error.h): the class bits of the identifier, and data[1]'s
+#: controller status bits
+ERR_TX_TIMEOUT, ERR_CRTL, ERR_PROT, ERR_ACK, ERR_BUSOFF, ERR_BUSERROR, ERR_CNT = \
+    0x001, 0x004, 0x008, 0x020, 0x040, 0x080, 0x200
+CTRL_WARNING, CTRL_PASSIVE = 0x04 | 0x08, 0x10 | 0x20
+BUS_STATES = ("active", "warning", "passive", "bus-off")
+
+
+@dataclass
+class ErrorFrame:
+    state: int                 # index in BUS_STATES: what the frame says of the controller
+    what: str                  # its classes, in words
+    counters: tuple | None     # (transmit, receive) error counters, if it carries them
+
+
+def decode_error(msg) -> ErrorFrame:
+    """A SocketCAN error frame: bus-off, error passive, warning or just an error on the bus."""
+    cls, data = msg.arbitration_id, bytes(msg.data) + bytes(8)
+    words = [w for bit, w in ((ERR_TX_TIMEOUT, "transmit timeout"), (ERR_PROT, "protocol violation"),
+                              (ERR_ACK, "no acknowledge"), (ERR_BUSERROR, "bus error"), (ERR_BUSOFF, "bus off"))
+             if cls & bit]
+    state = 0
+    if cls & ERR_CRTL:
+        if data[1] & CTRL_PASSIVE:
+            state, words = 2, words + ["error passive"]
+        elif data[1] & CTRL_WARNING:
+            state, words = 1, words + ["error warning"]
+    if cls & ERR_BUSOFF:
+        state = 3
+    counters = (data[6], data[7]) if cls & ERR_CNT else None
+    return ErrorFrame(state, ", ".join(words) or f"error class 0x{cls:03x}", counters)

@@ -767,3 +767,30 @@ def test_frames_that_do_not_fit_the_period_are_refused_before_the_run(cards, per
                                                r"the 1 ms period"):
             gw.initialize(0.0, period)
         assert gw.bus is None
+
+
+def test_error_frames_are_decoded_and_only_bus_off_stops_the_loop():
+    """SocketCAN's error frames (linux/can/error.h: CAN_ERR_CRTL 0x004 with data[1]
+    CAN_ERR_CRTL_TX_WARNING 0x08, CAN_ERR_CNT 0x200 with the counters in data[6..7];
+    CAN_ERR_BUSOFF 0x040): a warning is counted with the counters and the loop goes on, bus-off
+    stops it in one sentence."""
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="error-frames",
+                 preserve_timestamps=True)
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, 1e-4, 0.0)
+    read = gw.reader(["encoder[1]"])
+    try:
+        read()
+        cards.send(can.Message(is_error_frame=True, arbitration_id=0x004 | 0x200,
+                               data=[0, 0x08, 0, 0, 0, 0, 97, 3], is_extended_id=False))
+        gw._stale = True
+        read()
+        assert (gw.stats.error_frames, gw.stats.bus_state, gw.stats.counters) == (1, 1, (97, 3))
+        cards.send(can.Message(is_error_frame=True, arbitration_id=0x040, data=[0] * 8, is_extended_id=False))
+        gw._stale = True
+        with pytest.raises(hil.HilFault, match=r"^plant: the CAN controller is bus-off \(bus off\)$"):
+            read()
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        cards.shutdown()
