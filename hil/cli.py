@@ -46,7 +46,6 @@ def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
 
 
 def cmd_run(args) -> int:
-    import can
     from cosim.timing import cpu_times, steal_fraction
 
     from .console import Console
