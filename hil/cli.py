@@ -227,6 +227,31 @@ def cmd_emulate(args) -> int:
     return 1
 
 
+def cmd_replay(args) -> int:
+    """The system's controller against the trace's sensor replies; exit 1 if its voltages differ."""
+    from .replay import compare
+    if not Path(args.trace).is_file():
+        raise UsageError(f"{args.trace}: no such trace")
+    spec, sc, stop, out = load_run(args)
+    gateways = _gateways(spec)
+    if not gateways:
+        raise UsageError(f"{args.system} has no hil.gateway component to replay")
+    for name in gateways:
+        spec.components[name].python = "hil.replay:ReplayGateway"
+        spec.components[name].parameters["trace"] = str(Path(args.trace).resolve())
+    args.realtime = False
+    held = {}
+
+    def setup(components, sampler):
+        held["gateway"] = components[gateways[0]]
+    status = execute_run(args, spec, sc, stop, out, setup)
+    if "gateway" not in held or status:
+        return status
+    result = compare(held["gateway"])
+    print(f"hil replay: {result}")
+    return 0 if result.first is None else 1
+
+
 def cmd_dbc(args) -> int:
     from .protocol import Protocol, per_node_dbc
     text = per_node_dbc(Protocol(args.mapping), _nodes(args.nodes))
@@ -285,6 +310,11 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--watchdog", type=int, default=3, metavar="N",
                    help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)
+
+    y = sub.add_parser("replay", help="re-run the controller offline against a recorded trace's sensor replies")
+    y.add_argument("trace", help="the run's can.blf or can.asc")
+    add_run_options(y)
+    y.set_defaults(func=cmd_replay)
 
     d = sub.add_parser("dbc", help="the cards' DBC with per-node messages expanded, for cantools and analysers")
     d.add_argument("--mapping", help="the cards' protocol (default: hil/aic.toml)")

@@ -794,3 +794,25 @@ def test_error_frames_are_decoded_and_only_bus_off_stops_the_loop():
         gw.safe_timeout = 0.0
         gw.terminate()
         cards.shutdown()
+
+
+def test_hil_replay_reproduces_a_recorded_runs_voltages(hilwork):
+    """`hil replay`: the controller re-run against the sensor replies of a `hil run --emulate`
+    trace (read with python-can's reader) gives the recorded voltages to the frames' 1 mV; a
+    changed controller is found, with the first sample that differs."""
+    proc = hil_cli(hilwork, "--stop-time", "2", "--scenario", str(hilwork / "table2.toml"))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+
+    def replay(*extra):
+        return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(hilwork / "out" / "can.blf"),
+                               str(hilwork / "pid-hil.toml"), "--scenario", str(hilwork / "table2.toml"),
+                               "--stop-time", "2", *extra], capture_output=True, text=True, env=env, cwd=hilwork)
+    same = replay("--out", str(hilwork / "replay"))
+    assert same.returncode == 0, same.stderr
+    # 201 samples, the last without a step: 200 voltage sets
+    assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
+    changed = replay("--out", str(hilwork / "replay-kp"), "--start-values", "pid2.Kp=80")
+    assert changed.returncode == 1, changed.stderr
+    assert "the voltages differ from the recorded ones from sample" in changed.stdout

@@ -1,0 +1,111 @@
+"""`hil replay TRACE SYSTEM`: the controller re-run offline against the sensor replies of a
+recorded run (its .blf or .asc trace), its voltages compared with the recorded ones sample by
+sample, so that a controller change can be regression-tested against a hardware log.
+
+The gateway is swapped for a ReplayGateway: the same conversion of the cards' replies into q,
+qd and the index (and the same fault checks), but cycle k's replies come from the trace, and
+the voltages the controller computes are kept instead of sent. Cycle k of the trace starts at
+a request (or SYNC) with a new sequence number; its replies are the ones with that sequence,
+its voltages the first VoltageSet per card after them (the safe state's come later).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .gateway import Gateway, HilFault, Reading
+
+
+@dataclass
+class Recording:
+    replies: list = field(default_factory=list)   # per cycle: node -> Reading
+    voltages: list = field(default_factory=list)  # per cycle: node -> volts, as on the wire
+
+
+def read_trace(path, protocol) -> Recording:
+    """The cycles of an AIC trace, read with python-can's reader."""
+    import can
+    p, s = protocol, protocol.signal
+    rec, sequence = Recording(), None
+    for msg in can.LogReader(str(path)):
+        if msg.is_error_frame:
+            continue
+        fid = msg.arbitration_id
+        role = next((r for r in ("sync", "request", "reply", "voltage") if r in p.codec and
+                     (fid == p.frame_id("sync", 0) if r == "sync" else p.node_of(r, fid) is not None)), None)
+        if role in ("sync", "request"):
+            seq = p.codec[role].decode(msg.data)[s["sequence"]]
+            if seq != sequence:
+                sequence = seq
+                rec.replies.append({})
+                rec.voltages.append({})
+        elif role == "reply" and rec.replies:
+            r = p.codec["reply"].decode(msg.data)
+            if r[s["sequence"]] == sequence:
+                rec.replies[-1][p.node_of("reply", fid)] = Reading(
+                    int(r[s["encoder"]]), bool(r[s["index"]]), bool(r[s["actuator_on"]]), bool(r[s["brake_on"]]),
+                    bool(r.get(s["fault"])), bool(r.get(s["watchdog"])))
+        elif role == "voltage" and rec.voltages:
+            rec.voltages[-1].setdefault(p.node_of("voltage", fid), p.codec["voltage"].decode(msg.data)[s["voltage"]])
+    return rec
+
+
+class ReplayGateway(Gateway):
+    """The gateway's ports and conversions, the cards played back from a trace."""
+
+    def __init__(self, name, robot, trace=None, **options):
+        super().__init__(name, robot, **options)
+        if trace is None:
+            raise HilFault(f"{name}: a replay needs the trace")
+        self.trace = trace
+        self.computed = []  # per cycle: node -> volts as they would go on the wire
+
+    def _fits(self, period: float) -> None:
+        pass  # no bus
+
+    def _open(self) -> None:
+        self.recording = read_trace(self.trace, self.protocol)
+        self.cycle = 0
+
+    def _read_cards(self, deadline: float) -> list[Reading]:
+        if self.cycle >= len(self.recording.replies):
+            raise HilFault(f"{self.name}: the trace ends after {self.cycle} cycles")
+        got = self.recording.replies[self.cycle]
+        missing = [j.node for j in self.protocol.joints if j.node not in got]
+        if missing:
+            raise HilFault(f"{self.name}: the trace has no reply from card {missing[0]} in cycle {self.cycle}")
+        return [got[j.node] for j in self.protocol.joints]
+
+    def _write_cards(self, volts, switches) -> None:
+        codec, s = self.protocol.codec["voltage"], self.protocol.signal["voltage"]
+        self.computed.append({j.node: codec.decode(codec.encode({s: j.polarity * v}))[s]  # the frame's resolution
+                              for j, v in zip(self.protocol.joints, volts)})
+        self.cycle += 1
+
+    def terminate(self) -> None:
+        pass  # no cards to make safe
+
+
+@dataclass
+class Comparison:
+    samples: int
+    max_difference: float    # V
+    first: int | None        # the first sample whose voltages differ, if any
+    resolution: float        # V: the voltage frames'
+
+    def __str__(self) -> str:
+        head = f"{self.samples} samples, max difference {self.max_difference:.4g} V"
+        if self.first is None:
+            return f"{head}: the voltages equal the recorded ones to the frames' resolution ({self.resolution:g} V)"
+        return f"{head}: the voltages differ from the recorded ones from sample {self.first} on"
+
+
+def compare(gateway: ReplayGateway) -> Comparison:
+    """The computed voltages against the recorded ones, sample by sample."""
+    v = gateway.protocol.codec["voltage"].signals[gateway.protocol.signal["voltage"]]
+    worst, first = 0.0, None
+    for k, (mine, theirs) in enumerate(zip(gateway.computed, gateway.recording.voltages)):
+        diff = max((abs(mine[n] - theirs[n]) for n in mine if n in theirs), default=0.0)
+        worst = max(worst, diff)
+        if first is None and diff > v.scale / 2:
+            first = k
+    return Comparison(min(len(gateway.computed), len(gateway.recording.voltages)), worst, first, v.scale)
