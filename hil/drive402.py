@@ -2,7 +2,8 @@
 
 Gateway side: each joint's drive is a canopen BaseNode402 whose PDOs come from the EDS. Before
 the first sample the CiA 402 state machine brings every drive to OPERATION ENABLED (canopen's
-transitions, over SDO); then per cycle the gateway sends SYNC, every drive answers with TPDO1
+transitions, over SDO) and an NMT start puts it in OPERATIONAL (CiA 301: no PDO before); then
+per cycle the gateway sends SYNC, every drive answers with TPDO1
 (statusword, position actual in encoder counts), and after the controller the gateway sends
 RPDO1 (controlword, target voltage in mV): two frames per joint and one SYNC per cycle.
 Disable and brake are the controlword's: "disable voltage" (0x00) switches the power stage off,
@@ -160,6 +161,8 @@ class Cia402Gateway(Gateway):
                                    f"OPERATION ENABLED: {e}") from None
         finally:
             quiet.setLevel(level)
+        for node in self.drives:  # CiA 301: PDOs flow only in OPERATIONAL
+            self._transmit(lambda node=node: setattr(node.nmt, "state", "OPERATIONAL"), f"NMT start to drive {node.id}")
 
     def _close(self) -> None:
         self.network.disconnect()

@@ -816,3 +816,25 @@ def test_hil_replay_reproduces_a_recorded_runs_voltages(hilwork):
     changed = replay("--out", str(hilwork / "replay-kp"), "--start-values", "pid2.Kp=80")
     assert changed.returncode == 1, changed.stderr
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
+
+
+def test_the_cia402_master_starts_a_standard_drive_by_nmt():
+    """Against drives written from CiA 402's state table and CiA 301's NMT (tests/drive402_model.py,
+    not the emulator): the gateway walks each to OPERATION ENABLED and starts it by NMT, for
+    PDOs flow only in OPERATIONAL; then a SYNC gets every drive's TPDO."""
+    import canopen
+    from drive402_model import Drive
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    network = canopen.Network(can.Bus(interface="virtual", channel="cia402-model"))
+    network.connect()
+    drives = [Drive(network, n, str(profile.eds), position=1000 * n) for n in (1, 2)]
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="cia402-model",
+                 mapping=CIA402, deadline=10.0)  # no lockstep with these drives: a long deadline
+    try:
+        gw.initialize(0.0, 0.1)
+        assert [d.state for d in drives] == ["OPERATION ENABLED"] * 2
+        assert gw.reader(["encoder[1]", "encoder[2]"])() == [1000, 2000]
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        network.disconnect()
