@@ -195,6 +195,14 @@ class Cia402Gateway(Gateway):
         self._codec += time.perf_counter() - c0
         return readings
 
+    def _fault_detail(self, j: int) -> str:
+        """The drive's last EMCY (CiA 301: error code, error register), as canopen decoded it."""
+        log = self.drives[j].emcy.log
+        if not log:
+            return ""
+        e = log[-1]
+        return f": EMCY 0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}"
+
     def _wait_tpdos(self, want, deadline: float) -> dict:
         """The TPDOs of this SYNC: until the deadline on the host's clock, or in lockstep until
         the emulator has answered and every frame it sent has been received."""

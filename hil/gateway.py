@@ -443,7 +443,8 @@ class Gateway(Component):
             self.status[j] = r
             if r.fault or r.watchdog:
                 what = "a tripped watchdog" if r.watchdog else "a fault"
-                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}")
+                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}"
+                               f"{self._fault_detail(j)}")
             count = r.count
             if self.counts[j] is None:
                 delta, self.unwrapped[j] = 0, count
@@ -468,6 +469,10 @@ class Gateway(Component):
                 f"encoder[{j + 1}]": count, f"index[{j + 1}]": r.index,
                 f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
+
+    def _fault_detail(self, j: int) -> str:
+        """What the card says of its fault, beyond its status bits (nothing, for the AIC cards)."""
+        return ""
 
     def _stuck(self, j: int, delta: int, q: float, reading: Reading) -> None:
         """An encoder that does not count where the motor's model says the free joint must have

@@ -74,6 +74,14 @@ class Drive:
         self.transitions.append(transition)
         self.node.sdo[0x6041].raw = STATES[state][1]
 
+    def fault(self, code: int) -> None:
+        """A fault: transition 13 (FAULT REACTION ACTIVE), then 14 (FAULT), with its EMCY
+        (CiA 301: the error code, the error register's generic bit) and 0x603F."""
+        self._set("FAULT REACTION ACTIVE", 13)
+        self.node.sdo[0x603F].raw = code
+        self.node.emcy.send(code, 0x01)
+        self._set("FAULT", 14)
+
     def _on_write(self, index, subindex, od, data):
         if index == 0x6040:
             cw = int.from_bytes(data[:2], "little")

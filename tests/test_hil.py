@@ -833,7 +833,36 @@ def test_the_cia402_master_starts_a_standard_drive_by_nmt():
     try:
         gw.initialize(0.0, 0.1)
         assert [d.state for d in drives] == ["OPERATION ENABLED"] * 2
-        assert gw.reader(["encoder[1]", "encoder[2]"])() == [1000, 2000]
+        read = gw.reader(["encoder[1]", "encoder[2]"])
+        assert read() == [1000, 2000]
+        # a fault at drive 2: the message says its EMCY code, as CiA 301 sends it
+        drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
+        gw._stale = True
+        with pytest.raises(hil.HilFault, match=r"card 2 \(joint 2\) reports a fault: EMCY 0x8611 .*error register 0x01"):
+            read()
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        network.disconnect()
+
+
+def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset():
+    """A drive found in FAULT (CiA 402 transitions 13, 14) is brought back by a fault reset
+    (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
+    import canopen
+    from drive402_model import Drive
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    network = canopen.Network(can.Bus(interface="virtual", channel="cia402-fault"))
+    network.connect()
+    drives = [Drive(network, n, str(profile.eds)) for n in (1, 2)]
+    drives[0].fault(0x5530)
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="cia402-fault",
+                 mapping=CIA402, deadline=10.0)
+    try:
+        gw.initialize(0.0, 0.1)
+        walked = drives[0].transitions
+        assert drives[0].state == "OPERATION ENABLED" and 15 in walked
+        assert walked[walked.index(15):] in ([15, 2, 3, 4], [15, 2, "3+4"]), walked
     finally:
         gw.safe_timeout = 0.0
         gw.terminate()
