@@ -5,8 +5,10 @@ emulate` plays the cards for another process, `hil console` attaches to a runnin
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import sys
+import time
 from pathlib import Path
 
 from cosim.cli import UsageError, add_run_options, dispatch, execute_run, load_run
@@ -44,7 +46,6 @@ def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
 
 
 def cmd_run(args) -> int:
-    import can
     from cosim.timing import cpu_times, steal_fraction
 
     from .console import Console
@@ -61,6 +62,8 @@ def cmd_run(args) -> int:
         raise UsageError("--fault injects faults into emulated cards: it needs --emulate")
     bus = {"interface": "virtual", "channel": f"robocosim-emulated-{os.getpid()}"} if args.emulate else \
         {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+    if args.bitrate:
+        bus["bitrate"] = args.bitrate
     for name in gateways:
         spec.components[name].parameters.update(bus)
     plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
@@ -69,7 +72,7 @@ def cmd_run(args) -> int:
         if why:
             print(f"hil run: {why}", file=sys.stderr)
     args.realtime = True
-    held = {"trace": can.Logger(str(out / args.trace)), "cpu": cpu_times()}
+    held = {"trace": Trace(out / args.trace), "cpu": cpu_times()}
 
     def setup(components, sampler):
         for name in gateways:
@@ -113,6 +116,32 @@ def cmd_run(args) -> int:
             plant.terminate()
 
 
+class Trace:
+    """The CAN trace (.blf or .asc, python-can's writers): the frames in the order the gateway
+    saw them, timestamps that never go backwards, written out every second so that a killed run
+    loses at most its last second."""
+
+    def __init__(self, path: Path):
+        import can
+        self.writer = can.Logger(str(path))
+        self.last = 0.0
+        self.written = time.monotonic()
+
+    def __call__(self, msg) -> None:
+        if msg.timestamp < self.last:  # a reply stamped by its card before the gateway's last frame
+            msg = copy.copy(msg)
+            msg.timestamp = self.last
+        self.last = msg.timestamp
+        self.writer(msg)
+        if time.monotonic() - self.written >= 1.0:
+            self.written = time.monotonic()
+            getattr(self.writer, "_flush", lambda: None)()  # BLF: the container it holds
+            self.writer.file.flush()
+
+    def stop(self) -> None:
+        self.writer.stop()
+
+
 def _write_timing(path: Path, gateways, period: float) -> None:
     import numpy as np
     cols, names = [], []
@@ -143,6 +172,14 @@ def _summary(g, period: float, steal) -> str:
             f"{np.percentile(reply, 99):.0f} us, max {reply.max():.0f} us; gateway encode+decode p50 "
             f"{np.median(codec):.0f} us for {g.n} cards; bus load {np.median(load):.1f} % at "
             f"{g.protocol.bitrate / 1e6:g} Mbit/s; {st.stale} stale replies")
+    if st.error_frames:
+        from .protocol import BUS_STATES
+        text += f"; {st.error_frames} error frames, the bus at worst {BUS_STATES[st.bus_state]}"
+        if st.counters:
+            text += f" (error counters: transmit {st.counters[0]}, receive {st.counters[1]})"
+    if st.stalls:
+        text += (f"; {len(st.stalls)} host stalls (the replies on time, the gateway up to "
+                 f"{max(st.stalls) * 1e3:.1f} ms past its deadline)")
     if st.compute:
         compute = np.array(st.compute) * 1e6
         text += f"; last reply -> voltages out p50 {np.median(compute):.0f} us"
@@ -168,15 +205,18 @@ def cmd_emulate(args) -> int:
             fmus = Path(args.fmus)
         plant = _plant(fmus)
         n = sum(1 for p in plant.ports if p.startswith("encoder["))
-        bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
+        bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel), ("bitrate", args.bitrate))
+               if v}
         faults = Faults.parse(args.fault or [])
         if args.mapping and _profile(args.mapping) == "cia402":
             from .drive402 import Cia402Profile, Drive402Emulator
             protocol = Cia402Profile.load(args.mapping, n)
-            emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults)
+            emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults, watchdog=args.watchdog)
         else:
             protocol = Protocol(args.mapping, n)
-            emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run, faults=faults)
+            emulator = CardEmulator(plant, protocol, args.period, bus, free_run=args.free_run, faults=faults,
+                                    watchdog=args.watchdog)
+        emulator.on_trip = lambda text: print(f"hil emulate: {text}", flush=True)
         with emulator:
             print(f"hil emulate: {n} cards (nodes {', '.join(str(j.node) for j in protocol.joints)}) on "
                   f"{bus or 'python-can config'}, {'free-running' if args.free_run else 'synchronous'} "
@@ -185,6 +225,49 @@ def cmd_emulate(args) -> int:
                 time.sleep(0.2)
     print(f"hil emulate: {emulator.error}", file=sys.stderr)
     return 1
+
+
+def cmd_replay(args) -> int:
+    """The system's controller against the trace's sensor replies; exit 1 if its voltages differ."""
+    from .replay import compare
+    if not Path(args.trace).is_file():
+        raise UsageError(f"{args.trace}: no such trace")
+    spec, sc, stop, out = load_run(args)
+    gateways = _gateways(spec)
+    if not gateways:
+        raise UsageError(f"{args.system} has no hil.gateway component to replay")
+    for name in gateways:
+        spec.components[name].python = "hil.replay:ReplayGateway"
+        spec.components[name].parameters["trace"] = str(Path(args.trace).resolve())
+    args.realtime = False
+    held = {}
+
+    def setup(components, sampler):
+        held["gateway"] = components[gateways[0]]
+    status = execute_run(args, spec, sc, stop, out, setup)
+    if "gateway" not in held or status:
+        return status
+    result = compare(held["gateway"])
+    print(f"hil replay: {result}")
+    return 0 if result.first is None else 1
+
+
+def cmd_dbc(args) -> int:
+    from .protocol import Protocol, per_node_dbc
+    text = per_node_dbc(Protocol(args.mapping), _nodes(args.nodes))
+    Path(args.out).write_text(text)
+    return 0
+
+
+def _nodes(text: str) -> list[int]:
+    """1..N, or a list 1,2,5."""
+    try:
+        if ".." in text:
+            lo, _, hi = text.partition("..")
+            return list(range(int(lo), int(hi) + 1))
+        return [int(x) for x in text.split(",")]
+    except ValueError:
+        raise UsageError(f"--nodes {text!r}: give 1..N or a list such as 1,2,5") from None
 
 
 def cmd_console(args) -> int:
@@ -201,6 +284,7 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--interface", help="python-can interface (socketcan, pcan, udp_multicast, ...); "
                                        "default: python-can's configuration")
     r.add_argument("--channel", help="python-can channel (can0, ...)")
+    r.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's bitrate, 1 Mbit/s for the AIC cards)")
     r.add_argument("--emulate", action="store_true", help="emulated cards on a virtual bus, in this process")
     r.add_argument("--free-run", action="store_true", help="the emulated cards run on the wall clock")
     r.add_argument("--fault", action="append", help="inject a fault into the emulated cards: drop=P, "
@@ -217,12 +301,26 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--motors", help="drive data (default: <robot>.motors.toml)")
     e.add_argument("--fmus", help="folder with Plant_fmi2.fmu instead of --robot")
     e.add_argument("--interface", help="python-can interface (default: python-can's configuration)")
-    e.add_argument("--channel", help="python-can channel")
+    e.add_argument("--channel", help="python-can channel (udp_multicast: default 239.74.163.2, IPv4)")
+    e.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's)")
     e.add_argument("--mapping", help="the cards' protocol and nodes (default: hil/aic.toml)")
     e.add_argument("--period", type=float, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
     e.add_argument("--fault", action="append", help="as for hil run")
+    e.add_argument("--watchdog", type=int, default=3, metavar="N",
+                   help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)
+
+    y = sub.add_parser("replay", help="re-run the controller offline against a recorded trace's sensor replies")
+    y.add_argument("trace", help="the run's can.blf or can.asc")
+    add_run_options(y)
+    y.set_defaults(func=cmd_replay)
+
+    d = sub.add_parser("dbc", help="the cards' DBC with per-node messages expanded, for cantools and analysers")
+    d.add_argument("--mapping", help="the cards' protocol (default: hil/aic.toml)")
+    d.add_argument("--nodes", required=True, help="the card nodes: 1..N or a list 1,2,5")
+    d.add_argument("-o", "--out", required=True, help="the DBC file to write")
+    d.set_defaults(func=cmd_dbc)
 
     c = sub.add_parser("console", help="attach to a running `hil run --console`")
     c.add_argument("socket", help="DIR/console.sock of the run")
@@ -231,7 +329,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))
+    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))  # BusConfigError too
 
 
 if __name__ == "__main__":

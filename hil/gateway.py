@@ -12,8 +12,8 @@ model, G Kt (v - Kb G qd) / R.
 
 Any fault -- a reply missing past the deadline, a bus error, a card reporting a fault or a
 tripped watchdog, a non-finite voltage, an encoder jump no joint can make in one period, an
-encoder that does not count under half the motor's voltage or more for stall_time, a joint
-past its soft limit -- raises HilFault. Whatever ends a run (a fault, an exception in any
+encoder that does not count where the motor's model says the joint must have turned
+(hil/motion.py), a joint past its soft limit -- raises HilFault. Whatever ends a run (a fault, an exception in any
 component, Ctrl-C, SIGTERM, the end) ends in `terminate`, which puts every card in the safe
 state at once: power stage off and brake on, repeated until the cards' status confirms it or
 `safe_timeout` passes.
@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 
 from cosim.component import Component, ComponentError, Port
 
-from .protocol import Protocol, frame_bits
+from .motion import StuckEncoder, bounds
+from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
 
 
 def _profile(mapping) -> str:
@@ -43,10 +44,19 @@ def _profile(mapping) -> str:
 
 #: s the cards have to answer the first request of a run
 STARTUP_GRACE = 1.0
+#: rad from an end stop within which a joint pushed towards it may rightly not turn
+STOP_MARGIN = 0.02
 
 
 class HilFault(ComponentError):
     """A fault on the bus or at a card: the robot goes to the safe state."""
+
+
+def _stamp(msg) -> float:
+    """A received frame's timestamp on the host's clock: the interface's, unless its clock is
+    not the host's (then now)."""
+    now = time.time()
+    return msg.timestamp if abs(msg.timestamp - now) < 3600 else now
 
 
 def plant_ports(n: int) -> list[Port]:
@@ -78,6 +88,10 @@ class CycleStats:
     codec: list = field(default_factory=list)
     bits: list = field(default_factory=list)
     stale: int = 0
+    stalls: list = field(default_factory=list)  # s past the deadline, with the replies on time
+    error_frames: int = 0
+    bus_state: int = 0           # the worst seen, an index in protocol.BUS_STATES
+    counters: tuple | None = None  # the last (transmit, receive) error counters an error frame gave
 
 
 class Gateway(Component):
@@ -93,7 +107,7 @@ class Gateway(Component):
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
-                 stall_time=0.2, fixed_base=False, **bus_options):
+                 fixed_base=False, **bus_options):
         from cosim import robot as robots
         self.name = name
         self.robot = robots.load(robot, motors, fixed_base)
@@ -103,21 +117,21 @@ class Gateway(Component):
         self.values = {p.name: p.start for p in self.ports.values()}
         self.bus_config = {k: v for k, v in dict(interface=interface, channel=channel, **bus_options).items()
                            if v is not None}
+        self.bus_config.setdefault("bitrate", int(self.protocol.bitrate))  # the mapping's, unless given
         if not 0 < float(deadline) <= 10:  # beyond 1 only for unpaced runs (tests on a busy machine)
             raise ComponentError(f"{name}: deadline is a fraction of the period, in (0, 10], not {deadline!r}")
         self.deadline_fraction = float(deadline)
         self.safe_timeout = float(safe_timeout)
-        self.stall_time = float(stall_time)
         d = self.robot.drives
         self.v_max = [min(x["V_max"], self.protocol.voltage_limit) for x in d]
         self.rad_per_count = [2 * math.pi / (x["GearRatio"] * x["CountsPerRev"]) for x in d]
         # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
         self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
-        self.limits = None
-        if soft_limits:  # the URDF's <limit lower upper> of each actuated joint
-            lim = self.robot.limits
-            self.limits = [(lo, hi) if stops else (-math.inf, math.inf)
-                           for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
+        self.motion = [StuckEncoder(b) for b in bounds(self.robot)]
+        lim = self.robot.limits  # the end stops, where a joint rightly does not turn
+        self.stops = [(lo, hi) if stops else (-math.inf, math.inf)
+                      for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
+        self.limits = self.stops if soft_limits else None  # the URDF's <limit lower upper>
         self.initial = [float(x) for x in (initial_position or [0.0] * n)]  # where count 0 is
         if len(self.initial) != n:
             raise ComponentError(f"{name}: initial_position needs {n} values")
@@ -127,6 +141,9 @@ class Gateway(Component):
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
         self.safe = None         # after terminate: whether the cards confirmed the safe state
         self.status: list[Reading | None] = [None] * n
+        self.time = 0.0          # the time of the sample the cards' voltages are for
+        self.lockstep = None     # an emulator in this process that the gateway waits for
+        self.emulated = None     # the emulator in this process, if any (its failures are reported)
 
     @staticmethod
     def load_protocol(mapping, n):
@@ -135,7 +152,18 @@ class Gateway(Component):
     def emulator(self, plant, period: float, bus_config: dict, **options):
         """Emulated cards of this gateway's profile on bus_config, running the Plant FMU."""
         from .emulator import CardEmulator
-        return CardEmulator(plant, self.protocol, period, bus_config, **options)
+        return self._attach(CardEmulator(plant, self.protocol, period, bus_config, **options), bus_config)
+
+    def _attach(self, emulator, bus_config: dict):
+        """The emulator in this process: synchronous on this gateway's virtual bus, it runs in
+        lockstep with the gateway (hil/emulator.py)."""
+        self.emulated = emulator
+        same = {k: self.bus_config.get(k) for k in ("interface", "channel")} == \
+            {k: bus_config.get(k) for k in ("interface", "channel")}
+        if same and bus_config.get("interface") == "virtual" and not emulator.free_run:
+            emulator.lockstep, self.lockstep = True, emulator
+            self.bus_config["preserve_timestamps"] = True  # the requests keep the stamps recorded
+        return emulator
 
     # -- the component interface
     def dependencies(self):
@@ -144,14 +172,33 @@ class Gateway(Component):
     def initialize(self, start_time: float, step: float) -> None:
         self.period = step
         self.deadline = self.deadline_fraction * step
+        self.allowed = self.deadline  # s a reply may take in this cycle (more for the first)
         self.counts = [None] * self.n  # the last count, and the count unwrapped since 0
         self.unwrapped = [0] * self.n
-        self.stalled = [0] * self.n           # periods at high voltage without a count
         self.last_reply = None
         self._stale = True
         self._bits = 0
         self._codec = 0.0
+        self.frames_sent = self.frames_received = 0
+        self.requested = {}  # node (0: a broadcast) -> timestamp of the last request
+        self._fits(step)
         self._open()
+
+    def cycle_bits(self) -> float:
+        """Bits on the wire per cycle: the requests (or one SYNC), a reply and a voltage per card."""
+        c = self.protocol.codec
+        request = frame_bits(c["sync"].length) if self.protocol.sync else self.n * frame_bits(c["request"].length)
+        return request + self.n * (frame_bits(c["reply"].length) + frame_bits(c["voltage"].length))
+
+    def _fits(self, period: float) -> None:
+        """Refused before the run: a cycle's frames that do not fit the period at the bitrate
+        (a virtual bus would carry them anyway)."""
+        wire = self.cycle_bits() / self.protocol.bitrate
+        if wire > period:
+            raise HilFault(f"{self.name}: {self.n} cards need {wire * 1e6:.0f} us of the bus per cycle at "
+                           f"{self.protocol.bitrate / 1e6:g} Mbit/s, {100 * wire / period:.0f} % of the "
+                           f"{period * 1e3:g} ms period: a longer period, a higher bitrate"
+                           f"{' or sync = true in the mapping' if not self.protocol.sync else ''}")
 
     def reader(self, names):
         for n in names:
@@ -186,7 +233,11 @@ class Gateway(Component):
             if not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise HilFault(f"{self.name}: voltage[{j + 1}] is {v!r} at t = {t:g} s")
             volts.append(max(-self.v_max[j], min(self.v_max[j], v)))
-        self._write_cards(volts, self._switches())
+        switches = self._switches()
+        # a joint switched off or braked gets no voltage: a brake is never driven against
+        volts = [v if enable and not brake else 0.0 for v, (enable, brake) in zip(volts, switches)]
+        self._write_cards(volts, switches)
+        self.time = t + h
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
         self._codec, self._bits = 0.0, 0
@@ -208,17 +259,20 @@ class Gateway(Component):
 
     # -- the card profile: the AIC cards (hil/aic.dbc); drive402.py is the CiA 402 one
     def _open(self) -> None:
-        import can
-        try:
-            self.bus = can.Bus(**self.bus_config)
-        except (can.CanError, OSError, ValueError, ImportError) as e:
-            raise HilFault(f"{self.name}: cannot open the CAN bus {self.bus_config or '(python-can config)'}: {e}") from None
+        self.bus = self._open_bus()
         self.sequence = 0
         self.sent = [None] * self.n  # (enable, brake) last commanded per card
         self._commands(self._switches(), clear=True)
 
     def _close(self) -> None:
         self.bus.shutdown()
+
+    def _open_bus(self):
+        try:
+            return open_bus(self.bus_config)
+        except BusConfigError as e:
+            raise HilFault(f"{self.name}: {e}") from None
+
 
     def _read_cards(self, deadline: float) -> list[Reading]:
         self._request()
@@ -245,13 +299,20 @@ class Gateway(Component):
         c0 = time.perf_counter()
         codec = self.protocol.codec[role]
         msg = can.Message(arbitration_id=self.protocol.frame_id(role, node), data=codec.encode(signals),
-                          is_extended_id=False, timestamp=time.time())
+                          is_extended_id=False, timestamp=time.time(), is_rx=False,
+                          channel=self.bus_config.get("channel"))
         self._codec += time.perf_counter() - c0
+        if role in ("request", "sync"):
+            self.requested[node] = msg.timestamp
         try:
             self.bus.send(msg)
         except can.CanError as e:
             raise HilFault(f"{self.name}: bus error sending {codec.name} to card {node}: {e}") from None
+        self.frames_sent += 1
         self._bits += frame_bits(len(msg.data))
+        self._trace(msg)
+
+    def _trace(self, msg) -> None:
         for listener in self.listeners:
             listener(msg)
 
@@ -276,49 +337,105 @@ class Gateway(Component):
             for joint in p.joints:
                 self._send("request", joint.node, seq)
 
+    def _settle(self) -> int:
+        """Lockstep: wait until the emulator has handled every frame sent (no deadline);
+        returns how many frames it has sent."""
+        if self.lockstep is None:
+            return 0
+        error, answered = self.lockstep.settle(self.frames_sent)
+        if error:
+            raise HilFault(f"{self.name}: the card emulator failed: {error}")
+        return answered
+
     def _collect(self, deadline: float) -> dict:
-        """One reply per card with this cycle's sequence, before the deadline."""
-        import can
-        p = self.protocol
-        want = {joint.node: j for j, joint in enumerate(p.joints)}
-        replies = {}
-        while len(replies) < len(want):
-            left = deadline - time.perf_counter()
-            if left <= 0:
-                break
-            try:
-                msg = self.bus.recv(timeout=left)
-            except can.CanError as e:
-                raise HilFault(f"{self.name}: bus error receiving: {e}") from None
+        """One reply per card with this cycle's sequence: the frames received until the deadline
+        on the host's clock (in lockstep: once the emulator has answered), then every frame
+        already received, so that a host that woke late does not miss replies that came in time.
+        A reply is on time if its receive timestamp is within the deadline of its request."""
+        want = {joint.node: j for j, joint in enumerate(self.protocol.joints)}
+        self._settle()
+        replies, late = {}, {}
+        while len(replies) + len(late) < len(want):
+            left = 0.0 if self.lockstep is not None else max(0.0, deadline - time.perf_counter())
+            msg = self._receive(left)
             if msg is None:
                 break
-            if msg.is_error_frame:
-                raise HilFault(f"{self.name}: error frame on the bus")
-            node = p.node_of("reply", msg.arbitration_id)
-            if node not in want:
-                continue
-            for listener in self.listeners:
-                listener(msg)
-            self._bits += frame_bits(len(msg.data))
-            c0 = time.perf_counter()
-            reply = p.codec["reply"].decode(msg.data)
-            self._codec += time.perf_counter() - c0
-            if reply[p.signal["sequence"]] != self.sequence:
-                self.stats.stale += 1  # the answer to an earlier request, too late
-                continue
-            replies[node] = reply
+            self._take(msg, want, replies, late)
+        stall = time.time() - (max(self.requested.values()) + self.allowed)
         missing = [n for n in want if n not in replies]
         if missing:
-            joints = ", ".join(f"card {n} (joint {want[n] + 1})" for n in missing)
-            raise HilFault(f"{self.name}: no sensor reply from {joints} within "
-                           f"{self.deadline * 1e3:g} ms")
+            raise HilFault(self._no_reply(missing, want, late, stall))
+        if stall > 0:  # the replies came in time; the gateway did not
+            self.stats.stalls.append(stall)
         return {want[n]: r for n, r in replies.items()}
+
+    def _receive(self, timeout: float):
+        import can
+        try:
+            msg = self.bus.recv(timeout=timeout)
+        except can.CanError as e:
+            raise HilFault(f"{self.name}: bus error receiving: {e}") from None
+        if msg is not None:
+            self.frames_received += 1
+        return msg
+
+    def _take(self, msg, want, replies, late) -> None:
+        """One received frame: the trace gets it; a reply of this cycle on time counts."""
+        p = self.protocol
+        self._trace(msg)
+        if msg.is_error_frame:
+            self._error_frame(msg)
+            return
+        node = p.node_of("reply", msg.arbitration_id)
+        if node not in want:
+            return
+        self._bits += frame_bits(len(msg.data))
+        c0 = time.perf_counter()
+        try:
+            reply = p.codec["reply"].decode(msg.data)
+        except ProtocolError as e:
+            raise HilFault(f"{self.name}: card {node} (joint {want[node] + 1}) sent a malformed reply: {e}") from None
+        self._codec += time.perf_counter() - c0
+        if reply[p.signal["sequence"]] != self.sequence:
+            self.stats.stale += 1  # the answer to an earlier request, too late
+            return
+        lag = _stamp(msg) - self.requested[0 if p.sync else node]
+        if lag > self.allowed:
+            late[node] = lag
+        else:
+            replies[node] = reply
+
+    def _error_frame(self, msg) -> None:
+        """Counted, the bus state and error counters kept; only bus-off stops the loop (a
+        warning or error passive still carries the frames, and a lost reply stops it anyway)."""
+        e = decode_error(msg)
+        st = self.stats
+        st.error_frames += 1
+        st.bus_state = max(st.bus_state, e.state)
+        if e.counters:
+            st.counters = e.counters
+        if e.state == 3:
+            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
+
+    def _no_reply(self, missing, want, late, stall) -> str:
+        """Which cards did not answer in time, and what to raise if they are just slow."""
+        card = lambda n: f"card {n} (joint {want[n] + 1})"  # noqa: E731
+        if self.emulated is not None and self.emulated.error:
+            return f"{self.name}: the card emulator failed: {self.emulated.error}"
+        silent = [card(n) for n in missing if n not in late]
+        text = [f"no sensor reply from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
+        text += [f"{card(n)} replied {late[n] * 1e3:.1f} ms after its request, past the "
+                 f"{self.allowed * 1e3:g} ms deadline" for n in missing if n in late]
+        advice = f" (deadline = {self.deadline_fraction:g} of the period: raise it if the cards are this slow)"
+        if stall > self.allowed:
+            advice += f"; the gateway itself was {stall * 1e3:.1f} ms late (a host stall)"
+        return f"{self.name}: {'; '.join(text)}{advice}"
 
     def _sense(self) -> None:
         start = time.perf_counter()
         # the first request gets STARTUP_GRACE: the cards (or their emulator) may be coming up
-        wait = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
-        readings = self._read_cards(start + wait)
+        self.allowed = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
+        readings = self._read_cards(start + self.allowed)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
         p, h = self.protocol, self.period
@@ -326,7 +443,8 @@ class Gateway(Component):
             self.status[j] = r
             if r.fault or r.watchdog:
                 what = "a tripped watchdog" if r.watchdog else "a fault"
-                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}")
+                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}"
+                               f"{self._fault_detail(j)}")
             count = r.count
             if self.counts[j] is None:
                 delta, self.unwrapped[j] = 0, count
@@ -338,8 +456,8 @@ class Gateway(Component):
                 raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
                                f"({dq:.3g} rad) in one period: no joint moves that fast")
             self.counts[j] = count
-            self._stall(j, delta)
             q = self.initial[j] + self.unwrapped[j] * self.rad_per_count[j]
+            self._stuck(j, delta, q, r)
             if self.limits and not self.limits[j][0] <= q <= self.limits[j][1]:
                 raise HilFault(f"{self.name}: joint {j + 1} at {q:.4g} rad is past its soft "
                                f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")
@@ -352,25 +470,33 @@ class Gateway(Component):
                 f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
 
-    def _stall(self, j: int, delta: int) -> None:
-        """An encoder that does not count while its motor gets half its voltage or more, for
-        stall_time: stuck, or a joint blocked; either way not a loop to go on with."""
-        v = self.values[f"voltage[{j + 1}]"] or 0.0
-        on = self.values[f"enable[{j + 1}]"] and not self.values[f"brake[{j + 1}]"]
-        self.stalled[j] = self.stalled[j] + 1 if delta == 0 and on and abs(v) >= 0.5 * self.v_max[j] else 0
-        if self.stall_time and self.stalled[j] * self.period >= self.stall_time:
-            raise HilFault(f"{self.name}: joint {j + 1}'s encoder has not counted for {self.stall_time:g} s "
-                           f"at {v:+.1f} V: stuck encoder or blocked joint")
+    def _fault_detail(self, j: int) -> str:
+        """What the card says of its fault, beyond its status bits (nothing, for the AIC cards)."""
+        return ""
+
+    def _stuck(self, j: int, delta: int, q: float, reading: Reading) -> None:
+        """An encoder that does not count where the motor's model says the free joint must have
+        turned (hil/motion.py): stuck, or a joint blocked; either way not a loop to go on with.
+        Not free: disabled or braked (by the system or the operator), or pushed into a stop."""
+        v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
+        enable, brake = self._switches()[j]
+        lo, hi = self.stops[j]
+        in_stop = (v > 0 and q >= hi - STOP_MARGIN) or (v < 0 and q <= lo + STOP_MARGIN)
+        free = enable and not brake and reading.actuator_on and not reading.brake_on and not in_stop
+        why = self.motion[j].sample(delta, v, free, self.period)
+        if why:
+            raise HilFault(f"{self.name}: joint {j + 1}'s encoder {why}")
 
     def safe_state(self) -> bool:
         """Power stages off and brakes on at every card, now; repeated every period until every
         card's status confirms it or safe_timeout passes. Returns whether they confirmed."""
         end = time.perf_counter() + self.safe_timeout
         while True:
-            try:  # a bus error now must not stop the repetition
+            try:  # nothing that goes wrong now may stop the repetition
                 self._safe_round()
+                self.allowed = self.deadline
                 readings = self._read_cards(min(end, time.perf_counter() + self.deadline))
-            except HilFault:
+            except Exception:
                 readings = []
                 time.sleep(min(self.period, max(0.0, end - time.perf_counter())))
             if readings and all(not r.actuator_on and r.brake_on for r in readings):

@@ -33,6 +33,38 @@ class ProtocolError(SystemFileError):
     input, as a bad system file is)."""
 
 
+class BusConfigError(ProtocolError):
+    """A CAN bus that cannot be opened as configured: the sentence says what to set or install."""
+
+
+#: udp_multicast's IPv4 group, for hosts without IPv6 multicast (python-can defaults to IPv6)
+UDP_GROUP = "239.74.163.2"
+
+
+def open_bus(config: dict):
+    """A python-can Bus from these keywords, else python-can's own configuration; what is
+    missing (an interface, a vendor library) said in one sentence."""
+    import can
+    import can.util
+    try:
+        interface = can.util.load_config(config=dict(config)).get("interface")
+    except can.CanInterfaceNotImplementedError as e:
+        if "None" in str(e):
+            raise BusConfigError("no CAN interface is set: give --interface (and --channel), the gateway's "
+                                 "`interface` parameter, or python-can's CAN_INTERFACE or ~/can.conf") from None
+        raise BusConfigError(f"{e}: python-can's interfaces are {', '.join(sorted(can.VALID_INTERFACES))}") from None
+    if interface == "udp_multicast" and "channel" not in config:
+        config = {**config, "channel": UDP_GROUP}
+    try:
+        return can.Bus(**config)
+    except (ImportError, NameError, AttributeError, can.CanInterfaceNotImplementedError) as e:
+        raise BusConfigError(f"the CAN interface {interface!r} cannot be used here ({type(e).__name__}: {e}): "
+                             "install its vendor driver and library (python-can's page of the interface says which)") from None
+    except (can.CanError, OSError, ValueError, TypeError) as e:
+        vendor = ": install its vendor library" if "librar" in str(e).lower() else ""
+        raise BusConfigError(f"cannot open the CAN bus {config or '(python-can configuration)'}: {e}{vendor}") from None
+
+
 @dataclass(frozen=True)
 class Signal:
     name: str
@@ -108,7 +140,7 @@ class Protocol:
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise ProtocolError(f"{path}: {e}") from None
         self.path = path
-        dbc = path.parent / data.get("dbc", "aic.dbc")
+        dbc = self.dbc = path.parent / data.get("dbc", "aic.dbc")
         try:
             db = cantools.database.load_file(str(dbc))
         except FileNotFoundError:
@@ -159,3 +191,59 @@ def frame_bits(dlc: int) -> float:
     """Bits on the wire of a standard data frame with dlc bytes: 47 + 8 dlc (interframe
     space included), plus the worst-case stuff bits, (34 + 8 dlc - 1) / 4."""
     return 47 + 8 * dlc + (34 + 8 * dlc - 1) // 4
+
+
+def per_node_dbc(protocol: Protocol, nodes) -> str:
+    """The protocol's DBC with every per-node message expanded for these nodes (Name_n at base
+    + n; the SYNC broadcast stays as it is), for tools that know no base + node convention:
+    `cantools decode`, a bus analyser."""
+    import copy
+
+    import cantools
+    db = cantools.database.load_file(str(protocol.dbc))
+    sync = protocol.codec["sync"].name if "sync" in protocol.codec else ROLES["sync"]
+    messages = []
+    for m in db.messages:
+        if m.name == sync:
+            messages.append(m)
+            continue
+        for n in nodes:
+            if not 1 <= n <= 127:
+                raise ProtocolError(f"node {n}: the nodes are 1 to 127")
+            c = copy.deepcopy(m)
+            c.frame_id, c.name = m.frame_id + n, f"{m.name}_{n}"
+            messages.append(c)
+    return cantools.database.Database(messages, db.nodes, db.buses, version=db.version).as_dbc_string()
+
+
+#: SocketCAN's error frame (linux/can/error.h): the class bits of the identifier, and data[1]'s
+#: controller status bits
+ERR_TX_TIMEOUT, ERR_CRTL, ERR_PROT, ERR_ACK, ERR_BUSOFF, ERR_BUSERROR, ERR_CNT = \
+    0x001, 0x004, 0x008, 0x020, 0x040, 0x080, 0x200
+CTRL_WARNING, CTRL_PASSIVE = 0x04 | 0x08, 0x10 | 0x20
+BUS_STATES = ("active", "warning", "passive", "bus-off")
+
+
+@dataclass
+class ErrorFrame:
+    state: int                 # index in BUS_STATES: what the frame says of the controller
+    what: str                  # its classes, in words
+    counters: tuple | None     # (transmit, receive) error counters, if it carries them
+
+
+def decode_error(msg) -> ErrorFrame:
+    """A SocketCAN error frame: bus-off, error passive, warning or just an error on the bus."""
+    cls, data = msg.arbitration_id, bytes(msg.data) + bytes(8)
+    words = [w for bit, w in ((ERR_TX_TIMEOUT, "transmit timeout"), (ERR_PROT, "protocol violation"),
+                              (ERR_ACK, "no acknowledge"), (ERR_BUSERROR, "bus error"), (ERR_BUSOFF, "bus off"))
+             if cls & bit]
+    state = 0
+    if cls & ERR_CRTL:
+        if data[1] & CTRL_PASSIVE:
+            state, words = 2, words + ["error passive"]
+        elif data[1] & CTRL_WARNING:
+            state, words = 1, words + ["error warning"]
+    if cls & ERR_BUSOFF:
+        state = 3
+    counters = (data[6], data[7]) if cls & ERR_CNT else None
+    return ErrorFrame(state, ", ".join(words) or f"error class 0x{cls:03x}", counters)

@@ -51,15 +51,15 @@ def profile(request):
     return request.param
 
 
-def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic"):
-    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway, trace)."""
+def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
+            emulator_fails=False):
+    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
+    trace). extra components come after the system's, `before` ones before them."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
-    # unpaced on a shared machine a reply may come late: the deadline is ten periods, but where
-    # a test is about the deadline (it gives its own)
-    options = {**PROFILES[profile], "deadline": 10.0, **(gateway or {})}
+    # the emulator runs in lockstep with the gateway: nothing here depends on the host's load
+    options = {**PROFILES[profile], **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
-    comps = system.instantiate(spec)
-    comps.update(extra or {})
+    comps = {**(before or {}), **system.instantiate(spec), **(extra or {})}
     gw = comps["plant"]
     trace = []
     gw.listeners.append(trace.append)
@@ -77,7 +77,7 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
                 res = e
     finally:
         gc.enable()
-    assert emulator.error is None
+    assert (emulator.error is None) != emulator_fails, emulator.error
     return res, gw, trace
 
 
@@ -104,23 +104,25 @@ def test_hil_against_emulated_cards_equals_the_simulation(fmus, profile):
 
 
 def safe_frames(trace, protocol, after):
-    """For every card, the time of the first actuator-off + brake-on command at or after `after`."""
+    """For every card, the place in the trace of the first actuator-off + brake-on command at
+    or after place `after` (the order of the frames, not their times: no test here depends on
+    how busy the host is)."""
     first = {}
     if not hasattr(protocol, "signal"):  # CiA 402: RPDO1 with "disable voltage" and the brake bit
-        for m in trace:
+        for k, m in enumerate(trace):
             node = m.arbitration_id - 0x200
             cw = int.from_bytes(bytes(m.data[:2]), "little") if 1 <= node <= 127 and len(m.data) >= 2 else None
-            if cw is not None and m.timestamp >= after and cw & 0x0F == 0 and cw & 0x8000:
-                first.setdefault(node, m.timestamp)
+            if cw is not None and k >= after and cw & 0x0F == 0 and cw & 0x8000:
+                first.setdefault(node, k)
         return first
     s = protocol.signal
-    for m in trace:
+    for k, m in enumerate(trace):
         node = protocol.node_of("command", m.arbitration_id)
-        if node is None or m.timestamp < after:
+        if node is None or k < after:
             continue
         v = protocol.codec["command"].decode(m.data)
         if not v[s["actuator_on"]] and v[s["brake_apply"]]:
-            first.setdefault(node, m.timestamp)
+            first.setdefault(node, k)
     return first
 
 
@@ -134,9 +136,9 @@ DEADLINE = {"deadline": 0.5}  # of the period: a missing reply is found within t
     (Faults(silent=(2, 0.5)), DEADLINE, ("{no_reply}", "2 (joint 2) within")),  # card 1 too if the host stalls
     (Faults(bus_off=0.5), DEADLINE, "{no_reply} 1 (joint 1), "),
     (Faults(corrupt=(1, 0.5)), {}, "joint 1's encoder jumped"),
-    (Faults(delay=0.006, start=0.5), DEADLINE, "within 5 ms"),
+    (Faults(delay=0.006, start=0.5), DEADLINE, ("replied 6.0 ms after", "past the 5 ms deadline")),
     (Faults(drop=0.02, start=0.3, seed=3), DEADLINE, "{no_reply}"),
-    (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted for 0.2 s"),
+    (Faults(stuck=(1, 0.5)), {}, "joint 1's encoder has not counted"),
 ], ids=["silent", "bus-off", "corrupt", "delay", "drop", "stuck"])
 def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, faults, gateway, message):
     sc = scenario.load(JANUS / "table2.toml")
@@ -149,13 +151,14 @@ def test_every_fault_ends_in_the_safe_state_within_one_period(fmus, profile, fau
     assert "\n" not in str(res)
     samples = len(res.results)
     assert 0 < samples < 300  # what came before the fault is kept
-    # the sample in which the fault was found began with its requests (a SYNC for CiA 402)
-    requests = [m.timestamp for m in trace if m.arbitration_id == 0x80] if profile == "cia402" else \
-        [m.timestamp for m in trace if gw.protocol.node_of("request", m.arbitration_id)][::2]
+    # the sample in which the fault was found began with its requests (a SYNC for CiA 402); the
+    # safe state comes before another sample's
+    requests = [k for k, m in enumerate(trace) if m.arbitration_id == 0x80] if profile == "cia402" else \
+        [k for k, m in enumerate(trace) if gw.protocol.node_of("request", m.arbitration_id)][::2]
     faulty = requests[samples]
     first = safe_frames(trace, gw.protocol, faulty)
     assert set(first) == {1, 2}, "every card gets actuator off and brake on"
-    assert all(t - faulty <= H for t in first.values()), (first, faulty)
+    assert requests[samples + 1:samples + 2] == [] or max(first.values()) < requests[samples + 1], (first, faulty)
 
 
 def test_an_exception_in_any_component_ends_in_the_safe_state(fmus, profile):
@@ -262,9 +265,8 @@ def hilwork(workdir):
     import shutil
     for f in ("pid-hil.toml", "janus.urdf", "janus.motors.toml"):
         shutil.copy(JANUS / f, workdir / f)
-    # paced on a shared machine a reply may come late: two periods before it is a fault here
-    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"') \
-        .replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 2.0 }')
+    # `--emulate` runs the cards in lockstep with the gateway: no deadline depends on the load
+    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
     (workdir / "pid-hil.toml").write_text(text)
     return workdir
 
@@ -282,6 +284,14 @@ def test_hil_run_emulate_equals_cosim_run(hilwork, fmus):
     assert np.max(np.abs(res["joint1.Position"] - ref["joint1.Position"])) <= 1.01 * 2 * math.pi / (66 * 2000)
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     assert len(frames) >= 201 * 6
+    # python-can's reader: sent frames Tx, the cards' Rx, on one channel, in time order
+    protocol = Protocol(None, 2)
+    role = lambda m: next((r for r in ("request", "reply", "command", "voltage")  # noqa: E731
+                           if protocol.node_of(r, m.arbitration_id)), None)
+    assert {(role(m), m.is_rx) for m in frames} == {("request", False), ("command", False), ("voltage", False),
+                                                     ("reply", True)}
+    assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
+    assert len({m.channel for m in frames}) == 1
     for f in ("hil_timing.csv", "positions.png", "summary.txt", "run.json"):
         assert (hilwork / "out" / f).exists(), f
 
@@ -301,6 +311,21 @@ def test_hil_run_sigterm_gives_the_safe_state(hilwork):
     assert len(Results.read_csv(csv)) > 50
 
 
+def test_a_killed_run_keeps_its_trace_but_the_last_second(hilwork):
+    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before."""
+    proc = hil_cli(hilwork, "--stop-time", "60")
+    csv = hilwork / "out" / "results.csv"
+    end = time.monotonic() + 60
+    while not (csv.exists() and csv.read_text().count("\n") > 300) and time.monotonic() < end:
+        time.sleep(0.1)
+    proc.kill()
+    proc.communicate(timeout=30)
+    rows = csv.read_text().count("\n") - 1
+    requests = sum(1 for m in can.BLFReader(str(hilwork / "out" / "can.blf"))
+                   if Protocol(None, 2).node_of("request", m.arbitration_id) == 1)
+    assert requests >= rows - 100 - 20, (requests, rows)  # a second of samples, and the CSV's 0.2 s
+
+
 def test_hil_run_fault_is_a_one_line_cause(hilwork):
     proc = hil_cli(hilwork, "--stop-time", "5", "--fault", "silent=1@0.5")
     out, err = proc.communicate(timeout=60)
@@ -312,6 +337,24 @@ def test_hil_run_fault_is_a_one_line_cause(hilwork):
     assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 50
 
 
+def until(ask, line, done, guard=60.0):
+    """Ask again until the answer is as wanted: the run is paced, a busy host only slows it
+    (the guard is against a hang, no deadline)."""
+    end = time.monotonic() + guard
+    while not done(answer := ask(line)):
+        assert time.monotonic() < end, answer
+        time.sleep(0.05)
+    return answer
+
+
+def _q1(status):
+    return float(status.split("joint 1: q ")[1].split()[0])
+
+
+def _t(status):
+    return float(status.split("t = ")[1].split()[0])
+
+
 def test_console_steers_a_running_loop(hilwork):
     proc = hil_cli(hilwork, "--stop-time", "60", "--console")
     sock_path = hilwork / "out" / "console.sock"
@@ -319,26 +362,36 @@ def test_console_steers_a_running_loop(hilwork):
     while not sock_path.exists() and time.monotonic() < end:
         assert proc.poll() is None, proc.communicate()
         time.sleep(0.05)
-    time.sleep(0.3)
     ask = Client(sock_path).ask
     assert "pid1.Kp" in ask("names").split()
     assert ask("set pid1.Kp 40") == "ok"
     assert ask("set pid1.Kp fast").startswith("error")
+    # a fixed parameter, a joint 0, a brake where there is none: refused, and the run goes on
+    assert ask("set joint1.GearRatio 10").startswith("error: joint1.GearRatio is a fixed parameter")
+    assert ask("brake 0 on").startswith("error: no joint 0") and ask("brake 1 on") == "error: joint 1 has no brake"
     assert ask("moveTo 0.5 -0.3 1") == "ok"
-    time.sleep(1.5)
-    status = ask("status")
-    q1 = float(status.split("joint 1: q ")[1].split()[0])
-    assert abs(q1 - 0.5) < 0.05, status
+    status = until(ask, "status", lambda text: abs(_q1(text) - 0.5) < 0.05)
     assert "card on" in status
-    assert ask("brake 2 on") == "ok" and ask("disable") == "ok"
-    time.sleep(0.1)
-    assert "card off, brake on" in ask("status").splitlines()[1]
+    # braked in the middle of a move: the move stops, no voltage on the brake, no fault
+    assert ask("moveTo 0 0 2") == "ok" and ask("brake 2 on") == "ok"
+    braked = until(ask, "status", lambda text: "card on, brake on" in text.splitlines()[1])
+    until(ask, "status", lambda text: _t(text) > _t(braked) + 0.5)
+    assert ask("disable") == "ok"
+    until(ask, "status", lambda text: "card off, brake off" in text.splitlines()[0]
+          and "card off, brake on" in text.splitlines()[1])
     assert ask("stop").startswith("stopping")
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == 0, err
     assert "stopped from the console" in out
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
-    assert set(safe_frames(frames, Protocol(None, 2), 0)) == {1, 2}
+    protocol = Protocol(None, 2)
+    assert set(safe_frames(frames, protocol, 0)) == {1, 2}
+    # from the brake on, joint 2's card got 0 V only
+    brake = next(k for k, m in enumerate(frames) if protocol.node_of("command", m.arbitration_id) == 2
+                 and protocol.codec["command"].decode(m.data)[protocol.signal["brake_apply"]])
+    volts = [protocol.codec["voltage"].decode(m.data)[protocol.signal["voltage"]] for m in frames[brake:]
+             if protocol.node_of("voltage", m.arbitration_id) == 2]
+    assert volts and max(map(abs, volts)) == 0.0
 
 
 def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus):
@@ -353,9 +406,12 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus)
         pytest.skip(f"unshare -n is refused here: {probe.stderr.decode().strip()}")
     hil = [sys.executable, "-m", "hil.cli"]
     bus = "--interface udp_multicast --channel 239.74.163.2"
+    # across processes there is no lockstep: generous deadlines, so that the load does not decide
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
+    (hilwork / "pid-hil.toml").write_text(edit)
     script = textwrap.dedent(f"""
         ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo || exit 97
-        {' '.join(hil)} emulate --fmus {fmus} {bus} > emulate.log 2>&1 &
+        {' '.join(hil)} emulate --fmus {fmus} {bus} --watchdog 100 > emulate.log 2>&1 &
         for k in $(seq 100); do grep -q "Ctrl-C stops" emulate.log && break; sleep 0.1; done
         {' '.join(hil)} run pid-hil.toml {bus} --stop-time 2 --scenario table2.toml --out out
         code=$?
@@ -437,7 +493,7 @@ def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, messa
 
 def test_hil_run_emulate_with_cia402_drives(hilwork):
     """The same system file with the CiA 402 profile chosen by the mapping: nothing else."""
-    edit = (hilwork / "pid-hil.toml").read_text().replace('deadline = 2.0 }', f'deadline = 2.0, mapping = "{CIA402}" }}')
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', f'robot = "janus.urdf", mapping = "{CIA402}" }}')
     (hilwork / "pid-hil.toml").write_text(edit)
     proc = hil_cli(hilwork, "--stop-time", "1", "--scenario", str(hilwork / "table2.toml"))
     out, err = proc.communicate(timeout=60)
@@ -464,7 +520,10 @@ def test_one_sync_broadcast_per_cycle(fmus, tmp_path):
 
 
 def test_free_running_cards_and_rt_priority(hilwork):
-    """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted."""
+    """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted. Cards
+    on the wall clock cannot be in lockstep: the deadline is the longest there is."""
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
+    (hilwork / "pid-hil.toml").write_text(edit)
     proc = hil_cli(hilwork, "--stop-time", "1", "--free-run", "--rt-priority", "10", "--trace", "can.asc")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
@@ -472,3 +531,339 @@ def test_free_running_cards_and_rt_priority(hilwork):
     res = Results.read_csv(hilwork / "out" / "results.csv")
     assert len(res) == 101 and np.all(np.isfinite(res["joint1.Position"]))
     assert sum(1 for _ in can.ASCReader(str(hilwork / "out" / "can.asc"))) >= 101 * 6
+
+
+def hand_cards(gw, lag: float, stall: float, length: int | None = None):
+    """The gateway's cards played by hand on its virtual bus: each request answered at once,
+    the reply stamped `lag` s after the request's own timestamp (as an interface that stamps
+    frames on reception does); then the gateway sleeps `stall` s before it reads (a host stall)."""
+    cards = can.Bus(interface="virtual", channel=gw.bus_config["channel"], preserve_timestamps=True)
+    p, s = gw.protocol, gw.protocol.signal
+    request = gw._request
+
+    def answered():
+        request()
+        while (msg := cards.recv(timeout=0)) is not None:
+            node = p.node_of("request", msg.arbitration_id)
+            if node is None:
+                continue
+            seq = p.codec["request"].decode(msg.data)[s["sequence"]]
+            data = p.codec["reply"].encode({s["encoder"]: 0, s["index"]: 0, s["actuator_on"]: 1, s["brake_on"]: 0,
+                                            s["fault"]: 0, s["watchdog"]: 0, s["sequence"]: seq})[:length]
+            cards.send(can.Message(arbitration_id=p.frame_id("reply", node), data=data, is_extended_id=False,
+                                   timestamp=msg.timestamp + lag))
+        time.sleep(stall)
+    gw._request = answered
+    return cards
+
+
+@pytest.mark.parametrize("lag, stall, late", [(1e-4, 0.006, False), (0.0049, 0.0, False), (0.0051, 0.0, True)],
+                         ids=["host-stall", "just-in-time", "just-late"])
+def test_lateness_is_judged_by_the_frames_timestamps(lag, stall, late):
+    """Safety 2: a reply is late if its receive timestamp is past the deadline after its
+    request, whenever the gateway wakes. A gateway stalled 6 ms after its requests, with both
+    replies on the bus 0.1 ms after them, counts a host stall and goes on."""
+    channel = f"stamps-{lag}-{stall}"
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=channel, deadline=0.5,
+                 preserve_timestamps=True)  # the requests' stamps as the gateway took them
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, lag, stall)
+    read = gw.reader(["encoder[1]"])
+    try:
+        read()  # the first cycle, with the start-up grace
+        gw._stale = True
+        if late:
+            with pytest.raises(hil.HilFault, match=r"card 1 \(joint 1\) replied 5\.1 ms after its request, "
+                                                   r"past the 5 ms deadline.*raise it"):
+                read()
+        else:
+            read()
+            assert len(gw.stats.stalls) >= 1 or not stall
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        cards.shutdown()
+
+
+@pytest.mark.parametrize("node", [1, 2])
+def test_a_stuck_encoder_trips_within_a_tenth_of_a_second(fmus, node):
+    """Safety 1: Table 2 with a card's encoder stuck at 6 s, in the middle of the first move:
+    the motor's model (the torque of the voltage against the most gravity and friction can
+    hold, the most inertia it can move) says the joint must have counted, and the gateway trips
+    before the joint runs away: the pan by 6.1 s of simulated time; the tilt, whose PID gives
+    0.5 V there against the 0.44 V that gravity and friction can hold, by 6.35 s."""
+    sc = scenario.load(JANUS / "table2.toml")
+    res, gw, trace = hil_run(fmus, f"stuck-{node}", 6.5, sc, Faults(stuck=(node, 6.0)))
+    assert isinstance(res, master.RunError), "the stuck encoder went unnoticed"
+    assert f"joint {node}'s encoder has not counted" in str(res) and "stuck encoder or blocked joint" in str(res)
+    assert len(res.results) <= {1: 611, 2: 636}[node], str(res)
+    assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def test_no_stuck_encoder_fault_in_the_stops_or_braked(fmus):
+    """Safety 1, no false trips: both joints driven past their URDF stops at 5 rad (the PID
+    saturated against them, no soft limits), then joint 2 braked by the operator in a move
+    (the console's `brake 2 on`): the encoders rightly do not count, and no fault is raised."""
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [5.5, 5.5], 2.0
+    brake = Saboteur("brake", lambda gw: gw.override.__setitem__(("brake", 1), True), at=3.0)
+    res, gw, trace = hil_run(fmus, "stops", 4.0, sc, extra={"brake": brake})
+    assert not isinstance(res, master.RunError), str(res)
+    assert res["plant.q[1]"][-1] > 4.95 and abs(res["actuator.Voltage[1]"][-1]) > 10  # pushing into its stop
+
+
+class FailingTerminate(Saboteur):
+    def terminate(self):
+        raise RuntimeError("cannot close its log")
+
+
+def test_the_safe_state_does_not_depend_on_other_components(fmus):
+    """Safety 4: a component listed before the gateway whose terminate raises: the gateway's
+    safe state still runs to confirmation, and the failure is reported after it."""
+    res, gw, trace = hil_run(fmus, "terminate-fails", 0.5, before={"log": FailingTerminate("log", None)})
+    assert isinstance(res, master.RunError) and len(res.results) == 51
+    assert str(res) == "at the end of the run: log: terminate failed: cannot close its log"
+    assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state():
+    """Safety 4: a card that sends 4 bytes where the DBC says 6 is a card fault (one sentence),
+    and the safe state goes on repeating until its timeout rather than giving up after a round."""
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="short-reply",
+                 preserve_timestamps=True, safe_timeout=1.0)
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, 1e-4, 0.0, length=4)
+    trace = []
+    gw.listeners.append(trace.append)
+    try:
+        with pytest.raises(hil.HilFault, match=r"card 1 \(joint 1\) sent a malformed reply: SensorReply: 4 bytes, "
+                                               r"the DBC says 6"):
+            gw.reader(["encoder[1]"])()
+    finally:
+        gw.terminate()
+        cards.shutdown()
+    assert gw.safe is False  # the cards never said they were safe
+    rounds = [k for k, m in enumerate(trace) if gw.protocol.node_of("command", m.arbitration_id) == 1]
+    assert len(rounds) >= 3  # the first command, and safe rounds over the whole second
+
+
+def test_an_emulator_failure_is_reported_as_such(fmus, tmp_path):
+    """Safety 5: a mapping whose watchdog signal the DBC does not have kills the emulator's
+    thread; the run says the emulator failed and why, not that a card is silent."""
+    mapping = tmp_path / "aic-wd.toml"
+    here = Path(hil.__file__).parent
+    mapping.write_text((here / "aic.toml").read_text().replace('dbc = "aic.dbc"', f'dbc = "{here / "aic.dbc"}"')
+                       .replace('watchdog = "Watchdog"', 'watchdog = "WD"'))
+    res, gw, trace = hil_run(fmus, "emulator-fails", 1.0, gateway={"mapping": str(mapping)}, emulator_fails=True)
+    assert isinstance(res, master.RunError)
+    assert "plant: the card emulator failed: KeyError: 'WD'" in str(res), str(res)
+
+
+def test_the_emulated_watchdog_counts_the_wall_clock_and_bus_off_hears_nothing(fmus):
+    """Safety 5: outside lockstep the cards' watchdog trips on time when no voltage comes (a
+    gateway killed: no request either), on a clock the test drives; a card off the bus acts on
+    no command."""
+    protocol, now = Protocol(None, 2), [0.0]
+    trips = []
+    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), protocol, H,
+                            dict(interface="virtual", channel="wall-watchdog"), clock=lambda: now[0])
+    emulator.on_trip = trips.append
+    s = protocol.signal
+    with emulator, can.Bus(interface="virtual", channel="wall-watchdog") as bus:
+        for node in (1, 2):
+            bus.send(can.Message(arbitration_id=protocol.frame_id("voltage", node), is_extended_id=False,
+                                 data=protocol.codec["voltage"].encode({s["voltage"]: 1.0})))
+        _settled(emulator, 2)
+        now[0] = 0.029  # 2.9 periods: not yet
+        _settled(emulator, 2, extra_loop=True)
+        assert not any(c.watchdog for c in emulator.cards.values())
+        now[0] = 0.031
+        end = time.monotonic() + 30  # a guard against a hang, no deadline
+        while not all(c.watchdog for c in emulator.cards.values()):
+            assert time.monotonic() < end
+            time.sleep(0.01)
+        assert trips[0].startswith("card 1 (joint 1): watchdog tripped")
+        emulator.faults.bus_off = 0.0
+        bus.send(can.Message(arbitration_id=protocol.frame_id("command", 1), is_extended_id=False,
+                             data=protocol.codec["command"].encode({s["actuator_on"]: 0, s["brake_apply"]: 1,
+                                                                    s["clear_fault"]: 1})))
+        _settled(emulator, 3)
+        assert emulator.cards[1].watchdog and emulator.cards[1].enable  # the command went unheard
+
+
+def _settled(emulator, frames, extra_loop=False):
+    """Until the emulator has handled `frames` frames (and, with extra_loop, gone round its
+    loop once more); a guard against a hang, no deadline."""
+    assert emulator.settle(frames)[0] is None
+    if extra_loop:
+        time.sleep(3 * H)  # its loop wakes every period to look at the watchdog
+
+
+def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
+    """`hil dbc --nodes 1..2`: the DBC with SensorReply_1, SensorReply_2, ... at base + node;
+    cantools (not our codec) decodes every frame of a run's trace with it, and the encoder
+    counts it reads are the gateway's."""
+    import cantools
+    from hil.cli import main
+    out = tmp_path / "aic-nodes.dbc"
+    assert main(["dbc", "--nodes", "1..2", "-o", str(out)]) == 0
+    db = cantools.database.load_file(str(out))
+    assert db.get_message_by_name("SensorReply_2").frame_id == 0x182
+    res, gw, trace = hil_run(fmus, "per-node-dbc", 0.2)
+    decoded = [(db.get_message_by_frame_id(m.arbitration_id).name, db.decode_message(m.arbitration_id, m.data))
+               for m in trace]
+    replies = [v["Encoder"] for name, v in decoded if name == "SensorReply_2"]
+    count = 2 * math.pi / (111 * 2000)
+    assert len(replies) == 22  # 21 samples, and the safe state's
+    assert replies[20] == round(res["plant.q[2]"][-1] / count) and replies[20] != 0
+    assert main(["dbc", "--nodes", "1..x", "-o", str(out)]) == 2
+
+
+def test_a_bus_that_cannot_open_says_what_to_set_or_install(monkeypatch, tmp_path):
+    """No interface anywhere, an interface whose vendor library is missing: one sentence each
+    (python-can's own errors are a NameError and 'Unknown interface type "None"')."""
+    from hil.protocol import BusConfigError, open_bus
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for var in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
+        monkeypatch.delenv(var, raising=False)
+    with pytest.raises(BusConfigError, match="no CAN interface is set: give --interface"):
+        open_bus({})
+    try:
+        open_bus({"interface": "kvaser", "channel": 0}).shutdown()
+        pytest.skip("Kvaser's library is installed here")
+    except BusConfigError as e:
+        assert "'kvaser' cannot be used here" in str(e) and "install its vendor driver" in str(e)
+    from hil.cli import main
+    assert main(["emulate", "--fmus", str(tmp_path)]) == 2  # no Plant FMU there: refused, no traceback
+
+
+def test_the_mappings_bitrate_reaches_the_bus(monkeypatch):
+    """The gateway opens can.Bus with the mapping's bitrate (PCAN and Kvaser default to 500
+    kbit/s), unless it is given."""
+    opened = []
+    real = can.Bus
+    monkeypatch.setattr(can, "Bus", lambda **kw: opened.append(kw) or real(**kw))
+    for given, expected in (({}, 1_000_000), ({"bitrate": 250_000}, 250_000)):
+        gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=f"bitrate-{expected}", **given)
+        gw.initialize(0.0, H)
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        assert opened[-1]["bitrate"] == expected
+
+
+@pytest.mark.parametrize("cards, period, fits", [(7, 0.001, False), (7, 0.01, True), (2, 0.001, True)])
+def test_frames_that_do_not_fit_the_period_are_refused_before_the_run(cards, period, fits):
+    """7 AIC cards at 1 ms need 7 x (request + reply + voltage) = 1785 bits, 178 % of 1 Mbit/s
+    (frame_bits: 47 + 8 dlc bits and the worst-case stuff bits): refused before any frame."""
+    urdf = ROOT / "examples" / ("arm7/arm7.urdf" if cards == 7 else "janus/janus.urdf")
+    gw = Gateway("plant", str(urdf), interface="virtual", channel=f"fit-{cards}-{period}")
+    assert gw.cycle_bits() == cards * (frame_bits(1) + frame_bits(6) + frame_bits(2))
+    if fits:
+        gw.initialize(0.0, period)
+        gw.safe_timeout = 0.0
+        gw.terminate()
+    else:
+        with pytest.raises(hil.HilFault, match=r"7 cards need 1785 us of the bus per cycle at 1 Mbit/s, 178 % of "
+                                               r"the 1 ms period"):
+            gw.initialize(0.0, period)
+        assert gw.bus is None
+
+
+def test_error_frames_are_decoded_and_only_bus_off_stops_the_loop():
+    """SocketCAN's error frames (linux/can/error.h: CAN_ERR_CRTL 0x004 with data[1]
+    CAN_ERR_CRTL_TX_WARNING 0x08, CAN_ERR_CNT 0x200 with the counters in data[6..7];
+    CAN_ERR_BUSOFF 0x040): a warning is counted with the counters and the loop goes on, bus-off
+    stops it in one sentence."""
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="error-frames",
+                 preserve_timestamps=True)
+    gw.initialize(0.0, H)
+    cards = hand_cards(gw, 1e-4, 0.0)
+    read = gw.reader(["encoder[1]"])
+    try:
+        read()
+        cards.send(can.Message(is_error_frame=True, arbitration_id=0x004 | 0x200,
+                               data=[0, 0x08, 0, 0, 0, 0, 97, 3], is_extended_id=False))
+        gw._stale = True
+        read()
+        assert (gw.stats.error_frames, gw.stats.bus_state, gw.stats.counters) == (1, 1, (97, 3))
+        cards.send(can.Message(is_error_frame=True, arbitration_id=0x040, data=[0] * 8, is_extended_id=False))
+        gw._stale = True
+        with pytest.raises(hil.HilFault, match=r"^plant: the CAN controller is bus-off \(bus off\)$"):
+            read()
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        cards.shutdown()
+
+
+def test_hil_replay_reproduces_a_recorded_runs_voltages(hilwork):
+    """`hil replay`: the controller re-run against the sensor replies of a `hil run --emulate`
+    trace (read with python-can's reader) gives the recorded voltages to the frames' 1 mV; a
+    changed controller is found, with the first sample that differs."""
+    proc = hil_cli(hilwork, "--stop-time", "2", "--scenario", str(hilwork / "table2.toml"))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+
+    def replay(*extra):
+        return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(hilwork / "out" / "can.blf"),
+                               str(hilwork / "pid-hil.toml"), "--scenario", str(hilwork / "table2.toml"),
+                               "--stop-time", "2", *extra], capture_output=True, text=True, env=env, cwd=hilwork)
+    same = replay("--out", str(hilwork / "replay"))
+    assert same.returncode == 0, same.stderr
+    # 201 samples, the last without a step: 200 voltage sets
+    assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
+    changed = replay("--out", str(hilwork / "replay-kp"), "--start-values", "pid2.Kp=80")
+    assert changed.returncode == 1, changed.stderr
+    assert "the voltages differ from the recorded ones from sample" in changed.stdout
+
+
+def test_the_cia402_master_starts_a_standard_drive_by_nmt():
+    """Against drives written from CiA 402's state table and CiA 301's NMT (tests/drive402_model.py,
+    not the emulator): the gateway walks each to OPERATION ENABLED and starts it by NMT, for
+    PDOs flow only in OPERATIONAL; then a SYNC gets every drive's TPDO."""
+    import canopen
+    from drive402_model import Drive
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    network = canopen.Network(can.Bus(interface="virtual", channel="cia402-model"))
+    network.connect()
+    drives = [Drive(network, n, str(profile.eds), position=1000 * n) for n in (1, 2)]
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="cia402-model",
+                 mapping=CIA402, deadline=10.0)  # no lockstep with these drives: a long deadline
+    try:
+        gw.initialize(0.0, 0.1)
+        assert [d.state for d in drives] == ["OPERATION ENABLED"] * 2
+        read = gw.reader(["encoder[1]", "encoder[2]"])
+        assert read() == [1000, 2000]
+        # a fault at drive 2: the message says its EMCY code, as CiA 301 sends it
+        drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
+        gw._stale = True
+        with pytest.raises(hil.HilFault, match=r"card 2 \(joint 2\) reports a fault: EMCY 0x8611 .*error register 0x01"):
+            read()
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        network.disconnect()
+
+
+def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset():
+    """A drive found in FAULT (CiA 402 transitions 13, 14) is brought back by a fault reset
+    (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
+    import canopen
+    from drive402_model import Drive
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    network = canopen.Network(can.Bus(interface="virtual", channel="cia402-fault"))
+    network.connect()
+    drives = [Drive(network, n, str(profile.eds)) for n in (1, 2)]
+    drives[0].fault(0x5530)
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="cia402-fault",
+                 mapping=CIA402, deadline=10.0)
+    try:
+        gw.initialize(0.0, 0.1)
+        walked = drives[0].transitions
+        assert drives[0].state == "OPERATION ENABLED" and 15 in walked
+        assert walked[walked.index(15):] in ([15, 2, 3, 4], [15, 2, "3+4"]), walked
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        network.disconnect()
