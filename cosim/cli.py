@@ -460,23 +460,15 @@ def cmd_sweep(args) -> int:
     from . import studies
     out = output_folder(args.out)
     start = time.monotonic()
-
-    def progress(done, total, row):
-        if sys.stderr.isatty():
-            eta = (time.monotonic() - start) / max(1, done) * (total - done)
-            sys.stderr.write(f"\r{done}/{total} points, {eta:5.0f} s to go ")
-            sys.stderr.flush()
-    try:
+    try:  # a progress bar on a terminal (tqdm, on stderr)
         table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
                               out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
-                              args.fmus, args.stop_time, args.algorithm, args.keep_runs, progress,
-                              args.points or (), args.retry_failed)
+                              args.fmus, args.stop_time, args.algorithm, args.keep_runs,
+                              sys.stderr.isatty() or None, args.points or (), args.retry_failed)
         from . import system
         components = list(system.load(args.system, args.fmus).components)
     except studies.SweepError as e:
         raise UsageError(str(e)) from None
-    if sys.stderr.isatty():
-        sys.stderr.write("\n")
     params = table.attrs["parameters"]
     lines = [f"best {m}: point {int(row['point'])} " +
              f"({', '.join(f'{row[c]:.6g}' for c in table.columns if c.startswith(m + '['))}): "

@@ -688,8 +688,10 @@ def sweep(system, scenario=None, grid=(), file=None, metrics=("rms",), out=None,
     or dicts; metrics: names of METRICS or callables (t, desired, measured) -> float, per
     joint. With out: out/sweep.csv, appended as points finish, and sweep.json; the same sweep
     run again runs only the points not there yet (and, with retry_failed, the failed ones
-    again, their rows replaced). progress(done, total, row) after each row."""
+    again, their rows replaced). progress(done, total, row) after each row, or True for a
+    tqdm progress bar (a notebook's where there is one)."""
     plan = Plan.load(file, grid, metrics if metrics else (), points)
+    progress, bar = _progress(progress)
     job = Job(str(system), str(scenario) if scenario else None, str(fmus) if fmus else None, stop_time,
               algorithm, plan.metrics, bool(keep_runs and out))
     out = Path(out).resolve() if out else None
@@ -702,6 +704,25 @@ def sweep(system, scenario=None, grid=(), file=None, metrics=("rms",), out=None,
         return _sweep(job, check, all_points, columns, out, workers, scheduler, dask_local, progress, retry_failed)
     finally:
         check.close()
+        if bar is not None:
+            bar.close()
+
+
+def _progress(progress):
+    """The progress callback, and the tqdm bar behind it where progress is True."""
+    if progress is not True:
+        return progress, None
+    from tqdm.auto import tqdm
+    bar = tqdm(unit="point", desc="sweep", dynamic_ncols=True)
+    failed = [0]
+
+    def update(done, total, row):
+        bar.total = total
+        failed[0] += row["status"] != "ok"
+        if failed[0]:
+            bar.set_postfix_str(f"{failed[0]} failed", refresh=False)
+        bar.update(done - bar.n)
+    return update, bar
 
 
 def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, progress, retry_failed=False):

@@ -635,3 +635,17 @@ def test_the_python_api_runs_from_the_repository_root(workdir):
             "assert list(t['status']) == ['ok', 'ok'], t\n")
     r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
+
+
+def test_a_progress_bar_from_python_and_the_command_line(workdir, capsys):
+    """progress=True draws tqdm's bar (a notebook's where there is one), as `cosim sweep` does
+    on a terminal; a callable gets (done, total, row) after each row."""
+    import cosim
+    seen = []
+    cosim.sweep(workdir / "pid.toml", grid={"pid1.Kp": [20, 40]}, stop_time=0.2,
+                progress=lambda done, total, row: seen.append((done, total, row["status"])))
+    assert seen == [(1, 2, "ok"), (2, 2, "ok")]
+    capsys.readouterr()
+    cosim.sweep(workdir / "pid.toml", grid={"pid1.Kp": [20, 40, 80]}, stop_time=0.2, progress=True)
+    err = capsys.readouterr().err
+    assert "3/3" in err and "point" in err, err
