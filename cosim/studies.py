@@ -539,17 +539,43 @@ class Backend:
             finally:
                 self.client.cancel(futures)
         elif self.pool is not None:
-            from concurrent.futures import as_completed
-            futures = [self.pool.submit(_run_point, self.job, p, k) for k, p in todo]
-            try:
-                for f in as_completed(futures):
-                    yield f.result()
-            finally:
-                for f in futures:
-                    f.cancel()
+            yield from self._pool_rows(todo)
         else:
             for k, p in todo:
                 yield self.runner.run(p, k)
+
+    def _pool_rows(self, todo):
+        """The local pool's rows. A worker that dies (a crash in an FMU, the out-of-memory
+        killer) breaks the pool and every point in flight with it: those run again one at a
+        time, each in a pool of its own, so that the one that kills its worker is found and
+        becomes a failed row, and the others get theirs."""
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures.process import BrokenProcessPool
+        futures = {self.pool.submit(_run_point, self.job, p, k): (k, p) for k, p in todo}
+        lost = []
+        try:
+            for f in as_completed(futures):
+                try:
+                    row = f.result()
+                except BrokenProcessPool:
+                    lost.append(futures[f])
+                    continue
+                yield row
+        finally:
+            for f in futures:
+                f.cancel()
+        if not lost:
+            return
+        self.pool.shutdown(wait=False, cancel_futures=True)
+        self.pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_start)
+        for k, p in sorted(lost, key=lambda point: point[0]):
+            with ProcessPoolExecutor(max_workers=1, initializer=_worker_start) as alone:
+                try:
+                    yield alone.submit(_run_point, self.job, p, k).result()
+                except BrokenProcessPool:
+                    yield {"point": k, **p, "status": "failed", "wall_s": math.nan,
+                           "message": "the worker process running it died (a crash in an FMU, or the "
+                                      "out-of-memory killer)"}
 
     def close(self) -> None:
         if self.pool is not None:

@@ -649,3 +649,17 @@ def test_a_progress_bar_from_python_and_the_command_line(workdir, capsys):
     cosim.sweep(workdir / "pid.toml", grid={"pid1.Kp": [20, 40, 80]}, stop_time=0.2, progress=True)
     err = capsys.readouterr().err
     assert "3/3" in err and "point" in err, err
+
+
+def test_a_point_that_kills_its_worker_is_a_failed_row(tmp_path):
+    """An FMU that crashes the process (a segfault at k = 3) takes its pool worker with it:
+    that point is a failed row saying so, every other point still has its row."""
+    import testfmus
+    fmu = testfmus.build(tmp_path, "probe", ["-DSEGV_WHEN_K_IS_3"])
+    system = tmp_path / "probe.toml"
+    system.write_text(f'name = "probe"\nperiod = 0.01\nstop_time = 0.1\n'
+                      f'[components.probe]\nfmu = "{fmu}"\n[record]\nsignals = ["probe.y"]\n')
+    table = sw.sweep(system, grid={"probe.k": [1.0, 2.0, 3.0, 4.0, 5.0]}, workers=2, metrics=())
+    assert list(table["point"]) == [0, 1, 2, 3, 4]
+    assert list(table["status"]) == ["ok", "ok", "failed", "ok", "ok"], table
+    assert "the worker process running it died" in table["message"][2]

@@ -6,6 +6,7 @@
  *   -DSLOW_IN_DO_STEP      fmi2DoStep computes for ever once t >= 0.05 (slow)
  *   -DCRASH_ON_FREE_NULL   fmi2FreeInstance(NULL) dereferences it (crash)
  *   -DACCEPT_WRONG_GUID    fmi2Instantiate accepts any GUID
+ *   -DSEGV_WHEN_K_IS_3     fmi2DoStep dereferences NULL when k = 3 (a crash of one point of a sweep)
  *   -DOK_ON_UNKNOWN_VR     fmi2GetReal returns fmi2OK for an unknown value reference
  *   -DLEAK                 fmi2FreeInstance keeps the instance's memory (leaked instance)
  *   -DWARNING_IN_WRONG_STATE  fmi2DoStep before initialization returns fmi2Warning, not fmi2Error
@@ -211,6 +212,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real h, fmi2Boolean nos) 
 #ifdef SLOW_IN_DO_STEP
     for (volatile double x = 0; t >= 0.05; x += 1) {
     }
+#endif
+#ifdef SEGV_WHEN_K_IS_3
+    if (p->k == 3.0) *(volatile int *)NULL = 1;
 #endif
     const double e = exp(-p->k * h);
     p->y = p->b ? 0.0 : p->y * e + p->u / p->k * (1 - e);
