@@ -110,7 +110,7 @@ def test_a_resumed_sweep_reports_and_ranks_every_point(workdir, capsys):
     assert "6 points, 6 ok" in said, said
     assert sorted(pd.read_csv(out / "sweep.csv")["point"]) == list(range(6))
     best = int(full.loc[full[["rms[1]", "rms[2]"]].mean(axis=1).idxmin(), "point"])
-    assert (out / "best.txt").read_text().startswith(f"best rms: point {best}, ")
+    assert (out / "best.txt").read_text().startswith(f"best rms: point {best} (")
 
 
 def test_metrics_against_hand_computations():
