@@ -107,6 +107,8 @@ class _Network:
 class Cia402Gateway(Gateway):
     """Gateway with the CiA 402 profile (chosen by a mapping with profile = "cia402")."""
 
+    DEVICE, REPLY, AFTER = "drive", "TPDO", "the SYNC"
+
     @staticmethod
     def load_protocol(mapping, n):
         return Cia402Profile.load(mapping, n)
@@ -183,7 +185,7 @@ class Cia402Gateway(Gateway):
         late = {n: got[n][2] - self.requested[0] for n in got if got[n][2] - self.requested[0] > self.allowed}
         missing = [n for n in want if n not in got or n in late]
         if missing:
-            raise HilFault(self._no_tpdo(missing, want, late))
+            raise HilFault(self._no_reply(missing, {n: k for k, n in enumerate(want)}, late, 0.0))
         self._bits += len(want) * frame_bits(6)
         c0 = time.perf_counter()
         readings = []
@@ -215,17 +217,6 @@ class Cia402Gateway(Gateway):
             self._arrived.wait_for(lambda: all(n in self._tpdo for n in want),
                                    max(0.0, deadline - time.perf_counter()))
             return dict(self._tpdo)
-
-    def _no_tpdo(self, missing, want, late) -> str:
-        drive = lambda n: f"drive {n} (joint {want.index(n) + 1})"  # noqa: E731
-        if self.emulated is not None and self.emulated.error:
-            return f"{self.name}: the drive emulator failed: {self.emulated.error}"
-        silent = [drive(n) for n in missing if n not in late]
-        text = [f"no TPDO from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
-        text += [f"{drive(n)} replied {late[n] * 1e3:.1f} ms after the SYNC, past the "
-                 f"{self.allowed * 1e3:g} ms deadline" for n in missing if n in late]
-        return f"{self.name}: {'; '.join(text)} (deadline = {self.deadline_fraction:g} of the period: " \
-               "raise it if the drives are this slow)"
 
     def _write_cards(self, volts, switches) -> None:
         for node, joint, v, (enable, brake) in zip(self.drives, self.protocol.joints, volts, switches):

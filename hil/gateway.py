@@ -95,6 +95,7 @@ class CycleStats:
 
 
 class Gateway(Component):
+    DEVICE, REPLY, AFTER = "card", "sensor reply", "its request"  # the words of a late reply
     #: parameters that are files, resolved relative to the system file
     path_parameters = ("robot", "motors", "mapping")
 
@@ -418,15 +419,18 @@ class Gateway(Component):
             raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
 
     def _no_reply(self, missing, want, late, stall) -> str:
-        """Which cards did not answer in time, and what to raise if they are just slow."""
-        card = lambda n: f"card {n} (joint {want[n] + 1})"  # noqa: E731
+        """Which devices did not answer in time (want: device -> joint index), and what to raise
+        if they are just slow. The words are the class's: DEVICE, REPLY and what a reply is
+        late AFTER."""
+        device = lambda n: f"{self.DEVICE} {n} (joint {want[n] + 1})"  # noqa: E731
         if self.emulated is not None and self.emulated.error:
-            return f"{self.name}: the card emulator failed: {self.emulated.error}"
-        silent = [card(n) for n in missing if n not in late]
-        text = [f"no sensor reply from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
-        text += [f"{card(n)} replied {late[n] * 1e3:.1f} ms after its request, past the "
+            return f"{self.name}: the {self.DEVICE} emulator failed: {self.emulated.error}"
+        silent = [device(n) for n in missing if n not in late]
+        text = [f"no {self.REPLY} from {', '.join(silent)} within {self.allowed * 1e3:g} ms"] if silent else []
+        text += [f"{device(n)} replied {late[n] * 1e3:.1f} ms after {self.AFTER}, past the "
                  f"{self.allowed * 1e3:g} ms deadline" for n in missing if n in late]
-        advice = f" (deadline = {self.deadline_fraction:g} of the period: raise it if the cards are this slow)"
+        advice = (f" (deadline = {self.deadline_fraction:g} of the period: raise it if the {self.DEVICE}s "
+                  "are this slow)")
         if stall > self.allowed:
             advice += f"; the gateway itself was {stall * 1e3:.1f} ms late (a host stall)"
         return f"{self.name}: {'; '.join(text)}{advice}"
