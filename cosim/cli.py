@@ -256,11 +256,21 @@ def single_fmu(args):
                   f"{', '.join(unused)}", file=sys.stderr)
         components["input"] = system.ComponentSpec("input", None, None, {}, Path(args.input))
         connections = [("input", c, name, c) for c in used]
-    outputs = [v for v in md.modelVariables if v.causality == "output"
-               and v.type not in ("String", "Binary", "Clock")]
-    signals = [(name, n) for v in outputs for n in element_names(v)]
+    signals = [(name, n) for v in _recorded(args, md) for n in element_names(v)]
     return system.SystemSpec(path, md.modelName, period, stop, components, connections, [], [], signals,
                              path.parent, start_time=start, qualified=False)
+
+
+def _recorded(args, md) -> list:
+    """The variables of --record (of any type but Clock), else every output a number holds."""
+    if not getattr(args, "record", None):
+        return [v for v in md.modelVariables if v.causality == "output"
+                and v.type not in ("String", "Binary", "Clock")]
+    by_name = {v.name: v for v in md.modelVariables if v.type != "Clock"}
+    unknown = [n for n in args.record if n not in by_name]
+    if unknown:
+        raise UsageError(f"--record: {md.modelName} has no variable {unknown[0]!r}")
+    return [by_name[n] for n in dict.fromkeys(args.record)]
 
 
 def _experiment(args, md) -> tuple[float, float, float]:
@@ -291,8 +301,9 @@ def load_run(args):
     if args.system.lower().endswith(".fmu"):
         spec = single_fmu(args)
         model = next(iter(spec.components))
-    elif getattr(args, "step", None) or getattr(args, "input", None) or getattr(args, "start_time", None) is not None:
-        raise UsageError("--step, --start-time and --input apply to an FMU run (cosim run MODEL.fmu); a "
+    elif (getattr(args, "step", None) or getattr(args, "input", None) or getattr(args, "record", None)
+          or getattr(args, "start_time", None) is not None):
+        raise UsageError("--step, --start-time, --input and --record apply to an FMU run (cosim run MODEL.fmu); a "
                          "system file has its period, starts at 0, and feeds inputs from a `source` component")
     elif args.system.lower().endswith(".ssp"):
         from . import ssp
@@ -334,7 +345,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     res, failure, late_signal, kept = _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox)
     if late_signal is not None and failure is None:  # after the last sample: all is written
         print(f"{_prog(args)}: {master.Stopped.by_signal(late_signal)} after the last sample (all "
-              f"{kept} samples are in {out / 'results.csv'})", file=sys.stderr)
+              f"{kept} samples are in {out / f'results.{args.format}'})", file=sys.stderr)
         if after is not None:
             after(components, res, master.RunError("stopped after the last sample", res, 128 + late_signal))
         return 128 + late_signal
@@ -343,13 +354,13 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
     if failure and failure.exit_status:
         print(f"{_prog(args)}: {failure} (the {kept} samples before it are in "
-              f"{out / 'results.csv'})", file=sys.stderr)
+              f"{out / f'results.{args.format}'})", file=sys.stderr)
         if after is not None:
             after(components, res, failure)
         return failure.exit_status
     if failure:  # a stop that is no failure (the console's `stop`)
         print(f"{_prog(args)}: {failure}")
-    print(f"{spec.name}: {len(res)} samples to {res.time[-1] if len(res) else 0:g} s ({args.algorithm}), "
+    print(f"{spec.name}: {len(res)} samples to {res.end_time:g} s ({args.algorithm}), "
           f"results in {out}")
     if desired and len(res):
         stats = results.tracking(res, desired, measured)
@@ -383,7 +394,9 @@ def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
                 print(f"{_prog(args)}: {len(late)} scenario command(s) after the stop time {stop:g} s are "
                       f"not run (the first at {late[0]:g} s)", file=sys.stderr)
         try:
-            csv = results.ResultsFile(out / "results.csv", [f"{c}.{p}" if spec.qualified else p for c, p in record])
+            csv = results.results_file(out / f"results.{args.format}",
+                                       [f"{c}.{p}" if spec.qualified else p for c, p in record],
+                                       sampler.record_kinds(record))
         except results.ResultsError as e:
             _write_status(args, out, info, f"failed: {e}", 0)
             raise
@@ -393,20 +406,19 @@ def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
         failure = None
         try:
             res = sampler.run(stop, record, sc, progress, start_time=spec.start_time, profile=args.profile,
-                              realtime=args.realtime, sink=csv.update, inbox=inbox)
+                              realtime=args.realtime, sink=csv, inbox=inbox)
         except master.RunError as e:
             res, failure = e.results, e
         except Exception as e:  # refused before the first sample
-            csv.close(None, 0)
+            csv.close()
             _write_status(args, out, info, f"refused: {e}", 0)
             raise
         finally:
             if progress:
                 progress.close()
-        try:
-            csv.close(res.rows, len(res))
-        except results.ResultsError as e:  # no room for the last rows: those before are kept
-            failure = failure or master.RunError(str(e), res)
+        csv.close()
+        if csv.error:  # no room for the last rows: those before are kept
+            failure = failure or master.RunError(csv.error, res)
         _write_status(args, out, info, f"failed: {failure}" if failure and csv.error else
                       f"stopped: {failure}" if failure else "completed", csv.written)
     return res, failure, master.StopRequests.pending, csv.written
@@ -443,7 +455,10 @@ def add_run_options(r) -> None:
     r.add_argument("--scenario", help="scenario file of timed commands (TOML)")
     r.add_argument("--stop-time", type=positive_seconds,
                    help="s (default: from the scenario or the system file)")
-    r.add_argument("--out", required=True, help="folder for results.csv, the plots and the summary")
+    r.add_argument("--out", required=True, help="folder for the results, the plots and the summary")
+    r.add_argument("--format", choices=["csv", "parquet"], default="csv",
+                   help="results.csv (default: survives a kill, one row per line) or results.parquet "
+                        "(columnar, compressed: for long runs)")
     r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
     r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
     r.add_argument("--profile", action="store_true",
@@ -581,7 +596,9 @@ def cmd_compare(args) -> int:
         d = Path(d)
         try:
             info = json.loads((d / "run.json").read_text())
-            res = results.Results.read_csv(d / "results.csv")
+            found = [d / f"results.{f}" for f in results.FORMATS if (d / f"results.{f}").exists()]
+            res = results.open_results(found[0] if found else d / "results.csv")
+            len(res)  # reads it through: a broken file is said here
         except (OSError, ValueError) as e:
             raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
         if not info.get("desired"):
@@ -592,7 +609,8 @@ def cmd_compare(args) -> int:
     stats = [results.tracking(r, d, m) for _, r, d, m in runs]
     print(f"{'joint':<6}{'RMS error A (rad)':>19}{'RMS error B (rad)':>19}{'B / A':>8}   A: {runs[0][0]}; B: {runs[1][0]}")
     for j, (a, b) in enumerate(zip(*stats), start=1):
-        print(f"{j:<6}{a['rms']:>19.3e}{b['rms']:>19.3e}{b['rms'] / a['rms']:>8.3f}")
+        ratio = f"{b['rms'] / a['rms']:.3f}" if a["rms"] else "-"  # A tracked exactly: no ratio
+        print(f"{j:<6}{a['rms']:>19.3e}{b['rms']:>19.3e}{ratio:>8}")
     print(f"plot: {out}")
     return 0
 
@@ -669,6 +687,8 @@ def _run_commands(sub) -> None:
                    "its DefaultExperiment stepSize, else FMPy's choice for the run's length)")
     r.add_argument("--start-time", type=finite_seconds, help="with an FMU: s (default: its DefaultExperiment "
                    "startTime, else 0)")
+    r.add_argument("--record", nargs="+", metavar="NAME", help="with an FMU: the variables to record, of any "
+                   "type (default: every output but String and Binary ones, as FMPy)")
     r.set_defaults(func=cmd_run)
 
     from .studies import METRICS

@@ -32,7 +32,7 @@ from .component import (Component, ComponentError, ConfigurationError, Stopped, 
 from .joints import check_move
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
-#: the recorded samples are kept in memory (for the plots and the summary): a bound on them
+#: a run without a sink keeps its samples in memory (the Results it returns): a bound on them
 MAX_RESULTS_BYTES = 4 * 2 ** 30
 
 
@@ -248,12 +248,13 @@ class Sampler:
     def run(self, stop_time: float, record: Sequence[tuple[str, str]] = (),
             scenario=None, progress: Callable[[float], None] | None = None, start_time: float = 0.0,
             profile: bool = False, realtime: bool = False,
-            sink: Callable[[np.ndarray, int], None] | None = None, inbox=None):
+            sink=None, inbox=None):
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
-        paced to the wall clock and the results carry `pacing`. sink(rows, n) is called as the
-        run goes (at least every 0.2 s of wall time) with rows[:n] complete: results.csv is
-        written from it, so that a killed run loses at most its last second. inbox (a
+        paced to the wall clock and the results carry `pacing`. A sink (results.ResultsFile or
+        ParquetFile) gets the rows as the run goes, every second of wall time, from a buffer of
+        bounded size: a killed run loses at most its last second, and memory does not grow with
+        the run; the results are then the sink's (read from the file). inbox (a
         queue.Queue of functions: a console's commands) is emptied at the start of every
         sample, each function called there.
 
@@ -263,14 +264,15 @@ class Sampler:
         that asks to terminate (FMI's terminateSimulation) ends the run as FMPy does: every
         component finishes the step, a last row is recorded at the time it stopped, and the
         RunError has exit status 0."""
-        from .results import Results
+        from .results import Recorder
         from .timing import Pacer, Profile
         h = self.period
-        steps = self._steps(start_time, stop_time, len(record))
+        steps = self._steps(start_time, stop_time, len(record), sink)
         names = [f"{c}.{p}" for c, p in record]
         readers = self._record_readers(record)
         actions = _scenario_actions(self.components, scenario, self.connections) if scenario else []
-        rows = np.zeros((steps + 1, len(names) + 1))
+        exact = [k for k, kind in enumerate(self.record_kinds(record)) if kind != "Real"]
+        rows = Recorder(names, steps + 1, exact, sink)
         components = list(self.components.values())
         cycle = self.native_cycle(record)
         requests: list[TerminateRequested] = []
@@ -282,31 +284,25 @@ class Sampler:
             timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1,
                              cycle.op_functions[:cycle.exchange_ops]) if profile else None
             op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
-        pacer = self.pacer = Pacer(h, steps + 1) if realtime else None
-        done = 0     # samples complete in rows
+        pacer = self.pacer = Pacer(h) if realtime else None
         current = 0  # the sample being computed
 
         def results(n):
-            r = Results(names, rows[:n])
+            r = rows.results()
             if timing is not None and cycle is not None:
                 timing.exchange_ns[:] = op_ns[:, :cycle.exchange_ops]
                 timing.step_ns[:] = op_ns[:, cycle.first_step:]
             r.timing = timing.trimmed(n) if timing else None
-            r.pacing = pacer.trimmed(n) if pacer else None
+            r.pacing = pacer
             return r
-
-        def record_row(k, t):
-            _record_row(rows[k], t, readers)
 
         def python_sample(k, t):
             """One sample through the Python loop (no step after the last)."""
-            nonlocal done
             if timing:
                 timing.exchange(k, self.calls)
             else:
                 self.exchange()
-            record_row(k, t)
-            done = k + 1
+            rows.record(t, readers)
             if k == steps:
                 return
             if timing:
@@ -336,10 +332,12 @@ class Sampler:
                         current = k + 1
                     else:  # natively up to the next command, for at most 0.2 s
                         due = actions[next_action][0] if next_action < len(actions) else None
-                        n = 1 if pacer else _samples_until(k, steps, due, start_time, h)
-                        written, failure = cycle.run(rows, k, n, start_time, h, k + n - 1 < steps,
+                        space = rows.space()
+                        n = 1 if pacer else min(len(space), _samples_until(k, steps, due, start_time, h))
+                        written, failure = cycle.run(space, k, n, start_time, h, k + n - 1 < steps,
                                                      op_ns if profile else None)
-                        done = current = k + written
+                        rows.commit(written)
+                        current = k + written
                         if failure is not None:
                             current = failure.sample
                             if not failure.step:
@@ -350,14 +348,10 @@ class Sampler:
                             current += 1
                     if requests:  # the last row: what the components hold when they stopped
                         stopped_at = _stop_time(requests[0], start_time + current * h, h)
-                        if done <= steps:
-                            record_row(done, stopped_at)
-                            done += 1
-                        if sink is not None:
-                            sink(rows, done)
+                        if rows.count <= steps:
+                            rows.record(stopped_at, readers)
                         raise Stopped(f"{requests[0]} at t = {stopped_at:g} s", 0)
-                    if sink is not None:
-                        sink(rows, done)
+                    rows.offer()
                     if progress is not None:
                         progress(start_time + min(current, steps) * h)
                     stop.check()
@@ -365,10 +359,10 @@ class Sampler:
                 why, status = (str(e), e.exit_status) if isinstance(e, Stopped) else ("interrupted", 130)
                 if not requests:
                     why += f" at t = {start_time + current * h:g} s"
-                raise RunError(why, results(done), status) from None
+                raise RunError(why, results(rows.count), status) from None
             except Exception as e:  # a Python component may raise anything: keep what was computed
                 text = str(e) if isinstance(e, (ComponentError, TerminateRequested)) else f"{type(e).__name__}: {e}"
-                raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(done)) from None
+                raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(rows.count)) from None
             finally:
                 shutdown = _terminate_all(components)
                 stopping = sys.exc_info()[1]
@@ -386,17 +380,21 @@ class Sampler:
         for k, (c, p) in enumerate(record):
             if c not in self.components:
                 raise ComponentError(f"record: no component {c!r}")
-            port = self.components[c].port(p)
-            if port.type not in ("Real", "Integer", "Boolean"):
-                raise ConfigurationError(f"record: {c}.{p} is {'an' if port.type[0] in 'AEIOU' else 'a'} "
-                                         f"{port.fmi_type or port.type}: the results hold numbers only")
+            self.components[c].port(p)  # refuses an unknown one
             by_comp[c].append((k, p))
         return [(self.components[c].reader([p for _, p in items]), [k for k, _ in items])
                 for c, items in by_comp.items()]
 
-    def _steps(self, start_time: float, stop_time: float, signals: int) -> int:
+    def record_kinds(self, record) -> list[str]:
+        """How each recorded signal is kept: Real (a float64 holds it), Int64, UInt64, String
+        or Binary (kept exact beside the floats). An unknown one is Real here: run refuses it."""
+        ports = [getattr(self.components.get(c), "ports", {}).get(p) for c, p in record]
+        return [_record_kind(port) if port is not None else "Real" for port in ports]
+
+    def _steps(self, start_time: float, stop_time: float, signals: int, sink=None) -> int:
         """The number of steps to stop_time, refused if it is no whole number of periods or
-        would record more than MAX_RESULTS_BYTES."""
+        would record more than MAX_RESULTS_BYTES in memory, or more than the sink has room for
+        (a float64 per value: a CSV row takes more)."""
         h = self.period
         if not (math.isfinite(stop_time) and math.isfinite(start_time)):
             raise ConfigurationError(f"the stop time {stop_time:g} s is not finite")
@@ -405,11 +403,12 @@ class Sampler:
             raise ConfigurationError(f"the stop time {stop_time:g} s is not a positive multiple of "
                                      f"the period {h:g} s")
         size = (steps + 1) * (signals + 1) * 8
-        if size > MAX_RESULTS_BYTES:
+        limit, where = (MAX_RESULTS_BYTES, "that are kept in memory") if sink is None else sink.room()
+        if limit is not None and size > limit:
             raise ConfigurationError(
                 f"a run to {stop_time:g} s at a period of {h:g} s is {steps + 1:.3g} samples: "
-                f"{size / 2 ** 30:.3g} GiB of results, more than the {MAX_RESULTS_BYTES / 2 ** 30:g} "
-                "GiB that are kept in memory (record fewer signals, or run in parts)")
+                f"{size / 2 ** 30:.3g} GiB of results, more than the {limit / 2 ** 30:.3g} GiB {where} "
+                "(record fewer signals, or run in parts)")
         return steps
 
     def native_cycle(self, record):
@@ -444,11 +443,14 @@ def _samples_until(k: int, steps: int, due: float | None, start_time: float, h: 
     return n
 
 
-def _record_row(row, t: float, readers) -> None:
-    row[0] = t
-    for read, columns in readers:
-        for col, v in zip(columns, read()):
-            row[col + 1] = v
+def _record_kind(port) -> str:
+    """What results need to keep a port's values exact: Int64, UInt64, String, Binary, or
+    Real (a float64 holds them)."""
+    if port.type in ("String", "Binary"):
+        return port.type
+    if port.type == "Integer" and port.fmi_type in ("Int64", "UInt64"):
+        return port.fmi_type
+    return "Real"
 
 
 def _stop_time(request: TerminateRequested, grid: float, h: float) -> float:

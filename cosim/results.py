@@ -1,114 +1,93 @@
-"""Recorded runs: one row per sample, time first; CSV that fmpy.util.read_csv reads, the
-tracking summary, and the paper's figures (19: desired and measured positions, 21: errors)."""
+"""Recorded runs: the Sampler's Recorder (rows to a file through a bounded buffer), the
+tracking summary, and the paper's figures (19: desired and measured positions, 21: errors),
+drawn from files of any length. The files themselves: resultfiles."""
 from __future__ import annotations
 
-import io
 import json
+import math
 import os
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from .component import ComponentError
+from .resultfiles import (FORMATS, ParquetFile, Results, ResultsError, ResultsFile,  # noqa: F401
+                          StoredResults, _as_float, open_results, results_file)
+
+#: the bytes of rows a run holds in memory while its rows go to a file (the rest is on disk)
+CHUNK_BYTES = 4 * 2 ** 20
 
 
-@dataclass
-class Results:
-    names: list[str]      # the recorded signals, without time
-    rows: np.ndarray      # samples x (1 + len(names)), time first
+class Recorder:
+    """The rows of a run as the Sampler records them. With a sink (a ResultsFile) a buffer of
+    at most CHUNK_BYTES, handed to the sink every `interval` seconds of wall time and whenever
+    it is full, then used again: memory does not grow with the run, and a kill loses at most
+    the last interval. Without one, every row is kept in memory for the Results.
+    exact: the columns (indices into names) whose values a float64 does not hold."""
 
-    @property
-    def time(self) -> np.ndarray:
-        return self.rows[:, 0]
-
-    def __getitem__(self, name: str) -> np.ndarray:
-        return self.rows[:, 1 + self.names.index(name)]
-
-    def __len__(self):
-        return len(self.rows)
-
-    def write_csv(self, path: str | Path) -> None:
-        ResultsFile(path, self.names).close(self.rows, len(self))
-
-    @classmethod
-    def read_csv(cls, path: str | Path) -> "Results":
-        """A results.csv, also one whose writer was killed in the middle of a line (the cut
-        line is left out)."""
-        lines = Path(path).read_text().splitlines(keepends=True)
-        if not lines:
-            raise ValueError(f"{path} is empty")
-        if not lines[-1].endswith("\n") and len(lines) > 1:
-            lines.pop()
-        names = [n.strip().strip('"') for n in lines[0].split(",")]
-        rows = np.loadtxt(lines[1:], delimiter=",", ndmin=2) if len(lines) > 1 else np.empty((0, len(names)))
-        if rows.shape[1] != len(names):
-            raise ValueError(f"{path}: {rows.shape[1]} columns under {len(names)} names")
-        return cls(names[1:], rows)
-
-
-class ResultsError(ComponentError):
-    """The results cannot be written (the disk is full, the file too large, the folder gone)."""
-
-
-class ResultsFile:
-    """results.csv written while a run goes: the header at once, then the new rows whenever
-    `interval` seconds of wall time have passed since the last write, and the rest at close,
-    each write straight to the operating system (no buffer), so that a killed process (SIGKILL,
-    out of memory) loses at most the last interval (and may leave its last line cut, which
-    Results.read_csv leaves out). A write that fails (a full disk) is cut back to the whole rows
-    before it and raises ResultsError; `written` counts the rows in the file, `error` says why
-    the rest is not."""
-
-    BLOCK = 256  # rows per write
-
-    def __init__(self, path: str | Path, names: list[str], interval: float = 1.0):
-        self.path = Path(path)
-        try:
-            self.file = open(path, "wb", buffering=0)
-        except OSError as e:
-            raise ResultsError(f"cannot write {self.path} ({e.strerror})") from None
-        self.written, self.error = 0, None
-        self._out(",".join(['"time"'] + [f'"{n}"' for n in names]) + "\n")
-        self.interval, self.last = interval, time.monotonic()
-
-    def update(self, rows: np.ndarray, n: int) -> None:
-        """rows[:n] are complete."""
-        if n > self.written and time.monotonic() - self.last >= self.interval:
-            self._write(rows, n)
-
-    def _write(self, rows, n):
-        for start in range(self.written, n, self.BLOCK):  # blocks: a full disk keeps what fits
-            end = min(n, start + self.BLOCK)
-            text = io.StringIO()
-            np.savetxt(text, rows[start:end], delimiter=",", fmt="%.17g")
-            self._out(text.getvalue())
-            self.written = end
+    def __init__(self, names: list[str], samples: int, exact=(), sink=None, interval: float = 1.0):
+        width = len(names) + 1
+        capacity = samples if sink is None else max(1, min(samples, CHUNK_BYTES // (8 * width)))
+        self.names, self.sink, self.interval = names, sink, interval
+        self.buffer = np.zeros((capacity, width))
+        self.exact = {c: np.empty(capacity, dtype=object) for c in exact}
+        self.base = self.fill = self.flushed = 0  # the buffer's first sample, rows filled, handed over
         self.last = time.monotonic()
 
-    def _out(self, text: str) -> None:
-        """All of text, or nothing of it: a kill leaves no half row, a full disk neither."""
-        if self.error:
-            raise ResultsError(self.error)
-        data, end = text.encode(), self.file.tell()
-        try:
-            done = 0
-            while done < len(data):
-                done += self.file.write(data[done:])
-        except OSError as e:
-            os.ftruncate(self.file.fileno(), end)
-            self.file.seek(end)
-            self.error = (f"cannot write {self.path} ({e.strerror}): the {self.written} rows before "
-                          "are kept")
-            raise ResultsError(self.error) from None
+    @property
+    def count(self) -> int:
+        """The samples recorded."""
+        return self.base + self.fill
 
-    def close(self, rows: np.ndarray | None, n: int) -> None:
+    def space(self) -> np.ndarray:
+        """The rows where the next samples go, at least one."""
+        if self.fill == len(self.buffer):
+            if self.sink is None:
+                raise ComponentError(f"more than the {len(self.buffer)} samples of the run recorded")
+            self.flush()
+            self.base, self.fill, self.flushed = self.base + self.fill, 0, 0
+        return self.buffer[self.fill:]
+
+    def commit(self, n: int) -> None:
+        """n more rows of space() are complete."""
+        self.fill += n
+
+    def record(self, t: float, readers) -> None:
+        """One row: time t and what the readers read, each (read, its columns)."""
+        row, i = self.space()[0], self.fill
+        row[0] = t
+        for read, columns in readers:
+            for col, v in zip(columns, read()):
+                if col in self.exact:
+                    self.exact[col][i] = v
+                    v = _as_float(v)
+                row[col + 1] = v
+        self.commit(1)
+
+    def offer(self) -> None:
+        """Hands the new rows to the sink if `interval` has passed since it last had some."""
+        if self.sink is not None and time.monotonic() - self.last >= self.interval:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.sink is not None and self.fill > self.flushed:
+            a, b = self.flushed, self.fill
+            self.flushed = b  # also if the sink fails: it keeps what fit and says why
+            self.sink.write(self.buffer[a:b], {c: v[a:b] for c, v in self.exact.items()})
+        self.last = time.monotonic()
+
+    def results(self):
+        """Every row recorded: in memory (no sink), or what the sink holds after the last rows
+        went to it (a sink that failed says so in its `error`)."""
+        if self.sink is None:
+            return Results(self.names, self.buffer[:self.fill],
+                           {self.names[c]: v[:self.fill] for c, v in self.exact.items()})
         try:
-            if n > self.written and not self.error:
-                self._write(rows, n)
-        finally:
-            self.file.close()
+            self.flush()
+        except ResultsError:
+            pass
+        return self.sink.results()
 
 
 def write_json(path: Path, data: dict) -> None:
@@ -130,14 +109,16 @@ def write_json(path: Path, data: dict) -> None:
             raise ResultsError(f"cannot write {path} ({e.strerror})") from None
 
 
-def tracking(results: Results, desired: list[str], measured: list[str]) -> list[dict]:
-    """RMS and maximum of desired - measured per joint."""
-    out = []
-    for d, m in zip(desired, measured):
-        e = results[d] - results[m]
-        out.append({"desired": d, "measured": m, "rms": float(np.sqrt(np.mean(e ** 2))),
-                    "max": float(np.max(np.abs(e)))})
-    return out
+def tracking(results, desired: list[str], measured: list[str]) -> list[dict]:
+    """RMS and maximum of desired - measured per joint, a block of rows at a time."""
+    squares, worst, n = np.zeros(len(desired)), np.zeros(len(desired)), 0
+    for block in results.blocks(desired + measured):
+        e = block[:, 1:1 + len(desired)] - block[:, 1 + len(desired):]
+        squares += np.sum(e ** 2, axis=0)
+        worst = np.maximum(worst, np.max(np.abs(e), axis=0, initial=0.0))
+        n += len(block)
+    return [{"desired": d, "measured": m, "rms": float(np.sqrt(squares[j] / n)) if n else math.nan,
+             "max": float(worst[j])} for j, (d, m) in enumerate(zip(desired, measured))]
 
 
 def summary_text(stats: list[dict]) -> str:
@@ -147,6 +128,37 @@ def summary_text(stats: list[dict]) -> str:
     return "\n".join(lines)
 
 
+#: points per curve a figure draws at most (min and max of each of ~2000 bins: a 990-pixel-wide
+#: axis shows no difference from every sample)
+BINS = 2000
+
+
+def decimated(results, names: list[str], transform=None, bins: int = BINS):
+    """(time, values) of the named columns (or of transform(columns)), every sample of a short
+    run, and of a long one the first, last, smallest and largest sample of each of `bins` stretches
+    in time order, read a block at a time: what a plot of the whole run draws."""
+    n = len(results)
+    per = max(1, math.ceil(n / bins))
+    times, values = [], []
+    for block in results.blocks(names, size=per * max(1, StoredResults.BLOCK // per)):
+        t, y = block[:, 0], block[:, 1:]
+        if transform is not None:
+            y = transform(y)
+        if per < 4:
+            times.append(t)
+            values.append(y)
+            continue
+        for start in range(0, len(t), per):
+            seg = slice(start, start + per)
+            ys = y[seg]
+            picks = np.unique(np.concatenate([[0, len(ys) - 1], np.argmin(ys, axis=0), np.argmax(ys, axis=0)]))
+            times.append(t[seg][picks])  # the same samples for every column: a shared time axis
+            values.append(ys[picks])
+    if not times:
+        return np.empty(0), np.empty((0, len(names)))
+    return np.concatenate(times), np.concatenate(values)
+
+
 def _pyplot():
     import matplotlib
     matplotlib.use("Agg")  # files only, no screen needed
@@ -154,14 +166,15 @@ def _pyplot():
     return plt
 
 
-def plot_positions(results: Results, desired, measured, path, title=""):
+def plot_positions(results, desired, measured, path, title=""):
     """Fig. 19: desired and measured position of each joint."""
     plt = _pyplot()
     n = len(desired)
+    t, y = decimated(results, list(desired) + list(measured))
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
     for j, (d, m, ax) in enumerate(zip(desired, measured, axes[:, 0]), start=1):
-        ax.plot(results.time, results[d], "--", label=f"desired ({d})")
-        ax.plot(results.time, results[m], label=f"measured ({m})")
+        ax.plot(t, y[:, j - 1], "--", label=f"desired ({d})")
+        ax.plot(t, y[:, n + j - 1], label=f"measured ({m})")
         ax.set_ylabel(f"joint {j} (rad)")
         ax.grid(True, alpha=0.3)
         ax.legend(loc="best", fontsize=8)
@@ -172,14 +185,16 @@ def plot_positions(results: Results, desired, measured, path, title=""):
     plt.close(fig)
 
 
-def plot_errors(runs: list[tuple[str, Results, list, list]], path, title="Position error"):
+def plot_errors(runs: list[tuple], path, title="Position error"):
     """Fig. 21: position error desired - measured of each joint, for one or more runs."""
     plt = _pyplot()
     n = max(len(d) for _, _, d, _ in runs)
     fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
     for label, results, desired, measured in runs:
-        for j, (d, m) in enumerate(zip(desired, measured)):
-            axes[j, 0].plot(results.time, results[d] - results[m], label=label, lw=1)
+        k = len(desired)
+        t, e = decimated(results, list(desired) + list(measured), lambda y, k=k: y[:, :k] - y[:, k:])
+        for j in range(k):
+            axes[j, 0].plot(t, e[:, j], label=label, lw=1)
     for j in range(n):
         axes[j, 0].set_ylabel(f"joint {j + 1} (rad)")
         axes[j, 0].grid(True, alpha=0.3)

@@ -9,6 +9,7 @@ measures), and the steps follow it.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from pathlib import Path
 
@@ -20,6 +21,125 @@ def percentiles(values_us: np.ndarray) -> dict:
     out = {f"p{q:g}": float(np.percentile(values_us, q)) for q in (50, 99, 99.9)}
     out["max"] = float(np.max(values_us))
     return out
+
+
+class Distribution:
+    """Percentiles of a series of any length in bounded memory (a real-time run of hours):
+    counts in bins `resolution` wide up to `limit`, above it in bins 1 % wide; the count and
+    the maximum exact. A percentile is its bin's lower edge: exact to the resolution below the
+    limit (choose the resolution of what is printed), to 1 % above it. Values are magnitudes
+    (a negative one counts as 0)."""
+
+    GROWTH = 1.01
+
+    def __init__(self, resolution: float, limit: float):
+        self.resolution, self.limit = resolution, limit
+        self.linear = np.zeros(int(round(limit / resolution)), dtype=np.int64)
+        self.log = np.zeros(int(math.log(1e12) / math.log(self.GROWTH)) + 1, dtype=np.int64)
+        self.n, self.max = 0, -math.inf
+
+    def add(self, x: float) -> None:
+        if x < self.limit:
+            self.linear[max(0, int(x / self.resolution))] += 1
+        else:
+            self.log[min(len(self.log) - 1, int(math.log(x / self.limit) / math.log(self.GROWTH)))] += 1
+        self.n += 1
+        self.max = max(self.max, x)
+
+    def extend(self, values: np.ndarray) -> None:
+        """add() of each value (NaN left out), at numpy's speed."""
+        values = values[~np.isnan(values)]
+        if not len(values):
+            return
+        low = values < self.limit
+        bins = np.clip((values[low] / self.resolution).astype(np.int64), 0, len(self.linear) - 1)
+        self.linear += np.bincount(bins, minlength=len(self.linear))
+        high = values[~low]
+        if len(high):
+            bins = (np.log(high / self.limit) / math.log(self.GROWTH)).astype(np.int64)
+            self.log += np.bincount(np.minimum(bins, len(self.log) - 1), minlength=len(self.log))
+        self.n += len(values)
+        self.max = max(self.max, float(values.max()))
+
+    def percentile(self, q: float) -> float:
+        """The value below which q % of the series lies (the nearest rank's bin)."""
+        if not self.n:
+            return math.nan
+        k = int(round(q / 100 * (self.n - 1)))  # 0-based rank
+        below = np.cumsum(self.linear)
+        if k < below[-1]:
+            value = int(np.searchsorted(below, k, side="right")) * self.resolution
+        else:
+            i = int(np.searchsorted(np.cumsum(self.log), k - below[-1], side="right"))
+            value = self.limit * self.GROWTH ** i
+        return min(value, self.max)
+
+    def summary(self) -> dict:
+        """p50, p99, p99.9 and the maximum, as `percentiles` gives them."""
+        out = {f"p{q:g}": self.percentile(q) for q in (50, 99, 99.9)}
+        out["max"] = self.max if self.n else math.nan
+        return out
+
+
+class Series:
+    """A value per sample for a run of any length (a HIL run of hours at 1 kHz): the values
+    go to an unnamed temporary file a block at a time, so memory stays bounded; `dist` has
+    their percentiles (a Distribution of resolution and limit in the values' unit, times
+    `scale`); `blocks` reads them back in order, `np.asarray(series)` all of them."""
+
+    BLOCK = 4096
+
+    def __init__(self, resolution: float, limit: float, scale: float = 1.0):
+        self.dist, self.scale = Distribution(resolution, limit), scale
+        self.pending: list[float] = []
+        self.spooled = 0
+        self._file = None
+
+    def append(self, x: float) -> None:
+        self.pending.append(x)
+        if len(self.pending) >= self.BLOCK:
+            self._spill()
+
+    def _spill(self) -> None:
+        import tempfile
+        values = np.asarray(self.pending, dtype=np.float64)
+        self.dist.extend(values * self.scale)
+        if self._file is None:
+            self._file = tempfile.TemporaryFile(prefix="cosim-series-")
+        self._file.seek(0, 2)
+        self._file.write(values.tobytes())
+        self.spooled += len(values)
+        self.pending = []
+
+    def __len__(self) -> int:
+        return self.spooled + len(self.pending)
+
+    def __bool__(self) -> bool:
+        return len(self) > 0
+
+    def blocks(self, size: int = 65536):
+        """The values in order, `size` at a time."""
+        for start in range(0, self.spooled, size):
+            self._file.seek(start * 8)
+            yield np.fromfile(self._file, dtype=np.float64, count=min(size, self.spooled - start))
+        if self.pending:
+            yield np.asarray(self.pending, dtype=np.float64)
+
+    def __array__(self, dtype=None, copy=None):
+        values = np.concatenate(list(self.blocks())) if len(self) else np.empty(0)
+        return values.astype(dtype) if dtype is not None else values
+
+    def percentile(self, q: float) -> float:
+        """In the values' unit times scale."""
+        if self.pending:
+            self._spill()
+        return self.dist.percentile(q)
+
+    @property
+    def max(self) -> float:
+        if self.pending:
+            self._spill()
+        return self.dist.max
 
 
 class Profile:
@@ -121,14 +241,15 @@ class Pacer:
     """Starts sample k at k periods after the first on the wall clock: sleeps, then spins for
     the last part (sleep alone wakes up late by tens of microseconds). A sample whose time has
     already passed when it is due is an overrun; the schedule does not slip, later samples
-    catch up."""
+    catch up. What it keeps does not grow with the run: the period jitter (each start's
+    distance from the previous one, minus the period) as a Distribution in 0.1 us bins."""
 
-    def __init__(self, period: float, samples: int):
+    def __init__(self, period: float):
         self.period = period
         self.spin = min(1e-3, period / 2)
-        self.starts = np.zeros(samples)
-        self.overruns = 0
-        self.origin = None
+        self.jitter = Distribution(0.1, 10_000.0)  # us
+        self.samples, self.overruns = 0, 0
+        self.origin = self.first = self.last = None
 
     def wait(self, k: int) -> None:
         clock = time.perf_counter
@@ -143,25 +264,20 @@ class Pacer:
                 time.sleep(deadline - now - self.spin)
             while clock() < deadline:
                 pass
-        self.starts[k] = clock()
-
-    def trimmed(self, n: int) -> "Pacer":
-        p = Pacer(self.period, 0)
-        p.starts, p.overruns, p.origin = self.starts[:n], self.overruns, self.origin
-        return p
-
-    @property
-    def jitter_us(self) -> np.ndarray:
-        """Period jitter: each sample's distance from the previous one, minus the period."""
-        return (np.diff(self.starts) - self.period) * 1e6
+        start = clock()
+        if self.last is not None:
+            self.jitter.add(abs(start - self.last - self.period) * 1e6)
+        self.first = start if self.first is None else self.first
+        self.last = start
+        self.samples += 1
 
     @property
     def wall_time(self) -> float:
-        return float(self.starts[-1] - self.starts[0]) if len(self.starts) > 1 else 0.0
+        return self.last - self.first if self.samples > 1 else 0.0
 
     def summary(self) -> str:
-        j = percentiles(np.abs(self.jitter_us)) if len(self.starts) > 1 else {"p50": 0, "p99": 0, "max": 0}
-        return (f"real time at {self.period * 1e3:g} ms: {len(self.starts)} samples in {self.wall_time:.3f} s "
+        j = self.jitter.summary() if self.jitter.n else {"p50": 0, "p99": 0, "max": 0}
+        return (f"real time at {self.period * 1e3:g} ms: {self.samples} samples in {self.wall_time:.3f} s "
                 f"of wall time, {self.overruns} overruns; period jitter |p50| {j['p50']:.1f} us, "
                 f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us")
 

@@ -89,6 +89,26 @@ def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, statu
     assert not unpack_dirs(proc.pid)
 
 
+def test_sigterm_leaves_a_parquet_run_readable_with_every_sample(workdir):
+    """results.parquet has its footer written at the end: after SIGTERM pyarrow reads every
+    sample the message counts, on the sampling grid."""
+    import pyarrow.parquet as pq
+    proc = start(workdir, "--format", "parquet")
+    path = workdir / "out" / "results.parquet"
+    end = time.monotonic() + 60
+    while not (path.exists() and path.stat().st_size > 20_000):  # row groups are on disk: it runs
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 143, err
+    samples = int(re.search(r"the (\d+) samples before it are in .*results.parquet\)$", err).group(1))
+    table = pq.read_table(path)
+    assert table.num_rows == samples > 0
+    assert np.allclose(table.column("time").to_numpy(), np.arange(samples) * H, atol=1e-9)
+    assert json.loads((workdir / "out" / "run.json").read_text())["samples"] == samples
+
+
 def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
     """Each row's computation is stamped on the monotonic clock by a component in the loop
     (tests/pycomponents.py: Stamps); after SIGKILL every row computed more than a second

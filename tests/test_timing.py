@@ -76,7 +76,7 @@ def test_realtime_paces_to_the_wall_clock(janus):
     res = sampler.run(2.0, spec.measured, realtime=True)
     pacing = res.pacing
     assert pacing.wall_time == pytest.approx(2.0, rel=0.05)
-    assert len(pacing.jitter_us) == 200
+    assert pacing.samples == 201 and pacing.jitter.n == 200
     assert "overruns" in pacing.summary()
 
 
@@ -87,3 +87,40 @@ def test_cli_profile_writes_timing(janus, tmp_path, capsys):
     assert code == 0
     assert "cycle (sensors read -> voltages out)" in capsys.readouterr().out
     assert (tmp_path / "timing.csv").exists() and (tmp_path / "timeline.png").exists()
+
+
+def test_a_distribution_gives_numpys_percentiles_to_its_resolution_in_bounded_memory():
+    """The pacer's jitter (and any long series) as bins: against numpy over every value, within
+    a bin below the limit and 1 % above it; the bins do not grow with the series."""
+    from cosim.timing import Distribution
+    rng = np.random.default_rng(3)
+    values = np.concatenate([rng.exponential(40.0, 200_000), rng.uniform(2e4, 9e6, 300)])  # us; rare overruns
+    d = Distribution(0.1, 10_000.0)
+    size = d.linear.nbytes + d.log.nbytes
+    for v in values:
+        d.add(float(v))
+    assert d.n == len(values) and d.max == values.max() and d.linear.nbytes + d.log.nbytes == size
+    for q in (0, 50, 90, 99, 99.9, 99.99, 100):
+        want = np.percentile(values, q, method="nearest")
+        got = d.percentile(q)
+        assert (want - 0.1 < got <= want) if want < 10_000 else abs(got / want - 1) <= 0.01, (q, got, want)
+
+
+def test_a_series_keeps_every_value_on_disk_and_its_percentiles_in_bounded_memory():
+    """What the HIL gateway keeps per cycle: every value back in order (hil_timing.csv is
+    written from them), at most a block of them in memory, percentiles as numpy's."""
+    from cosim.timing import Series
+    rng = np.random.default_rng(5)
+    values = rng.gamma(2.0, 150e-6, 30_001)  # seconds
+    series = Series(1.0, 100_000.0, scale=1e6)  # percentiles in us, to 1 us
+    most = 0
+    for v in values:
+        series.append(float(v))
+        most = max(most, len(series.pending))
+    assert most < Series.BLOCK and len(series) == len(values)
+    assert np.array_equal(np.asarray(series), values)
+    assert np.array_equal(np.concatenate(list(series.blocks(7_000))), values)
+    for q in (50, 99, 99.9):
+        want = np.percentile(values * 1e6, q, method="nearest")
+        assert want - 1.0 < series.percentile(q) <= want
+    assert series.max == values.max() * 1e6

@@ -173,14 +173,14 @@ class NativeCycle:
 
     def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
             op_ns: np.ndarray | None = None, seconds: float = 0.2) -> tuple[int, Failure | None]:
-        """Samples k0 .. k0+n-1 into rows[k0:], or fewer: it returns after about `seconds` of
+        """Samples k0 .. k0+n-1 into rows[:n], or fewer: it returns after about `seconds` of
         wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
         handler then runs). Returns the rows written and, if an FMI call failed or a doStep
         asked to terminate, what and where."""
         failed, status, stopped = C.c_int(-1), C.c_int(0), C.c_int(0)
         deadline = time.monotonic_ns() + int(seconds * 1e9)
-        target = rows[k0:]
-        assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1
+        target = rows
+        assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1 and len(target) >= n
         ns = None if op_ns is None else op_ns[k0:].ctypes.data
         done = self.lib.rc_run(self._comps, self._ops, self.nops, self.first_step,
                                self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
