@@ -142,35 +142,49 @@ class Trace:
         self.writer.stop()
 
 
-def _write_timing(path: Path, gateways, period: float) -> None:
+def _write_timing(path: Path, gateways, period: float, block: int = 65536) -> None:
+    """hil_timing.csv: a row per sample, each gateway's per-cycle times, read from their
+    Series a block at a time (a run of hours needs no more memory than a short one)."""
     import numpy as np
-    cols, names = [], []
+    series, scales, names = [], [], []
     for g in gateways:
         st = g.stats
-        n = min(len(st.reply), len(st.compute) + 1, len(st.bits) + 1)
-        pad = lambda x: np.array((list(x) + [np.nan])[:n], dtype=float)  # noqa: E731
-        cols += [pad(st.reply) * 1e6, pad(st.compute) * 1e6, pad(st.codec) * 1e6,
-                 pad(st.bits) / (g.protocol.bitrate * period) * 100]
+        series += [st.reply, st.compute, st.codec, st.bits]
+        scales += [1e6, 1e6, 1e6, 100 / (g.protocol.bitrate * period)]
         names += [f"{g.name}.{x}" for x in ("reply_us", "compute_us", "codec_us", "bus_load_pct")]
-    if not cols:
+    if not series:
         return
-    n = min(len(c) for c in cols)
-    data = np.column_stack([np.arange(n) * period] + [c[:n] for c in cols])
-    np.savetxt(path, data, delimiter=",", header=",".join(f'"{x}"' for x in ["time"] + names),
-               comments="", fmt="%.6g")
+    # a stopped run's last cycle may lack its compute and codec times: those cells are empty
+    n = min(min(len(g.stats.reply), len(g.stats.compute) + 1, len(g.stats.bits) + 1) for g in gateways)
+    readers = [s.blocks(block) for s in series]
+    pending = [np.empty(0) for _ in series]
+    with open(path, "w") as f:
+        f.write(",".join(f'"{x}"' for x in ["time"] + names) + "\n")
+        for start in range(0, n, block):
+            m = min(block, n - start)
+            columns = [np.arange(start, start + m) * period]
+            for j, scale in enumerate(scales):
+                while len(pending[j]) < m:
+                    more = next(readers[j], None)
+                    if more is None:
+                        pending[j] = np.concatenate([pending[j], np.full(m - len(pending[j]), np.nan)])
+                        break
+                    pending[j] = np.concatenate([pending[j], more])
+                columns.append(pending[j][:m] * scale)
+                pending[j] = pending[j][m:]
+            np.savetxt(f, np.column_stack(columns), delimiter=",", fmt="%.6g")
 
 
 def _summary(g, period: float, steal) -> str:
-    import numpy as np
     st = g.stats
     if not st.reply:
         return f"{g.name}: no cycle completed"
-    reply = np.array(st.reply) * 1e6
-    load = np.array(st.bits) / (g.protocol.bitrate * period) * 100 if st.bits else np.array([0.0])
-    codec = np.array(st.codec) * 1e6 if st.codec else np.array([0.0])
-    text = (f"{g.name}: request -> last reply p50 {np.median(reply):.0f} us, p99 "
-            f"{np.percentile(reply, 99):.0f} us, max {reply.max():.0f} us; gateway encode+decode p50 "
-            f"{np.median(codec):.0f} us for {g.n} cards; bus load {np.median(load):.1f} % at "
+    load = 100 / (g.protocol.bitrate * period)
+    codec = st.codec.percentile(50) if st.codec else 0.0
+    text = (f"{g.name}: request -> last reply p50 {st.reply.percentile(50):.0f} us, p99 "
+            f"{st.reply.percentile(99):.0f} us, max {st.reply.max:.0f} us; gateway encode+decode p50 "
+            f"{codec:.0f} us for {g.n} cards; bus load "
+            f"{(st.bits.percentile(50) if st.bits else 0.0) * load:.1f} % at "
             f"{g.protocol.bitrate / 1e6:g} Mbit/s; {st.stale} stale replies")
     if st.error_frames:
         from .protocol import BUS_STATES
@@ -179,10 +193,9 @@ def _summary(g, period: float, steal) -> str:
             text += f" (error counters: transmit {st.counters[0]}, receive {st.counters[1]})"
     if st.stalls:
         text += (f"; {len(st.stalls)} host stalls (the replies on time, the gateway up to "
-                 f"{max(st.stalls) * 1e3:.1f} ms past its deadline)")
+                 f"{st.stalls.max / 1e3:.1f} ms past its deadline)")
     if st.compute:
-        compute = np.array(st.compute) * 1e6
-        text += f"; last reply -> voltages out p50 {np.median(compute):.0f} us"
+        text += f"; last reply -> voltages out p50 {st.compute.percentile(50):.0f} us"
     if steal is not None:
         text += f"; host CPU steal {100 * steal:.1f} %"
     return text

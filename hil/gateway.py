@@ -29,6 +29,7 @@ import time
 from dataclasses import dataclass, field
 
 from cosim.component import Component, ComponentError, Port
+from cosim.timing import Series
 
 from .motion import StuckEncoder, bounds
 from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
@@ -78,17 +79,22 @@ class Reading:
     watchdog: bool = False
 
 
+def _seconds():
+    return Series(1.0, 100_000.0, scale=1e6)  # percentiles in us, to 1 us
+
+
 @dataclass
 class CycleStats:
     """Per sample: seconds from the first request to the last reply, from the last reply to the
     voltages going out (the controller's computation and the master's exchange), the gateway's
-    own encode/decode time, and the bits on the wire."""
-    reply: list = field(default_factory=list)
-    compute: list = field(default_factory=list)
-    codec: list = field(default_factory=list)
-    bits: list = field(default_factory=list)
+    own encode/decode time, and the bits on the wire. Each a Series: on disk as the run goes
+    (a run of hours at 1 kHz holds no history), percentiles in memory."""
+    reply: Series = field(default_factory=_seconds)
+    compute: Series = field(default_factory=_seconds)
+    codec: Series = field(default_factory=_seconds)
+    bits: Series = field(default_factory=lambda: Series(1.0, 1e6))
     stale: int = 0
-    stalls: list = field(default_factory=list)  # s past the deadline, with the replies on time
+    stalls: Series = field(default_factory=_seconds)  # s past the deadline, with the replies on time
     error_frames: int = 0
     bus_state: int = 0           # the worst seen, an index in protocol.BUS_STATES
     counters: tuple | None = None  # the last (transmit, receive) error counters an error frame gave

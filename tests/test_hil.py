@@ -2,6 +2,7 @@
 every fault ends in the safe state within one period with the results and the trace kept, the
 protocol round-trips at its extremes, python-can's configuration is honoured, the console
 steers a running loop."""
+import csv
 import gc
 import math
 import os
@@ -867,3 +868,38 @@ def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset():
         gw.safe_timeout = 0.0
         gw.terminate()
         network.disconnect()
+
+
+def test_hil_timing_is_written_from_per_cycle_series_that_stay_on_disk(tmp_path, monkeypatch):
+    """hil_timing.csv of 10,001 cycles, the Series spooling every 512 values and the file
+    written 1000 rows at a time: each cell is the value given for its cycle (by hand: the k-th
+    reply took k us, ...), a last cycle without compute time leaves that cell empty (NaN), and
+    no Series ever held more than a block in memory."""
+    from types import SimpleNamespace
+
+    from cosim.timing import Series
+    from hil.cli import _write_timing
+    from hil.gateway import CycleStats
+    monkeypatch.setattr(Series, "BLOCK", 512)
+    n, period = 10_001, 0.01
+    st = CycleStats()
+    most = 0
+    for k in range(n):
+        st.reply.append(k * 1e-6)
+        st.codec.append(2 * k * 1e-6)
+        st.bits.append(100 + k % 7)
+        if k < n - 1:
+            st.compute.append(3 * k * 1e-6)
+        most = max(most, *(len(s.pending) for s in (st.reply, st.codec, st.bits, st.compute)))
+    assert most < 512
+    gw = SimpleNamespace(name="plant", stats=st, protocol=SimpleNamespace(bitrate=1e6))
+    _write_timing(tmp_path / "t.csv", [gw], period, block=1000)
+    with open(tmp_path / "t.csv") as f:
+        table = list(csv.reader(f))
+    assert table[0] == ["time", "plant.reply_us", "plant.compute_us", "plant.codec_us", "plant.bus_load_pct"]
+    data = np.array(table[1:], dtype=float)
+    k = np.arange(n)
+    assert len(data) == n and np.allclose(data[:, 0], k * period, rtol=1e-6)
+    assert np.allclose(data[:, 1], k, rtol=1e-6) and np.allclose(data[:, 3], 2 * k, rtol=1e-6)
+    assert np.allclose(data[:-1, 2], 3 * k[:-1], rtol=1e-6) and np.isnan(data[-1, 2])
+    assert np.allclose(data[:, 4], (100 + k % 7) / (1e6 * period) * 100, rtol=1e-6)
