@@ -149,9 +149,13 @@ def _write_timing(path: Path, gateways, period: float) -> None:
         st = g.stats
         n = min(len(st.reply), len(st.compute) + 1, len(st.bits) + 1)
         pad = lambda x: np.array((list(x) + [np.nan])[:n], dtype=float)  # noqa: E731
+        bus = np.array((list(st.bus) + [(np.nan,) * 3] * n)[:n], dtype=float).reshape(n, 3)
         cols += [pad(st.reply) * 1e6, pad(st.compute) * 1e6, pad(st.codec) * 1e6,
-                 pad(st.bits) / (g.protocol.bitrate * period) * 100]
-        names += [f"{g.name}.{x}" for x in ("reply_us", "compute_us", "codec_us", "bus_load_pct")]
+                 pad(st.bits) / (g.protocol.bitrate * period) * 100, bus[:, 0], bus[:, 1], bus[:, 2]]
+        # the bus state: 0 active, 1 warning, 2 passive, 3 bus-off (the last error frame's); the
+        # error counters as the last error frame that carried them gave them (empty: none yet)
+        names += [f"{g.name}.{x}" for x in ("reply_us", "compute_us", "codec_us", "bus_load_pct", "bus_state",
+                                            "tx_errors", "rx_errors")]
     if not cols:
         return
     n = min(len(c) for c in cols)

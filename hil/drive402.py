@@ -1,11 +1,21 @@
 """The second card profile: CiA 402 drives, read with canopen from an EDS (hil/cia402.eds).
 
 Gateway side: each joint's drive is a canopen BaseNode402 whose PDOs come from the EDS. Before
-the first sample the CiA 402 state machine brings every drive to OPERATION ENABLED (canopen's
-transitions, over SDO) and an NMT start puts it in OPERATIONAL (CiA 301: no PDO before); then
-per cycle the gateway sends SYNC, every drive answers with TPDO1
-(statusword, position actual in encoder counts), and after the controller the gateway sends
-RPDO1 (controlword, target voltage in mV): two frames per joint and one SYNC per cycle.
+the first sample, per drive (what any vendor's CiA 402 drive needs, in CiA 301's order): an NMT
+reset communication and the drive's boot-up message (its communication objects at their
+power-on values, PRE-OPERATIONAL), its device type checked (profile 402), RPDO1 and TPDO1
+mapped and their transmission types written by SDO (CiA 301's procedure: the PDO made not
+valid, its mapping emptied, written, counted, made valid again), its heartbeat producer time
+(0x1017) and its consumer time for the gateway's heartbeat (0x1016) written, the mode of
+operation (0x6060) written and confirmed in 0x6061, the CiA 402 state machine walked to
+OPERATION ENABLED (canopen's transitions, over SDO; a fault reset first if it is in FAULT),
+and an NMT start (CiA 301: no PDO before). Then per cycle the gateway sends its heartbeat when
+due and SYNC, every drive answers with TPDO1 (statusword, position actual in encoder counts),
+and after the controller the gateway sends RPDO1 (controlword, target voltage in mV): two
+frames per joint and one SYNC per cycle. Every cycle the statusword is compared with what was
+commanded (a drive out of OPERATION ENABLED that was told to stay there is a fault) and every
+drive's heartbeat is watched (lost, a boot-up, or a state other than OPERATIONAL is a fault),
+on the loop's clock: samples x period, which is the wall clock in a paced run.
 Disable and brake are the controlword's: "disable voltage" (0x00) switches the power stage off,
 bit 15 (manufacturer-specific) applies the holding brake, which the drive also applies whenever
 it is not OPERATION ENABLED. Statusword bit 14 says the brake is on, bit 15 that the index mark
@@ -25,6 +35,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from canopen.nmt import NMT_STATES
 from canopen.profiles.p402 import State402
 
 from .emulator import CardEmulator
@@ -33,6 +44,11 @@ from .protocol import Joint, ProtocolError, frame_bits, open_bus
 
 BRAKE_BIT, INDEX_BIT, BRAKE_ON_BIT = 1 << 15, 1 << 15, 1 << 14
 LOCKSTEP_WAIT = 60.0  # s: in lockstep only a hang ends a wait
+BOOT_WAIT = 5.0       # s a drive has to send its boot-up message after a reset communication
+MODE_WAIT = 0.5       # s a drive has to show the mode of operation written (canopen's own)
+ENABLE_TIME = 0.5     # s of the loop's clock a drive has to reach OPERATION ENABLED when enabled
+CONSUMER_FACTOR = 3   # a heartbeat is lost after this many producer times
+RESET_COMMUNICATION, OPERATIONAL = 0x82, 0x05
 STATUS = {state: value for state, (mask, value) in State402.SW_MASK.items()}
 
 
@@ -42,6 +58,9 @@ class Cia402Profile:
     eds: Path
     bitrate: float
     joints: list[Joint]
+    mode: int = -1            # 0x6060: the vendor's voltage mode (the EDS's 0x2010 target)
+    heartbeat: int = 100      # ms: the drives' and the gateway's heartbeat producer time
+    master: int = 127         # the gateway's node id in its heartbeat (0x700 + master)
     voltage_limit: float = 32.767  # INTEGER16 in mV
 
     @classmethod
@@ -59,7 +78,16 @@ class Cia402Profile:
             raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {n} joints")
         joints = [Joint(int(t.get("node", k + 1)), int(t.get("polarity", 1))) for k, t in enumerate(table)] \
             or [Joint(k + 1, 1) for k in range(n)]
-        return cls(path, eds, float(data.get("bitrate", 1_000_000)), joints)
+        mode, heartbeat, master = data.get("mode", -1), data.get("heartbeat", 100), data.get("master", 127)
+        if mode != -1:  # a torque target (10, cyclic synchronous torque) needs the motor's rated torque
+            raise ProtocolError(f"{path}: mode = {mode!r}: only -1, the drive's voltage mode (its target "
+                                "voltage in mV, 0x2010 in the EDS), is supported")
+        if not isinstance(heartbeat, int) or not 1 <= heartbeat <= 65535 // CONSUMER_FACTOR:
+            raise ProtocolError(f"{path}: heartbeat = {heartbeat!r}: a producer time in ms, 1 to "
+                                f"{65535 // CONSUMER_FACTOR}")
+        if not isinstance(master, int) or not 1 <= master <= 127 or master in {j.node for j in joints}:
+            raise ProtocolError(f"{path}: master = {master!r}: the gateway's node id, 1 to 127 and no drive's")
+        return cls(path, eds, float(data.get("bitrate", 1_000_000)), joints, mode, heartbeat, master)
 
 
 def _state(statusword: int) -> str:
@@ -73,7 +101,7 @@ class _Network:
     """A canopen Network whose frames, sent (Tx, stamped by `clock`) and received (Rx), reach the
     trace listeners too; then `counted(msg)` (a received frame: after it was acted on)."""
 
-    def __new__(cls, bus, listeners, clock=time.time, counted=None, channel=None):
+    def __new__(cls, bus, listeners, clock=time.time, counted=None, channel=None, errors=None):
         import can
         import canopen
 
@@ -93,6 +121,8 @@ class _Network:
             def on_message_received(self, msg):
                 for listener in listeners:
                     listener(msg)
+                if msg.is_error_frame and errors is not None:  # canopen ignores them
+                    errors(msg)
                 if counted is not None:
                     counted(msg)
 
@@ -108,6 +138,7 @@ class Cia402Gateway(Gateway):
     """Gateway with the CiA 402 profile (chosen by a mapping with profile = "cia402")."""
 
     DEVICE, REPLY, AFTER = "drive", "TPDO", "the SYNC"
+    clock = None  # the loop's clock, if a test drives it (else samples x period, see _now)
 
     @staticmethod
     def load_protocol(mapping, n):
@@ -122,6 +153,11 @@ class Cia402Gateway(Gateway):
         """One SYNC, a TPDO1 (6 bytes) and an RPDO1 (4 bytes) per drive."""
         return frame_bits(0) + self.n * (frame_bits(6) + frame_bits(4))
 
+    def _now(self) -> float:
+        """The loop's clock, on which heartbeats are judged: the sample's time (in a paced run
+        the wall clock's; in lockstep the emulated drives' own), or the test's."""
+        return self.clock() if self.clock is not None else self.time
+
     def _clock(self) -> float:
         self.stamped = time.time()  # the last frame sent: the SYNC's, read after it went
         return self.stamped
@@ -134,68 +170,188 @@ class Cia402Gateway(Gateway):
                 self.frames_sent += 1
             self._arrived.notify_all()
 
+    def _wait(self, seconds: float) -> float:
+        return LOCKSTEP_WAIT if self.lockstep is not None else seconds
+
     def _open(self) -> None:
         from canopen.profiles.p402 import BaseNode402
+        p = self.protocol
+        consumer = CONSUMER_FACTOR * p.heartbeat / 1000
+        if consumer <= 2 * self.period:  # the gateway beats once per period at most
+            raise HilFault(f"{self.name}: heartbeat = {p.heartbeat} ms in {p.path} is too short for the "
+                           f"{self.period * 1e3:g} ms period: {CONSUMER_FACTOR} of them must exceed two periods")
         self.bus = self._open_bus()
-        self.drives = []
-        self._tpdo = {}
+        self.drives, self._tpdo, self._nmt, self._booted = [], {}, {}, {}
         self._arrived = threading.Condition()
-        self.network = _Network(self.bus, self.listeners, self._clock, self._count, self.bus_config.get("channel"))
-        for joint in self.protocol.joints:
-            node = BaseNode402(joint.node, str(self.protocol.eds))
+        self._pending, self._safing, self._beaten = None, False, None
+        self.network = _Network(self.bus, self.listeners, self._clock, self._count, self.bus_config.get("channel"),
+                                self._on_error_frame)
+        for joint in p.joints:
+            node = BaseNode402(joint.node, str(p.eds))
             if self.lockstep is not None:  # canopen's own waits must not be deadlines here
                 node.sdo.RESPONSE_TIMEOUT = node.TIMEOUT_SWITCH_STATE_FINAL = LOCKSTEP_WAIT
                 node.TIMEOUT_SWITCH_STATE_SINGLE = node.TIMEOUT_RESET_FAULT = LOCKSTEP_WAIT
             self.network.add_node(node)
-            node.tpdo.read(from_od=True)
+            node.tpdo.read(from_od=True)  # what the EDS says the PDOs are: written to the drive below
             node.rpdo.read(from_od=True)
             node.tpdo[1].add_callback(self._on_tpdo)
+            node.nmt.add_heartbeat_callback(lambda state, node=node.id: self._on_heartbeat(node, state))
+            self._booted[node.id] = threading.Event()
             self.drives.append(node)
+        self._cob = {node.tpdo[1].cob_id: node.id for node in self.drives}
+        for j, node in enumerate(self.drives):
+            self._boot(node, j)
+            self._configure(node, j)
+            self._enable(node, j)
+        for node in self.drives:  # CiA 301: PDOs flow only in OPERATIONAL
+            self._transmit(lambda node=node: setattr(node.nmt, "state", "OPERATIONAL"), f"NMT start to drive {node.id}")
+            self._nmt[node.id] = (OPERATIONAL, self._now())
+        self._reported = ["OPERATION ENABLED"] * self.n
+        self._held, self._commanded, self._asked = [False] * self.n, [False] * self.n, [None] * self.n
+
+    def _drive(self, j: int) -> str:
+        return f"{self.name}: drive {self.drives[j].id} (joint {j + 1})"
+
+    def _sdo(self, act, j: int, what: str):
+        """An SDO exchange with drive j; a refusal or silence in one sentence."""
+        import canopen
+        try:
+            return act()
+        except canopen.SdoAbortedError as e:
+            raise HilFault(f"{self._drive(j)} refuses {what}: SDO abort 0x{e.code:08X} "
+                           f"({e.CODES.get(e.code, 'no text')})") from None
+        except canopen.SdoCommunicationError as e:
+            raise HilFault(f"{self._drive(j)} does not answer {what}: {e}") from None
+
+    def _boot(self, node, j: int) -> None:
+        """CiA 301: NMT reset communication, then the drive's boot-up message; a CiA 402 device."""
+        self._booted[node.id].clear()
+        self._transmit(lambda: node.nmt.send_command(RESET_COMMUNICATION), f"NMT reset to drive {node.id}")
+        if not self._booted[node.id].wait(self._wait(BOOT_WAIT)):
+            raise HilFault(f"{self._drive(j)} sent no boot-up message within {BOOT_WAIT:g} s of an NMT reset "
+                           "communication: is it powered, on this bus, with this node id and bitrate?")
+        device = self._sdo(lambda: node.sdo[0x1000].raw, j, "a read of its device type (0x1000)")
+        if device & 0xFFFF != 402:
+            raise HilFault(f"{self._drive(j)} is no CiA 402 drive: its device type (0x1000) is 0x{device:08X}, "
+                           f"profile {device & 0xFFFF}")
+
+    def _configure(self, node, j: int) -> None:
+        """In PRE-OPERATIONAL: the PDOs of the EDS (canopen's save is CiA 301's procedure), the
+        heartbeats and the mode of operation, confirmed."""
+        p = self.protocol
+        self._sdo(node.rpdo[1].save, j, "RPDO1's configuration (0x1400, 0x1600)")
+        self._sdo(node.tpdo[1].save, j, "TPDO1's configuration (0x1800, 0x1A00)")
+        self._sdo(lambda: setattr(node.sdo[0x1017], "raw", p.heartbeat), j, "its heartbeat producer time (0x1017)")
+        self._sdo(lambda: setattr(node.sdo[0x1016][1], "raw", p.master << 16 | CONSUMER_FACTOR * p.heartbeat), j,
+                  "a heartbeat consumer time (0x1016)")
+        self._sdo(lambda: setattr(node.sdo[0x6060], "raw", p.mode), j, f"mode of operation {p.mode} (0x6060)")
+        end = time.monotonic() + self._wait(MODE_WAIT)
+        while (shown := self._sdo(lambda: node.sdo[0x6061].raw, j, "a read of 0x6061")) != p.mode:
+            if time.monotonic() > end:
+                raise HilFault(f"{self._drive(j)} does not confirm mode of operation {p.mode}: its modes of "
+                               f"operation display (0x6061) says {shown}")
+
+    def _enable(self, node, j: int) -> None:
         quiet = logging.getLogger("canopen.profiles.p402")
         level = quiet.level
         quiet.setLevel(logging.ERROR)  # "not a configured TPDO, fallback to SDO": as meant here
-        try:
-            for j, node in enumerate(self.drives):  # the state machine, as canopen walks it
-                try:
-                    node.state = "OPERATION ENABLED"
-                except Exception as e:  # canopen raises RuntimeError or its SDO errors
-                    raise HilFault(f"{self.name}: drive {node.id} (joint {j + 1}) does not reach "
-                                   f"OPERATION ENABLED: {e}") from None
+        try:  # the state machine, as canopen walks it
+            node.state = "OPERATION ENABLED"
+        except Exception as e:  # canopen raises RuntimeError or its SDO errors
+            raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED: {e}{self._fault_detail(j)}") from None
         finally:
             quiet.setLevel(level)
-        for node in self.drives:  # CiA 301: PDOs flow only in OPERATIONAL
-            self._transmit(lambda node=node: setattr(node.nmt, "state", "OPERATIONAL"), f"NMT start to drive {node.id}")
 
     def _close(self) -> None:
         self.network.disconnect()
 
     def _on_tpdo(self, pdo_map) -> None:  # in canopen's notifier thread
-        with self._arrived:
-            self._tpdo[pdo_map.cob_id - 0x180] = (int(pdo_map["Statusword"].raw),
-                                                  int(pdo_map["Position actual value"].raw), pdo_map.timestamp)
+        with self._arrived:  # by place, as the EDS maps them: statusword, position actual
+            self._tpdo[self._cob[pdo_map.cob_id]] = (int(pdo_map[0].raw), int(pdo_map[1].raw), pdo_map.timestamp)
+
+    def _on_heartbeat(self, node: int, state: int) -> None:  # in canopen's notifier thread
+        self._nmt[node] = (state, self._now())
+        if state == 0:
+            self._booted[node].set()
+
+    def _on_error_frame(self, msg) -> None:  # in canopen's notifier thread: raised in the loop
+        e = self._count_error(msg)
+        if e.state == 3 and self._pending is None:
+            self._pending = f"{self.name}: the CAN controller is bus-off ({e.what})"
+
+    def _beat(self) -> None:
+        """The gateway's own heartbeat (the drives consume it, 0x1016), when due."""
+        now = self._now()
+        if self._beaten is None or now - self._beaten >= self.protocol.heartbeat / 1000:
+            self._beaten = now
+            self._transmit(lambda: self.network.send_message(0x700 + self.protocol.master, [OPERATIONAL]),
+                           "the heartbeat")
+            self._bits += frame_bits(1)
 
     def _read_cards(self, deadline: float) -> list[Reading]:
         want = [j.node for j in self.protocol.joints]
         with self._arrived:
             self._tpdo.clear()
+        if not self._safing:
+            self._beat()
         self._transmit(self.network.sync.transmit, "SYNC")
         self.requested[0] = self.stamped
         self._bits += frame_bits(0)
         got = self._wait_tpdos(want, deadline)
+        if not self._safing:
+            self._watch(lost=False)
         late = {n: got[n][2] - self.requested[0] for n in got if got[n][2] - self.requested[0] > self.allowed}
         missing = [n for n in want if n not in got or n in late]
         if missing:
             raise HilFault(self._no_reply(missing, {n: k for k, n in enumerate(want)}, late, 0.0))
+        if not self._safing:
+            self._watch(lost=True)
         self._bits += len(want) * frame_bits(6)
         c0 = time.perf_counter()
         readings = []
-        for n in want:
+        for j, n in enumerate(want):
             status, count, _ = got[n]
-            state = _state(status)
+            state = self._reported[j] = _state(status)
             readings.append(Reading(count, bool(status & INDEX_BIT), state == "OPERATION ENABLED",
                                     bool(status & BRAKE_ON_BIT), state in ("FAULT", "FAULT REACTION ACTIVE")))
         self._codec += time.perf_counter() - c0
+        if not self._safing:
+            for j, r in enumerate(readings):
+                self._compare(j, self._reported[j])
         return readings
+
+    def _watch(self, lost: bool) -> None:
+        """What every drive's heartbeat says: a bus-off first; a boot-up (it was reset) or a
+        state other than OPERATIONAL; with `lost`, none for CONSUMER_FACTOR producer times."""
+        if self._pending:
+            raise HilFault(self._pending)
+        hb, now = self.protocol.heartbeat, self._now()
+        for j, node in enumerate(self.drives):
+            state, seen = self._nmt[node.id]
+            if state == 0:
+                raise HilFault(f"{self._drive(j)} was reset (a boot-up message): it is in PRE-OPERATIONAL "
+                               "with its power-on configuration")
+            if state != OPERATIONAL:
+                raise HilFault(f"{self._drive(j)} left OPERATIONAL: its heartbeat says "
+                               f"{NMT_STATES.get(state, hex(state))}")
+            if lost and now - seen > CONSUMER_FACTOR * hb / 1000:
+                raise HilFault(f"{self.name}: no heartbeat from drive {node.id} (joint {j + 1}) for "
+                               f"{(now - seen) * 1e3:.0f} ms (its producer time {hb} ms, lost after "
+                               f"{CONSUMER_FACTOR * hb} ms): the drive or its link is gone")
+
+    def _compare(self, j: int, state: str) -> None:
+        """The drive's state against the one commanded: out of OPERATION ENABLED while told to
+        stay, or not there ENABLE_TIME after the enable, is a fault (a FAULT says its EMCY in
+        _sense)."""
+        if state in ("FAULT", "FAULT REACTION ACTIVE"):
+            return
+        if self._held[j] and state != "OPERATION ENABLED":
+            raise HilFault(f"{self._drive(j)} left OPERATION ENABLED unbidden: it reports {state}"
+                           f"{self._fault_detail(j)}")
+        asked = self._asked[j]
+        if self._commanded[j] and state != "OPERATION ENABLED" and asked is not None and self._now() - asked > ENABLE_TIME:
+            raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED within {ENABLE_TIME:g} s of "
+                           f"its enable: it reports {state}{self._fault_detail(j)}")
 
     def _fault_detail(self, j: int) -> str:
         """The drive's last EMCY (CiA 301: error code, error register), as canopen decoded it."""
@@ -219,15 +375,28 @@ class Cia402Gateway(Gateway):
             return dict(self._tpdo)
 
     def _write_cards(self, volts, switches) -> None:
-        for node, joint, v, (enable, brake) in zip(self.drives, self.protocol.joints, volts, switches):
-            cw = State402.CW_OPERATION_ENABLED if enable else State402.CW_DISABLE_VOLTAGE
+        self._safing = False
+        for j, (node, joint, v, (enable, brake)) in enumerate(zip(self.drives, self.protocol.joints, volts, switches)):
+            state = self._reported[j]
+            if enable and state != "OPERATION ENABLED" and self._asked[j] is None:
+                self._asked[j] = self._now()  # from when it has ENABLE_TIME to get there
+            elif state == "OPERATION ENABLED" or not enable:
+                self._asked[j] = None
+            self._commanded[j] = enable
+            if not enable:
+                cw = State402.CW_DISABLE_VOLTAGE
+            elif state == "SWITCH ON DISABLED":
+                cw = State402.CW_SHUTDOWN  # transition 2; then 3+4 with "enable operation"
+            else:
+                cw = State402.CW_OPERATION_ENABLED  # 3+4, 4, 16, or staying
+            self._held[j] = enable and state == "OPERATION ENABLED"
             self._rpdo(node, cw | (BRAKE_BIT if brake else 0), joint.polarity * v)
 
     def _rpdo(self, node, controlword: int, volts: float) -> None:
         c0 = time.perf_counter()
         pdo = node.rpdo[1]
-        pdo["Controlword"].raw = controlword
-        pdo["Target voltage"].raw = max(-32768, min(32767, round(1000 * volts)))
+        pdo[0].raw = controlword  # by place, as the EDS maps them: controlword, target
+        pdo[1].raw = max(-32768, min(32767, round(1000 * volts)))
         self._codec += time.perf_counter() - c0
         self._transmit(pdo.transmit, f"RPDO1 to drive {node.id}")
         self._bits += frame_bits(4)
@@ -240,6 +409,8 @@ class Cia402Gateway(Gateway):
             raise HilFault(f"{self.name}: bus error sending {what}: {e}") from None
 
     def _safe_round(self) -> None:
+        self._safing = True  # nothing but the drives' state counts now
+        self._held = [False] * self.n
         for node in self.drives:
             self._rpdo(node, State402.CW_DISABLE_VOLTAGE | BRAKE_BIT, 0.0)
 
@@ -253,6 +424,7 @@ class Drive402Emulator(CardEmulator):
                          watchdog=watchdog)
         for card in self.cards.values():
             card.enable, card.brake, card.state = False, True, "SWITCH ON DISABLED"
+            card.controlword, card.beaten = 0, None
 
     def start(self) -> "Drive402Emulator":
         import canopen
@@ -267,10 +439,13 @@ class Drive402Emulator(CardEmulator):
             node.tpdo.read(from_od=True)
             node.rpdo.read(from_od=True)
             node.rpdo[1].add_callback(lambda m, card=card: self._on_rpdo(card, m))
-            node.add_write_callback(lambda index, subindex, od, data, card=card: self._on_write(card, index, data))
+            # the heartbeat goes out on the plant's clock at SYNC, not on LocalNode's wall-clock timer
+            node._write_callbacks.remove(node.nmt.on_write)
+            node.add_write_callback(lambda index, subindex, od, data, card=card: self._on_write(card, index, od, data))
             self.nodes[node_id] = node
             self._publish(card)
         self.network.subscribe(0x80, self._on_sync)
+        self.network.subscribe(0x000, self._on_nmt)
         return self
 
     def stop(self) -> None:
@@ -284,18 +459,36 @@ class Drive402Emulator(CardEmulator):
         else:
             self.sent += 1
 
-    def _on_write(self, card, index, data):  # an SDO download (the state machine before the run)
+    def _on_nmt(self, can_id, data, timestamp):
+        """CiA 301: a reset (node or communication) puts 0x1000-0x1FFF back to the EDS's values
+        and sends the boot-up message; then PRE-OPERATIONAL."""
+        if data[0] not in (0x81, 0x82):
+            return
+        for node in self.nodes.values():
+            if data[1] in (0, node.id):
+                for index in [i for i in node.data_store if 0x1000 <= i <= 0x1FFF]:
+                    del node.data_store[index]
+                self.cards[node.id].beaten = None
+                node.nmt.send_command(0x82)  # the boot-up message
+                node.nmt.send_command(0x80)
+
+    def _on_write(self, card, index, od, data):  # an SDO download (before the run)
         if index == 0x6040:
             self._guarded(self._controlword, card, int.from_bytes(data[:2], "little"))
+        elif index == 0x6060:  # the only mode: the voltage one (-1)
+            import canopen
+            if od.decode_raw(data) != -1:
+                raise canopen.SdoAbortedError(0x06090030)
+            self.nodes[card.node].data_store.setdefault(0x6061, {})[0] = bytes(data)
 
     def _on_rpdo(self, card, pdo_map):
-        if not card.watchdog:
-            self._guarded(self._rpdo, card, pdo_map)
+        self._guarded(self._rpdo, card, pdo_map)
 
     def _rpdo(self, card, pdo_map):
         self._controlword(card, int(pdo_map["Controlword"].raw))
-        card.voltage = self.protocol.joints[card.joint].polarity * pdo_map["Target voltage"].raw / 1000.0
-        card.since_voltage = 0
+        if not card.watchdog:
+            card.voltage = self.protocol.joints[card.joint].polarity * pdo_map["Target voltage"].raw / 1000.0
+            card.since_voltage = 0
 
     def _guarded(self, act, *args):
         """In canopen's notifier thread: a failure is the emulator's, reported as such; a drive
@@ -308,21 +501,25 @@ class Drive402Emulator(CardEmulator):
             self._fail(e)
 
     def _controlword(self, card, cw: int) -> None:
-        """The CiA 402 transitions (the drive's side of canopen's State402 table)."""
-        s = card.state
+        """The CiA 402 transitions, by command coding (bits 7, 3-0) and state."""
+        s, reset = card.state, cw & 0x80 and not card.controlword & 0x80  # fault reset: bit 7's edge
+        card.controlword = cw
         if s == "FAULT":
-            if cw & 0x80:
-                s = "SWITCH ON DISABLED"
-        elif cw & 0x82 == 0x00:
+            if reset:  # 15: any fault, the watchdog's too (its cause, no RPDO, is gone when one comes)
+                s, card.watchdog, card.since_voltage, card.last_voltage = "SWITCH ON DISABLED", False, 0, None
+        elif cw & 0x80:
+            pass
+        elif not cw & 0x02:  # disable voltage: 7, 9, 10, 12
             s = "SWITCH ON DISABLED"
-        elif cw & 0x86 == 0x02:
-            s = "QUICK STOP ACTIVE" if s == "OPERATION ENABLED" else "SWITCH ON DISABLED"
-        elif cw & 0x87 == 0x06:
-            s = "READY TO SWITCH ON"
-        elif cw & 0x8F == 0x07 and s in ("READY TO SWITCH ON", "OPERATION ENABLED"):
-            s = "SWITCHED ON"
-        elif cw & 0x8F == 0x0F and s in ("SWITCHED ON", "OPERATION ENABLED"):
-            s = "OPERATION ENABLED"
+        elif not cw & 0x04:  # quick stop: 11; 7, 10
+            s = {"OPERATION ENABLED": "QUICK STOP ACTIVE", "READY TO SWITCH ON": "SWITCH ON DISABLED",
+                 "SWITCHED ON": "SWITCH ON DISABLED"}.get(s, s)
+        elif cw & 0x07 == 0x06:  # shutdown: 2, 6, 8
+            s = "READY TO SWITCH ON" if s in ("SWITCH ON DISABLED", "SWITCHED ON", "OPERATION ENABLED") else s
+        elif cw & 0x0F == 0x07:  # switch on: 3; disable operation: 5
+            s = "SWITCHED ON" if s in ("READY TO SWITCH ON", "OPERATION ENABLED") else s
+        elif cw & 0x0F == 0x0F:  # enable operation: 3+4, 4, 16
+            s = "OPERATION ENABLED" if s in ("READY TO SWITCH ON", "SWITCHED ON", "QUICK STOP ACTIVE") else s
         card.state = s
         card.enable = s == "OPERATION ENABLED"
         card.brake = bool(cw & BRAKE_BIT) or not card.enable
@@ -347,6 +544,9 @@ class Drive402Emulator(CardEmulator):
             for card in sorted(self.cards.values(), key=lambda c: c.joint):
                 if card.watchdog:
                     card.enable, card.brake, card.state = False, True, "FAULT"
+                self._heartbeat(card)
+                if self.nodes[card.node].nmt.state != "OPERATIONAL":
+                    continue  # CiA 301: no PDO before the NMT start
                 reading = self._reading(card)
                 if reading is None:
                     continue
@@ -357,6 +557,14 @@ class Drive402Emulator(CardEmulator):
                 tpdo.transmit()
         except Exception as e:  # the gateway or the test hears of it; the drives just stop
             self._fail(e)
+
+    def _heartbeat(self, card) -> None:
+        """The producer heartbeat (0x1017, ms) when due on the plant's clock."""
+        node = self.nodes[card.node]
+        producer = node.sdo[0x1017].raw / 1000
+        if producer and (card.beaten is None or self.t - card.beaten >= producer - 1e-9) and not self._off_bus():
+            card.beaten = self.t
+            self.network.send_message(0x700 + card.node, [0x05 if node.nmt.state == "OPERATIONAL" else 0x7F])
 
 
 __all__ = ["Cia402Gateway", "Cia402Profile", "Drive402Emulator"]

@@ -92,6 +92,8 @@ class CycleStats:
     error_frames: int = 0
     bus_state: int = 0           # the worst seen, an index in protocol.BUS_STATES
     counters: tuple | None = None  # the last (transmit, receive) error counters an error frame gave
+    state: int = 0               # the state the last error frame gave
+    bus: list = field(default_factory=list)  # per sample: (state, transmit, receive errors or nan)
 
 
 class Gateway(Component):
@@ -241,6 +243,7 @@ class Gateway(Component):
         self.time = t + h
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
+        self.stats.bus.append((self.stats.state, *(self.stats.counters or (math.nan, math.nan))))
         self._codec, self._bits = 0.0, 0
         self._stale = True
 
@@ -409,14 +412,20 @@ class Gateway(Component):
     def _error_frame(self, msg) -> None:
         """Counted, the bus state and error counters kept; only bus-off stops the loop (a
         warning or error passive still carries the frames, and a lost reply stops it anyway)."""
+        e = self._count_error(msg)
+        if e.state == 3:
+            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
+
+    def _count_error(self, msg):
+        """An error frame decoded into the statistics: the bus state now and at worst, the counters."""
         e = decode_error(msg)
         st = self.stats
         st.error_frames += 1
+        st.state = e.state
         st.bus_state = max(st.bus_state, e.state)
         if e.counters:
             st.counters = e.counters
-        if e.state == 3:
-            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
+        return e
 
     def _no_reply(self, missing, want, late, stall) -> str:
         """Which devices did not answer in time (want: device -> joint index), and what to raise

@@ -1,0 +1,225 @@
+"""The CiA 402 master against drives written from the standards (tests/drive402_model.py), never
+against the project's emulated drive: NMT boot-up and start, the PDOs, heartbeats and mode of
+operation configured by SDO, the statusword compared each cycle; the emulated drive's state
+machine against the model's table; a recorded boot-up of a real drive replayed on the bus."""
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+import hil
+import hil.drive402
+from cosim.fmu import FMU
+from hil import Gateway
+
+from drive402_model import CONTROLWORDS, STATES, TRANSITIONS, Drive, command
+
+ROOT = Path(__file__).resolve().parent.parent
+URDF = str(ROOT / "examples" / "janus" / "janus.urdf")
+CIA402 = str(Path(hil.__file__).parent / "cia402.toml")
+STANDARD = str(Path(__file__).parent / "data" / "standard402.eds")
+H = 0.125  # s: the period here, exact in binary so that the clock the tests drive adds up exactly
+
+
+@pytest.fixture
+def bench(request):
+    """Two drives with a vendor's default PDOs (tests/data/standard402.eds) on a virtual bus, a
+    clock the test drives (the drives' and the gateway's), and a gateway to them."""
+    channel = f"std402-{request.node.name}"
+    network = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    network.connect()
+    now = [0.0]
+    options = getattr(request, "param", {})
+    drives = [Drive(network, n, STANDARD, position=1000 * n, clock=lambda: now[0], **options) for n in (1, 2)]
+    # no lockstep with these drives: a long deadline (10 periods), that nothing here comes near
+    gw = Gateway("plant", URDF, interface="virtual", channel=channel, mapping=CIA402, deadline=10.0)
+    gw.clock = lambda: now[0]
+    yield gw, drives, now
+    gw.safe_timeout = 0.0
+    gw.terminate()
+    network.disconnect()
+
+
+def cycle(gw, now, enable=(True, True)):
+    """One sample as the Sampler runs it: the sensors (SYNC, TPDOs), then the voltages (RPDOs)."""
+    now[0] += H
+    gw._stale = True
+    counts = gw.reader(["encoder[1]", "encoder[2]"])()
+    for j, on in enumerate(enable):
+        gw.values[f"enable[{j + 1}]"], gw.values[f"brake[{j + 1}]"] = on, False
+    gw.step(now[0] - H, H)
+    return counts
+
+
+def test_the_master_configures_a_standard_drive_by_sdo(bench):
+    """Drives that map only the statusword, event-driven, no mode set (as vendors ship them):
+    the gateway writes RPDO1 and TPDO1 as its EDS says, in CiA 301's order (not valid, mapping
+    emptied, written, counted, valid), the heartbeats and mode -1, confirmed in 0x6061, before
+    enabling; then the positions come on SYNC, which they could not with the drive's defaults."""
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    assert cycle(gw, now) == [1000, 2000]  # after the NMT start (unconfirmed in CiA 301: the SYNC follows it)
+    for d in drives:
+        n, raw = d.node.id, d._raw
+        assert d.nmt == "OPERATIONAL" and d.state == "OPERATION ENABLED"
+        assert [raw(0x1A00, k) for k in range(3)] == [2, 0x60410010, 0x60640020] and raw(0x1800, 2) == 1
+        assert [raw(0x1600, k) for k in range(3)] == [2, 0x60400010, 0x20100010]
+        assert raw(0x1800, 1) == 0x180 + n and raw(0x1400, 1) == 0x200 + n  # valid again
+        assert raw(0x6061) == -1 and raw(0x1017) == 100 and raw(0x1016, 1) == 127 << 16 | 300
+        tpdo = [w for w in d.writes if w[0] in (0x1800, 0x1A00)]
+        assert tpdo[0] == (0x1800, 1, 0x80000180 + n) and tpdo[-1] == (0x1800, 1, 0x180 + n)
+        steps = [tpdo.index(w) for w in ((0x1A00, 0, 0), (0x1A00, 1, 0x60410010), (0x1A00, 2, 0x60640020),
+                                         (0x1A00, 0, 2))]
+        assert steps == sorted(steps)
+        # the mode before the enable: 0x6060 written before the first controlword
+        assert [w[0] for w in d.writes].index(0x6060) < [w[0] for w in d.writes].index(0x6040)
+    assert all(d.master_beats >= 1 for d in drives)  # the gateway's heartbeat, which they watch
+
+
+@pytest.mark.parametrize("bench, message", [
+    ({"modes": (10,)}, r"drive 1 \(joint 1\) refuses mode of operation -1 \(0x6060\): SDO abort 0x06090030"),
+    ({"confirms_mode": False}, r"drive 1 \(joint 1\) does not confirm mode of operation -1: its modes of "
+                               r"operation display \(0x6061\) says 0"),
+], indirect=["bench"], ids=["refused", "not-confirmed"])
+def test_a_mode_of_operation_not_confirmed_stops_before_any_enable(bench, message):
+    gw, drives, now = bench
+    with pytest.raises(hil.HilFault, match=message):
+        gw.initialize(0.0, H)
+    assert [d.state for d in drives] == ["SWITCH ON DISABLED"] * 2 and 3 not in drives[0].transitions
+
+
+def test_a_lost_heartbeat_or_a_reset_drive_is_a_fault(bench):
+    """CiA 301: a drive's heartbeat (0x1017 = 100 ms) missing for 3 producer times is a fault,
+    judged on the loop's clock; a boot-up message in the run says the drive was reset."""
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    for _ in range(4):
+        cycle(gw, now)
+    drives[1].beating = False
+    last = drives[1].last_beat
+    with pytest.raises(hil.HilFault, match=r"no heartbeat from drive 2 \(joint 2\) for 375 ms \(its producer "
+                                           r"time 100 ms, lost after 300 ms\)"):
+        for _ in range(4):
+            cycle(gw, now)
+    assert now[0] - last == 3 * H  # the first sample past 300 ms
+    drives[1].beating = True
+    gw._nmt[2] = (5, now[0])
+    drives[0]._boot()  # a drive reset under the run: it says so with its boot-up message
+    with pytest.raises(hil.HilFault, match=r"drive 1 \(joint 1\) was reset \(a boot-up message\)"):
+        cycle(gw, now)
+
+
+def test_the_statusword_is_compared_with_the_command_every_cycle(bench):
+    """Disabled and enabled again by the system, a drive walks 9, then 2 and 3+4 back to
+    OPERATION ENABLED; leaving it by itself (a safe torque off at its terminals: disable
+    voltage, transition 9) is a fault at the next sample, and the safe state follows."""
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    cycle(gw, now)
+    cycle(gw, now, enable=(False, True))
+    for _ in range(3):  # shutdown, enable operation, and a SYNC after it (the drive acts on RPDOs as they come)
+        cycle(gw, now)
+    assert drives[0].transitions[-3:] == [9, 2, "3+4"] and drives[0].state == "OPERATION ENABLED"
+    drives[1].apply("disable voltage")
+    with pytest.raises(hil.HilFault, match=r"^plant: drive 2 \(joint 2\) left OPERATION ENABLED unbidden: it "
+                                           r"reports SWITCH ON DISABLED$"):
+        cycle(gw, now)
+    gw.safe_timeout = 0.0
+    gw.terminate()
+    assert drives[0].state == "SWITCH ON DISABLED" and drives[0].transitions[-1] == 9
+
+
+def test_a_fault_says_its_emcy_in_one_sentence(bench):
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    cycle(gw, now)
+    drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
+    with pytest.raises(hil.HilFault, match=r"^plant: card 2 \(joint 2\) reports a fault: EMCY 0x8611 \(.+\), "
+                                           r"error register 0x01$"):
+        cycle(gw, now)
+
+
+def test_error_frames_on_the_cia402_path_are_decoded_and_reach_hil_timing(bench, tmp_path):
+    """SocketCAN's error frames reach the CiA 402 gateway too (canopen drops them): a warning
+    with its counters is counted and lands in hil_timing.csv per sample; bus-off stops the loop."""
+    from hil.cli import _write_timing
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    with can.Bus(interface="virtual", channel=gw.bus_config["channel"]) as other:
+        cycle(gw, now)
+        other.send(can.Message(is_error_frame=True, arbitration_id=0x004 | 0x200,
+                               data=[0, 0x08, 0, 0, 0, 0, 97, 3], is_extended_id=False))
+        cycle(gw, now)
+        cycle(gw, now)
+        assert (gw.stats.error_frames, gw.stats.bus_state, gw.stats.counters) == (1, 1, (97, 3))
+        _write_timing(tmp_path / "hil_timing.csv", [gw], H)
+        table = np.genfromtxt(tmp_path / "hil_timing.csv", delimiter=",", names=True)
+        assert list(table["plantbus_state"][-2:]) == [1, 1] and table["planttx_errors"][-1] == 97
+        assert table["plantrx_errors"][-1] == 3 and np.isnan(table["planttx_errors"][0])
+        other.send(can.Message(is_error_frame=True, arbitration_id=0x040, data=[0] * 8, is_extended_id=False))
+        with pytest.raises(hil.HilFault, match=r"^plant: the CAN controller is bus-off \(bus off\)$"):
+            for _ in range(3):  # the frame may come in during the sample after it was sent
+                cycle(gw, now)
+
+
+# ------------------------------------------------------------------ the emulated drive
+
+@pytest.fixture
+def plant(janus):
+    return FMU(janus.paths[0].parent / "Plant_fmi2.fmu").instantiate("drives")
+
+
+CONTROLLED = [s for s in STATES if s not in ("NOT READY TO SWITCH ON", "FAULT REACTION ACTIVE")]
+
+
+def test_every_transition_of_the_emulated_drive_is_the_standards(plant):
+    """Every command in every state the controlword can reach, through SDO as a master sends it,
+    read back as canopen's BaseNode402 decodes the statusword: the emulated drive goes where
+    the model's table (CiA 402-2) says, and stays where the table has no transition."""
+    from canopen.profiles.p402 import BaseNode402
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    emulator = hil.drive402.Drive402Emulator(plant, profile, H, dict(interface="virtual", channel="transitions"))
+    network = canopen.Network(can.Bus(interface="virtual", channel="transitions"))
+    network.connect()
+    master = BaseNode402(1, str(profile.eds))
+    network.add_node(master)
+    wrong = []
+    with emulator:
+        card = emulator.cards[1]
+        for state in CONTROLLED:
+            for name, cw in CONTROLWORDS.items():
+                card.state, card.watchdog, card.controlword = state, state == "FAULT", 0
+                master.sdo[0x6040].raw = cw
+                got = master.state  # canopen reads the statusword by SDO and decodes it
+                expected = TRANSITIONS.get((command(cw, 0), state), (None, state))[1]
+                if got != expected:
+                    wrong.append((state, name, got, expected))
+    network.disconnect()
+    assert wrong == []
+
+
+def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
+    """Safety 5 and the issue: a drive whose watchdog tripped (no RPDO for 3 SYNCs) is
+    recovered by the next run's fault reset, not only by restarting the emulator."""
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    emulator = hil.drive402.Drive402Emulator(plant, profile, H, dict(interface="virtual", channel="wd-reset"))
+    with emulator:
+        first = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=CIA402, deadline=10.0)
+        first.initialize(0.0, H)
+        read = first.reader(["encoder[1]"])
+        with pytest.raises(hil.HilFault, match="reports a fault"):
+            for _ in range(6):  # SYNCs without RPDOs
+                first._stale = True
+                read()
+        first.safe_timeout = 0.0
+        first.terminate()
+        assert all(c.watchdog for c in emulator.cards.values())
+        second = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=CIA402, deadline=10.0)
+        second.initialize(0.0, H)
+        try:
+            assert all(c.state == "OPERATION ENABLED" and not c.watchdog for c in emulator.cards.values())
+        finally:
+            second.safe_timeout = 0.0
+            second.terminate()
