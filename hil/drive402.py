@@ -219,12 +219,14 @@ class Cia402Gateway(Gateway):
             return act()
         except canopen.SdoAbortedError as e:
             raise HilFault(f"{self._drive(j)} refuses {what}: SDO abort 0x{e.code:08X} "
-                           f"({e.CODES.get(e.code, 'no text')})") from None
+                           f"({e.CODES.get(e.code, 'no text')}){self._said(j)}") from None
         except canopen.SdoCommunicationError as e:
-            raise HilFault(f"{self._drive(j)} does not answer {what}: {e}") from None
+            raise HilFault(f"{self._drive(j)} does not answer {what}: {e}{self._said(j)}") from None
 
     def _boot(self, node, j: int) -> None:
-        """CiA 301: NMT reset communication, then the drive's boot-up message; a CiA 402 device."""
+        """CiA 301: NMT reset communication, then the drive's boot-up message; a CiA 402 device
+        of the EDS's vendor (CiA 302's check of 0x1000 and 0x1018: a manufacturer-specific mode
+        and object, -1 and 0x2010, mean what the EDS says only on its vendor's drives)."""
         self._booted[node.id].clear()
         self._transmit(lambda: node.nmt.send_command(RESET_COMMUNICATION), f"NMT reset to drive {node.id}")
         if not self._booted[node.id].wait(self._wait(BOOT_WAIT)):
@@ -233,7 +235,13 @@ class Cia402Gateway(Gateway):
         device = self._sdo(lambda: node.sdo[0x1000].raw, j, "a read of its device type (0x1000)")
         if device & 0xFFFF != 402:
             raise HilFault(f"{self._drive(j)} is no CiA 402 drive: its device type (0x1000) is 0x{device:08X}, "
-                           f"profile {device & 0xFFFF}")
+                           f"profile {device & 0xFFFF}{self._said(j)}")
+        vendor = self._sdo(lambda: node.sdo[0x1018][1].raw, j, "a read of its vendor ID (0x1018:01)")
+        expected = node.object_dictionary.device_information.vendor_number or 0
+        if vendor != expected:
+            raise HilFault(f"{self._drive(j)} is vendor 0x{vendor:08X}'s, not the drive {self.protocol.eds.name} "
+                           f"describes (vendor 0x{expected:08X}): give the mapping this drive's EDS"
+                           f"{self._said(j)}")
 
     def _configure(self, node, j: int) -> None:
         """In PRE-OPERATIONAL: the PDOs of the EDS (canopen's save is CiA 301's procedure), the
@@ -258,7 +266,7 @@ class Cia402Gateway(Gateway):
         try:  # the state machine, as canopen walks it
             node.state = "OPERATION ENABLED"
         except Exception as e:  # canopen raises RuntimeError or its SDO errors
-            raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED: {e}{self._fault_detail(j)}") from None
+            raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED: {e}{self._said(j)}") from None
         finally:
             quiet.setLevel(level)
 
@@ -347,19 +355,28 @@ class Cia402Gateway(Gateway):
             return
         if self._held[j] and state != "OPERATION ENABLED":
             raise HilFault(f"{self._drive(j)} left OPERATION ENABLED unbidden: it reports {state}"
-                           f"{self._fault_detail(j)}")
+                           f"{self._said(j)}")
         asked = self._asked[j]
         if self._commanded[j] and state != "OPERATION ENABLED" and asked is not None and self._now() - asked > ENABLE_TIME:
             raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED within {ENABLE_TIME:g} s of "
-                           f"its enable: it reports {state}{self._fault_detail(j)}")
+                           f"its enable: it reports {state}{self._said(j)}")
 
-    def _fault_detail(self, j: int) -> str:
+    def _emcy(self, j: int) -> str | None:
         """The drive's last EMCY (CiA 301: error code, error register), as canopen decoded it."""
         log = self.drives[j].emcy.log
         if not log:
-            return ""
+            return None
         e = log[-1]
-        return f": EMCY 0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}"
+        return f"0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}"
+
+    def _fault_detail(self, j: int) -> str:
+        emcy = self._emcy(j)
+        return f": EMCY {emcy}" if emcy else ""
+
+    def _said(self, j: int) -> str:
+        """A refusal's end: what the drive said last in an EMCY, if it did."""
+        emcy = self._emcy(j)
+        return f"; its last EMCY: {emcy}" if emcy else ""
 
     def _wait_tpdos(self, want, deadline: float) -> dict:
         """The TPDOs of this SYNC: until the deadline on the host's clock, or in lockstep until

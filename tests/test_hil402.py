@@ -223,3 +223,58 @@ def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
         finally:
             second.safe_timeout = 0.0
             second.terminate()
+
+
+# ------------------------------------------------------------------ a real drive, replayed
+
+class Replay:
+    """The drive's side of a recorded exchange (tests/data/akd_bootup.txt) on a python-can
+    virtual bus: every master frame must come as recorded, then the drive's frames that follow
+    go out; the first that differs stops the replay and is kept."""
+
+    def __init__(self, path: Path, channel: str):
+        import threading
+        self.steps = []
+        for line in path.read_text().splitlines():
+            if line.strip() and not line.startswith("#"):
+                who, cob, *data = line.split()
+                self.steps.append((who, int(cob, 16), bytes(int(b, 16) for b in data)))
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.played, self.differs = 0, None
+        self.thread = threading.Thread(target=self._play, daemon=True)
+        self.thread.start()
+
+    def _play(self):
+        for who, cob, data in self.steps:
+            if who == "drive":
+                self.bus.send(can.Message(arbitration_id=cob, data=data, is_extended_id=False))
+            else:
+                msg = self.bus.recv(timeout=30)  # a guard against a hang, no deadline
+                if msg is None or (msg.arbitration_id, bytes(msg.data)) != (cob, data):
+                    self.differs = (hex(cob), data.hex(" "), msg)
+                    return
+            self.played += 1
+
+    def close(self):
+        self.thread.join(timeout=30)
+        self.bus.shutdown()
+
+
+def test_a_recorded_boot_up_of_a_real_drive(tmp_path):
+    """A Kollmorgen AKD's start-up as its manuals document it, replayed frame by frame: the
+    gateway resets its communication, waits for its boot-up message, decodes its EMCY, reads
+    its device type (402: accepted) and vendor ID, and refuses it in one sentence, since the
+    mapping's EDS describes another vendor's drive: on the AKD, mode -1 is "analog current"
+    (its manual's 0x6060), not the EDS's voltage mode. The frames it sent are the recorded ones."""
+    replay = Replay(Path(__file__).parent / "data" / "akd_bootup.txt", "akd-replay")
+    gw = Gateway("plant", URDF, interface="virtual", channel="akd-replay", mapping=CIA402, deadline=10.0)
+    try:
+        with pytest.raises(hil.HilFault, match=r"^plant: drive 1 \(joint 1\) is vendor 0x0000006A's, not the drive "
+                                               r"cia402.eds describes \(vendor 0x00000000\): give the mapping this "
+                                               r"drive's EDS; its last EMCY: 0x4310 \(.+\), error register 0x08$"):
+            gw.initialize(0.0, H)
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
+        replay.close()
+    assert replay.differs is None and replay.played == len(replay.steps)
