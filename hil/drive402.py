@@ -87,7 +87,24 @@ class Cia402Profile:
                                 f"{65535 // CONSUMER_FACTOR}")
         if not isinstance(master, int) or not 1 <= master <= 127 or master in {j.node for j in joints}:
             raise ProtocolError(f"{path}: master = {master!r}: the gateway's node id, 1 to 127 and no drive's")
+        _check_pdos(path, eds)
         return cls(path, eds, float(data.get("bitrate", 1_000_000)), joints, mode, heartbeat, master)
+
+
+def _check_pdos(path: Path, eds: Path) -> None:
+    """The PDOs the gateway writes to the drives are the EDS's; it reads and writes them by
+    place: TPDO1 statusword, position actual; RPDO1 controlword, the target."""
+    import canopen
+    try:
+        od = canopen.import_od(str(eds))
+        mapped = {index: [od[index][k].default >> 16 for k in range(1, od[index][0].default + 1)]
+                  for index in (0x1600, 0x1A00)}
+    except Exception as e:  # canopen's parser raises what it meets
+        raise ProtocolError(f"{path}: {eds} does not read as an EDS with RPDO1 and TPDO1: {e}") from None
+    if mapped[0x1A00][:2] != [0x6041, 0x6064] or len(mapped[0x1600]) < 2 or mapped[0x1600][0] != 0x6040:
+        raise ProtocolError(f"{path}: {eds.name} maps TPDO1 to {[hex(i) for i in mapped[0x1A00]]} and RPDO1 to "
+                            f"{[hex(i) for i in mapped[0x1600]]}: the gateway needs TPDO1 = statusword (0x6041), "
+                            "position actual (0x6064) and RPDO1 = controlword (0x6040), the target")
 
 
 def _state(statusword: int) -> str:
@@ -357,7 +374,8 @@ class Cia402Gateway(Gateway):
             raise HilFault(f"{self._drive(j)} left OPERATION ENABLED unbidden: it reports {state}"
                            f"{self._said(j)}")
         asked = self._asked[j]
-        if self._commanded[j] and state != "OPERATION ENABLED" and asked is not None and self._now() - asked > ENABLE_TIME:
+        late = asked is not None and self._now() - asked > ENABLE_TIME
+        if self._commanded[j] and state != "OPERATION ENABLED" and late:
             raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED within {ENABLE_TIME:g} s of "
                            f"its enable: it reports {state}{self._said(j)}")
 

@@ -278,3 +278,21 @@ def test_a_recorded_boot_up_of_a_real_drive(tmp_path):
         gw.terminate()
         replay.close()
     assert replay.differs is None and replay.played == len(replay.steps)
+
+
+@pytest.mark.parametrize("line, message", [
+    ("mode = 10", "mode = 10: only -1, the drive's voltage mode"),
+    ("heartbeat = 0", "heartbeat = 0: a producer time in ms, 1 to 21845"),
+    ("master = 1", "master = 1: the gateway's node id, 1 to 127 and no drive's"),
+    ('eds = "standard402.eds"', "standard402.eds maps TPDO1 to ['0x6041'] and RPDO1 to ['0x6040']: the gateway needs"),
+])
+def test_a_cia402_mapping_is_refused_in_one_sentence(tmp_path, line, message):
+    import shutil
+    shutil.copy(STANDARD, tmp_path / "standard402.eds")
+    shutil.copy(Path(CIA402).parent / "cia402.eds", tmp_path / "cia402.eds")
+    key = line.split(" =")[0]
+    text = "".join(f"{line}\n" if x.startswith(f"{key} ") else x + "\n" for x in Path(CIA402).read_text().splitlines())
+    (tmp_path / "m.toml").write_text(text)
+    with pytest.raises(hil.protocol.ProtocolError) as e:
+        hil.drive402.Cia402Profile.load(tmp_path / "m.toml", 2)
+    assert message in str(e.value) and "\n" not in str(e.value)
