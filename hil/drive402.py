@@ -43,12 +43,16 @@ from .gateway import Gateway, HilFault, Reading
 from .protocol import Joint, ProtocolError, frame_bits, open_bus
 
 BRAKE_BIT, INDEX_BIT, BRAKE_ON_BIT = 1 << 15, 1 << 15, 1 << 14
+FAULT_BIT = 1 << 3  # statusword: set in FAULT REACTION ACTIVE and FAULT, whatever the other bits say
 LOCKSTEP_WAIT = 60.0  # s: in lockstep only a hang ends a wait
 BOOT_WAIT = 5.0       # s a drive has to send its boot-up message after a reset communication
 MODE_WAIT = 0.5       # s a drive has to show the mode of operation written (canopen's own)
 ENABLE_TIME = 0.5     # s of the loop's clock a drive has to reach OPERATION ENABLED when enabled
 CONSUMER_FACTOR = 3   # a heartbeat is lost after this many producer times
 RESET_COMMUNICATION, OPERATIONAL = 0x82, 0x05
+#: CiA 301's error register (0x1001), bit by bit
+ERROR_REGISTER = ("generic", "current", "voltage", "temperature", "communication", "device profile", None,
+                  "manufacturer-specific")
 STATUS = {state: value for state, (mask, value) in State402.SW_MASK.items()}
 
 
@@ -338,11 +342,12 @@ class Cia402Gateway(Gateway):
             status, count, _ = got[n]
             state = self._reported[j] = _state(status)
             readings.append(Reading(count, bool(status & INDEX_BIT), state == "OPERATION ENABLED",
-                                    bool(status & BRAKE_ON_BIT), state in ("FAULT", "FAULT REACTION ACTIVE")))
+                                    bool(status & BRAKE_ON_BIT), bool(status & FAULT_BIT)))
         self._codec += time.perf_counter() - c0
         if not self._safing:
             for j, r in enumerate(readings):
-                self._compare(j, self._reported[j])
+                if not r.fault:  # a fault says its EMCY in _sense
+                    self._compare(j, self._reported[j])
         return readings
 
     def _watch(self, lost: bool) -> None:
@@ -366,10 +371,7 @@ class Cia402Gateway(Gateway):
 
     def _compare(self, j: int, state: str) -> None:
         """The drive's state against the one commanded: out of OPERATION ENABLED while told to
-        stay, or not there ENABLE_TIME after the enable, is a fault (a FAULT says its EMCY in
-        _sense)."""
-        if state in ("FAULT", "FAULT REACTION ACTIVE"):
-            return
+        stay, or not there ENABLE_TIME after the enable, is a fault."""
         if self._held[j] and state != "OPERATION ENABLED":
             raise HilFault(f"{self._drive(j)} left OPERATION ENABLED unbidden: it reports {state}"
                            f"{self._said(j)}")
@@ -385,7 +387,9 @@ class Cia402Gateway(Gateway):
         if not log:
             return None
         e = log[-1]
-        return f"0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}"
+        bits = [word for bit, word in enumerate(ERROR_REGISTER) if e.register >> bit & 1 and word]
+        return f"0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}" + \
+            (f" ({', '.join(bits)})" if bits else "")
 
     def _fault_detail(self, j: int) -> str:
         emcy = self._emcy(j)

@@ -137,7 +137,7 @@ def test_a_fault_says_its_emcy_in_one_sentence(bench):
     cycle(gw, now)
     drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
     with pytest.raises(hil.HilFault, match=r"^plant: card 2 \(joint 2\) reports a fault: EMCY 0x8611 \(.+\), "
-                                           r"error register 0x01$"):
+                                           r"error register 0x01 \(generic\)$"):
         cycle(gw, now)
 
 
@@ -271,7 +271,8 @@ def test_a_recorded_boot_up_of_a_real_drive(tmp_path):
     try:
         with pytest.raises(hil.HilFault, match=r"^plant: drive 1 \(joint 1\) is vendor 0x0000006A's, not the drive "
                                                r"cia402.eds describes \(vendor 0x00000000\): give the mapping this "
-                                               r"drive's EDS; its last EMCY: 0x4310 \(.+\), error register 0x08$"):
+                                               r"drive's EDS; its last EMCY: 0x4310 \(.+\), error register 0x08 "
+                                               r"\(temperature\)$"):
             gw.initialize(0.0, H)
     finally:
         gw.safe_timeout = 0.0
