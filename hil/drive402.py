@@ -220,6 +220,8 @@ class Cia402Gateway(Gateway):
             self._booted[node.id] = threading.Event()
             self.drives.append(node)
         self._cob = {node.tpdo[1].cob_id: node.id for node in self.drives}
+        self._reported = ["OPERATION ENABLED"] * self.n  # as the walk below leaves them
+        self._held, self._commanded, self._asked = [False] * self.n, [False] * self.n, [None] * self.n
         for j, node in enumerate(self.drives):
             self._boot(node, j)
             self._configure(node, j)
@@ -227,8 +229,6 @@ class Cia402Gateway(Gateway):
         for node in self.drives:  # CiA 301: PDOs flow only in OPERATIONAL
             self._transmit(lambda node=node: setattr(node.nmt, "state", "OPERATIONAL"), f"NMT start to drive {node.id}")
             self._nmt[node.id] = (OPERATIONAL, self._now())
-        self._reported = ["OPERATION ENABLED"] * self.n
-        self._held, self._commanded, self._asked = [False] * self.n, [False] * self.n, [None] * self.n
 
     def _drive(self, j: int) -> str:
         return f"{self.name}: drive {self.drives[j].id} (joint {j + 1})"

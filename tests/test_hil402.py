@@ -297,3 +297,32 @@ def test_a_cia402_mapping_is_refused_in_one_sentence(tmp_path, line, message):
     with pytest.raises(hil.protocol.ProtocolError) as e:
         hil.drive402.Cia402Profile.load(tmp_path / "m.toml", 2)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+def test_the_models_table_agrees_with_canopens():
+    """The reference itself, against a second reading of CiA 402: every commanded transition in
+    canopen's State402.TRANSITIONTABLE (the automatic ones, 0, 1 and 14, aside) is the model's."""
+    from canopen.profiles.p402 import State402
+    automatic = {("START", "NOT READY TO SWITCH ON"), ("NOT READY TO SWITCH ON", "SWITCH ON DISABLED"),
+                 ("FAULT REACTION ACTIVE", "FAULT")}
+    checked = 0
+    for (start, end), cw in State402.TRANSITIONTABLE.items():
+        if (start, end) in automatic:
+            continue
+        assert TRANSITIONS[(command(cw, 0), start)][1] == end, (start, end, hex(cw))
+        checked += 1
+    assert checked == 13
+
+
+def test_a_drive_that_does_not_boot_is_named(monkeypatch):
+    """No boot-up message after the NMT reset (nothing on the bus): one sentence, what to check."""
+    monkeypatch.setattr(hil.drive402, "BOOT_WAIT", 0.2)
+    gw = Gateway("plant", URDF, interface="virtual", channel="no-drive", mapping=CIA402, deadline=10.0)
+    try:
+        with pytest.raises(hil.HilFault, match=r"^plant: drive 1 \(joint 1\) sent no boot-up message within 0.2 s "
+                                               r"of an NMT reset communication: is it powered, on this bus, with "
+                                               r"this node id and bitrate\?$"):
+            gw.initialize(0.0, H)
+    finally:
+        gw.safe_timeout = 0.0
+        gw.terminate()
