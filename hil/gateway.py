@@ -456,7 +456,7 @@ class Gateway(Component):
             self.status[j] = r
             if r.fault or r.watchdog:
                 what = "a tripped watchdog" if r.watchdog else "a fault"
-                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}"
+                raise HilFault(f"{self.name}: {self.DEVICE} {p.joints[j].node} (joint {j + 1}) reports {what}"
                                f"{self._fault_detail(j)}")
             count = r.count
             if self.counts[j] is None:

@@ -475,11 +475,12 @@ def _no_more_voltages(gw):
 @pytest.mark.parametrize("act, gateway, message", [
     (_bus_error, {}, "bus error sending"),
     (_nan_voltage, {}, "voltage[1] is nan"),
-    (_no_more_voltages, {}, "card 1 (joint 1) reports a {watchdog}"),
+    (_no_more_voltages, {}, "{device} 1 (joint 1) reports a {watchdog}"),
     (None, {"soft_limits": True}, "past its soft limits"),
 ], ids=["bus-error", "nan-voltage", "watchdog", "soft-limit"])
 def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, message):
-    message = message.format(watchdog="tripped watchdog" if profile == "aic" else "fault")
+    message = message.format(watchdog="tripped watchdog" if profile == "aic" else "fault",
+                             device="card" if profile == "aic" else "drive")
     sc = scenario.load(JANUS / "table2.toml")
     sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [5.5, 5.5], 3.0  # past 5 rad
     extra = {"saboteur": Saboteur("saboteur", act)} if act else {}
@@ -838,7 +839,7 @@ def test_the_cia402_master_starts_a_standard_drive_by_nmt():
         # a fault at drive 2: the message says its EMCY code, as CiA 301 sends it
         drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
         gw._stale = True
-        with pytest.raises(hil.HilFault, match=r"card 2 \(joint 2\) reports a fault: EMCY 0x8611 .*error register 0x01"):
+        with pytest.raises(hil.HilFault, match=r"drive 2 \(joint 2\) reports a fault: EMCY 0x8611 .*error register 0x01"):
             read()
     finally:
         gw.safe_timeout = 0.0

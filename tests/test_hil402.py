@@ -136,7 +136,7 @@ def test_a_fault_says_its_emcy_in_one_sentence(bench):
     gw.initialize(0.0, H)
     cycle(gw, now)
     drives[1].fault(0x8611)  # "following error" in CiA 402's error codes
-    with pytest.raises(hil.HilFault, match=r"^plant: card 2 \(joint 2\) reports a fault: EMCY 0x8611 \(.+\), "
+    with pytest.raises(hil.HilFault, match=r"^plant: drive 2 \(joint 2\) reports a fault: EMCY 0x8611 \(.+\), "
                                            r"error register 0x01 \(generic\)$"):
         cycle(gw, now)
 
