@@ -50,6 +50,11 @@ MODE_WAIT = 0.5       # s a drive has to show the mode of operation written (can
 ENABLE_TIME = 0.5     # s of the loop's clock a drive has to reach OPERATION ENABLED when enabled
 CONSUMER_FACTOR = 3   # a heartbeat is lost after this many producer times
 RESET_COMMUNICATION, OPERATIONAL = 0x82, 0x05
+#: CiA 301's communication error codes, which canopen only calls "Monitoring"
+COMMUNICATION_ERRORS = {0x8110: "CAN overrun, frames lost", 0x8120: "CAN in error passive",
+                        0x8130: "life guard or heartbeat error", 0x8140: "recovered from bus-off",
+                        0x8150: "CAN-ID collision", 0x8210: "PDO not processed, length error",
+                        0x8220: "PDO length exceeded"}
 #: CiA 301's error register (0x1001), bit by bit
 ERROR_REGISTER = ("generic", "current", "voltage", "temperature", "communication", "device profile", None,
                   "manufacturer-specific")
@@ -388,7 +393,8 @@ class Cia402Gateway(Gateway):
             return None
         e = log[-1]
         bits = [word for bit, word in enumerate(ERROR_REGISTER) if e.register >> bit & 1 and word]
-        return f"0x{e.code:04X} ({e.get_desc() or 'manufacturer-specific'}), error register 0x{e.register:02X}" + \
+        what = COMMUNICATION_ERRORS.get(e.code) or e.get_desc() or "manufacturer-specific"
+        return f"0x{e.code:04X} ({what}), error register 0x{e.register:02X}" + \
             (f" ({', '.join(bits)})" if bits else "")
 
     def _fault_detail(self, j: int) -> str:

@@ -195,10 +195,11 @@ class Drive:
 
     def fault(self, code: int) -> None:
         """A fault: transition 13 (FAULT REACTION ACTIVE), then 14 (FAULT), with its EMCY
-        (CiA 301: the error code, the error register's generic bit) and 0x603F."""
+        (CiA 301: the error code, the error register's generic bit, and its communication bit
+        for a communication error, 0x81xx) and 0x603F."""
         self._set("FAULT REACTION ACTIVE", 13)
         self._store(0x603F, 0, code)
-        self.node.emcy.send(code, 0x01)
+        self.node.emcy.send(code, 0x01 | (0x10 if code & 0xFF00 == 0x8100 else 0))
         self._set("FAULT", 14)
 
     def _on_rpdo(self, pdo_map) -> None:
@@ -210,8 +211,15 @@ class Drive:
 
     # -- SYNC and heartbeat
     def _on_master_beat(self, can_id, data, timestamp) -> None:
+        now = self.clock()
+        self._consume(now)  # the consumer's timer ran out before this beat, if it came late
         self.master_beats += 1
-        self.master_seen = self.clock()
+        self.master_seen = now
+
+    def _consume(self, now: float) -> None:
+        if self.consumer and self.master_seen is not None and now - self.master_seen > self.consumer[1] \
+                and self.state != "FAULT":
+            self.fault(0x8130)  # CiA 301: heartbeat error; 0x6007 = 1: a fault
 
     def _on_sync(self, can_id, data, timestamp) -> None:
         now = self.clock()
@@ -219,9 +227,7 @@ class Drive:
         if producer and self.beating and (self.last_beat is None or now - self.last_beat >= producer):
             self.last_beat = now
             self.network.send_message(0x700 + self.node.id, [NMT_CODES[self.nmt]])
-        if self.consumer and self.master_seen is not None and now - self.master_seen > self.consumer[1] \
-                and self.state != "FAULT":
-            self.fault(0x8130)  # CiA 301: heartbeat error; 0x6007 = 1: a fault
+        self._consume(now)
         if self.nmt != "OPERATIONAL":
             return  # CiA 301: no PDO before the NMT start
         self._store(0x6064, 0, self.position)

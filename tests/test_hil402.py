@@ -326,3 +326,17 @@ def test_a_drive_that_does_not_boot_is_named(monkeypatch):
     finally:
         gw.safe_timeout = 0.0
         gw.terminate()
+
+
+def test_a_stalled_gateway_is_caught_by_the_drives_heartbeat_consumer(bench):
+    """0x1016 is what protects the robot from its master: the gateway stalled for 0.5 s (no
+    heartbeat of its own past the drives' 300 ms), the drives fault (EMCY 0x8130, CiA 301's
+    heartbeat error), and the gateway's next sample says so."""
+    gw, drives, now = bench
+    gw.initialize(0.0, H)
+    cycle(gw, now)
+    now[0] += 0.5  # the host stall
+    with pytest.raises(hil.HilFault, match=r"drive 1 \(joint 1\) reports a fault: EMCY 0x8130 \(life guard or "
+                                           r"heartbeat error\), error register 0x11 \(generic, communication\)$"):
+        cycle(gw, now)
+    assert all(d.state == "FAULT" for d in drives)
