@@ -3,7 +3,8 @@
 Gateway side: each joint's drive is a canopen BaseNode402 whose PDOs come from the EDS. Before
 the first sample, per drive (what any vendor's CiA 402 drive needs, in CiA 301's order): an NMT
 reset communication and the drive's boot-up message (its communication objects at their
-power-on values, PRE-OPERATIONAL), its device type checked (profile 402), RPDO1 and TPDO1
+power-on values, PRE-OPERATIONAL), its device type (profile 402) and vendor (the EDS's,
+0x1018) checked, RPDO1 and TPDO1
 mapped and their transmission types written by SDO (CiA 301's procedure: the PDO made not
 valid, its mapping emptied, written, counted, made valid again), its heartbeat producer time
 (0x1017) and its consumer time for the gateway's heartbeat (0x1016) written, the mode of
@@ -23,8 +24,10 @@ passed.
 
 Emulator side: canopen has no drive logic (LocalNode is only an object dictionary with SDO and
 PDO), so the CiA 402 state machine is written here: controlword in, statusword out, on SDO
-writes and RPDOs; at each SYNC the plant advances one period (synchronous mode) and TPDO1 goes
-out. No RPDO for 3 SYNC periods is a fault (FAULT state, power off, brake on).
+writes and RPDOs; at each SYNC the plant advances one period (synchronous mode), TPDO1 goes
+out (in OPERATIONAL) and the heartbeat when due, on the plant's clock; an NMT reset gets the
+boot-up message. No RPDO for 3 SYNC periods is a fault (FAULT state, power off, brake on),
+cleared, as any fault, by a fault reset.
 """
 from __future__ import annotations
 
