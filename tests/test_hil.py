@@ -394,10 +394,12 @@ def test_console_steers_a_running_loop(hilwork):
     assert volts and max(map(abs, volts)) == 0.0
 
 
-def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus):
+def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus, profile):
     """`hil emulate` in one process, `hil run` in another, over python-can's udp_multicast on
     the loopback of a network namespace of this test's own (nothing reaches the machine's
-    network). Needs root and unshare; skipped with the reason otherwise."""
+    network). Needs root and unshare; skipped with the reason otherwise. With CiA 402 drives
+    nothing is in lockstep either: the NMT reset and boot-up, the SDO configuration and the
+    heartbeats go between two processes."""
     import shutil
     if os.geteuid() != 0 or not shutil.which("unshare") or not shutil.which("ip"):
         pytest.skip("needs root, unshare and ip for a network namespace")
@@ -407,11 +409,14 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus)
     hil = [sys.executable, "-m", "hil.cli"]
     bus = "--interface udp_multicast --channel 239.74.163.2"
     # across processes there is no lockstep: generous deadlines, so that the load does not decide
-    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
+    mapping = f', mapping = "{CIA402}"' if profile == "cia402" else ""
+    edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }',
+                                                          f'robot = "janus.urdf", deadline = 10{mapping} }}')
     (hilwork / "pid-hil.toml").write_text(edit)
+    emulate_mapping = f"--mapping {CIA402}" if profile == "cia402" else ""
     script = textwrap.dedent(f"""
         ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo || exit 97
-        {' '.join(hil)} emulate --fmus {fmus} {bus} --watchdog 100 > emulate.log 2>&1 &
+        {' '.join(hil)} emulate --fmus {fmus} {bus} {emulate_mapping} --watchdog 100 > emulate.log 2>&1 &
         for k in $(seq 100); do grep -q "Ctrl-C stops" emulate.log && break; sleep 0.1; done
         {' '.join(hil)} run pid-hil.toml {bus} --stop-time 2 --scenario table2.toml --out out
         code=$?
