@@ -98,6 +98,11 @@ class CycleStats:
     error_frames: int = 0
     bus_state: int = 0           # the worst seen, an index in protocol.BUS_STATES
     counters: tuple | None = None  # the last (transmit, receive) error counters an error frame gave
+    state: int = 0               # the state the last error frame gave
+    # per sample: the bus state the last error frame gave, its transmit and receive error counters (or nan)
+    bus_now: Series = field(default_factory=lambda: Series(1.0, 8.0))
+    tx_errors: Series = field(default_factory=lambda: Series(1.0, 512.0))
+    rx_errors: Series = field(default_factory=lambda: Series(1.0, 512.0))
 
 
 class Gateway(Component):
@@ -247,6 +252,10 @@ class Gateway(Component):
         self.time = t + h
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
+        tx, rx = self.stats.counters or (math.nan, math.nan)
+        self.stats.bus_now.append(self.stats.state)
+        self.stats.tx_errors.append(tx)
+        self.stats.rx_errors.append(rx)
         self._codec, self._bits = 0.0, 0
         self._stale = True
 
@@ -415,14 +424,20 @@ class Gateway(Component):
     def _error_frame(self, msg) -> None:
         """Counted, the bus state and error counters kept; only bus-off stops the loop (a
         warning or error passive still carries the frames, and a lost reply stops it anyway)."""
+        e = self._count_error(msg)
+        if e.state == 3:
+            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
+
+    def _count_error(self, msg):
+        """An error frame decoded into the statistics: the bus state now and at worst, the counters."""
         e = decode_error(msg)
         st = self.stats
         st.error_frames += 1
+        st.state = e.state
         st.bus_state = max(st.bus_state, e.state)
         if e.counters:
             st.counters = e.counters
-        if e.state == 3:
-            raise HilFault(f"{self.name}: the CAN controller is bus-off ({e.what})")
+        return e
 
     def _no_reply(self, missing, want, late, stall) -> str:
         """Which devices did not answer in time (want: device -> joint index), and what to raise
@@ -453,7 +468,7 @@ class Gateway(Component):
             self.status[j] = r
             if r.fault or r.watchdog:
                 what = "a tripped watchdog" if r.watchdog else "a fault"
-                raise HilFault(f"{self.name}: card {p.joints[j].node} (joint {j + 1}) reports {what}"
+                raise HilFault(f"{self.name}: {self.DEVICE} {p.joints[j].node} (joint {j + 1}) reports {what}"
                                f"{self._fault_detail(j)}")
             count = r.count
             if self.counts[j] is None:
