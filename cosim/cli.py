@@ -300,7 +300,7 @@ def load_run(args):
     else:
         spec = system.load(args.system, args.fmus)
     start_values(args, spec, model)
-    sc = scenario.load(args.scenario) if args.scenario else None
+    sc = scenario.load(args.scenario, spec) if args.scenario else None
     stop = next((s for s in (args.stop_time, sc.stop_time if sc else None, spec.stop_time)
                  if s is not None), None)
     if stop is None:
@@ -551,7 +551,7 @@ def cmd_timing(args) -> int:
         if args.inputs or args.step:
             raise UsageError("--inputs and --step apply to an FMU; a system has its period and sources")
         spec = system.load(target, args.fmus)
-        sc = scenario.load(args.scenario) if args.scenario else None
+        sc = scenario.load(args.scenario, spec) if args.scenario else None
         budget = timing.measure(target.name, system.instantiate(spec), spec.connections, spec.period,
                                 args.samples, args.period or spec.period, scenario=sc,
                                 percentile=args.percentile)

@@ -128,6 +128,8 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
            f"period = {_fmt(period)}",
            f"stop_time = {_fmt(stop_time)}",
            f'fmu_dir = "{fmu_dir}"',
+           "# the URDF's names of the Generator's targets (moveTo = { name = target } in a scenario)",
+           "joints = [" + ", ".join(json.dumps(name) for name in robot.joint_names) + "]",
            "", "connections = [", "    # the cards (here the plant) to the joints"]
     out += [f'    "plant.encoder[{i}] -> joint{i}.DisplacementSensor", "plant.index[{i}] -> joint{i}.IndexSensor",'
             for i in range(1, n + 1)]

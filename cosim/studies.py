@@ -351,7 +351,7 @@ class Runner:
         from . import master, scenario, system
         self.job = job = job.unpacked()
         self.spec = system.load(job.system, job.fmus)
-        self.scenario = scenario.load(job.scenario) if job.scenario else None
+        self.scenario = scenario.load(job.scenario, self.spec) if job.scenario else None
         self.stop = job.stop_time or (self.scenario.stop_time if self.scenario else None) or self.spec.stop_time
         if self.stop is None:
             raise SweepError("no stop time: give --stop-time, or stop_time in the system or scenario file")

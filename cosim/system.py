@@ -23,6 +23,9 @@ A system file is TOML (examples/janus/pid.toml is the reference):
     [components.inputs]            # signals from a CSV file (cosim.source)
     source = "inputs.csv"
 
+    joints = ["pan", "tilt"]       # optional: the URDF's names of the Generator's targets, in
+                                   # order (moveTo by names in a scenario)
+
     [record]
     desired = ["generator.reference[1]", "generator.reference[2]"]   # one per joint
     measured = ["joint1.Position", "joint2.Position"]
@@ -34,7 +37,7 @@ import importlib
 import math
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +73,7 @@ class SystemSpec:
     fmu_dir: Path | None = None                    # where the fmu names were looked up
     start_time: float = 0.0
     qualified: bool = True   # result columns component.port; a run of one FMU names them as FMPy does
+    joints: list[str] = field(default_factory=list)   # the URDF's names of the Generator's targets
 
 
 _CONNECTION = re.compile(r"^\s*([A-Za-z_]\w*)\.(\S+)\s*->\s*([A-Za-z_]\w*)\.(\S+)\s*$")
@@ -110,7 +114,7 @@ def number(path, where, x, minimum=None, strict=False) -> float:
 def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     path = Path(path)
     data = read_toml(path, "system file")
-    known = {"name", "period", "stop_time", "fmu_dir", "connections", "components", "record"}
+    known = {"name", "period", "stop_time", "fmu_dir", "connections", "components", "record", "joints"}
     unknown = set(data) - known
     if unknown:
         raise SystemFileError(f"{path}: unknown keys {sorted(unknown)} (known: {sorted(known)})")
@@ -179,7 +183,18 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     if len(lists["desired"]) != len(lists["measured"]):
         raise SystemFileError(f"{path}: record.desired and record.measured must pair up, one per joint")
     return SystemSpec(path, data.get("name", path.stem), period, stop, comps, connections,
-                      lists["desired"], lists["measured"], lists["signals"], base)
+                      lists["desired"], lists["measured"], lists["signals"], base, joints=_joints(path, data))
+
+
+def _joints(path: Path, data: dict) -> list[str]:
+    """The system's joint names: distinct, non-empty strings."""
+    names = data.get("joints", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+        raise SystemFileError(f"{path}: joints must be a list of joint names, not {names!r}")
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise SystemFileError(f"{path}: joints names {twice[0]!r} twice")
+    return names
 
 
 def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]:
@@ -204,11 +219,21 @@ def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]
                 components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
         check_conversions(spec, components)
         check_start(components, spec.connections)
+        _check_joint_count(spec, components)
     except Exception:
         for comp in components.values():
             comp.terminate()
         raise
     return dict(sorted(components.items(), key=lambda kv: list(spec.components).index(kv[0])))
+
+
+def _check_joint_count(spec: SystemSpec, components: dict[str, Component]) -> None:
+    """The joint names, if given, are one per Generator target."""
+    gen = components.get("generator")
+    targets = [p for p in gen.ports if re.fullmatch(r"target\[\d+\]", p)] if gen is not None else []
+    if spec.joints and targets and len(targets) != len(spec.joints):
+        raise SystemFileError(f"{spec.path}: joints names {len(spec.joints)} joints, the generator has "
+                              f"{len(targets)} targets")
 
 
 #: what a Joint converts with, and the Plant's parameter of its joint that must agree
