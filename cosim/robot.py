@@ -382,8 +382,52 @@ def load(urdf: str | Path, motors: str | Path | None = None, fixed_base: bool = 
     kinds = [k for k, lead in zip(jtype, leader) if lead == 0]
     drives, friction_velocity, note = _drives(urdf, motors, names, joints, kinds, generic)
     robot = Robot(model.name, names, rigid, drives, friction_velocity, urdf, {}, note, base, welded)
+    if note is not None or generic:
+        robot.limits = _limits(joints, [0.0] * robot.n)  # the range, for the gravity it spans
+        robot.note = _size_from_gravity(robot, joints, note)
     robot.limits = _limits(joints, _check_inertia(robot, urdf))
     return robot
+
+
+#: a generic drive without an effort limit is sized for this many times the most gravity torque
+#: its joint meets over the robot's range (its stall torque is 3 times that again)
+GRAVITY_MARGIN = 1.5
+#: the poses sampled over the joints' range for that (and the drive check)
+RANGE_SAMPLES = 256
+
+
+def range_poses(robot: Robot, count: int = RANGE_SAMPLES, seed: int = 0) -> np.ndarray:
+    """Poses over the joints' range: the start pose's rules' poses (0 inside the limits, their
+    middle), then uniform samples within each joint's limits (a revolute joint without end stops
+    over one turn; a prismatic one without limits stays at 0)."""
+    lo, hi, stops = (np.array(robot.limits[k], dtype=float) for k in ("PosMin", "PosMax", "HasStops"))
+    stops = stops.astype(bool)
+    revolute = np.array(robot.kinds) == 0
+    lo = np.where(stops, lo, np.where(revolute, -math.pi, 0.0))
+    hi = np.where(stops, hi, np.where(revolute, math.pi, 0.0))
+    fixed = [start_pose(robot, how) for how in ("inside", "mid")]
+    rng = np.random.default_rng(seed)
+    return np.vstack([fixed, lo + (hi - lo) * rng.random((count, robot.n))])
+
+
+def _size_from_gravity(robot: Robot, joints: list[UrdfJoint], note: str | None) -> str | None:
+    """Generic drives of joints without an effort limit sized for GRAVITY_MARGIN times the most
+    gravity torque over the range, where that exceeds DEFAULT_EFFORT (a 10 N.m default
+    cannot hold a long arm); the note says which."""
+    most = np.max(np.abs(gravity(robot, range_poses(robot))), axis=0)
+    resized = []
+    for j, (joint, kind) in enumerate(zip(joints, robot.kinds)):
+        need = GRAVITY_MARGIN * float(most[j])
+        if (joint.effort and joint.effort > 0) or need <= DEFAULT_EFFORT[kind]:
+            continue
+        drive = generic_drive(kind, need, joint.velocity)
+        drive.update(Fv=robot.drives[j]["Fv"], Fc=robot.drives[j]["Fc"])
+        robot.drives[j] = drive
+        resized.append(f"{robot.joint_names[j]!r} ({need:.3g} {('N.m', 'N')[kind]})")
+    if not resized:
+        return note
+    return (f"{note}; without an effort limit, sized from the gravity over the range "
+            f"({GRAVITY_MARGIN:g} x its most): " + ", ".join(resized))
 
 
 #: how `cosim system --start-pose` places the joints (or a TOML file of joint = position)
@@ -411,12 +455,16 @@ def start_pose(robot: Robot, how: str | Path = "inside") -> list[float]:
 
 def gravity(robot: Robot, pose) -> "np.ndarray":
     """The torque (N.m, or N) each actuated joint needs to hold the robot still at pose
-    against gravity: T' g(T pose + offset), mimic joints' share included."""
+    against gravity: T' g(T pose + offset), mimic joints' share included; poses as rows give
+    one row each."""
     import pinocchio as pin
-    model = robot.pinocchio_model()
+    model = robot.pinocchio_model(with_armature=False)
+    data = model.createData()
     T, offset = robot.coupling()
-    q = _configuration(model, T @ np.asarray(pose, dtype=float) + offset)
-    return T.T @ pin.computeGeneralizedGravity(model, model.createData(), q)
+    poses = np.asarray(pose, dtype=float)
+    rows = [T.T @ pin.computeGeneralizedGravity(model, data, _configuration(model, T @ q + offset))
+            for q in np.atleast_2d(poses)]
+    return np.array(rows) if poses.ndim == 2 else rows[0]
 
 
 #: a drive whose no-load speed takes longer than this to reach (s) has a placeholder velocity
@@ -425,7 +473,8 @@ REACH_TIME = 1.0
 
 def drive_fit(robot: Robot, pose) -> list[str]:
     """What a drive cannot do at the start pose, one sentence per joint: hold the robot against
-    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R);
+    gravity within its effort limit (or, without one, the motor's stall torque G Kt V_max / R),
+    there or at the poses sampled over the joints' range (range_poses);
     move faster than a tenth of its no-load speed V_max / (Kb G) against its friction; reach
     that no-load speed at that torque on the joint's inertia within
     REACH_TIME (a velocity limit of 10000 rad/s is a placeholder, and the motor made from it
@@ -433,6 +482,7 @@ def drive_fit(robot: Robot, pose) -> list[str]:
     unit = {0: ("N.m", "rad/s", "kg.m2"), 1: ("N", "m/s", "kg")}
     T, offset = robot.coupling()
     inertia = np.diag(robot.joint_inertia(T @ np.asarray(pose, dtype=float) + offset))
+    far = dict(zip(robot.joint_names, np.max(np.abs(gravity(robot, range_poses(robot))), axis=0)))
     out = []
     for name, g, d, limit, kind, J in zip(robot.joint_names, gravity(robot, pose), robot.drives,
                                           robot.limits["EffortLimit"], robot.kinds, inertia):
@@ -442,6 +492,9 @@ def drive_fit(robot: Robot, pose) -> list[str]:
         if abs(g) > most:
             out.append(f"joint {name!r}: gravity at the start pose needs {abs(g):.3g} {force}, above "
                        f"{what} {most:.3g} {force}: it cannot hold the robot")
+        elif far[name] > most:
+            out.append(f"joint {name!r}: gravity over the joints' range needs up to {far[name]:.3g} {force}, above "
+                       f"{what} {most:.3g} {force}: it cannot hold the robot everywhere it may go")
         no_load = d["V_max"] / (d["Kb"] * abs(d["GearRatio"]))
         top = (most - abs(g) - d["Fc"]) / d["Fv"] if d["Fv"] > 0 else math.inf
         if abs(g) <= most and top < 0.1 * no_load:

@@ -55,3 +55,66 @@ def test_moves_address_joints_by_their_urdf_names(two, capsys):
 def test_the_system_file_names_its_joints(two):
     path, tmp = two
     assert tomllib.loads((tmp / "pid.toml").read_text())["joints"] == _names(path)
+
+
+def _chain(tmp_path, name="pendulum3", masses=(5.0, 5.0, 5.0)):
+    """Continuous joints about x (no <limit>: no effort limit), links 0.3 m apart along y, each a
+    point-like mass: at q = 0 the chain lies horizontal, gravity's worst pose."""
+    body, parent = "", "world"
+    for k, m in enumerate(masses, start=1):
+        xyz = "0 0 0" if k == 1 else "0 0.3 0"
+        body += (f'<joint name="j{k}" type="continuous"><parent link="{parent}"/><child link="l{k}"/>'
+                 f'<origin xyz="{xyz}"/><axis xyz="1 0 0"/></joint>'
+                 f'<link name="l{k}"><inertial><origin xyz="0 0.3 0"/><mass value="{m}"/><inertia ixx="0.001" '
+                 'ixy="0" ixz="0" iyy="0.001" iyz="0" izz="0.001"/></inertial></link>')
+        parent = f"l{k}"
+    return urdf(tmp_path, name, body)
+
+
+def _pinocchio_gravity(path, poses):
+    """|g(q)| by pinocchio.computeGeneralizedGravity of the URDF as pinocchio reads it (continuous
+    joints: cos, sin), per pose: the independent reference."""
+    model = pin.buildModelFromUrdf(str(path))
+    data = model.createData()
+    out = []
+    for q in poses:
+        config = np.concatenate([[math.cos(a), math.sin(a)] for a in q])
+        out.append(np.abs(pin.computeGeneralizedGravity(model, data, config)))
+    return np.array(out)
+
+
+def test_generic_drives_hold_the_robot_against_gravity_across_its_range(tmp_path, capsys):
+    """Without drive data and without effort limits (pendulum5's case), the generic drive's stall
+    torque G Kt V_max / R (by hand from the drive data) exceeds the gravity torque pinocchio
+    computes at the start pose and at 300 poses sampled over the joints' range; the starting
+    loop then holds the robot where it starts."""
+    path = _chain(tmp_path)
+    r = robot.load(path)
+    rng = np.random.default_rng(12345)
+    poses = [np.zeros(3)] + [rng.uniform(-math.pi, math.pi, 3) for _ in range(300)]
+    need = _pinocchio_gravity(path, poses).max(axis=0)
+    assert need[0] == pytest.approx(5 * 9.81 * (0.3 + 0.6 + 0.9), rel=1e-9)   # by hand, at q = 0
+    stall = np.array([d["GearRatio"] * d["Kt"] * d["V_max"] / d["R"] for d in r.drives])
+    assert np.all(stall >= need), (stall, need)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "pid.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "cannot hold the robot" not in err, err
+    assert "sized from the gravity" in err and "'j1'" in err, err
+
+
+def test_a_drive_that_cannot_hold_the_robot_over_its_range_is_said(tmp_path, capsys):
+    """A 20 kg link whose centre of mass lies 0.2 m above its joint about x: no gravity torque
+    at the start pose q = 0, but m g 0.2 sin(1.5) = 39.1 N.m (pinocchio's, at the limit) above the
+    30 N.m effort limit near the ends of its [-1.5, 1.5] rad range."""
+    body = ('<joint name="shoulder" type="revolute"><parent link="world"/><child link="a"/><axis xyz="1 0 0"/>'
+            '<limit lower="-1.5" upper="1.5" effort="30" velocity="3"/></joint><link name="a"><inertial>'
+            '<origin xyz="0 0 0.2"/><mass value="20"/><inertia ixx="0.01" ixy="0" ixz="0" iyy="0.01" iyz="0" '
+            'izz="0.01"/></inertial></link>')
+    path = urdf(tmp_path, "upright", body)
+    model = pin.buildModelFromUrdf(str(path))
+    g = [abs(pin.computeGeneralizedGravity(model, model.createData(), np.array([q]))[0]) for q in (0.0, 1.5)]
+    assert g[0] < 1e-12 and g[1] == pytest.approx(20 * 9.81 * 0.2 * math.sin(1.5), rel=1e-12)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "pid.toml")]) == 0
+    err = capsys.readouterr().err
+    assert "joint 'shoulder': gravity over the joints' range needs up to 39.1 N.m, above its effort limit 30 N.m" in err
+    assert "gravity at the start pose" not in err

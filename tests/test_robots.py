@@ -197,15 +197,16 @@ def _arm(tmp_path, mass, effort, velocity=3):
 @pytest.mark.parametrize("mass, effort, message", [
     (20.0, 30, "gravity at the start pose needs 39.2 N.m, above its effort limit 30 N.m"),
     (20.0, 50, None),
-    # no effort limit: the generic drive assumes 10 N.m, so a 30 N.m stall torque
-    (20.0, None, "gravity at the start pose needs 39.2 N.m, above the motor's stall torque 30 N.m"),
+    # no effort limit: the generic drive is sized from the gravity over the range (it was 10 N.m,
+    # a 30 N.m stall torque; tests/test_robot_user.py checks the sizing against pinocchio)
+    (20.0, None, None),
 ])
 def test_drives_are_checked_against_gravity_at_the_start_pose(tmp_path, capsys, mass, effort, message):
     path = _arm(tmp_path, mass, effort)
     assert robot.gravity(robot.load(path), [0.0])[0] == pytest.approx(mass * 9.81 * 0.2, rel=1e-12)
     assert main(["system", "--robot", str(path), "-o", str(tmp_path / "arm.toml")]) == 0
     err = capsys.readouterr().err
-    assert (message in err) if message else "gravity" not in err, err
+    assert (message in err) if message else "cannot hold" not in err, err
     if message:
         assert "joint 'shoulder'" in err and "cannot hold the robot" in err
 
