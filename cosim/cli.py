@@ -68,13 +68,29 @@ def cmd_system(args) -> int:
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
     start = robot.start_pose(data, args.start_pose)
+    trajectory = None
+    if args.trajectory:
+        start = _trajectory_start(data, args.trajectory, start)
+        trajectory = os.path.relpath(Path(args.trajectory).resolve(), target.resolve().parent)
     for line in robot.drive_fit(data, start) + generate.gain_notes(data, args.period, start):
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=start)
+                                command=command, start=start, trajectory=trajectory)
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
+
+
+def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
+    """The start pose of a trajectory file: its first positions (the joints it leaves out: start),
+    every position checked against the robot's limits."""
+    from .joints import check_trajectory_limits
+    from .trajectory import read
+    t, q = read(path, data.joint_names, start)
+    lim = data.limits
+    bounds = {j: (lim["PosMin"][j], lim["PosMax"][j]) for j in range(data.n) if lim["HasStops"][j]}
+    check_trajectory_limits(path, data.joint_names, q, t, bounds)
+    return [float(x) for x in q[0]]
 
 
 def cmd_drives(args) -> int:
@@ -619,6 +635,9 @@ def _fmu_commands(sub) -> None:
     g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
                    help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
                         "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
+    g.add_argument("--trajectory", metavar="CSV",
+                   help="the reference from a CSV file of time and joint positions by URDF name, in place of "
+                        "the Generator's moves; it starts the robot at its first positions (cosim.trajectory)")
     g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
     g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
     g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")

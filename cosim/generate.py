@@ -108,10 +108,23 @@ def _table(values: dict) -> str:
     return "{ " + ", ".join(f"{toml_key(k)} = {_fmt(v)}" for k, v in values.items()) + " }"
 
 
+def _generator(robot: Robot, fmi: int, initial: dict, start: list[float], trajectory: str | None) -> list[str]:
+    """The Generator's table: the moveTo FMU, or a trajectory file's reference in its place."""
+    if trajectory is None:
+        return ["[components.generator]", f'fmu = "Generator_fmi{fmi}.fmu"', "parameters = " + _table(initial)]
+    names = "[" + ", ".join(json.dumps(n) for n in robot.joint_names) + "]"
+    return ["[components.generator]           # the reference from a file, not moveTo commands",
+            'python = "cosim.trajectory:Trajectory"',
+            f"parameters = {{ file = {json.dumps(trajectory)}, joints = {names}, "
+            f"start = [{', '.join(_fmt(q) for q in start)}] }}"]
+
+
 def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: str = "fmus",
-                fmi: int = 2, stop_time: float = 20.0, command: str = "", start: list[float] | None = None) -> str:
+                fmi: int = 2, stop_time: float = 20.0, command: str = "", start: list[float] | None = None,
+                trajectory: str | None = None) -> str:
     """The system file's text; start: the start pose (default: robot.start_pose's), given to
-    the Plant, every Joint and the Generator alike."""
+    the Plant, every Joint and the Generator alike; trajectory: a CSV file (relative to the
+    system file) whose reference takes the Generator's place (cosim.trajectory)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller is one of {', '.join(CONTROLLERS)}, not {controller!r}")
     n = robot.n
@@ -155,7 +168,7 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
                                           "InitialPos": start[i - 1], "Brake": False})]
     out += ["", "[components.sensor]", f'fmu = "SensorMux_fmi{fmi}.fmu"',
             "parameters = " + _table({"SamplePeriod": period}),
-            "", "[components.generator]", f'fmu = "Generator_fmi{fmi}.fmu"', "parameters = " + _table(initial),
+            "", *_generator(robot, fmi, initial, start, trajectory),
             "", "[components.controller]", f'fmu = "{"ControllerPIDFF" if ff else "ControllerPID"}_fmi{fmi}.fmu"']
     if ff:
         out += ["", "[components.model]", f'fmu = "RobotModel_fmi{fmi}.fmu"']

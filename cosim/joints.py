@@ -41,11 +41,7 @@ def wiring(components: dict[str, Component], connections, generator: str = "gene
     if gen is None:
         return []
     found = []
-    for port in gen.ports:
-        m = re.fullmatch(r"target\[(\d+)\]", port)
-        if not m:
-            continue
-        i = int(m.group(1))
+    for i in _targets(gen):
         joint = next((src for (dst, inp), (src, out) in feeds.items()
                       if inp == f"Position[{i}]" and out == "Position"), None)
         src, out = feeds.get((joint, "DisplacementSensor"), (None, ""))
@@ -53,6 +49,14 @@ def wiring(components: dict[str, Component], connections, generator: str = "gene
         if e and f"PosMin[{e.group(1)}]" in components[src].ports:
             found.append(Wiring(i, joint, src, int(e.group(1))))
     return found
+
+
+def _targets(gen: Component) -> list[int]:
+    """The joints a reference source moves (1-based): the Generator's target[i], or the joints of
+    a trajectory file (cosim.trajectory)."""
+    if hasattr(gen, "positions"):
+        return list(range(1, gen.positions.shape[1] + 1))
+    return [int(m.group(1)) for m in (re.fullmatch(r"target\[(\d+)\]", p) for p in gen.ports) if m]
 
 
 def limits(components: dict[str, Component], d: Wiring) -> tuple[float, float] | None:
@@ -96,6 +100,9 @@ def check_start(components: dict[str, Component], connections, generator: str = 
                 raise ConfigurationError(f"{name}.{port} = {q0!r} starts joint {d.m} outside its limits "
                                          f"[{bounds[0]!r}, {bounds[1]!r}] (inside its end stop)")
     gen = components.get(generator)
+    if hasattr(gen, "positions"):
+        _check_trajectory(components, connections, generator)
+        return
     for d in wiring(components, connections, generator):
         key = f"InitialPos[{d.target}]"
         if gen is None or key not in gen.ports or "InitialPos" not in components[d.joint].ports:
@@ -104,3 +111,32 @@ def check_start(components: dict[str, Component], connections, generator: str = 
         if a != b:
             raise ConfigurationError(f"{generator}.{key} = {a!r} but {d.joint}.InitialPos = {b!r}: the "
                                      f"reference starts where the joint does (set both to the start pose)")
+
+
+def _check_trajectory(components: dict[str, Component], connections, generator: str) -> None:
+    """A trajectory file's positions within the limits of the joints they move, from where
+    those joints start."""
+    gen = components[generator]
+    bounds = {}
+    for d in wiring(components, connections, generator):
+        b = limits(components, d)
+        if b is not None:
+            bounds[d.target - 1] = b
+        if "InitialPos" in components[d.joint].ports:
+            q0, first = float(value(components[d.joint], "InitialPos")), float(gen.positions[0, d.target - 1])
+            if abs(first - q0) > 1e-9 * max(1.0, abs(q0)):
+                raise ConfigurationError(f"trajectory {gen.file}: joint {gen.joints[d.target - 1]!r} starts at "
+                                         f"{first!r}, but {d.joint}.InitialPos = {q0!r}: the reference starts "
+                                         "where the joint does (cosim system --trajectory sets the start pose)")
+    check_trajectory_limits(gen.file, gen.joints, gen.positions, gen.times, bounds)
+
+
+def check_trajectory_limits(path, joints: list[str], q, t, bounds: dict[int, tuple]) -> None:
+    """Every position of a trajectory (rows q at times t) within the limits of its joint;
+    bounds: 0-based column -> (lower, upper)."""
+    for j, (lo, hi) in bounds.items():
+        out = [k for k, x in enumerate(q[:, j]) if not lo <= x <= hi]
+        if out:
+            k = out[0]
+            raise ConfigurationError(f"trajectory {path}: joint {joints[j]!r} at {float(q[k, j])!r} at "
+                                     f"t = {float(t[k]):g} s is outside its limits [{lo!r}, {hi!r}]")

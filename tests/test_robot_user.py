@@ -118,3 +118,55 @@ def test_a_drive_that_cannot_hold_the_robot_over_its_range_is_said(tmp_path, cap
     err = capsys.readouterr().err
     assert "joint 'shoulder': gravity over the joints' range needs up to 39.1 N.m, above its effort limit 30 N.m" in err
     assert "gravity at the start pose" not in err
+
+
+def _wave(t, A=0.2, T=2.0):
+    """elbow's path by hand: A (1 - cos w t), at rest at 0 and T, and its two derivatives."""
+    w = 2 * math.pi / T
+    return A * (1 - np.cos(w * t)), A * w * np.sin(w * t), A * w * w * np.cos(w * t)
+
+
+def test_a_reference_trajectory_from_a_csv_file(two, capsys):
+    """A CSV of time and elbow's positions (every 20 ms): the reference is the file's positions,
+    its velocities and accelerations the derivatives of the path (by hand), lift (left out)
+    stays at its start; PID+FF (whose feedforward takes them) follows it closely; bad files
+    are refused in one sentence, exit 2."""
+    path, tmp = two
+    lift, elbow = _names(path)
+    t = np.arange(0.0, 2.0 + 1e-9, 0.02)
+    csv = tmp / "wave.csv"
+    csv.write_text(f"time,{elbow}\n" + "".join(f"{float(a)!r},{float(q)!r}\n" for a, q in zip(t, _wave(t)[0])))
+    out = tmp / "wave.toml"
+    assert main(["system", "--robot", str(path), "--fmus", str(tmp / "fmus"), "--trajectory", str(csv),
+                 "--controller", "pidff", "-o", str(out)]) == 0
+    out.write_text(out.read_text().replace("signals = [", 'signals = ["generator.reference[4]", "generator.reference[6]", '))
+    assert main(["run", str(out), "--stop-time", "2.5", "--out", str(tmp / "wave")]) == 0
+    res = Results.read_csv(tmp / "wave" / "results.csv")
+    time = res.time
+    inside = time < 2.0 - 1e-9   # at 2.0 s and after: held at rest
+    q, qd, qdd = _wave(time[inside])
+    assert np.max(np.abs(res["generator.reference[2]"][inside] - q)) < 1e-5
+    assert np.max(np.abs(res["generator.reference[1]"] - 3.1)) < 1e-12
+    assert np.max(np.abs(res["generator.reference[4]"][inside] - qd)) < 2e-3     # of 0.63 rad/s
+    assert np.max(np.abs(res["generator.reference[6]"][inside] - qdd)) < 0.05    # of 2.0 rad/s2
+    assert res["generator.reference[2]"][-1] == pytest.approx(0.0, abs=1e-12)
+    assert np.max(np.abs(res["plant.q[2]"][inside] - q)) < 2e-3   # the feedforward takes qd, qdd
+    capsys.readouterr()
+    for text, message in ((f"time,{elbow}\n0.0,0.0\n0.5,0.1\n0.5,0.2\n", "the times must increase"),
+                          ("time,wrist\n0.0,0.0\n0.5,0.1\n", "column 'wrist' names no joint of the system"),
+                          (f"time,{elbow}\n0.0,0.0\n0.5,2.0\n",
+                           f"joint {elbow!r} at 2.0 at t = 0.5 s is outside its limits [-1.5, 1.5]"),
+                          (f"time,{lift}\n0.0,3.1\n0.5,6.0\n",
+                           f"joint {lift!r} at 6.0 at t = 0.5 s is outside its limits [0.8, 5.4]"),
+                          (f"time,{elbow}\n0.0,0.0\n0.5,abc\n", "not a CSV table of signals")):
+        bad = tmp / "bad.csv"
+        bad.write_text(text)
+        assert main(["system", "--robot", str(path), "--trajectory", str(bad), "-o", str(tmp / "bad.toml")]) == 2
+        assert message in _refusal(capsys)
+    # a file changed after the system was written: refused at load, before the run
+    csv.write_text(f"time,{elbow}\n0.0,0.0\n0.5,1.6\n")
+    assert main(["run", str(out), "--stop-time", "0.5", "--out", str(tmp / "changed")]) == 2
+    assert f"joint {elbow!r} at 1.6 at t = 0.5 s is outside its limits [-1.5, 1.5]" in _refusal(capsys)
+    csv.write_text(f"time,{elbow}\n0.0,0.3\n0.5,0.4\n")
+    assert main(["run", str(out), "--stop-time", "0.5", "--out", str(tmp / "elsewhere")]) == 2
+    assert f"joint {elbow!r} starts at 0.3, but joint2.InitialPos = 0.0" in _refusal(capsys)
