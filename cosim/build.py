@@ -32,7 +32,7 @@ def components_dir() -> Path:
 #: The controller blocks of the toolchain issue, built for any N.
 CONTROL_BLOCKS = ["PID", "Joint", "SensorMux", "ActuatorDemux", "ControllerPID", "Generator"]
 #: The blocks that need the robot's data.
-ROBOT_BLOCKS = ["Plant", "RobotModel", "ControllerPIDFF"]
+ROBOT_BLOCKS = ["Plant", "RobotModel", "ControllerPIDFF", "ControllerModel"]
 
 
 class BuildError(RuntimeError):

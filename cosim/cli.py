@@ -72,13 +72,28 @@ def cmd_system(args) -> int:
     if args.trajectory:
         start = _trajectory_start(data, args.trajectory, start)
         trajectory = os.path.relpath(Path(args.trajectory).resolve(), target.resolve().parent)
-    for line in robot.drive_fit(data, start) + generate.gain_notes(data, args.period, start):
+    if args.model_error != 1.0 and args.controller not in generate.MODEL_CONTROLLERS:
+        raise UsageError(f"--model-error needs a controller with a model ({', '.join(generate.MODEL_CONTROLLERS)}), "
+                         f"not {args.controller}")
+    notes = generate.gain_notes(data, args.period, start) if args.controller != "computed-torque" else []
+    for line in robot.drive_fit(data, start) + notes:
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=start, trajectory=trajectory)
+                                command=command, start=start, trajectory=trajectory, model_error=args.model_error)
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
+
+
+def _model_error(text: str) -> float:
+    """argparse type of --model-error: a finite, positive factor."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"a model error is a positive factor (1.2: 20% heavier), not {text!r}")
+    return x
 
 
 def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
@@ -627,8 +642,12 @@ def _fmu_commands(sub) -> None:
 
     g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
     g.add_argument("--robot", required=True, help="URDF")
-    g.add_argument("--controller", choices=["pid", "pidff"], default="pid",
-                   help="independent PIDs, or PID with feedforward from the RobotModel")
+    g.add_argument("--controller", choices=["pid", "pidff", "pd-gravity", "computed-torque"], default="pid",
+                   help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
+                        "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
+                        "motion, PDs on the acceleration)")
+    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
+                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
     g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")

@@ -24,7 +24,12 @@ from .robot import Robot, start_pose, toml_key
 
 WN = 2 * math.pi * 5.0   # rad/s: a 5 Hz closed loop
 ZETA = 0.8
-CONTROLLERS = ("pid", "pidff")
+CONTROLLERS = ("pid", "pidff", "pd-gravity", "computed-torque")
+#: the controllers with the RobotModel: their FMU, and its Law (ControllerModel's)
+MODEL_CONTROLLERS = {"pidff": ("ControllerPIDFF", None), "pd-gravity": ("ControllerModel", 1),
+                     "computed-torque": ("ControllerModel", 2)}
+TITLES = {"pid": "independent PID per joint", "pidff": "PID with feedforward compensation",
+          "pd-gravity": "PD with gravity compensation", "computed-torque": "computed torque"}
 
 
 WN_MIN = 2 * math.pi * 0.5
@@ -72,6 +77,32 @@ def pid_gains(robot: Robot, joint: int, period: float, J: float) -> tuple[dict, 
     return _gains(d, J, period, wn), wn
 
 
+def controller_gains(robot: Robot, controller: str, joint: int, period: float, J: float) -> dict:
+    """The starting gains of one joint's PID block for a controller: the PID's (pid, pidff);
+    a PD of the same loop (pd-gravity: the model holds gravity, no integral needed); for
+    computed torque a PD on the acceleration, which the model makes a double integrator
+    (Kp = WN^2, Kd = 2 ZETA WN per second), bounded by what the drive gives the joint's
+    inertia (the effort limit, else the motor's stall torque)."""
+    gains, wn = pid_gains(robot, joint, period, J)
+    if controller == "pd-gravity":
+        return {**gains, "Ki": 0.0}
+    if controller != "computed-torque":
+        return gains
+    d, limit = robot.drives[joint], robot.limits.get("EffortLimit", [0.0] * robot.n)[joint]
+    stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
+    most = (limit if 0 < limit < stall else stall) / J
+    return {"Kp": WN ** 2, "Ki": 0.0, "Kd": 2 * ZETA * WN / period, "u_min": -most, "u_max": most}
+
+
+def model_parameters(robot: Robot, error: float) -> dict:
+    """The RobotModel's masses and inertias scaled by error (1: the plant's): a model that
+    differs from the plant, as a real one does (the centres of mass are kept)."""
+    rb = robot.rigid_body
+    out = {f"mass[{i}]": m * error for i, m in enumerate(rb["mass"], start=1)}
+    out.update({f"inertia[{i}]": x * error for i, x in enumerate(rb["inertia"], start=1)})
+    return out
+
+
 def gain_notes(robot: Robot, period: float, start: list[float]) -> list[str]:
     """Per joint whose starting gains are not WN's: what they are, and why."""
     notes = []
@@ -108,6 +139,20 @@ def _table(values: dict) -> str:
     return "{ " + ", ".join(f"{toml_key(k)} = {_fmt(v)}" for k, v in values.items()) + " }"
 
 
+def _controller(robot: Robot, controller: str, fmi: int, model_error: float) -> list[str]:
+    """The controller's table, and the RobotModel's where it has one."""
+    block, law = MODEL_CONTROLLERS.get(controller, ("ControllerPID", None))
+    out = ["[components.controller]", f'fmu = "{block}_fmi{fmi}.fmu"']
+    if law is not None:
+        out.append("parameters = " + _table({"Law": law}))
+    if controller in MODEL_CONTROLLERS:
+        out += ["", "[components.model]", f'fmu = "RobotModel_fmi{fmi}.fmu"']
+        if model_error != 1.0:
+            out += [f"# the plant's masses and inertias x {_fmt(model_error)} (cosim system --model-error)",
+                    "parameters = " + _table(model_parameters(robot, model_error))]
+    return out
+
+
 def _generator(robot: Robot, fmi: int, initial: dict, start: list[float], trajectory: str | None) -> list[str]:
     """The Generator's table: the moveTo FMU, or a trajectory file's reference in its place."""
     if trajectory is None:
@@ -121,17 +166,21 @@ def _generator(robot: Robot, fmi: int, initial: dict, start: list[float], trajec
 
 def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: str = "fmus",
                 fmi: int = 2, stop_time: float = 20.0, command: str = "", start: list[float] | None = None,
-                trajectory: str | None = None) -> str:
+                trajectory: str | None = None, model_error: float = 1.0) -> str:
     """The system file's text; start: the start pose (default: robot.start_pose's), given to
     the Plant, every Joint and the Generator alike; trajectory: a CSV file (relative to the
-    system file) whose reference takes the Generator's place (cosim.trajectory)."""
+    system file) whose reference takes the Generator's place (cosim.trajectory); model_error:
+    the RobotModel's masses and inertias over the plant's (model_parameters)."""
     if controller not in CONTROLLERS:
         raise ValueError(f"controller is one of {', '.join(CONTROLLERS)}, not {controller!r}")
     n = robot.n
     start = start_pose(robot) if start is None else start
     inertia = _inertia(robot, start)
-    ff = controller == "pidff"
-    title = f"{robot.name}, {'PID with feedforward compensation' if ff else 'independent PID per joint'}"
+    ff = controller in MODEL_CONTROLLERS
+    if model_error != 1.0 and not ff:
+        raise ValueError(f"a model error needs a controller with a model ({', '.join(MODEL_CONTROLLERS)}), "
+                         f"not {controller!r}")
+    title = f"{robot.name}, {TITLES[controller]}"
     out = [f"# The paper's Fig. 18 for the {n} joints of {robot.urdf.name}, generated by",
            f"#   {command or 'cosim system'}",
            "# The Joints' conversions are the Plant's drive data (a Joint that disagrees with the",
@@ -169,12 +218,10 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
     out += ["", "[components.sensor]", f'fmu = "SensorMux_fmi{fmi}.fmu"',
             "parameters = " + _table({"SamplePeriod": period}),
             "", *_generator(robot, fmi, initial, start, trajectory),
-            "", "[components.controller]", f'fmu = "{"ControllerPIDFF" if ff else "ControllerPID"}_fmi{fmi}.fmu"']
-    if ff:
-        out += ["", "[components.model]", f'fmu = "RobotModel_fmi{fmi}.fmu"']
+            "", *_controller(robot, controller, fmi, model_error)]
     for i in range(1, n + 1):
         out += ["", f"[components.pid{i}]", f'fmu = "PID_fmi{fmi}.fmu"',
-                "parameters = " + _table(pid_gains(robot, i - 1, period, inertia[i - 1])[0])]
+                "parameters = " + _table(controller_gains(robot, controller, i - 1, period, inertia[i - 1]))]
     out += ["", "[components.actuator]", f'fmu = "ActuatorDemux_fmi{fmi}.fmu"', "", "[record]",
             "desired = [" + ", ".join(f'"generator.reference[{i}]"' for i in range(1, n + 1)) + "]",
             "measured = [" + ", ".join(f'"joint{i}.Position"' for i in range(1, n + 1)) + "]",

@@ -92,7 +92,7 @@ class Robot:
                     "FrictionVelocity": self.friction_velocity, **self.limits}
         if block == "RobotModel":
             return {**self.rigid_body, "armature": [d["Jm"] * d["GearRatio"] ** 2 for d in self.drives]}
-        if block == "ControllerPIDFF":
+        if block in ("ControllerPIDFF", "ControllerModel"):
             return {**{k: self.drive(k) for k in ("R", "Kt", "Kb", "GearRatio", "Fv", "Fc")},
                     "FrictionVelocity": self.friction_velocity}
         return {}

@@ -170,3 +170,107 @@ def test_a_reference_trajectory_from_a_csv_file(two, capsys):
     csv.write_text(f"time,{elbow}\n0.0,0.3\n0.5,0.4\n")
     assert main(["run", str(out), "--stop-time", "0.5", "--out", str(tmp / "elsewhere")]) == 2
     assert f"joint {elbow!r} starts at 0.3, but joint2.InitialPos = 0.0" in _refusal(capsys)
+
+
+def _controlled(two, controller, extra=(), name=None):
+    """two.urdf's system with this controller, recording what the controller and the model
+    exchange; run through a move of both joints (by name)."""
+    path, tmp = two
+    name = name or controller
+    out = tmp / f"{name}.toml"
+    assert main(["system", "--robot", str(path), "--fmus", str(tmp / "fmus"), "--controller", controller,
+                 *extra, "-o", str(out)]) == 0
+    signals = [f"sensor.sensor[{k}]" for k in range(1, 5)] + [f"controller.act[{i}]" for i in (1, 2)]
+    signals += [f"generator.reference[{k}]" for k in range(3, 7)] + [f"pid{i}.Out" for i in (1, 2)]
+    if controller != "pid":
+        signals += [f"controller.In_model[{k}]" for k in range(1, 7)]
+        signals += [f"{c}[{i}]" for c in ("model.Out", "controller.feedforward") for i in (1, 2)]
+    out.write_text(out.read_text().replace("signals = [", "signals = [" + "".join(f'"{s}", ' for s in signals)))
+    lift, elbow = _names(path)
+    moves = tmp / "both.toml"
+    moves.write_text(f"[[command]]\ntime = 0.2\nmoveTo = {{ {lift} = 3.5, {elbow} = 0.5 }}\nduration = 1.0\n")
+    assert main(["run", str(out), "--scenario", str(moves), "--stop-time", "2.0", "--out", str(tmp / name)]) == 0
+    return Results.read_csv(tmp / name / "results.csv")
+
+
+def _reference_model(path, mass_factor=1.0):
+    """pinocchio's model of the URDF with the rotors' inertia of the generic drives, the bodies'
+    masses and inertias scaled by mass_factor."""
+    model = pin.buildModelFromUrdf(str(path))
+    for j, d in enumerate(robot.load(path).drives, start=1):
+        model.armature[j - 1] = d["Jm"] * d["GearRatio"] ** 2
+        body = model.inertias[j]
+        model.inertias[j] = pin.Inertia(body.mass * mass_factor, body.lever, body.inertia * mass_factor)
+    return model
+
+
+def _volts(path, tau, qd):
+    """The voltage that makes each generic drive deliver tau at speed qd (by hand: v = R i +
+    Kb G qd, G Kt i = tau; no friction in two.urdf)."""
+    d = robot.load(path).drives
+    return np.array([dj["R"] * t / (dj["GearRatio"] * dj["Kt"]) + dj["Kb"] * dj["GearRatio"] * v
+                     for dj, t, v in zip(d, tau, qd)])
+
+
+def test_pd_with_gravity_compensation(two):
+    """The model is asked for the torque at rest at the measured q: pinocchio's gravity
+    torque, which the controller adds to the PDs (no integral) as volts at stall."""
+    path, tmp = two
+    res = _controlled(two, "pd-gravity")
+    model = _reference_model(path)
+    data = model.createData()
+    system = tomllib.loads((tmp / "pd-gravity.toml").read_text())["components"]
+    assert system["controller"]["parameters"]["Law"] == 1 and system["pid2"]["parameters"]["Ki"] == 0.0
+    for k in range(0, len(res), 20):
+        q = np.array([res[f"sensor.sensor[{i}]"][k] for i in (1, 2)])
+        assert [res[f"controller.In_model[{i}]"][k] for i in range(1, 7)] == [q[0], q[1], 0, 0, 0, 0]
+        g = pin.computeGeneralizedGravity(model, data, q)
+        assert [res[f"model.Out[{i}]"][k] for i in (1, 2)] == pytest.approx(g, abs=1e-9)
+        ff = _volts(path, g, [0.0, 0.0])
+        assert [res[f"controller.feedforward[{i}]"][k] for i in (1, 2)] == pytest.approx(ff, abs=1e-9)
+        assert [res[f"controller.act[{i}]"][k] for i in (1, 2)] == pytest.approx(
+            ff + [res[f"pid{i}.Out"][k] for i in (1, 2)], abs=1e-9)
+    assert abs(res["plant.q[1]"][-1] - 3.5) < 0.01 and abs(res["plant.q[2]"][-1] - 0.5) < 0.01
+
+
+def test_computed_torque(two):
+    """The model is asked for the torque along the measured motion with the reference's
+    acceleration plus the PDs' correction: pinocchio's rnea(q, qd, qdd_d + u), turned into the
+    voltage at the measured speed; it tracks better than the independent PIDs."""
+    path, tmp = two
+    res = _controlled(two, "computed-torque")
+    model = _reference_model(path)
+    data = model.createData()
+    for k in range(0, len(res), 20):
+        q, qd = (np.array([res[f"sensor.sensor[{i}]"][k] for i in idx]) for idx in ((1, 2), (3, 4)))
+        qdd = np.array([res[f"generator.reference[{i + 4}]"][k] + res[f"pid{i}.Out"][k] for i in (1, 2)])
+        assert [res[f"controller.In_model[{i}]"][k] for i in range(1, 7)] == pytest.approx(
+            np.concatenate([q, qd, qdd]), abs=1e-12)
+        tau = pin.rnea(model, data, q, qd, qdd)
+        assert [res[f"model.Out[{i}]"][k] for i in (1, 2)] == pytest.approx(tau, abs=1e-9)
+        assert [res[f"controller.act[{i}]"][k] for i in (1, 2)] == pytest.approx(_volts(path, tau, qd), abs=1e-9)
+    pid = _controlled(two, "pid", name="plain")
+    for i in (1, 2):
+        ct = np.sqrt(np.mean((res[f"generator.reference[{i}]"] - res[f"joint{i}.Position"]) ** 2))
+        plain = np.sqrt(np.mean((pid[f"generator.reference[{i}]"] - pid[f"joint{i}.Position"]) ** 2))
+        assert ct < plain / 5, (i, ct, plain)
+
+
+def test_a_model_that_differs_from_the_plant(two, capsys):
+    """--model-error 1.5: the RobotModel's masses and inertias are 1.5 times pinocchio's, its
+    torque pinocchio's rnea on such a model (the rotors' inertia is the drives', unscaled). A
+    model error without a model is refused."""
+    path, tmp = two
+    res = _controlled(two, "pidff", ("--model-error", "1.5"), name="heavier")
+    params = tomllib.loads((tmp / "heavier.toml").read_text())["components"]["model"]["parameters"]
+    model = pin.buildModelFromUrdf(str(path))
+    assert [params[f"mass[{j}]"] for j in (1, 2)] == [1.5 * model.inertias[j].mass for j in (1, 2)]
+    heavy = _reference_model(path, 1.5)
+    data = heavy.createData()
+    for k in range(0, len(res), 20):
+        ref = np.array([res[f"controller.In_model[{i}]"][k] for i in range(1, 7)])
+        tau = pin.rnea(heavy, data, ref[:2], ref[2:4], ref[4:])
+        assert [res[f"model.Out[{i}]"][k] for i in (1, 2)] == pytest.approx(tau, abs=1e-9)
+    capsys.readouterr()
+    assert main(["system", "--robot", str(path), "--model-error", "1.5", "-o", str(tmp / "x.toml")]) == 2
+    assert "--model-error needs a controller with a model" in _refusal(capsys)
