@@ -602,6 +602,30 @@ def cmd_export_ssp(args) -> int:
     return 0
 
 
+def cmd_plot(args) -> int:
+    """`cosim plot RUN`: the drives' torque, current and voltage per joint (cosim.plots)."""
+    import json
+
+    from . import plots, results, system
+    d = Path(args.run)
+    try:
+        info = json.loads((d / "run.json").read_text())
+        res = results.Results.read_csv(d / "results.csv")
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+    try:
+        joints = system.load(info["system"]).joints
+    except (KeyError, OSError, system.SystemFileError):
+        joints = []  # the system file moved or changed: the joints by number
+    out = Path(args.out) if args.out else d / "drives.png"
+    labels = plots.plot_drives(res, joints, out, info.get("name", ""))
+    if not labels:
+        raise UsageError(f"{d}: the run recorded no drive signals (plant.tau_motor[i], plant.current[i], "
+                         "plant.voltage[i]: cosim system records them)")
+    print(f"{out}: torque, current and voltage of {', '.join(labels)}")
+    return 0
+
+
 def cmd_compare(args) -> int:
     import json
 
@@ -766,6 +790,11 @@ def _file_commands(sub) -> None:
     e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
     e.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
     e.set_defaults(func=cmd_export_ssp)
+
+    pl = sub.add_parser("plot", help="the drives' torque, current and voltage per joint of a run")
+    pl.add_argument("run", help="output folder of the run")
+    pl.add_argument("--out", help="plot file (default: drives.png in the run's folder)")
+    pl.set_defaults(func=cmd_plot)
 
     c = sub.add_parser("compare", help="overlay the position errors of two runs (Fig. 21)")
     c.add_argument("a", help="output folder of the first run")

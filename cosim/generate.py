@@ -225,5 +225,7 @@ def system_toml(robot: Robot, controller: str, period: float = 0.01, fmu_dir: st
     out += ["", "[components.actuator]", f'fmu = "ActuatorDemux_fmi{fmi}.fmu"', "", "[record]",
             "desired = [" + ", ".join(f'"generator.reference[{i}]"' for i in range(1, n + 1)) + "]",
             "measured = [" + ", ".join(f'"joint{i}.Position"' for i in range(1, n + 1)) + "]",
-            "signals = [" + ", ".join(f'"plant.q[{i}]"' for i in range(1, n + 1)) + "]"]
+            "# the drives per joint (cosim plot RUN draws them)",
+            "signals = [" + ", ".join(f'"plant.{s}[{i}]"' for s in ("q", "tau_motor", "current", "voltage")
+                                      for i in range(1, n + 1)) + "]"]
     return "\n".join(out) + "\n"

@@ -274,3 +274,26 @@ def test_a_model_that_differs_from_the_plant(two, capsys):
     capsys.readouterr()
     assert main(["system", "--robot", str(path), "--model-error", "1.5", "-o", str(tmp / "x.toml")]) == 2
     assert "--model-error needs a controller with a model" in _refusal(capsys)
+
+
+def test_the_drives_are_plotted_per_joint_by_name(two, capsys):
+    """cosim system records each drive's torque, current and voltage; the torque is G Kt i (by
+    hand, inside the effort limit) and `cosim plot` draws them, one row per joint by name."""
+    path, tmp = two
+    out = tmp / "drives.toml"
+    assert main(["system", "--robot", str(path), "--fmus", str(tmp / "fmus"), "-o", str(out)]) == 0
+    lift, elbow = _names(path)
+    moves = tmp / "drive-moves.toml"
+    moves.write_text(f"[[command]]\ntime = 0.1\nmoveTo = {{ {elbow} = 0.5 }}\nduration = 0.5\n")
+    assert main(["run", str(out), "--scenario", str(moves), "--stop-time", "1.0", "--out", str(tmp / "drives")]) == 0
+    res = Results.read_csv(tmp / "drives" / "results.csv")
+    d = robot.load(path).drives[1]
+    assert np.max(np.abs(res["plant.current[2]"])) > 0.01
+    assert res["plant.tau_motor[2]"] == pytest.approx(d["GearRatio"] * d["Kt"] * res["plant.current[2]"], rel=1e-9,
+                                                     abs=1e-12)
+    assert np.max(np.abs(res["plant.voltage[2]"])) > 0.1
+    capsys.readouterr()
+    assert main(["plot", str(tmp / "drives")]) == 0
+    assert f"torque, current and voltage of {lift}, {elbow}" in capsys.readouterr().out
+    assert (tmp / "drives" / "drives.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["plot", str(tmp)]) == 2
