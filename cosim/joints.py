@@ -73,11 +73,11 @@ def _what(d: Wiring) -> str:
 
 def check_move(components: dict[str, Component], connections, targets, generator: str = "generator",
                where: str = "moveTo") -> None:
-    """Refuse a moveTo whose target (one per generator joint, in order) lies outside the limits
-    of the joint it moves, naming the joint and its limits."""
+    """Refuse a moveTo whose target (one per generator joint, in order; None: a joint it does
+    not move) lies outside the limits of the joint it moves, naming the joint and its limits."""
     for d in wiring(components, connections, generator):
         bounds = limits(components, d)
-        if bounds is None or d.target > len(targets):
+        if bounds is None or d.target > len(targets) or targets[d.target - 1] is None:
             continue
         x = float(targets[d.target - 1])
         if not bounds[0] <= x <= bounds[1]:

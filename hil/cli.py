@@ -81,7 +81,7 @@ def cmd_run(args) -> int:
             held["emulator"] = components[gateways[0]].emulator(plant, spec.period, bus, free_run=args.free_run,
                                                                 faults=faults).start()
         if args.console:
-            console = held["console"] = Console(sampler, sc.generator if sc else "generator")
+            console = held["console"] = Console(sampler, sc.generator if sc else "generator", spec.joints)
             console.serve_socket(out / "console.sock")
             if sys.stdin.isatty() or args.console_stdin:
                 console.serve_stdin()

@@ -2,6 +2,8 @@
 --console`, or from another terminal with `hil console DIR/console.sock`.
 
     moveTo 1.0 1.0 10       the generator's moveTo: a target per joint, then the duration (s)
+    moveTo tilt=0.5 4       by the URDF's joint names (the system file's `joints`): the joints
+                            left out keep their targets
     status                  per joint: position, voltage, the card's status; overruns
     enable | disable        the power stages: disable switches every card off and applies the
                             brakes of the joints that have one; enable gives them back
@@ -30,7 +32,7 @@ import sys
 import threading
 
 from cosim.component import ComponentError, convert
-from cosim.joints import check_move
+from cosim.joints import check_move, value
 from cosim.master import Stopped
 
 from .gateway import Gateway
@@ -39,8 +41,9 @@ COMMANDS = ["moveTo", "status", "enable", "disable", "brake", "set", "stop", "na
 
 
 class Console:
-    def __init__(self, sampler, generator: str = "generator"):
+    def __init__(self, sampler, generator: str = "generator", joints: list[str] | None = None):
         self.sampler = sampler
+        self.joints = list(joints or [])  # the URDF's names of the generator's targets
         self.components = sampler.components
         self.gateways = [c for c in self.components.values() if isinstance(c, Gateway)]
         self.generator = self.components.get(generator)
@@ -120,18 +123,39 @@ class Console:
         if gen is None:
             raise ValueError("no generator component to move")
         targets = [p for p in gen.ports if p.startswith("target[")]
-        if len(args) != len(targets) + 1:
-            raise ValueError(f"moveTo takes {len(targets)} targets and a duration")
-        values = [float(a) for a in args]
+        if any("=" in a for a in args[:-1]):
+            values = self._named(args[:-1], len(targets)) + [float(args[-1])]
+        elif len(args) != len(targets) + 1:
+            raise ValueError(f"moveTo takes {len(targets)} targets and a duration, or name=target ... and a duration")
+        else:
+            values = [float(a) for a in args]
         if not values[-1] > 0:
             raise ValueError("the duration must be positive")
         check_move(self.components, self.sampler.connections, values[:-1], gen.name)
         write = gen.writer(targets + ["duration", "command"])
-        read = gen.reader(["command"])
+        read, current = gen.reader(["command"]), gen.reader(targets)
 
-        def move():
-            write(values + [int(read()[0]) + 1])  # a new command number starts the move
+        start = [value(gen, f"InitialPos[{i}]") for i in range(1, len(targets) + 1)]
+
+        def move():  # in the Sampler's thread, at the start of a sample
+            command = int(read()[0])
+            now = (current() if command else start) if None in values else values  # no move yet: the start pose
+            given = [x if x is not None else float(c) for x, c in zip(values, now)] + values[len(targets):]
+            write(given + [command + 1])  # a new command number starts the move
         return move
+
+    def _named(self, pairs, n: int) -> list[float | None]:
+        """The targets of `name=target` words; None for the joints they leave out, which keep
+        the targets they have when the move starts."""
+        if not self.joints:
+            raise ValueError("moveTo by joint names needs the system's joint names (joints = [...] in its file)")
+        values: list[float | None] = [None] * n
+        for pair in pairs:
+            name, sep, text = pair.partition("=")
+            if not sep or name not in self.joints:
+                raise ValueError(f"moveTo names no joint {name!r} (the system's joints: {', '.join(self.joints)})")
+            values[self.joints.index(name)] = float(text)
+        return values
 
     def _brake(self, args):
         """`brake N|all on|off`, checked now: joint N must exist and have a brake."""

@@ -297,3 +297,32 @@ def test_the_drives_are_plotted_per_joint_by_name(two, capsys):
     assert f"torque, current and voltage of {lift}, {elbow}" in capsys.readouterr().out
     assert (tmp / "drives" / "drives.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert main(["plot", str(tmp)]) == 2
+
+
+def test_the_console_moves_joints_by_name(two):
+    """At the console, moveTo elbow=0.5 1.0 leaves lift at its target (its start, 3.1 rad);
+    an unknown name and a target outside the limits are refused."""
+    path, tmp = two
+    lift, elbow = _names(path)
+    from cosim import master, system
+    from hil.console import Console
+    spec = system.load(tmp / "pid.toml")
+    components = system.instantiate(spec)
+    try:
+        sampler = master.Sampler(components, spec.connections, spec.period)
+        console = Console(sampler, joints=spec.joints)
+        replies = []
+        console.submit(f"moveTo {elbow}=0.5 1.0", replies.append)
+        console.submit("moveTo wrist=0.5 1.0", replies.append)
+        console.submit(f"moveTo {elbow}=1.6 1.0", replies.append)
+        assert replies == [f"error: moveTo names no joint 'wrist' (the system's joints: {lift}, {elbow})",
+                           f"error: moveTo: target 2 = 1.6 moves joint2 (plant joint 2) outside its limits [-1.5, 1.5]"]
+        assert console.inbox.qsize() == 1
+        for c in components.values():
+            c.initialize(0.0, spec.period)
+        console.inbox.get()()
+        targets = components["generator"].reader(["target[1]", "target[2]", "duration"])()
+        assert list(targets) == [pytest.approx(3.1, abs=1e-15), 0.5, 1.0]
+    finally:
+        for c in components.values():
+            c.terminate()
