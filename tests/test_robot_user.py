@@ -96,10 +96,15 @@ def test_generic_drives_hold_the_robot_against_gravity_across_its_range(tmp_path
     assert need[0] == pytest.approx(5 * 9.81 * (0.3 + 0.6 + 0.9), rel=1e-9)   # by hand, at q = 0
     stall = np.array([d["GearRatio"] * d["Kt"] * d["V_max"] / d["R"] for d in r.drives])
     assert np.all(stall >= need), (stall, need)
-    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "pid.toml")]) == 0
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--out", str(tmp_path / "fmus")]) == 0
+    assert main(["system", "--robot", str(path), "--fmus", str(tmp_path / "fmus"), "-o", str(tmp_path / "pid.toml")]) == 0
     err = capsys.readouterr().err
     assert "cannot hold the robot" not in err, err
     assert "sized from the gravity" in err and "'j1'" in err, err
+    assert main(["run", str(tmp_path / "pid.toml"), "--stop-time", "2.0", "--out", str(tmp_path / "held")]) == 0
+    res = Results.read_csv(tmp_path / "held" / "results.csv")
+    for i in (1, 2, 3):   # horizontal at the start: the loop holds it there
+        assert np.max(np.abs(res[f"plant.q[{i}]"])) < 0.05 and abs(res[f"plant.q[{i}]"][-1]) < 5e-3
 
 
 def test_a_drive_that_cannot_hold_the_robot_over_its_range_is_said(tmp_path, capsys):
