@@ -3,7 +3,8 @@ target[i] -> reference[i] -> (the controller compares it with) sensor.Position[i
 Position, whose DisplacementSensor <- the Plant's encoder[m]. With it, a system's start pose
 and every moveTo target are checked against the limits of the joint they move (HasStops,
 PosMin, PosMax of the Plant, or of a gateway with the Plant's ports), at load, in a scenario
-and at a console.
+and at a console; so is every position of a trajectory file (cosim.trajectory) in the
+Generator's place, whose column i is target i.
 """
 from __future__ import annotations
 
@@ -88,7 +89,7 @@ def check_move(components: dict[str, Component], connections, targets, generator
 def check_start(components: dict[str, Component], connections, generator: str = "generator") -> None:
     """The start pose: every Plant joint with end stops starts inside them, and the Generator's
     reference starts where its Joint does (else the first sample is a step, or the joint starts
-    in its stop and is thrown out)."""
+    in its stop and is thrown out); a trajectory in its place also stays within the limits."""
     for name, comp in components.items():
         for port in comp.ports:
             m = re.fullmatch(r"InitialPos\[(\d+)\]", port)
