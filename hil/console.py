@@ -134,13 +134,14 @@ class Console:
         check_move(self.components, self.sampler.connections, values[:-1], gen.name)
         write = gen.writer(targets + ["duration", "command"])
         read, current = gen.reader(["command"]), gen.reader(targets)
-
-        start = [value(gen, f"InitialPos[{i}]") for i in range(1, len(targets) + 1)]
+        start = [value(gen, f"InitialPos[{i}]") if f"InitialPos[{i}]" in gen.ports else 0.0
+                 for i in range(1, len(targets) + 1)]
 
         def move():  # in the Sampler's thread, at the start of a sample
             command = int(read()[0])
             now = (current() if command else start) if None in values else values  # no move yet: the start pose
-            given = [x if x is not None else float(c) for x, c in zip(values, now)] + values[len(targets):]
+            given = [x if x is not None else float(c) for x, c in zip(values[:len(targets)], now)]
+            given.append(values[-1])  # the duration
             write(given + [command + 1])  # a new command number starts the move
         return move
 
