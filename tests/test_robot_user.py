@@ -14,7 +14,7 @@ from cosim import robot
 from cosim.cli import main
 from cosim.results import Results
 from test_robots import _refusal, two  # noqa: F401  (a fixture)
-from test_urdf import joint, link, urdf
+from test_urdf import urdf
 
 
 def _names(path):
