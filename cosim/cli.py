@@ -68,13 +68,44 @@ def cmd_system(args) -> int:
     fmu_dir = os.path.relpath(Path(args.fmus).resolve(), target.resolve().parent)
     command = " ".join(["cosim system"] + sys.argv[2:]) if sys.argv[1:2] == ["system"] else "cosim system"
     start = robot.start_pose(data, args.start_pose)
-    for line in robot.drive_fit(data, start) + generate.gain_notes(data, args.period, start):
+    trajectory = None
+    if args.trajectory:
+        start = _trajectory_start(data, args.trajectory, start)
+        trajectory = os.path.relpath(Path(args.trajectory).resolve(), target.resolve().parent)
+    if args.model_error != 1.0 and args.controller not in generate.MODEL_CONTROLLERS:
+        raise UsageError(f"--model-error needs a controller with a model ({', '.join(generate.MODEL_CONTROLLERS)}), "
+                         f"not {args.controller}")
+    notes = generate.gain_notes(data, args.period, start) if args.controller != "computed-torque" else []
+    for line in robot.drive_fit(data, start) + notes:
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=start)
+                                command=command, start=start, trajectory=trajectory, model_error=args.model_error)
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
+
+
+def _model_error(text: str) -> float:
+    """argparse type of --model-error: a finite, positive factor."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"a model error is a positive factor (1.2: 20% heavier), not {text!r}")
+    return x
+
+
+def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
+    """The start pose of a trajectory file: its first positions (the joints it leaves out: start),
+    every position checked against the robot's limits."""
+    from .joints import check_trajectory_limits
+    from .trajectory import read
+    t, q = read(path, data.joint_names, start)
+    lim = data.limits
+    bounds = {j: (lim["PosMin"][j], lim["PosMax"][j]) for j in range(data.n) if lim["HasStops"][j]}
+    check_trajectory_limits(path, data.joint_names, q, t, bounds)
+    return [float(x) for x in q[0]]
 
 
 def cmd_drives(args) -> int:
@@ -311,7 +342,7 @@ def load_run(args):
     else:
         spec = system.load(args.system, args.fmus)
     start_values(args, spec, model)
-    sc = scenario.load(args.scenario) if args.scenario else None
+    sc = scenario.load(args.scenario, spec) if args.scenario else None
     stop = next((s for s in (args.stop_time, sc.stop_time if sc else None, spec.stop_time)
                  if s is not None), None)
     if stop is None:
@@ -566,7 +597,7 @@ def cmd_timing(args) -> int:
         if args.inputs or args.step:
             raise UsageError("--inputs and --step apply to an FMU; a system has its period and sources")
         spec = system.load(target, args.fmus)
-        sc = scenario.load(args.scenario) if args.scenario else None
+        sc = scenario.load(args.scenario, spec) if args.scenario else None
         budget = timing.measure(target.name, system.instantiate(spec), spec.connections, spec.period,
                                 args.samples, args.period or spec.period, scenario=sc,
                                 percentile=args.percentile)
@@ -583,6 +614,30 @@ def cmd_export_ssp(args) -> int:
 
     spec = system.load(args.system, args.fmus)
     print(ssp.export(spec, args.output))
+    return 0
+
+
+def cmd_plot(args) -> int:
+    """`cosim plot RUN`: the drives' torque, current and voltage per joint (cosim.plots)."""
+    import json
+
+    from . import plots, results, system
+    d = Path(args.run)
+    try:
+        info = json.loads((d / "run.json").read_text())
+        res = results.Results.read_csv(d / "results.csv")
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+    try:
+        joints = system.load(info["system"]).joints
+    except (KeyError, OSError, system.SystemFileError):
+        joints = []  # the system file moved or changed: the joints by number
+    out = Path(args.out) if args.out else d / "drives.png"
+    labels = plots.plot_drives(res, joints, out, info.get("name", ""))
+    if not labels:
+        raise UsageError(f"{d}: the run recorded no drive signals (plant.tau_motor[i], plant.current[i], "
+                         "plant.voltage[i]: cosim system records them)")
+    print(f"{out}: torque, current and voltage of {', '.join(labels)}")
     return 0
 
 
@@ -629,14 +684,21 @@ def _fmu_commands(sub) -> None:
 
     g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
     g.add_argument("--robot", required=True, help="URDF")
-    g.add_argument("--controller", choices=["pid", "pidff"], default="pid",
-                   help="independent PIDs, or PID with feedforward from the RobotModel")
+    g.add_argument("--controller", choices=["pid", "pidff", "pd-gravity", "computed-torque"], default="pid",
+                   help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
+                        "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
+                        "motion, PDs on the acceleration)")
+    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
+                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
     g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
     g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
                    help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
                         "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
+    g.add_argument("--trajectory", metavar="CSV",
+                   help="the reference from a CSV file of time and joint positions by URDF name, in place of "
+                        "the Generator's moves; it starts the robot at its first positions (cosim.trajectory)")
     g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
     g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
     g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")
@@ -748,6 +810,11 @@ def _file_commands(sub) -> None:
     e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
     e.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
     e.set_defaults(func=cmd_export_ssp)
+
+    pl = sub.add_parser("plot", help="the drives' torque, current and voltage per joint of a run")
+    pl.add_argument("run", help="output folder of the run")
+    pl.add_argument("--out", help="plot file (default: drives.png in the run's folder)")
+    pl.set_defaults(func=cmd_plot)
 
     c = sub.add_parser("compare", help="overlay the position errors of two runs (Fig. 21)")
     c.add_argument("a", help="output folder of the first run")

@@ -3,7 +3,8 @@ target[i] -> reference[i] -> (the controller compares it with) sensor.Position[i
 Position, whose DisplacementSensor <- the Plant's encoder[m]. With it, a system's start pose
 and every moveTo target are checked against the limits of the joint they move (HasStops,
 PosMin, PosMax of the Plant, or of a gateway with the Plant's ports), at load, in a scenario
-and at a console.
+and at a console; so is every position of a trajectory file (cosim.trajectory) in the
+Generator's place, whose column i is target i.
 """
 from __future__ import annotations
 
@@ -41,11 +42,7 @@ def wiring(components: dict[str, Component], connections, generator: str = "gene
     if gen is None:
         return []
     found = []
-    for port in gen.ports:
-        m = re.fullmatch(r"target\[(\d+)\]", port)
-        if not m:
-            continue
-        i = int(m.group(1))
+    for i in _targets(gen):
         joint = next((src for (dst, inp), (src, out) in feeds.items()
                       if inp == f"Position[{i}]" and out == "Position"), None)
         src, out = feeds.get((joint, "DisplacementSensor"), (None, ""))
@@ -53,6 +50,14 @@ def wiring(components: dict[str, Component], connections, generator: str = "gene
         if e and f"PosMin[{e.group(1)}]" in components[src].ports:
             found.append(Wiring(i, joint, src, int(e.group(1))))
     return found
+
+
+def _targets(gen: Component) -> list[int]:
+    """The joints a reference source moves (1-based): the Generator's target[i], or the joints of
+    a trajectory file (cosim.trajectory)."""
+    if hasattr(gen, "positions"):
+        return list(range(1, gen.positions.shape[1] + 1))
+    return [int(m.group(1)) for m in (re.fullmatch(r"target\[(\d+)\]", p) for p in gen.ports) if m]
 
 
 def limits(components: dict[str, Component], d: Wiring) -> tuple[float, float] | None:
@@ -69,11 +74,11 @@ def _what(d: Wiring) -> str:
 
 def check_move(components: dict[str, Component], connections, targets, generator: str = "generator",
                where: str = "moveTo") -> None:
-    """Refuse a moveTo whose target (one per generator joint, in order) lies outside the limits
-    of the joint it moves, naming the joint and its limits."""
+    """Refuse a moveTo whose target (one per generator joint, in order; None: a joint it does
+    not move) lies outside the limits of the joint it moves, naming the joint and its limits."""
     for d in wiring(components, connections, generator):
         bounds = limits(components, d)
-        if bounds is None or d.target > len(targets):
+        if bounds is None or d.target > len(targets) or targets[d.target - 1] is None:
             continue
         x = float(targets[d.target - 1])
         if not bounds[0] <= x <= bounds[1]:
@@ -84,7 +89,7 @@ def check_move(components: dict[str, Component], connections, targets, generator
 def check_start(components: dict[str, Component], connections, generator: str = "generator") -> None:
     """The start pose: every Plant joint with end stops starts inside them, and the Generator's
     reference starts where its Joint does (else the first sample is a step, or the joint starts
-    in its stop and is thrown out)."""
+    in its stop and is thrown out); a trajectory in its place also stays within the limits."""
     for name, comp in components.items():
         for port in comp.ports:
             m = re.fullmatch(r"InitialPos\[(\d+)\]", port)
@@ -96,6 +101,9 @@ def check_start(components: dict[str, Component], connections, generator: str = 
                 raise ConfigurationError(f"{name}.{port} = {q0!r} starts joint {d.m} outside its limits "
                                          f"[{bounds[0]!r}, {bounds[1]!r}] (inside its end stop)")
     gen = components.get(generator)
+    if hasattr(gen, "positions"):
+        _check_trajectory(components, connections, generator)
+        return
     for d in wiring(components, connections, generator):
         key = f"InitialPos[{d.target}]"
         if gen is None or key not in gen.ports or "InitialPos" not in components[d.joint].ports:
@@ -104,3 +112,32 @@ def check_start(components: dict[str, Component], connections, generator: str = 
         if a != b:
             raise ConfigurationError(f"{generator}.{key} = {a!r} but {d.joint}.InitialPos = {b!r}: the "
                                      f"reference starts where the joint does (set both to the start pose)")
+
+
+def _check_trajectory(components: dict[str, Component], connections, generator: str) -> None:
+    """A trajectory file's positions within the limits of the joints they move, from where
+    those joints start."""
+    gen = components[generator]
+    bounds = {}
+    for d in wiring(components, connections, generator):
+        b = limits(components, d)
+        if b is not None:
+            bounds[d.target - 1] = b
+        if "InitialPos" in components[d.joint].ports:
+            q0, first = float(value(components[d.joint], "InitialPos")), float(gen.positions[0, d.target - 1])
+            if abs(first - q0) > 1e-9 * max(1.0, abs(q0)):
+                raise ConfigurationError(f"trajectory {gen.file}: joint {gen.joints[d.target - 1]!r} starts at "
+                                         f"{first!r}, but {d.joint}.InitialPos = {q0!r}: the reference starts "
+                                         "where the joint does (cosim system --trajectory sets the start pose)")
+    check_trajectory_limits(gen.file, gen.joints, gen.positions, gen.times, bounds)
+
+
+def check_trajectory_limits(path, joints: list[str], q, t, bounds: dict[int, tuple]) -> None:
+    """Every position of a trajectory (rows q at times t) within the limits of its joint;
+    bounds: 0-based column -> (lower, upper)."""
+    for j, (lo, hi) in bounds.items():
+        out = [k for k, x in enumerate(q[:, j]) if not lo <= x <= hi]
+        if out:
+            k = out[0]
+            raise ConfigurationError(f"trajectory {path}: joint {joints[j]!r} at {float(q[k, j])!r} at "
+                                     f"t = {float(t[k]):g} s is outside its limits [{lo!r}, {hi!r}]")
