@@ -220,8 +220,8 @@ def _simulate(spec, plant, pid, joint, q0, step, duration, n):
 def _plots(r, loop, out: Path) -> None:
     import control
 
-    from .results import _pyplot
-    plt = _pyplot()
+    from .plots import pyplot
+    plt = pyplot()
     out.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(8, 4))
     ax.plot(r["time"], r["predicted"], "--", label="predicted (python-control)")

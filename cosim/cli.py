@@ -355,7 +355,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     the results, plots and summary. setup(components, sampler), before the run, may return an
     inbox for the run (hil's console); after(components, results, failure) adds what the
     caller keeps (hil's trace and timing). Returns the exit status."""
-    from . import master, results, system
+    from . import master, plots, results, system
 
     components = system.instantiate(spec, validate=not getattr(args, "no_validate", False))
     _warn_unvalidated(args, components)
@@ -395,10 +395,10 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
           f"results in {out}")
     if desired and len(res):
         stats = results.tracking(res, desired, measured)
-        text = results.summary_text(stats)
+        text = results.summary_text(stats, spec.joints)
         (out / "summary.txt").write_text(text + "\n")
-        results.plot_positions(res, desired, measured, out / "positions.png", spec.name)
-        results.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
+        plots.plot_positions(res, desired, measured, out / "positions.png", spec.name, spec.joints)
+        plots.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
         print(text)
     if res.timing is not None:
         print(res.timing.summary())
@@ -619,15 +619,9 @@ def cmd_export_ssp(args) -> int:
 
 def cmd_plot(args) -> int:
     """`cosim plot RUN`: the drives' torque, current and voltage per joint (cosim.plots)."""
-    import json
-
-    from . import plots, results, system
+    from . import plots, system
     d = Path(args.run)
-    try:
-        info = json.loads((d / "run.json").read_text())
-        res = results.Results.read_csv(d / "results.csv")
-    except (OSError, ValueError) as e:
-        raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+    info, res = _run_folder(d)
     try:
         joints = system.load(info["system"]).joints
     except (KeyError, OSError, system.SystemFileError):
@@ -641,26 +635,34 @@ def cmd_plot(args) -> int:
     return 0
 
 
-def cmd_compare(args) -> int:
+def _run_folder(d: Path):
+    """A cosim run's output folder: its run.json, and its results.csv or results.parquet to
+    read; UsageError if it is none."""
     import json
 
     from . import results
+    try:
+        info = json.loads((d / "run.json").read_text())
+        found = [d / f"results.{f}" for f in results.FORMATS if (d / f"results.{f}").exists()]
+        res = results.open_results(found[0] if found else d / "results.csv")
+        len(res)  # reads it through: a broken file is said here
+    except (OSError, ValueError) as e:
+        raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+    return info, res
+
+
+def cmd_compare(args) -> int:
+    from . import plots, results
 
     runs = []
     for d in (args.a, args.b):
         d = Path(d)
-        try:
-            info = json.loads((d / "run.json").read_text())
-            found = [d / f"results.{f}" for f in results.FORMATS if (d / f"results.{f}").exists()]
-            res = results.open_results(found[0] if found else d / "results.csv")
-            len(res)  # reads it through: a broken file is said here
-        except (OSError, ValueError) as e:
-            raise UsageError(f"{d} is not the output folder of a cosim run ({e})") from None
+        info, res = _run_folder(d)
         if not info.get("desired"):
             raise UsageError(f"{d}: the run recorded no desired/measured pairs")
         runs.append((info["name"], res, info["desired"], info["measured"]))
     out = Path(args.out) if args.out else Path(args.a).resolve().parent / "comparison.png"
-    results.plot_errors(runs, out, "Position error (paper, Fig. 21)")
+    plots.plot_errors(runs, out, "Position error (paper, Fig. 21)")
     stats = [results.tracking(r, d, m) for _, r, d, m in runs]
     print(f"{'joint':<6}{'RMS error A (rad)':>19}{'RMS error B (rad)':>19}{'B / A':>8}   A: {runs[0][0]}; B: {runs[1][0]}")
     for j, (a, b) in enumerate(zip(*stats), start=1):

@@ -121,10 +121,13 @@ def tracking(results, desired: list[str], measured: list[str]) -> list[dict]:
              "max": float(worst[j])} for j, (d, m) in enumerate(zip(desired, measured))]
 
 
-def summary_text(stats: list[dict]) -> str:
-    lines = [f"{'joint':<6}{'measured':<24}{'RMS error (rad)':>18}{'max error (rad)':>18}"]
-    for j, s in enumerate(stats, start=1):
-        lines.append(f"{j:<6}{s['measured']:<24}{s['rms']:>18.3e}{s['max']:>18.3e}")
+def summary_text(stats: list[dict], joints: list[str] = ()) -> str:
+    """A line per joint, named as the URDF names it where the system says (else numbered)."""
+    names = [joints[j] if j < len(joints) else str(j + 1) for j in range(len(stats))]
+    width = max([6] + [len(n) + 2 for n in names])
+    lines = [f"{'joint':<{width}}{'measured':<24}{'RMS error (rad)':>18}{'max error (rad)':>18}"]
+    for name, s in zip(names, stats):
+        lines.append(f"{name:<{width}}{s['measured']:<24}{s['rms']:>18.3e}{s['max']:>18.3e}")
     return "\n".join(lines)
 
 
@@ -157,53 +160,6 @@ def decimated(results, names: list[str], transform=None, bins: int = BINS):
     if not times:
         return np.empty(0), np.empty((0, len(names)))
     return np.concatenate(times), np.concatenate(values)
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use("Agg")  # files only, no screen needed
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def plot_positions(results, desired, measured, path, title=""):
-    """Fig. 19: desired and measured position of each joint."""
-    plt = _pyplot()
-    n = len(desired)
-    t, y = decimated(results, list(desired) + list(measured))
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
-    for j, (d, m, ax) in enumerate(zip(desired, measured, axes[:, 0]), start=1):
-        ax.plot(t, y[:, j - 1], "--", label=f"desired ({d})")
-        ax.plot(t, y[:, n + j - 1], label=f"measured ({m})")
-        ax.set_ylabel(f"joint {j} (rad)")
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-    axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(title or "Position")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-
-
-def plot_errors(runs: list[tuple], path, title="Position error"):
-    """Fig. 21: position error desired - measured of each joint, for one or more runs."""
-    plt = _pyplot()
-    n = max(len(d) for _, _, d, _ in runs)
-    fig, axes = plt.subplots(n, 1, figsize=(9, 2.6 * n), sharex=True, squeeze=False)
-    for label, results, desired, measured in runs:
-        k = len(desired)
-        t, e = decimated(results, list(desired) + list(measured), lambda y, k=k: y[:, :k] - y[:, k:])
-        for j in range(k):
-            axes[j, 0].plot(t, e[:, j], label=label, lw=1)
-    for j in range(n):
-        axes[j, 0].set_ylabel(f"joint {j + 1} (rad)")
-        axes[j, 0].grid(True, alpha=0.3)
-        axes[j, 0].legend(loc="best", fontsize=8)
-    axes[-1, 0].set_xlabel("time (s)")
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 class Progress:

@@ -833,8 +833,8 @@ def metric_names(table) -> list[str]:
 
 def plot(table, params, path, name: str) -> None:
     """A metric over two swept parameters as a heat map, or over each parameter."""
-    from .results import _pyplot
-    plt = _pyplot()
+    from .plots import pyplot
+    plt = pyplot()
     cols = [c for c in table.columns if c.startswith(name + "[")]
     ok = table[table["status"] == "ok"]
     value = ok[cols].astype(float).mean(axis=1)

@@ -208,8 +208,8 @@ class Profile:
 
     def plot_timeline(self, path: str | Path, title: str = "") -> None:
         """One cycle, the one with the median cycle time, laid out by component (Fig. 20)."""
-        from .results import _pyplot
-        plt = _pyplot()
+        from .plots import pyplot
+        plt = pyplot()
         k = int(np.argsort(self.cycle_us[:-1] if self.samples > 1 else self.cycle_us)[
             (self.samples - 1) // 2 if self.samples > 1 else 0])
         rows = list(dict.fromkeys(self.call_components + self.names))
