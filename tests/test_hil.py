@@ -894,6 +894,9 @@ def test_hil_timing_is_written_from_per_cycle_series_that_stay_on_disk(tmp_path,
         st.reply.append(k * 1e-6)
         st.codec.append(2 * k * 1e-6)
         st.bits.append(100 + k % 7)
+        st.bus_now.append(k % 4)
+        st.tx_errors.append(k % 256)
+        st.rx_errors.append(math.nan)  # no error frame carried the counters
         if k < n - 1:
             st.compute.append(3 * k * 1e-6)
         most = max(most, *(len(s.pending) for s in (st.reply, st.codec, st.bits, st.compute)))
@@ -902,10 +905,13 @@ def test_hil_timing_is_written_from_per_cycle_series_that_stay_on_disk(tmp_path,
     _write_timing(tmp_path / "t.csv", [gw], period, block=1000)
     with open(tmp_path / "t.csv") as f:
         table = list(csv.reader(f))
-    assert table[0] == ["time", "plant.reply_us", "plant.compute_us", "plant.codec_us", "plant.bus_load_pct"]
+    assert table[0] == ["time", "plant.reply_us", "plant.compute_us", "plant.codec_us", "plant.bus_load_pct",
+                        "plant.bus_state", "plant.tx_errors", "plant.rx_errors"]
     data = np.array(table[1:], dtype=float)
     k = np.arange(n)
     assert len(data) == n and np.allclose(data[:, 0], k * period, rtol=1e-6)
     assert np.allclose(data[:, 1], k, rtol=1e-6) and np.allclose(data[:, 3], 2 * k, rtol=1e-6)
     assert np.allclose(data[:-1, 2], 3 * k[:-1], rtol=1e-6) and np.isnan(data[-1, 2])
     assert np.allclose(data[:, 4], (100 + k % 7) / (1e6 * period) * 100, rtol=1e-6)
+    assert np.array_equal(data[:, 5], k % 4) and np.array_equal(data[:, 6], k % 256)
+    assert np.isnan(data[:, 7]).all()
