@@ -264,114 +264,37 @@ class Sampler:
         that asks to terminate (FMI's terminateSimulation) ends the run as FMPy does: every
         component finishes the step, a last row is recorded at the time it stopped, and the
         RunError has exit status 0."""
-        from .results import Recorder
-        from .timing import Pacer, Profile
-        h = self.period
-        steps = self._steps(start_time, stop_time, len(record), sink)
-        names = [f"{c}.{p}" for c, p in record]
-        readers = self._record_readers(record)
-        actions = _scenario_actions(self.components, scenario, self.connections) if scenario else []
-        exact = [k for k, kind in enumerate(self.record_kinds(record)) if kind != "Real"]
-        rows = Recorder(names, steps + 1, exact, sink)
-        components = list(self.components.values())
-        cycle = self.native_cycle(record)
-        requests: list[TerminateRequested] = []
-        steppers = [_stepper(c, requests) for c in components]
-        if cycle is None:
-            labels = [f"{kind} ({len(ports)})" for kind, _, ports, _ in self.plan]
-            timing = Profile([c for c, _ in self.calls], list(self.components), steps + 1, labels) if profile else None
-        else:
-            timing = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, steps + 1,
-                             cycle.op_functions[:cycle.exchange_ops]) if profile else None
-            op_ns = np.zeros((steps + 1, cycle.nops), dtype=np.int64) if profile else None
-        pacer = self.pacer = Pacer(h) if realtime else None
-        current = 0  # the sample being computed
-
-        def results(n):
-            r = rows.results()
-            if timing is not None and cycle is not None:
-                timing.exchange_ns[:] = op_ns[:, :cycle.exchange_ops]
-                timing.step_ns[:] = op_ns[:, cycle.first_step:]
-            r.timing = timing.trimmed(n) if timing else None
-            r.pacing = pacer
-            return r
-
-        def python_sample(k, t):
-            """One sample through the Python loop (no step after the last)."""
-            if timing:
-                timing.exchange(k, self.calls)
-            else:
-                self.exchange()
-            rows.record(t, readers)
-            if k == steps:
-                return
-            if timing:
-                timing.step(k, t, h, steppers)
-            else:
-                for step in steppers:
-                    step(t, h)
-
+        run = _Run(self, stop_time, record, scenario, start_time, profile, realtime, sink)
         with StopRequests() as stop:
             try:
-                for comp in components:
-                    comp.initialize(start_time, h)
+                for comp in run.components:
+                    comp.initialize(start_time, self.period)
                 stop.check()  # asked for before the run: no sample
-                next_action = 0
-                while current <= steps:
-                    k = current
-                    t = start_time + k * h
-                    if pacer:
-                        pacer.wait(k)
-                    while inbox is not None and not inbox.empty():
-                        inbox.get_nowait()()
-                    while next_action < len(actions) and actions[next_action][0] <= t + 1e-9 * h:
-                        actions[next_action][1]()
-                        next_action += 1
-                    if cycle is None:
-                        python_sample(k, t)
-                        current = k + 1
-                    else:  # natively up to the next command, for at most 0.2 s
-                        due = actions[next_action][0] if next_action < len(actions) else None
-                        space = rows.space()
-                        n = 1 if pacer else min(len(space), _samples_until(k, steps, due, start_time, h))
-                        written, failure = cycle.run(space, k, n, start_time, h, k + n - 1 < steps,
-                                                     op_ns if profile else None)
-                        rows.commit(written)
-                        current = k + written
-                        if failure is not None:
-                            current = failure.sample
-                            if not failure.step:
-                                raise failure.error()
-                            requests.append(failure.step_outcome())  # or raised, if a failure
-                            for step in steppers[failure.index + 1:]:  # the rest of the step
-                                step(start_time + current * h, h)
-                            current += 1
-                    if requests:  # the last row: what the components hold when they stopped
-                        stopped_at = _stop_time(requests[0], start_time + current * h, h)
-                        if rows.count <= steps:
-                            rows.record(stopped_at, readers)
-                        raise Stopped(f"{requests[0]} at t = {stopped_at:g} s", 0)
-                    rows.offer()
+                while run.current <= run.steps:
+                    run.sample(inbox)
+                    if run.requests:
+                        raise run.stopped()
+                    run.rows.offer()
                     if progress is not None:
-                        progress(start_time + min(current, steps) * h)
+                        progress(run.time(min(run.current, run.steps)))
                     stop.check()
             except KeyboardInterrupt as e:  # ours, or one raised before the handlers were in place
                 why, status = (str(e), e.exit_status) if isinstance(e, Stopped) else ("interrupted", 130)
-                if not requests:
-                    why += f" at t = {start_time + current * h:g} s"
-                raise RunError(why, results(rows.count), status) from None
+                if not run.requests:
+                    why += f" at t = {run.time(run.current):g} s"
+                raise RunError(why, run.results(), status) from None
             except Exception as e:  # a Python component may raise anything: keep what was computed
                 text = str(e) if isinstance(e, (ComponentError, TerminateRequested)) else f"{type(e).__name__}: {e}"
-                raise RunError(f"at t = {start_time + current * h:g} s: {text}", results(rows.count)) from None
+                raise RunError(f"at t = {run.time(run.current):g} s: {text}", run.results()) from None
             finally:
-                shutdown = _terminate_all(components)
+                shutdown = _terminate_all(run.components)
                 stopping = sys.exc_info()[1]
                 if shutdown and isinstance(stopping, RunError):  # said after the cause
                     stopping.args = (f"{stopping}; then {shutdown}",)
                     shutdown = None
         if shutdown:
-            raise RunError(f"at the end of the run: {shutdown}", results(steps + 1))
-        return results(steps + 1)
+            raise RunError(f"at the end of the run: {shutdown}", run.results())
+        return run.results()
 
     def _record_readers(self, record):
         """One read per component of the recorded signals, each with the columns it fills
@@ -420,6 +343,130 @@ class Sampler:
             return NativeCycle(self, record)
         except LookupError:
             return None
+
+
+class _Run:
+    """One run of a Sampler: what it records (a Recorder), the scenario's commands, the loop
+    that advances the samples (a Python one or the compiled cycle: one shape), the timing,
+    and where it is (`current`, the sample being computed)."""
+
+    def __init__(self, sampler: Sampler, stop_time, record, scenario, start_time, profile, realtime, sink):
+        from .results import Recorder
+        from .timing import Pacer
+        self.sampler, self.start_time, self.h = sampler, start_time, sampler.period
+        self.steps = sampler._steps(start_time, stop_time, len(record), sink)
+        self.readers = sampler._record_readers(record)
+        self.actions = _scenario_actions(sampler.components, scenario, sampler.connections) if scenario else []
+        self.next_action = 0
+        exact = [k for k, kind in enumerate(sampler.record_kinds(record)) if kind != "Real"]
+        self.rows = Recorder([f"{c}.{p}" for c, p in record], self.steps + 1, exact, sink)
+        self.components = list(sampler.components.values())
+        self.requests: list[TerminateRequested] = []  # components that asked to end the run
+        self.steppers = [_stepper(c, self.requests) for c in self.components]
+        cycle = sampler.native_cycle(record)
+        self.loop = (_PythonLoop(self, profile) if cycle is None else _CompiledLoop(self, cycle, profile))
+        self.pacer = Pacer(self.h) if realtime else None
+        self.current = 0
+
+    def time(self, k: int) -> float:
+        return self.start_time + k * self.h
+
+    def sample(self, inbox) -> None:
+        """The commands due at the current sample (the console's, then the scenario's), then
+        the loop from it: one sample paced, else up to the next scenario command."""
+        k = self.current
+        t = self.time(k)
+        if self.pacer:
+            self.pacer.wait(k)
+        while inbox is not None and not inbox.empty():
+            inbox.get_nowait()()
+        while self.next_action < len(self.actions) and self.actions[self.next_action][0] <= t + 1e-9 * self.h:
+            self.actions[self.next_action][1]()
+            self.next_action += 1
+        due = self.actions[self.next_action][0] if self.next_action < len(self.actions) else None
+        n = 1 if self.pacer else _samples_until(k, self.steps, due, self.start_time, self.h)
+        self.current = k + self.loop.advance(k, n)
+
+    def stopped(self) -> Stopped:
+        """A component asked to terminate: the last row, what the components hold when they
+        stopped, and the Stopped that ends the run (exit status 0)."""
+        stopped_at = _stop_time(self.requests[0], self.time(self.current), self.h)
+        if self.rows.count <= self.steps:
+            self.rows.record(stopped_at, self.readers)
+        return Stopped(f"{self.requests[0]} at t = {stopped_at:g} s", 0)
+
+    def results(self):
+        """Every row recorded, with the timing and the pacing."""
+        r = self.rows.results()
+        r.timing = self.loop.timing(self.rows.count)
+        r.pacing = self.pacer
+        return r
+
+
+class _PythonLoop:
+    """The Sampler's plan as Python calls, one sample per advance (no step after the last)."""
+
+    def __init__(self, run: _Run, profile: bool):
+        from .timing import Profile
+        self.run, s = run, run.sampler
+        labels = [f"{kind} ({len(ports)})" for kind, _, ports, _ in s.plan]
+        self.profile = Profile([c for c, _ in s.calls], list(s.components), run.steps + 1, labels) if profile else None
+
+    def advance(self, k: int, n: int) -> int:
+        run, s, profile = self.run, self.run.sampler, self.profile
+        t = run.time(k)
+        if profile:
+            profile.exchange(k, s.calls)
+        else:
+            s.exchange()
+        run.rows.record(t, run.readers)
+        if k < run.steps:
+            if profile:
+                profile.step(k, t, run.h, run.steppers)
+            else:
+                for step in run.steppers:
+                    step(t, run.h)
+        return 1
+
+    def timing(self, n: int):
+        return self.profile.trimmed(n) if self.profile else None
+
+
+class _CompiledLoop:
+    """schedule.c: up to n samples per advance, into the Recorder's buffer."""
+
+    def __init__(self, run: _Run, cycle, profile: bool):
+        from .timing import Profile
+        self.run, self.cycle = run, cycle
+        self.profile = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, run.steps + 1,
+                               cycle.op_functions[:cycle.exchange_ops]) if profile else None
+        self.op_ns = np.zeros((run.steps + 1, cycle.nops), dtype=np.int64) if profile else None
+
+    def advance(self, k: int, n: int) -> int:
+        """The samples done from k; a failed call raises (with run.current at its sample), a
+        doStep's terminate request is noted and the other components finish the step."""
+        run = self.run
+        space = run.rows.space()
+        n = min(n, len(space))
+        written, failure = self.cycle.run(space, k, n, run.start_time, run.h, k + n - 1 < run.steps, self.op_ns)
+        run.rows.commit(written)
+        if failure is None:
+            return written
+        run.current = failure.sample
+        if not failure.step:
+            raise failure.error()
+        run.requests.append(failure.step_outcome())  # or raised, if a failure
+        for step in run.steppers[failure.index + 1:]:  # the rest of the step
+            step(run.time(failure.sample), run.h)
+        return failure.sample + 1 - k
+
+    def timing(self, n: int):
+        if self.profile is None:
+            return None
+        c = self.cycle
+        self.profile.exchange_ns[:] = self.op_ns[:, :c.exchange_ops]
+        self.profile.step_ns[:] = self.op_ns[:, c.first_step:]
+        return self.profile.trimmed(n)
 
 
 def _terminate_all(components) -> str | None:
