@@ -37,6 +37,7 @@ import numpy as np
 
 METRICS = ("rms", "max", "iae", "ise", "itae", "overshoot", "settling", "energy")
 PER_MOVE = ("overshoot", "settling")  # computed per move of the scenario
+SCHEDULER_TIMEOUT = "10s"  # how long a sweep tries to reach a --scheduler before it gives up
 
 
 class SweepError(ValueError):
@@ -520,7 +521,7 @@ class Backend:
             raise SweepError("Dask is not installed: pip install 'dask[distributed]'") from None
         if scheduler:
             try:
-                self.client = Client(scheduler, timeout="10s")
+                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
             except (OSError, TimeoutError) as e:
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
         else:

@@ -5,6 +5,7 @@ from pathlib import Path
 
 import os
 import shutil
+import signal
 
 import pytest
 
@@ -65,23 +66,45 @@ def arm7(tmp_path_factory) -> Built:
     return Built(ARM7_URDF, tmp_path_factory.mktemp("arm7"))
 
 
+class OneJoint:
+    """tests/data/one_joint.urdf's Plant (the URDF in its resources, where `cosim analyze` reads
+    it) and a PID, FMI 2: the linear one-joint loop of the master's and the analysis' tests."""
+
+    def __init__(self, out: Path):
+        self.urdf = ROOT / "tests" / "data" / "one_joint.urdf"
+        self.robot = robot.load(self.urdf)
+        self.plant, self.pid = build.build(
+            [build.Request("Plant", 1, self.robot.starts("Plant")), build.Request("PID", 1)], out, (2,),
+            resources={"Plant": {self.urdf.name: self.urdf}})
+
+
+@pytest.fixture(scope="session")
+def one_joint(tmp_path_factory) -> OneJoint:
+    return OneJoint(tmp_path_factory.mktemp("one_joint"))
+
+
 @pytest.fixture(params=[2, 3], ids=["fmi2", "fmi3"])
 def fmi(request) -> int:
     return request.param
 
 
-@pytest.fixture
-def workdir(janus, tmp_path):
-    """The Janus system files and FMUs in a scratch folder, to be broken by each test."""
+def janus_files(janus: Built, folder: Path) -> Path:
+    """The Janus system files and a copy of its FMUs in folder (the system's fmu_dir = "fmus")."""
     for f in ("pid.toml", "table2.toml"):
-        shutil.copy(JANUS / f, tmp_path / f)
-    fmus = tmp_path / "fmus"
+        shutil.copy(JANUS / f, folder / f)
+    fmus = folder / "fmus"
     fmus.mkdir()
     for p in janus.paths:
         shutil.copy(p, fmus / p.name)
-    text = (tmp_path / "pid.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
-    (tmp_path / "pid.toml").write_text(text)
-    return tmp_path
+    text = (folder / "pid.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    (folder / "pid.toml").write_text(text)
+    return folder
+
+
+@pytest.fixture
+def workdir(janus, tmp_path):
+    """The Janus system files and FMUs in a scratch folder, to be broken by each test."""
+    return janus_files(janus, tmp_path)
 
 
 def edit(path: Path, old: str, new: str):
@@ -90,3 +113,10 @@ def edit(path: Path, old: str, new: str):
     path.write_text(text.replace(old, new, 1))
 
 
+
+
+def default_signals():
+    """In a child (preexec_fn): SIGINT and SIGTERM as a terminal would deliver them. A shell starts
+    a background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_DFL)

@@ -36,19 +36,25 @@ class PlantODE:
             self.model.armature[b] = a
         self.T, self.offset = robot.coupling()  # mimic joints: the bodies follow the joints
         self.vc = robot.friction_velocity
+        # the limits as arrays once: f runs ~10^5 times per reference trajectory
+        lim = robot.limits
+        self.effort = np.array(lim["EffortLimit"], dtype=float)
+        self.stop_k, self.stop_c = np.array(lim["StopStiffness"]), np.array(lim["StopDamping"])
+        self.hi, self.lo = np.array(lim["PosMax"]), np.array(lim["PosMin"])
+        self.stops = np.array(lim["HasStops"], dtype=bool)
+        self.limited = self.effort > 0
+        nq = [self.model.joints[j].nq for j in range(1, self.model.njoints)]
+        self.plain = len(nq) if all(k == 1 for k in nq) else None  # no continuous joint: q is q
 
     def torque(self, qd, current, q=None):
         """The joint torques: the motor's saturated at the URDF's effort limit, friction, and
         (given q) the end stops: a spring and a damper that never pulls, inside a stop only."""
-        d, lim = self.d, self.robot.limits
+        d, effort = self.d, self.effort
         motor = d["GearRatio"] * d["Kt"] * current
-        effort = np.array(lim["EffortLimit"])
-        motor = np.where(effort > 0, np.clip(motor, -effort, effort), motor)
+        motor = np.where(self.limited, np.minimum(np.maximum(motor, -effort), effort), motor)
         tau = motor - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
         if q is not None:
-            k, c = np.array(lim["StopStiffness"]), np.array(lim["StopDamping"])
-            hi, lo = np.array(lim["PosMax"]), np.array(lim["PosMin"])
-            on = np.array(lim["HasStops"], dtype=bool)
+            k, c, hi, lo, on = self.stop_k, self.stop_c, self.hi, self.lo, self.stops
             above = np.minimum(0.0, -k * (q - hi) - c * qd)
             below = np.maximum(0.0, -k * (q - lo) - c * qd)
             tau = tau + np.where(on & (q > hi), above, 0.0) + np.where(on & (q < lo), below, 0.0)
@@ -56,12 +62,14 @@ class PlantODE:
 
     def configuration(self, q):
         """pinocchio's configuration of joint angles q: a continuous joint is (cos, sin)."""
+        if len(q) == self.plain:
+            return np.array(q, dtype=float)
         return configuration(self.model, q)
 
     def f(self, x, voltage):
         n, d = self.n, self.d
         q, qd, i = x[:n], x[n:2 * n], x[2 * n:]
-        v = np.clip(voltage, -d["V_max"], d["V_max"])
+        v = np.minimum(np.maximum(voltage, -d["V_max"]), d["V_max"])  # np.clip, without its overhead
         di = (v - d["R"] * i - d["Kb"] * d["GearRatio"] * qd) / d["L"]
         tau = self.torque(qd, i, q)
         if self.T.shape[0] == n:  # no mimic joints

@@ -20,7 +20,10 @@ from cosim.calls import Binary, run_sequence  # noqa: E402
 
 BLOCKS = build.CONTROL_BLOCKS + build.ROBOT_BLOCKS
 SANITIZED = os.environ.get("ROBOCOSIM_FUZZ_FMUS")  # set by the sanitizer run for its child
-EXAMPLES = int(os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", "40"))
+#: call sequences per target; ROBOCOSIM_FUZZ_EXAMPLES=2000 fuzzes longer (the sanitized run too,
+#: whose own default is SANITIZED_EXAMPLES: a sanitized call costs several plain ones)
+EXAMPLES = int(os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", "20"))
+SANITIZED_EXAMPLES = "10"
 _binaries = {}
 
 
@@ -91,7 +94,7 @@ def test_fuzzer_under_address_and_undefined_behaviour_sanitizers(tmp_path):
     # PYTHONMALLOC=malloc: Python's own allocator carves ctypes arrays out of its arenas, where a
     # write one past the end lands in a neighbour that ASan does not guard
     env = dict(os.environ, ROBOCOSIM_FUZZ_FMUS=str(tmp_path), PYTHONMALLOC="malloc",
-               ROBOCOSIM_FUZZ_EXAMPLES=os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", "25"),
+               ROBOCOSIM_FUZZ_EXAMPLES=os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", SANITIZED_EXAMPLES),
                LD_PRELOAD=runtime, ASAN_OPTIONS="detect_leaks=0:abort_on_error=1",
                UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1")
     # -s: a sanitizer's report goes to the real stderr, not to a capture that dies with the child

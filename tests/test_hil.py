@@ -26,6 +26,7 @@ from hil import CardEmulator, Faults, Gateway, Protocol
 from hil.console import Client
 from hil.gateway import plant_ports
 from hil.protocol import frame_bits
+from conftest import janus_files
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -81,12 +82,19 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
     return res, gw, trace
 
 
-def test_hil_against_emulated_cards_equals_the_simulation(fmus, profile):
+@pytest.fixture(scope="module")
+def table2_simulated(janus):
+    """Table 2's 60 s simulated (pid.toml, no gateway): the reference of both card profiles."""
+    spec = system.load(JANUS / "pid.toml", janus.paths[0].parent)
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period)
+    return sampler.run(60.0, record(spec), scenario.load(JANUS / "table2.toml"))
+
+
+def test_hil_against_emulated_cards_equals_the_simulation(fmus, profile, table2_simulated):
     """Table 2, 60 s. The voltage frames carry 1 mV: the trajectories differ by a fraction of an
     encoder count, so the positions the Joints measure agree to one count, 2 pi / (G CPR)."""
     sc = scenario.load(JANUS / "table2.toml")
-    spec = system.load(JANUS / "pid.toml", fmus)
-    ref = master.Sampler(system.instantiate(spec), spec.connections, spec.period).run(60.0, record(spec), sc)
+    ref = table2_simulated
     res, gw, trace = hil_run(fmus, f"equivalence-{profile}", 60.0, sc, profile=profile)
     assert not isinstance(res, master.RunError), str(res)
     assert len(res) == len(ref) == 6001 and np.array_equal(res.time, ref.time)
@@ -260,21 +268,35 @@ def hil_cli(workdir, *extra):
                             stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True, env=env, cwd=workdir)
 
 
-@pytest.fixture
-def hilwork(workdir):
+def hil_files(folder):
+    """The HIL system file and the robot's files beside janus_files' (its fmu_dir = "fmus")."""
     import shutil
     for f in ("pid-hil.toml", "janus.urdf", "janus.motors.toml"):
-        shutil.copy(JANUS / f, workdir / f)
+        shutil.copy(JANUS / f, folder / f)
     # `--emulate` runs the cards in lockstep with the gateway: no deadline depends on the load
-    text = (workdir / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
-    (workdir / "pid-hil.toml").write_text(text)
-    return workdir
+    text = (folder / "pid-hil.toml").read_text().replace('fmu_dir = "../../out/fmus"', 'fmu_dir = "fmus"')
+    (folder / "pid-hil.toml").write_text(text)
+    return folder
 
 
-def test_hil_run_emulate_equals_cosim_run(hilwork, fmus):
-    proc = hil_cli(hilwork, "--stop-time", "2", "--scenario", str(hilwork / "table2.toml"))
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 0, err
+@pytest.fixture
+def hilwork(workdir):
+    return hil_files(workdir)
+
+
+@pytest.fixture(scope="module")
+def recorded(janus, tmp_path_factory):
+    """One `hil run --emulate` of Table 2's first 2 s: (its folder, the process' exit status,
+    stdout, stderr), its out/ read by the test of the run and replayed by `hil replay`'s."""
+    folder = hil_files(janus_files(janus, tmp_path_factory.mktemp("recorded")))
+    proc = hil_cli(folder, "--stop-time", "2", "--scenario", str(folder / "table2.toml"))
+    out, err = proc.communicate(timeout=120)
+    return folder, proc.returncode, out, err
+
+
+def test_hil_run_emulate_equals_cosim_run(recorded, fmus):
+    hilwork, code, out, err = recorded
+    assert code == 0, err
     assert "request -> last reply" in out and "bus load" in out and "host CPU steal" in out
     res = Results.read_csv(hilwork / "out" / "results.csv")
     spec = system.load(JANUS / "pid.toml", fmus)
@@ -796,24 +818,23 @@ def test_error_frames_are_decoded_and_only_bus_off_stops_the_loop():
         cards.shutdown()
 
 
-def test_hil_replay_reproduces_a_recorded_runs_voltages(hilwork):
+def test_hil_replay_reproduces_a_recorded_runs_voltages(recorded, tmp_path):
     """`hil replay`: the controller re-run against the sensor replies of a `hil run --emulate`
     trace (read with python-can's reader) gives the recorded voltages to the frames' 1 mV; a
     changed controller is found, with the first sample that differs."""
-    proc = hil_cli(hilwork, "--stop-time", "2", "--scenario", str(hilwork / "table2.toml"))
-    out, err = proc.communicate(timeout=120)
-    assert proc.returncode == 0, err
+    hilwork, code, out, err = recorded
+    assert code == 0, err
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
 
     def replay(*extra):
         return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(hilwork / "out" / "can.blf"),
                                str(hilwork / "pid-hil.toml"), "--scenario", str(hilwork / "table2.toml"),
                                "--stop-time", "2", *extra], capture_output=True, text=True, env=env, cwd=hilwork)
-    same = replay("--out", str(hilwork / "replay"))
+    same = replay("--out", str(tmp_path / "replay"))
     assert same.returncode == 0, same.stderr
     # 201 samples, the last without a step: 200 voltage sets
     assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
-    changed = replay("--out", str(hilwork / "replay-kp"), "--start-values", "pid2.Kp=80")
+    changed = replay("--out", str(tmp_path / "replay-kp"), "--start-values", "pid2.Kp=80")
     assert changed.returncode == 1, changed.stderr
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import build, master, robot, scenario, system
+from cosim import master, scenario, system
 from cosim.cli import main
 from cosim.component import Port, PythonComponent
 from cosim.fmu import FMU
@@ -75,20 +75,17 @@ def test_janus_cycle_order(janus, tmp_path):
         c.terminate()
 
 
-def test_lti_closed_loop_matches_python_control(tmp_path):
+def test_lti_closed_loop_matches_python_control(one_joint):
     """One joint, linear plant (no gravity, no Coulomb friction), PID of eq. (6), against the
     discrete closed loop of python-control: plant by c2d with zero-order hold, PID as a
     discrete transfer function, the controller's output applied in the sample it is computed."""
     import control
     import pinocchio as pin
-    urdf = ROOT / "tests" / "data" / "one_joint.urdf"
-    r = robot.load(urdf)
-    paths = build.build([build.Request("Plant", 1, r.starts("Plant")), build.Request("PID", 1)],
-                        tmp_path, (2,))
+    r = one_joint.robot
     kp, ki, kd = 20.0, 0.4, 5.0
-    comps = {"plant": FMU(paths[0]).instantiate("plant"),
-             "pid": FMU(paths[1]).instantiate("pid", {"Kp": kp, "Ki": ki, "Kd": kd, "u_min": -1e3,
-                                                      "u_max": 1e3, "Ref": 1.0})}
+    comps = {"plant": FMU(one_joint.plant).instantiate("plant"),
+             "pid": FMU(one_joint.pid).instantiate("pid", {"Kp": kp, "Ki": ki, "Kd": kd, "u_min": -1e3,
+                                                          "u_max": 1e3, "Ref": 1.0})}
     sampler = master.Sampler(comps, [("plant", "q[1]", "pid", "Sen"), ("pid", "Out", "plant", "voltage[1]")], H)
     res = sampler.run(5.0, [("plant", "q[1]")])
     d = r.drives[0]

@@ -72,23 +72,33 @@ def voltage_profile(t):
     return np.array([6.0 * math.sin(2 * math.pi * 0.3 * t), 4.0 * math.cos(2 * math.pi * 0.5 * t) - 1.0])
 
 
-def test_cosimulation_matches_solve_ivp(janus, fmi):
-    """10 s under a voltage held over each 10 ms step, against scipy at rtol 1e-10."""
+@pytest.fixture(scope="module")
+def solve_ivp_positions(janus):
+    """scipy's q after each of 1000 steps of 10 ms under voltage_profile, each voltage held over
+    its step (DOP853, rtol 1e-10): the reference of both FMI versions, computed once."""
     ref = PlantODE(janus.robot)
+    x = np.zeros(6)
+    positions = []
+    for k in range(1000):
+        v = voltage_profile(k * H)
+        sol = solve_ivp(lambda t, y: ref.f(y, v), (0, H), x, method="DOP853", rtol=1e-10, atol=1e-12)
+        x = sol.y[:, -1]
+        positions.append(x[:2])
+    return np.array(positions)
+
+
+def test_cosimulation_matches_solve_ivp(janus, fmi, solve_ivp_positions):
+    """10 s under a voltage held over each 10 ms step, against scipy at rtol 1e-10."""
     p = plant(janus, fmi)
     set_v = p.writer(["voltage[1]", "voltage[2]"])
     get_q = p.reader(["q[1]", "q[2]"])
-    x = np.concatenate([np.zeros(2), np.zeros(2), np.zeros(2)])
     worst = 0.0
     for k in range(1000):
-        v = voltage_profile(k * H)
-        set_v(list(v))
+        set_v(list(voltage_profile(k * H)))
         p.step(k * H, H)
-        sol = solve_ivp(lambda t, y: ref.f(y, v), (0, H), x, method="DOP853", rtol=1e-10, atol=1e-12)
-        x = sol.y[:, -1]
-        worst = max(worst, np.max(np.abs(np.array(get_q()) - x[:2])))
+        worst = max(worst, np.max(np.abs(np.array(get_q()) - solve_ivp_positions[k])))
     assert worst <= 1e-6
-    assert np.max(np.abs(x[:2])) > 0.5  # it did move
+    assert np.max(np.abs(solve_ivp_positions[-1])) > 0.5  # it did move
     p.terminate()
 
 

@@ -21,20 +21,13 @@ from cosim import build, master, system
 from cosim.cli import main
 from cosim.fmu import FMU
 from cosim.results import Results
-from conftest import edit
+from conftest import default_signals, edit
 
 TESTS = Path(__file__).resolve().parent
 H = 0.01
 
 
 # ------------------------------------------------------------------------------ signals
-
-def default_signals():
-    """In the child: SIGINT and SIGTERM as a terminal would deliver them. A shell starts a
-    background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, signal.SIG_DFL)
-
 
 def start(workdir, *extra, stop="3600", **env):
     env = dict(os.environ, PYTHONPATH=str(TESTS), **env)

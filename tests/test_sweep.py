@@ -14,7 +14,7 @@ import pytest
 
 from cosim import studies as sw
 from cosim.cli import main
-from conftest import edit
+from conftest import default_signals, edit
 
 GRID = ["pid1.Kp=20:40:10", "pid*.Ki=0,0.6"]
 
@@ -156,8 +156,9 @@ def test_bad_grids_are_one_line_errors(workdir, capsys, grid, message):
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
 
 
-def test_unreachable_scheduler(workdir, capsys):
+def test_unreachable_scheduler(workdir, capsys, monkeypatch):
     pytest.importorskip("distributed")
+    monkeypatch.setattr(sw, "SCHEDULER_TIMEOUT", "1s")  # nothing listens on port 9: no answer is coming
     code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "sw"),
                  "--grid", "pid1.Kp=1,2", "--scheduler", "tcp://127.0.0.1:9"])
     err = capsys.readouterr().err
@@ -195,16 +196,14 @@ def test_differential_evolution_is_the_same_on_one_worker_and_two(workdir):
     assert len(traces[0]) <= 24
 
 
-def test_analyze_predicts_the_co_simulated_step(tmp_path, capsys):
+def test_analyze_predicts_the_co_simulated_step(one_joint, tmp_path, capsys):
     """The linear one-joint system (no gravity, no Coulomb friction): python-control's
     discrete closed loop and the co-simulation of the Plant and PID FMUs agree to 1e-6 rad (the
     encoder and the solver's tolerance); the suggested gains give the damping asked for."""
-    from cosim import analyze, build, robot, system
-    from conftest import ROOT
-    urdf = ROOT / "tests" / "data" / "one_joint.urdf"
-    r = robot.load(urdf)
-    build.build([build.Request("Plant", 1, r.starts("Plant")), build.Request("PID", 1)], tmp_path, (2,),
-                resources={"Plant": {urdf.name: urdf}})
+    import shutil
+    from cosim import analyze, system
+    for fmu in (one_joint.plant, one_joint.pid):  # Plant_fmi2.fmu (the URDF in it), PID_fmi2.fmu
+        shutil.copy(fmu, tmp_path / fmu.name)
     (tmp_path / "one.toml").write_text(
         'period = 0.01\nconnections = ["plant.q[1] -> pid1.Sen", "pid1.Out -> plant.voltage[1]"]\n'
         '[components.plant]\nfmu = "Plant_fmi2.fmu"\n'
@@ -273,7 +272,8 @@ def running(pid):
 @pytest.mark.parametrize("sig, status", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(workdir, sig, status):
     args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "1")
-    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
     wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
     time.sleep(0.1)  # into the next point's simulation
     proc.send_signal(sig)
@@ -290,7 +290,8 @@ def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(
 def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
     args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "100",
             "--bound", "pid1.Kp=5:60", "--budget", "6", "--workers", "1", "--out", str(workdir / "tu")]
-    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
     wait_rows(workdir / "tu" / "sweep.csv", 2, proc)
     time.sleep(0.1)
     proc.send_signal(signal.SIGTERM)
@@ -308,7 +309,8 @@ def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
 
 def test_a_signal_stops_the_pool_within_a_point(workdir):
     args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
-    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
     wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
     proc.send_signal(signal.SIGINT)
     signalled = time.monotonic()
