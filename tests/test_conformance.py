@@ -161,7 +161,13 @@ TRUE_NON_CONFORMANCES = {
 }
 
 
-def test_the_reference_fmus_verdicts_are_their_true_non_conformances(reference_fmus):
+@pytest.fixture(scope="module")
+def reference_verdicts(reference_fmus) -> dict:
+    """The conformance suite's results on each Reference FMU, run once for the tests below."""
+    return {path: cf.conformance(path) for path in reference_fmus}
+
+
+def test_the_reference_fmus_verdicts_are_their_true_non_conformances(reference_fmus, reference_verdicts):
     """The conformance suite on the Modelica Association's Reference FMUs: the FMI 2 ones pass
     every check; the FMI 3 ones fail only for what they really do against the standard, and
     every interface fails the wrong-state check for it. Values they compute as NaN from a NaN
@@ -169,7 +175,7 @@ def test_the_reference_fmus_verdicts_are_their_true_non_conformances(reference_f
     import re
     failures, wrong_state = [], set()
     for path in reference_fmus:
-        for r in cf.conformance(path):
+        for r in reference_verdicts[path]:
             if r.verdict == cf.PASS:
                 continue
             version = path.parent.name
@@ -185,11 +191,11 @@ def test_the_reference_fmus_verdicts_are_their_true_non_conformances(reference_f
     assert wrong_state == {(p.name, i) for p in fmi3 for i in ("CS", "ME")}
 
 
-def test_advice_is_not_a_failure(reference_fmus):
+def test_advice_is_not_a_failure(reference_fmus, reference_verdicts):
     """Feedthrough passes a NaN input through to its output with OK: no FMI clause forbids it,
     so it is advice in a category of its own."""
     fmu = next(p for p in reference_fmus if p.parent.name == "fmi2" and p.stem == "Feedthrough")
-    results = {(r.interface, r.check): r for r in cf.conformance(fmu)}
+    results = {(r.interface, r.check): r for r in reference_verdicts[fmu]}
     r = results[("CS", "inputs at bounds, NaN and Inf")]
     assert r.verdict == cf.PASS and r.advice and "= nan with status 0" in r.advice[0]
     assert "robocosim's rule" in r.advice[0]
