@@ -113,8 +113,6 @@ def edit(path: Path, old: str, new: str):
     path.write_text(text.replace(old, new, 1))
 
 
-
-
 def default_signals():
     """In a child (preexec_fn): SIGINT and SIGTERM as a terminal would deliver them. A shell starts
     a background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
