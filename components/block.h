@@ -7,6 +7,11 @@
 
 #include <stdint.h>
 
+/* POSIX's pi, which MSVC's math.h gives only with _USE_MATH_DEFINES (same tokens as glibc's) */
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+
 typedef enum { BLOCK_OK = 0, BLOCK_WARNING = 1, BLOCK_ERROR = 3 } BlockStatus;
 
 typedef struct Block Block;

@@ -108,52 +108,78 @@ def cached_build(name: str, source_dir: Path, product: str, options: list[str], 
 
 
 def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 3),
-          resources: dict[str, dict[str, Path]] | None = None, sanitize: bool = False) -> list[Path]:
+          resources: dict[str, dict[str, Path]] | None = None, sanitize: bool = False,
+          targets: list | None = None) -> list[Path]:
     """Build one FMU per request and FMI version into out_dir; returns their paths.
     resources maps a block to files to put in the FMU's resources/ folder; sanitize builds
-    the binaries with AddressSanitizer and UBSan (they then load only with libasan preloaded)."""
+    the binaries with AddressSanitizer and UBSan (they then load only with libasan preloaded);
+    targets are the cosim.platforms.Platform each FMU carries a binary for (default: this
+    machine's), all built from the same sources, every one of them or none."""
+    from . import platforms as pf
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     resources = resources or {}
+    targets = targets or [p for p in pf.PLATFORMS.values() if p.native()]
+    if not targets:
+        raise BuildError(f"building on {sys.platform} {platform.machine()} is not supported yet")
+    if sanitize and any(not p.native() for p in targets):
+        raise BuildError("the sanitizers' runtime exists for this machine's binaries only")
     blocks = []
     for req in requests:
         for v in fmi_versions:
             blocks.append((codegen.load(req.block, req.n, req.starts), v))
     with tempfile.TemporaryDirectory(prefix="robocosim-build-") as tmp:
         tmp = Path(tmp)
-        gen = tmp / "generated"
-        gen.mkdir()
-        lines = []
-        for block, v in blocks:
-            d = gen / f"{block.name}_fmi{v}"
-            d.mkdir()
-            (d / "model.h").write_text(codegen.c_header(block))
-            lines.append(f"robocosim_fmu({block.name} {v} {' '.join(block.sources)})")
-        (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
-        logf = tmp / "build.log"
-        args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(tmp / "build"), f"-DGENERATED={gen}",
-                f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}",
-                f"-DSANITIZE={'ON' if sanitize else 'OFF'}"]
-        try:
-            _run(args, logf, "configuring the FMU build")
-            _run([_cmake(), "--build", str(tmp / "build"), "-j", str(os.cpu_count() or 2)], logf,
-                 "compiling the FMUs")
-        except BuildError as e:
-            keep = out / "build.log"
-            shutil.copy2(logf, keep)
-            raise BuildError(str(e).replace(str(logf), str(keep))) from None
+        gen = _generate(blocks, tmp / "generated")
+        built = {p.name: _compile(p, gen, tmp, out, sanitize) for p in targets}
         paths = []
         for block, v in blocks:
-            binary = tmp / "build" / f"{block.name}_fmi{v}" / f"{block.name}.so"
-            paths.append(_pack(block, v, binary, gen / f"{block.name}_fmi{v}" / "model.h",
+            binaries = {p.folder(v) + "/" + block.name + p.suffix:
+                        built[p.name] / f"{block.name}_fmi{v}" / f"{block.name}{p.suffix}" for p in targets}
+            paths.append(_pack(block, v, binaries, gen / f"{block.name}_fmi{v}" / "model.h",
                                out / f"{block.name}_fmi{v}.fmu", resources.get(block.name, {})))
     return paths
 
 
-def _pack(block, version, binary: Path, header: Path, target: Path, resources: dict) -> Path:
-    """Zip the FMU: modelDescription.xml, the binary, the sources to rebuild it, resources."""
+def _generate(blocks, gen: Path) -> Path:
+    """Each FMU's model.h and the blocks.cmake that lists them, in gen."""
+    gen.mkdir()
+    lines = []
+    for block, v in blocks:
+        d = gen / f"{block.name}_fmi{v}"
+        d.mkdir()
+        (d / "model.h").write_text(codegen.c_header(block))
+        lines.append(f"robocosim_fmu({block.name} {v} {' '.join(block.sources)})")
+    (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
+    return gen
+
+
+def _compile(target, gen: Path, tmp: Path, out: Path, sanitize: bool) -> Path:
+    """Configure and build fmus/CMakeLists.txt for one platform; returns its build folder."""
+    from .platforms import TOOLCHAINS
+    build_dir, logf = tmp / f"build-{target.name}", tmp / f"build-{target.name}.log"
+    args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(build_dir), f"-DGENERATED={gen}",
+            f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}",
+            f"-DSANITIZE={'ON' if sanitize else 'OFF'}"]
+    if not target.native():
+        args.append(f"-DCMAKE_TOOLCHAIN_FILE={TOOLCHAINS / target.toolchain}")
+    try:
+        _run(args, logf, f"configuring the FMU build for {target.name}")
+        _run([_cmake(), "--build", str(build_dir), "-j", str(os.cpu_count() or 2)], logf,
+             f"compiling the FMUs for {target.name}")
+    except BuildError as e:
+        keep = out / logf.name
+        shutil.copy2(logf, keep)
+        raise BuildError(str(e).replace(str(logf), str(keep))) from None
+    return build_dir
+
+
+def _pack(block, version, binaries: dict[str, Path], header: Path, target: Path, resources: dict) -> Path:
+    """Zip the FMU: modelDescription.xml, the binaries (by their path under binaries/), the
+    sources to rebuild it, resources."""
     comp = components_dir()
     sources = {"instance.c": SHELL_DIR / "instance.c", "instance.h": SHELL_DIR / "instance.h",
+               "lock.h": SHELL_DIR / "lock.h",
                f"fmi{version}.c": SHELL_DIR / f"fmi{version}.c", "block.h": comp / "block.h",
                "model.h": header}
     for s in block.sources:
@@ -169,7 +195,8 @@ def _pack(block, version, binary: Path, header: Path, target: Path, resources: d
     tmp = target.with_suffix(".fmu.tmp")
     with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("modelDescription.xml", md)
-        z.write(binary, f"binaries/{fmi_platform(version)}/{block.name}.so")
+        for name, path in sorted(binaries.items()):
+            z.write(path, f"binaries/{name}")
         for name, path in sorted(sources.items()):
             z.write(path, f"sources/{name}")
         if version == 3:

@@ -28,15 +28,24 @@ function(robocosim_fmu block version)
   add_library(${target} MODULE ${sources})
   target_include_directories(${target} PRIVATE ${GENERATED}/${target} ${COMPONENTS} ${SHELL_DIR})
   target_include_directories(${target} SYSTEM PRIVATE ${FMI_HEADERS})
-  target_compile_options(${target} PRIVATE -Wall -Wextra -Werror -fvisibility=hidden)
-  target_link_options(${target} PRIVATE -Wl,--version-script=${SHELL_DIR}/exports.map
-                      -Wl,--no-undefined -Wl,--as-needed)
+  # -ffp-contract=off: no fused multiply-adds (GCC's default on aarch64), so that every
+  # platform's binary does the same arithmetic and gives the same bits as linux64's
+  target_compile_options(${target} PRIVATE -Wall -Wextra -Werror -fvisibility=hidden
+                         -ffp-contract=off)
+  if(WIN32)
+    # the FMI headers mark the fmi* functions dllexport, which then alone leave the DLL; the
+    # MinGW runtime linked in statically, so that it needs nothing beyond Windows itself
+    target_link_options(${target} PRIVATE -static -Wl,--no-undefined)
+  else()
+    target_link_options(${target} PRIVATE -Wl,--version-script=${SHELL_DIR}/exports.map
+                        -Wl,--no-undefined -Wl,--as-needed)
+    target_link_libraries(${target} PRIVATE m)
+  endif()
   if(SANITIZE)
     target_compile_options(${target} PRIVATE -fsanitize=address,undefined -fno-sanitize-recover=all
                            -fno-omit-frame-pointer -O1 -g)
     target_link_options(${target} PRIVATE -fsanitize=address,undefined)
   endif()
-  target_link_libraries(${target} PRIVATE m)
   set_target_properties(${target} PROPERTIES PREFIX "" OUTPUT_NAME ${block}
                         LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/${target})
 endfunction()

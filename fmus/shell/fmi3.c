@@ -34,8 +34,9 @@ static fmi3Status finish(Instance *inst, Status s) {
 /* FMI 3 passes arrays with a separate count of values: with scalars only they must agree */
 #define CHECK_COUNTS(function)                                                                   \
     if (nValues != nValueReferences)                                                             \
-        return finish(inst, instance_error(inst, function ": %zu values for %zu value references " \
-                                           "(all variables are scalars)", nValues, nValueReferences)); \
+        return finish(inst, instance_error(inst, function ": %lu values for %lu value references " \
+                                           "(all variables are scalars)", (unsigned long)nValues, \
+                                           (unsigned long)nValueReferences));                    \
     if (nValues && (!valueReferences || !values))                                               \
         return finish(inst, instance_error(inst, function ": NULL array"))
 

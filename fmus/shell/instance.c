@@ -2,11 +2,12 @@
 #include "instance.h"
 
 #include <math.h>
-#include <pthread.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+
+#include "lock.h"
 
 #define MAGIC 0x524f424fu /* "ROBO" */
 
@@ -21,7 +22,7 @@ typedef struct {
     void *env, *logger;
     char name[64];
 } Ghost;
-static pthread_mutex_t registry_lock = PTHREAD_MUTEX_INITIALIZER;
+static Lock registry_lock = LOCK_INITIALIZER;
 static Instance **live;
 static size_t n_live, cap_live;
 static Ghost ghosts[GRAVEYARD];
@@ -29,7 +30,7 @@ static size_t next_ghost;
 
 static int registry_add(Instance *inst) {
     int ok = 1;
-    pthread_mutex_lock(&registry_lock);
+    lock_acquire(&registry_lock);
     if (n_live == cap_live) {
         size_t cap = cap_live ? 2 * cap_live : 16;
         Instance **p = realloc(live, cap * sizeof *p);
@@ -38,20 +39,20 @@ static int registry_add(Instance *inst) {
     if (ok) live[n_live++] = inst;
     for (size_t k = 0; k < GRAVEYARD; k++) /* the address may be reused by malloc */
         if (ghosts[k].handle == inst) ghosts[k].handle = NULL;
-    pthread_mutex_unlock(&registry_lock);
+    lock_release(&registry_lock);
     return ok;
 }
 
 static int registry_is_live(const void *handle) {
     int found = 0;
-    pthread_mutex_lock(&registry_lock);
+    lock_acquire(&registry_lock);
     for (size_t k = 0; k < n_live && !found; k++) found = live[k] == handle;
-    pthread_mutex_unlock(&registry_lock);
+    lock_release(&registry_lock);
     return found;
 }
 
 static void registry_remove(Instance *inst) {
-    pthread_mutex_lock(&registry_lock);
+    lock_acquire(&registry_lock);
     for (size_t k = 0; k < n_live; k++)
         if (live[k] == inst) { live[k] = live[--n_live]; break; }
     Ghost *g = &ghosts[next_ghost++ % GRAVEYARD];
@@ -61,16 +62,16 @@ static void registry_remove(Instance *inst) {
     g->logger = inst->logger;
     snprintf(g->name, sizeof g->name, "%s", inst->name ? inst->name : "");
     if (n_live == 0) { free(live); live = NULL; cap_live = 0; }
-    pthread_mutex_unlock(&registry_lock);
+    lock_release(&registry_lock);
 }
 
 /* A call on a handle that is not live: tell the logger it had, if we still know it. */
 static void report_dead_handle(const void *handle, const char *function) {
     Ghost g = {0};
-    pthread_mutex_lock(&registry_lock);
+    lock_acquire(&registry_lock);
     for (size_t k = 0; k < GRAVEYARD; k++)
         if (handle && ghosts[k].handle == handle) g = ghosts[k];
-    pthread_mutex_unlock(&registry_lock);
+    lock_release(&registry_lock);
     if (!g.emit) return; /* NULL or a pointer we never made: nobody to tell */
     char msg[256];
     snprintf(msg, sizeof msg, "%s: instance \"%s\" was already freed", function, g.name);
@@ -128,7 +129,7 @@ Status instance_set_logging(Instance *inst, int on, size_t n, const char *const 
     if (n && !categories) return instance_error(inst, "setDebugLogging: categories is NULL");
     for (size_t k = 0; k < n; k++) {
         const char *c = categories[k];
-        if (!c) return instance_error(inst, "setDebugLogging: category %zu is NULL", k);
+        if (!c) return instance_error(inst, "setDebugLogging: category %lu is NULL", (unsigned long)k);
         if (!strcmp(c, "logEvents")) bits |= LOG_EVENTS;
         else if (!strcmp(c, "logStatusWarning")) bits |= LOG_WARNING;
         else if (!strcmp(c, "logStatusError")) bits |= LOG_ERROR;
@@ -515,7 +516,8 @@ Status instance_event_update(Instance *inst, int *states_changed, int *next_defi
 static Status check_nx(Instance *inst, size_t nx, const void *x, const char *function) {
     if (nx && !x) return instance_error(inst, "%s: the array is NULL", function);
     if (nx != NUM_STATES)
-        return instance_error(inst, "%s: %zu states asked for, the model has %d", function, nx,
+        return instance_error(inst, "%s: %lu states asked for, the model has %d", function,
+                              (unsigned long)nx,
                               NUM_STATES);
     return S_OK;
 }
@@ -532,8 +534,8 @@ Status instance_set_states(Instance *inst, const double x[], size_t nx) {
     if (check_nx(inst, nx, x, "setContinuousStates")) return S_ERROR;
     for (size_t k = 0; k < nx; k++) {
         if (!isfinite(x[k]))
-            return instance_error(inst, "setContinuousStates: state %zu set to %s (not a finite "
-                                  "number)", k, nonfinite_name(x[k]));
+            return instance_error(inst, "setContinuousStates: state %lu set to %s (not a finite "
+                                  "number)", (unsigned long)k, nonfinite_name(x[k]));
         inst->r[STATE_OFFSETS[k]] = x[k];
     }
     inst->dirty = 1;
@@ -581,5 +583,9 @@ char *instance_uri_to_path(const char *uri) {
         }
     }
     *o = 0;
+#ifdef _WIN32
+    /* file:///C:/dir names C:/dir on Windows */
+    if (path[0] == '/' && path[1] && path[2] == ':') memmove(path, path + 1, strlen(path));
+#endif
     return path;
 }

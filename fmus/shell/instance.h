@@ -81,9 +81,15 @@ void instance_free(void *handle, const char *function);
  * call under logCalls. Returns the instance or NULL (after logging the error). */
 Instance *instance_enter(void *handle, const char *function, unsigned allowed);
 
+/* the format checks of GCC and Clang; MSVC has none */
+#if defined(__GNUC__)
+#define PRINTF_LIKE(f, a) __attribute__((format(printf, f, a)))
+#else
+#define PRINTF_LIKE(f, a)
+#endif
 void instance_log(Instance *inst, Status status, const char *category, const char *fmt, ...)
-    __attribute__((format(printf, 4, 5)));
-Status instance_error(Instance *inst, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+    PRINTF_LIKE(4, 5);
+Status instance_error(Instance *inst, const char *fmt, ...) PRINTF_LIKE(2, 3);
 Status instance_set_logging(Instance *inst, int on, size_t n, const char *const categories[]);
 
 /* Variable access by value reference, with the checks FMI asks for. */
