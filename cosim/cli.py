@@ -47,15 +47,35 @@ def cmd_build(args) -> int:
     if n < 1 or n > 64:
         raise UsageError(f"the number of joints must be between 1 and 64, not {n}")
     requests = [build.Request(b, n) for b in build.CONTROL_BLOCKS] + requests
+    targets = _platforms(args.platforms)
     try:
         paths = build.build(requests, args.out, _fmi_versions(args.fmi),
-                            resources=resources)
+                            resources=resources, targets=targets)
     except (build.BuildError, SpecError) as e:
         print(f"cosim build: {e}", file=sys.stderr)
         return 1
     for p in paths:
         print(p)
     return 0
+
+
+def _platforms(text: str) -> list:
+    """--platforms: the named ones, each of which must build here; by default every known
+    platform whose toolchain is installed, with one line naming the others and why."""
+    from . import platforms as pf
+    if text == "installed":
+        targets, skipped = pf.available(list(pf.PLATFORMS.values()))
+        if skipped:
+            print(f"cosim build: skipped {'; '.join(skipped)}", file=sys.stderr)
+        return targets
+    try:
+        wanted = pf.parse(text)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    targets, skipped = pf.available(wanted)
+    if skipped:
+        raise UsageError(f"cannot build for {skipped[0]}")
+    return targets
 
 
 def cmd_system(args) -> int:
@@ -154,7 +174,8 @@ def _validate_one(args, path: str) -> list:
     notes: list[str] = []
     begin = time.monotonic()
     try:
-        problems = validate(path, simulate=not args.no_simulate, notes=notes)
+        problems = validate(path, simulate=not args.no_simulate, notes=notes,
+                            emulate=not args.no_emulate)
     except Exception as e:  # an FMU that FMPy cannot read or run: that is what is wrong with it
         problems = [f"cannot be read: {type(e).__name__}: {e}"]
     finally:
@@ -682,6 +703,9 @@ def _fmu_commands(sub) -> None:
                    help="weld the URDF's floating and planar joints to their parents (else refused)")
     b.add_argument("--fmi", choices=["2", "3", "both"], default="both", help="FMI version(s)")
     b.add_argument("--out", required=True, help="folder for the .fmu files")
+    b.add_argument("--platforms", default="installed", metavar="P,P,...",
+                   help="the binaries each FMU carries, of linux64, win64, aarch64-linux (default: "
+                        "every one whose cross compiler is installed)")
     b.set_defaults(func=cmd_build)
 
     g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
@@ -716,6 +740,8 @@ def _fmu_commands(sub) -> None:
     v = sub.add_parser("validate", help="check FMUs for compliance")
     v.add_argument("fmus", nargs="+", help=".fmu files")
     v.add_argument("--no-simulate", action="store_true", help="skip the standalone simulation")
+    v.add_argument("--no-emulate", action="store_true",
+                   help="do not run the win64 and aarch64-linux binaries under Wine and qemu-aarch64")
     v.add_argument("--conformance", action="store_true",
                    help="also the FMI call-sequence conformance checks, each FMU in a child process")
     v.add_argument("--seed", type=int, default=0, help="of the random call sequences (a failure replays with it)")

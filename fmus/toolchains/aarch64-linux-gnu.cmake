@@ -7,3 +7,6 @@ set(CMAKE_FIND_ROOT_PATH /usr/aarch64-linux-gnu)
 set(CMAKE_FIND_ROOT_PATH_MODE_PROGRAM NEVER)
 set(CMAKE_FIND_ROOT_PATH_MODE_LIBRARY ONLY)
 set(CMAKE_FIND_ROOT_PATH_MODE_INCLUDE ONLY)
+# GCC 12.2's vectoriser for aarch64 (Debian 12) stops with an internal compiler error in
+# vect_transform_reduction on components/plant.c at -O3; without it the arithmetic is the same
+set(CMAKE_C_FLAGS_INIT "-fno-tree-vectorize")
