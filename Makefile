@@ -8,7 +8,10 @@ VENV := .venv
 BIN := $(VENV)/bin
 JANUS := examples/janus
 
-.PHONY: install demo test figures clean
+# the cross toolchains and emulators of the win64 and aarch64-linux binaries and their tests
+CROSS_PACKAGES := gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user wine64
+
+.PHONY: install cross-tools demo test figures clean
 
 $(BIN)/python:
 	@$(PYTHON) -m venv $(VENV) 2>/dev/null || { \
@@ -31,7 +34,20 @@ demo: install
 	$(BIN)/cosim run $(JANUS)/pidff.toml --scenario $(JANUS)/table2.toml --out out/pidff
 	$(BIN)/cosim compare out/pid out/pidff --out out/comparison.png
 
-test: install
+# installed where they are missing and we may (root with apt-get); else the cross tests skip
+cross-tools:
+	@if command -v x86_64-w64-mingw32-gcc >/dev/null && command -v aarch64-linux-gnu-gcc >/dev/null && \
+	    command -v qemu-aarch64 >/dev/null && [ -e /usr/aarch64-linux-gnu/lib/ld-linux-aarch64.so.1 ] && \
+	    { command -v wine64 >/dev/null || [ -x /usr/lib/wine/wine64 ]; }; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing Debian's $(CROSS_PACKAGES)"; \
+	  { apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+	      $(CROSS_PACKAGES) >/dev/null; } || echo "could not install them: the win64/aarch64 tests will skip"; \
+	else \
+	  echo "the win64/aarch64 tests will skip: install $(CROSS_PACKAGES) (sudo apt-get install ...)"; \
+	fi
+
+test: install cross-tools
 	$(BIN)/pytest -q
 
 # the README's figures, from the last `make demo`

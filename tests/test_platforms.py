@@ -13,6 +13,7 @@ import zipfile
 from pathlib import Path
 
 import fmpy
+import numpy as np
 import pytest
 
 from cosim import build, crossrun, platforms as pf, robot, validate
@@ -73,20 +74,44 @@ def native_rows(fmu: Path, steps: int = 100):
     return crossrun.run(fmu, pf.PLATFORMS["linux64"], steps)
 
 
+#: libm's functions that no two C libraries need to round alike (C99 F.9 asks correct rounding
+#: of sqrt only): MinGW-w64's differ from glibc's here by up to 57 ulps (sin), 2 (tanh), 1 (cos,
+#: log, exp) on a few in a hundred or thousand arguments; glibc's are the same on aarch64
+TRANSCENDENTAL = re.compile(r"(?<![\w>.])(sin|cos|tan|tanh|sinh|cosh|log|exp|pow|atan2?|asin|acos)\s*\(")
+
+
+def calls_transcendental(block: str) -> bool:
+    from cosim.fmus import codegen
+    sources = codegen.load(block, 2).sources
+    return any(TRANSCENDENTAL.search((build.components_dir() / s).read_text()) for s in sources)
+
+
 @pytest.mark.parametrize("block", BLOCKS)
 @pytest.mark.parametrize("name", CROSS)
 def test_outputs_equal_the_native_ones_to_the_last_bit(cross, name, block, fmi):
     """The same sources and the same arithmetic (no fused multiply-adds anywhere, see
-    fmus/CMakeLists.txt) give the same bits; libm's sin/cos/sqrt are correctly rounded
-    enough here that the Plant and RobotModel agree too."""
+    fmus/CMakeLists.txt) give the same bits, except where a block calls a libm function that
+    Windows' C library rounds otherwise: there within 1e-12 of each output's range."""
     p = need(name)
     fmu = cross[f"{block}_fmi{fmi}.fmu"]
     outputs, reference = native_rows(fmu)
     _, rows = crossrun.run(fmu, p)
+    assert len(rows) == len(reference) == 101
+    if name == "win64" and calls_transcendental(block):
+        def values(rs):
+            return np.array([[crossrun.from_bits(x) if len(x) == 16 else float(x) for x in r[1:]] for r in rs])
+        a, b = values(reference), values(rows)
+        scale = np.maximum(np.abs(a).max(axis=0), 1e-300)
+        assert np.all(np.abs(a - b) <= 1e-12 * scale), (np.abs(a - b) / scale).max()
+        return
     for k, (a, b) in enumerate(zip(reference, rows)):
         assert a == b, (f"{block} on {name} differs at read {k}: " +
                         ", ".join(f"{v.name} {crossrun.from_bits(x)} vs {crossrun.from_bits(y)}"
                                   for v, x, y in zip(outputs, a[1:], b[1:]) if x != y))
+
+
+def test_the_libm_exemption_covers_only_the_blocks_that_call_it():
+    assert [b for b in BLOCKS if calls_transcendental(b)] == ["Plant", "RobotModel", "ControllerPIDFF"]
 
 
 def fmpy_rows(fmu: Path, steps: int) -> list[list[str]]:
