@@ -74,9 +74,10 @@ def native_rows(fmu: Path, steps: int = 100):
     return crossrun.run(fmu, pf.PLATFORMS["linux64"], steps)
 
 
-#: libm's functions that no two C libraries need to round alike (C99 F.9 asks correct rounding
-#: of sqrt only): MinGW-w64's differ from glibc's here by up to 57 ulps (sin), 2 (tanh), 1 (cos,
-#: log, exp) on a few in a hundred or thousand arguments; glibc's are the same on aarch64
+#: libm's functions that no two C libraries need to round alike (C99 Annex F.3 makes only sqrt
+#: IEEE 754's exactly rounded operation): MinGW-w64's differ from glibc's by up to 57 ulps (sin),
+#: 2 (tanh), 1 (cos, log, exp) on a few arguments in a hundred or a thousand; glibc's are the
+#: same on aarch64
 TRANSCENDENTAL = re.compile(r"(?<![\w>.])(sin|cos|tan|tanh|sinh|cosh|log|exp|pow|atan2?|asin|acos)\s*\(")
 
 
@@ -222,7 +223,7 @@ def test_a_windows_dll_builds_from_the_fmus_sources_alone(cross, tmp_path):
         z.extractall(src, [n for n in z.namelist() if n.startswith(("sources/", "modelDescription"))])
     files = re.findall(r'<SourceFile name="([^"]+)"', (src / "sources" / "buildDescription.xml").read_text())
     dll = tmp_path / "Plant.dll"
-    r = subprocess.run(["x86_64-w64-mingw32-gcc", "-std=c99", "-O2", "-Wall", "-Werror", "-shared",
+    r = subprocess.run(["x86_64-w64-mingw32-gcc", *STRICT, "-O2", "-shared",
                         "-ffp-contract=off", "-I", str(src / "sources"), "-I", str(fmi_headers()),
                         *[str(src / "sources" / f) for f in files], "-o", str(dll)],
                        capture_output=True, text=True)
@@ -235,6 +236,26 @@ def test_a_windows_dll_builds_from_the_fmus_sources_alone(cross, tmp_path):
         z.write(dll, "binaries/x86_64-windows-mingw/Plant.dll")
     mingw = pf.Platform(**{**p.__dict__, "fmi3": "x86_64-windows-mingw"})
     assert crossrun.run(rebuilt, mingw, 50)[1] == native_rows(fmu, 50)[1]
+
+
+#: ISO C99 and nothing more (no strdup, no M_PI, no function pointer through void *), and no
+#: variable-length arrays, which MSVC does not have
+STRICT = ["-std=c99", "-pedantic", "-Wvla", "-Wall", "-Wextra", "-Werror"]
+
+
+@pytest.mark.parametrize("block", BLOCKS)
+def test_the_sources_are_plain_c99_that_msvc_and_macos_compilers_take(janus, tmp_path, block, fmi):
+    """What MSVC and Apple's clang need beyond Linux: checked here with gcc's strict ISO mode."""
+    src = tmp_path / "src"
+    with zipfile.ZipFile(janus.path(block, fmi)) as z:
+        z.extractall(src, [n for n in z.namelist() if n.startswith("sources/")])
+        listing = z.read("modelDescription.xml" if fmi == 2 else "sources/buildDescription.xml").decode()
+    files = re.findall(r'<(?:File|SourceFile) name="([^"]+)"', listing)
+    assert files
+    r = subprocess.run(["cc", *STRICT, "-fsyntax-only", "-I", str(src / "sources"), "-I",
+                        str(fmi_headers()), *[str(src / "sources" / f) for f in files]],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
 
 
 def test_validate_reports_each_platform_and_refuses_a_wrong_binary(cross, tmp_path, capsys):

@@ -49,7 +49,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     tmp.emit = emit2;
     if (functions) {
         tmp.env = functions->componentEnvironment;
-        tmp.logger = (void *)functions->logger;
+        tmp.logger = (Logger)functions->logger;
     }
     if (!functions || !functions->logger) {
         /* FMI 2 requires a logger; without one we could not tell anybody anything */

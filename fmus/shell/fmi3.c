@@ -55,7 +55,7 @@ static fmi3Instance instantiate(fmi3String instanceName, fmi3String instantiatio
     /* FMI 3 resourcePath is a plain path, already decoded */
     return instance_new(instanceName, instantiationToken,
                         resourcePath && *resourcePath ? resourcePath : NULL, model_exchange, emit3,
-                        env, (void *)logMessage, loggingOn);
+                        env, (Logger)logMessage, loggingOn);
 }
 
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,

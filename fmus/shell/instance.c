@@ -19,7 +19,8 @@
 typedef struct {
     const void *handle;
     Emit emit;
-    void *env, *logger;
+    void *env;
+    Logger logger;
     char name[64];
 } Ghost;
 static Lock registry_lock = LOCK_INITIALIZER;
@@ -152,8 +153,15 @@ static void load_start_values(Instance *inst) {
     inst->dirty = 1;
 }
 
+/* strdup, which C99 does not have */
+static char *copy_string(const char *s) {
+    size_t n = strlen(s) + 1;
+    char *copy = malloc(n);
+    return copy ? memcpy(copy, s, n) : NULL;
+}
+
 Instance *instance_new(const char *name, const char *token, const char *resources,
-                       int model_exchange, Emit emit, void *env, void *logger, int logging_on) {
+                       int model_exchange, Emit emit, void *env, Logger logger, int logging_on) {
     Instance tmp = {0}; /* enough to log through before anything is allocated */
     tmp.name = (char *)(name ? name : "");
     tmp.emit = emit;
@@ -174,7 +182,7 @@ Instance *instance_new(const char *name, const char *token, const char *resource
         return NULL;
     }
     Instance *inst = calloc(1, sizeof *inst);
-    if (!inst || !(inst->name = strdup(name))) {
+    if (!inst || !(inst->name = copy_string(name))) {
         free(inst);
         instance_error(&tmp, "instantiate: out of memory");
         return NULL;
@@ -193,7 +201,7 @@ Instance *instance_new(const char *name, const char *token, const char *resource
     inst->block.log = block_log;
     inst->block.host = inst;
     if (resources) {
-        inst->resources = strdup(resources);
+        inst->resources = copy_string(resources);
         inst->block.resources = inst->resources;
         instance_log(inst, S_OK, "logEvents", "resources at \"%s\"", resources);
     }

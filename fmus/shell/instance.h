@@ -49,6 +49,9 @@ typedef enum { S_OK = 0, S_WARNING = 1, S_DISCARD = 2, S_ERROR = 3, S_FATAL = 4 
 enum { LOG_EVENTS = 1, LOG_WARNING = 2, LOG_ERROR = 4, LOG_CALLS = 8 };
 
 typedef struct Instance Instance;
+/* The importer's logger, of FMI 2's or FMI 3's type: ISO C converts function pointers only to
+ * function pointers, never through void * */
+typedef void (*Logger)(void);
 /* Hands one message to the importer's logger, in the form its FMI version wants. */
 typedef void (*Emit)(Instance *inst, Status status, const char *category, const char *message);
 
@@ -61,7 +64,7 @@ struct Instance {
     unsigned categories; /* LOG_* bits */
     Emit emit;
     void *env;    /* the importer's componentEnvironment / instanceEnvironment */
-    void *logger; /* the importer's logger function, cast back by emit */
+    Logger logger; /* the importer's logger function, cast back by emit */
     char *resources;
     int needs_init; /* a parameter changed: block_init again before computing */
     int dirty;      /* inputs or state changed: block_outputs before outputs are read */
@@ -74,7 +77,7 @@ struct Instance {
 /* name/token/resources as the importer gave them; resources already decoded to a path.
  * Returns NULL on failure, after logging why through emit. */
 Instance *instance_new(const char *name, const char *token, const char *resources,
-                       int model_exchange, Emit emit, void *env, void *logger, int logging_on);
+                       int model_exchange, Emit emit, void *env, Logger logger, int logging_on);
 void instance_free(void *handle, const char *function);
 
 /* Checks that handle is a live instance and the call is allowed in its state; logs the
