@@ -30,7 +30,7 @@ class Platform:
     toolchain: str   # CMake toolchain file in fmus/toolchains, for a cross build
     packages: str    # the Debian packages that bring the compiler
     runner: str      # "" for native, else what runs its programs here
-    runner_packages: str
+    runner_packages: str  # the Debian packages that bring the runner
 
     def folder(self, fmi_version: int) -> str:
         return self.fmi2 if fmi_version == 2 else self.fmi3
@@ -106,13 +106,13 @@ def runner(p: Platform) -> tuple[list[str] | None, str]:
     if p.runner == "qemu-aarch64":
         exe = shutil.which("qemu-aarch64")
         if not exe:
-            return None, "qemu-aarch64 not found (Debian: apt-get install qemu-user)"
+            return None, f"qemu-aarch64 not found (Debian: apt-get install {p.runner_packages})"
         if not (AARCH64_SYSROOT / "lib" / "ld-linux-aarch64.so.1").exists():
             return None, "no aarch64 C library in /usr/aarch64-linux-gnu (Debian: libc6-arm64-cross)"
         return [exe, "-L", str(AARCH64_SYSROOT)], ""
     if p.runner == "wine":
         exe = wine()
-        return ([exe], "") if exe else (None, "wine not found (Debian: apt-get install wine64)")
+        return ([exe], "") if exe else (None, f"wine not found (Debian: apt-get install {p.runner_packages})")
     return None, f"nothing here runs {p.name} programs"
 
 
