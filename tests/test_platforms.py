@@ -63,7 +63,7 @@ def machine_of(data: bytes) -> tuple[str, int]:
 @pytest.mark.parametrize("name", pf.PLATFORMS)
 def test_every_fmu_carries_the_binary_in_the_standards_folder(cross, name, fmi):
     p = need(name, run=False)
-    assert len(cross) == 18
+    assert len(cross) == 2 * len(BLOCKS)
     for block in BLOCKS:
         with zipfile.ZipFile(cross[f"{block}_fmi{fmi}.fmu"]) as z:
             entry = f"binaries/{FOLDERS[fmi][name]}/{block}{'.dll' if name == 'win64' else '.so'}"
@@ -112,7 +112,7 @@ def test_outputs_equal_the_native_ones_to_the_last_bit(cross, name, block, fmi):
 
 
 def test_the_libm_exemption_covers_only_the_blocks_that_call_it():
-    assert [b for b in BLOCKS if calls_transcendental(b)] == ["Plant", "RobotModel", "ControllerPIDFF"]
+    assert [b for b in BLOCKS if calls_transcendental(b)] == ["Plant", "RobotModel", "ControllerPIDFF", "ControllerModel"]
 
 
 def fmpy_rows(fmu: Path, steps: int) -> list[list[str]]:
