@@ -216,7 +216,7 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
 def check_physical(urdf: Path, root, base: str) -> None:
     """Refuse, before pinocchio reads it, a URDF that cannot be a rigid-body tree: a chain
     deeper than MAX_DEPTH links (pinocchio's recursive parser overflows the stack near 4000), a
-    mass that is not a positive finite number, an inertia that is not finite, positive
+    mass that is not a finite number of 0 or more, an inertia that is not finite, positive
     semi-definite and within the triangle inequality of its principal moments (I1 + I2 >= I3),
     a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)"""
     depth = _depth(root, base)
@@ -263,9 +263,8 @@ def _check_inertial(urdf: Path, link) -> None:
         except ValueError:
             raise RobotError(f"{urdf}: {what}: {key}={element.get(key)!r} is not a number") from None
     mass = number(inertial.find("mass"), "value")
-    if not (math.isfinite(mass) and mass > 0):
-        raise RobotError(f"{urdf}: {what}: mass {mass:g} kg is not a positive finite number "
-                         "(a link without mass has no <inertial>)")
+    if not (math.isfinite(mass) and mass >= 0):  # 0: a frame (ur5's ee_link), as pinocchio takes it
+        raise RobotError(f"{urdf}: {what}: mass {mass:g} kg is not a finite number of 0 or more")
     keys = ("ixx", "ixy", "ixz", "iyy", "iyz", "izz")
     i = {k: number(inertial.find("inertia"), k) for k in keys}
     bad = next((k for k in keys if not math.isfinite(i[k])), None)

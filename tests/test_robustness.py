@@ -361,9 +361,9 @@ def build_robot(urdf, capsys, tmp_path):
 
 
 @pytest.mark.parametrize("old, new, message", [
-    ('<mass value="1.0"/>', '<mass value="nan"/>', "link 'disc': mass nan kg is not a positive finite number"),
-    ('<mass value="1.0"/>', '<mass value="inf"/>', "link 'disc': mass inf kg is not a positive finite number"),
-    ('<mass value="1.0"/>', '<mass value="-1.0"/>', "link 'disc': mass -1 kg is not a positive finite number"),
+    ('<mass value="1.0"/>', '<mass value="nan"/>', "link 'disc': mass nan kg is not a finite number of 0 or more"),
+    ('<mass value="1.0"/>', '<mass value="inf"/>', "link 'disc': mass inf kg is not a finite number of 0 or more"),
+    ('<mass value="1.0"/>', '<mass value="-1.0"/>', "link 'disc': mass -1 kg is not a finite number of 0 or more"),
     ('ixx="0.002"', 'ixx="nan"', "link 'disc': inertia ixx = nan is not a finite number"),
     ('ixx="0.002"', 'ixx="-0.002"', "link 'disc': its inertia is not positive semi-definite"),
     ('izz="0.004"', 'izz="0.005"', "link 'disc': its inertia's principal moments 0.002, 0.002, 0.005 break the "
@@ -372,11 +372,28 @@ def build_robot(urdf, capsys, tmp_path):
     ('<axis xyz="0 0 1"/>', '<axis xyz="0 nan 1"/>', "joint 'axis': axis (0, nan, 1) is not a direction"),
 ])
 def test_a_urdf_that_cannot_be_physical_is_refused_at_build(tmp_path, capsys, old, new, message):
-    """Rigid-body inertia (mass m > 0, principal moments I1, I2, I3 >= 0 with I1 + I2 >= I3 for
+    """Rigid-body inertia (mass m >= 0, principal moments I1, I2, I3 >= 0 with I1 + I2 >= I3 for
     every order): what the parser would otherwise take, or make massless without a word."""
     code, err = build_robot(robot_copy(tmp_path, old, new), capsys, tmp_path)
     assert code == 2 and len(err.splitlines()) == 1 and message in err, err
     assert not (tmp_path / "fmus").exists() or not any((tmp_path / "fmus").iterdir())
+
+
+def test_a_massless_link_as_public_robots_have_builds_as_pinocchio_takes_it(tmp_path, capsys):
+    """ur5's ee_link, panda's link8, kinova's base: <inertial> with mass 0 on a fixed joint
+    (a frame). pinocchio loads it; so does the build, with the same mass matrix."""
+    import pinocchio as pin
+    urdf = robot_copy(tmp_path, "</robot>", """  <joint name="tool" type="fixed">
+    <parent link="disc"/><child link="tool0"/><origin xyz="0.1 0 0"/>
+  </joint>
+  <link name="tool0">
+    <inertial><mass value="0"/><inertia ixx="0" ixy="0" ixz="0" iyy="0" iyz="0" izz="0"/></inertial>
+  </link>
+</robot>""")
+    code, err = build_robot(urdf, capsys, tmp_path)
+    assert code == 0, err
+    model = pin.buildModelFromUrdf(str(urdf))
+    assert model.nq == 1 and model.inertias[1].mass == 1.0
 
 
 @pytest.mark.parametrize("old, new, message", [
