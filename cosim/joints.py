@@ -47,7 +47,7 @@ def wiring(components: dict[str, Component], connections, generator: str = "gene
                       if inp == f"Position[{i}]" and out == "Position"), None)
         src, out = feeds.get((joint, "DisplacementSensor"), (None, ""))
         e = re.fullmatch(r"encoder\[(\d+)\]", out)
-        if e and f"PosMin[{e.group(1)}]" in components[src].ports:
+        if e and (f"PosMin[{e.group(1)}]" in components[src].ports or hasattr(components[src], "joint_limits")):
             found.append(Wiring(i, joint, src, int(e.group(1))))
     return found
 
@@ -61,8 +61,11 @@ def _targets(gen: Component) -> list[int]:
 
 
 def limits(components: dict[str, Component], d: Wiring) -> tuple[float, float] | None:
-    """(lower, upper) of the Plant joint a target drives, None without end stops."""
+    """(lower, upper) of the Plant joint a target drives, None without end stops (a component
+    in the Plant's place without its parameters, the HIL gateway, says them: joint_limits)."""
     plant = components[d.plant]
+    if hasattr(plant, "joint_limits"):
+        return plant.joint_limits(d.m)
     if not value(plant, f"HasStops[{d.m}]"):
         return None
     return float(value(plant, f"PosMin[{d.m}]")), float(value(plant, f"PosMax[{d.m}]"))

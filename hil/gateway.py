@@ -259,6 +259,12 @@ class Gateway(Component):
         self._codec, self._bits = 0.0, 0
         self._stale = True
 
+    def joint_limits(self, m: int) -> tuple[float, float] | None:
+        """(lower, upper) of joint m (1-based), the URDF's end stops as the Plant has them;
+        None for a joint without (what moveTo targets are checked against)."""
+        lo, hi = self.stops[m - 1]
+        return None if math.isinf(lo) and math.isinf(hi) else (lo, hi)
+
     def terminate(self) -> None:
         if self.bus is None:
             return

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from cosim import master, scenario, system
-from cosim.component import Component
+from cosim.component import Component, ConfigurationError
 from cosim.fmu import FMU
 from cosim.results import Results
 import hil
@@ -936,3 +936,22 @@ def test_hil_timing_is_written_from_per_cycle_series_that_stay_on_disk(tmp_path,
     assert np.allclose(data[:, 4], (100 + k % 7) / (1e6 * period) * 100, rtol=1e-6)
     assert np.array_equal(data[:, 5], k % 4) and np.array_equal(data[:, 6], k % 256)
     assert np.isnan(data[:, 7]).all()
+
+
+def test_a_move_beyond_the_robots_limits_is_refused_with_the_cards_as_with_the_plant(fmus):
+    """The gateway stands where the Plant FMU was: a moveTo outside the URDF's limits (pinocchio
+    reads them) is refused before the run, naming the joint, as `cosim run` refuses it (it
+    once drove pan into its stop at 24 V and exited 0)."""
+    import pinocchio as pin
+    from cosim.joints import check_move
+    model = pin.buildModelFromUrdf(str(JANUS / "janus.urdf"))
+    upper = float(model.upperPositionLimit[0])
+    spec = system.load(JANUS / "pid-hil.toml", fmus)
+    comps = system.instantiate(spec)
+    try:
+        check_move(comps, spec.connections, [0.9 * upper, 0.0])  # inside: no complaint
+        with pytest.raises(ConfigurationError, match=rf"outside its limits \[{-upper!r}, {upper!r}\]"):
+            check_move(comps, spec.connections, [upper + 4.0, 0.0])
+    finally:
+        for c in comps.values():
+            c.terminate()
