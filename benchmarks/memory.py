@@ -6,6 +6,7 @@ grows with the run; one that streams its rows to disk through a bounded buffer s
 
     python benchmarks/memory.py --fmus out/fmus                  # 60 s and 3600 s
     python benchmarks/memory.py --fmus out/fmus --minutes 1 10 60
+    python benchmarks/memory.py --fmus out/fmus --format parquet  # results.parquet instead
 
 Run it alone on the machine: it takes as long as the runs (an hour of 1 ms samples takes a few
 minutes here)."""
@@ -32,10 +33,11 @@ def system_at_1ms(fmus: Path, folder: Path) -> Path:
     return path
 
 
-def peak_rss_mib(system: Path, seconds: float, out: Path) -> float:
+def peak_rss_mib(system: Path, seconds: float, out: Path, fmt: str = "csv") -> float:
     """The peak RSS of one `cosim run` to `seconds`, in MiB."""
     proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(system), "--scenario",
-                             str(JANUS / "table2.toml"), "--stop-time", f"{seconds:g}", "--out", str(out)],
+                             str(JANUS / "table2.toml"), "--stop-time", f"{seconds:g}", "--out", str(out),
+                             "--format", fmt],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=out.parent)
     _, status, usage = os.wait4(proc.pid, 0)
     err = proc.stderr.read().decode()
@@ -48,6 +50,7 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--fmus", required=True, help="the folder of `cosim build --robot examples/janus/janus.urdf`")
     p.add_argument("--minutes", type=float, nargs="+", default=[1, 60], help="stop times (default 1 60)")
+    p.add_argument("--format", choices=["csv", "parquet"], default="csv", help="the results' format")
     args = p.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="cosim-memory-") as tmp:
         folder = Path(tmp)
@@ -56,7 +59,7 @@ def main(argv=None) -> int:
         print("| run | samples at 1 ms | peak RSS (MiB) | against the first |")
         print("| --- | --- | --- | --- |")
         for minutes in args.minutes:
-            peak = peak_rss_mib(system, minutes * 60, folder / f"run-{minutes:g}")
+            peak = peak_rss_mib(system, minutes * 60, folder / f"run-{minutes:g}", args.format)
             peaks.append(peak)
             print(f"| {minutes:g} min | {int(minutes * 60000) + 1} | {peak:.0f} | {peak / peaks[0]:.2f} |",
                   flush=True)
