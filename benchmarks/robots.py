@@ -64,7 +64,7 @@ def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move, dur
     components = system.instantiate(spec)
     sampler = master.Sampler(components, spec.connections, spec.period)
     stop = round(0.1 + duration + 1.0, 6)
-    sc = scenario.Scenario(None, stop, "generator", [scenario.Command(0.1, move, duration)])
+    sc = scenario.Scenario(None, stop, "generator", [scenario.Command(0.1, move, duration=duration)])
     record = list(dict.fromkeys(spec.desired + spec.measured + spec.signals))
     begin = time.process_time()
     try:
