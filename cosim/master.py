@@ -17,6 +17,7 @@ block, as masters that exchange values only between steps (FMPy's SSP simulation
 from __future__ import annotations
 
 import math
+import os
 import re
 import signal
 import sys
@@ -62,6 +63,13 @@ class StopRequests:
 
     @staticmethod
     def _note(signum, frame):
+        """The first signal is noted; one that comes while it is still pending (a component's
+        call that never returns holds the loop) ends the process at once, as it would have."""
+        if StopRequests.pending is not None:
+            os.write(2, f"cosim: a second {signal.Signals(signum).name}: stopping at once (the rows "
+                        "written so far are kept)\n".encode())
+            signal.signal(signum, signal.SIG_DFL)
+            os.kill(os.getpid(), signum)
         StopRequests.pending = signum
 
     def check(self):

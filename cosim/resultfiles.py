@@ -16,6 +16,10 @@ import numpy as np
 from .component import ComponentError
 
 FORMATS = ("csv", "parquet")
+# pyarrow's memory from malloc, for the whole process if pyarrow is not imported yet (its readers
+# take the C++ default pool, which only this sets): its default, mimalloc, keeps what a block
+# freed, and a long run's memory grew with it (+19 % from 1 to 10 minutes at 1 ms)
+os.environ.setdefault("ARROW_DEFAULT_MEMORY_POOL", "system")
 
 
 @dataclass
@@ -284,7 +288,6 @@ class ParquetFile:
     def __init__(self, path: str | Path, names: list[str], kinds: list[str] | None = None):
         import pyarrow as pa
         import pyarrow.parquet as pq
-        _system_pool()
         self.path, self.names, self.written, self.error = Path(path), list(names), 0, None
         self.end_time = 0.0
         kinds = kinds or ["Real"] * len(names)
@@ -335,14 +338,6 @@ def _room(path: Path) -> tuple[int | None, str]:
     return st.f_bavail * st.f_frsize, f"free in {path.parent}"
 
 
-def _system_pool() -> None:
-    """pyarrow's memory from malloc: its default pool (mimalloc) keeps what a block freed, and
-    a long run's memory would grow with it (+13 % from 1 to 10 minutes at 1 ms; +5 % so)."""
-    import pyarrow as pa
-    if pa.default_memory_pool().backend_name != "system":
-        pa.set_memory_pool(pa.system_memory_pool())
-
-
 def _parquet_names(path: Path) -> list[str]:
     import pyarrow.parquet as pq
     return pq.ParquetFile(str(path)).schema_arrow.names
@@ -350,7 +345,6 @@ def _parquet_names(path: Path) -> list[str]:
 
 def _parquet_rows(path: Path, names: list[str], size: int, count: int | None):
     import pyarrow.parquet as pq
-    _system_pool()
     left = math.inf if count is None else count
     # pre_buffer (pyarrow's default) reads the whole file first: a block at a time it is not
     for batch in pq.ParquetFile(str(path), pre_buffer=False).iter_batches(batch_size=size):

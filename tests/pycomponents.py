@@ -36,3 +36,20 @@ class Stamps(PythonComponent):
         import time
         super().step(t, h)
         self.stamps[int(round(t / h))] = time.monotonic()
+
+
+class Hang(PythonComponent):
+    """A step that never returns from t = at on (an FMU whose doStep hangs, as Roberts's does on
+    its default experiment): it leaves the file `marker` when it starts hanging."""
+
+    def __init__(self, name, at=0.5, marker=""):
+        super().__init__(name, [Port("u", "Real", "input", start=0.0)])
+        self.at, self.marker = at, marker
+
+    def step(self, t, h):
+        import time
+        super().step(t, h)
+        if t >= self.at:
+            open(self.marker, "w").close()
+            while True:
+                time.sleep(0.01)

@@ -82,6 +82,27 @@ def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, statu
     assert not unpack_dirs(proc.pid)
 
 
+def test_a_second_signal_ends_a_run_that_a_hung_component_holds(workdir):
+    """A component's step that never returns (an FMU's doStep) holds the loop, so the first
+    SIGTERM can only be noted: the second ends the process at once, with a line that says so
+    (it hung for good before), and what results.csv holds is whole rows."""
+    marker = workdir / "hanging"
+    with open(workdir / "pid.toml", "a") as f:
+        f.write(f'\n[components.hang]\npython = "pycomponents:Hang"\nparameters = {{ at = 2.0, marker = "{marker}" }}\n')
+    proc = start(workdir)
+    end = time.monotonic() + 60
+    while not marker.exists():
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+        time.sleep(0.05)
+    while proc.poll() is None:  # the first is noted (whenever the handler runs), a later one ends it
+        assert time.monotonic() < end + 60, "a second SIGTERM did not end the run"
+        proc.send_signal(signal.SIGTERM)
+        time.sleep(0.25)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGTERM and "cosim: a second SIGTERM: stopping at once" in err, err  # killed by it: 143 in a shell
+    Results.read_csv(workdir / "out" / "results.csv")  # whole rows only (those flushed before)
+
+
 def test_sigterm_leaves_a_parquet_run_readable_with_every_sample(workdir):
     """results.parquet has its footer written at the end: after SIGTERM pyarrow reads every
     sample the message counts, on the sampling grid."""
