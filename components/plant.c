@@ -270,7 +270,10 @@ static int newton_matrix(Block *b, Plant *p, const double *x, double dt) {
         memcpy(xt, x, sizeof xt);
         xt[c] += d;
         derivatives(b, p, xt, ft);
-        for (int r = 0; r < NX; r++) J[r * NX + c] = (ft[r] - f0[r]) / d;
+        for (int r = 0; r < NX; r++) {
+            J[r * NX + c] = (ft[r] - f0[r]) / d;
+            if (!isfinite(J[r * NX + c])) return p->newton_dt = 0, 0; /* a diverged iterate */
+        }
     }
     for (int i = 0; i < 3; i++)
         for (int j = 0; j < 3; j++)
@@ -307,7 +310,8 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         double norm = 0;
         for (int k = 0; k < m; k++) {
             Z[k] += G[k];
-            norm = fmax(norm, fabs(G[k]) / (NEWTON_TOL * (1.0 + fabs(x[k % NX]))));
+            const double e = fabs(G[k]) / (NEWTON_TOL * (1.0 + fabs(x[k % NX])));
+            if (!(e <= norm)) norm = e; /* not fmax, which drops a NaN: a diverged iteration */
         }
         if (!isfinite(norm)) break;
         if (norm <= 1.0) {

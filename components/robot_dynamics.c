@@ -385,32 +385,26 @@ static void mass_matrix(RobotDynamics *rd, const double *q) {
     }
 }
 
-void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
-                        const double *T, int m, double *x) {
+/* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at q; 0 if A
+ * is singular. A over the one coordinate each body follows and the pairs of bodies on one
+ * branch (M is zero for the others): O(n depth), where the dense product was O(m^2 n) and made
+ * mimic joints cost far more than their count. */
+static int reduced_mass(RobotDynamics *rd, const double *q, const double *T, int m) {
     const int n = rd->n;
-    double *bias = rd->bias, *A = rd->A, *M = rd->M;
-    for (int j = 0; j < n; j++) rd->rhs[j] = 0;
-    rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
-    mass_matrix(rd, q);
-    /* A = T' M T (its lower triangle, all the Cholesky reads), x = T' (tau - bias), over the
-     * one coordinate each body follows and the pairs of bodies on one branch (M is zero for
-     * the others): O(n depth), where the dense product was O(m^2 n) and made mimic joints
-     * cost far more than their count */
+    double *A = rd->A, *M = rd->M;
     int *col = rd->col;
+    mass_matrix(rd, q);
     for (int i = 0; i < n; i++) {
         col[i] = -1;
         for (int r = 0; r < m && col[i] < 0; r++)
             if (T[i * m + r] != 0) col[i] = r;
     }
-    for (int r = 0; r < m; r++) {
-        x[r] = 0;
+    for (int r = 0; r < m; r++)
         for (int k = 0; k <= r; k++) A[r * m + k] = 0;
-    }
     for (int i = 0; i < n; i++) {
         const int r = col[i];
         if (r < 0) continue;
         const double t = T[i * m + r];
-        x[r] += t * (tau[i] - bias[i]);
         A[r * m + r] += t * t * M[i * n + i];
         for (int l = rd->body[i].parent; l >= 0; l = rd->body[l].parent) { /* (i, l) and (l, i) */
             const int k = col[l];
@@ -420,22 +414,21 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
             else A[(r > k ? r : k) * m + (r > k ? k : r)] += v;
         }
     }
-    /* Cholesky of the reduced (symmetric positive definite) mass matrix */
-    int ok = 1;
-    for (int r = 0; r < m && ok; r++) {
+    for (int r = 0; r < m; r++) /* Cholesky: the reduced mass matrix is positive definite */
         for (int k = 0; k <= r; k++) {
             double s = A[r * m + k];
             for (int l = 0; l < k; l++) s -= A[r * m + l] * A[k * m + l];
             if (k < r) A[r * m + k] = s / A[k * m + k];
             else if (s > 0) A[r * m + r] = sqrt(s);
-            else ok = 0;
+            else return 0;
         }
-    }
-    if (!ok) { /* NaN: singular, the shell says so */
-        for (int r = 0; r < m; r++) x[r] = NAN;
-        return;
-    }
-    for (int r = 0; r < m; r++) { /* L y = b, then L^T x = y */
+    return 1;
+}
+
+/* x := A^-1 x by the Cholesky factor in rd->A: L y = x, then L^T x = y */
+static void reduced_solve(const RobotDynamics *rd, int m, double *x) {
+    const double *A = rd->A;
+    for (int r = 0; r < m; r++) {
         for (int l = 0; l < r; l++) x[r] -= A[r * m + l] * x[l];
         x[r] /= A[r * m + r];
     }
@@ -443,6 +436,33 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
         for (int l = r + 1; l < m; l++) x[r] -= A[l * m + r] * x[l];
         x[r] /= A[r * m + r];
     }
+}
+
+void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
+                        const double *T, int m, double *x) {
+    const int n = rd->n;
+    double *bias = rd->bias;
+    for (int j = 0; j < n; j++) rd->rhs[j] = 0;
+    rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
+    if (!reduced_mass(rd, q, T, m)) { /* NaN: singular, the shell says so */
+        for (int r = 0; r < m; r++) x[r] = NAN;
+        return;
+    }
+    for (int r = 0; r < m; r++) x[r] = 0;
+    for (int i = 0; i < n; i++) /* x = T' (tau - bias) */
+        if (rd->col[i] >= 0) x[rd->col[i]] += T[i * m + rd->col[i]] * (tau[i] - bias[i]);
+    reduced_solve(rd, m, x);
+}
+
+int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T, int m,
+                            double *inverse) {
+    if (!reduced_mass(rd, q, T, m)) return 0;
+    for (int c = 0; c < m; c++) { /* column c of A^-1, kept row-major (A^-1 is symmetric) */
+        double *x = inverse + (size_t)c * (size_t)m;
+        for (int r = 0; r < m; r++) x[r] = r == c;
+        reduced_solve(rd, m, x);
+    }
+    return 1;
 }
 
 void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, const double *tau,

@@ -35,6 +35,10 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
  * row of T has at most one nonzero (a body follows one coordinate). NaN if T' M T is singular. */
 void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                         const double *T, int m, double *xdd);
+/* (T' M(q) T)^-1 into inverse (m x m, row-major): how the coordinates of rd_forward_coupled
+ * accelerate under a generalized force on them. Returns 0 if T' M T is singular. */
+int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T, int m,
+                            double *inverse);
 /* Inverse dynamics (RNEA): tau = M(q) qdd + C(q,qd) qd + g(q). */
 void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
                 double *tau);

@@ -7,6 +7,7 @@ import ctypes
 import fmpy
 import numpy as np
 import pinocchio as pin
+from scipy.integrate import solve_ivp
 
 
 def configuration(model, q):
@@ -136,3 +137,90 @@ class ModelExchange:
     def close(self):
         self.fmu.terminate()
         self.fmu.freeInstance()
+
+
+class FallingChain:
+    """The Plant's equations with every power stage off (no current: the joint torque is the
+    end stops' alone), integrated by scipy's solve_ivp on pinocchio's ABA with each end stop's
+    entry and exit, and the instant its damper would start to pull, located as events: between
+    events every stop's branch is fixed, so the right-hand side is smooth and DOP853 at rtol
+    1e-12 is exact to its tolerance where fixed substeps across a contact are not."""
+
+    def __init__(self, ode: PlantODE):
+        self.ode = ode
+        lim = ode.robot.limits
+        self.k, self.c = np.array(lim["StopStiffness"]), np.array(lim["StopDamping"])
+        self.hi, self.lo = np.array(lim["PosMax"]), np.array(lim["PosMin"])
+        self.on = np.array(lim["HasStops"], dtype=bool)
+
+    def _push(self, x):
+        """Per joint the spring-damper of the stop it is beyond (0 between the stops)."""
+        n = self.ode.n
+        q, qd = x[:n], x[n:2 * n]
+        edge = np.where(q > self.hi, self.hi, self.lo)
+        return -self.k * (q - edge) - self.c * qd
+
+    def _branch(self, x, dx):
+        """Per joint: 0 free, +1 pushed by the upper stop, -1 by the lower (the side a point a
+        moment later is on, so that a segment that starts on an event surface takes the right one)."""
+        n = self.ode.n
+        ahead = x + 1e-9 * dx
+        q, push = ahead[:n], self._push(ahead)
+        return np.where(self.on & (q > self.hi) & (push < 0), 1, 0) + np.where(self.on & (q < self.lo) & (push > 0), -1, 0)
+
+    def _f(self, x, branch):
+        n, ode = self.ode.n, self.ode
+        q, qd = x[:n], x[n:2 * n]
+        tau = np.where(branch == 1, -self.k * (q - self.hi) - self.c * qd,
+                       np.where(branch == -1, -self.k * (q - self.lo) - self.c * qd, 0.0))
+        qdd = pin.aba(ode.model, ode.data, ode.configuration(q), qd, tau)
+        return np.concatenate([qd, qdd])
+
+    def _events(self, x, dx, branch):
+        """The surfaces where a stop's torque changes its formula, each counted in the one
+        direction that leaves the current branch (so the crossing a segment starts on is not
+        found again): a joint's entry into or exit from a stop, and the damper starting or
+        ceasing to pull (where the torque is clamped to 0)."""
+        n, out = self.ode.n, []
+        q = (x + 1e-9 * dx)[:n]
+        for j in np.flatnonzero(self.on):
+            def g(t, y, j=j, e=self.hi[j]):
+                return y[j] - e
+
+            def h(t, y, j=j, e=self.lo[j]):
+                return y[j] - e
+            if q[j] > self.hi[j]:
+                g.direction, edge, sign = -1, self.hi[j], (1 if branch[j] else -1)
+                out += [g]
+            elif q[j] < self.lo[j]:
+                h.direction, edge, sign = 1, self.lo[j], (-1 if branch[j] else 1)
+                out += [h]
+            else:
+                g.direction, h.direction, edge = 1, -1, None
+                out += [g, h]
+            if edge is not None:
+                def push(t, y, j=j, e=edge):
+                    return -self.k[j] * (y[j] - e) - self.c[j] * y[n + j]
+                push.direction = sign
+                out.append(push)
+        for e in out:
+            e.terminal = True
+        return out
+
+    def solve(self, q0, times):
+        """q at each of the increasing times from rest at q0; and the number of events."""
+        n = self.ode.n
+        x, t, out, events = np.concatenate([q0, np.zeros(n)]), 0.0, [], 0
+        times = list(times)
+        while times:
+            dx = self._f(x, self._branch(x, self._f(x, np.zeros(n, int))))
+            branch = self._branch(x, dx)
+            sol = solve_ivp(lambda s, y: self._f(y, branch), (t, times[-1]), x, method="DOP853",
+                            rtol=1e-12, atol=1e-12, events=self._events(x, dx, branch), dense_output=True)
+            end = sol.t[-1]
+            while times and times[0] <= end:
+                out.append(sol.sol(times.pop(0))[:n])
+            if sol.status == 1:
+                events += 1
+            x, t = sol.y[:, -1], end
+        return np.array(out), events

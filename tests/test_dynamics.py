@@ -21,6 +21,7 @@ def rd(tmp_path_factory):
     lib.rd_create.restype = C.c_void_p
     for f in ("rd_free", "rd_forward", "rd_inverse", "rd_forward_locked"):
         getattr(lib, f).restype = None
+    lib.rd_reduced_mass_inverse.restype = C.c_int
     return lib
 
 
@@ -87,6 +88,37 @@ def test_matches_pinocchio_on_random_trees(rd):
             expected = np.zeros(n)
             expected[free] = np.linalg.solve(M[np.ix_(free, free)], (tau - bias)[free])
             assert np.linalg.norm(np.array(out) - expected) <= 1e-11 * max(1.0, np.linalg.norm(expected))
+        rd.rd_free(handle)
+
+
+def test_reduced_mass_inverse_matches_pinocchio(rd):
+    """(T' M T)^-1, the accelerations' derivative by the torques that the Plant's Newton
+    matrix takes, against the inverse of pinocchio's mass matrix (M by columns of RNEA), for
+    the identity, the free joints' columns (locked joints) and a mimic-like coupling."""
+    rng = np.random.default_rng(11)
+    for _ in range(30):
+        n = int(rng.integers(1, 8))
+        model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
+        data = model.createData()
+        error = C.create_string_buffer(256)
+        handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
+                                         _array(axis), _array(origin), _array(inertia),
+                                         _array(armature), _array(gravity), error, 256))
+        q = rng.uniform(-2, 2, n)
+        M = np.column_stack([pin.rnea(model, data, q, np.zeros(n), e) - pin.rnea(model, data, q, np.zeros(n), np.zeros(n))
+                             for e in np.eye(n)])
+        free = np.flatnonzero(rng.random(n) < 0.7)
+        follow = np.eye(n)  # a coupling with a nonunit multiplier
+        if n > 1:
+            follow[:, 1] *= -0.5  # body 1 at half speed, the other way
+        for T in (np.eye(n), np.eye(n)[:, free], follow):
+            m = T.shape[1]
+            if m == 0:
+                continue
+            out = (C.c_double * (m * m))()
+            assert rd.rd_reduced_mass_inverse(handle, _array(q), _array(list(T.ravel())), m, out) == 1
+            expected = np.linalg.inv(T.T @ M @ T)
+            assert np.linalg.norm(np.array(out).reshape(m, m) - expected) <= 1e-11 * np.linalg.norm(expected)
         rd.rd_free(handle)
 
 

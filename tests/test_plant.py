@@ -7,7 +7,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from cosim.fmu import FMU
-from plant_model import ModelExchange, PlantODE
+from plant_model import FallingChain, ModelExchange, PlantODE
 
 H = 0.01
 
@@ -178,3 +178,52 @@ def test_plant_rejects_bad_drive_data(janus, fmi):
     p = FMU(janus.path("Plant", fmi)).instantiate("plant", {"R[2]": -1.0})
     with pytest.raises(ComponentError, match=r"R\[2\] is out of range"):
         p.initialize(0.0, H)
+
+
+def chain_urdf(path, n):
+    """A planar chain of n links 0.1 m apart, each joint inside stops at +-1.5 rad, every link
+    with an offset centre of mass and products of inertia."""
+    inertial = ('<inertial><origin xyz="0.05 0.01 0.005"/><mass value="1"/><inertia ixx="0.004" ixy="0.0002" '
+                'ixz="0" iyy="0.005" iyz="0.0001" izz="0.003"/></inertial>')
+    links = "".join(f'<link name="l{k}">{inertial}</link>' for k in range(n))
+    joints = "".join(f'<joint name="j{k}" type="revolute"><parent link="{"world" if k == 0 else f"l{k - 1}"}"/>'
+                     f'<child link="l{k}"/><origin xyz="{0.1 if k else 0} 0 0"/><axis xyz="0 1 0"/>'
+                     '<limit lower="-1.5" upper="1.5" effort="20" velocity="3"/></joint>' for k in range(n))
+    path.write_text(f'<?xml version="1.0"?><robot name="chain{n}"><link name="world"/>{links}{joints}</robot>')
+    return path
+
+
+@pytest.fixture(scope="module")
+def chain12(tmp_path_factory):
+    from cosim import build, robot
+    tmp = tmp_path_factory.mktemp("chain12")
+    r = robot.load(chain_urdf(tmp / "chain12.urdf", 12), generic=True)
+    return r, build.build([build.Request("Plant", r.n, r.starts("Plant"))], tmp, (2,))[0]
+
+
+def falling(chain, seconds):
+    """The chain falling from horizontal with its power stages off: the Plant's q after each
+    step, and the reference's (every stop contact located as an event)."""
+    r, path = chain
+    n = r.n
+    p = FMU(path).instantiate("chain", {f"enable[{j}]": False for j in range(1, n + 1)})
+    p.initialize(0.0, H)
+    get = p.reader([f"q[{j}]" for j in range(1, n + 1)])
+    got = []
+    for k in range(round(seconds / H)):
+        p.step(k * H, H)
+        got.append(get())
+    p.terminate()
+    times = np.arange(1, round(seconds / H) + 1) * H
+    want, events = FallingChain(PlantODE(r)).solve(np.zeros(n), times)
+    return np.array(got), want, events
+
+
+def test_a_falling_chain_runs_through_its_stops(chain12):
+    """A diverged Newton iteration (a NaN in the stage values) counted as converged once: the
+    12-link chain stopped at its first contact (0.88 s) with q[1] NaN. Every iterate is now
+    checked, NaN included, and the substep halved where Newton diverges."""
+    got, want, events = falling(chain12, 1.5)
+    assert events >= 5  # it fell into its stops
+    assert np.all(np.isfinite(got))
+    assert np.max(np.abs(got - want)) <= 5e-3
