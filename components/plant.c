@@ -28,15 +28,26 @@
 #define NX (3 * NJ)
 
 typedef struct {
+    double re, im;
+} Cx;
+
+typedef struct {
     RobotDynamics *rd;
     Coupling coupling; /* mimic joints: the bodies that follow the actuated joints */
     int locked[NJ];
     int any_locked;
-    double jacobian[NX * NX];
-    double newton[9 * NX * NX]; /* I - dt (A (x) J), factorized */
-    int pivots[3 * NX];
-    double newton_dt; /* the substep W was factorized for, 0: none */
-    unsigned switches; /* enable/brake pattern W was made with */
+    /* the Jacobian: the accelerations' by q, qd and the currents, the electrical rates */
+    double jq[NJ * NJ], jqd[NJ * NJ], ji[NJ * NJ], response[NJ * NJ];
+    double emf_rate[NJ], current_rate[NJ];
+    int jacobian_ok;
+    /* Radau IIA's A^-1 = T Lambda T^-1 (Lambda: a real eigenvalue, a complex pair), and the
+     * two stage systems for the substep factor_dt (0: none) */
+    double T[9], Ti[9], Lambda[9], eig[3];
+    Cx sigma_real, sigma_complex, lu_real[NJ * NJ], lu_complex[NJ * NJ];
+    int piv_real[NJ], piv_complex[NJ];
+    double factor_dt;
+    unsigned switches; /* enable/brake pattern the Jacobian was made with */
+    double accelerations, jacobians, factorizations, iterations; /* the solver's work, counted */
 } Plant;
 
 /* The actuated joints' accelerations with mimic joints (and locked joints) in the tree: the
@@ -75,6 +86,25 @@ static double end_stop(const Block *b, int j, double q, double qd) {
     return 0.0;
 }
 
+/* Joint j's torque: the motor's, friction, the end stops. */
+static double joint_torque(const Block *b, int j, double q, double qd, double cur) {
+    const double *r = b->r;
+    return motor_torque(b, j, cur) - r[V_Fv + j] * qd - r[V_Fc + j] * tanh(qd / r[V_FrictionVelocity]) +
+           end_stop(b, j, q, qd);
+}
+
+/* The accelerations under the joint torques: ABA, or the reduced dynamics with mimic or
+ * locked joints. */
+static void accelerations(Plant *p, const double *q, const double *qd, const double *tau, double *qdd) {
+    p->accelerations++;
+    if (p->coupling.mimic)
+        forward_coupled(p, q, qd, tau, qdd);
+    else if (p->any_locked)
+        rd_forward_locked(p->rd, q, qd, tau, p->locked, qdd);
+    else
+        rd_forward(p->rd, q, qd, tau, qdd);
+}
+
 static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
     const double *r = b->r;
     const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
@@ -87,16 +117,10 @@ static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
         dx[2 * NJ + j] = b->b[V_enable + j]
                              ? (v - r[V_R + j] * cur[j] - r[V_Kb + j] * G * qd[j]) / r[V_L + j]
                              : 0.0;
-        tau[j] = motor_torque(b, j, cur[j]) - r[V_Fv + j] * qd[j] -
-                 r[V_Fc + j] * tanh(qd[j] / r[V_FrictionVelocity]) + end_stop(b, j, q[j], qd[j]);
+        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j]);
         dx[j] = p->locked[j] ? 0.0 : qd[j];
     }
-    if (p->coupling.mimic)
-        forward_coupled(p, q, qd, tau, dx + NJ);
-    else if (p->any_locked)
-        rd_forward_locked(p->rd, q, qd, tau, p->locked, dx + NJ);
-    else
-        rd_forward(p->rd, q, qd, tau, dx + NJ);
+    accelerations(p, q, qd, tau, dx + NJ);
 }
 
 /* What the switches do at a step start or an event. Returns whether the state changed. */
@@ -128,6 +152,8 @@ static int32_t encoder_count(const Block *b, int j, double q) {
 static int crossed(double before, double after, double at) { return (before < at) != (after < at); }
 
 static int unit_sign(int32_t s) { return s == 1 || s == -1; } /* not abs(): INT32_MIN */
+
+static void radau_transformation(Plant *p);
 
 BlockStatus block_init(Block *b) {
     const double *r = b->r;
@@ -161,6 +187,7 @@ BlockStatus block_init(Block *b) {
         return BLOCK_ERROR;
     }
     b->state = p;
+    radau_transformation(p);
     for (int j = 0; j < NJ; j++) {
         b->r[V_q + j] = b->r[V_q_sampled + j] = r[V_InitialPos + j];
         b->r[V_qd + j] = 0.0;
@@ -222,97 +249,303 @@ static const double RA[3][3] = {
 #define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
 #define MAX_SUBSTEPS 100000 /* per communication step: about a second of CPU */
 
+/* Complex numbers as pairs (Cx): C99's complex type is optional (MSVC has none). */
+static Cx cx(double re, double im) { Cx z = {re, im}; return z; }
+static Cx cx_mul(Cx a, Cx b) { return cx(a.re * b.re - a.im * b.im, a.re * b.im + a.im * b.re); }
+static Cx cx_div(Cx a, Cx b) {
+    const double d = b.re * b.re + b.im * b.im;
+    return cx((a.re * b.re + a.im * b.im) / d, (a.im * b.re - a.re * b.im) / d);
+}
+static Cx cx_sub(Cx a, Cx b) { return cx(a.re - b.re, a.im - b.im); }
+static double cx_abs1(Cx a) { return fabs(a.re) + fabs(a.im); }
+
 /* LU with partial pivoting of the m x m matrix a (row-major), in place; 0 if singular */
-static int lu(double *a, int *piv, int m) {
+static int lu(Cx *a, int *piv, int m) {
     for (int k = 0; k < m; k++) {
         int p = k;
         for (int r = k + 1; r < m; r++)
-            if (fabs(a[r * m + k]) > fabs(a[p * m + k])) p = r;
+            if (cx_abs1(a[r * m + k]) > cx_abs1(a[p * m + k])) p = r;
         piv[k] = p;
-        if (a[p * m + k] == 0.0) return 0;
+        if (!(cx_abs1(a[p * m + k]) > 0)) return 0; /* zero, or NaN */
         if (p != k)
             for (int c = 0; c < m; c++) {
-                const double t = a[k * m + c];
+                const Cx t = a[k * m + c];
                 a[k * m + c] = a[p * m + c];
                 a[p * m + c] = t;
             }
         for (int r = k + 1; r < m; r++) {
-            const double f = a[r * m + k] /= a[k * m + k];
-            if (f != 0.0)
-                for (int c = k + 1; c < m; c++) a[r * m + c] -= f * a[k * m + c];
+            const Cx f = a[r * m + k] = cx_div(a[r * m + k], a[k * m + k]);
+            if (f.re != 0.0 || f.im != 0.0)
+                for (int c = k + 1; c < m; c++) {
+                    const Cx t = cx_mul(f, a[k * m + c]);
+                    a[r * m + c].re -= t.re;
+                    a[r * m + c].im -= t.im;
+                }
         }
     }
     return 1;
 }
 
-static void lu_solve(const double *a, const int *piv, int m, double *x) {
+static void lu_solve(const Cx *a, const int *piv, int m, Cx *x) {
     for (int k = 0; k < m; k++) { /* P x, then L and U */
-        const double t = x[piv[k]];
+        const Cx t = x[piv[k]];
         x[piv[k]] = x[k];
         x[k] = t;
     }
     for (int k = 0; k < m; k++)
-        for (int r = k + 1; r < m; r++) x[r] -= a[r * m + k] * x[k];
+        for (int r = k + 1; r < m; r++) {
+            const Cx t = cx_mul(a[r * m + k], x[k]);
+            x[r].re -= t.re;
+            x[r].im -= t.im;
+        }
     for (int k = m - 1; k >= 0; k--) {
-        for (int c = k + 1; c < m; c++) x[k] -= a[k * m + c] * x[c];
-        x[k] /= a[k * m + k];
+        for (int c = k + 1; c < m; c++) {
+            const Cx t = cx_mul(a[k * m + c], x[c]);
+            x[k].re -= t.re;
+            x[k].im -= t.im;
+        }
+        x[k] = cx_div(x[k], a[k * m + k]);
     }
 }
 
-/* J = df/dx at x by forward differences, then W = I - dt (A (x) J), factorized */
-static int newton_matrix(Block *b, Plant *p, const double *x, double dt) {
-    const int m = 3 * NX;
-    double f0[NX], xt[NX], ft[NX];
-    double *J = p->jacobian, *W = p->newton;
-    derivatives(b, p, x, f0);
-    for (int c = 0; c < NX; c++) {
-        const double d = 1e-7 * fmax(1.0, fabs(x[c]));
-        memcpy(xt, x, sizeof xt);
-        xt[c] += d;
-        derivatives(b, p, xt, ft);
-        for (int r = 0; r < NX; r++) {
-            J[r * NX + c] = (ft[r] - f0[r]) / d;
-            if (!isfinite(J[r * NX + c])) return p->newton_dt = 0, 0; /* a diverged iterate */
+/* The slopes of joint j's torque by its position, velocity and current: friction, stop and
+ * motor are per joint, so these are exact where finite differences would straddle a kink. */
+static void torque_slopes(const Block *b, int j, double q, double qd, double cur, double *dq,
+                          double *dqd, double *di) {
+    const double *r = b->r, vc = r[V_FrictionVelocity], th = tanh(qd / vc);
+    const double motor = r[V_GearRatio + j] * r[V_Kt + j] * cur, limit = r[V_EffortLimit + j];
+    *di = limit > 0 && fabs(motor) > limit ? 0.0 : r[V_GearRatio + j] * r[V_Kt + j];
+    *dqd = -r[V_Fv + j] - r[V_Fc + j] * (1 - th * th) / vc;
+    *dq = 0.0;
+    if (!b->b[V_HasStops + j]) return;
+    const double k = r[V_StopStiffness + j], d = r[V_StopDamping + j];
+    const double hi = r[V_PosMax + j], lo = r[V_PosMin + j];
+    if ((q > hi && -k * (q - hi) - d * qd < 0) || (q < lo && -k * (q - lo) - d * qd > 0)) {
+        *dq = -k;
+        *dqd -= d;
+    }
+}
+
+/* How the accelerations answer a torque at each joint: (T' M T)^-1 of the free coordinates
+ * (rd_forward_coupled's), zero for a locked joint; 0 if the mass matrix is singular. */
+static int torque_response(Plant *p, const double *q, double *out) {
+    const Coupling *c = &p->coupling;
+    double qb[N_BODIES], T[N_BODIES * NJ], A[NJ * NJ];
+    int free_joint[NJ], m = 0;
+    couple(c, q, 1, qb);
+    for (int j = 0; j < NJ; j++)
+        if (!p->locked[j]) free_joint[m++] = j;
+    memset(out, 0, sizeof(double) * NJ * NJ);
+    if (m == 0) return 1;
+    for (int i = 0; i < N_BODIES; i++)
+        for (int r = 0; r < m; r++) T[i * m + r] = c->T[i * NJ + free_joint[r]];
+    if (!rd_reduced_mass_inverse(p->rd, qb, T, m, A)) return 0;
+    for (int r = 0; r < m; r++)
+        for (int s = 0; s < m; s++) out[free_joint[r] * NJ + free_joint[s]] = A[r * m + s];
+    return 1;
+}
+
+/* The Jacobian of the dynamics at x by its structure: dq/dt = qd; the electrical equation
+ * per joint; the accelerations' slopes by q and qd at fixed torques by forward differences
+ * of the ABA (2N + 1 evaluations, not 3N + 1 over the whole state), and through the torques
+ * (friction, stops, motor) by the reduced inverse mass matrix, exactly. 0 if not finite. */
+static int jacobian(Block *b, Plant *p, const double *x) {
+    const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
+    double tau[NJ], qdd0[NJ], qdd[NJ], xt[NJ], dq[NJ], dqd[NJ], di[NJ], *Minv = p->response;
+    p->jacobians++;
+    p->jacobian_ok = 0;
+    for (int j = 0; j < NJ; j++) {
+        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j]);
+        torque_slopes(b, j, q[j], qd[j], cur[j], &dq[j], &dqd[j], &di[j]);
+        const int on = b->b[V_enable + j] != 0;
+        p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
+        p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
+    }
+    accelerations(p, q, qd, tau, qdd0);
+    for (int c = 0; c < NJ; c++)
+        for (int k = 0; k < 2; k++) { /* k = 0: by q[c], 1: by qd[c] */
+            double *J = k ? p->jqd : p->jq;
+            if (k && p->locked[c]) { /* held: its velocity stays 0 */
+                for (int r = 0; r < NJ; r++) J[r * NJ + c] = 0.0;
+                continue;
+            }
+            memcpy(xt, k ? qd : q, sizeof xt);
+            const double d = 1e-7 * fmax(1.0, fabs(xt[c]));
+            xt[c] += d;
+            accelerations(p, k ? q : xt, k ? xt : qd, tau, qdd);
+            for (int r = 0; r < NJ; r++) J[r * NJ + c] = (qdd[r] - qdd0[r]) / d;
+        }
+    if (!torque_response(p, q, Minv)) return 0;
+    for (int r = 0; r < NJ; r++)
+        for (int c = 0; c < NJ; c++) {
+            const double m = Minv[r * NJ + c];
+            p->jq[r * NJ + c] += m * dq[c];
+            if (!p->locked[c]) p->jqd[r * NJ + c] += m * dqd[c];
+            p->ji[r * NJ + c] = m * di[c];
+            if (!isfinite(p->jq[r * NJ + c]) || !isfinite(p->jqd[r * NJ + c]) || !isfinite(p->ji[r * NJ + c]))
+                return 0; /* a diverged iterate */
+        }
+    p->jacobian_ok = 1;
+    p->factor_dt = 0;
+    return 1;
+}
+
+/* S(sigma) = sigma I - J, reduced to the velocities: with u_q = (r_q + u_qd) / sigma and
+ * u_i = (r_i + e u_qd) / (sigma - c) (e, c the electrical rates) the system of a stage is
+ * (sigma I - Jqd - Jq / sigma - Ji e / (sigma - c)) u_qd = r_qd + Jq r_q / sigma + Ji r_i / (sigma - c):
+ * N x N where it was 3N x 3N, factorized in S. */
+static int factorize_stage(Plant *p, Cx sigma, Cx *S, int *piv) {
+    p->factorizations++;
+    const Cx inv = cx_div(cx(1, 0), sigma);
+    for (int c = 0; c < NJ; c++) {
+        const Cx e = cx_div(cx(p->emf_rate[c], 0), cx(sigma.re - p->current_rate[c], sigma.im));
+        const double free = !p->locked[c];
+        for (int r = 0; r < NJ; r++) {
+            const Cx a = cx_mul(cx(p->jq[r * NJ + c] * free, 0), inv), d = cx_mul(cx(p->ji[r * NJ + c], 0), e);
+            S[r * NJ + c] = cx((r == c) * sigma.re - p->jqd[r * NJ + c] - a.re - d.re,
+                               (r == c) * sigma.im - a.im - d.im);
         }
     }
+    return lu(S, piv, NJ);
+}
+
+/* u := (sigma I - J)^-1 u for a stage vector u (q, qd, current), by S's factors */
+static void solve_stage(const Plant *p, Cx sigma, const Cx *S, const int *piv, Cx *u) {
+    Cx rq[NJ], ri[NJ], y[NJ];
+    for (int j = 0; j < NJ; j++) {
+        rq[j] = cx_div(u[j], sigma);
+        ri[j] = cx_div(u[2 * NJ + j], cx(sigma.re - p->current_rate[j], sigma.im));
+    }
+    for (int r = 0; r < NJ; r++) {
+        Cx v = u[NJ + r];
+        for (int c = 0; c < NJ; c++) {
+            const double a = p->jq[r * NJ + c], d = p->ji[r * NJ + c];
+            v.re += a * rq[c].re + d * ri[c].re;
+            v.im += a * rq[c].im + d * ri[c].im;
+        }
+        y[r] = v;
+    }
+    lu_solve(S, piv, NJ, y);
+    for (int j = 0; j < NJ; j++) {
+        const Cx vq = cx_div(y[j], sigma), vi = cx_mul(cx(p->emf_rate[j], 0), cx_div(y[j], cx(sigma.re - p->current_rate[j], sigma.im)));
+        u[NJ + j] = y[j];
+        u[j] = p->locked[j] ? rq[j] : cx(rq[j].re + vq.re, rq[j].im + vq.im);
+        u[2 * NJ + j] = cx(ri[j].re + vi.re, ri[j].im + vi.im);
+    }
+}
+
+/* Both stage systems for the substep dt: the real eigenvalue's and the complex pair's */
+static int factorize(Plant *p, double dt) {
+    p->sigma_real = cx(p->eig[0] / dt, 0);
+    p->sigma_complex = cx(p->eig[1] / dt, -p->eig[2] / dt);
+    p->factor_dt = 0;
+    if (!factorize_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
+        !factorize_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex))
+        return 0;
+    p->factor_dt = dt;
+    return 1;
+}
+
+static void inverse3(const double *a, double *out) { /* by cofactors */
+    const double c0 = a[4] * a[8] - a[5] * a[7], c1 = a[5] * a[6] - a[3] * a[8], c2 = a[3] * a[7] - a[4] * a[6];
+    const double det = a[0] * c0 + a[1] * c1 + a[2] * c2;
+    const double m[9] = {c0, a[2] * a[7] - a[1] * a[8], a[1] * a[5] - a[2] * a[4],
+                         c1, a[0] * a[8] - a[2] * a[6], a[2] * a[3] - a[0] * a[5],
+                         c2, a[1] * a[6] - a[0] * a[7], a[0] * a[4] - a[1] * a[3]};
+    for (int k = 0; k < 9; k++) out[k] = m[k] / det;
+}
+
+static void mul3(const double *a, const double *b, double *c) {
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++)
-            for (int r = 0; r < NX; r++)
-                for (int c = 0; c < NX; c++)
-                    W[(i * NX + r) * m + j * NX + c] = (i == j && r == c) - dt * RA[i][j] * J[r * NX + c];
-    p->newton_dt = dt;
-    return lu(W, p->pivots, m);
+        for (int j = 0; j < 3; j++) c[3 * i + j] = a[3 * i] * b[j] + a[3 * i + 1] * b[3 + j] + a[3 * i + 2] * b[6 + j];
+}
+
+/* Hairer's transformation of the three stages: A^-1 = T Lambda T^-1 with Lambda's real
+ * eigenvalue gamma and complex pair alpha +- i beta, so that one real and one complex system
+ * replace the coupled 3-stage one. From A's characteristic polynomial and eigenvectors (the
+ * cross product of two rows of A^-1 - lambda I), so nothing is copied from a table. */
+static void radau_transformation(Plant *p) {
+    double A[9], Ai[9], AT[9];
+    for (int i = 0; i < 9; i++) A[i] = RA[i / 3][i % 3];
+    inverse3(A, Ai);
+    const double tr = Ai[0] + Ai[4] + Ai[8];
+    const double c2 = Ai[0] * Ai[4] - Ai[1] * Ai[3] + Ai[0] * Ai[8] - Ai[2] * Ai[6] + Ai[4] * Ai[8] - Ai[5] * Ai[7];
+    const double det = 1.0 / (A[0] * (A[4] * A[8] - A[5] * A[7]) - A[1] * (A[3] * A[8] - A[5] * A[6]) +
+                              A[2] * (A[3] * A[7] - A[4] * A[6]));
+    double g = tr; /* the real root of l^3 - tr l^2 + c2 l - det, by Newton from above */
+    for (int k = 0; k < 100; k++) g -= (((g - tr) * g + c2) * g - det) / ((3 * g - 2 * tr) * g + c2);
+    const double alpha = (tr - g) / 2, beta = sqrt(det / g - alpha * alpha);
+    double M[9];
+    for (int i = 0; i < 9; i++) M[i] = Ai[i] - (i % 4 == 0 ? g : 0.0);
+    p->T[0] = M[1] * M[5] - M[2] * M[4];
+    p->T[3] = M[2] * M[3] - M[0] * M[5];
+    p->T[6] = M[0] * M[4] - M[1] * M[3];
+    Cx m[6]; /* rows 0 and 1 of A^-1 - (alpha + i beta) I */
+    for (int i = 0; i < 6; i++) m[i] = cx(Ai[i] - (i % 4 == 0 ? alpha : 0.0), i % 4 == 0 ? -beta : 0.0);
+    const Cx v[3] = {cx_sub(cx_mul(m[1], m[5]), cx_mul(m[2], m[4])), cx_sub(cx_mul(m[2], m[3]), cx_mul(m[0], m[5])),
+                     cx_sub(cx_mul(m[0], m[4]), cx_mul(m[1], m[3]))};
+    for (int i = 0; i < 3; i++) {
+        p->T[3 * i + 1] = v[i].re;
+        p->T[3 * i + 2] = v[i].im;
+    }
+    inverse3(p->T, p->Ti);
+    mul3(Ai, p->T, AT);
+    mul3(p->Ti, AT, p->Lambda);
+    p->eig[0] = p->Lambda[0];
+    p->eig[1] = p->Lambda[4];
+    p->eig[2] = p->Lambda[5];
+}
+
+/* One Newton iteration in the transformed stages W = (T^-1 (x) I) Z: the residual
+ * T^-1 F(Z) - (Lambda W) / dt solved by the real and the complex system; returns the norm
+ * of the change of Z relative to the tolerance (NaN-aware: a NaN is not converged). */
+static double newton_iteration(Block *b, Plant *p, const double *x, double dt, double *Z, double *W) {
+    double xt[NX], F[3 * NX];
+    Cx u1[NX], u2[NX];
+    const double *Ti = p->Ti, *T = p->T, *L = p->Lambda;
+    p->iterations++;
+    for (int i = 0; i < 3; i++) {
+        for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[i * NX + k];
+        derivatives(b, p, xt, F + i * NX);
+    }
+    for (int k = 0; k < NX; k++) {
+        double r[3];
+        for (int i = 0; i < 3; i++)
+            r[i] = Ti[3 * i] * F[k] + Ti[3 * i + 1] * F[NX + k] + Ti[3 * i + 2] * F[2 * NX + k] -
+                   (L[3 * i] * W[k] + L[3 * i + 1] * W[NX + k] + L[3 * i + 2] * W[2 * NX + k]) / dt;
+        u1[k] = cx(r[0], 0);
+        u2[k] = cx(r[1], r[2]);
+    }
+    solve_stage(p, p->sigma_real, p->lu_real, p->piv_real, u1);
+    solve_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex, u2);
+    double norm = 0;
+    for (int k = 0; k < NX; k++) {
+        const double dW[3] = {u1[k].re, u2[k].re, u2[k].im};
+        for (int i = 0; i < 3; i++) {
+            W[i * NX + k] += dW[i];
+            const double dZ = T[3 * i] * dW[0] + T[3 * i + 1] * dW[1] + T[3 * i + 2] * dW[2];
+            Z[i * NX + k] += dZ;
+            const double e = fabs(dZ) / (NEWTON_TOL * (1.0 + fabs(x[k])));
+            if (!(e <= norm)) norm = e; /* not fmax, which drops a NaN: a diverged iteration */
+        }
+    }
+    return norm;
 }
 
 /* One substep x -> out of length dt: the collocation equations Z_i = dt sum_j a_ij f(x + Z_j)
- * by simplified Newton. The Jacobian is kept across substeps and steps, and recomputed when
- * the substep or a switch changed or the iteration converges slowly. */
+ * by simplified Newton. The Jacobian and the factorizations are kept across substeps and
+ * steps, the Jacobian recomputed when a switch changed or the iteration converges slowly,
+ * the factorizations when it or the substep changed. */
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out) {
-    const int m = 3 * NX;
-    double xt[NX], Z[3 * NX], F[3 * NX], G[3 * NX];
-    if (p->newton_dt != dt && !newton_matrix(b, p, x, dt)) {
+    double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
+    if ((!p->jacobian_ok && !jacobian(b, p, x)) || (p->factor_dt != dt && !factorize(p, dt))) {
         b->log(b, BLOCK_ERROR, "Plant: the Newton matrix is singular");
         return BLOCK_ERROR;
     }
-    memset(Z, 0, sizeof Z);
     int fresh = 0;
     double previous = INFINITY;
     for (int it = 0; it < MAX_NEWTON; it++) {
-        for (int i = 0; i < 3; i++) {
-            for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[i * NX + k];
-            derivatives(b, p, xt, F + i * NX);
-        }
-        for (int i = 0; i < 3; i++)
-            for (int k = 0; k < NX; k++)
-                G[i * NX + k] = -Z[i * NX + k] + dt * (RA[i][0] * F[k] + RA[i][1] * F[NX + k] +
-                                                       RA[i][2] * F[2 * NX + k]);
-        lu_solve(p->newton, p->pivots, m, G);
-        double norm = 0;
-        for (int k = 0; k < m; k++) {
-            Z[k] += G[k];
-            const double e = fabs(G[k]) / (NEWTON_TOL * (1.0 + fabs(x[k % NX])));
-            if (!(e <= norm)) norm = e; /* not fmax, which drops a NaN: a diverged iteration */
-        }
+        const double norm = newton_iteration(b, p, x, dt, Z, W);
         if (!isfinite(norm)) break;
         if (norm <= 1.0) {
             for (int k = 0; k < NX; k++) out[k] = x[k] + Z[2 * NX + k]; /* stiffly accurate */
@@ -320,12 +553,13 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         }
         if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes */
             for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k];
-            if (!newton_matrix(b, p, xt, dt)) break;
+            if (!jacobian(b, p, xt) || !factorize(p, dt)) break;
             fresh = 1;
         }
         previous = norm;
     }
-    return BLOCK_ERROR; /* the caller halves the substep */
+    p->jacobian_ok = 0; /* the caller halves the substep: from a Jacobian at its start */
+    return BLOCK_ERROR;
 }
 
 /* x -> y over dt by radau, halving the substep where Newton does not converge */
@@ -363,7 +597,7 @@ BlockStatus block_step(Block *b, double h) {
     for (int j = 0; j < NJ; j++) pattern = pattern * 31u + 2u * (b->b[V_enable + j] != 0) + p->locked[j];
     if (pattern != p->switches) { /* df/dx changes with them */
         p->switches = pattern;
-        p->newton_dt = 0;
+        p->jacobian_ok = 0;
     }
     const double substeps = ceil(h / b->r[V_max_substep] - 1e-9);
     if (!(substeps <= MAX_SUBSTEPS)) { /* a step that would run for hours, or overflow */
@@ -393,6 +627,11 @@ BlockStatus block_step(Block *b, double h) {
         memcpy(x, y, sizeof x);
     }
     store_state(b, x);
+    b->r[V_solver_accelerations] = p->accelerations;
+    b->r[V_solver_jacobians] = p->jacobians;
+    b->r[V_solver_factorizations] = p->factorizations;
+    b->r[V_solver_newton_size] = NJ;
+    b->r[V_solver_iterations] = p->iterations;
     for (int j = 0; j < NJ; j++) {
         b->i[V_encoder + j] = encoder_count(b, j, x[j]);
         b->b[V_index + j] = index[j];

@@ -227,3 +227,24 @@ def test_a_falling_chain_runs_through_its_stops(chain12):
     assert events >= 5  # it fell into its stops
     assert np.all(np.isfinite(got))
     assert np.max(np.abs(got - want)) <= 5e-3
+
+
+def test_the_solver_s_work_grows_linearly_with_the_joints(chain12):
+    """The work of the Radau IIA steps, counted (not timed): the linear systems of a Newton
+    iteration are of the state's size at most (Hairer's transformation of the 3 stages into a
+    real and a complex system: no 9N x 9N LU), a Jacobian costs fewer than the 3N + 1
+    forward-dynamics evaluations of finite differences over the whole state, and the
+    factorizations are kept across steps while Newton converges."""
+    r, path = chain12
+    n = r.n
+    p = FMU(path).instantiate("work", {f"enable[{j}]": False for j in range(1, n + 1)})
+    p.initialize(0.0, H)
+    steps = 150
+    for k in range(steps):
+        p.step(k * H, H)
+    acc, jac, lu, size, its = p.get("solver_accelerations", "solver_jacobians", "solver_factorizations",
+                                    "solver_newton_size", "solver_iterations")
+    p.terminate()
+    assert size <= 3 * n
+    assert jac >= 1 and (acc - 3 * its - steps) / jac <= 2 * n + 1
+    assert lu <= 2 * (jac + steps)  # not one per substep: 2 substeps per step
