@@ -1,25 +1,124 @@
-"""The Plant FMU of one URDF stepped alone (generic drives, the default start pose, no input),
-for an instruction counter: the Plant's cost without the rest of the loop, on a machine where
-wall-clock times mean little.
+"""The Plant's cost against the robot's size.
+
+One URDF's Plant FMU stepped alone (generic drives, the default start pose, no input), for an
+instruction counter: the Plant's cost without the rest of the loop, on a machine where
+wall-clock times mean little:
 
     python benchmarks/plant.py ROBOT.urdf OUT [SECONDS]       # builds OUT/Plant_fmi2.fmu once
     valgrind --tool=callgrind --collect-atstart=no --toggle-collect=fmi2DoStep \\
         python benchmarks/plant.py ROBOT.urdf OUT 0.3          # instructions of 31 steps
+
+The scaling table (issue 22): generated planar chains of N links (N = 2 .. 64 by default),
+each the PID system `cosim system` writes for it, a step of the reference moving every joint;
+microseconds per sample of the compiled cycle and of the monolithic C loop
+(benchmarks/monolithic.py) in the same run, medians over the repeats with their range, the
+host's CPU steal beside each row, and the solver's work per sample (forward-dynamics calls,
+LU factorizations, Newton iterations, the Newton system's order) from the Plant's counters:
+
+    python benchmarks/plant.py --scaling [--joints 2 4 8 16 24 32 48 64] [--samples 500] [--repeats 5]
+
+Run it on an otherwise idle machine; the growth t(64) / t(8) is printed (linear: 8).
 """
 from __future__ import annotations
 
+import argparse
+import statistics
 import sys
+import tempfile
+import time
 from pathlib import Path
 
-from cosim import build, master, robot
-from cosim.fmu import FMU
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from cosim import build, generate, master, robot, system  # noqa: E402
+from cosim.fmu import FMU  # noqa: E402
+from cosim.timing import cpu_times, steal_fraction  # noqa: E402
+import monolithic  # noqa: E402
+
+WORK = ("solver_accelerations", "solver_factorizations", "solver_iterations", "solver_newton_size")
 
 
-def main(argv=None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    if len(argv) not in (2, 3):
-        print(__doc__, file=sys.stderr)
-        return 2
+def chain_urdf(path: Path, n: int) -> Path:
+    """A chain of n links hanging 0.1 m apart on joints about y, inside stops at +-1.5 rad."""
+    inertial = ('<inertial><origin xyz="0.01 0.005 -0.05"/><mass value="1"/><inertia ixx="0.004" ixy="0.0002" '
+                'ixz="0" iyy="0.005" iyz="0.0001" izz="0.003"/></inertial>')
+    links = "".join(f'<link name="l{k}">{inertial}</link>' for k in range(n))
+    joints = "".join(f'<joint name="j{k}" type="revolute"><parent link="{"world" if k == 0 else f"l{k - 1}"}"/>'
+                     f'<child link="l{k}"/><origin xyz="0 0 {-0.1 if k else 0}"/><axis xyz="0 1 0"/>'
+                     '<limit lower="-1.5" upper="1.5" effort="20" velocity="3"/></joint>' for k in range(n))
+    path.write_text(f'<?xml version="1.0"?><robot name="chain{n}"><link name="world"/>{links}{joints}</robot>')
+    return path
+
+
+def chain_system(n: int, folder: Path):
+    """The PID system of an n-link chain, its FMUs built into folder, the reference stepped."""
+    r = robot.load(chain_urdf(folder / f"chain{n}.urdf", n), generic=True)
+    reqs = [build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
+    reqs += [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS]
+    build.build(reqs, folder / "fmus", (2,))
+    path = folder / "pid.toml"
+    path.write_text(generate.system_toml(r, "pid", fmu_dir=str(folder / "fmus")))
+    spec = system.load(path)
+    start = robot.start_pose(r)
+    spec.components["generator"].parameters.update(
+        {f"InitialPos[{i}]": q + 0.1 for i, q in enumerate(start, start=1)})
+    return spec
+
+
+def compiled_cycle(spec, samples: int) -> tuple[float, dict]:
+    """Microseconds per sample of the compiled cycle over samples more than a first one (its
+    fixed costs out), and the Plant's work per sample."""
+    comps = system.instantiate(spec)
+    try:
+        sampler = master.Sampler(comps, spec.connections, spec.period, native=True)
+        sampler.run(spec.period, [])
+        before = dict(zip(WORK, comps["plant"].get(*WORK)))
+        t = time.perf_counter()
+        sampler.run((samples + 1) * spec.period, [])
+        us = (time.perf_counter() - t) / samples * 1e6
+        after = dict(zip(WORK, comps["plant"].get(*WORK)))
+    finally:
+        for c in comps.values():
+            c.terminate()
+    work = {k: (after[k] - before[k]) / samples for k in WORK[:3]}
+    work[WORK[3]] = after[WORK[3]]
+    return us, work
+
+
+def scaling(joints, samples: int, repeats: int) -> None:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in joints:
+            folder = Path(tmp) / f"n{n}"
+            folder.mkdir()
+            spec = chain_system(n, folder)
+            program = monolithic.compile_program(spec, folder / "monolithic")
+            cycle, mono, steal = [], [], []
+            for _ in range(repeats):
+                cpu = cpu_times()
+                us, work = compiled_cycle(spec, samples)
+                cycle.append(us)
+                mono.append(monolithic.time_per_sample(program, samples))
+                steal.append(100 * (steal_fraction(cpu, cpu_times()) or 0.0))
+            rows.append((n, cycle, mono, max(steal), work))
+            print(f"N = {n}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
+    print(f"Generated chains, PID system, {samples} samples of 10 ms, {repeats} repeats "
+          "(medians, microseconds per sample, range in parentheses)")
+    print("| joints N | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
+          "| Newton its / sample | Newton order | host steal |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for n, cycle, mono, steal, w in rows:
+        c, m = statistics.median(cycle), statistics.median(mono)
+        print(f"| {n} | {c:.1f} ({min(cycle):.1f}..{max(cycle):.1f}) | {m:.1f} ({min(mono):.1f}..{max(mono):.1f}) "
+              f"| {c / m:.2f} | {w['solver_accelerations']:.1f} | {w['solver_factorizations']:.2f} "
+              f"| {w['solver_iterations']:.1f} | {w['solver_newton_size']:.0f} | {steal:.1f} % |")
+    med = {n: statistics.median(cycle) for n, cycle, *_ in rows}
+    if 8 in med and 64 in med:
+        print(f"t(64) / t(8) = {med[64] / med[8]:.1f} (linear: 8, the target: at most 12)")
+
+
+def single(argv) -> int:
     r = robot.load(argv[0], generic=True)
     out = Path(argv[1])
     if not (out / "Plant_fmi2.fmu").exists():
@@ -29,6 +128,23 @@ def main(argv=None) -> int:
         plant = FMU(out / "Plant_fmi2.fmu").instantiate("plant", start)
         master.Sampler({"plant": plant}, [], 0.01).run(float(argv[2]), [("plant", "q[1]")])
     return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--scaling"]:
+        p = argparse.ArgumentParser(description="the Plant's scaling table")
+        p.add_argument("--scaling", action="store_true")
+        p.add_argument("--joints", type=int, nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
+        p.add_argument("--samples", type=int, default=500)
+        p.add_argument("--repeats", type=int, default=5)
+        args = p.parse_args(argv)
+        scaling(args.joints, args.samples, args.repeats)
+        return 0
+    if len(argv) not in (2, 3):
+        print(__doc__, file=sys.stderr)
+        return 2
+    return single(argv)
 
 
 if __name__ == "__main__":
