@@ -587,6 +587,145 @@ static int near_reversal(const Block *b, const double *x, const double *y) {
     return 0;
 }
 
+#define MAX_CONTACTS 16 /* stop entries located per substep */
+#define EDGE 1e-12      /* how close before a stop its entry is located, relative */
+
+/* The cubic through g(0) = g0, g(1) = g1 with slopes d0, d1, at s */
+static double hermite(double g0, double d0, double g1, double d1, double s) {
+    const double s2 = s * s, s3 = s2 * s;
+    return (2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + s) * d0 + (-2 * s3 + 3 * s2) * g1 + (s3 - s2) * d1;
+}
+
+/* The earliest fraction s in (0, 1] of the substep x -> y (length dt) where a joint enters a
+ * stop, from the cubic through both ends' positions and velocities; 2 if none enters. The
+ * joint and the position just inside its stop (the target of the location) in *joint, *edge. */
+static double stop_entry(const Block *b, const double *x, const double *y, double dt, int *joint,
+                         double *edge) {
+    double first = 2.0;
+    for (int j = 0; j < NJ; j++) {
+        if (!b->b[V_HasStops + j]) continue;
+        const double hi = b->r[V_PosMax + j], lo = b->r[V_PosMin + j];
+        const double v0 = dt * x[NJ + j], v1 = dt * y[NJ + j];
+        for (int side = 0; side < 2; side++) { /* up into PosMax, down into PosMin */
+            const double e = side ? lo : hi, sign = side ? -1.0 : 1.0;
+            const double q0 = sign * (x[j] - e), q1 = sign * (y[j] - e);
+            if (q0 > -2 * EDGE * (1.0 + fabs(e))) continue; /* inside, or at the entry just located */
+            /* Hermite's cubic g(s) of q - e: the first sample inside, then bisection; a contact
+             * that begins and ends within the substep is found too */
+            double a = 0.0, c = 2.0;
+            for (int k = 1; k <= 16 && c > 1; k++)
+                if (hermite(q0, sign * v0, q1, sign * v1, k / 16.0) > 0) c = k / 16.0;
+            if (c > 1 || c >= first) continue;
+            a = c - 1 / 16.0;
+            for (int k = 0; k < 50; k++) {
+                const double s = (a + c) / 2;
+                if (hermite(q0, sign * v0, q1, sign * v1, s) > 0) c = s; else a = s;
+            }
+            first = c;
+            *joint = j;
+            /* just before the entry: a substep that ended inside would bend its collocation
+             * polynomial by the damper's force at its end, on a stretch that had none */
+            *edge = e - sign * EDGE * (1.0 + fabs(e));
+        }
+    }
+    return first;
+}
+
+/* Whether a joint is inside one of its stops at x */
+static int in_stop(const Block *b, const double *x) {
+    for (int j = 0; j < NJ; j++)
+        if (b->b[V_HasStops + j] && (x[j] > b->r[V_PosMax + j] || x[j] < b->r[V_PosMin + j])) return 1;
+    return 0;
+}
+
+/* Whether joint j's stop pushes at x (its damper clamped where it would pull), and by how
+ * much: the spring-damper's torque toward the free range, 0 outside the stop. */
+static double stop_push(const Block *b, int j, const double *x) {
+    const double e = x[j] > b->r[V_PosMax + j] ? b->r[V_PosMax + j] : b->r[V_PosMin + j];
+    return -b->r[V_StopStiffness + j] * (x[j] - e) - b->r[V_StopDamping + j] * x[NJ + j];
+}
+
+/* The joint whose damper's clamp switches (the torque's kink) between x and y inside a stop,
+ * -1 if none. */
+static int clamp_switch(const Block *b, const double *x, const double *y) {
+    for (int j = 0; j < NJ; j++) {
+        if (!b->b[V_HasStops + j]) continue;
+        const double hi = b->r[V_PosMax + j], lo = b->r[V_PosMin + j];
+        const int above = x[j] > hi && y[j] > hi, below = x[j] < lo && y[j] < lo;
+        if ((above || below) && (stop_push(b, j, x) > 0) != (stop_push(b, j, y) > 0)) return j;
+    }
+    return -1;
+}
+
+/* x -> y over dt in FINE substeps, each ending where a damper's clamp switches (found by the
+ * Illinois method on the push): the contact's spring is stiff, the clamp a kink. */
+static BlockStatus finely(Block *b, Plant *p, const double *x, double dt, double *y) {
+    double from[NX], at[NX];
+    memcpy(from, x, sizeof from);
+    for (int k = 0; k < FINE; k++) {
+        if (advance(b, p, from, dt / FINE, y, 0) != BLOCK_OK) return BLOCK_ERROR;
+        const int j = clamp_switch(b, from, y);
+        if (j >= 0) {
+            double t0 = 0, t1 = dt / FINE, g0 = stop_push(b, j, from), g1 = stop_push(b, j, y);
+            for (int it = 0; it < 40 && t1 - t0 > 1e-12 * dt; it++) {
+                const double t = t1 - g1 * (t1 - t0) / (g1 - g0);
+                if (advance(b, p, from, t, at, 0) != BLOCK_OK) return BLOCK_ERROR;
+                const double g = stop_push(b, j, at);
+                if ((g > 0) == (g1 > 0)) t1 = t, g1 = g, g0 /= 2; else t0 = t, g0 = g, g1 /= 2;
+            }
+            if (t0 > 0) { /* the switch, then the rest of this fine substep */
+                if (advance(b, p, from, t0, at, 0) != BLOCK_OK ||
+                    advance(b, p, at, dt / FINE - t0, y, 0) != BLOCK_OK)
+                    return BLOCK_ERROR;
+            }
+        }
+        memcpy(from, y, sizeof from);
+    }
+    return BLOCK_OK;
+}
+
+/* The instant in (0, left] after from where joint j reaches edge (the entry the cubic saw
+ * near t): Newton on q_j(t) = edge, safeguarded by bisection of the bracket it keeps; the
+ * state there in at. -1 if not found, -2 if a substep did not converge. */
+static double onset(Block *b, Plant *p, const double *from, double left, int j, double edge, double t,
+                 double *at) {
+    const double sign = edge > from[j] ? 1.0 : -1.0; /* toward the stop */
+    double before = 0.0, after = left;
+    for (int k = 0; k < 60; k++) {
+        if (advance(b, p, from, t, at, 0) != BLOCK_OK) return -2;
+        const double g = sign * (at[j] - edge), v = sign * at[NJ + j];
+        if (fabs(g) <= 0.1 * EDGE * (1.0 + fabs(edge))) return t;
+        if (g > 0) after = t; else before = t;
+        const double next = t - g / v;
+        t = next > before && next < after ? next : (before + after) / 2;
+    }
+    return -1;
+}
+
+/* x -> y over dt with each stop entry an event: the substep ends where the joint enters and
+ * restarts there, so no substep integrates across the damper's switching on; inside a stop,
+ * substeps of a twentieth (its spring is stiff, its damper's clamp a kink). */
+static BlockStatus through_stops(Block *b, Plant *p, const double *x, double dt, double *y) {
+    double from[NX], at[NX], left = dt, edge = 0.0;
+    int j = 0;
+    memcpy(from, x, sizeof from);
+    for (int contact = 0;; contact++) {
+        if (advance(b, p, from, left, y, 0) != BLOCK_OK) return BLOCK_ERROR;
+        const double s = stop_entry(b, from, y, left, &j, &edge);
+        if (s > 1.0 || contact >= MAX_CONTACTS)
+            return in_stop(b, from) || in_stop(b, y) ? finely(b, p, from, left, y) : BLOCK_OK;
+        const double t = onset(b, p, from, left, j, edge, s * left, at);
+        if (t == -2) return BLOCK_ERROR;
+        if (!(t > 0)) return BLOCK_OK; /* not found: y, across it */
+        memcpy(from, at, sizeof from);
+        left -= t;
+        if (left <= 1e-9 * dt) {
+            memcpy(y, from, sizeof from);
+            return BLOCK_OK;
+        }
+    }
+}
+
 /* Communication step: Radau IIA substeps of at most max_substep; where a joint reverses
  * (and the Coulomb friction turns around over a few FrictionVelocity), substeps of
  * max_substep / 20 instead, or the kink of the friction would cost the order. */
@@ -614,7 +753,7 @@ BlockStatus block_step(Block *b, double h) {
     int index[NJ] = {0};
     load_state(b, x);
     for (int step = 0; step < n; step++) {
-        if (advance(b, p, x, dt, y, 0) != BLOCK_OK) return BLOCK_ERROR;
+        if (through_stops(b, p, x, dt, y) != BLOCK_OK) return BLOCK_ERROR;
         if (near_reversal(b, x, y)) {
             double fine[NX];
             memcpy(fine, x, sizeof fine);

@@ -248,3 +248,13 @@ def test_the_solver_s_work_grows_linearly_with_the_joints(chain12):
     assert size <= 3 * n
     assert jac >= 1 and (acc - 3 * its - steps) / jac <= 2 * n + 1
     assert lu <= 2 * (jac + steps)  # not one per substep: 2 substeps per step
+
+
+def test_a_stop_contact_is_located_within_the_substep(chain12):
+    """The stops' damper switches on where a joint enters its stop: integrated across on fixed
+    substeps the error jumped from 1e-10 to 1e-3 rad at the first contact. Each entry is now
+    an event of the integrator, located within the substep: the chain stays within 1e-6 rad of
+    a reference that locates every contact exactly, through its first contacts."""
+    got, want, events = falling(chain12, 1.0)
+    assert events >= 4
+    assert np.max(np.abs(got - want)) <= 1e-6
