@@ -598,7 +598,7 @@ static double hermite(double g0, double d0, double g1, double d1, double s) {
 
 /* The earliest fraction s in (0, 1] of the substep x -> y (length dt) where a joint enters a
  * stop, from the cubic through both ends' positions and velocities; 2 if none enters. The
- * joint and the position just inside its stop (the target of the location) in *joint, *edge. */
+ * joint and the position just before its stop (the target of the location) in *joint, *edge. */
 static double stop_entry(const Block *b, const double *x, const double *y, double dt, int *joint,
                          double *edge) {
     double first = 2.0;
@@ -638,8 +638,8 @@ static int in_stop(const Block *b, const double *x) {
     return 0;
 }
 
-/* Whether joint j's stop pushes at x (its damper clamped where it would pull), and by how
- * much: the spring-damper's torque toward the free range, 0 outside the stop. */
+/* The spring-damper torque of the stop joint j is in at x, before end_stop's clamp: of the
+ * sign that pushes out of the stop, else clamped to 0 (the damper never pulls). */
 static double stop_push(const Block *b, int j, const double *x) {
     const double e = x[j] > b->r[V_PosMax + j] ? b->r[V_PosMax + j] : b->r[V_PosMin + j];
     return -b->r[V_StopStiffness + j] * (x[j] - e) - b->r[V_StopDamping + j] * x[NJ + j];
@@ -668,7 +668,8 @@ static BlockStatus finely(Block *b, Plant *p, const double *x, double dt, double
         if (j >= 0) {
             double t0 = 0, t1 = dt / FINE, g0 = stop_push(b, j, from), g1 = stop_push(b, j, y);
             for (int it = 0; it < 40 && t1 - t0 > 1e-12 * dt; it++) {
-                const double t = t1 - g1 * (t1 - t0) / (g1 - g0);
+                double t = t1 - g1 * (t1 - t0) / (g1 - g0);
+                if (!(t > t0 && t < t1)) t = (t0 + t1) / 2;
                 if (advance(b, p, from, t, at, 0) != BLOCK_OK) return BLOCK_ERROR;
                 const double g = stop_push(b, j, at);
                 if ((g > 0) == (g1 > 0)) t1 = t, g1 = g, g0 /= 2; else t0 = t, g0 = g, g1 /= 2;
@@ -687,8 +688,8 @@ static BlockStatus finely(Block *b, Plant *p, const double *x, double dt, double
 /* The instant in (0, left] after from where joint j reaches edge (the entry the cubic saw
  * near t): Newton on q_j(t) = edge, safeguarded by bisection of the bracket it keeps; the
  * state there in at. -1 if not found, -2 if a substep did not converge. */
-static double onset(Block *b, Plant *p, const double *from, double left, int j, double edge, double t,
-                 double *at) {
+static double onset(Block *b, Plant *p, const double *from, double left, int j, double edge,
+                    double t, double *at) {
     const double sign = edge > from[j] ? 1.0 : -1.0; /* toward the stop */
     double before = 0.0, after = left;
     for (int k = 0; k < 60; k++) {

@@ -234,10 +234,12 @@ def test_the_solver_s_work_grows_linearly_with_the_joints(chain12):
     iteration are of the state's size at most (Hairer's transformation of the 3 stages into a
     real and a complex system: no 9N x 9N LU), a Jacobian costs fewer than the 3N + 1
     forward-dynamics evaluations of finite differences over the whole state, and the
-    factorizations are kept across steps while Newton converges."""
+    factorizations are kept across steps while Newton converges. Without its stops (whose
+    entries, located as events, take substeps of their own lengths)."""
     r, path = chain12
     n = r.n
-    p = FMU(path).instantiate("work", {f"enable[{j}]": False for j in range(1, n + 1)})
+    p = FMU(path).instantiate("work", {**{f"enable[{j}]": False for j in range(1, n + 1)},
+                                       **{f"HasStops[{j}]": False for j in range(1, n + 1)}})
     p.initialize(0.0, H)
     steps = 150
     for k in range(steps):
