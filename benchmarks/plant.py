@@ -9,7 +9,7 @@ wall-clock times mean little:
         python benchmarks/plant.py ROBOT.urdf OUT 0.3          # instructions of 31 steps
 
 The scaling table (issue 22): generated planar chains of N links (N = 2 .. 64 by default),
-each the PID system `cosim system` writes for it, a step of the reference moving every joint;
+each the PID system `cosim system` writes for it, started 0.1 rad off the hanging pose;
 microseconds per sample of the compiled cycle and of the monolithic C loop
 (benchmarks/monolithic.py) in the same run, medians over the repeats with their range, the
 host's CPU steal beside each row, and the solver's work per sample (forward-dynamics calls,
@@ -52,38 +52,34 @@ def chain_urdf(path: Path, n: int) -> Path:
 
 
 def chain_system(n: int, folder: Path):
-    """The PID system of an n-link chain, its FMUs built into folder, the reference stepped."""
+    """The PID system of an n-link chain, its FMUs built into folder."""
     r = robot.load(chain_urdf(folder / f"chain{n}.urdf", n), generic=True)
     reqs = [build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
     reqs += [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS]
     build.build(reqs, folder / "fmus", (2,))
     path = folder / "pid.toml"
-    path.write_text(generate.system_toml(r, "pid", fmu_dir=str(folder / "fmus")))
-    spec = system.load(path)
-    start = robot.start_pose(r)
-    spec.components["generator"].parameters.update(
-        {f"InitialPos[{i}]": q + 0.1 for i, q in enumerate(start, start=1)})
-    return spec
+    # every joint 0.1 rad off the hanging pose: the loop holds the chain there against gravity
+    path.write_text(generate.system_toml(r, "pid", fmu_dir=str(folder / "fmus"), start=[0.1] * n))
+    return system.load(path)
+
+
+def _run(spec, samples: int):
+    """(seconds, the Plant's work counters at the end) of one compiled-cycle run."""
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=True)
+    t = time.perf_counter()
+    res = sampler.run(samples * spec.period, [("plant", k) for k in WORK])
+    return time.perf_counter() - t, {k: float(res[f"plant.{k}"][-1]) for k in WORK}
 
 
 def compiled_cycle(spec, samples: int) -> tuple[float, dict]:
-    """Microseconds per sample of the compiled cycle over samples more than a first one (its
-    fixed costs out), and the Plant's work per sample."""
-    comps = system.instantiate(spec)
-    try:
-        sampler = master.Sampler(comps, spec.connections, spec.period, native=True)
-        sampler.run(spec.period, [])
-        before = dict(zip(WORK, comps["plant"].get(*WORK)))
-        t = time.perf_counter()
-        sampler.run((samples + 1) * spec.period, [])
-        us = (time.perf_counter() - t) / samples * 1e6
-        after = dict(zip(WORK, comps["plant"].get(*WORK)))
-    finally:
-        for c in comps.values():
-            c.terminate()
-    work = {k: (after[k] - before[k]) / samples for k in WORK[:3]}
-    work[WORK[3]] = after[WORK[3]]
-    return us, work
+    """Microseconds per sample of the compiled cycle without its fixed costs, (t(2n) - t(n)) / n,
+    and the Plant's work per sample over the same difference (after a run untimed: the caches)."""
+    _run(spec, 1)
+    t1, w1 = _run(spec, samples)
+    t2, w2 = _run(spec, 2 * samples)
+    work = {k: (w2[k] - w1[k]) / samples for k in WORK[:3]}
+    work[WORK[3]] = w2[WORK[3]]
+    return (t2 - t1) / samples * 1e6, work
 
 
 def scaling(joints, samples: int, repeats: int) -> None:
