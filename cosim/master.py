@@ -331,7 +331,8 @@ class Sampler:
             raise ConfigurationError(f"the stop time {stop_time:g} s is not finite")
         steps = int(round((stop_time - start_time) / h))
         if steps < 1 or abs(start_time + steps * h - stop_time) > 1e-9 * max(1.0, stop_time):
-            raise ConfigurationError(f"the stop time {stop_time:g} s is not a positive multiple of "
+            after = f"the start time {start_time:g} s plus " if start_time else ""
+            raise ConfigurationError(f"the stop time {stop_time:g} s is not {after}a positive multiple of "
                                      f"the period {h:g} s")
         size = (steps + 1) * (signals + 1) * 8
         limit, where = (MAX_RESULTS_BYTES, "that are kept in memory") if sink is None else sink.room()

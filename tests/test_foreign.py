@@ -298,3 +298,13 @@ def test_integer_inputs_beyond_their_type_are_refused(fmus, tmp_path, capsys, co
     code = main(["run", str(fmus["kinds"]), "--input", str(csv), "--stop-time", "1", "--out", str(tmp_path / "o")])
     err = capsys.readouterr().err.strip()
     assert code == 2 and message in err and len(err.splitlines()) == 1, err
+
+
+def test_a_stop_time_off_the_grid_of_a_late_start_names_the_start(reference_fmus, tmp_path, capsys):
+    """Roberts starts at 1e-5 s (its DefaultExperiment): 0.1 s is no whole number of 1 ms steps
+    after that, and the message says from where it counts."""
+    roberts = next(p for p in reference_fmus if p.parent.name == "fmi3" and p.stem == "Roberts")
+    code = main(["run", str(roberts), "--stop-time", "0.1", "--step", "1e-3", "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1
+    assert "the stop time 0.1 s is not the start time 1e-05 s plus a positive multiple of the period 0.001 s" in err
