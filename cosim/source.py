@@ -46,14 +46,29 @@ def read_table(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
         raise SystemFileError(f"{path}: the times (first column, {names[0]!r}) must be finite "
                               "and never decrease")
     columns = {}
+    exact = _exact_integers(path, names)
     for n in names[1:]:
-        column = np.asarray(table[n])
-        if column.dtype.kind not in "biuf":
+        column = exact.get(n, np.asarray(table[n]))
+        if column.dtype.kind not in "biufO":  # O: integers beyond 2**53, exact
             raise SystemFileError(f"{path}: column {n!r} is not numeric")
         if column.dtype.kind == "f" and not np.all(np.isfinite(column)):
             raise SystemFileError(f"{path}: column {n!r} has a value that is not finite")
         columns[n] = column
     return t, columns
+
+
+def _exact_integers(path: Path, names) -> dict[str, np.ndarray]:
+    """The columns of integers a float64 would round (beyond 2**53: an Int64 or UInt64 input),
+    read again from the text as Python ints; fmpy.util.read_csv reads every cell as a float."""
+    import csv
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))[1:]
+    out = {}
+    for j, n in enumerate(names[1:], start=1):
+        cells = [r[j].strip() for r in rows if len(r) > j]
+        if cells and all(c.lstrip("+-").isdigit() for c in cells) and any(abs(int(c)) > 2 ** 53 for c in cells):
+            out[n] = np.array([int(c) for c in cells], dtype=object)
+    return out
 
 
 def value_at(time: float, t: np.ndarray, y: np.ndarray, hold: bool):

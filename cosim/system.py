@@ -286,8 +286,8 @@ def _source_kinds(spec: SystemSpec, name: str, c: ComponentSpec, components) -> 
             discrete = getattr(variable, "variability", "continuous") != "continuous"
             kinds[o] = (port.type, discrete or port.type != "Real")
             if port.type == "Integer":  # every value must fit the input's type: never wrapped
-                for value in np.unique(columns[o]):
-                    convert(f"{c.source.name}, column {o} -> {dst}", port, value.item())
+                for value in sorted(set(columns[o].tolist())):  # Python numbers: an Int64's exactly
+                    convert(f"{c.source.name}, column {o} -> {dst}", port, value)
     return kinds
 
 

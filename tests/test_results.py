@@ -154,3 +154,17 @@ def test_compare_of_a_run_with_no_tracking_error_says_no_ratio(workdir, capsys):
     assert main(["compare", str(out), str(out), "--out", str(workdir / "c.png")]) == 0
     row = capsys.readouterr().out.splitlines()[1].split()
     assert row[0] == "1" and float(row[1]) == 0.0 and row[-1] == "-"
+
+
+def test_64_bit_integers_from_an_input_file_reach_the_fmu_exactly(feedthrough, tmp_path, capsys):
+    """--input: FMPy's CSV reader makes every cell a float (9007199254740993 became ...992,
+    UINT64_MAX was refused as out of range); Feedthrough gives each input back as its output."""
+    table = tmp_path / "in.csv"
+    table.write_text(f'"time","Int64_input","UInt64_input"\n0,{INT64},{UINT64_MAX}\n1,{-INT64},{2 ** 63}\n')
+    out = tmp_path / "o"
+    code = main(["run", str(feedthrough), "--input", str(table), "--record", "Int64_output", "UInt64_output",
+                 "--stop-time", "0.1", "--step", "0.05", "--out", str(out)])
+    assert code == 0, capsys.readouterr().err
+    with open(out / "results.csv", newline="") as f:
+        rows = list(csv.reader(f))[1:]
+    assert [(int(a), int(b)) for _, a, b in rows] == [(INT64, UINT64_MAX)] * 3  # held until t = 1
