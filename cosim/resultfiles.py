@@ -280,16 +280,21 @@ def _exact_floats(lines, rows) -> bool:
 
 
 class ParquetFile:
-    """results.parquet written while a run goes, a row group for each block of rows the
-    Recorder hands over. Columnar and compressed, for long runs; Parquet's footer is written at
-    close, so that a run stopped by a signal, a failure or a full disk is readable, but one
-    killed with SIGKILL is not (results.csv is the format that survives that)."""
+    """results.parquet written while a run goes: the blocks the Recorder hands over gathered
+    into row groups of ROW_GROUP rows (few row groups: the footer's metadata stays small).
+    Columnar and compressed, for long runs; Parquet's footer is written at close, so that a run
+    stopped by a signal or a failed component is readable with every row, but one killed with
+    SIGKILL or stopped by a full disk is not (results.csv is the format that survives those)."""
+
+    ROW_GROUP = 65536
 
     def __init__(self, path: str | Path, names: list[str], kinds: list[str] | None = None):
         import pyarrow as pa
         import pyarrow.parquet as pq
         self.path, self.names, self.written, self.error = Path(path), list(names), 0, None
         self.end_time = 0.0
+        self.pending: list = []  # tables not yet in a row group
+        self.pending_rows = 0
         kinds = kinds or ["Real"] * len(names)
         types = {"Real": pa.float64(), "Int64": pa.int64(), "UInt64": pa.uint64(),
                  "String": pa.string(), "Binary": pa.binary()}
@@ -308,21 +313,38 @@ class ParquetFile:
         arrays = [pa.array(rows[:, 0])] + [
             pa.array(list(exact[c]), type=self.types[c]) if c in exact else pa.array(rows[:, c + 1])
             for c in range(len(self.names))]
+        self.pending.append(pa.Table.from_arrays(arrays, schema=self.schema))
+        self.pending_rows += len(rows)
+        self.end_time = float(rows[-1, 0]) if len(rows) else self.end_time
+        if self.pending_rows >= self.ROW_GROUP:
+            self._row_group()
+
+    def _row_group(self) -> None:
+        import pyarrow as pa
+        if not self.pending:
+            return
         try:
-            self.writer.write_table(pa.Table.from_arrays(arrays, schema=self.schema))
+            self.writer.write_table(pa.concat_tables(self.pending), row_group_size=self.pending_rows)
         except OSError as e:
             self.error = f"cannot write {self.path} ({e.strerror or e}): the {self.written} rows before are kept"
             raise ResultsError(self.error) from None
-        self.written += len(rows)
-        self.end_time = float(rows[-1, 0]) if len(rows) else self.end_time
+        finally:
+            self.pending, rows, self.pending_rows = [], self.pending_rows, 0
+        self.written += rows
 
     def results(self) -> StoredResults:
-        return StoredResults(self.path, self.names, self.written, self.end_time)
+        """What the file holds once closed."""
+        return StoredResults(self.path, self.names, self.written + self.pending_rows, self.end_time)
 
     def room(self) -> tuple[int | None, str]:
         return _room(self.path)  # compression gains little on measured values
 
     def close(self) -> None:
+        try:
+            if not self.error:
+                self._row_group()
+        except ResultsError:
+            pass  # said in error
         try:
             self.writer.close()
         except OSError as e:

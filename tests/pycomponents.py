@@ -40,16 +40,17 @@ class Stamps(PythonComponent):
 
 class Hang(PythonComponent):
     """A step that never returns from t = at on (an FMU whose doStep hangs, as Roberts's does on
-    its default experiment): it leaves the file `marker` when it starts hanging."""
+    its default experiment): it leaves the file `marker` when it starts hanging. With hang =
+    false it only leaves the marker: the run has got that far."""
 
-    def __init__(self, name, at=0.5, marker=""):
+    def __init__(self, name, at=0.5, marker="", hang=True):
         super().__init__(name, [Port("u", "Real", "input", start=0.0)])
-        self.at, self.marker = at, marker
+        self.at, self.marker, self.hang = at, marker, hang
 
     def step(self, t, h):
         import time
         super().step(t, h)
         if t >= self.at:
             open(self.marker, "w").close()
-            while True:
+            while self.hang:
                 time.sleep(0.01)

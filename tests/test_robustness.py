@@ -107,10 +107,14 @@ def test_sigterm_leaves_a_parquet_run_readable_with_every_sample(workdir):
     """results.parquet has its footer written at the end: after SIGTERM pyarrow reads every
     sample the message counts, on the sampling grid."""
     import pyarrow.parquet as pq
+    marker = workdir / "at-2s"
+    with open(workdir / "pid.toml", "a") as f:  # says when the run has reached t = 2 s
+        f.write(f'\n[components.mark]\npython = "pycomponents:Hang"\n'
+                f'parameters = {{ at = 2.0, marker = "{marker}", hang = false }}\n')
     proc = start(workdir, "--format", "parquet")
     path = workdir / "out" / "results.parquet"
     end = time.monotonic() + 60
-    while not (path.exists() and path.stat().st_size > 20_000):  # row groups are on disk: it runs
+    while not marker.exists():
         assert proc.poll() is None and time.monotonic() < end, proc.communicate()
         time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
@@ -118,7 +122,7 @@ def test_sigterm_leaves_a_parquet_run_readable_with_every_sample(workdir):
     assert proc.returncode == 143, err
     samples = int(re.search(r"the (\d+) samples before it are in .*results.parquet\)$", err).group(1))
     table = pq.read_table(path)
-    assert table.num_rows == samples > 0
+    assert table.num_rows == samples >= 200
     assert np.allclose(table.column("time").to_numpy(), np.arange(samples) * H, atol=1e-9)
     assert json.loads((workdir / "out" / "run.json").read_text())["samples"] == samples
 
