@@ -107,13 +107,7 @@ def cmd_system(args) -> int:
 
 def _model_error(text: str) -> float:
     """argparse type of --model-error: a finite, positive factor."""
-    try:
-        x = float(text)
-    except ValueError:
-        x = math.nan
-    if not (math.isfinite(x) and x > 0):
-        raise argparse.ArgumentTypeError(f"a model error is a positive factor (1.2: 20% heavier), not {text!r}")
-    return x
+    return _positive(text, "a model error is a positive factor (1.2: 20% heavier)")
 
 
 def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
@@ -218,12 +212,17 @@ def output_folder(path: str) -> Path:
 
 def positive_seconds(text: str) -> float:
     """argparse type of --stop-time: a finite, positive number of seconds."""
+    return _positive(text, "must be a positive number of seconds")
+
+
+def _positive(text: str, what: str) -> float:
+    """text as a finite, positive number; else argparse's error: what, not text."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number of seconds, not {text!r}")
+        raise argparse.ArgumentTypeError(f"{what}, not {text!r}")
     return value
 
 

@@ -56,17 +56,23 @@ def random_robot(rng, n):
     return model, params
 
 
+def created(rd, rng):
+    """A random tree of 1 to 7 joints, in pinocchio and in robot_dynamics.c: (n, pinocchio's
+    model and data, rd's handle)."""
+    n = int(rng.integers(1, 8))
+    model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
+    error = C.create_string_buffer(256)
+    handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
+                                     _array(axis), _array(origin), _array(inertia),
+                                     _array(armature), _array(gravity), error, 256))
+    assert handle.value, error.value
+    return n, model, model.createData(), handle
+
+
 def test_matches_pinocchio_on_random_trees(rd):
     rng = np.random.default_rng(1)
     for _ in range(60):
-        n = int(rng.integers(1, 8))
-        model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
-        data = model.createData()
-        error = C.create_string_buffer(256)
-        handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
-                                         _array(axis), _array(origin), _array(inertia),
-                                         _array(armature), _array(gravity), error, 256))
-        assert handle.value, error.value
+        n, model, data, handle = created(rd, rng)
         out = (C.c_double * n)()
         for _ in range(4):
             q, qd, qdd, tau = (rng.uniform(-2, 2, n) for _ in range(4))
@@ -97,13 +103,7 @@ def test_reduced_mass_inverse_matches_pinocchio(rd):
     the identity, the free joints' columns (locked joints) and a mimic-like coupling."""
     rng = np.random.default_rng(11)
     for _ in range(30):
-        n = int(rng.integers(1, 8))
-        model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
-        data = model.createData()
-        error = C.create_string_buffer(256)
-        handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
-                                         _array(axis), _array(origin), _array(inertia),
-                                         _array(armature), _array(gravity), error, 256))
+        n, model, data, handle = created(rd, rng)
         q = rng.uniform(-2, 2, n)
         M = np.column_stack([pin.rnea(model, data, q, np.zeros(n), e) - pin.rnea(model, data, q, np.zeros(n), np.zeros(n))
                              for e in np.eye(n)])
