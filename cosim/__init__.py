@@ -23,6 +23,13 @@ def _source_tree() -> None:
 
 _source_tree()
 
-from .studies import sweep  # noqa: E402  (after the subpackages exist)
-
 __all__ = ["sweep"]
+
+
+def __getattr__(name: str):
+    """cosim.sweep on first use: `import cosim` (and every `cosim` command's start, before its
+    signal handlers are in place) stays free of numpy and pandas."""
+    if name == "sweep":
+        from .studies import sweep
+        return sweep
+    raise AttributeError(f"module 'cosim' has no attribute {name!r}")
