@@ -500,13 +500,20 @@ def _no_more_voltages(gw):
     gw.step = lambda t, h: setattr(gw, "_stale", True)  # a sender that died: requests, no voltages
 
 
+@pytest.fixture
+def past_the_stops(monkeypatch):
+    """The scenario's limit check off: these tests command a move past the URDF's stops on
+    purpose (what a faulty controller would do) to see the gateway's backstops act."""
+    monkeypatch.setattr(master, "check_move", lambda *args, **kwargs: None)
+
+
 @pytest.mark.parametrize("act, gateway, message", [
     (_bus_error, {}, "bus error sending"),
     (_nan_voltage, {}, "voltage[1] is nan"),
     (_no_more_voltages, {}, "{device} 1 (joint 1) reports a {watchdog}"),
     (None, {"soft_limits": True}, "past its soft limits"),
 ], ids=["bus-error", "nan-voltage", "watchdog", "soft-limit"])
-def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, message):
+def test_gateway_faults_end_in_the_safe_state(fmus, profile, act, gateway, message, past_the_stops):
     message = message.format(watchdog="tripped watchdog" if profile == "aic" else "fault",
                              device="card" if profile == "aic" else "drive")
     sc = scenario.load(JANUS / "table2.toml")
@@ -629,7 +636,7 @@ def test_a_stuck_encoder_trips_within_a_tenth_of_a_second(fmus, node):
     assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
 
 
-def test_no_stuck_encoder_fault_in_the_stops_or_braked(fmus):
+def test_no_stuck_encoder_fault_in_the_stops_or_braked(fmus, past_the_stops):
     """Safety 1, no false trips: both joints driven past their URDF stops at 5 rad (the PID
     saturated against them, no soft limits), then joint 2 braked by the operator in a move
     (the console's `brake 2 on`): the encoders rightly do not count, and no fault is raised."""

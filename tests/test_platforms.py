@@ -98,6 +98,11 @@ def test_outputs_equal_the_native_ones_to_the_last_bit(cross, name, block, fmi):
     outputs, reference = native_rows(fmu)
     _, rows = crossrun.run(fmu, p)
     assert len(rows) == len(reference) == 101
+    assert_same_outputs(block, name, outputs, reference, rows)
+
+
+def assert_same_outputs(block, name, outputs, reference, rows) -> None:
+    """Bit for bit, or within 1e-12 of each output's range where Windows' libm rounds otherwise."""
     if name == "win64" and calls_transcendental(block):
         def values(rs):
             return np.array([[crossrun.from_bits(x) if len(x) == 16 else float(x) for x in r[1:]] for r in rs])
@@ -235,7 +240,8 @@ def test_a_windows_dll_builds_from_the_fmus_sources_alone(cross, tmp_path):
     with zipfile.ZipFile(rebuilt, "a") as z:  # the rebuilt DLL in a folder of its own name
         z.write(dll, "binaries/x86_64-windows-mingw/Plant.dll")
     mingw = pf.Platform(**{**p.__dict__, "fmi3": "x86_64-windows-mingw"})
-    assert crossrun.run(rebuilt, mingw, 50)[1] == native_rows(fmu, 50)[1]
+    outputs, reference = native_rows(fmu, 50)
+    assert_same_outputs("Plant", "win64", outputs, reference, crossrun.run(rebuilt, mingw, 50)[1])
 
 
 #: ISO C99 and nothing more (no strdup, no M_PI, no function pointer through void *), and no
