@@ -369,7 +369,7 @@ def _parquet_rows(path: Path, names: list[str], size: int, count: int | None):
     import pyarrow.parquet as pq
     left = math.inf if count is None else count
     # pre_buffer (pyarrow's default) reads the whole file first: a block at a time it is not
-    for batch in pq.ParquetFile(str(path), pre_buffer=False).iter_batches(batch_size=size):
+    for batch in pq.ParquetFile(str(path), pre_buffer=False).iter_batches(batch_size=size, use_threads=False):
         if left <= 0:
             return
         batch = batch.slice(0, int(min(len(batch), left)))
