@@ -707,35 +707,7 @@ def _fmu_commands(sub) -> None:
                         "every one whose cross compiler is installed)")
     b.set_defaults(func=cmd_build)
 
-    g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
-    g.add_argument("--robot", required=True, help="URDF")
-    g.add_argument("--controller", choices=["pid", "pidff", "pd-gravity", "computed-torque"], default="pid",
-                   help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
-                        "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
-                        "motion, PDs on the acceleration)")
-    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
-                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
-    g.add_argument("--drives", "--motors", dest="drives",
-                   help="the drive data (default: <robot>.motors.toml, else generic drives)")
-    g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
-    g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
-                   help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
-                        "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
-    g.add_argument("--trajectory", metavar="CSV",
-                   help="the reference from a CSV file of time and joint positions by URDF name, in place of "
-                        "the Generator's moves; it starts the robot at its first positions (cosim.trajectory)")
-    g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
-    g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
-    g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")
-    g.add_argument("-o", "--output", required=True, help="the system file to write")
-    g.set_defaults(func=cmd_system)
-
-    d = sub.add_parser("drives", help="generic drive data for a URDF's joints, sized from its limits, to edit")
-    d.add_argument("robot", help="URDF")
-    d.add_argument("-o", "--output", required=True, help="the TOML file to write (- for stdout)")
-    d.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
-    d.set_defaults(func=cmd_drives)
-
+    _system_parsers(sub)
     v = sub.add_parser("validate", help="check FMUs for compliance")
     v.add_argument("fmus", nargs="+", help=".fmu files")
     v.add_argument("--no-simulate", action="store_true", help="skip the standalone simulation")
@@ -766,8 +738,46 @@ def _fmu_commands(sub) -> None:
 
 
 
+def _system_parsers(sub) -> None:
+    """system and drives: the files `cosim build --robot` and a run of a robot need."""
+    g = sub.add_parser("system", help="the N-joint system file of a robot (the paper's Fig. 18 for any N)")
+    g.add_argument("--robot", required=True, help="URDF")
+    g.add_argument("--controller", choices=["pid", "pidff", "pd-gravity", "computed-torque"], default="pid",
+                   help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
+                        "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
+                        "motion, PDs on the acceleration)")
+    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
+                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
+    g.add_argument("--drives", "--motors", dest="drives",
+                   help="the drive data (default: <robot>.motors.toml, else generic drives)")
+    g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
+    g.add_argument("--start-pose", default="inside", metavar="inside|mid|zero|FILE",
+                   help="the joints at t = 0, for the Plant, the Joints and the Generator: 0 where inside the "
+                        "limits else their middle (default), the middle, 0, or a TOML file of joint = position")
+    g.add_argument("--trajectory", metavar="CSV",
+                   help="the reference from a CSV file of time and joint positions by URDF name, in place of "
+                        "the Generator's moves; it starts the robot at its first positions (cosim.trajectory)")
+    g.add_argument("--period", type=positive_seconds, default=0.01, help="the Sampler's period, s")
+    g.add_argument("--fmi", choices=["2", "3"], default="2", help="which FMUs the system uses")
+    g.add_argument("--fmus", default="fmus", help="the folder `cosim build --out` wrote (default fmus)")
+    g.add_argument("-o", "--output", required=True, help="the system file to write")
+    g.set_defaults(func=cmd_system)
+
+    d = sub.add_parser("drives", help="generic drive data for a URDF's joints, sized from its limits, to edit")
+    d.add_argument("robot", help="URDF")
+    d.add_argument("-o", "--output", required=True, help="the TOML file to write (- for stdout)")
+    d.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
+    d.set_defaults(func=cmd_drives)
+
+
 def _run_commands(sub) -> None:
     """run, sweep, tune, analyze: running systems."""
+    _run_parser(sub)
+    _study_parsers(sub)
+    _analyze_parser(sub)
+
+
+def _run_parser(sub) -> None:
     r = sub.add_parser("run", help="run a system of components, or one FMU")
     add_run_options(r)
     r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
@@ -780,6 +790,9 @@ def _run_commands(sub) -> None:
                    "type (default: every output but String and Binary ones, as FMPy)")
     r.set_defaults(func=cmd_run)
 
+
+def _study_parsers(sub) -> None:
+    """sweep and tune: many runs of one system."""
     from .studies import METRICS
 
     def many_runs(q, out_help):  # what sweep and tune share
@@ -815,6 +828,8 @@ def _run_commands(sub) -> None:
     t.add_argument("--seed", type=int, default=0, help="differential evolution's seed")
     t.set_defaults(func=cmd_tune)
 
+
+def _analyze_parser(sub) -> None:
     a = sub.add_parser("analyze", help="one joint linearised with its PID (python-control): poles, margins, step")
     a.add_argument("system", help="system file (TOML)")
     a.add_argument("--joint", type=int, required=True, help="1-based")
