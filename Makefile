@@ -24,7 +24,9 @@ $(BIN)/python:
 	  fi; }
 	@$(BIN)/python -m pip install --quiet --upgrade pip
 
+# build/ first: setuptools packs what an earlier build left there, modules since moved included
 install: $(BIN)/python
+	@rm -rf build
 	$(BIN)/pip install --quiet ".[test]"
 
 demo: install

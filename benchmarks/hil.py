@@ -20,11 +20,13 @@ import numpy as np
 # run as a script, this file's folder comes first on the path and its name would hide the package
 sys.path = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from cosim import build, master, robot  # noqa: E402
-from cosim.fmu import FMU  # noqa: E402
+from cosim.fmi import build  # noqa: E402
+from cosim.core import master
+from cosim.robot import urdf as robot
+from cosim.core.fmu import FMU  # noqa: E402
 from hil import CardEmulator, Gateway  # noqa: E402
 from hil.protocol import frame_bits  # noqa: E402
-from cosim.timing import cpu_times, steal_fraction  # noqa: E402
+from cosim.core.measures import cpu_times, steal_fraction  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE = 0.9  # of the period: at 1 ms the emulator's own Python latency needs most of it

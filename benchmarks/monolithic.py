@@ -13,7 +13,9 @@ import tempfile
 import zipfile
 from pathlib import Path
 
-from cosim import build, master, system
+from cosim.fmi import build
+from cosim.core import master
+from cosim.files import system
 
 GLUE = """/* glue for one block: an instance with its start values, and pointers to its variables */
 #define MODEL_VARIABLE_TABLE

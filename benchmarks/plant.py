@@ -31,9 +31,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from cosim import build, generate, master, robot, system  # noqa: E402
-from cosim.fmu import FMU  # noqa: E402
-from cosim.timing import cpu_times, steal_fraction  # noqa: E402
+from cosim.fmi import build  # noqa: E402
+from cosim.robot import generate, urdf as robot
+from cosim.core import master
+from cosim.files import system
+from cosim.core.fmu import FMU  # noqa: E402
+from cosim.core.measures import cpu_times, steal_fraction  # noqa: E402
 import monolithic  # noqa: E402
 
 WORK = ("solver_accelerations", "solver_factorizations", "solver_iterations", "solver_newton_size")

@@ -8,7 +8,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cosim import master, scenario, system
+from cosim.core import master
+from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -23,9 +23,12 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import build, generate, master, robot, scenario, system
-from cosim.component import ComponentError
-from cosim.results import tracking
+from cosim.fmi import build
+from cosim.robot import generate, urdf as robot
+from cosim.core import master
+from cosim.files import scenario, system
+from cosim.core.component import ComponentError
+from cosim.core.results import tracking
 
 #: the quintic move's peak velocity is 1.875 times its mean
 PEAK = 1.875

@@ -22,7 +22,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from cosim import build, master, robot, ssp, system  # noqa: E402
+from cosim.fmi import build  # noqa: E402
+from cosim.core import master
+from cosim.robot import urdf as robot
+from cosim.files import ssp, system
 import monolithic  # noqa: E402
 
 

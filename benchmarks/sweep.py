@@ -1,7 +1,10 @@
-"""Sweep throughput: Table 2 (60 s) points per second with 1 and 2 local workers and with a
-Dask LocalCluster of 2, against a loop of one process per point; the parallel efficiency, and
-the per-point cost beyond the simulation itself (reset, parameters, metrics, the row), from
-each point's wall time against a bare Sampler.run of the same point.
+"""Sweep throughput: Table 2 (60 s) points per second with 1 and 2 local workers, with a Dask
+LocalCluster of 2 (started by the sweep, `--dask-local`) and with a Dask cluster already running
+(a scheduler and 2 workers started by hand, `--scheduler`; their CPU time is not counted: they
+are not this process's children until they end), against a loop of one process per point;
+the parallel efficiency, and the per-point cost beyond the simulation itself (reset,
+parameters, metrics, the row), from each point's wall time against a bare Sampler.run of the
+same point.
 
     python benchmarks/sweep.py --fmus out/fmus [--points 24] [--repeats 5]
 
@@ -16,6 +19,7 @@ otherwise idle machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import resource
 import subprocess
 import sys
@@ -25,13 +29,16 @@ from pathlib import Path
 
 import numpy as np
 
-from cosim import master, scenario, studies, system
+from cosim.core import master
+from cosim.files import scenario, system
+from cosim.studies import sweep as studies
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
 SYSTEM, TABLE2 = JANUS / "pid.toml", JANUS / "table2.toml"
 VARIANTS = {"1 worker": dict(workers=1), "2 workers": dict(workers=2),
-            "Dask LocalCluster, 2 workers": dict(workers=2, dask_local=True)}
+            "Dask LocalCluster, 2 workers": dict(workers=2, dask_local=True),
+            "Dask cluster already running, 2 workers": dict(workers=2)}  # scheduler= set in main
 
 
 def gains(n: int) -> list[float]:
@@ -79,6 +86,33 @@ def one_process_per_point(kps, fmus) -> None:
         subprocess.run([sys.executable, __file__, "--fmus", str(fmus), "--point", repr(kp)], check=True)
 
 
+@contextlib.contextmanager
+def dask_cluster(workers: int):
+    """A Dask scheduler and `workers` single-threaded workers, each a process of its own started
+    as a user starts them by hand (not in this process: its threads would be inherited by the
+    local pool's forked workers). Yields the scheduler's address."""
+    import json
+    dask = [sys.executable, "-m", "distributed.cli."]
+    with tempfile.TemporaryDirectory() as tmp:
+        info = Path(tmp) / "scheduler.json"
+        procs = [subprocess.Popen([dask[0], dask[1], dask[2] + "dask_scheduler", "--port", "0", "--no-dashboard",
+                                   "--scheduler-file", str(info)], cwd=tmp, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)]
+        try:
+            while not info.exists():
+                time.sleep(0.05)
+            time.sleep(0.2)
+            address = json.loads(info.read_text())["address"]
+            procs += [subprocess.Popen([dask[0], dask[1], dask[2] + "dask_worker", address, "--nthreads", "1",
+                                        "--no-dashboard", "--no-nanny"], cwd=tmp, stdout=subprocess.DEVNULL,
+                                       stderr=subprocess.DEVNULL) for _ in range(workers)]
+            yield address
+        finally:
+            for p in procs:
+                p.terminate()
+                p.wait(timeout=30)
+
+
 def spread(values) -> str:
     v = np.asarray(values)
     return f"{np.median(v):.2f} s ({v.min():.2f}-{v.max():.2f})"
@@ -97,7 +131,8 @@ def main(argv=None) -> int:
     kps = gains(args.points)
     runs = {label: [] for label in [*VARIANTS, "one process per point"]}
     simulation = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with dask_cluster(2) as address, tempfile.TemporaryDirectory() as tmp:
+        VARIANTS["Dask cluster already running, 2 workers"]["scheduler"] = address
         for label, options in VARIANTS.items():  # warm-up: imports, caches, a first cluster
             a_sweep(options, kps[:2], args.fmus, Path(tmp) / f"warm-{len(label)}")
         bare(kps[:2], args.fmus)

@@ -1,4 +1,10 @@
-"""robocosim: FMI co-simulation of component-based robot control."""
+"""robocosim: FMI co-simulation of component-based robot control.
+
+The Python API is at the root (documented in cosim.api): cosim.load(system file, fmus=...) ->
+System, System.run(...) -> Results, Results.to_pandas(), cosim.sweep, cosim.tune,
+cosim.build_robot, cosim.build_blocks, cosim.validate. The layers, each importing only those
+below it: fmi (FMI tooling), core (components, the Sampler, results), files (system, scenario,
+SSP), robot, studies (sweep, tune, timing), cli (the command line)."""
 
 
 def _source_tree() -> None:
@@ -23,13 +29,18 @@ def _source_tree() -> None:
 
 _source_tree()
 
-__all__ = ["sweep"]
+__all__ = ["load", "System", "Results", "StoredResults", "open_results", "sweep", "tune", "build_blocks",
+           "build_robot", "validate"]
 
 
 def __getattr__(name: str):
-    """cosim.sweep on first use: `import cosim` (and every `cosim` command's start, before its
-    signal handlers are in place) stays free of numpy and pandas."""
-    if name == "sweep":
-        from .studies import sweep
-        return sweep
+    """The Python API (cosim.api) on first use: `import cosim` (and every `cosim` command's
+    start, before its signal handlers are in place) stays free of numpy, pandas and FMPy."""
+    if name in __all__:
+        from . import api
+        return getattr(api, name)
     raise AttributeError(f"module 'cosim' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(list(globals()) + __all__)

@@ -11,7 +11,8 @@ import sys
 import time
 from pathlib import Path
 
-from cosim.cli import UsageError, add_run_options, dispatch, execute_run, load_run
+from cosim.cli import UsageError, dispatch
+from cosim.cli.run import add_run_options, execute_run, load_run
 
 from .emulator import CardEmulator, Faults, FaultSpecError
 from .gateway import _profile
@@ -37,7 +38,7 @@ def _gateways(spec):
 
 
 def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
-    from cosim.fmu import FMU
+    from cosim.core.fmu import FMU
     path = fmus / name
     if not path.is_file():
         raise UsageError(f"{path} not found: the emulator runs the Plant FMU of `cosim build --robot` "
@@ -46,7 +47,7 @@ def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
 
 
 def cmd_run(args) -> int:
-    from cosim.timing import cpu_times, steal_fraction
+    from cosim.core.measures import cpu_times, steal_fraction
 
     from .console import Console
     from .realtime import rt_priority
@@ -213,7 +214,8 @@ def cmd_emulate(args) -> int:
         raise UsageError("give --robot URDF or --fmus DIR")
     with tempfile.TemporaryDirectory(prefix="hil-emulate-") as tmp:
         if args.robot:
-            from cosim import build, robot
+            from cosim.fmi import build
+            from cosim.robot import urdf as robot
             data = robot.load(args.robot, args.motors)
             build.build([build.Request("Plant", data.n, data.starts("Plant"))], tmp, (2,))
             fmus = Path(tmp)

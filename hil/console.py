@@ -14,7 +14,7 @@
     names                   the components and ports (what completion offers)
 
 A line is checked as it arrives and carried out by the Sampler at the start of the next sample
-(cosim.master's inbox), so a command never lands in the middle of a cycle.
+(cosim.core.master's inbox), so a command never lands in the middle of a cycle.
 
 What `disable` and `brake ... on` do to the loop: the gateway sends 0 V to every joint that is
 switched off or braked (a brake is never driven against), the move in progress stops where the
@@ -31,9 +31,9 @@ import socket
 import sys
 import threading
 
-from cosim.component import ComponentError, convert
-from cosim.joints import check_move, value
-from cosim.master import Stopped
+from cosim.core.component import ComponentError, convert
+from cosim.core.joints import check_move, value
+from cosim.core.master import Stopped
 
 from .gateway import Gateway
 

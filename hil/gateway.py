@@ -28,8 +28,8 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from cosim.component import Component, ComponentError, Port
-from cosim.timing import Series
+from cosim.core.component import Component, ComponentError, Port
+from cosim.core.measures import Series
 
 from .motion import StuckEncoder, bounds
 from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
@@ -120,7 +120,7 @@ class Gateway(Component):
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
                  fixed_base=False, **bus_options):
-        from cosim import robot as robots
+        from cosim.robot import urdf as robots
         self.name = name
         self.robot = robots.load(robot, motors, fixed_base)
         n = self.n = self.robot.n

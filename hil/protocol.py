@@ -16,7 +16,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from cosim.system import SystemFileError
+from cosim.core.component import SystemFileError
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_MAPPING = HERE / "aic.toml"

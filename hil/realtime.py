@@ -1,5 +1,5 @@
 """What a real-time run asks of the host: SCHED_FIFO and locked memory where permitted. (The
-CPU steal of a virtual machine over the run, reported beside the jitter, is cosim.timing's.)"""
+CPU steal of a virtual machine over the run, reported beside the jitter, is cosim.core.measures's.)"""
 from __future__ import annotations
 
 import ctypes

@@ -9,7 +9,8 @@ import signal
 
 import pytest
 
-from cosim import build, robot
+from cosim.fmi import build
+from cosim.robot import urdf as robot
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS_URDF = ROOT / "examples" / "janus" / "janus.urdf"

@@ -2,7 +2,7 @@
 tests folder on the path)."""
 import os
 
-from cosim.component import Port, PythonComponent
+from cosim.core.component import Port, PythonComponent
 
 
 class Gain(PythonComponent):

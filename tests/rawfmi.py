@@ -23,7 +23,7 @@ class Raw:
         self._keep = []
         L = self.lib
         if self.version == 2:
-            from cosim.calls import fmi2_callbacks
+            from cosim.fmi.calls import fmi2_callbacks
             cb = fmi2_callbacks(lambda status, category, message: self.messages.append((status, category, message)))
             self._keep.append(cb)
             self.callbacks = cb

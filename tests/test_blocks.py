@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from cosim.fmu import FMU
+from cosim.core.fmu import FMU
 
 H = 0.01
 
@@ -168,7 +168,7 @@ def test_generator_replans_mid_motion_without_jumps(janus, fmi):
 
 
 def test_generator_refuses_a_zero_duration(janus, fmi):
-    from cosim.component import ComponentError
+    from cosim.core.component import ComponentError
     gen = instance(janus, "Generator", fmi)
     gen.set(duration=0.0, command=1)
     with pytest.raises(ComponentError, match="duration must be positive"):

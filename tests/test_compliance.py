@@ -9,7 +9,7 @@ import zipfile
 import fmpy
 import pytest
 
-from cosim import build, validate
+from cosim.fmi import build, validate
 
 BLOCKS = build.CONTROL_BLOCKS + build.ROBOT_BLOCKS
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import testfmus
-from cosim import conformance as cf
+from cosim.fmi import conformance as cf
 from cosim.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -8,7 +8,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cosim.build import components_dir
+from cosim.fmi.build import components_dir
 
 
 @pytest.fixture(scope="module")
@@ -142,7 +142,7 @@ def test_refuses_invalid_descriptions(rd, change, message):
 def test_axes_of_every_joint_kind_from_the_urdf(tmp_path):
     """A continuous joint on an unaligned axis (a wheel's 0 -1 0) crashed the build once;
     the axis now comes from the joint's motion subspace, for every kind."""
-    from cosim import robot
+    from cosim.robot import urdf as robot
     joints = [("continuous", "0 -1 0", [0.0, -1.0, 0.0]), ("revolute", "0 0 2", [0.0, 0.0, 1.0]),
               ("prismatic", "1 1 0", [2 ** -0.5, 2 ** -0.5, 0.0]), ("continuous", "0 0 1", [0.0, 0.0, 1.0])]
     links = "".join(f'<link name="l{k}"><inertial><mass value="1"/><inertia ixx="0.01" ixy="0" ixz="0" '
@@ -161,7 +161,7 @@ def test_axes_of_every_joint_kind_from_the_urdf(tmp_path):
 
 
 def test_a_singular_inertia_is_refused_at_build(tmp_path):
-    from cosim import robot
+    from cosim.robot import urdf as robot
     urdf = tmp_path / "massless.urdf"
     urdf.write_text('<?xml version="1.0"?><robot name="m"><link name="base"/>'
                     '<joint name="a" type="revolute"><parent link="base"/><child link="l1"/><axis xyz="0 0 1"/>'

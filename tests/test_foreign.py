@@ -10,12 +10,12 @@ import pytest
 from fmpy.util import read_csv
 
 import testfmus
-from cosim import master
+from cosim.core import master
 from cosim.cli import main
-from cosim.component import ComponentError, ConfigurationError
-from cosim.fmu import FMU
-from cosim.results import Results
-from cosim.validate import validate
+from cosim.core.component import ComponentError, ConfigurationError
+from cosim.core.fmu import FMU
+from cosim.core.results import Results
+from cosim.fmi.validate import validate
 
 
 @pytest.fixture(scope="module")
@@ -173,9 +173,9 @@ def test_a_csv_drives_the_inputs_as_fmpy_input_does(fmus, tmp_path, capsys):
     assert np.array_equal(ours.time, theirs["time"])
     assert same(ours["x"], theirs["x"])
     # the compiled cycle ran it (schedule.c's table); the Python loop gives the same, to the bit
-    from cosim import cli, system
-    args = cli.parser().parse_args(["run", str(fmus["decay"]), "--input", str(csv), "--out", str(tmp_path)])
-    spec = cli.single_fmu(args)
+    import cosim
+    from cosim.files import system
+    spec = cosim.load(fmus["decay"], input=str(csv)).spec
     spec.components["Decay"].parameters["k"] = 3
     for native in (True, False):
         sampler = master.Sampler(system.instantiate(spec), spec.connections, 0.05, native=native)

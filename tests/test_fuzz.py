@@ -1,5 +1,5 @@
 """Property-based FMI call sequences (hypothesis) on every block, FMI 2 and 3, co-simulation
-and model exchange, through cosim.calls: no crash, only the statuses the standard allows, an
+and model exchange, through cosim.fmi.calls: no crash, only the statuses the standard allows, an
 Error for every call in the wrong state, no non-finite output with status OK. Then the same
 fuzzer on binaries built with AddressSanitizer and UBSan, in a child process that preloads
 the sanitizer runtime, when the compiler has it."""
@@ -15,8 +15,8 @@ hypothesis = pytest.importorskip("hypothesis")
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-from cosim import build  # noqa: E402
-from cosim.calls import Binary, run_sequence  # noqa: E402
+from cosim.fmi import build  # noqa: E402
+from cosim.fmi.calls import Binary, run_sequence  # noqa: E402
 
 BLOCKS = build.CONTROL_BLOCKS + build.ROBOT_BLOCKS
 SANITIZED = os.environ.get("ROBOCOSIM_FUZZ_FMUS")  # set by the sanitizer run for its child
@@ -28,7 +28,7 @@ _binaries = {}
 
 
 class DataChooser:
-    """cosim.calls' choices drawn from hypothesis, so that a failure shrinks."""
+    """cosim.fmi.calls' choices drawn from hypothesis, so that a failure shrinks."""
 
     def __init__(self, data):
         self.data = data
@@ -86,7 +86,7 @@ def test_fuzzer_under_address_and_undefined_behaviour_sanitizers(tmp_path):
     runtime = _asan_runtime()
     if runtime is None:
         pytest.skip("gcc has no AddressSanitizer runtime here")
-    from cosim import robot
+    from cosim.robot import urdf as robot
     from conftest import JANUS_URDF
     janus = robot.load(JANUS_URDF)
     requests = [build.Request(b, janus.n, janus.starts(b) if b in build.ROBOT_BLOCKS else {}) for b in BLOCKS]

@@ -17,10 +17,11 @@ import can
 import numpy as np
 import pytest
 
-from cosim import master, scenario, system
-from cosim.component import Component, ConfigurationError
-from cosim.fmu import FMU
-from cosim.results import Results
+from cosim.core import master
+from cosim.files import scenario, system
+from cosim.core.component import Component, ConfigurationError
+from cosim.core.fmu import FMU
+from cosim.core.results import Results
 import hil
 import hil.drive402
 from hil import CardEmulator, Faults, Gateway, Protocol
@@ -911,7 +912,7 @@ def test_hil_timing_is_written_from_per_cycle_series_that_stay_on_disk(tmp_path,
     no Series ever held more than a block in memory."""
     from types import SimpleNamespace
 
-    from cosim.timing import Series
+    from cosim.core.measures import Series
     from hil.cli import _write_timing
     from hil.gateway import CycleStats
     monkeypatch.setattr(Series, "BLOCK", 512)
@@ -950,7 +951,7 @@ def test_a_move_beyond_the_robots_limits_is_refused_with_the_cards_as_with_the_p
     reads them) is refused before the run, naming the joint, as `cosim run` refuses it (it
     once drove pan into its stop at 24 V and exited 0)."""
     import pinocchio as pin
-    from cosim.joints import check_move
+    from cosim.core.joints import check_move
     model = pin.buildModelFromUrdf(str(JANUS / "janus.urdf"))
     upper = float(model.upperPositionLimit[0])
     spec = system.load(JANUS / "pid-hil.toml", fmus)

@@ -11,7 +11,7 @@ import pytest
 
 import hil
 import hil.drive402
-from cosim.fmu import FMU
+from cosim.core.fmu import FMU
 from hil import Gateway
 
 from drive402_model import CONTROLWORDS, STATES, TRANSITIONS, Drive, command

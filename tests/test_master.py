@@ -6,10 +6,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import master, scenario, system
+from cosim.core import master
+from cosim.files import scenario, system
 from cosim.cli import main
-from cosim.component import Port, PythonComponent
-from cosim.fmu import FMU
+from cosim.core.component import Port, PythonComponent
+from cosim.core.fmu import FMU
 from conftest import edit
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -112,7 +113,7 @@ def run_janus(janus, name, tmp_path):
 
 
 def test_table2_pidff_beats_pid_on_both_joints(janus, tmp_path):
-    from cosim.results import tracking
+    from cosim.core.results import tracking
     rms = {}
     for name in ("pid.toml", "pidff.toml"):
         spec, sc, res = run_janus(janus, name, tmp_path)
@@ -164,7 +165,7 @@ def test_algebraic_loop_names_the_cycle(workdir, capsys):
 
 
 def test_fmu_failing_mid_run_keeps_the_results(workdir, capsys):
-    from cosim.results import Results
+    from cosim.core.results import Results
     sc = workdir / "fail.toml"
     sc.write_text(textwrap.dedent("""
         [[command]]

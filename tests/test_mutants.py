@@ -15,8 +15,9 @@ import pytest
 
 import hil
 import testfmus
-from cosim import conformance as cf
-from cosim import master, scenario, system
+from cosim.fmi import conformance as cf
+from cosim.core import master
+from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"

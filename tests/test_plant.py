@@ -6,7 +6,7 @@ import pinocchio as pin
 import pytest
 from scipy.integrate import solve_ivp
 
-from cosim.fmu import FMU
+from cosim.core.fmu import FMU
 from plant_model import FallingChain, ModelExchange, PlantODE
 
 H = 0.01
@@ -184,7 +184,7 @@ def test_disabled_power_stage_carries_no_current(janus, fmi):
 
 
 def test_plant_rejects_bad_drive_data(janus, fmi):
-    from cosim.component import ComponentError
+    from cosim.core.component import ComponentError
     p = FMU(janus.path("Plant", fmi)).instantiate("plant", {"R[2]": -1.0})
     with pytest.raises(ComponentError, match=r"R\[2\] is out of range"):
         p.initialize(0.0, H)
@@ -205,7 +205,8 @@ def chain_urdf(path, n):
 
 @pytest.fixture(scope="module")
 def chain12(tmp_path_factory):
-    from cosim import build, robot
+    from cosim.fmi import build
+    from cosim.robot import urdf as robot
     tmp = tmp_path_factory.mktemp("chain12")
     r = robot.load(chain_urdf(tmp / "chain12.urdf", 12), generic=True)
     return r, build.build([build.Request("Plant", r.n, r.starts("Plant"))], tmp, (2,))[0]

@@ -16,8 +16,9 @@ import fmpy
 import numpy as np
 import pytest
 
-from cosim import build, crossrun, platforms as pf, robot, validate
-from cosim.build import fmi_headers
+from cosim.fmi import build, crossrun, platforms as pf, validate
+from cosim.robot import urdf as robot
+from cosim.fmi.build import fmi_headers
 from cosim.cli import main
 
 from conftest import JANUS_URDF
@@ -194,7 +195,7 @@ def header_functions(version: int) -> set[str]:
 @pytest.mark.parametrize("name", pf.PLATFORMS)
 def test_only_the_standards_functions_leave_each_binary(cross, tmp_path, name, fmi):
     """Exports against the standard's header; the DLL's read by MinGW's objdump as well as by
-    cosim.pe, and it imports nothing beyond Windows' own DLLs (no winpthreads, no libgcc)."""
+    cosim.fmi.pe, and it imports nothing beyond Windows' own DLLs (no winpthreads, no libgcc)."""
     p = need(name, run=False)
     with zipfile.ZipFile(cross[f"Plant_fmi{fmi}.fmu"]) as z:
         binary = Path(z.extract(f"binaries/{p.folder(fmi)}/Plant{p.suffix}", tmp_path))
@@ -204,7 +205,7 @@ def test_only_the_standards_functions_leave_each_binary(cross, tmp_path, name, f
         table = dump[dump.index("[Ordinal/Name Pointer] Table\n"):].split("\n", 1)[1]
         exported = set(re.findall(r"^\s*\[\s*\d+\] (\w+)$", table.split("\n\n")[0], re.M))
         imported = set(re.findall(r"DLL Name: (\S+)", dump))
-        from cosim.pe import tables
+        from cosim.fmi.pe import tables
         machine, names, dlls = tables(binary)
         assert (machine, set(names), set(dlls)) == ("x86_64", exported, imported)
         assert {d.lower() for d in imported} <= {"kernel32.dll", "msvcrt.dll"}, imported
@@ -233,7 +234,7 @@ def test_a_windows_dll_builds_from_the_fmus_sources_alone(cross, tmp_path):
                         *[str(src / "sources" / f) for f in files], "-o", str(dll)],
                        capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
-    from cosim.pe import tables
+    from cosim.fmi.pe import tables
     assert {d.lower() for d in tables(dll)[2]} <= {"kernel32.dll", "msvcrt.dll"}
     rebuilt = tmp_path / "Plant_fmi3.fmu"
     shutil.copy(fmu, rebuilt)

@@ -11,9 +11,10 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from cosim import master, results, system
+from cosim.core import master, results
+from cosim.files import system
 from cosim.cli import main
-from cosim.results import Results, decimated, open_results
+from cosim.core.results import Results, decimated, open_results
 
 INT64 = 9007199254740993        # 2**53 + 1: the first integer a float64 rounds
 UINT64_MAX = 2 ** 64 - 1
@@ -76,7 +77,7 @@ def janus_sampler(workdir, native):
 def test_a_long_run_goes_to_disk_through_a_bounded_buffer_and_keeps_every_row(workdir, monkeypatch, native):
     """With a buffer of 97 rows (a prime: its ends fall anywhere in the compiled cycle's runs)
     the file holds the same rows, bit for bit, as the run kept whole in memory."""
-    from cosim.scenario import load
+    from cosim.files.scenario import load
     scenario = load(workdir / "table2.toml")
     sampler, record = janus_sampler(workdir, native)
     whole = sampler.run(10.0, record, scenario)

@@ -10,9 +10,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cosim import robot
+from cosim.robot import urdf as robot
 from cosim.cli import main
-from cosim.results import Results
+from cosim.core.results import Results
 from test_robots import _refusal, two  # noqa: F401  (a fixture)
 from test_urdf import urdf
 
@@ -309,7 +309,8 @@ def test_the_console_moves_joints_by_name(two):
     an unknown name and a target outside the limits are refused."""
     path, tmp = two
     lift, elbow = _names(path)
-    from cosim import master, system
+    from cosim.core import master
+    from cosim.files import system
     from hil.console import Console
     spec = system.load(tmp / "pid.toml")
     components = system.instantiate(spec)

@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cosim import robot
+from cosim.robot import urdf as robot
 from cosim.cli import main
 from test_urdf import INERTIAL, joint, link, urdf
 
@@ -73,7 +73,7 @@ def test_the_start_pose_lies_inside_the_limits_and_reaches_every_block(two, caps
     plant, joints, generator = _initial(tmp / "pid.toml")
     assert plant == joints == generator == [pytest.approx(3.1, abs=1e-15), 0.0]
     assert main(["run", str(tmp / "pid.toml"), "--stop-time", "0.5", "--out", str(tmp / "held")]) == 0
-    from cosim.results import Results
+    from cosim.core.results import Results
     res = Results.read_csv(tmp / "held" / "results.csv")
     assert np.max(np.abs(res["plant.q[1]"] - 3.1)) < 1e-3 and np.max(np.abs(res["plant.q[2]"])) < 0.05
 
@@ -155,8 +155,8 @@ def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind
     welded.write_text(path.read_text().replace(f'type="{kind}"', 'type="fixed"'))
     model = pin.buildModelFromUrdf(str(welded))
     model.armature[:] = [d["Jm"] * d["GearRatio"] ** 2 for d in r.drives]
-    from cosim import build
-    from cosim.fmu import FMU
+    from cosim.fmi import build
+    from cosim.core.fmu import FMU
     rm = FMU(build.build([build.Request("RobotModel", 1, r.starts("RobotModel"))], tmp_path / "rm", (2,))[0]).instantiate("m")
     rm.initialize(0.0, 0.01)
     rm.set(**{"In[1]": 0.3, "In[2]": 0.7, "In[3]": -1.1})
@@ -247,7 +247,8 @@ def test_a_move_outside_the_limits_is_refused_at_load_and_at_the_console(two, ca
     moves.write_text("[[command]]\ntime = 0.1\nmoveTo = [5.4, -1.5]\nduration = 1.0\n")  # on the limits
     assert main(["run", str(tmp / "pid.toml"), "--scenario", str(moves), "--stop-time", "0.2",
                  "--out", str(tmp / "near")]) == 0
-    from cosim import master, system
+    from cosim.core import master
+    from cosim.files import system
     from hil.console import Console
     spec = system.load(tmp / "pid.toml")
     components = system.instantiate(spec)

@@ -17,10 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import build, master, system
+from cosim.fmi import build
+from cosim.core import master
+from cosim.files import system
 from cosim.cli import main
-from cosim.fmu import FMU
-from cosim.results import Results
+from cosim.core.fmu import FMU
+from cosim.core.results import Results
 from conftest import default_signals, edit
 
 TESTS = Path(__file__).resolve().parent
@@ -167,9 +169,9 @@ def signals_delivered():
 
 
 def signal_in(monkeypatch, method: str, sig):
-    """The signal arrives when cosim.results.ResultsFile.<method> is called: __init__ is between
+    """The signal arrives when cosim.core.results.ResultsFile.<method> is called: __init__ is between
     writing run.json and the first sample, close after the last sample, before its rows are out."""
-    from cosim import results
+    from cosim.core import results
     real = getattr(results.ResultsFile, method)
 
     def with_signal(self, *args):
@@ -465,12 +467,12 @@ def ssp_copy(source: Path, target: Path, change=None, extra=()):
 
 @pytest.fixture
 def janus_ssp(workdir):
-    from cosim import ssp
+    from cosim.files import ssp
     return ssp.export(system.load(workdir / "pid.toml"), workdir / "janus.ssp")
 
 
 def test_ssp_unpacks_only_what_it_references(janus_ssp, tmp_path):
-    from cosim import ssp
+    from cosim.files import ssp
     bomb = ssp_copy(janus_ssp, tmp_path / "b.ssp", extra=[("resources/junk.bin", b"\0" * (64 * 2 ** 20))])
     assert bomb.stat().st_size < 2 ** 20
     spec = ssp.load(bomb)

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import master, scenario, ssp, system
-from cosim.component import Port, PythonComponent
-from cosim.fmu import FMU
+from cosim.core import master
+from cosim.files import scenario, ssp, system
+from cosim.core.component import Port, PythonComponent
+from cosim.core.fmu import FMU
 
 import testfmus
 

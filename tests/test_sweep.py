@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cosim import studies as sw
+from cosim.studies import sweep as sw
 from cosim.cli import main
 from conftest import default_signals, edit
 
@@ -50,7 +50,7 @@ def test_a_row_is_a_cosim_run_bit_for_bit(workdir, capsys):
     assert main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"),
                  "--stop-time", "8", "--out", str(workdir / "single")]) == 0
     assert (workdir / "sw" / "runs" / "point-00005.csv").read_text() == (workdir / "single" / "results.csv").read_text()
-    from cosim.results import Results
+    from cosim.core.results import Results
     res = Results.read_csv(workdir / "single" / "results.csv")
     e = res["generator.reference[1]"] - res["joint1.Position"]
     assert row["rms[1]"] == float(np.sqrt(np.mean(e ** 2)))
@@ -201,7 +201,8 @@ def test_analyze_predicts_the_co_simulated_step(one_joint, tmp_path, capsys):
     discrete closed loop and the co-simulation of the Plant and PID FMUs agree to 1e-6 rad (the
     encoder and the solver's tolerance); the suggested gains give the damping asked for."""
     import shutil
-    from cosim import analyze, system
+    from cosim.robot import analyze
+    from cosim.files import system
     for fmu in (one_joint.plant, one_joint.pid):  # Plant_fmi2.fmu (the URDF in it), PID_fmi2.fmu
         shutil.copy(fmu, tmp_path / fmu.name)
     (tmp_path / "one.toml").write_text(
@@ -519,7 +520,7 @@ def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, 
     assert start_values == ["--start-values", f"pid1.Kp={best!r}"]
     assert main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
                  "--out", str(workdir / "again"), *start_values]) == 0
-    from cosim.results import Results
+    from cosim.core.results import Results
     res = Results.read_csv(workdir / "again" / "results.csv")
     e = res["generator.reference[1]"] - res["joint1.Position"]
     row = trace.loc[trace[["rms[1]", "rms[2]"]].mean(axis=1).idxmin()]
@@ -537,7 +538,7 @@ def test_tune_refuses_a_bound_given_twice(workdir, capsys):
 
 def test_the_python_api_takes_a_dict_of_lists_and_a_custom_metric(workdir):
     import cosim
-    from cosim.results import Results
+    from cosim.core.results import Results
 
     def final_error(t, desired, measured):
         return abs(desired[-1] - measured[-1])
@@ -561,7 +562,7 @@ def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
     assert short_sweep(workdir, "--points", str(workdir / "points.csv"), "--points", str(workdir / "one.ssv")) == 0
     t = exact(workdir / "sw" / "sweep.csv").sort_values("point")
     assert list(t["pid1.Kp"]) == [25, 35.5, 45] and list(t["pid2.Ki"]) == [0.5, 1, 0.25]
-    from cosim.results import Results
+    from cosim.core.results import Results
     assert main(["run", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "one"),
                  "--start-values", "pid1.Kp=45.0", "pid2.Ki=0.25"]) == 0
     res = Results.read_csv(workdir / "one" / "results.csv")
@@ -576,7 +577,8 @@ def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     import zipfile
 
     import pinocchio as pin
-    from cosim import analyze, system
+    from cosim.robot import analyze
+    from cosim.files import system
     from conftest import JANUS_URDF
     with zipfile.ZipFile(workdir / "fmus" / "Plant_fmi2.fmu", "a") as z:  # as `cosim build --robot` packs it
         z.write(JANUS_URDF, f"resources/{JANUS_URDF.name}")
@@ -631,7 +633,7 @@ def test_the_python_api_runs_from_the_repository_root(workdir):
     takes the source folder there, which must find the FMUs' sources (fmus/, components/)
     as the installed package does."""
     root = Path(__file__).resolve().parent.parent
-    code = ("import cosim, cosim.build\n"
+    code = ("import cosim, cosim.fmi.build\n"
             f"assert cosim.__file__.startswith({str(root)!r}), cosim.__file__\n"
             f"t = cosim.sweep({str(workdir / 'pid.toml')!r}, grid={{'pid1.Kp': [20, 40]}}, stop_time=0.2)\n"
             "assert list(t['status']) == ['ok', 'ok'], t\n")

@@ -5,8 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cosim import master, scenario, system
-from cosim.component import Port, PythonComponent
+from cosim.core import master
+from cosim.files import scenario, system
+from cosim.core.component import Port, PythonComponent
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -92,7 +93,7 @@ def test_cli_profile_writes_timing(janus, tmp_path, capsys):
 def test_a_distribution_gives_numpys_percentiles_to_its_resolution_in_bounded_memory():
     """The pacer's jitter (and any long series) as bins: against numpy over every value, within
     a bin below the limit and 1 % above it; the bins do not grow with the series."""
-    from cosim.timing import Distribution
+    from cosim.core.measures import Distribution
     rng = np.random.default_rng(3)
     values = np.concatenate([rng.exponential(40.0, 200_000), rng.uniform(2e4, 9e6, 300)])  # us; rare overruns
     d = Distribution(0.1, 10_000.0)
@@ -109,7 +110,7 @@ def test_a_distribution_gives_numpys_percentiles_to_its_resolution_in_bounded_me
 def test_a_series_keeps_every_value_on_disk_and_its_percentiles_in_bounded_memory():
     """What the HIL gateway keeps per cycle: every value back in order (hil_timing.csv is
     written from them), at most a block of them in memory, percentiles as numpy's."""
-    from cosim.timing import Series
+    from cosim.core.measures import Series
     rng = np.random.default_rng(5)
     values = rng.gamma(2.0, 150e-6, 30_001)  # seconds
     series = Series(1.0, 100_000.0, scale=1e6)  # percentiles in us, to 1 us

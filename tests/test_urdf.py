@@ -8,9 +8,12 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cosim import build, master, robot, system
+from cosim.fmi import build
+from cosim.core import master
+from cosim.robot import urdf as robot
+from cosim.files import system
 from cosim.cli import main
-from cosim.fmu import FMU
+from cosim.core.fmu import FMU
 from plant_model import ModelExchange, PlantODE, configuration
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -222,7 +225,7 @@ def test_a_joint_that_disagrees_with_the_plant_is_refused(arm7, tmp_path, capsys
 
 
 def test_the_arm7_systems_are_what_cosim_system_writes(arm7, tmp_path):
-    from cosim import generate
+    from cosim.robot import generate
     for controller in ("pid", "pidff"):
         committed = (ROOT / "examples" / "arm7" / f"{controller}.toml").read_text().splitlines()
         command = committed[1].strip("# ").strip()
@@ -232,7 +235,7 @@ def test_the_arm7_systems_are_what_cosim_system_writes(arm7, tmp_path):
 
 
 def test_arm7_tracks_its_moves_and_feedforward_does_better(arm7, tmp_path, capsys):
-    from cosim.results import Results, tracking
+    from cosim.core.results import Results, tracking
     rms = {}
     for controller in ("pid", "pidff"):
         spec = system.load(ROOT / "examples" / "arm7" / f"{controller}.toml", fmu_dir=arm7.paths[0].parent)

@@ -23,7 +23,7 @@ FMUS = {"decay": "Decay", "kinds": "Kinds", "bounce": "Bounce", "probe": "Probe"
 def build(tmp_path: Path, name: str, defines=(), description: str | None = None) -> Path:
     """tests/data/<name>.c as <tmp_path>/<Identifier>.fmu; defines (-D...) plant defects,
     description replaces the model description's text."""
-    from cosim.build import fmi_headers, fmi_platform
+    from cosim.fmi.build import fmi_headers, fmi_platform
     identifier = FMUS[name]
     md = description if description is not None else (DATA / f"{name}.xml").read_text()
     version = 3 if 'fmiVersion="3.0"' in md else 2

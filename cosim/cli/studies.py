@@ -1,0 +1,139 @@
+"""`cosim sweep`, `cosim tune`, `cosim analyze`: many runs of one system, and one joint's loop."""
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from .common import UsageError, output_folder, positive_seconds
+
+
+def cmd_sweep(args) -> int:
+    import os
+
+    from ..studies import sweep as studies
+    out = output_folder(args.out)
+    start = time.monotonic()
+    try:  # a progress bar on a terminal (tqdm, on stderr)
+        table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
+                              out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
+                              args.fmus, args.stop_time, args.algorithm, args.keep_runs,
+                              sys.stderr.isatty() or None, args.points or (), args.retry_failed)
+        from ..files import system
+        components = list(system.load(args.system, args.fmus).components)
+    except studies.SweepError as e:
+        raise UsageError(str(e)) from None
+    params = table.attrs["parameters"]
+    lines = [f"best {m}: point {int(row['point'])} " +
+             f"({', '.join(f'{row[c]:.6g}' for c in table.columns if c.startswith(m + '['))}): "
+             "--start-values " + " ".join(studies.start_values({p: row[p] for p in params}, components))
+             for m, row in studies.best_points(table)]
+    (out / "best.txt").write_text("\n".join(lines) + "\n")
+    ok = table[table["status"] == "ok"]
+    kind = "heatmap" if len(params) == 2 else "pairs"
+    for k, m in enumerate(studies.metric_names(table) if len(ok) and params else ()):  # the first: heatmap.png
+        studies.plot(table, params, out / (f"{kind}.png" if not k else f"{kind}-{m}.png"), m)
+    failed = len(table) - len(ok)
+    print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
+          f"table in {out / 'sweep.csv'}")
+    for line in lines:
+        print(line)
+    if not len(ok):
+        print(f"{args.prog} sweep: every point failed (the messages are in {out / 'sweep.csv'})", file=sys.stderr)
+        return 1
+    return 0
+
+
+def cmd_tune(args) -> int:
+    import os
+
+    from ..studies import sweep as studies
+    out = output_folder(args.out)
+    try:
+        best, score, table = studies.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
+                                          args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
+                                          args.stop_time, args.algorithm, args.seed, args.scheduler, args.weights)
+        from ..files import system
+        names = list(system.load(args.system, args.fmus).components)
+    except studies.SweepError as e:
+        raise UsageError(str(e)) from None
+    over = f"weighted {args.weights}" if args.weights else "mean over the joints"
+    print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} ({over}), "
+          f"trace in {out / 'sweep.csv'}")
+    for name in table.attrs["on_bound"]:
+        print(f"note: the best {name} = {best[name]:g} lies on its bound: the optimum may be beyond it "
+              "(widen --bound)")
+    if not math.isfinite(score):
+        print(f"{args.prog} tune: every point failed (the messages are in {out / 'sweep.csv'})", file=sys.stderr)
+        return 1
+    (out / "best.txt").write_text("--start-values " + " ".join(studies.start_values(best, names)) + "\n")
+    print("# the best point, to merge into the system file:")
+    print(studies.snippet(best, names))
+    return 0
+
+
+def cmd_analyze(args) -> int:
+    from ..robot import analyze
+    from ..files import system
+    spec = system.load(args.system, args.fmus)
+    at = [float(x) for x in args.at.split(",")] if args.at else None
+    out = output_folder(args.out)
+    r = analyze.analyze(spec, args.joint, args.pid, at, args.step, args.duration, args.wn, args.damping, out)
+    text = analyze.report(r)
+    (out / "analysis.txt").write_text(text + "\n")
+    print(text)
+    print(f"plots: {out / 'bode.png'}, {out / 'step.png'}")
+    return 0
+
+
+def add_parsers(sub) -> None:
+    """sweep and tune: many runs of one system."""
+    from ..studies.sweep import METRICS
+
+    def many_runs(q, out_help):  # what sweep and tune share
+        q.add_argument("system", help="system file (TOML)")
+        q.add_argument("--scenario", help="scenario file of timed commands (TOML)")
+        q.add_argument("--out", required=True, help=out_help)
+        q.add_argument("--workers", type=int, help="processes (default: the CPU count)")
+        q.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
+        q.add_argument("--fmus", help="folder to find the system's FMU files in")
+        q.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
+        q.add_argument("--scheduler", help="a Dask scheduler, tcp://HOST:PORT")
+
+    w = sub.add_parser("sweep", help="run a system for many parameter values (grids, samples)")
+    many_runs(w, "folder for sweep.csv, best.txt and the plot")
+    w.add_argument("--grid", action="append", metavar="NAME=VALUES",
+                   help="pid1.Kp=10:100:10 (first:last:step), pid*.Kd=0,0.5,1, pid1.Ki=log:1e-3:1:4")
+    w.add_argument("--file", help="sweep file (TOML): [grid], [sample] (random/lhs/sobol, n, seed, bounds), metrics")
+    w.add_argument("--metric", action="append", choices=METRICS, help="per joint (default rms)")
+    w.add_argument("--points", action="append", metavar="FILE",
+                   help="a list of points: CSV (a column per parameter, a row per point) or an SSP parameter set (.ssv)")
+    w.add_argument("--dask-local", action="store_true", help="a Dask LocalCluster of --workers processes")
+    w.add_argument("--keep-runs", action="store_true", help="each point's results in DIR/runs/")
+    w.add_argument("--retry-failed", action="store_true", help="on a resume, run the failed points again")
+    w.set_defaults(func=cmd_sweep)
+
+    t = sub.add_parser("tune", help="search parameters for the lowest metric (scipy.optimize)")
+    many_runs(t, "folder for the trace (sweep.csv)")
+    t.add_argument("--bound", action="append", metavar="NAME=LOW:HIGH", help="pid1.Kp=10:100 (wildcards link)")
+    t.add_argument("--metric", default="rms", choices=METRICS, help="mean over the joints")
+    t.add_argument("--weights", metavar="W1,W2,...", help="the joints' weights in the objective (0 leaves one out)")
+    t.add_argument("--method", default="nelder-mead", choices=["nelder-mead", "differential-evolution"])
+    t.add_argument("--budget", type=int, default=40, help="the most runs")
+    t.add_argument("--seed", type=int, default=0, help="differential evolution's seed")
+    t.set_defaults(func=cmd_tune)
+
+
+def add_analyze_parser(sub) -> None:
+    a = sub.add_parser("analyze", help="one joint linearised with its PID (python-control): poles, margins, step")
+    a.add_argument("system", help="system file (TOML)")
+    a.add_argument("--joint", type=int, required=True, help="1-based")
+    a.add_argument("--pid", help="the joint's PID component (default pid<joint>)")
+    a.add_argument("--at", help="operating point q0, one position per joint, comma-separated (default InitialPos)")
+    a.add_argument("--step", type=float, default=0.1, help="rad, the step compared with a co-simulation")
+    a.add_argument("--duration", type=positive_seconds, default=2.0, help="s")
+    a.add_argument("--wn", type=float, help="wanted closed-loop natural frequency (rad/s): suggests gains")
+    a.add_argument("--damping", type=float, default=0.7, help="wanted damping ratio with --wn")
+    a.add_argument("--fmus", help="folder to find the system's FMU files in")
+    a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
+    a.set_defaults(func=cmd_analyze)
