@@ -16,6 +16,7 @@ host's CPU steal beside each row, and the solver's work per sample (forward-dyna
 LU factorizations, Newton iterations, the Newton system's order) from the Plant's counters:
 
     python benchmarks/plant.py --scaling [--joints 2 4 8 16 24 32 48 64] [--samples 500] [--repeats 5]
+        [--robots janus talos_full_v2 ...]   # rows for robots too (example-robot-data's: generic drives, base welded)
 
 Run it on an otherwise idle machine; the growth t(64) / t(8) is printed (linear: 8).
 """
@@ -55,14 +56,20 @@ def chain_urdf(path: Path, n: int) -> Path:
 
 
 def chain_system(n: int, folder: Path):
-    """The PID system of an n-link chain, its FMUs built into folder."""
-    r = robot.load(chain_urdf(folder / f"chain{n}.urdf", n), generic=True)
+    """The PID system of an n-link chain, its FMUs built into folder, every joint 0.1 rad off
+    the hanging pose (the loop holds the chain there against gravity)."""
+    return robot_system(robot.load(chain_urdf(folder / f"chain{n}.urdf", n), generic=True), folder, [0.1] * n)
+
+
+def robot_system(r, folder: Path, start=None):
+    """The PID system of a loaded robot, its FMUs built into folder, at start (default: the
+    default start pose, inside the limits)."""
     reqs = [build.Request(b, r.n) for b in build.CONTROL_BLOCKS]
     reqs += [build.Request(b, r.n, r.starts(b)) for b in build.ROBOT_BLOCKS]
     build.build(reqs, folder / "fmus", (2,))
     path = folder / "pid.toml"
-    # every joint 0.1 rad off the hanging pose: the loop holds the chain there against gravity
-    path.write_text(generate.system_toml(r, "pid", fmu_dir=str(folder / "fmus"), start=[0.1] * n))
+    start = start if start is not None else robot.start_pose(r)
+    path.write_text(generate.system_toml(r, "pid", fmu_dir=str(folder / "fmus"), start=start))
     return system.load(path)
 
 
@@ -85,13 +92,30 @@ def compiled_cycle(spec, samples: int) -> tuple[float, dict]:
     return (t2 - t1) / samples * 1e6, work
 
 
-def scaling(joints, samples: int, repeats: int) -> None:
+def robots_by_name(names) -> list:
+    """(label, loaded robot) of each name: Janus (its own drives), or an example-robot-data URDF
+    of that name (generic drives, its base welded), or a URDF file."""
+    import robots as erd  # benchmarks/robots.py: example-robot-data's URDFs
+    found = []
+    for name in names:
+        if name == "janus":
+            found.append(("Janus", robot.load(ROOT / "examples" / "janus" / "janus.urdf")))
+            continue
+        path = Path(name) if name.endswith(".urdf") else next((u for u in erd.urdfs() if u.stem == name), None)
+        if path is None:
+            sys.exit(f"plant.py: no URDF named {name}")
+        found.append((path.stem, robot.load(path, generic=True, fixed_base=True)))
+    return found
+
+
+def scaling(joints, samples: int, repeats: int, robots_named=()) -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for n in joints:
-            folder = Path(tmp) / f"n{n}"
+        cases = [(f"{n}", n, None) for n in joints] + [(label, r.n, r) for label, r in robots_by_name(robots_named)]
+        for label, n, r in cases:
+            folder = Path(tmp) / f"case-{label}"
             folder.mkdir()
-            spec = chain_system(n, folder)
+            spec = chain_system(n, folder) if r is None else robot_system(r, folder)
             program = monolithic.compile_program(spec, folder / "monolithic")
             cycle, mono, steal = [], [], []
             for _ in range(repeats):
@@ -100,11 +124,11 @@ def scaling(joints, samples: int, repeats: int) -> None:
                 cycle.append(us)
                 mono.append(monolithic.time_per_sample(program, samples))
                 steal.append(100 * (steal_fraction(cpu, cpu_times()) or 0.0))
-            rows.append((n, cycle, mono, max(steal), work))
-            print(f"N = {n}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
-    print(f"Generated chains, PID system, {samples} samples of 10 ms, {repeats} repeats "
-          "(medians, microseconds per sample, range in parentheses)")
-    print("| joints N | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
+            rows.append((label, cycle, mono, max(steal), work))
+            print(f"{label}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
+    print(f"Generated chains of N links (and robots by name), PID system, {samples} samples of 10 ms, "
+          f"{repeats} repeats (medians, microseconds per sample, range in parentheses)")
+    print("| joints N (robot) | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
           "| Newton its / sample | Newton order | host steal |")
     print("|---|---|---|---|---|---|---|---|---|")
     for n, cycle, mono, steal, w in rows:
@@ -113,8 +137,8 @@ def scaling(joints, samples: int, repeats: int) -> None:
               f"| {c / m:.2f} | {w['solver_accelerations']:.1f} | {w['solver_factorizations']:.2f} "
               f"| {w['solver_iterations']:.1f} | {w['solver_newton_size']:.0f} | {steal:.1f} % |")
     med = {n: statistics.median(cycle) for n, cycle, *_ in rows}
-    if 8 in med and 64 in med:
-        print(f"t(64) / t(8) = {med[64] / med[8]:.1f} (linear: 8, the target: at most 12)")
+    if "8" in med and "64" in med:
+        print(f"t(64) / t(8) = {med['64'] / med['8']:.1f} (linear: 8, the target: at most 12)")
 
 
 def single(argv) -> int:
@@ -137,8 +161,10 @@ def main(argv=None) -> int:
         p.add_argument("--joints", type=int, nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
         p.add_argument("--samples", type=int, default=500)
         p.add_argument("--repeats", type=int, default=5)
+        p.add_argument("--robots", nargs="*", default=[], metavar="NAME",
+                       help="rows for robots too: janus, an example-robot-data URDF's name (talos_full_v2), a .urdf")
         args = p.parse_args(argv)
-        scaling(args.joints, args.samples, args.repeats)
+        scaling(args.joints, args.samples, args.repeats, args.robots)
         return 0
     if len(argv) not in (2, 3):
         print(__doc__, file=sys.stderr)
