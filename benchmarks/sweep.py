@@ -89,8 +89,9 @@ def one_process_per_point(kps, fmus) -> None:
 @contextlib.contextmanager
 def dask_cluster(workers: int):
     """A Dask scheduler and `workers` single-threaded workers, each a process of its own started
-    as a user starts them by hand (not in this process: its threads would be inherited by the
-    local pool's forked workers). Yields the scheduler's address."""
+    as a user starts them by hand (not a LocalCluster of this process: a_sweep waits for this
+    process's children after each sweep, to count their CPU time). Yields the scheduler's
+    address."""
     import json
     dask = [sys.executable, "-m", "distributed.cli."]
     with tempfile.TemporaryDirectory() as tmp:
