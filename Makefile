@@ -11,7 +11,7 @@ JANUS := examples/janus
 # the cross toolchains and emulators of the win64 and aarch64-linux binaries and their tests
 CROSS_PACKAGES := gcc-mingw-w64-x86-64 gcc-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user wine64
 
-.PHONY: install cross-tools demo test figures clean
+.PHONY: install cross-tools demo test docs figures clean
 
 $(BIN)/python:
 	@$(PYTHON) -m venv $(VENV) 2>/dev/null || { \
@@ -52,6 +52,14 @@ cross-tools:
 test: install cross-tools
 	$(BIN)/pytest -q
 
+# the user guide (docs/, mkdocs.yml) into site/, in strict mode: a broken link or anchor, a
+# missing reference or a mkdocstrings warning fails the build. The reference is read from the
+# source tree (mkdocstrings' static analysis), the docs extra installed beside the package.
+docs: $(BIN)/python
+	@rm -rf build
+	$(BIN)/pip install --quiet ".[docs]"
+	NO_MKDOCS_2_WARNING=1 $(BIN)/mkdocs build --strict --clean --site-dir site
+
 # the README's figures, from the last `make demo`
 figures:
 	cp out/pid/positions.png docs/figures/positions.png
@@ -59,4 +67,4 @@ figures:
 	cp out/pid/timeline.png docs/figures/timeline.png
 
 clean:
-	rm -rf $(VENV) out build *.egg-info
+	rm -rf $(VENV) out build site *.egg-info
