@@ -55,18 +55,24 @@ class System:
 
     @property
     def name(self) -> str:
+        """The system's name: the system file's `name` (else its stem), the SSP system's
+        description or name, the FMU's modelName."""
         return self.spec.name
 
     @property
     def period(self) -> float:
+        """The Sampler's period, s."""
         return self.spec.period
 
     @property
     def components(self) -> list[str]:
+        """The components' instance names, in the system file's order."""
         return list(self.spec.components)
 
     @property
     def joints(self) -> list[str]:
+        """The joints' names by the URDF, one per Generator target (empty where the system
+        names none)."""
         return list(self.spec.joints or [])
 
     def with_start_values(self, values: dict) -> "System":

@@ -11,6 +11,7 @@ import re
 import shutil
 import subprocess
 import sys
+import unicodedata
 from pathlib import Path
 
 import pytest
@@ -110,11 +111,22 @@ def test_blocks_left_out_are_few_and_say_why():
     assert all(len(why.split()) >= 2 for _, _, why in left_out), left_out
 
 
+def slug(heading: str) -> str:
+    """A heading's anchor as Python-Markdown's toc extension makes it (MkDocs' default)."""
+    text = unicodedata.normalize("NFKD", heading).encode("ascii", "ignore").decode()
+    return re.sub(r"[-\s]+", "-", re.sub(r"[^\w\s-]", "", text).strip().lower())
+
+
 def test_the_readme_links_point_at_files():
-    """The front page's links to the guide's pages and figures: each file exists (the pages'
-    own links are checked by `make docs`, in strict mode)."""
+    """The front page's links to the guide's pages and figures: each file exists, and each
+    anchor is a heading of its page (the pages' own links are checked by `make docs`, in
+    strict mode)."""
     text = (ROOT / "README.md").read_text()
-    targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", text)
-    assert targets
-    missing = [t for t in targets if "://" not in t and not (ROOT / t).exists()]
+    links = re.findall(r"\]\(([^)#\s]+)(?:#([^)]*))?\)", text)
+    assert links
+    missing = [f for f, _ in links if "://" not in f and not (ROOT / f).exists()]
     assert not missing, missing
+    for f, anchor in links:
+        if anchor:
+            headings = re.findall(r"^#+ (.+)$", (ROOT / f).read_text(), flags=re.M)
+            assert anchor in {slug(h) for h in headings}, (f, anchor)
