@@ -27,7 +27,7 @@ SOURCE_FOLDERS = ("cosim", "fmus", "components", "hil")
 
 
 def blocks(page: Path) -> list[tuple[int, str, str | None]]:
-    """(line, code, why not run or None) of each ```python block of the page."""
+    """(line of its fence, code, why not run or None) of each ```python block of the page."""
     lines = page.read_text().splitlines()
     found, i = [], 0
     while i < len(lines):
@@ -101,6 +101,16 @@ def test_import_cosim_takes_the_source_tree_only_at_the_root(at_root, source, sc
     init, fmus = (Path(p).resolve() for p in r.stdout.split())
     assert (init == (ROOT / "cosim" / "__init__.py").resolve()) is source
     assert (fmus == (ROOT / "fmus" / "__init__.py").resolve()) is source
+
+
+def test_blocks_are_found_with_their_marks(tmp_path):
+    """A marked block is left out with its reason, an unmarked one runs, other languages are
+    not Python; and a snippet that fails is seen to fail."""
+    page = tmp_path / "page.md"
+    page.write_text("text\n\n```python\nprint(1)\n```\n\n<!-- not run: needs the robot's CAN bus -->\n"
+                    "```python\nimport can\n```\n\n```sh\nmake demo\n```\n")
+    assert blocks(page) == [(3, "print(1)\n", None), (8, "import can\n", "needs the robot's CAN bus")]
+    assert run_python("raise SystemExit(3)\n", tmp_path).returncode == 3
 
 
 def test_blocks_left_out_are_few_and_say_why():
