@@ -25,6 +25,7 @@ def _source_tree() -> None:
         module = importlib.util.module_from_spec(spec)
         sys.modules[spec.name] = module
         spec.loader.exec_module(module)
+        setattr(sys.modules[__name__], name, module)  # cosim.fmus as an attribute too, as an import makes it
 
 
 _source_tree()
