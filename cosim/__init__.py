@@ -31,7 +31,8 @@ def _source_tree() -> None:
 _source_tree()
 
 __all__ = ["load", "System", "Results", "StoredResults", "open_results", "sweep", "tune", "build_blocks",
-           "build_robot", "validate"]
+           "build_robot", "validate", "Component", "PythonComponent", "Port", "SystemFileError",
+           "ConfigurationError", "RunError"]
 
 
 def __getattr__(name: str):

@@ -14,7 +14,8 @@ import copy
 from pathlib import Path
 
 from .core import master
-from .core.component import SystemFileError
+from .core.component import Component, ConfigurationError, Port, PythonComponent, SystemFileError
+from .core.master import RunError
 from .core.resultfiles import Results, StoredResults, open_results, results_file
 from .files import scenario as scenarios
 from .files import ssp
@@ -27,7 +28,8 @@ from .robot import urdf
 from .studies.sweep import sweep, tune
 
 __all__ = ["load", "System", "Results", "StoredResults", "open_results", "sweep", "tune", "build_blocks",
-           "build_robot", "validate"]
+           "build_robot", "validate", "Component", "PythonComponent", "Port", "SystemFileError",
+           "ConfigurationError", "RunError"]
 
 
 def load(path: str | Path, fmus: str | Path | None = None, **fmu_options) -> "System":
@@ -74,6 +76,11 @@ class System:
         """The joints' names by the URDF, one per Generator target (empty where the system
         names none)."""
         return list(self.spec.joints or [])
+
+    def export_ssp(self, target: str | Path) -> Path:
+        """The system as an SSP 1.0 package at target (its FMUs, SystemStructure.ssd, the
+        parameters in resources/parameters.ssv), for FMPy, OMSimulator, libcosim."""
+        return ssp.export(self.spec, target)
 
     def with_start_values(self, values: dict) -> "System":
         """A copy with parameters or start values set: {"pid1.Kp": 40} (COMPONENT.NAME; for a

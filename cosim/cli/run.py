@@ -198,10 +198,8 @@ def add_run_parser(sub) -> None:
 
 
 def cmd_export_ssp(args) -> int:
-    from ..files import ssp, system
-
-    spec = system.load(args.system, args.fmus)
-    print(ssp.export(spec, args.output))
+    from .. import api
+    print(api.load(args.system, args.fmus).export_ssp(args.output))
     return 0
 
 
