@@ -19,9 +19,9 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 from . import platforms as pf
-from .build import cache_dir, fmi_headers
+from .build import FMUS_DIR, cache_dir, fmi_headers
 
-LOADER = Path(__file__).resolve().parent / "fmus" / "loader" / "loader.c"
+LOADER = FMUS_DIR / "loader" / "loader.c"
 #: what one run may take: Wine makes its prefix on first use (some seconds), qemu is ~10x slower
 TIMEOUT = 300
 MASK = 2 ** 64 - 1

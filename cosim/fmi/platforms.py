@@ -15,7 +15,9 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-TOOLCHAINS = Path(__file__).resolve().parent / "fmus" / "toolchains"
+from .. import fmus
+
+TOOLCHAINS = Path(fmus.__file__).resolve().parent / "toolchains"  # cosim.fmus: the FMUs' build files
 AARCH64_SYSROOT = Path("/usr/aarch64-linux-gnu")
 
 
