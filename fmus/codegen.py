@@ -125,54 +125,91 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
                   continuous, float(spec.get("step", 0.01)), n, [], bodies=nb)
     offsets = {"Real": 0, "Integer": 0, "Boolean": 0}
     declared = {}
-    variables = []
-    for fragment in spec.get("include", []):  # declarations shared by blocks (_robot.toml)
-        try:
-            variables += tomllib.loads((Path(blocks_dir) / fragment).read_text()).get("variable", [])
-        except (OSError, tomllib.TOMLDecodeError) as e:
-            raise SpecError(f"{path}: include {fragment}: {e}") from None
-    for d in variables + spec.get("variable", []):
-        base, type_, caus = d["name"], d.get("type", "Real"), d["causality"]
-        if type_ not in TYPES:
-            raise SpecError(f"{name}.{base}: unknown type {type_}")
-        if caus not in CAUSALITIES:
-            raise SpecError(f"{name}.{base}: unknown causality {caus}")
-        size = None if d.get("size") is None else _arithmetic(d["size"], {"N": n, "NB": nb}, f"{name}.{base} size")
-        if caus in ("parameter", "calculatedParameter"):
-            variability = d.get("variability", "fixed")
-        elif type_ == "Real" and continuous and d.get("variability") != "discrete":
-            variability = "continuous"
-        else:
-            variability = "discrete"
-        initial = d.get("initial")
-        if initial is None:
-            initial = {"parameter": "exact", "calculatedParameter": "calculated",
-                       "output": "calculated", "local": "exact" if "start" in d else "calculated",
-                       "input": None}[caus]
-        start = starts.pop(base, d.get("start"))
-        if start is None and initial in ("exact", "approx") or caus == "input" and start is None:
-            start = {"Real": 0.0, "Integer": 0, "Boolean": False}[type_]
-        elements = [None] if size is None else list(range(1, size + 1))
-        if isinstance(start, list):
-            if len(start) < len(elements) and len(start) and len(elements) % len(start) == 0:
-                start = start * (len(elements) // len(start))  # a pattern per joint, e.g. an axis
-            if len(start) != len(elements):
-                raise SpecError(f"{name}.{base}: {len(start)} start values for {len(elements)} elements")
-        else:
-            start = [start] * len(elements)
-        declared[base] = (size, d)
-        for k, s in zip(elements, start):
-            if initial == "calculated":
-                s = None
-            elif s is not None:
-                s = {"Real": float, "Integer": int, "Boolean": bool}[type_](s)
-            block.variables.append(Variable(
-                _element_name(base, k), base, k or 0, type_, caus, variability,
-                initial if caus != "input" else None, s, d.get("unit"),
-                d.get("description", ""), offsets[type_]))
-            offsets[type_] += 1
+    for d in _declarations(spec, path, Path(blocks_dir)):
+        declared[d["name"]] = (_expand(block, name, d, starts, offsets), d)
     if starts:
         raise SpecError(f"{name}: no such parameters {sorted(starts)}")
+    _link(block, name, declared)
+    for vr, v in enumerate(block.variables, start=1):
+        v.vr = vr
+    block.token = "{%s}" % uuid.UUID(hashlib.sha256(_fingerprint(block).encode()).hexdigest()[:32])
+    return block
+
+
+def _declarations(spec: dict, path: Path, blocks_dir: Path) -> list[dict]:
+    """The block's variable declarations: those of its included files (declarations shared by
+    blocks, _robot.toml) first, then its own."""
+    variables = []
+    for fragment in spec.get("include", []):
+        try:
+            variables += tomllib.loads((blocks_dir / fragment).read_text()).get("variable", [])
+        except (OSError, tomllib.TOMLDecodeError) as e:
+            raise SpecError(f"{path}: include {fragment}: {e}") from None
+    return variables + spec.get("variable", [])
+
+
+def _variability(d: dict, causality: str, type_: str, continuous: bool) -> str:
+    if causality in ("parameter", "calculatedParameter"):
+        return d.get("variability", "fixed")
+    if type_ == "Real" and continuous and d.get("variability") != "discrete":
+        return "continuous"
+    return "discrete"
+
+
+def _initial(d: dict, causality: str) -> str | None:
+    """The declared initial attribute, else FMI's default for the causality."""
+    initial = d.get("initial")
+    if initial is None:
+        initial = {"parameter": "exact", "calculatedParameter": "calculated",
+                   "output": "calculated", "local": "exact" if "start" in d else "calculated",
+                   "input": None}[causality]
+    return initial
+
+
+def _element_starts(where: str, start, type_: str, initial, causality: str, count: int) -> list:
+    """One start value per element: a scalar for all, a list one each (or a pattern repeated
+    per joint, e.g. an axis), the type's zero where FMI needs a start and none is declared."""
+    if start is None and initial in ("exact", "approx") or causality == "input" and start is None:
+        start = {"Real": 0.0, "Integer": 0, "Boolean": False}[type_]
+    if not isinstance(start, list):
+        return [start] * count
+    if len(start) < count and len(start) and count % len(start) == 0:
+        start = start * (count // len(start))
+    if len(start) != count:
+        raise SpecError(f"{where}: {len(start)} start values for {count} elements")
+    return start
+
+
+def _expand(block: Block, name: str, d: dict, starts: dict, offsets: dict) -> int | None:
+    """Append the scalar variables of declaration d to the block (popping its start values
+    from `starts`, advancing `offsets`); its size, None for a scalar."""
+    base, type_, caus = d["name"], d.get("type", "Real"), d["causality"]
+    if type_ not in TYPES:
+        raise SpecError(f"{name}.{base}: unknown type {type_}")
+    if caus not in CAUSALITIES:
+        raise SpecError(f"{name}.{base}: unknown causality {caus}")
+    size = None if d.get("size") is None else _arithmetic(
+        d["size"], {"N": block.n, "NB": block.bodies}, f"{name}.{base} size")
+    variability = _variability(d, caus, type_, block.continuous)
+    initial = _initial(d, caus)
+    elements = [None] if size is None else list(range(1, size + 1))
+    start = _element_starts(f"{name}.{base}", starts.pop(base, d.get("start")), type_, initial, caus,
+                            len(elements))
+    for k, s in zip(elements, start):
+        if initial == "calculated":
+            s = None
+        elif s is not None:
+            s = {"Real": float, "Integer": int, "Boolean": bool}[type_](s)
+        block.variables.append(Variable(
+            _element_name(base, k), base, k or 0, type_, caus, variability,
+            initial if caus != "input" else None, s, d.get("unit"),
+            d.get("description", ""), offsets[type_]))
+        offsets[type_] += 1
+    return size
+
+
+def _link(block: Block, name: str, declared: dict) -> None:
+    """Each variable's dependencies and, for a derivative, its state (of the same shape)."""
     for v in block.variables:
         size, d = declared[v.base]
         for dep in d.get("depends", []):
@@ -182,10 +219,6 @@ def load(name: str, n: int, starts: dict | None = None, blocks_dir: Path = BLOCK
             if state not in declared or declared[state][0] != size:
                 raise SpecError(f"{name}.{v.base}: derivative of {state!r}, which has another shape")
             v.derivative_of = _element_name(state, v.element or None)
-    for vr, v in enumerate(block.variables, start=1):
-        v.vr = vr
-    block.token = "{%s}" % uuid.UUID(hashlib.sha256(_fingerprint(block).encode()).hexdigest()[:32])
-    return block
 
 
 def _dependencies(block, declared, v, dep) -> list[str]:
@@ -270,12 +303,13 @@ def initial_dependencies(block: Block, v: Variable) -> list[Variable]:
     return [u for u in block.variables if u.name in found]
 
 
-def model_description(block: Block, fmi: int, sources: list[str]) -> str:
-    """The modelDescription.xml text for FMI version `fmi` (2 or 3)."""
+def _interfaces(block: Block, fmi: int, sources: list[str]) -> list[str]:
+    """The root element and the interfaces: co-simulation, and model exchange for a block
+    with continuous states (FMI 2 lists the sources in each, FMI 3 in buildDescription.xml)."""
     mid = block.name
     desc = quoteattr(block.description)
     variable_step = "true" if block.continuous else "false"
-    out = ['<?xml version="1.0" encoding="UTF-8"?>']
+    out = []
     if fmi == 2:
         out.append(f'<fmiModelDescription fmiVersion="2.0" modelName="{mid}" guid="{block.token}" '
                    f'description={desc} generationTool="robocosim" '
@@ -295,21 +329,18 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
             out.append(f'  <ModelExchange modelIdentifier="{mid}" providesDirectionalDerivatives="false"/>')
         out.append(f'  <CoSimulation modelIdentifier="{mid}" canHandleVariableCommunicationStepSize='
                    f'"{variable_step}" providesIntermediateUpdate="false" hasEventMode="false"/>')
-    out += _units(block)
-    out.append("  <LogCategories>")
-    out += [f'    <Category name="{n}" description="{d}"/>' for n, d in LOG_CATEGORIES]
-    out.append("  </LogCategories>")
-    out.append(f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="{_fmt(block.step)}"/>')
-    out.append("  <ModelVariables>")
-    index = {"time": 1}
+    return out
+
+
+def _model_variables(block: Block, fmi: int, index: dict[str, int]) -> list[str]:
+    """The ModelVariables element: time (value reference 0), then every scalar variable."""
+    out = ["  <ModelVariables>"]
     if fmi == 2:
         out.append('    <ScalarVariable name="time" valueReference="0" causality="independent" '
                    'variability="continuous" description="Simulation time"><Real unit="s"/></ScalarVariable>')
     else:
         out.append('    <Float64 name="time" valueReference="0" causality="independent" '
                    'variability="continuous" description="Simulation time" unit="s"/>')
-    for i, v in enumerate(block.variables, start=2):
-        index[v.name] = i
     for v in block.variables:
         attrs = (f'name={quoteattr(v.name)} valueReference="{v.vr}" causality="{v.causality}" '
                  f'variability="{v.variability}"')
@@ -330,8 +361,26 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
         else:
             out.append(f"    <{TYPES[v.type][1]} {attrs}{type_attrs}/>")
     out.append("  </ModelVariables>")
-    out.append("  <ModelStructure>")
+    return out
 
+
+def _initial_unknowns(block: Block, index: dict[str, int]) -> list[Variable]:
+    """The outputs and states computed at initialization, the calculated parameters, and the
+    derivatives, in the order of ModelVariables."""
+    outputs = [v for v in block.variables if v.causality == "output"]
+    initial_unknowns = [v for v in outputs if v.initial in ("approx", "calculated")]
+    initial_unknowns += [v for v in block.variables if v.causality == "calculatedParameter"]
+    for d in block.derivatives:
+        for v in (block.variable(d.derivative_of), d):
+            if v.initial in ("approx", "calculated") and v not in initial_unknowns:
+                initial_unknowns.append(v)
+    initial_unknowns.sort(key=lambda v: index[v.name])
+    return initial_unknowns
+
+
+def _model_structure(block: Block, fmi: int, index: dict[str, int]) -> list[str]:
+    """The ModelStructure element: outputs, derivatives and initial unknowns, each with what
+    it depends on."""
     def ref(name):  # FMI 2 refers to variables by index, FMI 3 by value reference
         return str(index[name]) if fmi == 2 else str(block.variable(name).vr)
 
@@ -342,13 +391,8 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
         return " ".join(ref(d.name) for d in initial_dependencies(block, v))
 
     outputs = [v for v in block.variables if v.causality == "output"]
-    initial_unknowns = [v for v in outputs if v.initial in ("approx", "calculated")]
-    initial_unknowns += [v for v in block.variables if v.causality == "calculatedParameter"]
-    for d in block.derivatives:
-        for v in (block.variable(d.derivative_of), d):
-            if v.initial in ("approx", "calculated") and v not in initial_unknowns:
-                initial_unknowns.append(v)
-    initial_unknowns.sort(key=lambda v: index[v.name])
+    initial_unknowns = _initial_unknowns(block, index)
+    out = ["  <ModelStructure>"]
     if fmi == 2:
         if outputs:
             out.append("    <Outputs>")
@@ -369,6 +413,22 @@ def model_description(block: Block, fmi: int, sources: list[str]) -> str:
         out += [f'    <InitialUnknown valueReference="{v.vr}" dependencies="{initial_deps(v)}"/>'
                 for v in initial_unknowns]
     out.append("  </ModelStructure>")
+    return out
+
+
+def model_description(block: Block, fmi: int, sources: list[str]) -> str:
+    """The modelDescription.xml text for FMI version `fmi` (2 or 3)."""
+    out = ['<?xml version="1.0" encoding="UTF-8"?>']
+    out += _interfaces(block, fmi, sources)
+    out += _units(block)
+    out.append("  <LogCategories>")
+    out += [f'    <Category name="{n}" description="{d}"/>' for n, d in LOG_CATEGORIES]
+    out.append("  </LogCategories>")
+    out.append(f'  <DefaultExperiment startTime="0" stopTime="10" stepSize="{_fmt(block.step)}"/>')
+    # FMI 2's ModelStructure refers to variables by their index in ModelVariables (1: time)
+    index = {"time": 1} | {v.name: i for i, v in enumerate(block.variables, start=2)}
+    out += _model_variables(block, fmi, index)
+    out += _model_structure(block, fmi, index)
     out.append("</fmiModelDescription>")
     return "\n".join(out) + "\n"
 
