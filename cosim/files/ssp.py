@@ -25,6 +25,7 @@ from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 from ..core.component import ConfigurationError
+from ..core.names import vector_elements  # vector connections, as the master expands them
 from .system import ComponentSpec, SystemFileError, SystemSpec
 
 NS = {"ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -82,83 +83,14 @@ def _annotations(spec: SystemSpec) -> list[str]:
 
 def export(spec: SystemSpec, target: str | Path) -> Path:
     """Write spec as an SSP package at target."""
-    import fmpy
     target = Path(target)
-    descriptions = {}
-    for name, c in spec.components.items():
-        if c.fmu is None:
-            raise ConfigurationError(f"{name} is a Python component: SSP holds FMUs only")
-        if not c.fmu.is_file():
-            raise ConfigurationError(f"FMU file not found: {c.fmu}")
-        md = fmpy.read_model_description(str(c.fmu))
-        descriptions[name] = {v.name: v for v in md.modelVariables}
-    from ..core.names import vector_elements  # vector connections, as the master expands them
-
-    def elements(comp, port):
-        found = vector_elements(descriptions[comp], port)
-        if not found:
-            raise ConfigurationError(f"{comp} has no port {port!r}")
-        return found
-    connections = []
-    for source, output, dest, input_ in spec.connections:
-        outs, ins = elements(source, output), elements(dest, input_)
-        if len(outs) != len(ins):
-            raise ConfigurationError(f"connection {source}.{output} -> {dest}.{input_}: sizes differ")
-        connections += [(source, o, dest, i) for o, i in zip(outs, ins)]
-    used = {n: {} for n in spec.components}
-    for s, o, d, i in connections:
-        used[s][o] = "output"
-        used[d][i] = "input"
-    record = spec.desired + spec.measured + spec.signals
-    for comp, port in record:
-        for p in elements(comp, port):
-            v = descriptions[comp][p]
-            if v.causality == "output":
-                used[comp].setdefault(p, "output")  # FMPy records connectors only
-    parameters = {}  # component -> (name, SSC type, literal)
-    for name, c in spec.components.items():
-        parameters[name] = []
-        for key, value in c.parameters.items():
-            v = descriptions[name].get(key)
-            if v is None:
-                raise ConfigurationError(f"{name}: {c.fmu.name} has no parameter {key!r}")
-            t = _SSC_TYPE.get(v.type)
-            if t is None:
-                raise ConfigurationError(f"{name}.{key}: a {v.type} parameter has no SSP 1.0 type here")
-            parameters[name].append((key, t, _literal(t, value)))
+    descriptions = _descriptions(spec)
+    connections = _scalar_connections(spec, descriptions)
+    used = _connectors(spec, descriptions, connections)
+    parameters = {name: _component_parameters(name, c, descriptions[name])
+                  for name, c in spec.components.items()}  # component -> (name, SSC type, literal)
     system_name = identifier(spec.path.stem)
-    ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
-           f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
-           f'xmlns:ssv="{NS["ssv"]}" version="1.0" name="{identifier(spec.name)}" '
-           f'description={quoteattr(spec.name)} generationTool="robocosim">',
-           f'  <ssd:System name="{system_name}">',
-           '    <ssd:ParameterBindings><ssd:ParameterBinding source="resources/parameters.ssv"/>'
-           '</ssd:ParameterBindings>',
-           '    <ssd:Elements>']
-    for name, c in spec.components.items():
-        ssd.append(f'      <ssd:Component name="{name}" type="application/x-fmu-sharedlibrary" '
-                   f'source="resources/{c.fmu.name}">')
-        if used[name]:
-            ssd.append("        <ssd:Connectors>")
-            for port, kind in used[name].items():
-                t = _SSC_TYPE[descriptions[name][port].type]
-                ssd.append(f'          <ssd:Connector name={quoteattr(port)} kind="{kind}"><ssc:{t}/></ssd:Connector>')
-            ssd.append("        </ssd:Connectors>")
-        if parameters[name]:
-            ssd += ["        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>",
-                    *_parameter_set(name, parameters[name], "          "),
-                    "        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"]
-        ssd.append("      </ssd:Component>")
-    ssd.append("    </ssd:Elements>")
-    if connections:
-        ssd.append("    <ssd:Connections>")
-        ssd += [f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(o)} '
-                f'endElement="{d}" endConnector={quoteattr(i)}/>' for s, o, d, i in connections]
-        ssd.append("    </ssd:Connections>")
-    ssd += _annotations(spec) + ["  </ssd:System>"]
-    stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
-    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
-    ssd.append("</ssd:SystemStructureDescription>")
+    ssd = _ssd(spec, system_name, descriptions, connections, used, parameters)
     items = [(f"{name}.{n}", t, v) for name, ps in parameters.items() for n, t, v in ps]
     ssv = ['<?xml version="1.0" encoding="UTF-8"?>'] + _parameter_set(system_name, items, "")
     ssv[1] = ssv[1].replace("<ssv:ParameterSet ", f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" ')
@@ -172,17 +104,147 @@ def export(spec: SystemSpec, target: str | Path) -> Path:
     return target
 
 
+def _descriptions(spec: SystemSpec) -> dict[str, dict]:
+    """Each component's model variables by name, read from its FMU (every component must be one)."""
+    import fmpy
+    descriptions = {}
+    for name, c in spec.components.items():
+        if c.fmu is None:
+            raise ConfigurationError(f"{name} is a Python component: SSP holds FMUs only")
+        if not c.fmu.is_file():
+            raise ConfigurationError(f"FMU file not found: {c.fmu}")
+        md = fmpy.read_model_description(str(c.fmu))
+        descriptions[name] = {v.name: v for v in md.modelVariables}
+    return descriptions
+
+
+def _elements(descriptions: dict, comp: str, port: str) -> list[str]:
+    """The scalar variables of a port, a vector's elements as the master expands them."""
+    found = vector_elements(descriptions[comp], port)
+    if not found:
+        raise ConfigurationError(f"{comp} has no port {port!r}")
+    return found
+
+
+def _scalar_connections(spec: SystemSpec, descriptions: dict) -> list[tuple[str, str, str, str]]:
+    """The system's connections, vector connections element by element."""
+    connections = []
+    for source, output, dest, input_ in spec.connections:
+        outs, ins = _elements(descriptions, source, output), _elements(descriptions, dest, input_)
+        if len(outs) != len(ins):
+            raise ConfigurationError(f"connection {source}.{output} -> {dest}.{input_}: sizes differ")
+        connections += [(source, o, dest, i) for o, i in zip(outs, ins)]
+    return connections
+
+
+def _connectors(spec: SystemSpec, descriptions: dict, connections: list) -> dict[str, dict[str, str]]:
+    """Each component's connectors (port -> kind): the connected ports, and the recorded
+    outputs, since FMPy records connectors only."""
+    used = {n: {} for n in spec.components}
+    for s, o, d, i in connections:
+        used[s][o] = "output"
+        used[d][i] = "input"
+    for comp, port in spec.desired + spec.measured + spec.signals:
+        for p in _elements(descriptions, comp, port):
+            if descriptions[comp][p].causality == "output":
+                used[comp].setdefault(p, "output")
+    return used
+
+
+def _component_parameters(name: str, c: ComponentSpec, variables: dict) -> list[tuple[str, str, str]]:
+    """The system file's parameters of one component as (name, SSC type, literal)."""
+    parameters = []
+    for key, value in c.parameters.items():
+        v = variables.get(key)
+        if v is None:
+            raise ConfigurationError(f"{name}: {c.fmu.name} has no parameter {key!r}")
+        t = _SSC_TYPE.get(v.type)
+        if t is None:
+            raise ConfigurationError(f"{name}.{key}: a {v.type} parameter has no SSP 1.0 type here")
+        parameters.append((key, t, _literal(t, value)))
+    return parameters
+
+
+def _component_element(name: str, c: ComponentSpec, connectors: dict[str, str], variables: dict,
+                       parameters: list) -> list[str]:
+    """One ssd:Component: its FMU, its connectors and its parameters bound inline."""
+    lines = [f'      <ssd:Component name="{name}" type="application/x-fmu-sharedlibrary" '
+             f'source="resources/{c.fmu.name}">']
+    if connectors:
+        lines.append("        <ssd:Connectors>")
+        for port, kind in connectors.items():
+            t = _SSC_TYPE[variables[port].type]
+            lines.append(f'          <ssd:Connector name={quoteattr(port)} kind="{kind}"><ssc:{t}/></ssd:Connector>')
+        lines.append("        </ssd:Connectors>")
+    if parameters:
+        lines += ["        <ssd:ParameterBindings><ssd:ParameterBinding><ssd:ParameterValues>",
+                  *_parameter_set(name, parameters, "          "),
+                  "        </ssd:ParameterValues></ssd:ParameterBinding></ssd:ParameterBindings>"]
+    lines.append("      </ssd:Component>")
+    return lines
+
+
+def _ssd(spec: SystemSpec, system_name: str, descriptions: dict, connections: list, used: dict,
+         parameters: dict) -> list[str]:
+    """The lines of SystemStructure.ssd."""
+    ssd = ['<?xml version="1.0" encoding="UTF-8"?>',
+           f'<ssd:SystemStructureDescription xmlns:ssc="{NS["ssc"]}" xmlns:ssd="{NS["ssd"]}" '
+           f'xmlns:ssv="{NS["ssv"]}" version="1.0" name="{identifier(spec.name)}" '
+           f'description={quoteattr(spec.name)} generationTool="robocosim">',
+           f'  <ssd:System name="{system_name}">',
+           '    <ssd:ParameterBindings><ssd:ParameterBinding source="resources/parameters.ssv"/>'
+           '</ssd:ParameterBindings>',
+           '    <ssd:Elements>']
+    for name, c in spec.components.items():
+        ssd += _component_element(name, c, used[name], descriptions[name], parameters[name])
+    ssd.append("    </ssd:Elements>")
+    if connections:
+        ssd.append("    <ssd:Connections>")
+        ssd += [f'      <ssd:Connection startElement="{s}" startConnector={quoteattr(o)} '
+                f'endElement="{d}" endConnector={quoteattr(i)}/>' for s, o, d, i in connections]
+        ssd.append("    </ssd:Connections>")
+    ssd += _annotations(spec) + ["  </ssd:System>"]
+    stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
+    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
+    ssd.append("</ssd:SystemStructureDescription>")
+    return ssd
+
+
 def load(path: str | Path) -> SystemSpec:
     """An SSP package (ours or another tool's) as a system the master runs. Only what the
     SystemStructure.ssd references (the components' FMUs, parameter sets) is unpacked, into a
     temporary folder that lives as long as the process; a reference must stay inside the
     package, and sizes are bounded (cosim.fmi.unpack)."""
-    from lxml import etree
-
-    from ..fmi.unpack import PackageError, entry_problems, extract, member, scratch_dir
     path = Path(path)
     if not path.is_file():
         raise SystemFileError(f"SSP file not found: {path}")
+    root, system, sources, folder = _unpack(path)
+    components = _components(system, folder, path, sources)
+    connections = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
+                    c.get("endConnector")) for c in system.findall("ssd:Connections/ssd:Connection", NS)]
+    for s, o, d, i in connections:
+        if s not in components or d not in components:
+            raise SystemFileError(f"{path}: connection {s}.{o} -> {d}.{i} to the system's own "
+                                  "connectors is not supported")
+    period, desired, measured, signals = _sampler(root, system)
+    if period is None:  # another tool's SSP: the components' own step
+        period = _default_step(components.values(), path)
+    if not signals and not desired:
+        signals = [(s, o) for s, o, _, _ in connections]
+    experiment = root.find("ssd:DefaultExperiment", NS)
+    stop = experiment.get("stopTime") if experiment is not None else None
+    return SystemSpec(path, root.get("description") or root.get("name") or path.stem, period,
+                      float(stop) if stop else None,
+                      components, connections, desired, measured, list(dict.fromkeys(signals)))
+
+
+def _unpack(path: Path):
+    """The SSD's root and System elements, what it references (element -> member of the
+    package: the components' sources, the parameter bindings' files), and the folder they are
+    unpacked into."""
+    from lxml import etree
+
+    from ..fmi.unpack import PackageError, entry_problems, extract, member, scratch_dir
     try:
         with zipfile.ZipFile(path) as z:
             ssd = member(z, "SystemStructure.ssd", "the system structure")
@@ -210,22 +272,28 @@ def load(path: str | Path) -> SystemSpec:
         raise SystemFileError(f"{path}: not an SSP package ({e})") from None
     except PackageError as e:
         raise SystemFileError(f"{path}: {e}") from None
+    return root, system, sources, folder
+
+
+def _components(system, folder: Path, path: Path, sources: dict) -> dict[str, ComponentSpec]:
+    """The system's components with their parameters: the system's bindings (COMPONENT.NAME)
+    first, then each component's own (its names), which win."""
     components = {}
     for c in system.findall("ssd:Elements/ssd:Component", NS):
         components[c.get("name")] = ComponentSpec(c.get("name"), folder / sources[c], None, {})
-    for name, value in _parameters(system, folder, path, sources).items():  # COMPONENT.NAME
+    for name, value in _parameters(system, folder, path, sources).items():
         comp, _, port = name.partition(".")
         if comp not in components:
             raise SystemFileError(f"{path}: parameter {name!r} of no component")
         components[comp].parameters[port] = value
-    for c in system.findall("ssd:Elements/ssd:Component", NS):  # the component's own names
+    for c in system.findall("ssd:Elements/ssd:Component", NS):
         components[c.get("name")].parameters.update(_parameters(c, folder, path, sources))
-    connections = [(c.get("startElement"), c.get("startConnector"), c.get("endElement"),
-                    c.get("endConnector")) for c in system.findall("ssd:Connections/ssd:Connection", NS)]
-    for s, o, d, i in connections:
-        if s not in components or d not in components:
-            raise SystemFileError(f"{path}: connection {s}.{o} -> {d}.{i} to the system's own "
-                                  "connectors is not supported")
+    return components
+
+
+def _sampler(root, system) -> tuple[float | None, list, list, list]:
+    """Our annotation's period and what to record (desired, measured, signals); a period of
+    None and empty lists without one."""
     period, desired, measured, signals = None, [], [], []
     where = f"ssd:Annotations/ssc:Annotation[@type='{ANNOTATION}']/{{{ROBOCOSIM_NS}}}Sampler"
     sampler = system.find(where, NS)
@@ -237,15 +305,7 @@ def load(path: str | Path) -> SystemSpec:
             for e in sampler.findall(f"{{{ROBOCOSIM_NS}}}{tag}"):
                 comp, _, port = e.get("name").partition(".")
                 items.append((comp, port))
-    if period is None:  # another tool's SSP: the components' own step
-        period = _default_step(components.values(), path)
-    if not signals and not desired:
-        signals = [(s, o) for s, o, _, _ in connections]
-    experiment = root.find("ssd:DefaultExperiment", NS)
-    stop = experiment.get("stopTime") if experiment is not None else None
-    return SystemSpec(path, root.get("description") or root.get("name") or path.stem, period,
-                      float(stop) if stop else None,
-                      components, connections, desired, measured, list(dict.fromkeys(signals)))
+    return period, desired, measured, signals
 
 
 def _parameters(element, folder: Path, path: Path, sources: dict) -> dict:
