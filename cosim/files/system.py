@@ -107,6 +107,7 @@ def number(path, where, x, minimum=None, strict=False) -> float:
 
 
 def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
+    """The system file at path; fmu_dir (cosim run --fmus) overrides the file's own fmu_dir."""
     path = Path(path)
     data = read_toml(path, "system file")
     known = {"name", "period", "stop_time", "fmu_dir", "connections", "components", "record", "joints"}
@@ -121,41 +122,53 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     if not isinstance(data.get("name", ""), str):
         raise SystemFileError(f"{path}: name must be a string, not {data['name']!r}")
     base = Path(fmu_dir) if fmu_dir is not None else path.parent / data.get("fmu_dir", ".")
-    comps = {}
     raw = data.get("components")
     if not isinstance(raw, dict) or not raw:
         raise SystemFileError(f"{path}: no [components.<name>] tables")
-    for name, c in raw.items():
-        if not re.fullmatch(r"[A-Za-z_]\w*", name):
-            raise SystemFileError(f"{path}: component name {name!r} is not an identifier")
-        if not isinstance(c, dict):
-            raise SystemFileError(f"{path}: components.{name} must be a table")
-        bad = set(c) - {"fmu", "python", "source", "parameters"}
-        if bad:
-            raise SystemFileError(f"{path}: components.{name}: unknown keys {sorted(bad)}")
-        if sum(k in c for k in ("fmu", "python", "source")) != 1:
-            raise SystemFileError(f"{path}: components.{name} needs exactly one of fmu, python or source")
-        if "source" in c and (not isinstance(c["source"], str) or c.get("parameters")):
-            raise SystemFileError(f"{path}: components.{name}.source must be a CSV file name "
-                                  "(and takes no parameters)")
-        params = c.get("parameters", {})
-        if not isinstance(params, dict):
-            raise SystemFileError(f"{path}: components.{name}.parameters must be a table")
-        fmu = None
-        if "python" in c and not (isinstance(c["python"], str) and
-                                  re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", c["python"])):
-            raise SystemFileError(f"{path}: components.{name}.python must be 'package.module:Class', "
-                                  f"not {c['python']!r}")
-        if "fmu" in c:
-            if not isinstance(c["fmu"], str):
-                raise SystemFileError(f"{path}: components.{name}.fmu must be a file name")
-            fmu = base / c["fmu"]
-        source = path.parent / c["source"] if "source" in c else None
-        comps[name] = ComponentSpec(name, fmu, c.get("python"), params, source)
-    connections = []
-    if not isinstance(data.get("connections", []), list):
+    comps = {name: _component(path, name, c, base) for name, c in raw.items()}
+    connections = _connections(path, data.get("connections", []), comps)
+    lists = _record(path, data.get("record", {}), comps)
+    return SystemSpec(path, data.get("name", path.stem), period, stop, comps, connections,
+                      lists["desired"], lists["measured"], lists["signals"], base, joints=_joints(path, data))
+
+
+def _component(path: Path, name: str, c, base: Path) -> ComponentSpec:
+    """The table components.<name>: exactly one of an FMU (looked up in base), a Python class
+    or a CSV file of signals (next to the system file), and its parameters."""
+    if not re.fullmatch(r"[A-Za-z_]\w*", name):
+        raise SystemFileError(f"{path}: component name {name!r} is not an identifier")
+    if not isinstance(c, dict):
+        raise SystemFileError(f"{path}: components.{name} must be a table")
+    bad = set(c) - {"fmu", "python", "source", "parameters"}
+    if bad:
+        raise SystemFileError(f"{path}: components.{name}: unknown keys {sorted(bad)}")
+    if sum(k in c for k in ("fmu", "python", "source")) != 1:
+        raise SystemFileError(f"{path}: components.{name} needs exactly one of fmu, python or source")
+    if "source" in c and (not isinstance(c["source"], str) or c.get("parameters")):
+        raise SystemFileError(f"{path}: components.{name}.source must be a CSV file name "
+                              "(and takes no parameters)")
+    params = c.get("parameters", {})
+    if not isinstance(params, dict):
+        raise SystemFileError(f"{path}: components.{name}.parameters must be a table")
+    fmu = None
+    if "python" in c and not (isinstance(c["python"], str) and
+                              re.fullmatch(r"[A-Za-z_][\w.]*:[A-Za-z_]\w*", c["python"])):
+        raise SystemFileError(f"{path}: components.{name}.python must be 'package.module:Class', "
+                              f"not {c['python']!r}")
+    if "fmu" in c:
+        if not isinstance(c["fmu"], str):
+            raise SystemFileError(f"{path}: components.{name}.fmu must be a file name")
+        fmu = base / c["fmu"]
+    source = path.parent / c["source"] if "source" in c else None
+    return ComponentSpec(name, fmu, c.get("python"), params, source)
+
+
+def _connections(path: Path, texts, comps: dict) -> list[tuple[str, str, str, str]]:
+    """The connections 'a.port -> b.port', between components of the system."""
+    if not isinstance(texts, list):
         raise SystemFileError(f"{path}: connections must be a list of 'a.port -> b.port'")
-    for text in data.get("connections", []):
+    connections = []
+    for text in texts:
         m = _CONNECTION.match(text) if isinstance(text, str) else None
         if not m:
             raise SystemFileError(f"{path}: connection {text!r} is not 'a.port -> b.port'")
@@ -163,7 +176,11 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
             if comp not in comps:
                 raise SystemFileError(f"{path}: connection {text!r}: no component {comp!r}")
         connections.append(m.groups())
-    record = data.get("record", {})
+    return connections
+
+
+def _record(path: Path, record, comps: dict) -> dict[str, list[tuple[str, str]]]:
+    """The [record] table: desired, measured (paired up, one per joint) and other signals."""
     if not isinstance(record, dict):
         raise SystemFileError(f"{path}: record must be a table")
     lists = {}
@@ -177,8 +194,7 @@ def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
                 raise SystemFileError(f"{path}: record.{key}: no component {comp!r}")
     if len(lists["desired"]) != len(lists["measured"]):
         raise SystemFileError(f"{path}: record.desired and record.measured must pair up, one per joint")
-    return SystemSpec(path, data.get("name", path.stem), period, stop, comps, connections,
-                      lists["desired"], lists["measured"], lists["signals"], base, joints=_joints(path, data))
+    return lists
 
 
 def _joints(path: Path, data: dict) -> list[str]:
