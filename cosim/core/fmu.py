@@ -112,6 +112,75 @@ def _check_binary(path: Path, unzipdir: str, version: int, identifier: str) -> N
         raise ConfigurationError(f"{path} has no binary for {folder} ({name})")
 
 
+def _read_model_description(path: Path, validate: bool):
+    """The FMU's model description and, with validate=False, what FMPy's validation found
+    wrong with it (with validate=True that is refused)."""
+    import fmpy
+    from fmpy.model_description import ValidationError
+    try:
+        try:
+            return fmpy.read_model_description(str(path)), []
+        except ValidationError as e:
+            if validate:
+                raise ComponentError(f"{path}: modelDescription.xml fails validation: "
+                                     f"{'; '.join(e.problems)} (--no-validate loads it anyway)") from None
+            return fmpy.read_model_description(str(path), validate=False), list(e.problems)
+    except ComponentError:
+        raise
+    except Exception as e:
+        raise ComponentError(f"{path}: not a readable FMU ({e})") from None
+
+
+def _interface(path: Path, md, interface: str | None):
+    """The interface the instances use: co-simulation where the FMU offers it, else model
+    exchange; interface="ModelExchange" asks for model exchange."""
+    if interface not in (None, "CoSimulation", "ModelExchange"):
+        raise ComponentError(f"unknown interface {interface!r} (CoSimulation or ModelExchange)")
+    if interface == "ModelExchange" and md.modelExchange is None:
+        raise ComponentError(f"{path}: no model exchange interface")
+    if interface == "ModelExchange":
+        return md.modelExchange
+    if md.coSimulation is not None:
+        return md.coSimulation
+    if md.modelExchange is not None:
+        return md.modelExchange
+    if getattr(md, "scheduledExecution", None) is not None:
+        raise ComponentError(f"{path}: offers only Scheduled Execution, which the Sampler "
+                             "does not run (it needs co-simulation or model exchange)")
+    raise ComponentError(f"{path}: neither co-simulation nor model exchange")
+
+
+def _unpack(path: Path) -> str:
+    """The FMU unpacked into a scratch folder, once its zip entries are found safe."""
+    import zipfile
+
+    import fmpy
+
+    from ..fmi.unpack import entry_problems, scratch_dir
+    with zipfile.ZipFile(path) as zf:
+        problems = entry_problems(zf)
+    if problems:
+        raise ComponentError(f"{path}: refused: {'; '.join(problems)}")
+    unzipdir = str(scratch_dir("cosim-fmu-"))
+    try:
+        fmpy.extract(str(path), unzipdir)
+    except zipfile.BadZipFile as e:
+        raise ConfigurationError(f"{path}: a damaged zip file ({e})") from None
+    return unzipdir
+
+
+def _output_dependencies(md, inputs: list[str]) -> dict[str, tuple[str, ...]]:
+    """Each output element's inputs (every input where ModelStructure declares none)."""
+    dependencies = {}
+    for u in md.outputs:
+        deps = u.dependencies
+        on = inputs if deps is None else [n for d in deps if d.causality == "input"
+                                          for n in element_names(d)]
+        for n in element_names(u.variable):
+            dependencies[n] = tuple(on)
+    return dependencies
+
+
 class FMU:
     """An .fmu file: its model description, unpacked once for all its instances. With
     validate=False a model description that fails FMPy's validation is still used, and
@@ -119,87 +188,44 @@ class FMU:
     offers it, else model exchange; interface="ModelExchange" asks for model exchange."""
 
     def __init__(self, path: str | Path, validate: bool = True, interface: str | None = None):
-        import fmpy
-        from fmpy.model_description import ValidationError
         self.path = Path(path)
-        self.problems: list[str] = []
         if not self.path.is_file():
             raise ConfigurationError(f"FMU file not found: {self.path}")
-        try:
-            try:
-                md = fmpy.read_model_description(str(self.path))
-            except ValidationError as e:
-                if validate:
-                    raise ComponentError(f"{self.path}: modelDescription.xml fails validation: "
-                                         f"{'; '.join(e.problems)} (--no-validate loads it anyway)") from None
-                self.problems = list(e.problems)
-                md = fmpy.read_model_description(str(self.path), validate=False)
-        except ComponentError:
-            raise
-        except Exception as e:
-            raise ComponentError(f"{self.path}: not a readable FMU ({e})") from None
+        md, self.problems = _read_model_description(self.path, validate)
         self.model_description = md
         self.fmi_version = int(md.fmiVersion[0])
         if self.fmi_version not in (2, 3):
             raise ComponentError(f"{self.path}: FMI {md.fmiVersion} is not supported (2.0 or 3.0)")
-        if interface not in (None, "CoSimulation", "ModelExchange"):
-            raise ComponentError(f"unknown interface {interface!r} (CoSimulation or ModelExchange)")
-        if interface == "ModelExchange" and md.modelExchange is None:
-            raise ComponentError(f"{self.path}: no model exchange interface")
-        if interface == "ModelExchange":
-            self.interface = md.modelExchange
-        elif md.coSimulation is not None:
-            self.interface = md.coSimulation
-        elif md.modelExchange is not None:
-            self.interface = md.modelExchange
-        elif getattr(md, "scheduledExecution", None) is not None:
-            raise ComponentError(f"{self.path}: offers only Scheduled Execution, which the Sampler "
-                                 "does not run (it needs co-simulation or model exchange)")
-        else:
-            raise ComponentError(f"{self.path}: neither co-simulation nor model exchange")
+        self.interface = _interface(self.path, md, interface)
         clocks = [v.name for v in md.modelVariables if v.type == "Clock"]
         if clocks:
             raise ComponentError(f"{self.path}: has clocks ({', '.join(clocks[:5])}): clocked "
                                  "co-simulation (event mode) is not supported by the Sampler")
-        import zipfile
-
-        from ..fmi.unpack import entry_problems, scratch_dir
-        with zipfile.ZipFile(self.path) as zf:
-            problems = entry_problems(zf)
-        if problems:
-            raise ComponentError(f"{self.path}: refused: {'; '.join(problems)}")
-        self.unzipdir = str(scratch_dir("cosim-fmu-"))
-        try:
-            fmpy.extract(str(self.path), self.unzipdir)
-        except zipfile.BadZipFile as e:
-            raise ConfigurationError(f"{self.path}: a damaged zip file ({e})") from None
+        self.unzipdir = _unpack(self.path)
         _check_binary(self.path, self.unzipdir, self.fmi_version, self.interface.modelIdentifier)
         # every port: (the variable, the element's index in it); a scalar is its own element
         self.elements: dict[str, tuple[object, int]] = {}
         self.variables = {v.name: v for v in md.modelVariables}
         self.ports = {}
         for v in md.modelVariables:
-            if v.causality == "independent":
-                continue
-            names = element_names(v)
-            starts = _start_values(v, len(names))
-            items = ()
-            if v.type == "Enumeration" and v.declaredType is not None:
-                items = tuple((i.name, int(i.value)) for i in v.declaredType.items)
-            for k, (n, start) in enumerate(zip(names, starts)):
-                self.elements[n] = (v, k)
-                self.ports[n] = Port(n, _KIND[v.type], v.causality, getattr(v, "unit", None),
-                                     start, v.description or "", v.type, items)
+            if v.causality != "independent":
+                self._add_ports(v)
         inputs = [n for n, p in self.ports.items() if p.causality == "input"]
-        self.dependencies = {}
-        for u in md.outputs:
-            deps = u.dependencies
-            on = inputs if deps is None else [n for d in deps if d.causality == "input"
-                                              for n in element_names(d)]
-            for n in element_names(u.variable):
-                self.dependencies[n] = tuple(on)
+        self.dependencies = _output_dependencies(md, inputs)
         de = md.defaultExperiment
         self.default_step = float(de.stepSize) if de is not None and de.stepSize else None
+
+    def _add_ports(self, v) -> None:
+        """The ports of variable v, one per element, with their start values."""
+        names = element_names(v)
+        starts = _start_values(v, len(names))
+        items = ()
+        if v.type == "Enumeration" and v.declaredType is not None:
+            items = tuple((i.name, int(i.value)) for i in v.declaredType.items)
+        for k, (n, start) in enumerate(zip(names, starts)):
+            self.elements[n] = (v, k)
+            self.ports[n] = Port(n, _KIND[v.type], v.causality, getattr(v, "unit", None),
+                                 start, v.description or "", v.type, items)
 
     @property
     def name(self) -> str:
