@@ -177,21 +177,12 @@ def validate(path: str | Path, simulate: bool = True, notes: list | None = None,
     and why, is appended to notes. emulate: also run the binaries for other platforms
     (win64 under Wine, aarch64-linux under qemu-aarch64) where this machine has those."""
     import fmpy
-    from fmpy.util import read_csv, write_csv
     from fmpy.validation import validate_fmu
 
-    from .unpack import entry_problems
-
     path = Path(path)
-    if not path.is_file():
-        return ["no such file"]
-    try:
-        with zipfile.ZipFile(path) as zf:
-            unsafe = entry_problems(zf)
-    except zipfile.BadZipFile:
-        return ["not an FMU (not a zip file)"]
-    if unsafe:  # nothing of it is unpacked, not even to look further
-        return [f"unsafe zip entry: {p}" for p in unsafe]
+    problems = _package_problems(path)
+    if problems:
+        return problems
     problems = [f"modelDescription.xml: {p}" for p in validate_fmu(str(path))]
     if problems:
         return problems
@@ -212,29 +203,54 @@ def validate(path: str | Path, simulate: bool = True, notes: list | None = None,
         if md.coSimulation is None and md.modelExchange is None:
             notes.append("not simulated: Scheduled Execution only, which fmpy.simulate_fmu does not run")
             return problems
-        de = md.defaultExperiment
-        step = float(de.stepSize) if de is not None and de.stepSize else 0.01
-        stop = 100 * step
-        csv = Path(tmp) / "inputs.csv"
-        signals = input_signals(md, stop, step)
-        if any(signals.dtype[n].shape for n in signals.dtype.names):
-            inputs = signals  # read_csv does not read arrays back
-        else:
-            write_csv(str(csv), signals)
-            inputs = read_csv(str(csv))
-        for kind, interface in (("CoSimulation", md.coSimulation), ("ModelExchange", md.modelExchange)):
-            if interface is None:
-                continue
-            try:
-                with contextlib.redirect_stdout(io.StringIO()):  # FMPy prints its warnings
-                    result = fmpy.simulate_fmu(str(path), fmi_type=kind, stop_time=stop,
-                                               output_interval=step, step_size=step, input=inputs)
-            except Exception as e:  # the FMU's own message comes through the logger as well
-                problems.append(f"simulate_fmu ({kind}) failed: {e}")
-                continue
-            if len(result) < 2:
-                problems.append(f"simulate_fmu ({kind}) returned {len(result)} rows")
-            for name in result.dtype.names:
-                if result[name].dtype.kind == "f" and not np.all(np.isfinite(result[name])):  # arrays too
-                    problems.append(f"simulate_fmu ({kind}): {name} is not finite")
+        problems += simulate_standalone(path, md, Path(tmp))
+    return problems
+
+
+def _package_problems(path: Path) -> list[str]:
+    """Why the file is not a zip file that is safe to look into (an empty list: it is)."""
+    from .unpack import entry_problems
+    if not path.is_file():
+        return ["no such file"]
+    try:
+        with zipfile.ZipFile(path) as zf:
+            unsafe = entry_problems(zf)
+    except zipfile.BadZipFile:
+        return ["not an FMU (not a zip file)"]
+    # nothing of it is unpacked, not even to look further
+    return [f"unsafe zip entry: {p}" for p in unsafe]
+
+
+def simulate_standalone(path: Path, md, tmp: Path) -> list[str]:
+    """fmpy.simulate_fmu over 100 default steps, co-simulation and model exchange where
+    provided, with the inputs of input_signals read back from a CSV file in tmp: each run
+    must give rows, all of them finite."""
+    import fmpy
+    from fmpy.util import read_csv, write_csv
+    de = md.defaultExperiment
+    step = float(de.stepSize) if de is not None and de.stepSize else 0.01
+    stop = 100 * step
+    csv = tmp / "inputs.csv"
+    signals = input_signals(md, stop, step)
+    if any(signals.dtype[n].shape for n in signals.dtype.names):
+        inputs = signals  # read_csv does not read arrays back
+    else:
+        write_csv(str(csv), signals)
+        inputs = read_csv(str(csv))
+    problems = []
+    for kind, interface in (("CoSimulation", md.coSimulation), ("ModelExchange", md.modelExchange)):
+        if interface is None:
+            continue
+        try:
+            with contextlib.redirect_stdout(io.StringIO()):  # FMPy prints its warnings
+                result = fmpy.simulate_fmu(str(path), fmi_type=kind, stop_time=stop,
+                                           output_interval=step, step_size=step, input=inputs)
+        except Exception as e:  # the FMU's own message comes through the logger as well
+            problems.append(f"simulate_fmu ({kind}) failed: {e}")
+            continue
+        if len(result) < 2:
+            problems.append(f"simulate_fmu ({kind}) returned {len(result)} rows")
+        for name in result.dtype.names:
+            if result[name].dtype.kind == "f" and not np.all(np.isfinite(result[name])):  # arrays too
+                problems.append(f"simulate_fmu ({kind}): {name} is not finite")
     return problems
