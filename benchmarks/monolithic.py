@@ -45,11 +45,25 @@ void *{B}_ptr(Block *b, unsigned vr) {
 """
 
 
+CTYPE = {"Real": "double", "Float64": "double", "Integer": "int32_t", "Int32": "int32_t", "Boolean": "int"}
+
+
 def generate(spec, folder: Path) -> Path:
     """Write the C program and its CMakeLists.txt for spec into folder."""
-    import fmpy
     comps = system.instantiate(spec)
     sampler = master.Sampler(comps, spec.connections, spec.period, native=False)
+    blocks, kinds = _unpack_sources(spec, folder)
+    for comp in comps.values():
+        comp.terminate()
+    (folder / "main.c").write_text("\n".join(_main(spec, sampler, blocks, kinds)) + "\n")
+    (folder / "CMakeLists.txt").write_text("\n".join(_cmake(folder, blocks)) + "\n")
+    return folder
+
+
+def _unpack_sources(spec, folder: Path) -> tuple[dict, dict]:
+    """Each block's sources (sources/ of its FMU) and glue in folder/<model name>, once per
+    model; the model name of each component, and its variables' (value reference, type)."""
+    import fmpy
     blocks, kinds = {}, {}
     for name, c in spec.components.items():
         md = fmpy.read_model_description(str(c.fmu))
@@ -63,28 +77,27 @@ def generate(spec, folder: Path) -> Path:
                     if n.startswith("sources/") and not n.endswith("/"):
                         (src / Path(n).name).write_bytes(z.read(n))
             (src / "glue.c").write_text(GLUE.replace("{B}", md.modelName))
-    for comp in comps.values():
-        comp.terminate()
-    ctype = {"Real": "double", "Float64": "double", "Integer": "int32_t", "Int32": "int32_t", "Boolean": "int"}
-    lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <time.h>",
-             '#include "block.h"', ""]
-    for b in sorted(set(blocks.values())):
-        lines += [f"Block *{b}_new(void);", f"void *{b}_ptr(Block *b, unsigned vr);",
-                  f"BlockStatus {b}_init(Block *b);", f"BlockStatus {b}_outputs(Block *b);",
-                  f"BlockStatus {b}_step(Block *b, double h);"]
-    names = list(spec.components)
-    lines += ["", "int main(int argc, char **argv) {",
-              "    const long samples = argc > 1 ? atol(argv[1]) : 1000;",
-              f"    const double h = {spec.period!r};"]
-    for name in names:
+    return blocks, kinds
+
+
+def _instances(spec, blocks: dict, kinds: dict) -> list[str]:
+    """main's lines that create each block with the system file's parameters and initialize it."""
+    lines = []
+    for name in spec.components:
         b = blocks[name]
         lines.append(f"    Block *{name} = {b}_new();")
         for key, value in spec.components[name].parameters.items():
             vr, t = kinds[name][key]
-            lines.append(f"    *({ctype[t]} *){b}_ptr({name}, {vr}) = {float(value) if t in ('Real', 'Float64') else int(value)};")
+            lines.append(f"    *({CTYPE[t]} *){b}_ptr({name}, {vr}) = {float(value) if t in ('Real', 'Float64') else int(value)};")
         lines.append(f"    if ({b}_init({name}) != BLOCK_OK) {{ fprintf(stderr, \"{name}: init failed\\n\"); return 1; }}")
-    # pointers for every connection, in the plan's order
-    copies = []
+    return lines
+
+
+def _copies(sampler, blocks: dict, kinds: dict) -> tuple[list[str], list[str]]:
+    """In the Sampler's plan order, for each connection: the pointers main declares (its
+    source's and its destination's variable), and the copy the loop makes; the outputs of
+    a block are computed where the plan reads them."""
+    pointers, copies = [], []
     for kind, comp, ports, slots in sampler.plan:
         if kind == "read":
             copies.append(f"        {blocks[comp]}_outputs({comp});")
@@ -94,13 +107,30 @@ def generate(spec, folder: Path) -> Path:
                 svr, t = kinds[conn.source][conn.output]
                 dvr, _ = kinds[comp][port]
                 var = f"p{len(copies)}"
-                lines.append(f"    {ctype[t]} *{var}s = {blocks[conn.source]}_ptr({conn.source}, {svr}), "
-                             f"*{var}d = {blocks[comp]}_ptr({comp}, {dvr});")
+                pointers.append(f"    {CTYPE[t]} *{var}s = {blocks[conn.source]}_ptr({conn.source}, {svr}), "
+                                f"*{var}d = {blocks[comp]}_ptr({comp}, {dvr});")
                 copies.append(f"        *{var}d = *{var}s;")
+    return pointers, copies
+
+
+def _main(spec, sampler, blocks: dict, kinds: dict) -> list[str]:
+    """The lines of main.c: the blocks' functions, then main, which times `samples` samples."""
+    lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <time.h>",
+             '#include "block.h"', ""]
+    for b in sorted(set(blocks.values())):
+        lines += [f"Block *{b}_new(void);", f"void *{b}_ptr(Block *b, unsigned vr);",
+                  f"BlockStatus {b}_init(Block *b);", f"BlockStatus {b}_outputs(Block *b);",
+                  f"BlockStatus {b}_step(Block *b, double h);"]
+    lines += ["", "int main(int argc, char **argv) {",
+              "    const long samples = argc > 1 ? atol(argv[1]) : 1000;",
+              f"    const double h = {spec.period!r};"]
+    lines += _instances(spec, blocks, kinds)
+    pointers, copies = _copies(sampler, blocks, kinds)
+    lines += pointers
     lines += ["    struct timespec t0, t1;", "    clock_gettime(CLOCK_MONOTONIC, &t0);",
               "    for (long k = 0; k < samples; k++) {"]
     lines += copies
-    for name in names:  # as the FMU shell does before doStep: outputs of the latest inputs
+    for name in spec.components:  # as the FMU shell does before doStep: outputs of the latest inputs
         lines.append(f"        {blocks[name]}_outputs({name});")
         lines.append(f"        if ({blocks[name]}_step({name}, h) != BLOCK_OK) return 2;")
         lines.append(f"        {name}->time += h;")
@@ -108,7 +138,12 @@ def generate(spec, folder: Path) -> Path:
               "    const double us = ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / 1e3;",
               "    printf(\"%.3f\\n\", us / samples);",
               "    return 0;", "}"]
-    (folder / "main.c").write_text("\n".join(lines) + "\n")
+    return lines
+
+
+def _cmake(folder: Path, blocks: dict) -> list[str]:
+    """The lines of CMakeLists.txt: one object library per block, its block_* functions
+    renamed <Block>_*, and the robot dynamics shared by Plant and RobotModel once."""
     cmake = ["cmake_minimum_required(VERSION 3.16)", "project(monolithic C)",
              "set(CMAKE_BUILD_TYPE Release)", f'set(FMI_HEADERS "{build.fmi_headers()}")',
              "add_executable(monolithic main.c)"]
@@ -116,7 +151,7 @@ def generate(spec, folder: Path) -> Path:
     for b in sorted(set(blocks.values())):
         srcs = [p.name for p in (folder / b).iterdir()
                 if p.suffix == ".c" and p.name not in ("instance.c", "fmi2.c", "fmi3.c", "robot_dynamics.c")]
-        if (folder / b / "robot_dynamics.c").exists():  # shared by Plant and RobotModel: once
+        if (folder / b / "robot_dynamics.c").exists():
             needs_dynamics = b
         renames = " ".join(f"block_{f}={b}_{f}" for f in ("init", "free", "outputs", "step", "event"))
         cmake += [f"add_library({b}_obj OBJECT {' '.join(f'{b}/{s}' for s in srcs)})",
@@ -129,8 +164,7 @@ def generate(spec, folder: Path) -> Path:
                   "target_link_libraries(monolithic PRIVATE dynamics_obj)"]
     cmake += ["target_include_directories(monolithic PRIVATE " + next(iter(sorted(set(blocks.values())))) + ")",
               "target_link_libraries(monolithic PRIVATE m)"]
-    (folder / "CMakeLists.txt").write_text("\n".join(cmake) + "\n")
-    return folder
+    return cmake
 
 
 def compile_program(spec, folder: Path) -> Path:
