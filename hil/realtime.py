@@ -1,20 +1,7 @@
-"""What a real-time run asks of the host: SCHED_FIFO and locked memory where permitted. (The
-CPU steal of a virtual machine over the run, reported beside the jitter, is cosim.core.measures's.)"""
+"""What a real-time run asks of the host: cosim's (cosim.core.realtime), which `hil run` and
+`cosim run --realtime` share, with the same messages where the system refuses."""
 from __future__ import annotations
 
-import ctypes
-import os
+from cosim.core.realtime import MCL_CURRENT, MCL_FUTURE, pin_cpu, rt_priority
 
-MCL_CURRENT, MCL_FUTURE = 1, 2
-
-
-def rt_priority(priority: int) -> str | None:
-    """SCHED_FIFO at this priority and mlockall; None if done, else why not (a sentence)."""
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as e:
-        return f"SCHED_FIFO {priority} refused ({e}): running at normal priority"
-    libc = ctypes.CDLL(None, use_errno=True)
-    if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
-        return f"mlockall refused ({os.strerror(ctypes.get_errno())}): memory may be paged"
-    return None
+__all__ = ["MCL_CURRENT", "MCL_FUTURE", "pin_cpu", "rt_priority"]

@@ -160,7 +160,28 @@ def _warn_unvalidated(args, components) -> None:
 
 
 def cmd_run(args) -> int:
-    return execute_run(args, *load_run(args))
+    loaded = load_run(args)
+    _realtime_host(args)
+    return execute_run(args, *loaded)
+
+
+def _realtime_host(args) -> None:
+    """--rt-priority and --cpu of a --realtime run, as `hil run` asks for them: refused ones
+    said in a line (the run goes on), a bad one refused before the run."""
+    from ..core.realtime import pin_cpu, rt_priority, usable_cpus
+    if args.rt_priority is None and args.cpu is None:
+        return
+    if not args.realtime:
+        raise UsageError("--rt-priority and --cpu apply to a --realtime run")
+    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
+        raise UsageError(f"--rt-priority {args.rt_priority}: SCHED_FIFO priorities are 1 to 99")
+    cpus = usable_cpus()
+    if args.cpu is not None and cpus is not None and args.cpu not in cpus:
+        raise UsageError(f"--cpu {args.cpu}: this process may run on CPU {', '.join(map(str, sorted(cpus)))}")
+    for why in (pin_cpu(args.cpu) if args.cpu is not None else None,
+                rt_priority(args.rt_priority) if args.rt_priority is not None else None):
+        if why:
+            print(f"{prog_name(args)}: {why}", file=sys.stderr)
 
 
 def add_run_options(r) -> None:
@@ -186,7 +207,11 @@ def add_run_options(r) -> None:
 def add_run_parser(sub) -> None:
     r = sub.add_parser("run", help="run a system of components, or one FMU")
     add_run_options(r)
-    r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock")
+    r.add_argument("--realtime", action="store_true", help="pace the samples to the wall clock (the compiled "
+                   "cycle in C, on absolute deadlines)")
+    r.add_argument("--rt-priority", type=int, metavar="P", help="with --realtime: SCHED_FIFO priority P and "
+                   "mlockall, as hil run")
+    r.add_argument("--cpu", type=int, metavar="N", help="with --realtime: run on CPU N alone (affinity)")
     r.add_argument("--input", help="with an FMU: a CSV file of its inputs over time (first column the time)")
     r.add_argument("--step", type=positive_seconds, help="with an FMU: the communication step (default: "
                    "its DefaultExperiment stepSize, else FMPy's choice for the run's length)")

@@ -16,6 +16,8 @@ block, as masters that exchange values only between steps (FMPy's SSP simulation
 """
 from __future__ import annotations
 
+import contextlib
+import gc
 import math
 import os
 import signal
@@ -32,6 +34,9 @@ from .joints import check_move
 from .names import vector_elements
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
+#: the longest the compiled cycle runs (paced or not) before the Python side (the results sink,
+#: the scenario's and the console's commands, signals) runs again
+PACED_SECONDS = 0.2
 #: a run without a sink keeps its samples in memory (the Results it returns): a bound on them
 MAX_RESULTS_BYTES = 4 * 2 ** 30
 
@@ -244,7 +249,10 @@ class Sampler:
             sink=None, inbox=None):
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
-        paced to the wall clock and the results carry `pacing`. A sink (results.ResultsFile or
+        paced to the wall clock and the results carry `pacing`: the compiled cycle paces in C
+        (native.Pacing: absolute deadlines on CLOCK_MONOTONIC, lateness counted there, Python
+        entered at most every PACED_SECONDS), the Python loop with measures.Pacer; Python's
+        garbage collector is off while it runs. A sink (results.ResultsFile or
         ParquetFile) gets the rows as the run goes, every second of wall time, from a buffer of
         bounded size: a killed run loses at most its last second, and memory does not grow with
         the run; the results are then the sink's (read from the file). inbox (a
@@ -258,7 +266,7 @@ class Sampler:
         component finishes the step, a last row is recorded at the time it stopped, and the
         RunError has exit status 0."""
         run = _Run(self, stop_time, record, scenario, start_time, profile, realtime, sink)
-        with StopRequests() as stop:
+        with StopRequests() as stop, _collector_off(realtime):
             try:
                 for comp in run.components:
                     comp.initialize(start_time, self.period)
@@ -346,7 +354,6 @@ class _Run:
 
     def __init__(self, sampler: Sampler, stop_time, record, scenario, start_time, profile, realtime, sink):
         from .results import Recorder
-        from .measures import Pacer
         self.sampler, self.start_time, self.h = sampler, start_time, sampler.period
         self.steps = sampler._steps(start_time, stop_time, len(record), sink)
         self.readers = sampler._record_readers(record)
@@ -359,7 +366,7 @@ class _Run:
         self.steppers = [_stepper(c, self.requests) for c in self.components]
         cycle = sampler.native_cycle(record)
         self.loop = (_PythonLoop(self, profile) if cycle is None else _CompiledLoop(self, cycle, profile))
-        self.pacer = Pacer(self.h) if realtime else None
+        self.pacer = self.loop.pacer() if realtime else None  # in C for the compiled cycle
         self.current = 0
 
     def time(self, k: int) -> float:
@@ -367,10 +374,12 @@ class _Run:
 
     def sample(self, inbox) -> None:
         """The commands due at the current sample (the console's, then the scenario's), then
-        the loop from it: one sample paced, else up to the next scenario command."""
+        the loop from it: one sample paced by the Python loop, else up to the next scenario
+        command (the compiled cycle's pacing returns here at least every PACED_SECONDS)."""
         k = self.current
         t = self.time(k)
-        if self.pacer:
+        paced_here = self.pacer is not None and not self.loop.paces
+        if paced_here:
             self.pacer.wait(k)
         while inbox is not None and not inbox.empty():
             inbox.get_nowait()()
@@ -378,7 +387,9 @@ class _Run:
             self.actions[self.next_action][1]()
             self.next_action += 1
         due = self.actions[self.next_action][0] if self.next_action < len(self.actions) else None
-        n = 1 if self.pacer else _samples_until(k, self.steps, due, self.start_time, self.h)
+        n = 1 if paced_here else _samples_until(k, self.steps, due, self.start_time, self.h)
+        if self.pacer is not None and not paced_here:
+            n = min(n, max(1, int(PACED_SECONDS / self.h)))
         self.current = k + self.loop.advance(k, n)
 
     def stopped(self) -> Stopped:
@@ -398,7 +409,14 @@ class _Run:
 
 
 class _PythonLoop:
-    """The Sampler's plan as Python calls, one sample per advance (no step after the last)."""
+    """The Sampler's plan as Python calls, one sample per advance (no step after the last);
+    paced by the Python Pacer, one sample at a time."""
+
+    paces = False
+
+    def pacer(self):
+        from .measures import Pacer
+        return Pacer(self.run.h)
 
     def __init__(self, run: _Run, profile: bool):
         from .measures import Profile
@@ -427,7 +445,10 @@ class _PythonLoop:
 
 
 class _CompiledLoop:
-    """schedule.c: up to n samples per advance, into the Recorder's buffer."""
+    """schedule.c: up to n samples per advance, into the Recorder's buffer; paced in C, each
+    sample started at its deadline there (the Python side runs between advances)."""
+
+    paces = True
 
     def __init__(self, run: _Run, cycle, profile: bool):
         from .measures import Profile
@@ -435,6 +456,12 @@ class _CompiledLoop:
         self.profile = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, run.steps + 1,
                                cycle.op_functions[:cycle.exchange_ops]) if profile else None
         self.op_ns = np.zeros((run.steps + 1, cycle.nops), dtype=np.int64) if profile else None
+        self.pacing = None
+
+    def pacer(self):
+        from .native import Pacing
+        self.pacing = Pacing(self.run.h, self.run.start_time)
+        return self.pacing
 
     def advance(self, k: int, n: int) -> int:
         """The samples done from k; a failed call raises (with run.current at its sample), a
@@ -442,7 +469,8 @@ class _CompiledLoop:
         run = self.run
         space = run.rows.space()
         n = min(n, len(space))
-        written, failure = self.cycle.run(space, k, n, run.start_time, run.h, k + n - 1 < run.steps, self.op_ns)
+        written, failure = self.cycle.run(space, k, n, run.start_time, run.h, k + n - 1 < run.steps, self.op_ns,
+                                           PACED_SECONDS, self.pacing)
         run.rows.commit(written)
         if failure is None:
             return written
@@ -461,6 +489,24 @@ class _CompiledLoop:
         self.profile.exchange_ns[:] = self.op_ns[:, :c.exchange_ops]
         self.profile.step_ns[:] = self.op_ns[:, c.first_step:]
         return self.profile.trimmed(n)
+
+
+@contextlib.contextmanager
+def _collector_off(realtime: bool):
+    """Python's garbage collector out of a paced loop (as `hil run` keeps it): what is loaded
+    is frozen out of its way and no collection stops a sample; restored after, unless the
+    caller had it off already."""
+    if not realtime or not gc.isenabled():
+        yield
+        return
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
 
 
 def _terminate_all(components) -> str | None:

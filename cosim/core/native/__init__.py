@@ -9,6 +9,7 @@ from __future__ import annotations
 import ctypes as C
 import hashlib
 import logging
+import math
 import subprocess
 import time
 from pathlib import Path
@@ -39,6 +40,17 @@ class _Op(C.Structure):
                 ("vr", C.POINTER(C.c_uint)), ("slot", C.POINTER(C.c_int)), ("values", C.c_void_p)]
 
 
+class _Pacer(C.Structure):  # schedule.c's Pacer
+    _fields_ = [("period_ns", C.c_int64), ("spin_ns", C.c_int64), ("clock", C.c_void_p),
+                ("sleep_until", C.c_void_p), ("faults", C.c_void_p), ("resolution_ns", C.c_double),
+                ("limit_ns", C.c_double), ("growth", C.c_double), ("nlinear", C.c_int), ("nlog", C.c_int),
+                ("linear", C.c_void_p), ("log", C.c_void_p), ("first", C.c_long), ("origin_ns", C.c_int64),
+                ("first_start_ns", C.c_int64), ("last_start_ns", C.c_int64), ("work_end_ns", C.c_int64),
+                ("faults_at_start", C.c_int64), ("samples", C.c_int64), ("overruns", C.c_int64),
+                ("max_late_ns", C.c_int64), ("worst_sample", C.c_long), ("worst_cause", C.c_int),
+                ("worst_faults", C.c_int64), ("worst_work_ns", C.c_int64), ("entered", C.c_int)]
+
+
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
 _VALUE_TYPES = {(0, 2): C.c_double, (1, 2): C.c_int32, (2, 2): C.c_int,
                 (0, 3): C.c_double, (1, 3): C.c_int32, (2, 3): C.c_bool}
@@ -66,8 +78,11 @@ def library():
     dll.rc_run.argtypes = [C.POINTER(_Component), C.POINTER(_Op), C.c_int, C.c_int,
                            C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
                            C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
-                           C.c_void_p, C.c_int64, C.POINTER(C.c_int), C.POINTER(C.c_int),
-                           C.POINTER(C.c_int)]
+                           C.c_void_p, C.c_int64, C.POINTER(_Pacer), C.POINTER(C.c_int),
+                           C.POINTER(C.c_int), C.POINTER(C.c_int)]
+    dll.rc_pace_wait.restype = dll.rc_pace_worked.restype = None
+    dll.rc_pace_wait.argtypes = [C.POINTER(_Pacer), C.c_long]
+    dll.rc_pace_worked.argtypes = [C.POINTER(_Pacer)]
     _library = dll
     return dll
 
@@ -97,6 +112,50 @@ class Failure:
         return outcome
 
 
+class _Ops:
+    """The ops of a cycle as they are added: the global slots of the Python plan become slots
+    of one buffer per type, each op's arrays kept alive here."""
+
+    FMI_TYPES = [("Real", "Integer", "Boolean"), ("Float64", "Int32", "Boolean")]
+
+    def __init__(self, sampler, versions: dict, index: dict):
+        self.sampler, self.versions, self.index = sampler, versions, index
+        self.typed, self.counts = {}, [0, 0, 0]
+        self.ops, self.components, self.functions, self.keep = [], [], [], []
+
+    def typed_slot(self, comp, port, slot):
+        if slot not in self.typed:
+            t = TYPES[self.sampler.components[comp].ports[port].type]
+            self.typed[slot] = (t, self.counts[t])
+            self.counts[t] += 1
+        return self.typed[slot]
+
+    def add(self, kind, comp, ports, slots) -> None:
+        """One op per type of the ports: a read or a write of one component."""
+        by_type = {}
+        for port, s in zip(ports, slots):
+            vr = self.sampler.components[comp].native_reference(port)  # LookupError: not native
+            t, ts = self.typed_slot(comp, port, s) if kind != WRITE else self.typed[s]
+            by_type.setdefault(t, ([], []))
+            by_type[t][0].append(vr)
+            by_type[t][1].append(ts)
+        version = self.versions[comp]
+        for t, (vrs, tslots) in by_type.items():
+            vr = (C.c_uint * len(vrs))(*vrs)
+            sl = (C.c_int * len(tslots))(*tslots)
+            values = (_VALUE_TYPES[t, version] * len(vrs))()
+            self.keep.extend([vr, sl, values])
+            self.ops.append(_Op(kind, self.index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
+            self.components.append(comp)
+            name = function_name(version, self.FMI_TYPES[version - 2][t], kind == READ)
+            self.functions.append(f"{name} ({len(vrs)})")
+
+    def add_step(self, comp: str) -> None:
+        self.ops.append(_Op(STEP, self.index[comp], 0, 0, None, None))
+        self.components.append(comp)
+        self.functions.append(f"fmi{self.versions[comp]}DoStep")
+
+
 class NativeCycle:
     """A Sampler's plan, its recorded signals and its steps as ops for schedule.c."""
 
@@ -105,9 +164,29 @@ class NativeCycle:
         comps = list(sampler.components.values())
         if self.lib is None or not all(hasattr(c, "native_functions") for c in comps):
             raise LookupError("no native cycle for this system")
-        index = {c.name: k for k, c in enumerate(comps)}
         self.names = [c.name for c in comps]
         self.comps = comps
+        ops = _Ops(sampler, self._components(comps), {c.name: k for k, c in enumerate(comps)})
+        for kind, comp, ports, slots in sampler.plan:
+            ops.add(READ if kind == "read" else WRITE, comp, ports, slots)
+        self.exchange_ops = len(ops.ops)
+        record_slots = self._record_ops(ops, sampler, record)
+        self.first_step = len(ops.ops)
+        for comp in comps:
+            ops.add_step(comp.name)
+        self.op_components, self.op_functions = ops.components, ops.functions
+        self._ops = (_Op * len(ops.ops))(*ops.ops)
+        self._keep = ops.keep
+        self.nops = len(ops.ops)
+        counts = ops.counts
+        self.buffers = [np.zeros(max(1, counts[0])), np.zeros(max(1, counts[1]), dtype=np.int32),
+                        np.zeros(max(1, counts[2]), dtype=np.int32)]
+        self.nrecord = len(record)
+        self._rtype = (C.c_int * max(1, len(record)))(*[t for t, _ in record_slots])
+        self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
+
+    def _components(self, comps) -> dict:
+        """The components' FMI functions for schedule.c; their FMI versions by name."""
         self._comps = (_Component * len(comps))()
         versions = {}
         for k, c in enumerate(comps):  # LookupError: this one cannot
@@ -115,66 +194,25 @@ class NativeCycle:
             versions[c.name] = version
             self._comps[k] = _Component(version, instance, (C.c_void_p * 3)(*get),
                                         (C.c_void_p * 3)(*set_), step)
-        # the global slots of the Python plan become slots of one buffer per type
-        typed = {}
-        counts = [0, 0, 0]
+        return versions
 
-        def typed_slot(comp, port, slot):
-            if slot not in typed:
-                t = TYPES[sampler.components[comp].ports[port].type]
-                typed[slot] = (t, counts[t])
-                counts[t] += 1
-            return typed[slot]
-        ops, self.op_components, self.op_functions, keep = [], [], [], []
-        fmi_types = [("Real", "Integer", "Boolean"), ("Float64", "Int32", "Boolean")]
-
-        def add(kind, comp, ports, slots):
-            by_type = {}
-            for port, s in zip(ports, slots):
-                vr = sampler.components[comp].native_reference(port)  # LookupError: not native
-                t, ts = typed_slot(comp, port, s) if kind != WRITE else typed[s]
-                by_type.setdefault(t, ([], []))
-                by_type[t][0].append(vr)
-                by_type[t][1].append(ts)
-            for t, (vrs, tslots) in by_type.items():
-                vr = (C.c_uint * len(vrs))(*vrs)
-                sl = (C.c_int * len(tslots))(*tslots)
-                values = (_VALUE_TYPES[t, versions[comp]] * len(vrs))()
-                keep.extend([vr, sl, values])
-                ops.append(_Op(kind, index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
-                self.op_components.append(comp)
-                version = versions[comp]
-                self.op_functions.append(f"{function_name(version, fmi_types[version - 2][t], kind == READ)} "
-                                         f"({len(vrs)})")
-        for kind, comp, ports, slots in sampler.plan:
-            add(READ if kind == "read" else WRITE, comp, ports, slots)
-        self.exchange_ops = len(ops)
-        record_slot = {}
-        by_comp = {}
-        for k, (comp, port) in enumerate(record):  # one read per component, as in Python
+    @staticmethod
+    def _record_ops(ops: _Ops, sampler, record) -> list:
+        """One read per component of the recorded signals, as in Python, into slots after the
+        plan's; the typed slot of each recorded signal."""
+        record_slot, by_comp = {}, {}
+        for k, (comp, port) in enumerate(record):
             record_slot[k] = sampler.slots + k
             by_comp.setdefault(comp, []).append((port, record_slot[k]))
         for comp, items in by_comp.items():
-            add(READ, comp, [p for p, _ in items], [s for _, s in items])
-        record_slots = [typed[record_slot[k]] for k in range(len(record))]
-        self.first_step = len(ops)
-        for comp in comps:
-            ops.append(_Op(STEP, index[comp.name], 0, 0, None, None))
-            self.op_components.append(comp.name)
-            self.op_functions.append(f"fmi{versions[comp.name]}DoStep")
-        self._ops = (_Op * len(ops))(*ops)
-        self._keep = keep
-        self.nops = len(ops)
-        self.buffers = [np.zeros(max(1, counts[0])), np.zeros(max(1, counts[1]), dtype=np.int32),
-                        np.zeros(max(1, counts[2]), dtype=np.int32)]
-        self.nrecord = len(record)
-        self._rtype = (C.c_int * max(1, len(record)))(*[t for t, _ in record_slots])
-        self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
+            ops.add(READ, comp, [p for p, _ in items], [s for _, s in items])
+        return [ops.typed[record_slot[k]] for k in range(len(record))]
 
     def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
-            op_ns: np.ndarray | None = None, seconds: float = 0.2) -> tuple[int, Failure | None]:
-        """Samples k0 .. k0+n-1 into rows[:n], or fewer: it returns after about `seconds` of
-        wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
+            op_ns: np.ndarray | None = None, seconds: float = 0.2,
+            pacing: Pacing | None = None) -> tuple[int, Failure | None]:
+        """Samples k0 .. k0+n-1 into rows[:n], each started at its deadline if paced, or
+        fewer: it returns after about `seconds` of wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
         handler then runs). Returns the rows written and, if an FMI call failed or a doStep
         asked to terminate, what and where."""
         failed, status, stopped = C.c_int(-1), C.c_int(0), C.c_int(0)
@@ -186,7 +224,7 @@ class NativeCycle:
                                self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
                                self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
                                t0, h, k0, n, int(last_step), target.ctypes.data, ns, deadline,
-                               C.byref(failed), C.byref(status), C.byref(stopped))
+                               None if pacing is None else C.byref(pacing.c), C.byref(failed), C.byref(status), C.byref(stopped))
         if failed.value < 0:
             return done, None
         op = failed.value
@@ -195,3 +233,86 @@ class NativeCycle:
         index = self.names.index(self.op_components[op])
         return done, Failure(self.comps[index], index, self.op_functions[op], status.value, sample,
                              t0 + sample * h, h, in_step)
+
+
+#: the spin before a deadline: the wake-up's latency that a sleep leaves (a period's quarter at most)
+SPIN = 50e-6
+_CAUSES = [(1, "the Python side ran before it (the results sink, scenario or console commands)"),
+           (2, "the previous sample's work took {work}"), (4, "{faults} page faults in the period before it"),
+           (8, "a late wake-up from a wait begun in time (the scheduler: other processes, the host's steal)")]
+
+
+class Pacing:
+    """The compiled cycle's real time (schedule.c's Pacer): sample k starts at k periods after
+    the first on CLOCK_MONOTONIC, to the nanosecond of the clock; a sample whose wait begins
+    after its deadline is an overrun, and later samples catch up (the schedule never slips).
+    Each sample's lateness (start minus deadline) is counted in C into a Distribution in 0.1 us
+    bins, so memory does not grow with the run; the latest start, its sample and what caused
+    it are kept. clock, sleep_until and faults (ctypes functions: ns, ns -> None, count) replace
+    the real ones, for tests that feed the times."""
+
+    def __init__(self, period: float, start_time: float = 0.0, spin: float | None = None,
+                 clock=None, sleep_until=None, faults=None):
+        from ..measures import Distribution
+        self.lib = library()
+        if self.lib is None:
+            raise LookupError("no native cycle here")
+        self.period, self.start_time = period, start_time
+        self.dist = Distribution(0.1, 10_000.0)  # us
+        self._functions = (clock, sleep_until, faults)  # alive while C may call them
+        spin = min(SPIN, period / 4) if spin is None else spin
+        pointer = [None if f is None else C.cast(f, C.c_void_p).value for f in self._functions]
+        self.c = _Pacer(period_ns=round(period * 1e9), spin_ns=round(spin * 1e9), clock=pointer[0],
+                        sleep_until=pointer[1], faults=pointer[2], resolution_ns=self.dist.resolution * 1e3,
+                        limit_ns=self.dist.limit * 1e3, growth=self.dist.GROWTH,
+                        nlinear=len(self.dist.linear), nlog=len(self.dist.log),
+                        linear=self.dist.linear.ctypes.data, log=self.dist.log.ctypes.data, first=-1)
+
+    def wait(self, k: int) -> None:
+        """Sample k's wait, as the cycle makes it (rc_run calls it in C)."""
+        self.lib.rc_pace_wait(C.byref(self.c), k)
+
+    def worked(self) -> None:
+        """The end of a sample's work, as the cycle notes it."""
+        self.lib.rc_pace_worked(C.byref(self.c))
+
+    @property
+    def samples(self) -> int:
+        return self.c.samples
+
+    @property
+    def overruns(self) -> int:
+        return self.c.overruns
+
+    @property
+    def lateness(self):
+        """The samples' lateness in us (a Distribution: its counts are the C ones)."""
+        self.dist.n = self.c.samples
+        self.dist.max = self.c.max_late_ns / 1e3 if self.c.samples else -math.inf
+        return self.dist
+
+    @property
+    def wall_time(self) -> float:
+        return (self.c.last_start_ns - self.c.first_start_ns) / 1e9 if self.c.samples > 1 else 0.0
+
+    def worst(self) -> dict | None:
+        """The latest start: its sample, time, lateness (s) and causes (sentences), or None."""
+        c = self.c
+        if not c.samples:
+            return None
+        work = f"{c.worst_work_ns / 1e3:.1f} us, past the deadline"
+        causes = [text.format(work=work, faults=c.worst_faults) for bit, text in _CAUSES if c.worst_cause & bit]
+        return {"sample": c.worst_sample, "time": self.start_time + c.worst_sample * self.period,
+                "late": c.max_late_ns / 1e9, "causes": causes}
+
+    def summary(self) -> str:
+        d = self.lateness
+        j = d.summary() if d.n else {"p50": 0, "p99": 0, "max": 0}
+        w = self.worst()
+        text = (f"real time at {self.period * 1e3:g} ms (compiled cycle): {self.samples} samples in "
+                f"{self.wall_time:.3f} s of wall time, {self.overruns} overruns; lateness p50 {j['p50']:.1f} us, "
+                f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us")
+        if w and w["late"] > 0:
+            text += (f"; the latest start: sample {w['sample']} (t = {w['time']:g} s), "
+                     f"{'; '.join(w['causes']) or 'the first sample'}")
+        return text

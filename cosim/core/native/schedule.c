@@ -1,13 +1,16 @@
 /* The Sampler's cycle in C: the port-order schedule that cosim/master.py plans, compiled into
  * one call per run of samples. Each op is one FMI call on one component with an array of
  * value references, as the Python loop makes them, without the interpreter in between. */
-#define _POSIX_C_SOURCE 200809L
+#define _GNU_SOURCE /* RUSAGE_THREAD, PR_SET_TIMERSLACK */
+#include <errno.h>
 #include <math.h>
 #include <signal.h>
 #include <stdbool.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <string.h>
+#include <sys/prctl.h>
+#include <sys/resource.h>
 #include <time.h>
 
 enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2 };
@@ -137,46 +140,167 @@ static void unwatch_signals(int watching) {
         if (watching & (1 << k)) sigaction(watched[k], &previous[k], NULL);
 }
 
-/* Runs samples k0 .. k0 + n - 1 at t = t0 + k h. Each sample runs the ops before first_step
- * (the exchange, then the reads of the recorded signals), copies the recorded slots
- * (record_type[r], record_slot[r]) into rows[s][1 + r] with the time in rows[s][0], then runs
- * the step ops -- except in the last sample when last_step is 0. op_ns (NULL, or n * nops)
- * receives each op's nanoseconds, the clock read once between consecutive ops. After a whole
- * sample it returns early once the monotonic clock passes deadline_ns, or when SIGINT or
- * SIGTERM arrived (*stopped = 1), so that the master flushes results and honours signals.
- * Returns the number of rows written; *failed is the index of a failed op (or of a step that
- * asked to terminate), or -1, and *status what it returned. */
+/* Pacing: sample k starts at the absolute deadline origin + (k - first) period on
+ * CLOCK_MONOTONIC (the schedule never slips: a late sample does not move the later ones). The
+ * wait sleeps with clock_nanosleep(TIMER_ABSTIME) to spin_ns before the deadline, then spins
+ * on the clock. A sample whose wait begins after its deadline is an overrun (no wait: it
+ * starts at once). Each sample's lateness (its start minus its deadline) goes into a bounded
+ * histogram laid out as cosim.core.measures.Distribution's (linear bins below limit_ns, bins
+ * growth wide above it), whose arrays the caller owns. The clock, the sleep and the page-fault
+ * count are functions (NULL: the real ones), so that tests feed the times. */
+enum { CAUSE_PYTHON = 1, CAUSE_WORK = 2, CAUSE_FAULTS = 4, CAUSE_WAKE = 8 };
+
+typedef struct {
+    int64_t period_ns, spin_ns;
+    int64_t (*clock)(void);            /* NULL: CLOCK_MONOTONIC */
+    void (*sleep_until)(int64_t);      /* NULL: clock_nanosleep(TIMER_ABSTIME) */
+    int64_t (*faults)(void);           /* NULL: this thread's page faults (getrusage) */
+    double resolution_ns, limit_ns, growth;
+    int nlinear, nlog;
+    int64_t *linear, *log;
+    /* what it found */
+    long first;                        /* the sample the schedule starts at, -1: not yet */
+    int64_t origin_ns, first_start_ns, last_start_ns, work_end_ns, faults_at_start;
+    int64_t samples, overruns, max_late_ns;
+    long worst_sample;                 /* the latest start, its causes (CAUSE_*), */
+    int worst_cause;
+    int64_t worst_faults, worst_work_ns; /* the page faults and the work of the period before it */
+    int entered;                       /* the Python side ran since the last sample */
+} Pacer;
+
+static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
+
+static int64_t thread_faults(void) {
+    struct rusage u;
+    return getrusage(RUSAGE_THREAD, &u) ? 0 : (int64_t)(u.ru_minflt + u.ru_majflt);
+}
+
+static void sleep_until(const Pacer *p, int64_t t) {
+    if (p->sleep_until) {
+        p->sleep_until(t);
+        return;
+    }
+    struct timespec ts = {(time_t)(t / 1000000000), (long)(t % 1000000000)};
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR && !stop_requested) {
+    }
+}
+
+static void pace_count(Pacer *p, int64_t late) {
+    const double x = late > 0 ? (double)late : 0.0;
+    if (x < p->limit_ns) {
+        const int b = (int)(x / p->resolution_ns);
+        p->linear[b < p->nlinear ? b : p->nlinear - 1]++;
+    } else {
+        const int b = (int)(log(x / p->limit_ns) / log(p->growth));
+        p->log[b < p->nlog ? b : p->nlog - 1]++;
+    }
+}
+
+/* Why sample k started `late` after its deadline: the Python side ran before it, the previous
+ * sample's own work ended after the deadline, page faults in the period, or a late wake-up
+ * from a wait that began in time (the scheduler: another process, the hypervisor's steal). */
+static int pace_cause(const Pacer *p, int64_t deadline, int64_t began, int64_t faults) {
+    int cause = 0;
+    if (p->samples && p->work_end_ns > deadline) cause |= CAUSE_WORK;
+    else if (p->entered && began > deadline) cause |= CAUSE_PYTHON;
+    if (faults) cause |= CAUSE_FAULTS;
+    if (began <= deadline) cause |= CAUSE_WAKE;
+    return cause;
+}
+
+static void pace_account(Pacer *p, long k, int64_t deadline, int64_t began, int64_t start) {
+    const int64_t late = start - deadline;
+    const int64_t faults_now = p->faults ? p->faults() : thread_faults();
+    const int64_t faults = p->samples ? faults_now - p->faults_at_start : 0;
+    pace_count(p, late);
+    if (!p->samples || late > p->max_late_ns) {
+        p->max_late_ns = late;
+        p->worst_sample = k;
+        p->worst_cause = p->samples ? pace_cause(p, deadline, began, faults) : 0;
+        p->worst_faults = faults;
+        p->worst_work_ns = p->samples ? p->work_end_ns - p->last_start_ns : 0;
+    }
+    if (!p->samples) p->first_start_ns = start;
+    p->last_start_ns = start;
+    p->faults_at_start = faults_now;
+    p->samples++;
+    p->entered = 0;
+}
+
+/* Waits for sample k's deadline (the first sample waited for sets the origin). */
+void rc_pace_wait(Pacer *p, long k) {
+    const int64_t began = pace_clock(p);
+    if (p->first < 0) {
+        p->first = k;
+        p->origin_ns = began;
+    }
+    const int64_t deadline = p->origin_ns + (int64_t)(k - p->first) * p->period_ns;
+    if (began > deadline) {
+        p->overruns++;
+    } else {
+        if (deadline - began > p->spin_ns) sleep_until(p, deadline - p->spin_ns);
+        while (pace_clock(p) < deadline) {
+        }
+    }
+    pace_account(p, k, deadline, began, pace_clock(p));
+}
+
+/* The end of a sample's work (its step ops), for the next sample's cause. */
+void rc_pace_worked(Pacer *p) { p->work_end_ns = pace_clock(p); }
+
+static void record_row(double *row, double t, int nrecord, const int *record_type,
+                       const int *record_slot, const double *reals, const int32_t *ints,
+                       const int *bools) {
+    row[0] = t;
+    for (int r = 0; r < nrecord; r++) {
+        const int slot = record_slot[r];
+        row[1 + r] = record_type[r] == T_REAL      ? reals[slot]
+                     : record_type[r] == T_INTEGER ? (double)ints[slot]
+                                                   : (double)bools[slot];
+    }
+}
+
+/* Runs samples k0 .. k0 + n - 1 at t = t0 + k h. Each sample waits for its deadline if pacer
+ * is not NULL, runs the ops before first_step (the exchange, then the reads of the recorded
+ * signals), copies the recorded slots (record_type[r], record_slot[r]) into rows[s][1 + r]
+ * with the time in rows[s][0], then runs the step ops -- except in the last sample when
+ * last_step is 0. op_ns (NULL, or n * nops) receives each op's nanoseconds, the clock read
+ * once between consecutive ops. After a whole sample it returns early once the monotonic
+ * clock passes deadline_ns, or when SIGINT or SIGTERM arrived (*stopped = 1), so that the
+ * master flushes results and honours signals. Returns the number of rows written; *failed is
+ * the index of a failed op (or of a step that asked to terminate), or -1, and *status what it
+ * returned. */
 int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
            int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
            double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
-           int64_t deadline_ns, int *failed, int *status, int *stopped) {
+           int64_t deadline_ns, Pacer *pacer, int *failed, int *status, int *stopped) {
     *failed = -1;
     *status = 0;
     *stopped = 0;
     const int watching = watch_signals();
+    /* a paced run wakes when asked, not up to 50 us later (the default timer slack) */
+    const int slack = pacer && !pacer->sleep_until ? prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) : -1;
+    if (slack > 1) prctl(PR_SET_TIMERSLACK, 1UL, 0, 0, 0);
+    if (pacer) pacer->entered = 1;
     int s = 0;
     while (s < n) {
         const double t = t0 + (double)(k0 + s) * h;
         int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
+        if (pacer) rc_pace_wait(pacer, k0 + s);
         int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
         if (e) {
             *failed = e - 1;
             break;
         }
-        double *row = rows + (size_t)s * (size_t)(nrecord + 1);
-        row[0] = t;
-        for (int r = 0; r < nrecord; r++) {
-            const int slot = record_slot[r];
-            row[1 + r] = record_type[r] == T_REAL      ? reals[slot]
-                         : record_type[r] == T_INTEGER ? (double)ints[slot]
-                                                       : (double)bools[slot];
-        }
+        record_row(rows + (size_t)s * (size_t)(nrecord + 1), t, nrecord, record_type, record_slot,
+                   reals, ints, bools);
         if (s == n - 1 && !last_step) {
             s++;
             break;
         }
         e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns, status);
         s++; /* the row of sample s is there, even if its step failed */
+        if (pacer) rc_pace_worked(pacer);
         if (e) {
             *failed = e - 1;
             break;
@@ -187,6 +311,7 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
         }
         if (now_ns() > deadline_ns) break;
     }
+    if (slack > 1) prctl(PR_SET_TIMERSLACK, (unsigned long)slack, 0, 0, 0);
     unwatch_signals(watching);
     return s;
 }

@@ -1,0 +1,164 @@
+"""The compiled cycle's real time (schedule.c's Pacer) with the times fed in: no wall clock.
+The clock, the sleep and the page-fault count are test functions; the expected starts come from
+the rule the issue states (sample k starts at origin + k period; a wait that begins after its
+deadline is an overrun and starts at once; the schedule never slips), worked out by hand here."""
+from __future__ import annotations
+
+import ctypes as C
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cosim.core import master
+from cosim.core.native import Pacing, library
+from cosim.files import scenario, system
+
+pytestmark = pytest.mark.skipif(library() is None, reason="the compiled cycle does not build here")
+
+JANUS = Path(__file__).resolve().parent.parent / "examples" / "janus"
+CLOCK = C.CFUNCTYPE(C.c_int64)
+SLEEP = C.CFUNCTYPE(None, C.c_int64)
+
+
+class FakeHost:
+    """A clock that moves by a sleep to its target plus the next wake-up latency, by the work
+    the test says a sample took, and by `tick` ns per read (so that a spin ends)."""
+
+    def __init__(self, wake=(), tick=0, faults_at=()):
+        self.t, self.tick, self.wake, self.k = 1_000_000_000, tick, list(wake), 0
+        self.faults_at, self.fault_count = set(faults_at), 0
+        self.clock, self.sleep, self.faults = CLOCK(self._clock), SLEEP(self._sleep), CLOCK(self._faults)
+
+    def _clock(self):
+        t, self.t = self.t, self.t + self.tick
+        return t
+
+    def _sleep(self, until):
+        self.t = max(self.t, until) + (self.wake[self.k] if self.k < len(self.wake) else 0)
+
+    def _faults(self):
+        return self.fault_count
+
+    def pacing(self, period, spin):
+        return Pacing(period, spin=spin, clock=self.clock, sleep_until=self.sleep, faults=self.faults)
+
+    def run(self, pacing, work):
+        """Sample k: its wait, then work[k] ns of work (and its page faults, if any)."""
+        for k, w in enumerate(work):
+            self.k = k
+            pacing.wait(k)
+            self.t += int(w)
+            self.fault_count += k in self.faults_at
+            pacing.worked()
+
+
+def by_hand(work, wake, period, spin=0):
+    """Each sample's lateness and overrun from the rule."""
+    late, overruns, end = [], 0, 0
+    for k, (w, z) in enumerate(zip(work, wake)):
+        deadline = k * period
+        if k and end > deadline:
+            overruns += 1
+            start = end
+        elif deadline - end > spin:
+            start = max(deadline, deadline - spin + z)  # a wake-up later than the spin is late
+        else:
+            start = deadline
+        late.append(start - deadline)
+        end = start + w
+    return np.array(late, dtype=float), overruns
+
+
+def test_overruns_and_lateness_are_counted_as_the_rule_says():
+    rng = np.random.default_rng(7)
+    n, period = 3000, 1_000_000  # ns: 1 ms, no spin
+    work = rng.exponential(150_000, n).astype(np.int64)
+    work[[400, 1700]] = [3_400_000, 1_200_000]  # two samples of more than a period: the next ones catch up
+    wake = rng.exponential(20_000, n).astype(np.int64)
+    host = FakeHost(wake)
+    pacing = host.pacing(period / 1e9, 0.0)
+    host.run(pacing, work)
+    late, overruns = by_hand(work, wake, period)
+    assert pacing.samples == n and pacing.overruns == overruns >= 4
+    d = pacing.lateness
+    assert d.n == n and d.max == late.max() / 1e3
+    for q in (50, 90, 99, 99.9, 100):
+        want = np.percentile(late / 1e3, q, method="nearest")  # us
+        assert want - 0.1 < d.percentile(q) <= want, q
+    worst = pacing.worst()
+    assert worst["sample"] == 401 == int(np.argmax(late))
+    assert worst["causes"] == [f"the previous sample's work took {work[400] / 1e3:.1f} us, past the deadline"]
+    assert worst["late"] == late.max() / 1e9
+    assert f"{overruns} overruns" in pacing.summary()
+
+
+def test_the_spin_takes_up_a_wake_up_earlier_than_it():
+    """A sleep to `spin` before the deadline, then reads of the clock up to it: a wake-up 30 us
+    late is on time with a 50 us spin, 30 us late without one."""
+    for spin, late in ((50e-6, 0.0), (0.0, 30.0)):
+        host = FakeHost(wake=[0] + [30_000] * 9, tick=100)  # a read takes 0.1 us
+        pacing = host.pacing(1e-3, spin)
+        host.run(pacing, [10_000] * 10)
+        assert pacing.overruns == 0 and pacing.samples == 10
+        assert pacing.lateness.max == pytest.approx(late, abs=0.25)  # us: within two reads
+
+
+def test_a_sample_in_time_is_no_overrun_however_late_it_wakes():
+    """Late vs on time is the wait's beginning against the deadline, not the wake-up: a wake
+    later than the next deadline is late, not an overrun, and said to be the scheduler's."""
+    host = FakeHost(wake=[0, 2_500_000, 0])
+    pacing = host.pacing(1e-3, 0.0)
+    host.run(pacing, [10_000, 10_000, 10_000])
+    assert pacing.overruns == 1  # sample 2: its wait began after its deadline (sample 1 woke late)
+    worst = pacing.worst()
+    assert worst["sample"] == 1 and worst["late"] == pytest.approx(2.5e-3, abs=1e-8)
+    assert any("late wake-up" in c for c in worst["causes"])
+
+
+def test_the_python_side_and_page_faults_are_named_as_causes():
+    host = FakeHost(faults_at={0})
+    pacing = host.pacing(1e-3, 20e-6)
+    host.run(pacing, [10_000])
+    pacing.c.entered = 1  # as rc_run notes it on entry: the Python side ran
+    host.t += 2_000_000  # the sink took 2 ms
+    pacing.wait(1)
+    worst = pacing.worst()
+    assert pacing.overruns == 1 and worst["sample"] == 1
+    assert worst["causes"][0].startswith("the Python side ran before it")
+    assert "1 page faults in the period before it" in worst["causes"]
+
+
+def test_the_lateness_histogram_gives_numpys_percentiles():
+    """Lateness fed as wake-ups with no spin: the C counts, read as a Distribution, against
+    numpy over every value (a bin below the limit, 1 % above it)."""
+    rng = np.random.default_rng(3)
+    wake = np.concatenate([rng.exponential(40_000, 20_000), rng.uniform(2e7, 9e7, 30)]).astype(np.int64)
+    rng.shuffle(wake)
+    host = FakeHost(np.concatenate([[0], wake]))
+    pacing = host.pacing(0.2, 0.0)  # 200 ms: no wake-up reaches the next deadline
+    host.run(pacing, np.zeros(len(wake) + 1))
+    values = np.concatenate([[0.0], wake / 1e3])  # us; the first sample sets the origin
+    d = pacing.lateness
+    assert pacing.overruns == 0 and d.n == len(values) and d.max == values.max()
+    for q in (0, 50, 90, 99, 99.9, 100):
+        want = np.percentile(values, q, method="nearest")
+        got = d.percentile(q)
+        assert (want - 0.1 < got <= want) if want < 10_000 else abs(got / want - 1) <= 0.01, (q, got, want)
+
+
+def janus_run(janus, realtime, seconds=0.5):
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period)
+    record = spec.desired + spec.measured + spec.signals
+    return sampler.run(seconds, record, scenario.load(JANUS / "table2.toml"), realtime=realtime)
+
+
+def test_a_paced_run_gives_the_unpaced_results_bit_for_bit(janus):
+    """Paced in C (Python entered between runs of samples, the collector off): the same rows.
+    Only counts are checked of the pacing, never its times."""
+    import gc
+    paced, free = janus_run(janus, True), janus_run(janus, False)
+    assert isinstance(paced.pacing, Pacing) and free.pacing is None
+    assert paced.pacing.samples == len(paced) == 51 and gc.isenabled()
+    assert np.array_equal(paced.rows, free.rows) and paced.names == free.names
