@@ -162,3 +162,37 @@ def test_a_paced_run_gives_the_unpaced_results_bit_for_bit(janus):
     assert isinstance(paced.pacing, Pacing) and free.pacing is None
     assert paced.pacing.samples == len(paced) == 51 and gc.isenabled()
     assert np.array_equal(paced.rows, free.rows) and paced.names == free.names
+
+
+def janus_cli(janus, tmp_path, *options):
+    from cosim.cli import main
+    return main(["run", str(JANUS / "pid.toml"), "--fmus", str(janus.paths[0].parent), "--stop-time", "0.1",
+                 "--out", str(tmp_path), *options])
+
+
+@pytest.mark.parametrize("options, said", [
+    (["--cpu", "0"], "--rt-priority and --cpu apply to a --realtime run"),
+    (["--realtime", "--rt-priority", "0"], "--rt-priority 0: SCHED_FIFO priorities are 1 to 99"),
+    (["--realtime", "--cpu", "4096"], "--cpu 4096: this process may run on CPU "),
+])
+def test_cosim_run_refuses_bad_real_time_options_in_a_sentence(janus, tmp_path, capsys, options, said):
+    assert janus_cli(janus, tmp_path, *options) == 2
+    err = capsys.readouterr().err
+    assert said in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+def test_cosim_run_says_what_the_system_refuses_as_hil_run_does(janus, tmp_path, capsys, monkeypatch):
+    """Refused priority and affinity (as without the privilege): one line each, with hil run's
+    words, and the run goes on paced."""
+    import os
+
+    def refuse(*args):
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "sched_setaffinity", refuse)
+    cpu = min(os.sched_getaffinity(0))
+    assert janus_cli(janus, tmp_path, "--realtime", "--rt-priority", "10", "--cpu", str(cpu)) == 0
+    out = capsys.readouterr()
+    assert "cosim run: SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority" in out.err
+    assert f"cosim run: CPU {cpu} refused ([Errno 1] Operation not permitted): running on any CPU" in out.err
+    assert "real time at 10 ms (compiled cycle): 11 samples" in out.out

@@ -77,7 +77,7 @@ def test_realtime_paces_to_the_wall_clock(janus):
     res = sampler.run(2.0, spec.measured, realtime=True)
     pacing = res.pacing
     assert pacing.wall_time == pytest.approx(2.0, rel=0.05)
-    assert pacing.samples == 201 and pacing.jitter.n == 200
+    assert pacing.samples == 201 and pacing.lateness.n == 201  # the compiled cycle paces in C
     assert "overruns" in pacing.summary()
 
 

@@ -239,7 +239,7 @@ void rc_pace_wait(Pacer *p, long k) {
         p->overruns++;
     } else {
         if (deadline - began > p->spin_ns) sleep_until(p, deadline - p->spin_ns);
-        while (pace_clock(p) < deadline) {
+        while (pace_clock(p) < deadline && !stop_requested) { /* a signal ends the wait */
         }
     }
     pace_account(p, k, deadline, began, pace_clock(p));
