@@ -196,3 +196,24 @@ def test_cosim_run_says_what_the_system_refuses_as_hil_run_does(janus, tmp_path,
     assert "cosim run: SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority" in out.err
     assert f"cosim run: CPU {cpu} refused ([Errno 1] Operation not permitted): running on any CPU" in out.err
     assert "real time at 10 ms (compiled cycle): 11 samples" in out.out
+
+
+def test_a_system_the_compiled_cycle_cannot_run_keeps_the_python_pacer():
+    """A Python component (as hil run's gateway): the Python loop, paced one sample at a time
+    by measures.Pacer, the collector off while it runs (counts only, never times)."""
+    import gc
+
+    from cosim.core.component import Port, PythonComponent
+    from cosim.core.measures import Pacer
+
+    seen = []
+
+    class Probe(PythonComponent):
+        def step(self, t, h):
+            seen.append(gc.isenabled())
+            super().step(t, h)
+
+    probe = Probe("probe", [Port("u", "Real", "input", start=0.0)])
+    res = master.Sampler({"probe": probe}, [], 1e-3).run(0.005, [("probe", "u")], realtime=True)
+    assert isinstance(res.pacing, Pacer) and res.pacing.samples == len(res) == 6
+    assert seen == [False] * 5 and gc.isenabled()
