@@ -1,7 +1,8 @@
 """Real-time pacing of the Janus PID system in the compiled cycle (`cosim run --realtime`): at
 10 ms (its period), 1 ms and 0.1 ms, one row each with the samples, the overruns, the lateness
-of the samples' starts (p50, p99, max), the latest start with its cause where known, and the
-host's CPU steal over that row's run beside it.
+of the samples' starts (p50, p99, max), each sample's own work (mean and max: the cycle's cost,
+what bounds the period), the latest start with its cause where known, and the host's CPU steal
+over that row's run beside it.
 
     python benchmarks/realtime.py [--fmus DIR] [--seconds S] [--periods MS ...] [--rt-priority P] [--cpu N]
 
@@ -42,8 +43,9 @@ def row(period: float, pacing, steal: float | None) -> str:
     worst = pacing.worst()
     where = (f"sample {worst['sample']} (t = {worst['time']:.4g} s): {'; '.join(worst['causes']) or '-'}"
              if worst and worst["late"] > 0 else "-")
+    mean, most = pacing.work()
     return (f"| {period * 1e3:g} ms | {pacing.samples} | {pacing.overruns} | {d['p50']:.1f} µs | "
-            f"{d['p99']:.1f} µs | {d['max']:.1f} µs | {where} | {steal_text} |")
+            f"{d['p99']:.1f} µs | {d['max']:.1f} µs | {mean * 1e6:.1f} / {most * 1e6:.0f} µs | {where} | {steal_text} |")
 
 
 def main():
@@ -59,8 +61,9 @@ def main():
         if why:
             print(f"realtime.py: {why}")
     print(f"Janus PID, Table 2, {args.seconds:g} s per row, compiled cycle paced in C")
-    print("| period | samples | overruns | lateness p50 | p99 | max | the latest start: its cause | steal |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("| period | samples | overruns | lateness p50 | p99 | max | work mean / max | the latest start: its cause "
+          "| steal |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for ms in args.periods:
         period = ms / 1e3
         spec, sampler = janus_at(args.fmus, period)

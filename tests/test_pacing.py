@@ -217,3 +217,12 @@ def test_a_system_the_compiled_cycle_cannot_run_keeps_the_python_pacer():
     res = master.Sampler({"probe": probe}, [], 1e-3).run(0.005, [("probe", "u")], realtime=True)
     assert isinstance(res.pacing, Pacer) and res.pacing.samples == len(res) == 6
     assert seen == [False] * 5 and gc.isenabled()
+
+
+def test_the_samples_own_work_is_kept_beside_the_lateness():
+    """What bounds the period: each sample's work from its start to its step's end, fed."""
+    host = FakeHost()
+    pacing = host.pacing(1e-3, 0.0)
+    host.run(pacing, [100_000, 300_000, 200_000])
+    mean, most = pacing.work()
+    assert mean == pytest.approx(200e-6, abs=1e-12) and most == pytest.approx(300e-6, abs=1e-12)

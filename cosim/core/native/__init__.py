@@ -48,7 +48,8 @@ class _Pacer(C.Structure):  # schedule.c's Pacer
                 ("first_start_ns", C.c_int64), ("last_start_ns", C.c_int64), ("work_end_ns", C.c_int64),
                 ("faults_at_start", C.c_int64), ("samples", C.c_int64), ("overruns", C.c_int64),
                 ("max_late_ns", C.c_int64), ("worst_sample", C.c_long), ("worst_cause", C.c_int),
-                ("worst_faults", C.c_int64), ("worst_work_ns", C.c_int64), ("entered", C.c_int)]
+                ("worst_faults", C.c_int64), ("worst_work_ns", C.c_int64), ("entered", C.c_int),
+                ("worked", C.c_int64), ("work_total_ns", C.c_int64), ("work_max_ns", C.c_int64)]
 
 
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
@@ -290,6 +291,12 @@ class Pacing:
         self.dist.n = self.c.samples
         self.dist.max = self.c.max_late_ns / 1e3 if self.c.samples else -math.inf
         return self.dist
+
+    def work(self) -> tuple[float, float]:
+        """The samples' own work (start to the end of their step, the cycle's cost that bounds
+        the period), mean and maximum in s."""
+        c = self.c
+        return (c.work_total_ns / c.worked / 1e9 if c.worked else math.nan, c.work_max_ns / 1e9)
 
     @property
     def wall_time(self) -> float:

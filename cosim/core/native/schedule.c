@@ -166,6 +166,7 @@ typedef struct {
     int worst_cause;
     int64_t worst_faults, worst_work_ns; /* the page faults and the work of the period before it */
     int entered;                       /* the Python side ran since the last sample */
+    int64_t worked, work_total_ns, work_max_ns; /* the samples' own work: start to their step's end */
 } Pacer;
 
 static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
@@ -246,7 +247,13 @@ void rc_pace_wait(Pacer *p, long k) {
 }
 
 /* The end of a sample's work (its step ops), for the next sample's cause. */
-void rc_pace_worked(Pacer *p) { p->work_end_ns = pace_clock(p); }
+void rc_pace_worked(Pacer *p) {
+    p->work_end_ns = pace_clock(p);
+    const int64_t work = p->work_end_ns - p->last_start_ns;
+    p->worked++;
+    p->work_total_ns += work;
+    if (work > p->work_max_ns) p->work_max_ns = work;
+}
 
 static void record_row(double *row, double t, int nrecord, const int *record_type,
                        const int *record_slot, const double *reals, const int32_t *ints,
