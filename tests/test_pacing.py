@@ -226,3 +226,33 @@ def test_the_samples_own_work_is_kept_beside_the_lateness():
     host.run(pacing, [100_000, 300_000, 200_000])
     mean, most = pacing.work()
     assert mean == pytest.approx(200e-6, abs=1e-12) and most == pytest.approx(300e-6, abs=1e-12)
+
+
+def test_a_signal_stops_a_paced_run_in_its_wait_and_keeps_every_sample(workdir):
+    """SIGINT while the C pacer sleeps: the run stops after that sample, every row written."""
+    import os
+    import re
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import default_signals
+    from cosim.core.results import Results
+
+    out = workdir / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "run", str(workdir / "pid.toml"), "--out", str(out),
+                             "--stop-time", "3600", "--realtime"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=workdir, preexec_fn=default_signals, env=dict(os.environ))
+    for _ in range(1200):  # the rows reach results.csv every second of wall time
+        if (out / "results.csv").exists() and (out / "results.csv").read_text().count("\n") > 10:
+            break
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    m = re.fullmatch(r"cosim run: interrupted at t = ([\d.]+) s \(the (\d+) samples before it are in .*\)\n", err)
+    assert m, err
+    res = Results.read_csv(out / "results.csv")
+    assert len(res) == int(m.group(2)) == round(float(m.group(1)) / 0.01)
