@@ -163,7 +163,7 @@ class _Network:
         return network
 
 
-class Cia402Gateway(Gateway):
+class Cia402Gateway(Gateway, profile="cia402"):
     """Gateway with the CiA 402 profile (chosen by a mapping with profile = "cia402")."""
 
     DEVICE, REPLY, AFTER = "drive", "TPDO", "the SYNC"

@@ -110,11 +110,20 @@ class Gateway(Component):
     #: parameters that are files, resolved relative to the system file
     path_parameters = ("robot", "motors", "mapping")
 
+    #: the card profiles other than the AIC cards': a mapping's `profile` -> its Gateway subclass,
+    #: each registered by its class statement (`class X(Gateway, profile="cia402")`, hil/drive402.py,
+    #: which the package imports), so that this module knows none of them (no import circle)
+    profiles: dict[str, type] = {}
+
+    def __init_subclass__(cls, profile: str | None = None, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if profile:
+            Gateway.profiles[profile] = cls
+
     def __new__(cls, name, robot, motors=None, mapping=None, **options):
         """The card profile is the mapping's: `profile = "cia402"` gives CiA 402 drives."""
-        if cls is Gateway and mapping and _profile(mapping) == "cia402":
-            from .drive402 import Cia402Gateway
-            cls = Cia402Gateway
+        if cls is Gateway and mapping:
+            cls = Gateway.profiles.get(_profile(mapping), cls)
         return super().__new__(cls)
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
