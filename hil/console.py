@@ -50,6 +50,8 @@ class Console:
         self.inbox: queue.Queue = queue.Queue()
         self.moves = 0
         self._server = None
+        self.applied = set()   # (gateway, joint index): the brakes `disable` applied, which `enable` releases
+        self.clamped = {}      # PID component name -> its (u_min, u_max) while its joint is held
 
     def names(self) -> list[str]:
         return COMMANDS + [f"{c}.{p}" for c, comp in self.components.items() for p in comp.ports]
@@ -92,7 +94,7 @@ class Console:
         if cmd == "status":
             return self._status
         if cmd == "enable":
-            return lambda: self._override("enable", None, None)
+            return self._enable
         if cmd == "disable":
             return self._disable
         if cmd == "brake":
@@ -179,6 +181,8 @@ class Console:
                 self._hold()
             for g, j in joints:
                 self._set(g, "brake", j, on)
+                self.applied.discard((g, j))  # the operator's now: `enable` leaves it
+            self._controllers()
         return brake
 
     def _disable(self) -> None:
@@ -186,8 +190,46 @@ class Console:
         for g in self.gateways:
             for j in range(g.n):
                 self._set(g, "enable", j, False)
-                if self._has_brake(g, j):
+                if self._has_brake(g, j) and not g.override.get(("brake", j)):
                     self._set(g, "brake", j, True)
+                    self.applied.add((g, j))
+        self._controllers()
+
+    def _enable(self) -> None:
+        """The power stages back on, and the brakes `disable` applied released (not those
+        the operator applied with `brake N on`)."""
+        for g in self.gateways:
+            for j in range(g.n):
+                self._set(g, "enable", j, None)
+        for g, j in self.applied:
+            self._set(g, "brake", j, None)
+        self.applied.clear()
+        self._controllers()
+
+    def _controllers(self) -> None:
+        """The PID of every held joint (switched off or braked) clamped to [0, 0] V: its eq. (6)
+        output is 0 and the u[k-1] it stores is 0, so nothing winds up while the joint cannot
+        move, and when it is given back its PID starts from 0 V where the joint is (a reset: a
+        held integral would push with what it had when the joint was stopped, mid-move)."""
+        held = {j for g in self.gateways for j in range(g.n)
+                if g.override.get(("enable", j)) is False or g.override.get(("brake", j))}
+        for name, j in self._pids():
+            comp = self.components[name]
+            if j in held and name not in self.clamped:
+                self.clamped[name] = tuple(comp.reader(["u_min", "u_max"])())
+                comp.writer(["u_min", "u_max"])([0.0, 0.0])
+            elif j not in held and name in self.clamped:
+                comp.writer(["u_min", "u_max"])(list(self.clamped.pop(name)))
+
+    def _pids(self) -> list[tuple[str, int]]:
+        """(component, joint index) of each PID whose Out drives a controller's Out[j]."""
+        found = []
+        for c in getattr(self.sampler, "connections", []):
+            comp = self.components.get(c.source)
+            if comp is not None and c.output == "Out" and {"u_min", "u_max"} <= set(comp.ports) \
+                    and c.input.startswith("Out[") and c.input.endswith("]"):
+                found.append((c.source, int(c.input[4:-1]) - 1))
+        return found
 
     def _has_brake(self, gateway, j: int) -> bool:
         """Unless the component that drives the gateway's brake[j] says Brake = false."""
@@ -232,7 +274,7 @@ class Console:
                     f"card {'on' if r.actuator_on else 'off'}, brake {'on' if r.brake_on else 'off'}" + \
                     (", watchdog" if r.watchdog else "") + (", fault" if r.fault else "")
                 lines.append(f"{g.name} joint {j + 1}: q {g.values[f'q[{j + 1}]']:+.4f} rad, "
-                             f"voltage {g.values[f'voltage[{j + 1}]']:+.3f} V, {card}")
+                             f"voltage sent {g.volts[j]:+.3f} V, {card}")
         if self.gateways:
             lines.append(f"t = {self.gateways[0].time:g} s")
         pacer = getattr(self.sampler, "pacer", None)

@@ -162,6 +162,7 @@ class Gateway(Component):
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
         self.safe = None         # after terminate: whether the cards confirmed the safe state
         self.status: list[Reading | None] = [None] * n
+        self.volts = [0.0] * n   # V: what went to each card in the last step (0 where held)
         self.time = 0.0          # the time of the sample the cards' voltages are for
         self.lockstep = None     # an emulator in this process that the gateway waits for
         self.emulated = None     # the emulator in this process, if any (its failures are reported)
@@ -258,6 +259,7 @@ class Gateway(Component):
         # a joint switched off or braked gets no voltage: a brake is never driven against
         volts = [v if enable and not brake else 0.0 for v, (enable, brake) in zip(volts, switches)]
         self._write_cards(volts, switches)
+        self.volts = volts
         self.time = t + h
         self.stats.codec.append(self._codec)
         self.stats.bits.append(self._bits)
@@ -503,8 +505,7 @@ class Gateway(Component):
                                f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")
             d = self.robot.drives[j]
             qd = dq / h
-            v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
-            on = self.values[f"enable[{j + 1}]"]
+            v, on = self.volts[j], self._switches()[j][0]  # what went out, as the operator switched it
             self.values.update({
                 f"encoder[{j + 1}]": count, f"index[{j + 1}]": r.index,
                 f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,

@@ -55,7 +55,7 @@ def profile(request):
 
 
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
-            emulator_fails=False):
+            emulator_fails=False, sampled=None):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
     trace). extra components come after the system's, `before` ones before them."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
@@ -74,8 +74,11 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
     gc.disable()  # as hil run does: no collection in the middle of a cycle
     try:
         with emulator:
+            sampler = master.Sampler(comps, spec.connections, spec.period)
+            if sampled is not None:  # a console over this sampler (the Operator's)
+                sampled(sampler)
             try:
-                res = master.Sampler(comps, spec.connections, spec.period).run(stop, record(spec), sc)
+                res = sampler.run(stop, record(spec) + (sampled.record if sampled else []), sc)
             except master.RunError as e:
                 res = e
     finally:
@@ -963,3 +966,71 @@ def test_a_move_beyond_the_robots_limits_is_refused_with_the_cards_as_with_the_p
     finally:
         for c in comps.values():
             c.terminate()
+
+
+# --------------------------------------------------------------------- the console's commands, in simulated time
+
+class Operator(Saboteur):
+    """A console over the run's Sampler, whose lines are typed at given simulated times: each is
+    submitted and carried out at the end of that sample (as the Sampler would at the start of
+    the next), its answer kept. Nothing here depends on the wall clock."""
+
+    record = [("pid1", "Out"), ("pid2", "Out")]
+
+    def __init__(self, lines: dict[float, str]):
+        super().__init__("operator", None)
+        self.lines, self.answers, self.console = dict(lines), {}, None
+
+    def __call__(self, sampler):
+        from hil.console import Console
+        self.console = Console(sampler, "generator", ["pan", "tilt"])
+
+    def step(self, t, h):
+        for at, line in self.lines.items():
+            if abs(t - at) < h / 2:
+                self.console.submit(line, lambda text, at=at: self.answers.__setitem__(at, text))
+                while not self.console.inbox.empty():
+                    self.console.inbox.get_nowait()()
+
+
+def _rows(res, start, end):
+    return (res.time > start + 0.015) & (res.time <= end)
+
+
+def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus):
+    """Console 1: `brake 2 on` in a move, then `disable`: while a joint is held its PID's
+    output is 0 V, in the results as at the card (the eq. (6) PID clamped to [0, 0] stores
+    u[k-1] = 0: nothing winds up), and `status` says the voltage sent; `brake 2 off` and
+    `enable` give the joints back, their PIDs starting from 0 V where the joints are."""
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [1.0, 1.0], 3.0
+    op = Operator({1.0: "brake 2 on", 4.0: "status", 4.5: "brake 2 off", 5.0: "disable", 6.0: "status",
+                   6.5: "enable", 7.0: "moveTo 0.5 0.5 1"})
+    res, gw, trace = hil_run(fmus, "console-held", 9.0, sc, extra={"operator": op}, sampled=op)
+    assert not isinstance(res, master.RunError), str(res)
+    assert all(op.answers[t] == "ok" for t in (1.0, 4.5, 5.0, 6.5, 7.0)), op.answers
+    braked, disabled = _rows(res, 1.0, 4.5), _rows(res, 5.0, 6.5)
+    assert np.all(res["pid2.Out"][braked] == 0.0) and np.all(res["actuator.Voltage[2]"][braked] == 0.0)
+    assert np.all(res["pid1.Out"][disabled] == 0.0) and np.all(res["pid2.Out"][disabled] == 0.0)
+    assert np.any(res["pid1.Out"][braked] != 0.0)  # joint 1 went on being controlled
+    # the voltage sent, on the card's line of `status`
+    assert "joint 2: q" in op.answers[4.0] and "sent +0.000 V" in op.answers[4.0].splitlines()[1]
+    assert all("sent +0.000 V" in line for line in op.answers[6.0].splitlines()[:2])
+    # given back: the move after `enable` is made, the tilt's brake released by `enable`
+    assert gw.override == {} and not gw.status[1].brake_on and gw.status[1].actuator_on
+    assert abs(res["plant.q[1]"][-1] - 0.5) < 0.02 and abs(res["plant.q[2]"][-1] - 0.5) < 0.02
+
+
+def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus):
+    """Console 2: `disable` brakes the tilt (it has a brake), `enable` releases it; a brake
+    the operator applied with `brake 2 on` before stays on through disable and enable."""
+    op = Operator({0.5: "disable", 1.0: "enable", 1.5: "brake 2 on", 2.0: "disable", 2.5: "enable"})
+    seen = {}
+    spy = Saboteur("spy", lambda gw: seen.__setitem__(round(gw.time, 2), gw._switches()), at=0.0)
+    res, gw, trace = hil_run(fmus, "console-enable", 3.0, extra={"operator": op, "spy": spy}, sampled=op)
+    assert not isinstance(res, master.RunError), str(res)
+    assert seen[0.8] == [(False, False), (False, True)]   # disabled: the tilt braked
+    assert seen[1.3] == [(True, False), (True, False)]    # enabled: the brake disable applied released
+    assert seen[2.3] == [(False, False), (False, True)]
+    assert seen[2.8] == [(True, False), (True, True)]     # the operator's brake stays on
+    assert gw.status[1].brake_on and gw.status[1].actuator_on
