@@ -47,15 +47,36 @@ def _plant(fmus: Path, name: str = "Plant_fmi2.fmu", parameters=None):
 
 
 def cmd_run(args) -> int:
-    from cosim.core.measures import cpu_times, steal_fraction
-
-    from .console import Console
-    from .realtime import rt_priority
-
     spec, sc, stop, out = load_run(args)
     gateways = _gateways(spec)
     if not gateways:
         raise UsageError(f"{args.system} has no hil.gateway component: nothing talks to the cards")
+    faults, bus = _bus(args)
+    for name in gateways:
+        spec.components[name].parameters.update(bus)
+    if not args.emulate:
+        _interface_set(spec, gateways)
+    plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
+    _rt_priority(args.rt_priority)
+    args.realtime = True
+    held = {"trace": Trace(out / args.trace, 0 if args.emulate else bus.get("channel"))}
+    setup = _setup(args, spec, sc, out, gateways, plant, bus, faults, held)
+    after = _after(spec, out, gateways, held)
+    import gc
+    gc.collect()
+    gc.freeze()    # what is loaded stays out of the collector's way,
+    gc.disable()   # and no collection stops the loop (and the emulated cards) mid-cycle
+    try:
+        return execute_run(args, spec, sc, stop, out, setup, after)
+    finally:
+        gc.enable()
+        gc.unfreeze()
+        _release(held, plant)
+
+
+def _bus(args) -> tuple:
+    """The faults to inject and the bus of the run: --emulate's own virtual bus, or
+    --interface/--channel (else python-can's configuration), with --bitrate."""
     if args.emulate and (args.interface or args.channel):
         raise UsageError("--emulate runs its own bus: give it or --interface/--channel, not both")
     faults = Faults.parse(args.fault) if args.fault else None
@@ -65,15 +86,36 @@ def cmd_run(args) -> int:
         {k: v for k, v in (("interface", args.interface), ("channel", args.channel)) if v}
     if args.bitrate:
         bus["bitrate"] = args.bitrate
+    return faults, bus
+
+
+def _interface_set(spec, gateways) -> None:
+    """Refused before the run, in one sentence: a gateway with no CAN interface from the
+    command line, its parameters or python-can's configuration."""
+    from .protocol import BusConfigError, bus_interface
     for name in gateways:
-        spec.components[name].parameters.update(bus)
-    plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
-    if args.rt_priority is not None:
-        why = rt_priority(args.rt_priority)
+        p = spec.components[name].parameters
+        try:
+            bus_interface({k: p[k] for k in ("interface", "channel") if p.get(k)})
+        except BusConfigError as e:
+            raise UsageError(f"{name}: {e}") from None
+
+
+def _rt_priority(priority) -> None:
+    from .realtime import rt_priority
+    if priority is not None:
+        why = rt_priority(priority)
         if why:
             print(f"hil run: {why}", file=sys.stderr)
-    args.realtime = True
-    held = {"trace": Trace(out / args.trace), "cpu": cpu_times()}
+
+
+def _setup(args, spec, sc, out, gateways, plant, bus, faults, held):
+    """What execute_run calls before the run: the trace on every gateway, the emulated cards,
+    the console; returns the console's inbox (or None)."""
+    from cosim.core.measures import cpu_times
+
+    from .console import Console
+    held["cpu"] = cpu_times()
 
     def setup(components, sampler):
         for name in gateways:
@@ -88,6 +130,13 @@ def cmd_run(args) -> int:
                 console.serve_stdin()
             return console.inbox
         return None
+    return setup
+
+
+def _after(spec, out, gateways, held):
+    """What execute_run calls after the run: hil_timing.csv, each gateway's summary, a safe
+    state not confirmed; how the run ended, for the console's clients."""
+    from cosim.core.measures import cpu_times, steal_fraction
 
     def after(components, res, failure):
         steal = steal_fraction(held["cpu"], cpu_times())
@@ -95,43 +144,50 @@ def cmd_run(args) -> int:
         _write_timing(out / "hil_timing.csv", gws, spec.period)
         for g in gws:
             print(_summary(g, spec.period, steal))
-            if g.safe is False:
-                print(f"hil run: {g.name}: the cards did not confirm the safe state within "
-                      f"{g.safe_timeout:g} s: check them", file=sys.stderr)
+            if unconfirmed(g):
+                print(f"hil run: {unconfirmed(g)}", file=sys.stderr)
+        held["ended"] = f"{failure} (exit status {failure.exit_status})" if failure else \
+            f"ended at t = {res.end_time:g} s (exit status 0)"
+    return after
 
-    import gc
-    gc.collect()
-    gc.freeze()    # what is loaded stays out of the collector's way,
-    gc.disable()   # and no collection stops the loop (and the emulated cards) mid-cycle
-    try:
-        return execute_run(args, spec, sc, stop, out, setup, after)
-    finally:
-        gc.enable()
-        gc.unfreeze()
-        held["trace"].stop()
-        if "console" in held:
-            held["console"].close()
-        if "emulator" in held:
-            held["emulator"].stop()
-        elif plant is not None:
-            plant.terminate()
+
+def unconfirmed(g) -> str | None:
+    """The sentence for a gateway whose devices did not confirm the safe state (None if they did)."""
+    if g.safe is not False:
+        return None
+    return f"{g.name}: the {g.DEVICE}s did not confirm the safe state within {g.safe_timeout:g} s: check them"
+
+
+def _release(held, plant) -> None:
+    """The trace closed, the console's clients told how the run ended, the emulator stopped."""
+    held["trace"].stop()
+    if "console" in held:
+        held["console"].close(held.get("ended", "ended in an error (hil run's output says which)"))
+    if "emulator" in held:
+        held["emulator"].stop()
+    elif plant is not None:
+        plant.terminate()
 
 
 class Trace:
     """The CAN trace (.blf or .asc, python-can's writers): the frames in the order the gateway
     saw them, timestamps that never go backwards, written out every second so that a killed run
-    loses at most its last second."""
+    loses at most its last second. Every frame is on `channel`: the one the user named (can0 is
+    BLF's and ASC's channel 1, python-can's numbering), 0 for the emulated bus (the first
+    channel; its name is no CAN channel), None: as the interface says."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, channel=None):
         import can
         self.writer = can.Logger(str(path))
+        self.channel = channel
         self.last = 0.0
         self.written = time.monotonic()
 
     def __call__(self, msg) -> None:
-        if msg.timestamp < self.last:  # a reply stamped by its card before the gateway's last frame
-            msg = copy.copy(msg)
-            msg.timestamp = self.last
+        if msg.timestamp < self.last or (self.channel is not None and msg.channel != self.channel):
+            msg = copy.copy(msg)  # a reply stamped by its card before the gateway's last frame
+            msg.timestamp = max(msg.timestamp, self.last)
+            msg.channel = self.channel if self.channel is not None else msg.channel
         self.last = msg.timestamp
         self.writer(msg)
         if time.monotonic() - self.written >= 1.0:
@@ -305,8 +361,9 @@ def parser() -> argparse.ArgumentParser:
     r.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's bitrate, 1 Mbit/s for the AIC cards)")
     r.add_argument("--emulate", action="store_true", help="emulated cards on a virtual bus, in this process")
     r.add_argument("--free-run", action="store_true", help="the emulated cards run on the wall clock")
-    r.add_argument("--fault", action="append", help="inject a fault into the emulated cards: drop=P, "
-                   "delay=S, silent=NODE@T, stuck=NODE@T, corrupt=NODE@T, bus_off=T, seed=N")
+    r.add_argument("--fault", action="append", help="inject a fault into the emulated cards (repeat it for "
+                   "several): drop=P and delay=S from start=T, silent=NODE@T, stuck=NODE@T, corrupt=NODE@T, "
+                   "bus_off=T, seed=N (T in s of simulated time)")
     r.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
     r.add_argument("--trace", default="can.blf", help="the CAN trace in the output folder (.blf or .asc)")
     r.add_argument("--console", action="store_true",

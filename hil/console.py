@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import os
 import queue
+import signal
 import socket
 import sys
 import threading
@@ -36,6 +37,8 @@ from cosim.core.joints import check_move, value
 from cosim.core.master import Stopped
 
 from .gateway import Gateway
+
+ENDED = "\x01"  # the first character of the line that says how the run ended
 
 COMMANDS = ["moveTo", "status", "enable", "disable", "brake", "set", "stop", "names", "help"]
 
@@ -50,6 +53,7 @@ class Console:
         self.inbox: queue.Queue = queue.Queue()
         self.moves = 0
         self._server = None
+        self._clients = {}  # the files of the connected `hil console`s, told when the run ends
         self.applied = set()   # (gateway, joint index): the brakes `disable` applied, which `enable` releases
         self.clamped = {}      # PID component name -> its (u_min, u_max) while its joint is held
 
@@ -301,6 +305,7 @@ class Console:
 
         def client(conn):
             with conn, conn.makefile("rw") as f:
+                self._clients[f] = conn
                 for line in f:
                     done = threading.Event()
 
@@ -323,12 +328,22 @@ class Console:
                 threading.Thread(target=client, args=(conn,), daemon=True).start()
         threading.Thread(target=accept, name="console-socket", daemon=True).start()
 
-    def close(self) -> None:
+    def close(self, ended: str | None = None) -> None:
+        """No more clients; those connected are told how the run ended (ended: None, nothing
+        said, as when the run is killed) and their connections closed."""
         if self._server:
             server, path = self._server
             server.close()
             if os.path.exists(path):
                 os.unlink(path)
+        for f, conn in list(self._clients.items()):
+            try:
+                if ended is not None:
+                    f.write(f"{ENDED}{ended}\n\x00\n")
+                    f.flush()
+                conn.shutdown(socket.SHUT_RDWR)  # the client reads the end of the connection
+            except (OSError, ValueError):
+                pass  # a client that went first
 
 
 def _not_settable(comp, port) -> str | None:
@@ -344,60 +359,125 @@ def _not_settable(comp, port) -> str | None:
     return "is a fixed parameter"
 
 
-class Client:
-    """A connection to a running console: ask(line) returns its answer."""
+class RunEnded(Exception):
+    """The run the console was attached to has ended (args[0]: how, or None if it did not say)."""
 
-    def __init__(self, path):
+
+class Client:
+    """A connection to a running console: ask(line) returns its answer, or raises RunEnded if
+    the run has ended; on_end(text) is called, in the client's reader thread, when the run
+    says it ended."""
+
+    def __init__(self, path, on_end=None):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.connect(str(path))
         self.file = self.sock.makefile("rw")
+        self.answers: queue.Queue = queue.Queue()
+        self.ended = None
+        self.on_end = on_end
+        threading.Thread(target=self._read, name="console-client", daemon=True).start()
+
+    def _read(self) -> None:
+        out = []
+        try:
+            for text in self.file:
+                if text.startswith(ENDED):
+                    self.ended = text[1:].rstrip("\n")
+                elif text == "\x00\n":  # the end of one answer
+                    if self.ended is None:
+                        self.answers.put("\n".join(out))
+                    out = []
+                else:
+                    out.append(text.rstrip("\n"))
+        except (OSError, ValueError):
+            pass
+        self.answers.put(RunEnded(self.ended))  # the connection closed: the run has ended
+        if self.ended is not None and self.on_end is not None:
+            self.on_end(self.ended)
 
     def ask(self, line: str) -> str:
-        self.file.write(line.strip() + "\n")
-        self.file.flush()
-        out = []
-        for text in self.file:
-            if text == "\x00\n":  # the end of one answer
-                break
-            out.append(text.rstrip("\n"))
-        return "\n".join(out)
+        try:
+            self.file.write(line.strip() + "\n")
+            self.file.flush()
+        except (OSError, ValueError):
+            raise RunEnded(self.ended) from None
+        answer = self.answers.get()
+        if isinstance(answer, RunEnded):
+            self.answers.put(answer)  # for the next ask too
+            raise answer
+        return answer
 
 
 def attach(path) -> int:
-    """`hil console SOCKET`: a prompt with history and completion, against a running loop."""
+    """`hil console SOCKET`: a prompt with history and completion, against a running loop.
+    When the run ends it says so, with how it ended, and exits 0; a command that finds the run
+    gone is one sentence and exit 2."""
     try:
         import readline
     except ImportError:
         readline = None
+    prompt = threading.Event()  # the main thread waits at the prompt (not for an answer)
+    main = threading.main_thread().ident
+
+    def on_end(text):  # the reader thread: wake the prompt up (a signal interrupts input())
+        if prompt.is_set():
+            signal.pthread_kill(main, signal.SIGUSR1)
+
+    def interrupted(signum, frame):
+        raise RunEnded(client.ended)
+    signal.signal(signal.SIGUSR1, interrupted)
     try:
-        client = Client(path)
+        client = Client(path, on_end)
     except OSError as e:
         print(f"hil console: cannot connect to {path} ({e.strerror}): is `hil run --console` running?",
               file=sys.stderr)
         return 2
-    history = os.path.expanduser("~/.hil_history")
     if readline is not None:
+        _completion(readline, client)
+    return _prompt(client, path, prompt)
+
+
+def _completion(readline, client) -> None:
+    """Tab completes the run's names; the history kept in ~/.hil_history."""
+    history = os.path.expanduser("~/.hil_history")
+    try:
         words = client.ask("names").split()
-        readline.set_completer(lambda text, k: ([w for w in words if w.startswith(text)] + [None])[k])
-        readline.parse_and_bind("tab: complete")
-        try:
-            readline.read_history_file(history)
-        except OSError:
-            pass
-        import atexit
-        atexit.register(readline.write_history_file, history)
+    except RunEnded:
+        return
+    readline.set_completer(lambda text, k: ([w for w in words if w.startswith(text)] + [None])[k])
+    readline.parse_and_bind("tab: complete")
+    try:
+        readline.read_history_file(history)
+    except OSError:
+        pass
+    import atexit
+    atexit.register(readline.write_history_file, history)
+
+
+def _prompt(client, path, prompt) -> int:
     while True:
+        line = None
         try:
+            if client.ended is not None:
+                raise RunEnded(client.ended)
+            prompt.set()
             line = input("hil> ")
+            prompt.clear()
+            if not line.strip():
+                continue
+            answer = client.ask(line)
         except (EOFError, KeyboardInterrupt):
             print()
             return 0
-        if not line.strip():
-            continue
-        answer = client.ask(line)
-        if not answer:
-            print(f"hil console: the run at {path} has ended")
-            return 0
+        except RunEnded as e:
+            prompt.clear()
+            if line is None and e.args[0] is not None:  # at the prompt: the run said it ended
+                print(f"\nhil console: the run at {path} ended: {e.args[0]}", flush=True)
+                return 0
+            how = f" ({e.args[0]})" if e.args[0] else ""
+            print(f"hil console: the run at {path} has ended{how}: {line.strip()!r} was not carried out",
+                  file=sys.stderr)
+            return 2
         print(answer)
         if line.strip() == "stop":
             return 0

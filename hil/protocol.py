@@ -41,18 +41,25 @@ class BusConfigError(ProtocolError):
 UDP_GROUP = "239.74.163.2"
 
 
-def open_bus(config: dict):
-    """A python-can Bus from these keywords, else python-can's own configuration; what is
-    missing (an interface, a vendor library) said in one sentence."""
+def bus_interface(config: dict) -> str:
+    """The python-can interface these keywords, else python-can's own configuration, name;
+    none, or one python-can does not know, said in one sentence (BusConfigError)."""
     import can
     import can.util
     try:
-        interface = can.util.load_config(config=dict(config)).get("interface")
+        return can.util.load_config(config=dict(config)).get("interface")
     except can.CanInterfaceNotImplementedError as e:
         if "None" in str(e):
             raise BusConfigError("no CAN interface is set: give --interface (and --channel), the gateway's "
                                  "`interface` parameter, or python-can's CAN_INTERFACE or ~/can.conf") from None
         raise BusConfigError(f"{e}: python-can's interfaces are {', '.join(sorted(can.VALID_INTERFACES))}") from None
+
+
+def open_bus(config: dict):
+    """A python-can Bus from these keywords, else python-can's own configuration; what is
+    missing (an interface, a vendor library) said in one sentence."""
+    import can
+    interface = bus_interface(config)
     if interface == "udp_multicast" and "channel" not in config:
         config = {**config, "channel": UDP_GROUP}
     try:

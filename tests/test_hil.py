@@ -318,7 +318,8 @@ def test_hil_run_emulate_equals_cosim_run(recorded, fmus):
     assert {(role(m), m.is_rx) for m in frames} == {("request", False), ("command", False), ("voltage", False),
                                                      ("reply", True)}
     assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
-    assert len({m.channel for m in frames}) == 1
+    # --emulate names no channel: the trace's first, BLF channel 1 (python-can's reader says 0)
+    assert {m.channel for m in frames} == {0}
     for f in ("hil_timing.csv", "positions.png", "summary.txt", "run.json"):
         assert (hilwork / "out" / f).exists(), f
 
@@ -1034,3 +1035,96 @@ def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus):
     assert seen[2.3] == [(False, False), (False, True)]
     assert seen[2.8] == [(True, False), (True, True)]     # the operator's brake stays on
     assert gw.status[1].brake_on and gw.status[1].actuator_on
+
+
+# --------------------------------------------------------------------- what the command line says
+
+def test_the_help_of_fault_names_every_fault(capsys):
+    from hil import cli
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for key in Faults.__dataclass_fields__:
+        assert f"{key}=" in text, key
+    assert "start=T" in text
+
+
+@pytest.mark.parametrize("mapping, device", [(None, "cards"), (CIA402, "drives")])
+def test_an_unconfirmed_safe_state_names_the_devices_of_the_profile(mapping, device):
+    from hil.cli import unconfirmed
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), mapping=mapping)
+    gw.safe = False
+    assert unconfirmed(gw) == f"plant: the {device} did not confirm the safe state within 0.2 s: check them"
+    gw.safe = True
+    assert unconfirmed(gw) is None
+
+
+@pytest.mark.parametrize("channel, number", [("can3", 3), (0, 0)])
+def test_the_trace_is_on_the_channel_the_user_named(tmp_path, channel, number):
+    """python-can's BLF numbers channels from 1 and its reader from 0: can3 is 3; --emulate's
+    trace (channel 0) is on the first, never on a number taken from an emulated bus's name."""
+    from hil.cli import Trace
+    trace = Trace(tmp_path / "can.blf", channel)
+    for k, ch in enumerate(["robocosim-emulated-4711", channel]):
+        trace(can.Message(arbitration_id=0x100 + k, data=b"\x01", timestamp=1.0 + k, channel=ch, is_rx=bool(k)))
+    trace.stop()
+    assert [m.channel for m in can.BLFReader(str(tmp_path / "can.blf"))] == [number, number]
+
+
+def test_no_can_interface_is_one_sentence_and_exit_2(hilwork, tmp_path):
+    """Without --emulate, an interface, or python-can's configuration: refused before the run."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env.update(HOME=str(tmp_path), PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(hilwork / "pid-hil.toml"), "--out",
+                        str(hilwork / "out"), "--stop-time", "1"], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=120)
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "no CAN interface is set" in r.stderr, r.stderr
+
+
+# --------------------------------------------------------------------- `hil console` when its run ends
+
+@pytest.fixture
+def served(tmp_path):
+    """A console over no gateway (a stand-in Sampler) on a socket, and `hil console` attached to
+    it in a process of its own, its stdin a pipe: (the console, the process)."""
+    from types import SimpleNamespace
+    from hil.console import Console
+    console = Console(SimpleNamespace(components={}, connections=[], period=H))
+    sock = tmp_path / "console.sock"
+    console.serve_socket(sock)
+
+    def answer(run):  # the Sampler's part: carry out what is queued
+        while not console.inbox.empty():
+            console.inbox.get_nowait()()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "console", str(sock)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc.stdin.write("help\n")  # answered at once, so that the client is surely connected
+    proc.stdin.flush()
+    assert "moveTo" in proc.stdout.readline()
+    yield console, proc, answer
+    if proc.poll() is None:
+        proc.kill()
+    proc.communicate()
+    console.close()
+
+
+def test_hil_console_says_that_its_run_ended_and_exits_0(served):
+    console, proc, answer = served
+    console.close("stopped from the console at t = 3.2 s (exit status 0)")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, (out, err)
+    last = out.strip().splitlines()[-1]
+    assert last == f"hil console: the run at {console._server[1]} ended: stopped from the console at t = 3.2 s " \
+                   "(exit status 0)", out
+    assert err == ""
+
+
+def test_a_command_after_the_end_is_one_sentence_and_exit_2(served):
+    """The run went without a word (killed): the next command finds it gone."""
+    console, proc, answer = served
+    console.close(None)
+    out, err = proc.communicate("status\n", timeout=60)
+    assert proc.returncode == 2, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "has ended" in err and "'status' was not carried out" in err
