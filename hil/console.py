@@ -111,6 +111,8 @@ class Console:
             if comp is None or port not in comp.ports:
                 raise ValueError(f"no port {args[0]}")
             why = _not_settable(comp, port)
+            if name in self.clamped and port in ("u_min", "u_max"):
+                why = "is held at 0 while its joint is braked or switched off"
             if why:
                 raise ValueError(f"{args[0]} {why}: a running loop takes inputs and tunable parameters only")
             p = comp.ports[port]

@@ -1005,11 +1005,12 @@ def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus)
     `enable` give the joints back, their PIDs starting from 0 V where the joints are."""
     sc = scenario.load(JANUS / "table2.toml")
     sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [1.0, 1.0], 3.0
-    op = Operator({1.0: "brake 2 on", 4.0: "status", 4.5: "brake 2 off", 5.0: "disable", 6.0: "status",
+    op = Operator({1.0: "brake 2 on", 2.0: "set pid2.u_max 10", 4.0: "status", 4.5: "brake 2 off", 5.0: "disable", 6.0: "status",
                    6.5: "enable", 7.0: "moveTo 0.5 0.5 1"})
     res, gw, trace = hil_run(fmus, "console-held", 9.0, sc, extra={"operator": op}, sampled=op)
     assert not isinstance(res, master.RunError), str(res)
     assert all(op.answers[t] == "ok" for t in (1.0, 4.5, 5.0, 6.5, 7.0)), op.answers
+    assert op.answers[2.0].startswith("error: pid2.u_max is held at 0 while its joint is braked")
     braked, disabled = _rows(res, 1.0, 4.5), _rows(res, 5.0, 6.5)
     assert np.all(res["pid2.Out"][braked] == 0.0) and np.all(res["actuator.Voltage[2]"][braked] == 0.0)
     assert np.all(res["pid1.Out"][disabled] == 0.0) and np.all(res["pid2.Out"][disabled] == 0.0)
