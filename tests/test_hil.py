@@ -998,7 +998,7 @@ def _rows(res, start, end):
     return (res.time > start + 0.015) & (res.time <= end)
 
 
-def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus):
+def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus, profile):
     """Console 1: `brake 2 on` in a move, then `disable`: while a joint is held its PID's
     output is 0 V, in the results as at the card (the eq. (6) PID clamped to [0, 0] stores
     u[k-1] = 0: nothing winds up), and `status` says the voltage sent; `brake 2 off` and
@@ -1007,7 +1007,8 @@ def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus)
     sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [1.0, 1.0], 3.0
     op = Operator({1.0: "brake 2 on", 2.0: "set pid2.u_max 10", 4.0: "status", 4.5: "brake 2 off", 5.0: "disable", 6.0: "status",
                    6.5: "enable", 7.0: "moveTo 0.5 0.5 1"})
-    res, gw, trace = hil_run(fmus, "console-held", 9.0, sc, extra={"operator": op}, sampled=op)
+    res, gw, trace = hil_run(fmus, f"console-held-{profile}", 9.0, sc, extra={"operator": op}, sampled=op,
+                             profile=profile)
     assert not isinstance(res, master.RunError), str(res)
     assert all(op.answers[t] == "ok" for t in (1.0, 4.5, 5.0, 6.5, 7.0)), op.answers
     assert op.answers[2.0].startswith("error: pid2.u_max is held at 0 while its joint is braked")
@@ -1023,13 +1024,14 @@ def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus)
     assert abs(res["plant.q[1]"][-1] - 0.5) < 0.02 and abs(res["plant.q[2]"][-1] - 0.5) < 0.02
 
 
-def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus):
+def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus, profile):
     """Console 2: `disable` brakes the tilt (it has a brake), `enable` releases it; a brake
     the operator applied with `brake 2 on` before stays on through disable and enable."""
     op = Operator({0.5: "disable", 1.0: "enable", 1.5: "brake 2 on", 2.0: "disable", 2.5: "enable"})
     seen = {}
     spy = Saboteur("spy", lambda gw: seen.__setitem__(round(gw.time, 2), gw._switches()), at=0.0)
-    res, gw, trace = hil_run(fmus, "console-enable", 3.0, extra={"operator": op, "spy": spy}, sampled=op)
+    res, gw, trace = hil_run(fmus, f"console-enable-{profile}", 3.0, extra={"operator": op, "spy": spy},
+                             sampled=op, profile=profile)
     assert not isinstance(res, master.RunError), str(res)
     assert seen[0.8] == [(False, False), (False, True)]   # disabled: the tilt braked
     assert seen[1.3] == [(True, False), (True, False)]    # enabled: the brake disable applied released
