@@ -1062,16 +1062,29 @@ def test_an_unconfirmed_safe_state_names_the_devices_of_the_profile(mapping, dev
     assert unconfirmed(gw) is None
 
 
+@pytest.mark.parametrize("suffix", ["blf", "asc"])
 @pytest.mark.parametrize("channel, number", [("can3", 3), (0, 0)])
-def test_the_trace_is_on_the_channel_the_user_named(tmp_path, channel, number):
-    """python-can's BLF numbers channels from 1 and its reader from 0: can3 is 3; --emulate's
-    trace (channel 0) is on the first, never on a number taken from an emulated bus's name."""
+def test_the_trace_round_trips_on_the_channel_the_user_named(tmp_path, channel, number, suffix):
+    """python-can's BLF and ASC number channels from 1 and their readers from 0: can3 is 3;
+    --emulate's trace (channel 0) is on the first, never on a number taken from an emulated
+    bus's name. Directions, error frames and timestamps that never go backwards (a reply its
+    card stamped before the gateway's last frame) come back through python-can's readers."""
     from hil.cli import Trace
-    trace = Trace(tmp_path / "can.blf", channel)
-    for k, ch in enumerate(["robocosim-emulated-4711", channel]):
-        trace(can.Message(arbitration_id=0x100 + k, data=b"\x01", timestamp=1.0 + k, channel=ch, is_rx=bool(k)))
+    path = tmp_path / f"can.{suffix}"
+    trace = Trace(path, channel)
+    sent = [can.Message(arbitration_id=0x101, data=b"\x01", timestamp=1.0, channel="robocosim-emulated-4711",
+                        is_rx=False),
+            can.Message(arbitration_id=0x181, data=b"\x02", timestamp=0.9, channel=channel, is_rx=True),
+            can.Message(arbitration_id=0x040, data=bytes(8), timestamp=1.5, channel=channel, is_rx=True,
+                        is_error_frame=True)]
+    for m in sent:
+        trace(m)
     trace.stop()
-    assert [m.channel for m in can.BLFReader(str(tmp_path / "can.blf"))] == [number, number]
+    reader = can.BLFReader if suffix == "blf" else can.ASCReader
+    back = list(reader(str(path)))
+    assert [m.channel for m in back] == [number] * 3
+    assert [(m.is_rx, m.is_error_frame) for m in back] == [(False, False), (True, False), (True, True)][:len(back)]
+    assert [m.timestamp - back[0].timestamp for m in back] == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
 
 
 def test_no_can_interface_is_one_sentence_and_exit_2(hilwork, tmp_path):
