@@ -4,9 +4,10 @@
     moveTo 1.0 1.0 10       the generator's moveTo: a target per joint, then the duration (s)
     moveTo tilt=0.5 4       by the URDF's joint names (the system file's `joints`): the joints
                             left out keep their targets
-    status                  per joint: position, voltage, the card's status; overruns
+    status                  per joint: position, the voltage sent, the card's status; overruns
     enable | disable        the power stages: disable switches every card off and applies the
-                            brakes of the joints that have one; enable gives them back
+                            brakes of the joints that have one; enable gives them back and
+                            releases the brakes disable applied (not those of `brake N on`)
     brake N|all on|off      hold joint N (or every joint with a brake) with its brake, or
                             give it back to the controller
     set pid1.Kp 40          any input or tunable parameter of any component
@@ -16,12 +17,15 @@
 A line is checked as it arrives and carried out by the Sampler at the start of the next sample
 (cosim.core.master's inbox), so a command never lands in the middle of a cycle.
 
-What `disable` and `brake ... on` do to the loop: the gateway sends 0 V to every joint that is
-switched off or braked (a brake is never driven against), the move in progress stops where the
-joints are (the generator's targets become their positions), so the controllers see no error
-grow and wind up nothing while the joints are held; `enable` and `brake ... off` give the
-joints back to the controllers from there. The gateway's fault checks know what the operator
-commanded (a braked joint is not a stuck encoder).
+What `disable` and `brake ... on` do to the loop: a joint switched off or braked is held. The
+move in progress stops where the joints are (the generator's targets become their positions);
+the gateway sends a held joint 0 V (a brake is never driven against); its PID is clamped to
+[0, 0] V, so its output is 0 and the u[k-1] of eq. (6) it keeps is 0: nothing winds up, and
+given back (`enable`, `brake ... off`) it starts from 0 V where the joint is (a reset: a held
+integral would push with what it had when the move was stopped). The gateway's fault checks
+know what the operator commanded (a held joint is not a stuck encoder).
+
+When the run ends, every `hil console` attached is told how, and exits 0.
 """
 from __future__ import annotations
 
@@ -260,16 +264,6 @@ class Console:
             gateway.override.pop((what, j), None)
         else:
             gateway.override[(what, j)] = value
-
-    def _override(self, what, joint, value):
-        for g in self.gateways:
-            for j in ([joint - 1] if joint else range(g.n)):
-                if not 0 <= j < g.n:
-                    raise ComponentError(f"{g.name} has no joint {joint}")
-                if value is None:
-                    g.override.pop((what, j), None)
-                else:
-                    g.override[(what, j)] = value
 
     def _status(self) -> str:
         lines = []
