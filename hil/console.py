@@ -4,9 +4,10 @@
     moveTo 1.0 1.0 10       the generator's moveTo: a target per joint, then the duration (s)
     moveTo tilt=0.5 4       by the URDF's joint names (the system file's `joints`): the joints
                             left out keep their targets
-    status                  per joint: position, voltage, the card's status; overruns
+    status                  per joint: position, the voltage sent, the card's status; overruns
     enable | disable        the power stages: disable switches every card off and applies the
-                            brakes of the joints that have one; enable gives them back
+                            brakes of the joints that have one; enable gives them back and
+                            releases the brakes disable applied (not those of `brake N on`)
     brake N|all on|off      hold joint N (or every joint with a brake) with its brake, or
                             give it back to the controller
     set pid1.Kp 40          any input or tunable parameter of any component
@@ -16,17 +17,21 @@
 A line is checked as it arrives and carried out by the Sampler at the start of the next sample
 (cosim.core.master's inbox), so a command never lands in the middle of a cycle.
 
-What `disable` and `brake ... on` do to the loop: the gateway sends 0 V to every joint that is
-switched off or braked (a brake is never driven against), the move in progress stops where the
-joints are (the generator's targets become their positions), so the controllers see no error
-grow and wind up nothing while the joints are held; `enable` and `brake ... off` give the
-joints back to the controllers from there. The gateway's fault checks know what the operator
-commanded (a braked joint is not a stuck encoder).
+What `disable` and `brake ... on` do to the loop: a joint switched off or braked is held. The
+move in progress stops where the joints are (the generator's targets become their positions);
+the gateway sends a held joint 0 V (a brake is never driven against); its PID is clamped to
+[0, 0] V, so its output is 0 and the u[k-1] of eq. (6) it keeps is 0: nothing winds up, and
+given back (`enable`, `brake ... off`) it starts from 0 V where the joint is (a reset: a held
+integral would push with what it had when the move was stopped). The gateway's fault checks
+know what the operator commanded (a held joint is not a stuck encoder).
+
+When the run ends, every `hil console` attached is told how, and exits 0.
 """
 from __future__ import annotations
 
 import os
 import queue
+import signal
 import socket
 import sys
 import threading
@@ -36,6 +41,8 @@ from cosim.core.joints import check_move, value
 from cosim.core.master import Stopped
 
 from .gateway import Gateway
+
+ENDED = "\x01"  # the first character of the line that says how the run ended
 
 COMMANDS = ["moveTo", "status", "enable", "disable", "brake", "set", "stop", "names", "help"]
 
@@ -50,6 +57,9 @@ class Console:
         self.inbox: queue.Queue = queue.Queue()
         self.moves = 0
         self._server = None
+        self._clients = {}  # the files of the connected `hil console`s, told when the run ends
+        self.applied = set()   # (gateway, joint index): the brakes `disable` applied, which `enable` releases
+        self.clamped = {}      # PID component name -> its (u_min, u_max) while its joint is held
 
     def names(self) -> list[str]:
         return COMMANDS + [f"{c}.{p}" for c, comp in self.components.items() for p in comp.ports]
@@ -92,7 +102,7 @@ class Console:
         if cmd == "status":
             return self._status
         if cmd == "enable":
-            return lambda: self._override("enable", None, None)
+            return self._enable
         if cmd == "disable":
             return self._disable
         if cmd == "brake":
@@ -105,6 +115,8 @@ class Console:
             if comp is None or port not in comp.ports:
                 raise ValueError(f"no port {args[0]}")
             why = _not_settable(comp, port)
+            if name in self.clamped and port in ("u_min", "u_max"):
+                why = "is held at 0 while its joint is braked or switched off"
             if why:
                 raise ValueError(f"{args[0]} {why}: a running loop takes inputs and tunable parameters only")
             p = comp.ports[port]
@@ -179,6 +191,8 @@ class Console:
                 self._hold()
             for g, j in joints:
                 self._set(g, "brake", j, on)
+                self.applied.discard((g, j))  # the operator's now: `enable` leaves it
+            self._controllers()
         return brake
 
     def _disable(self) -> None:
@@ -186,8 +200,46 @@ class Console:
         for g in self.gateways:
             for j in range(g.n):
                 self._set(g, "enable", j, False)
-                if self._has_brake(g, j):
+                if self._has_brake(g, j) and not g.override.get(("brake", j)):
                     self._set(g, "brake", j, True)
+                    self.applied.add((g, j))
+        self._controllers()
+
+    def _enable(self) -> None:
+        """The power stages back on, and the brakes `disable` applied released (not those
+        the operator applied with `brake N on`)."""
+        for g in self.gateways:
+            for j in range(g.n):
+                self._set(g, "enable", j, None)
+        for g, j in self.applied:
+            self._set(g, "brake", j, None)
+        self.applied.clear()
+        self._controllers()
+
+    def _controllers(self) -> None:
+        """The PID of every held joint (switched off or braked) clamped to [0, 0] V: its eq. (6)
+        output is 0 and the u[k-1] it stores is 0, so nothing winds up while the joint cannot
+        move, and when it is given back its PID starts from 0 V where the joint is (a reset: a
+        held integral would push with what it had when the joint was stopped, mid-move)."""
+        held = {j for g in self.gateways for j in range(g.n)
+                if g.override.get(("enable", j)) is False or g.override.get(("brake", j))}
+        for name, j in self._pids():
+            comp = self.components[name]
+            if j in held and name not in self.clamped:
+                self.clamped[name] = tuple(comp.reader(["u_min", "u_max"])())
+                comp.writer(["u_min", "u_max"])([0.0, 0.0])
+            elif j not in held and name in self.clamped:
+                comp.writer(["u_min", "u_max"])(list(self.clamped.pop(name)))
+
+    def _pids(self) -> list[tuple[str, int]]:
+        """(component, joint index) of each PID whose Out drives a controller's Out[j]."""
+        found = []
+        for c in getattr(self.sampler, "connections", []):
+            comp = self.components.get(c.source)
+            if comp is not None and c.output == "Out" and {"u_min", "u_max"} <= set(comp.ports) \
+                    and c.input.startswith("Out[") and c.input.endswith("]"):
+                found.append((c.source, int(c.input[4:-1]) - 1))
+        return found
 
     def _has_brake(self, gateway, j: int) -> bool:
         """Unless the component that drives the gateway's brake[j] says Brake = false."""
@@ -213,16 +265,6 @@ class Console:
         else:
             gateway.override[(what, j)] = value
 
-    def _override(self, what, joint, value):
-        for g in self.gateways:
-            for j in ([joint - 1] if joint else range(g.n)):
-                if not 0 <= j < g.n:
-                    raise ComponentError(f"{g.name} has no joint {joint}")
-                if value is None:
-                    g.override.pop((what, j), None)
-                else:
-                    g.override[(what, j)] = value
-
     def _status(self) -> str:
         lines = []
         for g in self.gateways:
@@ -232,7 +274,7 @@ class Console:
                     f"card {'on' if r.actuator_on else 'off'}, brake {'on' if r.brake_on else 'off'}" + \
                     (", watchdog" if r.watchdog else "") + (", fault" if r.fault else "")
                 lines.append(f"{g.name} joint {j + 1}: q {g.values[f'q[{j + 1}]']:+.4f} rad, "
-                             f"voltage {g.values[f'voltage[{j + 1}]']:+.3f} V, {card}")
+                             f"voltage sent {g.volts[j]:+.3f} V, {card}")
         if self.gateways:
             lines.append(f"t = {self.gateways[0].time:g} s")
         pacer = getattr(self.sampler, "pacer", None)
@@ -259,6 +301,7 @@ class Console:
 
         def client(conn):
             with conn, conn.makefile("rw") as f:
+                self._clients[f] = conn
                 for line in f:
                     done = threading.Event()
 
@@ -281,12 +324,22 @@ class Console:
                 threading.Thread(target=client, args=(conn,), daemon=True).start()
         threading.Thread(target=accept, name="console-socket", daemon=True).start()
 
-    def close(self) -> None:
+    def close(self, ended: str | None = None) -> None:
+        """No more clients; those connected are told how the run ended (ended: None, nothing
+        said, as when the run is killed) and their connections closed."""
         if self._server:
             server, path = self._server
             server.close()
             if os.path.exists(path):
                 os.unlink(path)
+        for f, conn in list(self._clients.items()):
+            try:
+                if ended is not None:
+                    f.write(f"{ENDED}{ended}\n\x00\n")
+                    f.flush()
+                conn.shutdown(socket.SHUT_RDWR)  # the client reads the end of the connection
+            except (OSError, ValueError):
+                pass  # a client that went first
 
 
 def _not_settable(comp, port) -> str | None:
@@ -302,60 +355,125 @@ def _not_settable(comp, port) -> str | None:
     return "is a fixed parameter"
 
 
-class Client:
-    """A connection to a running console: ask(line) returns its answer."""
+class RunEnded(Exception):
+    """The run the console was attached to has ended (args[0]: how, or None if it did not say)."""
 
-    def __init__(self, path):
+
+class Client:
+    """A connection to a running console: ask(line) returns its answer, or raises RunEnded if
+    the run has ended; on_end(text) is called, in the client's reader thread, when the run
+    says it ended."""
+
+    def __init__(self, path, on_end=None):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.connect(str(path))
         self.file = self.sock.makefile("rw")
+        self.answers: queue.Queue = queue.Queue()
+        self.ended = None
+        self.on_end = on_end
+        threading.Thread(target=self._read, name="console-client", daemon=True).start()
+
+    def _read(self) -> None:
+        out = []
+        try:
+            for text in self.file:
+                if text.startswith(ENDED):
+                    self.ended = text[1:].rstrip("\n")
+                elif text == "\x00\n":  # the end of one answer
+                    if self.ended is None:
+                        self.answers.put("\n".join(out))
+                    out = []
+                else:
+                    out.append(text.rstrip("\n"))
+        except (OSError, ValueError):
+            pass
+        self.answers.put(RunEnded(self.ended))  # the connection closed: the run has ended
+        if self.ended is not None and self.on_end is not None:
+            self.on_end(self.ended)
 
     def ask(self, line: str) -> str:
-        self.file.write(line.strip() + "\n")
-        self.file.flush()
-        out = []
-        for text in self.file:
-            if text == "\x00\n":  # the end of one answer
-                break
-            out.append(text.rstrip("\n"))
-        return "\n".join(out)
+        try:
+            self.file.write(line.strip() + "\n")
+            self.file.flush()
+        except (OSError, ValueError):
+            raise RunEnded(self.ended) from None
+        answer = self.answers.get()
+        if isinstance(answer, RunEnded):
+            self.answers.put(answer)  # for the next ask too
+            raise answer
+        return answer
 
 
 def attach(path) -> int:
-    """`hil console SOCKET`: a prompt with history and completion, against a running loop."""
+    """`hil console SOCKET`: a prompt with history and completion, against a running loop.
+    When the run ends it says so, with how it ended, and exits 0; a command that finds the run
+    gone is one sentence and exit 2."""
     try:
         import readline
     except ImportError:
         readline = None
+    prompt = threading.Event()  # the main thread waits at the prompt (not for an answer)
+    main = threading.main_thread().ident
+
+    def on_end(text):  # the reader thread: wake the prompt up (a signal interrupts input())
+        if prompt.is_set():
+            signal.pthread_kill(main, signal.SIGUSR1)
+
+    def interrupted(signum, frame):
+        raise RunEnded(client.ended)
+    signal.signal(signal.SIGUSR1, interrupted)
     try:
-        client = Client(path)
+        client = Client(path, on_end)
     except OSError as e:
         print(f"hil console: cannot connect to {path} ({e.strerror}): is `hil run --console` running?",
               file=sys.stderr)
         return 2
-    history = os.path.expanduser("~/.hil_history")
     if readline is not None:
+        _completion(readline, client)
+    return _prompt(client, path, prompt)
+
+
+def _completion(readline, client) -> None:
+    """Tab completes the run's names; the history kept in ~/.hil_history."""
+    history = os.path.expanduser("~/.hil_history")
+    try:
         words = client.ask("names").split()
-        readline.set_completer(lambda text, k: ([w for w in words if w.startswith(text)] + [None])[k])
-        readline.parse_and_bind("tab: complete")
-        try:
-            readline.read_history_file(history)
-        except OSError:
-            pass
-        import atexit
-        atexit.register(readline.write_history_file, history)
+    except RunEnded:
+        return
+    readline.set_completer(lambda text, k: ([w for w in words if w.startswith(text)] + [None])[k])
+    readline.parse_and_bind("tab: complete")
+    try:
+        readline.read_history_file(history)
+    except OSError:
+        pass
+    import atexit
+    atexit.register(readline.write_history_file, history)
+
+
+def _prompt(client, path, prompt) -> int:
     while True:
+        line = None
         try:
+            if client.ended is not None:
+                raise RunEnded(client.ended)
+            prompt.set()
             line = input("hil> ")
+            prompt.clear()
+            if not line.strip():
+                continue
+            answer = client.ask(line)
         except (EOFError, KeyboardInterrupt):
             print()
             return 0
-        if not line.strip():
-            continue
-        answer = client.ask(line)
-        if not answer:
-            print(f"hil console: the run at {path} has ended")
-            return 0
+        except RunEnded as e:
+            prompt.clear()
+            if line is None and e.args[0] is not None:  # at the prompt: the run said it ended
+                print(f"\nhil console: the run at {path} ended: {e.args[0]}", flush=True)
+                return 0
+            how = f" ({e.args[0]})" if e.args[0] else ""
+            print(f"hil console: the run at {path} has ended{how}: {line.strip()!r} was not carried out",
+                  file=sys.stderr)
+            return 2
         print(answer)
         if line.strip() == "stop":
             return 0

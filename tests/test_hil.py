@@ -55,7 +55,7 @@ def profile(request):
 
 
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
-            emulator_fails=False):
+            emulator_fails=False, sampled=None):
     """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
     trace). extra components come after the system's, `before` ones before them."""
     spec = system.load(JANUS / "pid-hil.toml", fmus)
@@ -74,8 +74,11 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
     gc.disable()  # as hil run does: no collection in the middle of a cycle
     try:
         with emulator:
+            sampler = master.Sampler(comps, spec.connections, spec.period)
+            if sampled is not None:  # a console over this sampler (the Operator's)
+                sampled(sampler)
             try:
-                res = master.Sampler(comps, spec.connections, spec.period).run(stop, record(spec), sc)
+                res = sampler.run(stop, record(spec) + (sampled.record if sampled else []), sc)
             except master.RunError as e:
                 res = e
     finally:
@@ -315,7 +318,8 @@ def test_hil_run_emulate_equals_cosim_run(recorded, fmus):
     assert {(role(m), m.is_rx) for m in frames} == {("request", False), ("command", False), ("voltage", False),
                                                      ("reply", True)}
     assert all(b.timestamp >= a.timestamp for a, b in zip(frames, frames[1:]))
-    assert len({m.channel for m in frames}) == 1
+    # --emulate names no channel: the trace's first, BLF channel 1 (python-can's reader says 0)
+    assert {m.channel for m in frames} == {0}
     for f in ("hil_timing.csv", "positions.png", "summary.txt", "run.json"):
         assert (hilwork / "out" / f).exists(), f
 
@@ -963,3 +967,180 @@ def test_a_move_beyond_the_robots_limits_is_refused_with_the_cards_as_with_the_p
     finally:
         for c in comps.values():
             c.terminate()
+
+
+# --------------------------------------------------------------------- the console's commands, in simulated time
+
+class Operator(Saboteur):
+    """A console over the run's Sampler, whose lines are typed at given simulated times: each is
+    submitted and carried out at the end of that sample (as the Sampler would at the start of
+    the next), its answer kept. Nothing here depends on the wall clock."""
+
+    record = [("pid1", "Out"), ("pid2", "Out")]
+
+    def __init__(self, lines: dict[float, str]):
+        super().__init__("operator", None)
+        self.lines, self.answers, self.console = dict(lines), {}, None
+
+    def __call__(self, sampler):
+        from hil.console import Console
+        self.console = Console(sampler, "generator", ["pan", "tilt"])
+
+    def step(self, t, h):
+        for at, line in self.lines.items():
+            if abs(t - at) < h / 2:
+                self.console.submit(line, lambda text, at=at: self.answers.__setitem__(at, text))
+                while not self.console.inbox.empty():
+                    self.console.inbox.get_nowait()()
+
+
+def _rows(res, start, end):
+    return (res.time > start + 0.015) & (res.time <= end)
+
+
+def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus, profile):
+    """Console 1: `brake 2 on` in a move, then `disable`: while a joint is held its PID's
+    output is 0 V, in the results as at the card (the eq. (6) PID clamped to [0, 0] stores
+    u[k-1] = 0: nothing winds up), and `status` says the voltage sent; `brake 2 off` and
+    `enable` give the joints back, their PIDs starting from 0 V where the joints are."""
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [1.0, 1.0], 3.0
+    op = Operator({1.0: "brake 2 on", 2.0: "set pid2.u_max 10", 4.0: "status", 4.5: "brake 2 off", 5.0: "disable", 6.0: "status",
+                   6.5: "enable", 7.0: "moveTo 0.5 0.5 1"})
+    res, gw, trace = hil_run(fmus, f"console-held-{profile}", 9.0, sc, extra={"operator": op}, sampled=op,
+                             profile=profile)
+    assert not isinstance(res, master.RunError), str(res)
+    assert all(op.answers[t] == "ok" for t in (1.0, 4.5, 5.0, 6.5, 7.0)), op.answers
+    assert op.answers[2.0].startswith("error: pid2.u_max is held at 0 while its joint is braked")
+    braked, disabled = _rows(res, 1.0, 4.5), _rows(res, 5.0, 6.5)
+    assert np.all(res["pid2.Out"][braked] == 0.0) and np.all(res["actuator.Voltage[2]"][braked] == 0.0)
+    assert np.all(res["pid1.Out"][disabled] == 0.0) and np.all(res["pid2.Out"][disabled] == 0.0)
+    assert np.any(res["pid1.Out"][braked] != 0.0)  # joint 1 went on being controlled
+    # the voltage sent, on the card's line of `status`
+    assert "joint 2: q" in op.answers[4.0] and "sent +0.000 V" in op.answers[4.0].splitlines()[1]
+    assert all("sent +0.000 V" in line for line in op.answers[6.0].splitlines()[:2])
+    # given back: the move after `enable` is made, the tilt's brake released by `enable`
+    assert gw.override == {} and not gw.status[1].brake_on and gw.status[1].actuator_on
+    assert abs(res["plant.q[1]"][-1] - 0.5) < 0.02 and abs(res["plant.q[2]"][-1] - 0.5) < 0.02
+
+
+def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus, profile):
+    """Console 2: `disable` brakes the tilt (it has a brake), `enable` releases it; a brake
+    the operator applied with `brake 2 on` before stays on through disable and enable."""
+    op = Operator({0.5: "disable", 1.0: "enable", 1.5: "brake 2 on", 2.0: "disable", 2.5: "enable"})
+    seen = {}
+    spy = Saboteur("spy", lambda gw: seen.__setitem__(round(gw.time, 2), gw._switches()), at=0.0)
+    res, gw, trace = hil_run(fmus, f"console-enable-{profile}", 3.0, extra={"operator": op, "spy": spy},
+                             sampled=op, profile=profile)
+    assert not isinstance(res, master.RunError), str(res)
+    assert seen[0.8] == [(False, False), (False, True)]   # disabled: the tilt braked
+    assert seen[1.3] == [(True, False), (True, False)]    # enabled: the brake disable applied released
+    assert seen[2.3] == [(False, False), (False, True)]
+    assert seen[2.8] == [(True, False), (True, True)]     # the operator's brake stays on
+    assert gw.status[1].brake_on and gw.status[1].actuator_on
+
+
+# --------------------------------------------------------------------- what the command line says
+
+def test_the_help_of_fault_names_every_fault(capsys):
+    from hil import cli
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    for key in Faults.__dataclass_fields__:
+        assert f"{key}=" in text, key
+    assert "start=T" in text
+
+
+@pytest.mark.parametrize("mapping, device", [(None, "cards"), (CIA402, "drives")])
+def test_an_unconfirmed_safe_state_names_the_devices_of_the_profile(mapping, device):
+    from hil.cli import unconfirmed
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), mapping=mapping)
+    gw.safe = False
+    assert unconfirmed(gw) == f"plant: the {device} did not confirm the safe state within 0.2 s: check them"
+    gw.safe = True
+    assert unconfirmed(gw) is None
+
+
+@pytest.mark.parametrize("suffix", ["blf", "asc"])
+@pytest.mark.parametrize("channel, number", [("can3", 3), (0, 0)])
+def test_the_trace_round_trips_on_the_channel_the_user_named(tmp_path, channel, number, suffix):
+    """python-can's BLF and ASC number channels from 1 and their readers from 0: can3 is 3;
+    --emulate's trace (channel 0) is on the first, never on a number taken from an emulated
+    bus's name. Directions, error frames and timestamps that never go backwards (a reply its
+    card stamped before the gateway's last frame) come back through python-can's readers."""
+    from hil.cli import Trace
+    path = tmp_path / f"can.{suffix}"
+    trace = Trace(path, channel)
+    sent = [can.Message(arbitration_id=0x101, data=b"\x01", timestamp=1.0, channel="robocosim-emulated-4711",
+                        is_rx=False),
+            can.Message(arbitration_id=0x181, data=b"\x02", timestamp=0.9, channel=channel, is_rx=True),
+            can.Message(arbitration_id=0x040, data=bytes(8), timestamp=1.5, channel=channel, is_rx=True,
+                        is_error_frame=True)]
+    for m in sent:
+        trace(m)
+    trace.stop()
+    reader = can.BLFReader if suffix == "blf" else can.ASCReader
+    back = list(reader(str(path)))
+    assert [m.channel for m in back] == [number] * 3
+    assert [(m.is_rx, m.is_error_frame) for m in back] == [(False, False), (True, False), (True, True)][:len(back)]
+    assert [m.timestamp - back[0].timestamp for m in back] == pytest.approx([0.0, 0.0, 0.5], abs=1e-6)
+
+
+def test_no_can_interface_is_one_sentence_and_exit_2(hilwork, tmp_path):
+    """Without --emulate, an interface, or python-can's configuration: refused before the run."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env.update(HOME=str(tmp_path), PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(hilwork / "pid-hil.toml"), "--out",
+                        str(hilwork / "out"), "--stop-time", "1"], capture_output=True, text=True, env=env,
+                       cwd=tmp_path, timeout=120)
+    assert r.returncode == 2 and r.stdout == "", (r.stdout, r.stderr)
+    assert len(r.stderr.strip().splitlines()) == 1 and "no CAN interface is set" in r.stderr, r.stderr
+
+
+# --------------------------------------------------------------------- `hil console` when its run ends
+
+@pytest.fixture
+def served(tmp_path):
+    """A console over no gateway (a stand-in Sampler) on a socket, and `hil console` attached to
+    it in a process of its own, its stdin a pipe: (the console, the process)."""
+    from types import SimpleNamespace
+    from hil.console import Console
+    console = Console(SimpleNamespace(components={}, connections=[], period=H))
+    sock = tmp_path / "console.sock"
+    console.serve_socket(sock)
+
+    def answer(run):  # the Sampler's part: carry out what is queued
+        while not console.inbox.empty():
+            console.inbox.get_nowait()()
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    proc = subprocess.Popen([sys.executable, "-m", "hil.cli", "console", str(sock)], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc.stdin.write("help\n")  # answered at once, so that the client is surely connected
+    proc.stdin.flush()
+    assert "moveTo" in proc.stdout.readline()
+    yield console, proc, answer
+    if proc.poll() is None:
+        proc.kill()
+    proc.communicate()
+    console.close()
+
+
+def test_hil_console_says_that_its_run_ended_and_exits_0(served):
+    console, proc, answer = served
+    console.close("stopped from the console at t = 3.2 s (exit status 0)")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 0, (out, err)
+    last = out.strip().splitlines()[-1]
+    assert last == f"hil console: the run at {console._server[1]} ended: stopped from the console at t = 3.2 s " \
+                   "(exit status 0)", out
+    assert err == ""
+
+
+def test_a_command_after_the_end_is_one_sentence_and_exit_2(served):
+    """The run went without a word (killed): the next command finds it gone."""
+    console, proc, answer = served
+    console.close(None)
+    out, err = proc.communicate("status\n", timeout=60)
+    assert proc.returncode == 2, (out, err)
+    assert len(err.strip().splitlines()) == 1 and "has ended" in err and "'status' was not carried out" in err
