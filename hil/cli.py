@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from cosim.cli import UsageError, dispatch
-from cosim.cli.run import add_run_options, execute_run, load_run
+from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
 from .emulator import CardEmulator, Faults, FaultSpecError
 from .gateway import _profile
@@ -57,8 +57,8 @@ def cmd_run(args) -> int:
     if not args.emulate:
         _interface_set(spec, gateways)
     plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
-    _rt_priority(args.rt_priority)
     args.realtime = True
+    realtime_host(args)
     held = {"trace": Trace(out / args.trace, 0 if args.emulate else bus.get("channel"))}
     setup = _setup(args, spec, sc, out, gateways, plant, bus, faults, held)
     after = _after(spec, out, gateways, held)
@@ -99,14 +99,6 @@ def _interface_set(spec, gateways) -> None:
             bus_interface({k: p[k] for k in ("interface", "channel") if p.get(k)})
         except BusConfigError as e:
             raise UsageError(f"{name}: {e}") from None
-
-
-def _rt_priority(priority) -> None:
-    from .realtime import rt_priority
-    if priority is not None:
-        why = rt_priority(priority)
-        if why:
-            print(f"hil run: {why}", file=sys.stderr)
 
 
 def _setup(args, spec, sc, out, gateways, plant, bus, faults, held):
@@ -365,6 +357,7 @@ def parser() -> argparse.ArgumentParser:
                    "several): drop=P and delay=S from start=T, silent=NODE@T, stuck=NODE@T, corrupt=NODE@T, "
                    "bus_off=T, seed=N (T in s of simulated time)")
     r.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
+    r.add_argument("--cpu", type=int, metavar="N", help="run on CPU N alone (affinity)")
     r.add_argument("--trace", default="can.blf", help="the CAN trace in the output folder (.blf or .asc)")
     r.add_argument("--console", action="store_true",
                    help="commands on stdin (a terminal) and on DIR/console.sock (hil console)")

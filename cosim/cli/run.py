@@ -161,11 +161,11 @@ def _warn_unvalidated(args, components) -> None:
 
 def cmd_run(args) -> int:
     loaded = load_run(args)
-    _realtime_host(args)
+    realtime_host(args)
     return execute_run(args, *loaded)
 
 
-def _realtime_host(args) -> None:
+def realtime_host(args) -> None:
     """--rt-priority and --cpu of a --realtime run, as `hil run` asks for them: refused ones
     said in a line (the run goes on), a bad one refused before the run."""
     from ..core.realtime import pin_cpu, rt_priority, usable_cpus
