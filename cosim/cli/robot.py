@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .common import UsageError, positive, positive_seconds
+from .common import UsageError, positive_seconds
 
 
 def _said(data, command: str) -> None:
@@ -28,7 +28,7 @@ def cmd_system(args) -> int:
     if args.trajectory:
         start = _trajectory_start(data, args.trajectory, start)
         trajectory = os.path.relpath(Path(args.trajectory).resolve(), target.resolve().parent)
-    if args.model_error != 1.0 and args.controller not in generate.MODEL_CONTROLLERS:
+    if args.model_error and args.controller not in generate.MODEL_CONTROLLERS:
         raise UsageError(f"--model-error needs a controller with a model ({', '.join(generate.MODEL_CONTROLLERS)}), "
                          f"not {args.controller}")
     notes = generate.gain_notes(data, args.period, start) if args.controller != "computed-torque" else []
@@ -41,9 +41,17 @@ def cmd_system(args) -> int:
     return 0
 
 
-def _model_error(text: str) -> float:
-    """argparse type of --model-error: a finite, positive factor."""
-    return positive(text, "a model error is a positive factor (1.2: 20% heavier)")
+def _model_error(text: str) -> str:
+    """argparse type of --model-error: its text, if it is of generate.MODEL_ERROR_SYNTAX (the
+    names in it are checked against the robot by cmd_system); "" where it says no error."""
+    import argparse
+
+    from ..robot import generate
+    try:
+        items = generate.parse_model_error(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return "" if all(v == 1.0 and q != "payload" for q, v, _ in items) else text
 
 
 def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
@@ -79,8 +87,11 @@ def add_parsers(sub) -> None:
                    help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
                         "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
                         "motion, PDs on the acceleration)")
-    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
-                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
+    g.add_argument("--model-error", type=_model_error, default="", metavar="Q=V[@NAME],...",
+                   help="a model that differs from the plant: factors on its mass, inertia, armature (rotor "
+                        "inertia), friction, viscous or coulomb (the controller's friction), each for every body or "
+                        "joint or @ one joint or link, and payload=KG@LINK, a point mass only the model carries "
+                        "(mass=1.1,friction=0,payload=2kg@tool0); one number F: mass=F,inertia=F")
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
     g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")
