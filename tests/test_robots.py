@@ -139,6 +139,32 @@ def test_a_fixed_arm_with_a_massive_root_builds_and_says_its_base_is_fixed(tmp_p
     assert "the root link 'base' is fixed to the world (no floating or planar joint;" in err
 
 
+# like anymal's and b1's base: principal moments (1e-7, 1e-7, 3e-6), which no rigid body has (I1 + I2 < I3)
+ROD = ('<inertial><mass value="2"/><inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="3e-6"/>'
+       '</inertial>')
+
+
+def test_an_impossible_inertia_that_never_moves_is_no_refusal(tmp_path, capsys):
+    """anymal, b1: the root link's inertia breaks the triangle inequality, but the root and the
+    links fixed to it stand still with the world and enter no dynamics (pinocchio's joint-space
+    inertia is the same without them): the robot builds; on a link that moves it is refused."""
+    body = joint("shoulder", "revolute", "base", "a") + link("a")
+    path = tmp_path / "legs.urdf"
+    path.write_text(f'<?xml version="1.0"?><robot name="legs"><link name="base">{ROD}</link>'
+                    '<joint name="mount" type="fixed"><parent link="base"/><child link="plate"/></joint>'
+                    f'<link name="plate">{ROD}</link>{body}</robot>')
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "legs.toml")]) == 0
+    plain = _massive_root(tmp_path, "plain", body)
+    q = np.array([0.3])
+    M = [pin.crba(m, m.createData(), q) for m in map(pin.buildModelFromUrdf, (str(path), str(plain)))]
+    assert M[0] == pytest.approx(M[1], abs=1e-15)   # the base's inertia enters nothing
+    moving = tmp_path / "moving.urdf"
+    moving.write_text(plain.read_text().replace(link("a"), f'<link name="a">{ROD}</link>'))
+    capsys.readouterr()
+    assert main(["system", "--robot", str(moving), "-o", str(tmp_path / "moving.toml")]) == 2
+    assert "link 'a': its inertia's principal moments" in _refusal(capsys)
+
+
 @pytest.mark.parametrize("kind", ["floating", "planar"])
 def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind):
     """A floating or planar joint is refused with the advice --fixed-base; with it the joint is

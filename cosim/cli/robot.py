@@ -35,7 +35,7 @@ def cmd_system(args) -> int:
     for line in robot.drive_fit(data, start) + notes:
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=start, trajectory=trajectory, model_error=args.model_error)
+                                command=command, start=start, trajectory=trajectory, model_error=args.model_error or "")
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
@@ -87,7 +87,7 @@ def add_parsers(sub) -> None:
                    help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
                         "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
                         "motion, PDs on the acceleration)")
-    g.add_argument("--model-error", type=_model_error, default="", metavar="Q=V[@NAME],...",
+    g.add_argument("--model-error", type=_model_error, default=None, metavar="Q=V[@NAME],...",
                    help="a model that differs from the plant: factors on its mass, inertia, armature (rotor "
                         "inertia), friction, viscous or coulomb (the controller's friction), each for every body or "
                         "joint or @ one joint or link, and payload=KG@LINK, a point mass only the model carries "

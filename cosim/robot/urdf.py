@@ -218,14 +218,18 @@ def check_physical(urdf: Path, root, base: str) -> None:
     deeper than MAX_DEPTH links (pinocchio's recursive parser overflows the stack near 4000), a
     mass that is not a finite number of 0 or more, an inertia that is not finite, positive
     semi-definite and within the triangle inequality of its principal moments (I1 + I2 >= I3),
-    a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)"""
+    a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)
+    The root and the links fixed to it stand still with the world and enter no dynamics: their
+    numbers must be finite, but an inertia no rigid body has is no reason to refuse the robot
+    (anymal's and b1's base)."""
     depth = _depth(root, base)
     if depth > MAX_DEPTH:
         raise RobotError(f"{urdf}: the tree is {depth} links deep, more than the {MAX_DEPTH} that "
                          "cosim build takes (pinocchio's URDF parser would overflow its stack)")
+    still = _still(root, base)
     for link in root.findall("link"):
         if link.find("inertial") is not None:
-            _check_inertial(urdf, link)
+            _check_inertial(urdf, link, moves=link.get("name") not in still)
     for j in root.findall("joint"):
         axis = j.find("axis")
         if axis is None or j.get("type") in ("fixed", "floating"):
@@ -253,7 +257,18 @@ def _depth(root, base: str) -> int:
     return depth
 
 
-def _check_inertial(urdf: Path, link) -> None:
+def _still(root, base: str) -> set[str]:
+    """The base link and the links fixed to it through fixed joints only."""
+    still, level = {base}, [base]
+    while level:
+        level = [j.find("child").get("link") for j in root.findall("joint")
+                 if j.get("type") == "fixed" and j.find("parent") is not None and j.find("child") is not None
+                 and j.find("parent").get("link") in level and j.find("child").get("link") not in still]
+        still.update(level)
+    return still
+
+
+def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
     import numpy as np
     what, inertial = f"link {link.get('name')!r}", link.find("inertial")
 
@@ -270,6 +285,8 @@ def _check_inertial(urdf: Path, link) -> None:
     bad = next((k for k in keys if not math.isfinite(i[k])), None)
     if bad:
         raise RobotError(f"{urdf}: {what}: inertia {bad} = {i[bad]:g} is not a finite number")
+    if not moves:
+        return
     moments = np.linalg.eigvalsh([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                   [i["ixz"], i["iyz"], i["izz"]]])
     said = ", ".join(f"{m:.6g}" for m in moments)
