@@ -56,13 +56,21 @@ def _model_error(text: str) -> str:
 
 def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
     """The start pose of a trajectory file: its first positions (the joints it leaves out: start),
-    every position checked against the robot's limits."""
+    every position checked against the robot's limits, the file's rows and the reference
+    interpolated between them (a velocity given in the wrong unit swings it out)."""
+    from ..core.component import ConfigurationError
     from ..core.joints import check_trajectory_limits
-    from ..robot.trajectory import read
-    t, q = read(path, data.joint_names, start)
+    from ..robot.trajectory import read_path, tabulate
+    t, q, qd, qdd = read_path(path, data.joint_names, start)
     lim = data.limits
     bounds = {j: (lim["PosMin"][j], lim["PosMax"][j]) for j in range(data.n) if lim["HasStops"][j]}
     check_trajectory_limits(path, data.joint_names, q, t, bounds)
+    grid, rows = tabulate(t, q, qd, qdd)
+    try:
+        check_trajectory_limits(path, data.joint_names, rows[:, :data.n], grid, bounds)
+    except ConfigurationError as e:
+        raise ConfigurationError(f"{e}: the reference between the file's rows leaves the limits (add rows, "
+                                 "or check the velocities and accelerations)") from None
     return [float(x) for x in q[0]]
 
 
