@@ -84,8 +84,8 @@ def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move, dur
     return max(s["rms"] for s in stats), cpu, in_stop
 
 
-def row(urdf: Path, tmp: Path) -> str:
-    name = urdf.stem[:28]
+def row(urdf: Path, tmp: Path, name: str) -> str:
+    name = name[:28]
     try:
         r = robot.load(urdf, generic=True)
         motors = tmp / f"{urdf.stem}.motors.toml"
@@ -100,12 +100,18 @@ def row(urdf: Path, tmp: Path) -> str:
         pid, _, stop_a = run(r, fmus, tmp, "pid", start, move, duration)
         ff, cpu, stop_b = run(r, fmus, tmp, "pidff", start, move, duration)
     except (robot.RobotError, system.SystemFileError, ComponentError, build.BuildError) as e:
-        return f"{name:<29}{'':>3}  refused: {e}"
+        return f"{name:<29}{'':>3}  refused: {str(e).replace(str(urdf), urdf.name)}"
     except master.RunError as e:
         return f"{name:<29}{r.n:>3}  run failed: {e}"
     said = f"{len(fit)} drive(s) do not fit: {fit[0]}" if fit else "drives fit"
     return (f"{name:<29}{r.n:>3}{pid:>12.3e}{ff:>12.3e}{cpu * 1e6:>10.0f}  "
             f"{'yes' if stop_a or stop_b else 'no':<5}{said}")
+
+
+def _package(urdf: Path) -> str:
+    """The robot's package in example-robot-data (anymal_b_simple for .../anymal_b_simple_description/...)."""
+    return next((p.removesuffix("_description") for p in reversed(urdf.parts[:-1]) if p.endswith("_description")),
+                urdf.parent.name)
 
 
 def main(argv=None) -> int:
@@ -117,9 +123,11 @@ def main(argv=None) -> int:
     files = [u for u in every if not args.words or u.stem in exact
              or any(w in u.name for w in set(args.words) - exact)]
     print(f"{'robot':<29}{'N':>3}{'PID RMS':>12}{'PID+FF RMS':>12}{'us/sample':>10}  {'stop':<5}drive check")
-    for urdf in files:
+    stems = [u.stem for u in every]
+    for urdf in files:  # two anymal.urdf: told apart by their package
+        name = urdf.stem if stems.count(urdf.stem) == 1 else f"{urdf.stem} ({_package(urdf)})"
         with tempfile.TemporaryDirectory() as tmp:
-            print(row(urdf, Path(tmp)), flush=True)
+            print(row(urdf, Path(tmp), name), flush=True)
     return 0
 
 

@@ -165,6 +165,20 @@ def test_an_impossible_inertia_that_never_moves_is_no_refusal(tmp_path, capsys):
     assert "link 'a': its inertia's principal moments" in _refusal(capsys)
 
 
+def test_a_point_mass_with_rounding_noise_in_its_inertia_builds(tmp_path, capsys):
+    """icub's head: 1.34 kg at its centre of mass with ixz = 2.4e-35 and every other moment 0, a
+    point mass and the noise of a CAD export (principal moments -2.4e-35, 0, 2.4e-35): no
+    refusal; the joint-space inertia is pinocchio's of the same URDF."""
+    head = ('<link name="head"><inertial><mass value="1.33687"/><origin xyz="0.0185 -0.1108 6.78454e-18"/>'
+            '<inertia ixx="0" ixy="0" ixz="2.40741e-35" iyy="0" iyz="0" izz="0"/></inertial></link>')
+    path = urdf(tmp_path, "neck", joint("neck_pitch", "revolute", "world", "head", axis="1 0 0") + head)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "neck.toml")]) == 0, _refusal(capsys)
+    model = pin.buildModelFromUrdf(str(path))
+    r = robot.load(path)
+    M = pin.crba(model, model.createData(), np.array([0.4])) + r.drives[0]["Jm"] * r.drives[0]["GearRatio"] ** 2
+    assert r.joint_inertia([0.4]) == pytest.approx(M, rel=1e-12)
+
+
 @pytest.mark.parametrize("kind", ["floating", "planar"])
 def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind):
     """A floating or planar joint is refused with the advice --fixed-base; with it the joint is

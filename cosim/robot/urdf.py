@@ -268,6 +268,11 @@ def _still(root, base: str) -> set[str]:
     return still
 
 
+#: kg.m2: below any real body's rotational inertia (a 1 microgram grain 10 micrometres across
+#: has 1e-17): what lies within it of a principal moment's bound is rounding, not physics
+INERTIA_NOISE = 1e-20
+
+
 def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
     import numpy as np
     what, inertial = f"link {link.get('name')!r}", link.find("inertial")
@@ -290,7 +295,9 @@ def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
     moments = np.linalg.eigvalsh([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                   [i["ixz"], i["iyz"], i["izz"]]])
     said = ", ".join(f"{m:.6g}" for m in moments)
-    tol = 1e-9 * max(1e-300, float(np.max(np.abs(moments))))
+    # relative to the largest moment; at least INERTIA_NOISE (a point mass's zeros with a CAD
+    # export's 1e-35 in them, icub's head, is no negative inertia)
+    tol = max(1e-9 * float(np.max(np.abs(moments))), INERTIA_NOISE)
     if moments[0] < -tol:
         raise RobotError(f"{urdf}: {what}: its inertia is not positive semi-definite (principal "
                          f"moments {said})")
