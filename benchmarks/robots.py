@@ -1,8 +1,9 @@
 """Every robot of example-robot-data (pip install 'robocosim[robots]') through what a new user
 does: generic drives (`cosim drives`, read back), the FMUs (`cosim build --robot`, FMI 2), the
 PID and PID+FF systems (`cosim system`, default start pose), and a run of one move of every
-joint inside its limits (a quarter of its range, at most 0.5 rad or 0.05 m, in at least 1 s and
-slow enough that no joint passes half its velocity limit; then 1 s at rest). Prints one row per robot: N, the largest per-joint RMS tracking error of
+joint inside its limits (a quarter of its range, at most 0.5 rad or 0.05 m, in at least 1 s,
+slow enough that no joint passes half its velocity limit and that its torque stays within 70 %
+of every effort limit; then 1 s at rest). Prints one row per robot: N, the largest per-joint RMS tracking error of
 each controller, the CPU time per sample of the PID+FF run, whether a joint entered its end
 stop, and what the drive check said (cosim.robot.drive_fit) — or the exact refusal.
 
@@ -46,8 +47,9 @@ def urdfs() -> list[Path]:
 
 def targets(r: robot.Robot, start: list[float]) -> tuple[list[float], float]:
     """One move inside the limits and its duration: a quarter of each joint's range from the
-    start (at most 0.5 rad or 0.05 m), up if it fits, else down; in at least 1 s, and slow
-    enough that every joint stays below half its velocity limit."""
+    start (at most 0.5 rad or 0.05 m), up if it fits, else down; in at least 1 s, slow enough
+    that every joint stays below half its velocity limit and that the torque the move needs
+    stays inside EFFORT of every effort limit (feasible)."""
     out, duration = [], 1.0
     for i, (q, lo, hi, stop, kind) in enumerate(zip(start, r.limits["PosMin"], r.limits["PosMax"],
                                                     r.limits["HasStops"], r.kinds)):
@@ -56,7 +58,37 @@ def targets(r: robot.Robot, start: list[float]) -> tuple[list[float], float]:
         d = r.drives[i]  # generic: the no-load speed at V_max is 1.5 times the velocity limit
         v = d["V_max"] / (1.5 * d["Kb"] * abs(d["GearRatio"]))
         duration = max(duration, 2 * PEAK * step / v)
-    return out, math.ceil(duration * 10) / 10  # whole samples
+    return out, feasible(r, start, out, math.ceil(duration * 10) / 10)  # whole samples
+
+
+#: the share of each effort limit the move's torque may take (the PIDs need the rest)
+EFFORT = 0.7
+#: the longest move feasible makes (s): beyond, the effort limit is gravity's, not the move's
+LONGEST = 10.0
+
+
+def feasible(r: robot.Robot, start, end, duration: float) -> float:
+    """The duration, lengthened in tenths of a second where the quintic move's torque (the
+    RobotModel's plus the drives' friction, at 41 points) exceeds EFFORT of an effort limit.
+    Over a duration T the torque is g(q) + (tau_1 - g(q)) / T^2 plus friction, tau_1 that of
+    the same path in 1 s (velocities as 1/T, accelerations and their products as 1/T^2). A
+    joint whose limit gravity alone takes is the drive check's to say."""
+    limit = np.array(r.limits["EffortLimit"])
+    start, step = np.array(start), np.array(end) - np.array(start)
+    s = np.linspace(0.0, 1.0, 41)[:, None]   # the Generator's quintic, s = t / T
+    q = start + step * (10 * s**3 - 15 * s**4 + 6 * s**5)
+    qd = step * (30 * s**2 - 60 * s**3 + 30 * s**4)
+    qdd = step * (60 * s - 180 * s**2 + 120 * s**3)
+    g = robot.gravity(r, q)
+    motion = r.torque(q, qd, qdd) - g
+    Fv, Fc = np.array(r.drive("Fv")), np.array(r.drive("Fc"))
+    limited = (limit > 0) & (np.max(np.abs(g), axis=0) + Fc < EFFORT * limit)
+    while duration < LONGEST:
+        most = np.max(np.abs(g + motion / duration**2) + Fv * np.abs(qd) / duration + Fc, axis=0)
+        if np.all(most[limited] <= EFFORT * limit[limited]):
+            break
+        duration = round(duration + 0.1, 6)
+    return duration
 
 
 def run(r: robot.Robot, fmus: Path, tmp: Path, controller: str, start, move, duration) -> tuple[float, float, bool]:

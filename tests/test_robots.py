@@ -165,12 +165,13 @@ def test_an_impossible_inertia_that_never_moves_is_no_refusal(tmp_path, capsys):
     assert "link 'a': its inertia's principal moments" in _refusal(capsys)
 
 
-def test_a_point_mass_with_rounding_noise_in_its_inertia_builds(tmp_path, capsys):
-    """icub's head: 1.34 kg at its centre of mass with ixz = 2.4e-35 and every other moment 0, a
-    point mass and the noise of a CAD export (principal moments -2.4e-35, 0, 2.4e-35): no
-    refusal; the joint-space inertia is pinocchio's of the same URDF."""
-    head = ('<link name="head"><inertial><mass value="1.33687"/><origin xyz="0.0185 -0.1108 6.78454e-18"/>'
-            '<inertia ixx="0" ixy="0" ixz="2.40741e-35" iyy="0" iyz="0" izz="0"/></inertial></link>')
+@pytest.mark.parametrize("mass, ixz", [(1.33687, 2.40741e-35), (0.2675, 1.35525e-20)])
+def test_a_point_mass_with_rounding_noise_in_its_inertia_builds(tmp_path, capsys, mass, ixz):
+    """icub's head and ankle: a point mass (1.34 kg, 0.27 kg) at its centre of mass with ixz =
+    2.4e-35 or 1.4e-20 and every other moment 0, the rounding of a CAD export (principal moments
+    -ixz, 0, ixz): no refusal; the joint-space inertia is pinocchio's of the same URDF."""
+    head = (f'<link name="head"><inertial><mass value="{mass}"/><origin xyz="0.0185 -0.1108 6.78454e-18"/>'
+            f'<inertia ixx="0" ixy="0" ixz="{ixz}" iyy="0" iyz="0" izz="0"/></inertial></link>')
     path = urdf(tmp_path, "neck", joint("neck_pitch", "revolute", "world", "head", axis="1 0 0") + head)
     assert main(["system", "--robot", str(path), "-o", str(tmp_path / "neck.toml")]) == 0, _refusal(capsys)
     model = pin.buildModelFromUrdf(str(path))

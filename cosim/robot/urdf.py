@@ -145,6 +145,18 @@ class Robot:
         return T.T @ M @ T
 
 
+    def torque(self, q, qd, qdd) -> "np.ndarray":
+        """The actuated joints' torques (N.m, or N) of a motion, rotors included and friction
+        left out: T' rnea(T q + offset, T qd, T qdd), the mimic joints' share included (what the
+        RobotModel computes); rows of q, qd, qdd give one row each."""
+        import pinocchio as pin
+        model = self.pinocchio_model()
+        data = model.createData()
+        T, offset = self.coupling()
+        rows = [T.T @ pin.rnea(model, data, _configuration(model, T @ a + offset), T @ b, T @ c)
+                for a, b, c in zip(*(np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd)))]
+        return np.array(rows) if np.ndim(q) == 2 else rows[0]
+
 def _axis(model, j: int, prismatic: bool) -> list[float]:
     """The joint's axis in its frame, from its motion subspace (any revolute, continuous or
     prismatic joint, aligned or not: pinocchio's unaligned joint models expose no axis)."""
@@ -268,9 +280,9 @@ def _still(root, base: str) -> set[str]:
     return still
 
 
-#: kg.m2: below any real body's rotational inertia (a 1 microgram grain 10 micrometres across
-#: has 1e-17): what lies within it of a principal moment's bound is rounding, not physics
-INERTIA_NOISE = 1e-20
+#: m2: a principal moment's bound is checked to this times the mass: the inertia of a body of
+#: that mass 3 micrometres across, below any real link's; what lies within is rounding, not physics
+INERTIA_NOISE = 1e-12
 
 
 def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
@@ -295,9 +307,9 @@ def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
     moments = np.linalg.eigvalsh([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                   [i["ixz"], i["iyz"], i["izz"]]])
     said = ", ".join(f"{m:.6g}" for m in moments)
-    # relative to the largest moment; at least INERTIA_NOISE (a point mass's zeros with a CAD
-    # export's 1e-35 in them, icub's head, is no negative inertia)
-    tol = max(1e-9 * float(np.max(np.abs(moments))), INERTIA_NOISE)
+    # relative to the largest moment, and at least INERTIA_NOISE times the mass: a point mass's
+    # zeros with a CAD export's rounding in them (icub's legs, 1e-20 kg.m2) are no negative inertia
+    tol = max(1e-9 * float(np.max(np.abs(moments))), INERTIA_NOISE * mass, 1e-300)
     if moments[0] < -tol:
         raise RobotError(f"{urdf}: {what}: its inertia is not positive semi-definite (principal "
                          f"moments {said})")
