@@ -216,6 +216,12 @@ def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind
     ("arm.xml", '<mujoco model="arm"><worldbody><body name="base"/></worldbody></mujoco>',
      "a MuJoCo MJCF file, not a URDF: MJCF is not read; give the robot as a URDF"),
     ("arm.urdf", '<model><link name="base"/></model>', "its root element is <model>, not a URDF's <robot>"),
+    # example-robot-data's ur3.urdf: a xacro run that left nothing but a comment
+    ("ur3.urdf", '<robot xmlns:xacro="http://wiki.ros.org/xacro"><!-- Author --></robot>',
+     "an empty <robot>: no links, nothing to simulate"),
+    ("loop.urdf", '<robot name="loop"><link name="a"/><link name="b"/><joint name="ab" type="fixed"><parent link="a"/>'
+     '<child link="b"/></joint><joint name="ba" type="fixed"><parent link="b"/><child link="a"/></joint></robot>',
+     "every link is some joint's child (a, b): a URDF is one tree, its root no joint's child"),
 ])
 def test_a_file_that_is_no_urdf_is_named(tmp_path, capsys, name, text, message):
     path = tmp_path / name

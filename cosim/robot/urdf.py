@@ -218,6 +218,12 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
             children.add(child.get("link"))
     links = [link.get("name") for link in root.findall("link")]
     roots = [name for name in links if name not in children]
+    if not links:
+        raise RobotError(f"{urdf}: an empty <robot>: no links, nothing to simulate (did xacro expand the "
+                         "right file?)")
+    if not roots:
+        raise RobotError(f"{urdf}: every link is some joint's child ({', '.join(links[:5])}): a URDF is one "
+                         "tree, its root no joint's child")
     if len(roots) != 1:
         raise RobotError(f"{urdf}: {len(roots)} root links ({', '.join(roots[:5])}): a URDF is one tree")
     massive = {link.get("name") for link in root.findall("link") if link.find("inertial") is not None}
