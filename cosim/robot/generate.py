@@ -144,7 +144,7 @@ def _body_of(robot: Robot, name: str, what: str) -> int:
     model = robot.pinocchio_model(with_armature=False)
     if name in model.names[1:]:
         return model.getJointId(name) - 1
-    if not model.existFrame(name) or model.getFrameId(name) >= len(model.frames):
+    if not model.existFrame(name):
         raise RobotError(f"--model-error {what}@{name}: no joint or link {name!r} in {robot.urdf.name}")
     joint = model.frames[model.getFrameId(name)].parentJoint
     if joint == 0:
