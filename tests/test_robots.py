@@ -139,6 +139,47 @@ def test_a_fixed_arm_with_a_massive_root_builds_and_says_its_base_is_fixed(tmp_p
     assert "the root link 'base' is fixed to the world (no floating or planar joint;" in err
 
 
+# like anymal's and b1's base: principal moments (1e-7, 1e-7, 3e-6), which no rigid body has (I1 + I2 < I3)
+ROD = ('<inertial><mass value="2"/><inertia ixx="1e-7" ixy="0" ixz="0" iyy="1e-7" iyz="0" izz="3e-6"/>'
+       '</inertial>')
+
+
+def test_an_impossible_inertia_that_never_moves_is_no_refusal(tmp_path, capsys):
+    """anymal, b1: the root link's inertia breaks the triangle inequality, but the root and the
+    links fixed to it stand still with the world and enter no dynamics (pinocchio's joint-space
+    inertia is the same without them): the robot builds; on a link that moves it is refused."""
+    body = joint("shoulder", "revolute", "base", "a") + link("a")
+    path = tmp_path / "legs.urdf"
+    path.write_text(f'<?xml version="1.0"?><robot name="legs"><link name="base">{ROD}</link>'
+                    '<joint name="mount" type="fixed"><parent link="base"/><child link="plate"/></joint>'
+                    f'<link name="plate">{ROD}</link>{body}</robot>')
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "legs.toml")]) == 0
+    plain = _massive_root(tmp_path, "plain", body)
+    q = np.array([0.3])
+    M = [pin.crba(m, m.createData(), q) for m in map(pin.buildModelFromUrdf, (str(path), str(plain)))]
+    assert M[0] == pytest.approx(M[1], abs=1e-15)   # the base's inertia enters nothing
+    moving = tmp_path / "moving.urdf"
+    moving.write_text(plain.read_text().replace(link("a"), f'<link name="a">{ROD}</link>'))
+    capsys.readouterr()
+    assert main(["system", "--robot", str(moving), "-o", str(tmp_path / "moving.toml")]) == 2
+    assert "link 'a': its inertia's principal moments" in _refusal(capsys)
+
+
+@pytest.mark.parametrize("mass, ixz", [(1.33687, 2.40741e-35), (0.2675, 1.35525e-20)])
+def test_a_point_mass_with_rounding_noise_in_its_inertia_builds(tmp_path, capsys, mass, ixz):
+    """icub's head and ankle: a point mass (1.34 kg, 0.27 kg) at its centre of mass with ixz =
+    2.4e-35 or 1.4e-20 and every other moment 0, the rounding of a CAD export (principal moments
+    -ixz, 0, ixz): no refusal; the joint-space inertia is pinocchio's of the same URDF."""
+    head = (f'<link name="head"><inertial><mass value="{mass}"/><origin xyz="0.0185 -0.1108 6.78454e-18"/>'
+            f'<inertia ixx="0" ixy="0" ixz="{ixz}" iyy="0" iyz="0" izz="0"/></inertial></link>')
+    path = urdf(tmp_path, "neck", joint("neck_pitch", "revolute", "world", "head", axis="1 0 0") + head)
+    assert main(["system", "--robot", str(path), "-o", str(tmp_path / "neck.toml")]) == 0, _refusal(capsys)
+    model = pin.buildModelFromUrdf(str(path))
+    r = robot.load(path)
+    M = pin.crba(model, model.createData(), np.array([0.4])) + r.drives[0]["Jm"] * r.drives[0]["GearRatio"] ** 2
+    assert r.joint_inertia([0.4]) == pytest.approx(M, rel=1e-12)
+
+
 @pytest.mark.parametrize("kind", ["floating", "planar"])
 def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind):
     """A floating or planar joint is refused with the advice --fixed-base; with it the joint is
@@ -175,6 +216,12 @@ def test_a_floating_joint_is_refused_and_the_advice_works(tmp_path, capsys, kind
     ("arm.xml", '<mujoco model="arm"><worldbody><body name="base"/></worldbody></mujoco>',
      "a MuJoCo MJCF file, not a URDF: MJCF is not read; give the robot as a URDF"),
     ("arm.urdf", '<model><link name="base"/></model>', "its root element is <model>, not a URDF's <robot>"),
+    # example-robot-data's ur3.urdf: a xacro run that left nothing but a comment
+    ("ur3.urdf", '<robot xmlns:xacro="http://wiki.ros.org/xacro"><!-- Author --></robot>',
+     "an empty <robot>: no links, nothing to simulate"),
+    ("loop.urdf", '<robot name="loop"><link name="a"/><link name="b"/><joint name="ab" type="fixed"><parent link="a"/>'
+     '<child link="b"/></joint><joint name="ba" type="fixed"><parent link="b"/><child link="a"/></joint></robot>',
+     "every link is some joint's child (a, b): a URDF is one tree, its root no joint's child"),
 ])
 def test_a_file_that_is_no_urdf_is_named(tmp_path, capsys, name, text, message):
     path = tmp_path / name

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .common import UsageError, positive, positive_seconds
+from .common import UsageError, positive_seconds
 
 
 def _said(data, command: str) -> None:
@@ -28,33 +28,49 @@ def cmd_system(args) -> int:
     if args.trajectory:
         start = _trajectory_start(data, args.trajectory, start)
         trajectory = os.path.relpath(Path(args.trajectory).resolve(), target.resolve().parent)
-    if args.model_error != 1.0 and args.controller not in generate.MODEL_CONTROLLERS:
+    if args.model_error and args.controller not in generate.MODEL_CONTROLLERS:
         raise UsageError(f"--model-error needs a controller with a model ({', '.join(generate.MODEL_CONTROLLERS)}), "
                          f"not {args.controller}")
     notes = generate.gain_notes(data, args.period, start) if args.controller != "computed-torque" else []
     for line in robot.drive_fit(data, start) + notes:
         print(f"cosim system: warning: {line}", file=sys.stderr)
     text = generate.system_toml(data, args.controller, args.period, fmu_dir, int(args.fmi),
-                                command=command, start=start, trajectory=trajectory, model_error=args.model_error)
+                                command=command, start=start, trajectory=trajectory, model_error=args.model_error or "")
     target.write_text(text)
     print(f"{target}: {data.n} joints, {args.controller}, FMUs from {args.fmus}")
     return 0
 
 
-def _model_error(text: str) -> float:
-    """argparse type of --model-error: a finite, positive factor."""
-    return positive(text, "a model error is a positive factor (1.2: 20% heavier)")
+def _model_error(text: str) -> str:
+    """argparse type of --model-error: its text, if it is of generate.MODEL_ERROR_SYNTAX (the
+    names in it are checked against the robot by cmd_system); "" where it says no error."""
+    import argparse
+
+    from ..robot import generate
+    try:
+        items = generate.parse_model_error(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return "" if all(v == 1.0 and q != "payload" for q, v, _ in items) else text
 
 
 def _trajectory_start(data, path: str, start: list[float]) -> list[float]:
     """The start pose of a trajectory file: its first positions (the joints it leaves out: start),
-    every position checked against the robot's limits."""
+    every position checked against the robot's limits, the file's rows and the reference
+    interpolated between them (a velocity given in the wrong unit swings it out)."""
+    from ..core.component import ConfigurationError
     from ..core.joints import check_trajectory_limits
-    from ..robot.trajectory import read
-    t, q = read(path, data.joint_names, start)
+    from ..robot.trajectory import read_path, tabulate
+    t, q, qd, qdd = read_path(path, data.joint_names, start)
     lim = data.limits
     bounds = {j: (lim["PosMin"][j], lim["PosMax"][j]) for j in range(data.n) if lim["HasStops"][j]}
     check_trajectory_limits(path, data.joint_names, q, t, bounds)
+    grid, rows = tabulate(t, q, qd, qdd)
+    try:
+        check_trajectory_limits(path, data.joint_names, rows[:, :data.n], grid, bounds)
+    except ConfigurationError as e:
+        raise ConfigurationError(f"{e}: the reference between the file's rows leaves the limits (add rows, "
+                                 "or check the velocities and accelerations)") from None
     return [float(x) for x in q[0]]
 
 
@@ -79,8 +95,11 @@ def add_parsers(sub) -> None:
                    help="independent PIDs; PID with feedforward from the RobotModel along the reference; PD with "
                         "the RobotModel's gravity compensation; computed torque (the RobotModel along the measured "
                         "motion, PDs on the acceleration)")
-    g.add_argument("--model-error", type=_model_error, default=1.0, metavar="FACTOR",
-                   help="the RobotModel's masses and inertias over the plant's (1.2: 20%% heavier; default 1)")
+    g.add_argument("--model-error", type=_model_error, default=None, metavar="Q=V[@NAME],...",
+                   help="a model that differs from the plant: factors on its mass, inertia, armature (rotor "
+                        "inertia), friction, viscous or coulomb (the controller's friction), each for every body or "
+                        "joint or @ one joint or link, and payload=KG@LINK, a point mass only the model carries "
+                        "(mass=1.1,friction=0,payload=2kg@tool0); one number F: mass=F,inertia=F")
     g.add_argument("--drives", "--motors", dest="drives",
                    help="the drive data (default: <robot>.motors.toml, else generic drives)")
     g.add_argument("--fixed-base", action="store_true", help="weld the URDF's floating and planar joints")

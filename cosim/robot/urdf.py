@@ -145,6 +145,18 @@ class Robot:
         return T.T @ M @ T
 
 
+    def torque(self, q, qd, qdd) -> "np.ndarray":
+        """The actuated joints' torques (N.m, or N) of a motion, rotors included and friction
+        left out: T' rnea(T q + offset, T qd, T qdd), the mimic joints' share included (what the
+        RobotModel computes); rows of q, qd, qdd give one row each."""
+        import pinocchio as pin
+        model = self.pinocchio_model()
+        data = model.createData()
+        T, offset = self.coupling()
+        rows = [T.T @ pin.rnea(model, data, _configuration(model, T @ a + offset), T @ b, T @ c)
+                for a, b, c in zip(*(np.atleast_2d(np.asarray(x, dtype=float)) for x in (q, qd, qdd)))]
+        return np.array(rows) if np.ndim(q) == 2 else rows[0]
+
 def _axis(model, j: int, prismatic: bool) -> list[float]:
     """The joint's axis in its frame, from its motion subspace (any revolute, continuous or
     prismatic joint, aligned or not: pinocchio's unaligned joint models expose no axis)."""
@@ -206,6 +218,12 @@ def read_urdf(urdf: Path) -> tuple[str, dict[str, UrdfJoint], set[str]]:
             children.add(child.get("link"))
     links = [link.get("name") for link in root.findall("link")]
     roots = [name for name in links if name not in children]
+    if not links:
+        raise RobotError(f"{urdf}: an empty <robot>: no links, nothing to simulate (did xacro expand the "
+                         "right file?)")
+    if not roots:
+        raise RobotError(f"{urdf}: every link is some joint's child ({', '.join(links[:5])}): a URDF is one "
+                         "tree, its root no joint's child")
     if len(roots) != 1:
         raise RobotError(f"{urdf}: {len(roots)} root links ({', '.join(roots[:5])}): a URDF is one tree")
     massive = {link.get("name") for link in root.findall("link") if link.find("inertial") is not None}
@@ -218,14 +236,18 @@ def check_physical(urdf: Path, root, base: str) -> None:
     deeper than MAX_DEPTH links (pinocchio's recursive parser overflows the stack near 4000), a
     mass that is not a finite number of 0 or more, an inertia that is not finite, positive
     semi-definite and within the triangle inequality of its principal moments (I1 + I2 >= I3),
-    a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)"""
+    a joint axis that is no direction. (urdfdom takes a NaN mass and makes the link massless.)
+    The root and the links fixed to it stand still with the world and enter no dynamics: their
+    numbers must be finite, but an inertia no rigid body has is no reason to refuse the robot
+    (anymal's and b1's base)."""
     depth = _depth(root, base)
     if depth > MAX_DEPTH:
         raise RobotError(f"{urdf}: the tree is {depth} links deep, more than the {MAX_DEPTH} that "
                          "cosim build takes (pinocchio's URDF parser would overflow its stack)")
+    still = _still(root, base)
     for link in root.findall("link"):
         if link.find("inertial") is not None:
-            _check_inertial(urdf, link)
+            _check_inertial(urdf, link, moves=link.get("name") not in still)
     for j in root.findall("joint"):
         axis = j.find("axis")
         if axis is None or j.get("type") in ("fixed", "floating"):
@@ -253,7 +275,23 @@ def _depth(root, base: str) -> int:
     return depth
 
 
-def _check_inertial(urdf: Path, link) -> None:
+def _still(root, base: str) -> set[str]:
+    """The base link and the links fixed to it through fixed joints only."""
+    still, level = {base}, [base]
+    while level:
+        level = [j.find("child").get("link") for j in root.findall("joint")
+                 if j.get("type") == "fixed" and j.find("parent") is not None and j.find("child") is not None
+                 and j.find("parent").get("link") in level and j.find("child").get("link") not in still]
+        still.update(level)
+    return still
+
+
+#: m2: a principal moment's bound is checked to this times the mass: the inertia of a body of
+#: that mass 3 micrometres across, below any real link's; what lies within is rounding, not physics
+INERTIA_NOISE = 1e-12
+
+
+def _check_inertial(urdf: Path, link, moves: bool = True) -> None:
     import numpy as np
     what, inertial = f"link {link.get('name')!r}", link.find("inertial")
 
@@ -270,10 +308,14 @@ def _check_inertial(urdf: Path, link) -> None:
     bad = next((k for k in keys if not math.isfinite(i[k])), None)
     if bad:
         raise RobotError(f"{urdf}: {what}: inertia {bad} = {i[bad]:g} is not a finite number")
+    if not moves:
+        return
     moments = np.linalg.eigvalsh([[i["ixx"], i["ixy"], i["ixz"]], [i["ixy"], i["iyy"], i["iyz"]],
                                   [i["ixz"], i["iyz"], i["izz"]]])
     said = ", ".join(f"{m:.6g}" for m in moments)
-    tol = 1e-9 * max(1e-300, float(np.max(np.abs(moments))))
+    # relative to the largest moment, and at least INERTIA_NOISE times the mass: a point mass's
+    # zeros with a CAD export's rounding in them (icub's legs, 1e-20 kg.m2) are no negative inertia
+    tol = max(1e-9 * float(np.max(np.abs(moments))), INERTIA_NOISE * mass, 1e-300)
     if moments[0] < -tol:
         raise RobotError(f"{urdf}: {what}: its inertia is not positive semi-definite (principal "
                          f"moments {said})")
