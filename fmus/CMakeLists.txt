@@ -1,11 +1,12 @@
-# Builds the FMU binaries of the blocks listed in ${GENERATED}/blocks.cmake, which
-# `cosim build` writes together with each block's generated model.h. Not meant to be run by
+# Builds the FMU binaries of the blocks listed in ${BLOCKS}, which `cosim build` writes
+# together with each block's generated model.h. Not meant to be run by
 # hand: `cosim build` configures it, builds it and packs the .fmu files.
 cmake_minimum_required(VERSION 3.16)
 project(robocosim_fmus C)
 
 set(FMI_HEADERS "" CACHE PATH "folder with fmi2Functions.h and fmi3Functions.h (fmpy/c-code)")
-set(GENERATED "" CACHE PATH "folder with blocks.cmake and one <Block>_fmi<v>/model.h per FMU")
+set(GENERATED "" CACHE PATH "folder with one <Block>_fmi<v>/model.h per FMU")
+set(BLOCKS "" CACHE FILEPATH "the robocosim_fmu() calls of the FMUs to build")
 set(COMPONENTS "${CMAKE_CURRENT_SOURCE_DIR}/../components" CACHE PATH "the block equations")
 option(SANITIZE "build with AddressSanitizer and UndefinedBehaviorSanitizer (the tests' fuzzer)" OFF)
 
@@ -50,4 +51,4 @@ function(robocosim_fmu block version)
                         LIBRARY_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/${target})
 endfunction()
 
-include(${GENERATED}/blocks.cmake)
+include(${BLOCKS})

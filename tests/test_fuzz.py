@@ -97,6 +97,7 @@ def test_fuzzer_under_address_and_undefined_behaviour_sanitizers(tmp_path):
                ROBOCOSIM_FUZZ_EXAMPLES=os.environ.get("ROBOCOSIM_FUZZ_EXAMPLES", SANITIZED_EXAMPLES),
                LD_PRELOAD=runtime, ASAN_OPTIONS="detect_leaks=0:abort_on_error=1",
                UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1")
+    env.pop("PYTEST_ADDOPTS", None)  # the parent's options (a --basetemp) are not the child's
     # -s: a sanitizer's report goes to the real stderr, not to a capture that dies with the child
     result = subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider",
                              str(Path(__file__)), "-k", "random_call_sequences"],

@@ -48,7 +48,7 @@ def _changed(path):
 def arm(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("model-error")
     path = urdf(tmp, "arm", ARM)
-    assert main(["build", "--robot", str(path), "--fmi", "2", "--out", str(tmp / "fmus")]) == 0
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--platforms", "native", "--out", str(tmp / "fmus")]) == 0
     return path, tmp
 
 

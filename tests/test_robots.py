@@ -46,7 +46,7 @@ def two(tmp_path_factory):
     """The two-joint robot above, its FMUs (FMI 2) and its PID system with the default start."""
     tmp = tmp_path_factory.mktemp("start")
     path = urdf(tmp, "two", START)
-    assert main(["build", "--robot", str(path), "--fmi", "2", "--out", str(tmp / "fmus")]) == 0
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--platforms", "native", "--out", str(tmp / "fmus")]) == 0
     assert main(["system", "--robot", str(path), "--fmus", str(tmp / "fmus"), "-o", str(tmp / "pid.toml")]) == 0
     return path, tmp
 

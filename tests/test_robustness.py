@@ -355,7 +355,7 @@ def test_out_naming_a_file(workdir, capsys):
 
 
 def test_output_to_a_closed_pipe(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--joints", "1", "--fmi", "2",
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--joints", "1", "--fmi", "2", "--platforms", "native",
                              "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             cwd=tmp_path)
     proc.stdout.close()  # as `| head -0` does
@@ -382,7 +382,7 @@ def robot_copy(tmp_path, urdf_old=None, urdf_new=None, motors_old=None, motors_n
 
 
 def build_robot(urdf, capsys, tmp_path):
-    code = main(["build", "--robot", str(urdf), "--fmi", "2", "--out", str(tmp_path / "fmus")])
+    code = main(["build", "--robot", str(urdf), "--fmi", "2", "--platforms", "native", "--out", str(tmp_path / "fmus")])
     err = capsys.readouterr().err
     return code, err
 
@@ -444,7 +444,7 @@ def test_a_chain_deeper_than_the_urdf_parser_takes_is_refused(tmp_path, capsys):
               for i in range(1, n + 1)]
     urdf = tmp_path / "chain.urdf"
     urdf.write_text("<robot name='chain'>" + "".join(links + joints) + "</robot>")
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--out",
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--platforms", "native", "--out",
                         str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
     assert "5001 links deep, more than the 1000 that cosim build takes" in r.stderr, r.stderr

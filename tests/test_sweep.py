@@ -655,7 +655,19 @@ def test_a_progress_bar_from_python_and_the_command_line(workdir, capsys):
     assert "3/3" in err and "point" in err, err
 
 
-def test_a_point_that_kills_its_worker_is_a_failed_row(tmp_path):
+@pytest.fixture
+def no_fault_dump():
+    """pytest's faulthandler off while the test's worker crashes on purpose (the forked worker
+    would print its stack to make test's output as if the suite had crashed)."""
+    import faulthandler
+    was = faulthandler.is_enabled()
+    faulthandler.disable()
+    yield
+    if was:
+        faulthandler.enable(file=sys.__stderr__)
+
+
+def test_a_point_that_kills_its_worker_is_a_failed_row(tmp_path, no_fault_dump):
     """An FMU that crashes the process (a segfault at k = 3) takes its pool worker with it:
     that point is a failed row saying so, every other point still has its row."""
     import testfmus

@@ -138,8 +138,8 @@ def add_parsers(sub) -> None:
     b.add_argument("--fmi", choices=["2", "3", "both"], default="both", help="FMI version(s)")
     b.add_argument("--out", required=True, help="folder for the .fmu files")
     b.add_argument("--platforms", default="installed", metavar="P,P,...",
-                   help="the binaries each FMU carries, of linux64, win64, aarch64-linux (default: "
-                        "every one whose cross compiler is installed)")
+                   help="the binaries each FMU carries, of linux64, win64, aarch64-linux, native (this "
+                        "machine's) (default: every one whose cross compiler is installed)")
     b.set_defaults(func=cmd_build)
 
     robot.add_parsers(sub)

@@ -8,12 +8,15 @@ with a C compiler rebuilds it (the robot's dynamics are plain C too, components/
 from __future__ import annotations
 
 import fcntl
+import functools
+import hashlib
 import os
 import platform
 import shutil
 import subprocess
 import sys
 import tempfile
+import time
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -131,34 +134,93 @@ def build(requests: list[Request], out_dir: str | os.PathLike, fmi_versions=(2, 
     with tempfile.TemporaryDirectory(prefix="robocosim-build-") as tmp:
         tmp = Path(tmp)
         gen = _generate(blocks, tmp / "generated")
-        built = {p.name: _compile(p, gen, tmp, out, sanitize) for p in targets}
+        built = {p.name: _binaries(blocks, p, gen, tmp, out, sanitize) for p in targets}
         paths = []
         for block, v in blocks:
-            binaries = {p.folder(v) + "/" + block.name + p.suffix:
-                        built[p.name] / f"{block.name}_fmi{v}" / f"{block.name}{p.suffix}" for p in targets}
+            binaries = {p.folder(v) + "/" + block.name + p.suffix: built[p.name][block.name, v] for p in targets}
             paths.append(_pack(block, v, binaries, gen / f"{block.name}_fmi{v}" / "model.h",
                                out / f"{block.name}_fmi{v}.fmu", resources.get(block.name, {})))
     return paths
 
 
+#: days a compiled binary stays in the cache unused
+BINARY_CACHE_DAYS = 30
+
+
+def _binaries(blocks, target, gen: Path, tmp: Path, out: Path, sanitize: bool) -> dict:
+    """(block name, FMI version) -> its binary for target: from the cache where the same inputs
+    (model.h, sources, build files, compiler, flags) built it before, the others compiled now
+    and added. The same robot built again, or the controller blocks of another robot with as many
+    joints, compile nothing."""
+    root = cache_dir() / "binaries"
+    cached = {(b.name, v): root / _binary_key(b, v, gen, target, sanitize) / f"{b.name}{target.suffix}"
+              for b, v in blocks}
+    missing = [(b, v) for b, v in blocks if not cached[b.name, v].exists()]
+    if missing:
+        build_dir = _compile(target, gen, missing, tmp, out, sanitize)
+        for b, v in missing:
+            path = cached[b.name, v]
+            path.parent.mkdir(parents=True, exist_ok=True)
+            part = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+            shutil.copy2(build_dir / f"{b.name}_fmi{v}" / path.name, part)
+            os.replace(part, path)  # whole or not at all: a build beside us may read it
+    for path in cached.values():
+        os.utime(path.parent)  # in use: kept by _prune
+    _prune(root)
+    return cached
+
+
+def _binary_key(block, version: int, gen: Path, target, sanitize: bool) -> str:
+    """A hash of everything that goes into one FMU binary."""
+    from .platforms import TOOLCHAINS
+    comp = components_dir()
+    files = [gen / f"{block.name}_fmi{version}" / "model.h", FMUS_DIR / "CMakeLists.txt",
+             *sorted(SHELL_DIR.iterdir()), *sorted(comp.glob("*.h")), *(comp / s for s in block.sources),
+             *sorted(fmi_headers().glob(f"fmi{version}*.h"))]
+    if not target.native():
+        files.append(TOOLCHAINS / target.toolchain)
+    h = hashlib.sha256(f"{target.name} sanitize={sanitize} {_toolchain_identity(target)}".encode())
+    for f in files:
+        h.update(f.name.encode() + b"\0" + f.read_bytes())
+    return h.hexdigest()[:32]
+
+
+@functools.lru_cache(maxsize=None)
+def _toolchain_identity(target) -> str:
+    """The compiler's and CMake's versions and the flags CMake takes from the environment."""
+    cc = os.environ.get("CC", "cc") if target.native() else target.compiler
+    versions = [subprocess.run([exe, "--version"], capture_output=True, text=True).stdout
+                for exe in (shutil.which(cc) or cc, _cmake())]
+    flags = [os.environ.get(k, "") for k in ("CC", "CFLAGS", "LDFLAGS")]
+    return "\n".join(versions + flags)
+
+
+def _prune(root: Path) -> None:
+    """Drop the binaries no build has used for BINARY_CACHE_DAYS."""
+    old = time.time() - BINARY_CACHE_DAYS * 86400
+    for entry in root.iterdir():
+        if entry.stat().st_mtime < old:
+            shutil.rmtree(entry, ignore_errors=True)
+
+
 def _generate(blocks, gen: Path) -> Path:
-    """Each FMU's model.h and the blocks.cmake that lists them, in gen."""
+    """Each FMU's model.h, in gen."""
     gen.mkdir()
-    lines = []
     for block, v in blocks:
         d = gen / f"{block.name}_fmi{v}"
         d.mkdir()
         (d / "model.h").write_text(codegen.c_header(block))
-        lines.append(f"robocosim_fmu({block.name} {v} {' '.join(block.sources)})")
-    (gen / "blocks.cmake").write_text("\n".join(lines) + "\n")
     return gen
 
 
-def _compile(target, gen: Path, tmp: Path, out: Path, sanitize: bool) -> Path:
-    """Configure and build fmus/CMakeLists.txt for one platform; returns its build folder."""
+def _compile(target, gen: Path, blocks, tmp: Path, out: Path, sanitize: bool) -> Path:
+    """Configure and build fmus/CMakeLists.txt for one platform and the blocks given; returns
+    its build folder."""
     from .platforms import TOOLCHAINS
     build_dir, logf = tmp / f"build-{target.name}", tmp / f"build-{target.name}.log"
-    args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(build_dir), f"-DGENERATED={gen}",
+    listing = gen / f"blocks-{target.name}.cmake"
+    listing.write_text("".join(f"robocosim_fmu({b.name} {v} {' '.join(b.sources)})\n" for b, v in blocks))
+    args = [_cmake(), "-S", str(FMUS_DIR), "-B", str(build_dir), f"-DGENERATED={gen}", f"-DBLOCKS={listing}",
             f"-DFMI_HEADERS={fmi_headers()}", f"-DCOMPONENTS={components_dir()}",
             f"-DSANITIZE={'ON' if sanitize else 'OFF'}"]
     if not target.native():

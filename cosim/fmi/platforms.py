@@ -58,13 +58,16 @@ PLATFORMS = {p.name: p for p in (
 
 
 def parse(text: str) -> list[Platform]:
-    """`--platforms a,b`: the platforms named, in order; ValueError names an unknown one."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
+    """`--platforms a,b`: the platforms named, in order (`native`: this machine's); ValueError
+    names an unknown one."""
+    native = [p.name for p in PLATFORMS.values() if p.native()]
+    names = [m for n in text.split(",") if n.strip() for m in (native if n.strip() == "native" else [n.strip()])]
     if not names:
-        raise ValueError("--platforms names no platform")
+        raise ValueError("--platforms names no platform" if "native" not in text else
+                         f"this {_host.machine()} host has no native platform of {', '.join(PLATFORMS)}")
     unknown = [n for n in names if n not in PLATFORMS]
     if unknown:
-        raise ValueError(f"unknown platform {unknown[0]!r} (known: {', '.join(PLATFORMS)})")
+        raise ValueError(f"unknown platform {unknown[0]!r} (known: {', '.join(PLATFORMS)}, native)")
     return [PLATFORMS[n] for n in dict.fromkeys(names)]
 
 
