@@ -3,6 +3,8 @@ with the same model.h, sources, compiler and flags compiles nothing and gets the
 compile gives; any change of an input compiles again."""
 from __future__ import annotations
 
+import os
+import time
 import zipfile
 
 import pytest
@@ -61,3 +63,12 @@ def test_platforms_native_builds_this_machine_s_binary_alone(compiled, tmp_path,
     assert capsys.readouterr().err == ""  # no "skipped" line: nothing else was asked for
     with zipfile.ZipFile(tmp_path / "PID_fmi2.fmu") as z:
         assert {n.split("/")[1] for n in z.namelist() if n.startswith("binaries/")} == {native.fmi2}
+
+
+def test_a_binary_no_build_used_for_30_days_is_dropped(compiled, tmp_path):
+    build.build([build.Request("PID", 1)], tmp_path / "a", (2,))
+    [entry] = (tmp_path / "cache" / "binaries").iterdir()
+    month = time.time() - 31 * 86400
+    os.utime(entry, (month, month))
+    build.build([build.Request("PID", 1)], tmp_path / "b", (2,))  # found stale: compiled again
+    assert compiled == [["PID_fmi2"]] * 2 and entry.stat().st_mtime > month

@@ -153,6 +153,7 @@ def _binaries(blocks, target, gen: Path, tmp: Path, out: Path, sanitize: bool) -
     and added. The same robot built again, or the controller blocks of another robot with as many
     joints, compile nothing."""
     root = cache_dir() / "binaries"
+    _prune(root)
     cached = {(b.name, v): root / _binary_key(b, v, gen, target, sanitize) / f"{b.name}{target.suffix}"
               for b, v in blocks}
     missing = [(b, v) for b, v in blocks if not cached[b.name, v].exists()]
@@ -166,7 +167,6 @@ def _binaries(blocks, target, gen: Path, tmp: Path, out: Path, sanitize: bool) -
             os.replace(part, path)  # whole or not at all: a build beside us may read it
     for path in cached.values():
         os.utime(path.parent)  # in use: kept by _prune
-    _prune(root)
     return cached
 
 
@@ -175,7 +175,7 @@ def _binary_key(block, version: int, gen: Path, target, sanitize: bool) -> str:
     from .platforms import TOOLCHAINS
     comp = components_dir()
     files = [gen / f"{block.name}_fmi{version}" / "model.h", FMUS_DIR / "CMakeLists.txt",
-             *sorted(SHELL_DIR.iterdir()), *sorted(comp.glob("*.h")), *(comp / s for s in block.sources),
+             *sorted(f for f in SHELL_DIR.iterdir() if f.is_file()), *sorted(comp.glob("*.h")), *(comp / s for s in block.sources),
              *sorted(fmi_headers().glob(f"fmi{version}*.h"))]
     if not target.native():
         files.append(TOOLCHAINS / target.toolchain)
@@ -198,7 +198,7 @@ def _toolchain_identity(target) -> str:
 def _prune(root: Path) -> None:
     """Drop the binaries no build has used for BINARY_CACHE_DAYS."""
     old = time.time() - BINARY_CACHE_DAYS * 86400
-    for entry in root.iterdir():
+    for entry in root.iterdir() if root.is_dir() else ():
         if entry.stat().st_mtime < old:
             shutil.rmtree(entry, ignore_errors=True)
 
