@@ -52,9 +52,11 @@ class PlantODE:
         (given q) the end stops: a spring and a damper that never pulls, inside a stop only."""
         d, effort = self.d, self.effort
         motor = d["GearRatio"] * d["Kt"] * current
-        motor = np.where(self.limited, np.minimum(np.maximum(motor, -effort), effort), motor)
+        if np.any(self.limited & (np.abs(motor) > effort)):
+            motor = np.where(self.limited, np.minimum(np.maximum(motor, -effort), effort), motor)
         tau = motor - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
-        if q is not None:
+        if q is not None and np.any(self.stops & ((q > self.hi) | (q < self.lo))):
+            # (tested first: f runs ~10^5 times per reference, almost always outside the stops)
             k, c, hi, lo, on = self.stop_k, self.stop_c, self.hi, self.lo, self.stops
             above = np.minimum(0.0, -k * (q - hi) - c * qd)
             below = np.maximum(0.0, -k * (q - lo) - c * qd)
