@@ -20,9 +20,12 @@ A line is checked as it arrives and carried out by the Sampler at the start of t
 What `disable` and `brake ... on` do to the loop: a joint switched off or braked is held. The
 move in progress stops where the joints are (the generator's targets become their positions);
 the gateway sends a held joint 0 V (a brake is never driven against); its PID is clamped to
-[0, 0] V, so its output is 0 and the u[k-1] of eq. (6) it keeps is 0: nothing winds up, and
-given back (`enable`, `brake ... off`) it starts from 0 V where the joint is (a reset: a held
-integral would push with what it had when the move was stopped). The gateway's fault checks
+[0, 0] V, so its output is 0 and the u[k-1] of eq. (6) it keeps is 0: nothing winds up. With a
+feedforward (ControllerPIDFF) the clamp is [-ff, -ff], ff the controller's feedforward of the
+sample before (kept up every sample), so that the controller's act, what the results record,
+is the 0 V the card gets once the held reference is still (from the sample after the command).
+Given back (`enable`, `brake ... off`) the PID starts from 0 V where the joint is (a reset: a
+held integral would push with what it had when the move was stopped). The gateway's fault checks
 know what the operator commanded (a held joint is not a stuck encoder).
 
 When the run ends, every `hil console` attached is told how, and exits 0.
@@ -60,6 +63,7 @@ class Console:
         self._clients = {}  # the files of the connected `hil console`s, told when the run ends
         self.applied = set()   # (gateway, joint index): the brakes `disable` applied, which `enable` releases
         self.clamped = {}      # PID component name -> its (u_min, u_max) while its joint is held
+        self.releasing = {}    # PID component name -> its (u_min, u_max), back at the next sample
 
     def names(self) -> list[str]:
         return COMMANDS + [f"{c}.{p}" for c, comp in self.components.items() for p in comp.ports]
@@ -217,19 +221,51 @@ class Console:
         self._controllers()
 
     def _controllers(self) -> None:
-        """The PID of every held joint (switched off or braked) clamped to [0, 0] V: its eq. (6)
-        output is 0 and the u[k-1] it stores is 0, so nothing winds up while the joint cannot
-        move, and when it is given back its PID starts from 0 V where the joint is (a reset: a
-        held integral would push with what it had when the joint was stopped, mid-move)."""
+        """The PID of every held joint (switched off or braked) clamped so that its joint's
+        controller asks 0 V in total: to [0, 0] V, or with a feedforward to [-ff, -ff] (kept
+        up every sample by `_follow`), so nothing winds up while the joint cannot move. Given
+        back, its PID is clamped to [0, 0] for one sample, then freed: it starts from 0 V
+        where the joint is (a reset: a held integral would push with what it had when the
+        joint was stopped, mid-move), the feedforward alone holding it."""
         held = {j for g in self.gateways for j in range(g.n)
                 if g.override.get(("enable", j)) is False or g.override.get(("brake", j))}
         for name, j in self._pids():
             comp = self.components[name]
             if j in held and name not in self.clamped:
-                self.clamped[name] = tuple(comp.reader(["u_min", "u_max"])())
-                comp.writer(["u_min", "u_max"])([0.0, 0.0])
+                self.clamped[name] = self.releasing.pop(name, None) or tuple(comp.reader(["u_min", "u_max"])())
+                self._clamp(name, j)
             elif j not in held and name in self.clamped:
-                comp.writer(["u_min", "u_max"])(list(self.clamped.pop(name)))
+                comp.writer(["u_min", "u_max"])([0.0, 0.0])
+                self.releasing[name] = self.clamped.pop(name)
+        for g in self.gateways:
+            if self._follow not in g.on_sample:
+                g.on_sample.append(self._follow)
+
+    def _clamp(self, name: str, j: int) -> None:
+        """PID `name` (joint j) clamped to minus its controller's feedforward, the last computed
+        (0 without one): the controller's act, PID plus feedforward, is 0 V."""
+        ff = self._feedforward(name, j)
+        self.components[name].writer(["u_min", "u_max"])([-ff, -ff])
+
+    def _follow(self) -> None:
+        """At the start of every sample (the gateway calls it before the controllers run): the
+        held PIDs follow their feedforward; those given back a sample ago are freed."""
+        if not self.clamped and not self.releasing:
+            return
+        for name, j in self._pids():
+            if name in self.clamped:
+                self._clamp(name, j)
+            elif name in self.releasing:
+                self.components[name].writer(["u_min", "u_max"])(list(self.releasing.pop(name)))
+
+    def _feedforward(self, name: str, j: int) -> float:
+        """The feedforward[j] of the controller PID `name` feeds, if it has one (ControllerPIDFF)."""
+        for c in getattr(self.sampler, "connections", []):
+            comp = self.components.get(c.target)
+            if c.source == name and c.output == "Out" and comp is not None \
+                    and f"feedforward[{j + 1}]" in comp.ports:
+                return float(comp.reader([f"feedforward[{j + 1}]"])()[0])
+        return 0.0
 
     def _pids(self) -> list[tuple[str, int]]:
         """(component, joint index) of each PID whose Out drives a controller's Out[j]."""

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from cosim.core.component import Component, ComponentError, Port
 from cosim.core.measures import Series
 
-from .motion import StuckEncoder, bounds
+from .motion import Gravity, StuckEncoder, bounds
 from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
 
 
@@ -149,6 +149,7 @@ class Gateway(Component):
         # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
         self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
         self.motion = [StuckEncoder(b) for b in bounds(self.robot)]
+        self.gravity = Gravity(self.robot)
         lim = self.robot.limits  # the end stops, where a joint rightly does not turn
         self.stops = [(lo, hi) if stops else (-math.inf, math.inf)
                       for stops, lo, hi in zip(lim["HasStops"], lim["PosMin"], lim["PosMax"])]
@@ -160,6 +161,7 @@ class Gateway(Component):
         self.listeners = []      # python-can Listeners that get every frame (the CAN trace)
         self.stats = CycleStats()
         self.override = {}       # console: ("enable" | "brake", joint) -> bool
+        self.on_sample = []      # console: called at the start of every sample, before the controllers
         self.safe = None         # after terminate: whether the cards confirmed the safe state
         self.status: list[Reading | None] = [None] * n
         self.volts = [0.0] * n   # V: what went to each card in the last step (0 where held)
@@ -474,57 +476,66 @@ class Gateway(Component):
         return f"{self.name}: {'; '.join(text)}{advice}"
 
     def _sense(self) -> None:
+        for call in self.on_sample:
+            call()
         start = time.perf_counter()
         # the first request gets STARTUP_GRACE: the cards (or their emulator) may be coming up
         self.allowed = self.deadline if self.last_reply is not None else max(self.deadline, STARTUP_GRACE)
         readings = self._read_cards(start + self.allowed)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
-        p, h = self.protocol, self.period
-        for j, r in enumerate(readings):
-            self.status[j] = r
-            if r.fault or r.watchdog:
-                what = "a tripped watchdog" if r.watchdog else "a fault"
-                raise HilFault(f"{self.name}: {self.DEVICE} {p.joints[j].node} (joint {j + 1}) reports {what}"
-                               f"{self._fault_detail(j)}")
-            count = r.count
-            if self.counts[j] is None:
-                delta, self.unwrapped[j] = 0, count
-            else:
-                delta = ((count - self.counts[j] + 2 ** 31) % 2 ** 32) - 2 ** 31  # it wraps
-                self.unwrapped[j] += delta
-            dq = delta * self.rad_per_count[j]
-            if abs(dq) > self.max_speed[j] * h:
-                raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
-                               f"({dq:.3g} rad) in one period: no joint moves that fast")
-            self.counts[j] = count
-            q = self.initial[j] + self.unwrapped[j] * self.rad_per_count[j]
-            self._stuck(j, delta, q, r)
-            if self.limits and not self.limits[j][0] <= q <= self.limits[j][1]:
-                raise HilFault(f"{self.name}: joint {j + 1} at {q:.4g} rad is past its soft "
+        deltas = [self._take_reading(j, r) for j, r in enumerate(readings)]
+        q = [self.initial[j] + self.unwrapped[j] * self.rad_per_count[j] for j in range(self.n)]
+        load = self.gravity(q)  # what gravity asks of each joint at the pose the encoders give
+        switches, h = self._switches(), self.period
+        for j, (r, delta) in enumerate(zip(readings, deltas)):
+            self._stuck(j, delta, q, load[j], r)
+            if self.limits and not self.limits[j][0] <= q[j] <= self.limits[j][1]:
+                raise HilFault(f"{self.name}: joint {j + 1} at {q[j]:.4g} rad is past its soft "
                                f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")
             d = self.robot.drives[j]
-            qd = dq / h
-            v, on = self.volts[j], self._switches()[j][0]  # what went out, as the operator switched it
+            qd = delta * self.rad_per_count[j] / h
+            v, on = self.volts[j], switches[j][0]  # what went out, as the operator switched it
             self.values.update({
-                f"encoder[{j + 1}]": count, f"index[{j + 1}]": r.index,
-                f"q[{j + 1}]": q, f"qd[{j + 1}]": qd,
+                f"encoder[{j + 1}]": r.count, f"index[{j + 1}]": r.index,
+                f"q[{j + 1}]": q[j], f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
+
+    def _take_reading(self, j: int, r: Reading) -> int:
+        """Card j's reading taken: its fault bits, its count unwrapped; returns the counts since
+        the last reading, after checking no joint could have turned that far in a period."""
+        self.status[j] = r
+        if r.fault or r.watchdog:
+            what = "a tripped watchdog" if r.watchdog else "a fault"
+            raise HilFault(f"{self.name}: {self.DEVICE} {self.protocol.joints[j].node} (joint {j + 1}) reports {what}"
+                           f"{self._fault_detail(j)}")
+        if self.counts[j] is None:
+            delta, self.unwrapped[j] = 0, r.count
+        else:
+            delta = ((r.count - self.counts[j] + 2 ** 31) % 2 ** 32) - 2 ** 31  # it wraps
+            self.unwrapped[j] += delta
+        dq = delta * self.rad_per_count[j]
+        if abs(dq) > self.max_speed[j] * self.period:
+            raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
+                           f"({dq:.3g} rad) in one period: no joint moves that fast")
+        self.counts[j] = r.count
+        return delta
 
     def _fault_detail(self, j: int) -> str:
         """What the card says of its fault, beyond its status bits (nothing, for the AIC cards)."""
         return ""
 
-    def _stuck(self, j: int, delta: int, q: float, reading: Reading) -> None:
+    def _stuck(self, j: int, delta: int, q: list, load: float, reading: Reading) -> None:
         """An encoder that does not count where the motor's model says the free joint must have
         turned (hil/motion.py): stuck, or a joint blocked; either way not a loop to go on with.
-        Not free: disabled or braked (by the system or the operator), or pushed into a stop."""
+        Not free: disabled or braked (by the system or the operator); nor is a joint pushed
+        into its stop. load: the gravity torque at the pose q."""
         v = max(-self.v_max[j], min(self.v_max[j], self.values[f"voltage[{j + 1}]"] or 0.0))
         enable, brake = self._switches()[j]
         lo, hi = self.stops[j]
-        in_stop = (v > 0 and q >= hi - STOP_MARGIN) or (v < 0 and q <= lo + STOP_MARGIN)
-        free = enable and not brake and reading.actuator_on and not reading.brake_on and not in_stop
-        why = self.motion[j].sample(delta, v, free, self.period)
+        free = enable and not brake and reading.actuator_on and not reading.brake_on
+        stops = (q[j] >= hi - STOP_MARGIN, q[j] <= lo + STOP_MARGIN)
+        why = self.motion[j].sample(delta, v, load, free, self.period, stops)
         if why:
             raise HilFault(f"{self.name}: joint {j + 1}'s encoder {why}")
 

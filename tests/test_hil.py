@@ -55,10 +55,11 @@ def profile(request):
 
 
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
-            emulator_fails=False, sampled=None):
-    """The HIL system against emulated cards, unpaced; returns (results or RunError, gateway,
-    trace). extra components come after the system's, `before` ones before them."""
-    spec = system.load(JANUS / "pid-hil.toml", fmus)
+            emulator_fails=False, sampled=None, spec=None):
+    """The HIL system (pid-hil.toml, unless spec) against emulated cards, unpaced; returns
+    (results or RunError, gateway, trace). extra components come after the system's, `before`
+    ones before them."""
+    spec = spec or system.load(JANUS / "pid-hil.toml", fmus)
     # the emulator runs in lockstep with the gateway: nothing here depends on the host's load
     options = {**PROFILES[profile], **(gateway or {})}
     spec.components["plant"].parameters.update(interface="virtual", channel=channel, **options)
@@ -629,15 +630,15 @@ def test_lateness_is_judged_by_the_frames_timestamps(lag, stall, late):
 @pytest.mark.parametrize("node", [1, 2])
 def test_a_stuck_encoder_trips_within_a_tenth_of_a_second(fmus, node):
     """Safety 1: Table 2 with a card's encoder stuck at 6 s, in the middle of the first move:
-    the motor's model (the torque of the voltage against the most gravity and friction can
-    hold, the most inertia it can move) says the joint must have counted, and the gateway trips
-    before the joint runs away: the pan by 6.1 s of simulated time; the tilt, whose PID gives
-    0.5 V there against the 0.44 V that gravity and friction can hold, by 6.35 s."""
+    the motor's model (the torque of the voltage against what gravity asks at the pose and the
+    most friction can hold, the most inertia it can move) says the joint must have counted, and
+    the gateway trips before the joint runs away, by 6.1 s of simulated time on either joint
+    (tests/test_hil_stuck.py has the table of instants and joints)."""
     sc = scenario.load(JANUS / "table2.toml")
     res, gw, trace = hil_run(fmus, f"stuck-{node}", 6.5, sc, Faults(stuck=(node, 6.0)))
     assert isinstance(res, master.RunError), "the stuck encoder went unnoticed"
     assert f"joint {node}'s encoder has not counted" in str(res) and "stuck encoder or blocked joint" in str(res)
-    assert len(res.results) <= {1: 611, 2: 636}[node], str(res)
+    assert len(res.results) <= 611, str(res)
     assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
 
 
@@ -1022,6 +1023,42 @@ def test_a_braked_or_disabled_joints_controller_is_reset_and_sends_nothing(fmus,
     # given back: the move after `enable` is made, the tilt's brake released by `enable`
     assert gw.override == {} and not gw.status[1].brake_on and gw.status[1].actuator_on
     assert abs(res["plant.q[1]"][-1] - 0.5) < 0.02 and abs(res["plant.q[2]"][-1] - 0.5) < 0.02
+
+
+def pidff_hil(fmus):
+    """pidff.toml with its plant swapped for the gateway, as pid-hil.toml swaps pid.toml's."""
+    spec = system.load(JANUS / "pidff.toml", fmus)
+    spec.components["plant"] = system.load(JANUS / "pid-hil.toml", fmus).components["plant"]
+    return spec
+
+
+def sent_volts(trace, protocol, node: int) -> list[float]:
+    """The voltages the trace's voltage frames carried to card `node`, in order (the card's sign)."""
+    s = protocol.signal
+    return [protocol.codec["voltage"].decode(m.data)[s["voltage"]] for m in trace
+            if not m.is_rx and protocol.node_of("voltage", m.arbitration_id) == node]
+
+
+def test_a_held_joint_of_pid_ff_gets_0_V_in_total_and_the_results_say_so(fmus):
+    """Console 1b, PID plus feedforward: `brake 2 on` in a move, then `disable`: the held joints'
+    cards get 0 V in total (the feedforward of gravity included), and the results show what was
+    sent: the controller's act (actuator.Voltage) is 0 while held, from the second sample after
+    the command (the one before, the held reference comes to rest: its feedforward changes)."""
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands[0].time, sc.commands[0].move_to, sc.commands[0].duration = 0.1, [1.0, 1.0], 3.0
+    op = Operator({1.0: "brake 2 on", 2.0: "brake 2 off", 3.5: "disable", 4.5: "enable"})
+    res, gw, trace = hil_run(fmus, "pidff-held", 6.0, sc, extra={"operator": op}, sampled=op, spec=pidff_hil(fmus))
+    assert not isinstance(res, master.RunError), str(res)
+    braked, disabled = _rows(res, 1.0, 2.0), _rows(res, 3.5, 4.5)
+    # what the card got: the voltage frames of the trace, one per sample after the first
+    volts2 = np.array(sent_volts(trace, gw.protocol, 2))
+    assert len(volts2) == len(res) and np.all(volts2[braked] == 0.0)
+    assert np.all(np.array(sent_volts(trace, gw.protocol, 1))[disabled] == 0.0) and np.all(volts2[disabled] == 0.0)
+    # and the results say so
+    still = _rows(res, 1.01, 2.0) | _rows(res, 3.51, 4.5)
+    assert np.all(res["actuator.Voltage[2]"][still] == 0.0)
+    assert np.all(res["actuator.Voltage[1]"][_rows(res, 3.51, 4.5)] == 0.0)
+    assert np.any(res["actuator.Voltage[1]"][braked] != 0.0)  # joint 1 went on being controlled
 
 
 def test_enable_releases_the_brakes_disable_applied_but_not_the_operators(fmus, profile):
