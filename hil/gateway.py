@@ -484,12 +484,14 @@ class Gateway(Component):
         readings = self._read_cards(start + self.allowed)
         self.last_reply = time.perf_counter()
         self.stats.reply.append(self.last_reply - start)
+        first = [c is None for c in self.counts]  # no period before: nothing to check the motion of
         deltas = [self._take_reading(j, r) for j, r in enumerate(readings)]
         q = [self.initial[j] + self.unwrapped[j] * self.rad_per_count[j] for j in range(self.n)]
         load = self.gravity(q)  # what gravity asks of each joint at the pose the encoders give
         switches, h = self._switches(), self.period
         for j, (r, delta) in enumerate(zip(readings, deltas)):
-            self._stuck(j, delta, q, load[j], r)
+            if not first[j]:
+                self._stuck(j, delta, q, load[j], r)
             if self.limits and not self.limits[j][0] <= q[j] <= self.limits[j][1]:
                 raise HilFault(f"{self.name}: joint {j + 1} at {q[j]:.4g} rad is past its soft "
                                f"limits [{self.limits[j][0]:.4g}, {self.limits[j][1]:.4g}]")

@@ -62,6 +62,9 @@ class ReplayGateway(Gateway):
     def _fits(self, period: float) -> None:
         pass  # no bus
 
+    def _stuck(self, j, delta, q, load, reading) -> None:
+        pass  # the recorded counts answered the recorded voltages, not the replayed ones
+
     def _open(self) -> None:
         self.recording = read_trace(self.trace, self.protocol)
         self.cycle = 0

@@ -575,10 +575,19 @@ def test_free_running_cards_and_rt_priority(hilwork):
     assert sum(1 for _ in can.ASCReader(str(hilwork / "out" / "can.asc"))) >= 101 * 6
 
 
+def tilt_hold(gw) -> float:
+    """V: what holds Janus's tilt still against gravity at 0 rad (G Kt v / R = g)."""
+    d = gw.robot.drives[1]
+    return gw.gravity([0.0, 0.0])[1] * d["R"] / (d["GearRatio"] * d["Kt"])
+
+
 def hand_cards(gw, lag: float, stall: float, length: int | None = None):
     """The gateway's cards played by hand on its virtual bus: each request answered at once,
     the reply stamped `lag` s after the request's own timestamp (as an interface that stamps
-    frames on reception does); then the gateway sleeps `stall` s before it reads (a host stall)."""
+    frames on reception does); then the gateway sleeps `stall` s before it reads (a host stall).
+    Their encoders stand still: the tilt is given the voltage that holds it against gravity (at
+    0 V it would fall, and the stuck-encoder check would rightly say so)."""
+    gw.values["voltage[2]"] = tilt_hold(gw)
     cards = can.Bus(interface="virtual", channel=gw.bus_config["channel"], preserve_timestamps=True)
     p, s = gw.protocol, gw.protocol.signal
     request = gw._request

@@ -49,6 +49,10 @@ def cycle(gw, now, enable=(True, True)):
     counts = gw.reader(["encoder[1]", "encoder[2]"])()
     for j, on in enumerate(enable):
         gw.values[f"enable[{j + 1}]"], gw.values[f"brake[{j + 1}]"] = on, False
+    # the drives stand still: the tilt gets what holds it against gravity (at 0 V it would fall,
+    # and the stuck-encoder check would rightly say so)
+    d = gw.robot.drives[1]
+    gw.values["voltage[2]"] = gw.gravity([0.0, 0.0])[1] * d["R"] / (d["GearRatio"] * d["Kt"])
     gw.step(now[0] - H, H)
     return counts
 
