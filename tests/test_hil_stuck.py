@@ -157,3 +157,13 @@ def test_no_stuck_encoder_fault_pushing_into_a_stop(plant_fmus):
         return {"voltage[2]": 6.0, "voltage[1]": -6.0}
     gw = drive(plant_fmus, "into-the-stop", 6.0, inputs)
     assert gw.values["q[2]"] > 4.98 and gw.values["q[1]"] < -4.98 and gw.safe
+
+
+def test_no_stuck_encoder_fault_in_table_2_with_pid_and_feedforward(plant_fmus):
+    """The whole of Table 2 with PID + feedforward (the tilt held against gravity at rest by the
+    model's feedforward between the moves, 0-5 s, 15-17 s, ...) through the gateway: no trip."""
+    from test_hil import pidff_hil
+    sc = scenario.load(JANUS / "table2.toml")
+    res, gw, trace = hil_run(plant_fmus, "pidff-table2", 60.0, sc, spec=pidff_hil(plant_fmus))
+    assert not isinstance(res, master.RunError), str(res)
+    assert len(res) == 6001 and gw.safe is True
