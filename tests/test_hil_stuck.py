@@ -18,7 +18,7 @@ from cosim.core.fmu import FMU
 from cosim.files import scenario
 import hil
 from hil import Faults, Gateway
-from test_hil import JANUS, H, Saboteur, hil_run, safe_frames
+from test_hil import JANUS, H, hil_run, safe_frames
 
 MOTORS = tomllib.loads((JANUS / "janus.motors.toml").read_text())
 DRIVES = [MOTORS["pan"], MOTORS["tilt"]]
@@ -59,11 +59,11 @@ def plant_fmus(janus):
     return janus.paths[0].parent
 
 
-@pytest.mark.parametrize("joint, at", STUCK, ids=[f"joint{j}-{t:g}s" for j, t in STUCK])
-def test_a_stuck_encoder_trips_within_a_tenth_of_a_second_of_a_moving_command(plant_fmus, joint, at):
+def assert_trips_in_time(plant_fmus, joint, at, profile="aic"):
     sc = scenario.load(JANUS / "table2.toml")
     start = next((c.time for c in sc.commands if c.time > at), 60.0) if at in (3.0, 16.0, 37.0) else at
-    res, gw, trace = hil_run(plant_fmus, f"stuck-{joint}-{at}", start + 2.0, sc, Faults(stuck=(joint, at)))
+    res, gw, trace = hil_run(plant_fmus, f"stuck-{profile}-{joint}-{at}", start + 2.0, sc, Faults(stuck=(joint, at)),
+                             profile=profile)
     assert isinstance(res, master.RunError), f"joint {joint}'s encoder stuck at {at} s went unnoticed"
     assert f"joint {joint}'s encoder has not counted" in str(res), str(res)
     tripped = float(re.search(r"at t = (\S+) s", str(res)).group(1))
@@ -71,6 +71,18 @@ def test_a_stuck_encoder_trips_within_a_tenth_of_a_second_of_a_moving_command(pl
     assert moving is not None and moving <= tripped, (moving, tripped)
     assert tripped - moving <= LATENCY + 1e-9, f"tripped at {tripped} s, the joint moving from {moving} s"
     assert set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
+
+
+@pytest.mark.parametrize("joint, at", STUCK, ids=[f"joint{j}-{t:g}s" for j, t in STUCK])
+def test_a_stuck_encoder_trips_within_a_tenth_of_a_second_of_a_moving_command(plant_fmus, joint, at):
+    assert_trips_in_time(plant_fmus, joint, at)
+
+
+@pytest.mark.parametrize("joint, at", [(1, 6.0), (2, 3.0), (2, 6.0), (2, 16.0)],
+                         ids=["joint1-6s", "joint2-3s", "joint2-6s", "joint2-16s"])
+def test_a_stuck_encoder_of_a_cia402_drive_trips_as_fast(plant_fmus, joint, at):
+    """The same check on the CiA 402 profile (the drive's position counts through its TPDO)."""
+    assert_trips_in_time(plant_fmus, joint, at, profile="cia402")
 
 
 # ---------------------------------------------------------------- no trip where the joint rightly does not turn
