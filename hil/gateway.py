@@ -49,6 +49,22 @@ STARTUP_GRACE = 1.0
 STOP_MARGIN = 0.02
 
 
+def _margins(name, friction, gravity) -> dict:
+    """The stuck-encoder check's margins given as parameters (hil/motion.py: the most friction,
+    static included, in catalogue Fc, at least 1; gravity's fraction off the URDF's, at least 0)."""
+    out = {}
+    for key, value, least in (("friction_margin", friction, 1.0), ("gravity_margin", gravity, 0.0)):
+        if value is None:
+            continue
+        try:
+            out[key] = float(value)
+        except (TypeError, ValueError):
+            out[key] = math.nan
+        if not out[key] >= least:
+            raise ComponentError(f"{name}: {key} is a number of at least {least:g}, not {value!r}")
+    return out
+
+
 class HilFault(ComponentError):
     """A fault on the bus or at a card: the robot goes to the safe state."""
 
@@ -128,7 +144,7 @@ class Gateway(Component):
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,
                  deadline=0.5, soft_limits=False, safe_timeout=0.2, initial_position=None,
-                 fixed_base=False, **bus_options):
+                 fixed_base=False, friction_margin=None, gravity_margin=None, **bus_options):
         from cosim.robot import urdf as robots
         self.name = name
         self.robot = robots.load(robot, motors, fixed_base)
@@ -148,7 +164,7 @@ class Gateway(Component):
         self.rad_per_count = [2 * math.pi / (x["GearRatio"] * x["CountsPerRev"]) for x in d]
         # the fastest a joint can turn: its motor's no-load speed at full voltage, twice over
         self.max_speed = [2 * x["V_max"] / (x["Kb"] * abs(x["GearRatio"])) for x in d]
-        self.motion = [StuckEncoder(b) for b in bounds(self.robot)]
+        self.motion = [StuckEncoder(b) for b in bounds(self.robot, **_margins(name, friction_margin, gravity_margin))]
         self.gravity = Gravity(self.robot)
         lim = self.robot.limits  # the end stops, where a joint rightly does not turn
         self.stops = [(lo, hi) if stops else (-math.inf, math.inf)

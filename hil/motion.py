@@ -32,7 +32,8 @@ from dataclasses import dataclass
 #: counts the model must have turned the joint by before an encoder that did not count is stuck
 STUCK_COUNTS = 3
 SUBSTEPS = 10
-#: friction (Coulomb and viscous) up to this times the catalogue's
+#: friction (Coulomb and viscous) up to this times the catalogue's, and the most inertia this
+#: times the bound's (the gateway's friction_margin and gravity_margin override the first two)
 MARGIN = 1.1
 #: gravity at the pose off the URDF's by this fraction of itself, plus GRAVITY_FLOOR of the most
 #: the joint can see (a centre of mass off the URDF's where g(q) is near 0)
@@ -42,9 +43,10 @@ GRAVITY_FLOOR = 0.01
 
 @dataclass
 class Bound:
-    friction: float  # N.m: the most Coulomb friction, MARGIN Fc
-    viscous: float   # N.m.s/rad: the most viscous friction, MARGIN Fv
+    friction: float  # N.m: the most Coulomb friction, friction_margin Fc
+    viscous: float   # N.m.s/rad: the most viscous friction, friction_margin Fv
     gravity: float   # N.m: the most gravity torque the joint can see, in any configuration
+    gravity_margin: float  # g(q)'s fraction off the URDF's
     inertia: float   # kg.m^2: the most inertia about the joint's axis, the rotor's included
     torque_per_volt: float  # N.m/V at standstill: G Kt / R
     count: float     # rad per encoder count
@@ -79,8 +81,9 @@ def _reach(rb, top: int, body: int) -> float:
     return d
 
 
-def bounds(robot) -> list[Bound]:
-    """Per actuated joint, the bounds of the module's docstring."""
+def bounds(robot, friction_margin: float = MARGIN, gravity_margin: float = GRAVITY_MARGIN) -> list[Bound]:
+    """Per actuated joint, the bounds of the module's docstring (friction_margin: the most
+    friction, static included, in catalogue Fc; gravity_margin: g(q)'s fraction off the URDF's)."""
     rb = robot.rigid_body
     g = math.sqrt(sum(x * x for x in rb["gravity"]))
     out = []
@@ -96,7 +99,7 @@ def bounds(robot) -> list[Bound]:
         inertia = d["Jm"] * d["GearRatio"] ** 2 + sum(
             rb["mass"][b] * _reach(rb, body, b) ** 2 + sum(rb["inertia"][6 * b + k] for k in (0, 3, 5))
             for b in below)
-        out.append(Bound(MARGIN * d["Fc"], MARGIN * d["Fv"], gravity, MARGIN * inertia, abs(d["GearRatio"]) * d["Kt"] / d["R"],
+        out.append(Bound(friction_margin * d["Fc"], friction_margin * d["Fv"], gravity, gravity_margin, MARGIN * inertia, abs(d["GearRatio"]) * d["Kt"] / d["R"],
                          2 * math.pi / (abs(d["GearRatio"]) * d["CountsPerRev"]), d["Kb"] * abs(d["GearRatio"]),
                          d["Jm"] * d["GearRatio"] ** 2))
     return out
@@ -137,7 +140,7 @@ class StuckEncoder:
     def _against(self, sign: float, load: float) -> float:
         """The most torque gravity and friction oppose a breakaway in direction sign with."""
         b = self.bound
-        return sign * load + GRAVITY_MARGIN * abs(load) + GRAVITY_FLOOR * b.gravity + b.friction
+        return sign * load + b.gravity_margin * abs(load) + GRAVITY_FLOOR * b.gravity + b.friction
 
     def direction(self, volts: float, load: float) -> float:
         """+1 or -1: where the joint at rest must move under volts; 0: it may be held."""

@@ -179,3 +179,28 @@ def test_no_stuck_encoder_fault_in_table_2_with_pid_and_feedforward(plant_fmus):
     res, gw, trace = hil_run(plant_fmus, "pidff-table2", 60.0, sc, spec=pidff_hil(plant_fmus))
     assert not isinstance(res, master.RunError), str(res)
     assert len(res) == 6001 and gw.safe is True
+
+
+def _pan_at(fc_times):
+    """A steady voltage on the pan (no gravity about its vertical axis) of fc_times its Fc."""
+    return lambda t, gw: {"voltage[1]": fc_times * DRIVES[0]["Fc"] / motor_gain(1)}
+
+
+def test_the_friction_margin_is_the_trade_between_stiction_and_latency(plant_fmus):
+    """A joint whose static friction is 1.5 times the catalogue's Fc holds at 1.4 Fc: the default
+    margin (1.1) takes that for a stuck encoder; `friction_margin = 1.6` does not, and still
+    trips once the voltage beats 1.6 Fc."""
+    with pytest.raises(hil.HilFault, match="joint 1's encoder has not counted"):
+        drive(plant_fmus, "stiction-default", 1.0, _pan_at(1.4), Faults(stuck=(1, 0.0)))
+    gw = drive(plant_fmus, "stiction-wide", 1.0, _pan_at(1.4), Faults(stuck=(1, 0.0)), {"friction_margin": 1.6})
+    assert gw.safe
+    with pytest.raises(hil.HilFault, match="joint 1's encoder has not counted"):
+        drive(plant_fmus, "stiction-wide-trips", 1.0, _pan_at(1.8), Faults(stuck=(1, 0.0)), {"friction_margin": 1.6})
+
+
+@pytest.mark.parametrize("margins, message", [({"friction_margin": 0.5}, "friction_margin is a number of at least 1, not 0.5"),
+                                              ({"gravity_margin": "x"}, "gravity_margin is a number of at least 0, not 'x'")])
+def test_a_margin_out_of_range_is_one_sentence(margins, message):
+    from cosim.core.component import ComponentError
+    with pytest.raises(ComponentError, match=f"^plant: {message}$"):
+        Gateway("plant", str(JANUS / "janus.urdf"), **margins)
