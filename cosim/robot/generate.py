@@ -3,27 +3,22 @@ SensorMux, the Generator, the controller (ControllerPID with N PIDs, or Controll
 the RobotModel as well), the ActuatorDemux and the Plant, every Joint's conversion taken from
 the drive data the Plant is built with.
 
-The PID gains are a starting point from the motor's second-order model on the joint's inertia
-at the start pose, rotor included (J qdd = (G Kt / R) v - (G^2 Kt Kb / R + Fv) qd): for a
-closed-loop natural frequency WN and damping ZETA, Kp = WN^2 / b, Kd_c = max(0, 2 ZETA WN - a) / b,
-Ki_c = Kp WN / 10, with b = G Kt / (R J) and a = (G^2 Kt Kb / R + Fv) / J, then per sample as
-eq. (6) takes them (Ki = Ki_c T, Kd = Kd_c / T). `cosim analyze` and `cosim tune` refine them.
-
-The gains keep a STEP (rad, or m for a prismatic joint) of position error inside the drive's
-limits: eq. (6) answers a step e with (Kp + Ki + Kd) e volts in its first sample, which must not
-exceed the voltage of the effort limit (EffortLimit R / (G Kt), at most V_max). Where the 5 Hz
-gains would, the loop is made slower (WN lowered, down to WN_MIN) and `gain_notes` says so; a
-joint that even WN_MIN cannot keep inside is said too (its gains are WN_MIN's).
+The PID gains are a starting point (cosim.robot.gains): designed per joint on the inertia its
+loop sees at the start pose, 1/(M^-1)_jj (the other joints free; the rotor's G^2 Jm included),
+checked on the discrete loop at the Sampler's period (stable, a phase margin, on that inertia and
+on M_jj) and against the drive's limits (a STEP of error answered within V_max and the effort
+limit); a 5 Hz loop where that passes, slower where not, and said per joint (gain_notes), as is
+a mode of the joints' loops together that does not decay or is damped less than ZETA_MIN.
+`cosim analyze` and `cosim tune` refine them.
 """
 from __future__ import annotations
 
 import json
 import math
 
+from . import gains
 from .urdf import Robot, RobotError, start_pose, toml_key
 
-WN = 2 * math.pi * 5.0   # rad/s: a 5 Hz closed loop
-ZETA = 0.8
 CONTROLLERS = ("pid", "pidff", "pd-gravity", "computed-torque")
 #: the controllers with the RobotModel: their FMU, and its Law (ControllerModel's)
 MODEL_CONTROLLERS = {"pidff": ("ControllerPIDFF", None), "pd-gravity": ("ControllerModel", 1),
@@ -32,66 +27,32 @@ TITLES = {"pid": "independent PID per joint", "pidff": "PID with feedforward com
           "pd-gravity": "PD with gravity compensation", "computed-torque": "computed torque"}
 
 
-WN_MIN = 2 * math.pi * 0.5
-#: the position error step the starting gains answer inside the effort limit (rad, m)
-STEP = {0: 0.02, 1: 0.002}
+def starting_gains(robot: Robot, period: float, start: list[float]) -> list[gains.Design]:
+    """Every joint's starting PID gains (cosim.robot.gains.design) on the inertias it sees at
+    the start pose: 1/(M^-1)_jj with the other joints free, M_jj with them held."""
+    import numpy as np
+    M = _inertia(robot, start)
+    free = 1 / np.diag(np.linalg.inv(M))
+    effort = robot.limits.get("EffortLimit", [0.0] * robot.n)
+    return [gains.design(d, kind, limit, (float(a), float(b)), period)
+            for d, kind, limit, a, b in zip(robot.drives, robot.kinds, effort, free, np.diag(M))]
 
 
-def _gains(d: dict, J: float, period: float, wn: float) -> dict:
-    """The gains of a wn closed loop on the joint's motor model (the module's docstring)."""
-    G = abs(d["GearRatio"])
-    b = G * d["Kt"] / (d["R"] * J)
-    a = (G ** 2 * d["Kt"] * d["Kb"] / d["R"] + d["Fv"]) / J
-    kp = wn ** 2 / b
-    kd = max(0.0, 2 * ZETA * wn - a) / b
-    return {"Kp": kp, "Ki": kp * wn / 10 * period, "Kd": kd / period,
-            "u_min": -d["V_max"], "u_max": d["V_max"]}
-
-
-def effort_voltage(robot: Robot, joint: int) -> float:
-    """The voltage at which the motor's torque reaches the joint's effort limit (V_max at most)."""
-    d, limit = robot.drives[joint], robot.limits.get("EffortLimit", [0.0] * robot.n)[joint]
-    v = limit * d["R"] / (abs(d["GearRatio"]) * d["Kt"]) if limit > 0 else math.inf
-    return min(d["V_max"], v)
-
-
-def pid_gains(robot: Robot, joint: int, period: float, J: float) -> tuple[dict, float]:
-    """Starting PID gains (per sample) of one joint (0-based) and their closed loop's natural
-    frequency: WN, or slower where WN's would answer a STEP beyond the effort limit."""
-    d = robot.drives[joint]
-    kind = robot.kinds[joint]
-    step, most = STEP[kind], effort_voltage(robot, joint)
-
-    def kick(wn):
-        g = _gains(d, J, period, wn)
-        return (g["Kp"] + g["Ki"] + g["Kd"]) * step
-    wn = WN
-    if kick(WN) > most:
-        lo, hi = WN_MIN, WN  # kick grows with wn: bisect for the fastest loop inside the limit
-        if kick(lo) > most:
-            return _gains(d, J, period, lo), lo
-        for _ in range(60):
-            mid = (lo + hi) / 2
-            lo, hi = (mid, hi) if kick(mid) <= most else (lo, mid)
-        wn = lo
-    return _gains(d, J, period, wn), wn
-
-
-def controller_gains(robot: Robot, controller: str, joint: int, period: float, J: float) -> dict:
-    """The starting gains of one joint's PID block for a controller: the PID's (pid, pidff);
-    a PD of the same loop (pd-gravity: the model holds gravity, no integral needed); for
-    computed torque a PD on the acceleration, which the model makes a double integrator
+def controller_gains(robot: Robot, controller: str, joint: int, period: float, design: gains.Design,
+                     J: float) -> dict:
+    """The starting gains of one joint's PID block for a controller: the PID's (pid, pidff:
+    design's); a PD of the same loop (pd-gravity: the model holds gravity, no integral needed);
+    for computed torque a PD on the acceleration, which the model makes a double integrator
     (Kp = WN^2, Kd = 2 ZETA WN per second), bounded by what the drive gives the joint's
-    inertia (the effort limit, else the motor's stall torque)."""
-    gains, wn = pid_gains(robot, joint, period, J)
+    inertia J = M_jj (the effort limit, else the motor's stall torque)."""
     if controller == "pd-gravity":
-        return {**gains, "Ki": 0.0}
+        return {**design.gains, "Ki": 0.0}
     if controller != "computed-torque":
-        return gains
+        return dict(design.gains)
     d, limit = robot.drives[joint], robot.limits.get("EffortLimit", [0.0] * robot.n)[joint]
     stall = abs(d["GearRatio"]) * d["Kt"] * d["V_max"] / d["R"]
     most = (limit if 0 < limit < stall else stall) / J
-    return {"Kp": WN ** 2, "Ki": 0.0, "Kd": 2 * ZETA * WN / period, "u_min": -most, "u_max": most}
+    return {"Kp": gains.WN ** 2, "Ki": 0.0, "Kd": 2 * gains.ZETA * gains.WN / period, "u_min": -most, "u_max": most}
 
 
 #: --model-error's quantities: what each changes in the model, and what its @NAME may name.
@@ -215,27 +176,29 @@ def model_parameters(robot: Robot, error) -> tuple[dict, dict]:
 
 
 def gain_notes(robot: Robot, period: float, start: list[float]) -> list[str]:
-    """Per joint whose starting gains are not WN's: what they are, and why."""
-    notes = []
-    for j, J in enumerate(_inertia(robot, start)):
-        gains, wn = pid_gains(robot, j, period, J)
-        kind = robot.kinds[j]
-        step, unit = STEP[kind], ("rad", "m")[kind]
-        name = robot.joint_names[j]
-        if wn == WN_MIN and (gains["Kp"] + gains["Ki"] + gains["Kd"]) * step > effort_voltage(robot, j):
-            notes.append(f"joint {name!r}: no starting gains keep a {step} {unit} step inside its effort limit "
-                         f"(even a {WN_MIN / 2 / math.pi:.2g} Hz loop needs more); tune them (cosim tune)")
-        elif wn < WN:
-            notes.append(f"joint {name!r}: a {wn / 2 / math.pi:.2g} Hz loop (not {WN / 2 / math.pi:.2g} Hz) keeps a "
-                         f"{step} {unit} step inside its effort limit")
+    """Per joint whose starting gains are not WN's: what they are, and why; and the joints'
+    loops together at the start pose (gains.coupled_poles), where a mode does not decay or is
+    damped less than ZETA_MIN: its pole, and the joints that move most in it."""
+    import numpy as np
+    designs = starting_gains(robot, period, start)
+    notes = [f"joint {name!r}: {d.note}" for name, d in zip(robot.joint_names, designs) if d.note]
+    poles, share = gains.coupled_poles(robot.drives, _inertia(robot, start), [d.gains for d in designs], period)
+    zeta = gains.damping(poles, period)
+    worst = int(np.argmin(np.where(np.abs(poles) >= 1, -1.0, zeta)))
+    if abs(poles[worst]) >= 1 or zeta[worst] < gains.ZETA_MIN:
+        joints = [robot.joint_names[j] for j in np.argsort(-share[:, worst])[:3] if share[j, worst] > 0.1]
+        how = "does not decay" if abs(poles[worst]) >= 1 else f"is damped {zeta[worst]:.2g} (under {gains.ZETA_MIN:g})"
+        hz = abs(np.angle(poles[worst])) / (2 * math.pi * period)
+        notes.append(f"joint{'s' * (len(joints) > 1)} {', '.join(map(repr, joints))}: the coupled loops have a mode at {hz:.2g} Hz "
+                     f"(z = {poles[worst]:.4g}) that {how} at the start pose: lower their gains (cosim tune)")
     return notes
 
 
-def _inertia(robot: Robot, start: list[float]) -> list[float]:
-    """The diagonal of the joint-space inertia at the start pose."""
+def _inertia(robot: Robot, start: list[float]):
+    """The joint-space inertia at the start pose (rotors included)."""
     import numpy as np
     T, offset = robot.coupling()
-    return [float(x) for x in np.diag(robot.joint_inertia(T @ np.asarray(start) + offset))]
+    return robot.joint_inertia(T @ np.asarray(start) + offset)
 
 
 def _fmt(x) -> str:
@@ -344,7 +307,8 @@ def _blocks(robot: Robot, controller: str, period: float, fmi: int, start: list[
             trajectory: str | None, model_error: str) -> list[str]:
     """The components' tables: the Plant, the Joints, the sensor, the Generator, the
     controller (and model), the PIDs, the actuator."""
-    inertia = _inertia(robot, start)
+    inertia = [float(x) for x in _inertia(robot, start).diagonal()]
+    designs = starting_gains(robot, period, start)
     initial = {f"InitialPos[{i}]": q for i, q in enumerate(start, start=1)}
     out = ["", "[components.plant]", f'fmu = "Plant_fmi{fmi}.fmu"', "parameters = " + _table(initial)]
     for i, (name, d) in enumerate(zip(robot.joint_names, robot.drives), start=1):
@@ -357,7 +321,7 @@ def _blocks(robot: Robot, controller: str, period: float, fmi: int, start: list[
             "", *_controller(robot, controller, fmi, model_error)]
     for i in range(1, robot.n + 1):
         out += ["", f"[components.pid{i}]", f'fmu = "PID_fmi{fmi}.fmu"',
-                "parameters = " + _table(controller_gains(robot, controller, i - 1, period, inertia[i - 1]))]
+                "parameters = " + _table(controller_gains(robot, controller, i - 1, period, designs[i - 1], inertia[i - 1]))]
     return out + ["", "[components.actuator]", f'fmu = "ActuatorDemux_fmi{fmi}.fmu"']
 
 
