@@ -260,26 +260,39 @@ def test_drives_are_checked_against_gravity_at_the_start_pose(tmp_path, capsys, 
 
 @pytest.mark.parametrize("mass, effort, message", [
     (2.0, 15, None),   # light: the 5 Hz gains answer a 0.02 rad step inside the limit
-    (20.0, 15, "a 1.8 Hz loop (not 5 Hz) keeps a 0.02 rad step inside its effort limit"),
-    (200.0, 15, "no starting gains keep a 0.02 rad step inside its effort limit"),
+    (20.0, 15, ("a 1.8 Hz loop, not 5 Hz: at 5 Hz a 0.02 rad step of error asks 96 V, above V_max 48 V and "
+                "90 N.m, above its effort limit 15 N.m")),
+    (200.0, 15, "no starting gains pass: even a 0.5 Hz loop's fail (a 0.02 rad step of error asks 67.3 V, "
+                "above V_max 48 V and 63.1 N.m, above its effort limit 15 N.m)"),
 ])
 def test_starting_gains_keep_a_step_inside_the_effort_limit(tmp_path, capsys, mass, effort, message):
-    """Eq. (6) answers a step e of the error with (Kp + Ki + Kd) e volts in its first sample; the
-    motor gives the effort limit at EffortLimit R / (G Kt) volts (by hand from the drive data)."""
+    """Eq. (6) answers a step e of the error with (Kp + Ki + Kd) e volts in its first sample, at
+    rest: G Kt v / R of motor torque (by hand from the drive data), which the slowed loop's gains
+    bring to the effort limit exactly; no sample of the loop's answer asks more (python-control's
+    response, tests/test_gains.py)."""
+    import control
+    from test_gains import PERIOD, eq6, motor
     path = _arm(tmp_path, mass, effort)
     out = tmp_path / "arm.toml"
     assert main(["system", "--robot", str(path), "-o", str(out)]) == 0
     err = capsys.readouterr().err
     gains = tomllib.loads(out.read_text())["components"]["pid1"]["parameters"]
     d = robot.load(path).drives[0]
-    volts = min(d["V_max"], effort * d["R"] / (d["GearRatio"] * d["Kt"]))
-    kick = (gains["Kp"] + gains["Ki"] + gains["Kd"]) * 0.02
+    kick = (gains["Kp"] + gains["Ki"] + gains["Kd"]) * 0.02 * d["GearRatio"] * d["Kt"] / d["R"]
+    J = robot.load(path).joint_inertia([0.0])[0, 0]
+    plant = control.c2d(motor(d, J), PERIOD, "zoh")
+    t = np.arange(0, 3.0, PERIOD)
+    _, u = control.forced_response(control.feedback(eq6(gains), plant[0, 0]), t, np.full_like(t, 0.02))
+    _, x = control.forced_response(plant, t, u)
+    torque = np.max(np.abs(d["GearRatio"] * d["Kt"] * (u - d["Kb"] * d["GearRatio"] * x[1]) / d["R"]))
     if message is None:
-        assert kick <= volts and "warning" not in err, err
+        assert kick <= effort and torque <= effort and "step of error" not in err, err
     else:
         assert f"joint 'shoulder': {message}" in err, err
         if "no starting gains" not in message:
-            assert kick == pytest.approx(volts, rel=1e-6)
+            assert kick == pytest.approx(effort, rel=1e-6) and torque <= effort * (1 + 1e-6)
+        else:
+            assert torque > effort
 
 
 def test_a_move_outside_the_limits_is_refused_at_load_and_at_the_console(two, capsys):

@@ -150,9 +150,10 @@ class Design:
 
 
 def failures(loops: dict, gains: dict, period: float, step: float, v_max: float, effort: float,
-             units: tuple[str, str]) -> list[str]:
+             units: tuple[str, str, str]) -> list[str]:
     """What gains fail of the checks (the docstring), one phrase each; loops: the joint on
-    each inertia it may see, by the inertia's name; effort: the torque limit (inf: none)."""
+    each inertia it may see, by the inertia's name; effort: the torque limit (inf: none); units:
+    the torque's, the inertia's and the position's."""
     out, peaks = [], []
     for what, loop in loops.items():
         at = f"on J = {what} = {loop.J:.3g} {units[1]} at the {period * 1e3:g} ms sample"
@@ -162,10 +163,10 @@ def failures(loops: dict, gains: dict, period: float, step: float, v_max: float,
             out.append(f"its loop has a {pm:.0f} deg phase margin (under {PM_MIN:g}) {at}")
         peaks.append(step_peaks(loop, gains, period, step))
     volts, torque = (max(p) for p in zip(*peaks))
-    if volts > v_max * (1 + 1e-9):
-        out.append(f"a {step:g} step of error asks {volts:.3g} V, above V_max {v_max:.3g} V")
-    if torque > effort * (1 + 1e-9):
-        out.append(f"a {step:g} step of error asks {torque:.3g} {units[0]}, above its effort limit {effort:.3g} {units[0]}")
+    above = ([f"{volts:.3g} V, above V_max {v_max:.3g} V"] if volts > v_max * (1 + 1e-9) else []) + (
+        [f"{torque:.3g} {units[0]}, above its effort limit {effort:.3g} {units[0]}"] if torque > effort * (1 + 1e-9) else [])
+    if above:
+        out.append(f"a {step:g} {units[2]} step of error asks " + " and ".join(above))
     return out
 
 
@@ -173,7 +174,7 @@ def design(drive: dict, kind: int, effort: float, inertias: tuple[float, float],
     """The starting gains of one joint: the fastest wn <= WN whose gains pass every check on the
     joint's inertias (1/(M^-1)_jj, M_jj), found by going down from WN in steps of 10 % and
     bisecting the last step; WN_MIN's with a note saying why where none passes."""
-    units = (("N.m", "kg.m2"), ("N", "kg"))[kind]
+    units = (("N.m", "kg.m2", "rad"), ("N", "kg", "m"))[kind]
     loops = {"1/(M^-1)_jj": JointLoop.of(drive, inertias[0]), "M_jj": JointLoop.of(drive, inertias[1])}
     limit = effort if effort > 0 else math.inf
 
