@@ -18,8 +18,11 @@ out), J qdd = (G Kt / R) v - (G^2 Kt Kb / R + Fv) qd, gives Kp = wn^2 / b, Kd_c 
 / b, Ki_c = Kp wn / 10, with b = G Kt / (R J) and a = (G^2 Kt Kb / R + Fv) / J, per sample as eq.
 (6) takes them (Ki = Ki_c T, Kd = Kd_c / T). A joint whose back-EMF and friction damp it more
 than that (a > 2 ZETA wn) gets no derivative and Kp = wn a / (2 ZETA b): s^2 + a s + b Kp then
-has its slow root near wn / (2 ZETA), above the integral's wn / 10 (with wn^2 / b the root
-would be wn^2 / a, below it on heavily damped joints, and the phase margin gone). They are kept where, on the third-order model sampled at T with zero-order hold:
+has its slow root near wn / (2 ZETA) (with wn^2 / b the root would be wn^2 / a, below the
+integral on heavily damped joints, and the phase margin gone). The integral acts at a tenth of
+the slowest root of s^2 + (a + b Kd_c) s + b Kp on either inertia (wn itself, on the nominal
+loop): the same gains on M_jj make a slower loop (b and a go as 1 / J), whose phase margin an
+integral at wn / 10 would take. They are kept where, on the third-order model sampled at T with zero-order hold:
 - the closed loop's poles lie inside the unit circle and its phase margin is PM_MIN or more, on
   J = 1/(M^-1)_jj and on J = M_jj alike (the same gains: the loop sees something in between);
 - the linear loop answers a STEP of position error (rad, or m) within V_max and with the
@@ -71,12 +74,20 @@ class JointLoop:
         return E[:3, :3], E[:3, 3]
 
 
-def continuous_gains(loop: JointLoop, wn: float, period: float) -> dict:
-    """The per-sample gains of a wn, ZETA closed loop on the second-order model (the docstring)."""
+def continuous_gains(loop: JointLoop, wn: float, period: float, held: JointLoop | None = None) -> dict:
+    """The per-sample gains of a wn, ZETA closed loop on the second-order model (the docstring);
+    the integral at a tenth of the slowest root the proportional and derivative gains give
+    s^2 + (a + b Kd_c) s + b Kp, on loop's inertia and on held's (M_jj: the same gains there
+    make a slower loop, which an integral at wn / 10 would take the phase margin from)."""
     b = loop.G * loop.Kt / (loop.R * loop.J)
     a = (loop.G ** 2 * loop.Kt * loop.Kb / loop.R + loop.Fv) / loop.J
     kp = wn ** 2 * max(1.0, a / (2 * ZETA * wn)) / b
-    return {"Kp": kp, "Ki": kp * wn / 10 * period, "Kd": max(0.0, 2 * ZETA * wn - a) / b / period}
+    kd = max(0.0, 2 * ZETA * wn - a) / b
+    slowest = wn
+    for other in (loop, held or loop):
+        scale = loop.J / other.J   # b and a go as 1 / J
+        slowest = min(slowest, *np.abs(np.roots([1.0, scale * (a + b * kd), scale * b * kp])))
+    return {"Kp": kp, "Ki": kp * slowest / 10 * period, "Kd": kd / period}
 
 
 def _pid(gains: dict):
@@ -179,11 +190,11 @@ def design(drive: dict, kind: int, effort: float, inertias: tuple[float, float],
     limit = effort if effort > 0 else math.inf
 
     def failed(wn):
-        return failures(loops, continuous_gains(loops["1/(M^-1)_jj"], wn, period), period, STEP[kind],
+        return failures(loops, continuous_gains(loops["1/(M^-1)_jj"], wn, period, loops["M_jj"]), period, STEP[kind],
                         drive["V_max"], limit, units)
 
     def result(wn, note=None):
-        g = continuous_gains(loops["1/(M^-1)_jj"], wn, period)
+        g = continuous_gains(loops["1/(M^-1)_jj"], wn, period, loops["M_jj"])
         return Design({**g, "u_min": -drive["V_max"], "u_max": drive["V_max"]}, wn, note)
     why = failed(WN)
     if not why:

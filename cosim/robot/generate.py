@@ -187,7 +187,7 @@ def gain_notes(robot: Robot, period: float, start: list[float]) -> list[str]:
     worst = int(np.argmin(np.where(np.abs(poles) >= 1, -1.0, zeta)))
     if abs(poles[worst]) >= 1 or zeta[worst] < gains.ZETA_MIN:
         joints = [robot.joint_names[j] for j in np.argsort(-share[:, worst])[:3] if share[j, worst] > 0.1]
-        how = "does not decay" if abs(poles[worst]) >= 1 else f"is damped {zeta[worst]:.2g} (under {gains.ZETA_MIN:g})"
+        how = "does not decay" if abs(poles[worst]) >= 1 else f"is damped {zeta[worst]:.3g} (under {gains.ZETA_MIN:g})"
         hz = abs(np.angle(poles[worst])) / (2 * math.pi * period)
         notes.append(f"joint{'s' * (len(joints) > 1)} {', '.join(map(repr, joints))}: the coupled loops have a mode at {hz:.2g} Hz "
                      f"(z = {poles[worst]:.4g}) that {how} at the start pose: lower their gains (cosim tune)")
