@@ -210,7 +210,9 @@ def design(drive: dict, kind: int, effort: float, inertias: tuple[float, float],
     for _ in range(30):  # lo passes, hi fails
         mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if not failed(mid) else (lo, mid)
-    return result(lo, f"a {lo / 2 / math.pi:.2g} Hz loop, not {WN / 2 / math.pi:.2g} Hz: at "
+    hz = next((t for t in (f"{lo / 2 / math.pi:.{k}g}" for k in (2, 3, 4)) if t != f"{WN / 2 / math.pi:.2g}"),
+              f"{lo / 2 / math.pi:.6g}")   # never "a 5 Hz loop, not 5 Hz"
+    return result(lo, f"a {hz} Hz loop, not {WN / 2 / math.pi:.2g} Hz: at "
                       f"{WN / 2 / math.pi:.2g} Hz {'; '.join(why)}")
 
 
