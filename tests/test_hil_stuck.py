@@ -49,9 +49,11 @@ def breakaway(res, j: int, since: float) -> float | None:
 
 
 #: (joint, the instant its encoder sticks) over Table 2: at rest before a move (3 s, 16 s, 37 s),
-#: at a move's slow start (6 s), in the middle of moves (10, 20, 30, 40 s), near a move's end
-#: (14 s) and in the fast move 5 (48 s)
-STUCK = [(j, t) for j in (1, 2) for t in (3.0, 6.0, 10.0, 14.0, 16.0, 20.0, 30.0, 37.0, 40.0, 48.0)]
+#: at a move's slow start (6 s), in the middle of a move (10 s), near a move's end (14 s) and in
+#: the fast move 5 (48 s). The tilt's five took 0.31 to 0.61 s before the check knew gravity at
+#: the pose; the pan's and the tilt's others (20, 30 and 40 s too) passed then and pass now: left
+#: out, each case runs Table 2 up to its instant.
+STUCK = [(1, 3.0), (1, 6.0), (1, 48.0)] + [(2, t) for t in (3.0, 6.0, 10.0, 14.0, 16.0, 37.0)]
 
 
 @pytest.fixture(scope="module")
