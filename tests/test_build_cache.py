@@ -4,6 +4,7 @@ compile gives; any change of an input compiles again."""
 from __future__ import annotations
 
 import os
+import shutil
 import time
 import zipfile
 
@@ -53,7 +54,13 @@ def test_any_change_of_an_input_compiles_again(compiled, tmp_path, monkeypatch):
     build._toolchain_identity.cache_clear()
     build.build([build.Request("PID", 1)], tmp_path / "e", (2,))
     build._toolchain_identity.cache_clear()
-    assert compiled == [["PID_fmi2"]] * 3 + [["PID_fmi3"], ["PID_fmi2"]]
+    components = tmp_path / "components"
+    shutil.copytree(build.components_dir(), components)
+    with open(components / "pid.c", "a") as f:
+        f.write("/* an edit of the block's source */\n")
+    monkeypatch.setattr(build, "components_dir", lambda: components)
+    build.build([build.Request("PID", 1)], tmp_path / "f", (2,))
+    assert compiled == [["PID_fmi2"]] * 3 + [["PID_fmi3"], ["PID_fmi2"], ["PID_fmi2"]]
 
 
 def test_platforms_native_builds_this_machine_s_binary_alone(compiled, tmp_path, capsys):

@@ -14,6 +14,7 @@ import pytest
 
 from cosim.cli import main
 from cosim.robot import gains, urdf as robot
+from cosim.robot.analyze import JointModel
 
 PERIOD = 0.01
 #: arm7's joint 1 drive (examples/arm7/arm7.motors.toml), a heavily damped one, a prismatic one
@@ -47,7 +48,7 @@ def position_loop(d: dict, J: float, g: dict):
 def test_a_joint_loop_against_python_control(d, J, hz):
     """The closed loop's poles and the phase margin gains.py computes, against python-control's
     on the same linearised joint, motor and discrete PID."""
-    loop = gains.JointLoop.of(d, J)
+    loop = JointModel.of(d, J)
     g = gains.continuous_gains(loop, 2 * math.pi * hz, PERIOD)
     L = position_loop(d, J, g)
     reference = control.poles(control.feedback(L, 1))
@@ -65,7 +66,7 @@ def test_a_steps_voltage_and_torque_against_python_control(d):
     """The largest voltage and motor torque G Kt (v - Kb G qd) / R of the loop's answer to a
     0.02 rad step of error, against python-control's response of the closed loop."""
     J, step = 0.3, 0.02
-    loop = gains.JointLoop.of(d, J)
+    loop = JointModel.of(d, J)
     g = gains.continuous_gains(loop, 2 * math.pi * 5, PERIOD)
     plant = control.c2d(motor(d, J), PERIOD, "zoh")
     C = eq6(g)

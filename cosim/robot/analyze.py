@@ -47,6 +47,19 @@ class JointModel:
     Fv: float
     tau_g: float = 0.0  # the static gravity torque at q0, g_j(q0) (N m)
 
+    @classmethod
+    def of(cls, drive: dict, J: float) -> "JointModel":
+        """The joint of inertia J (kg m2, or kg) behind drive (GearRatio, R, L, Kt, Kb, Fv), no
+        gravity stiffness."""
+        return cls(J, 0.0, abs(drive["GearRatio"]), drive["R"], drive["L"], drive["Kt"], drive["Kb"], drive["Fv"])
+
+    def sampled(self, period: float):
+        """(Ad, Bd): the state (q, qd, i) from one sample to the next under a held voltage."""
+        from scipy.linalg import expm
+        E = expm(np.block([[np.array(self._A(), dtype=float), np.array([[0.0], [0.0], [1.0 / self.L]])],
+                           [np.zeros((1, 4))]]) * period)
+        return E[:3, :3], E[:3, 3]
+
     def _A(self):
         return [[0, 1, 0], [-self.Kg / self.J, -self.Fv / self.J, self.G * self.Kt / self.J],
                 [0, -self.Kb * self.G / self.L, -self.R / self.L]]

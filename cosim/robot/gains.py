@@ -40,6 +40,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .analyze import JointModel
+
 WN = 2 * math.pi * 5.0       # rad/s: a 5 Hz closed loop
 WN_MIN = 2 * math.pi * 0.5   # the slowest loop the search goes down to
 ZETA = 0.8
@@ -50,31 +52,7 @@ ZETA_MIN = 0.1
 STEP = {0: 0.02, 1: 0.002}
 
 
-@dataclass
-class JointLoop:
-    """One joint's linearised motor and load: inertia J (kg m2, or kg), and its drive."""
-    J: float
-    G: float
-    R: float
-    L: float
-    Kt: float
-    Kb: float
-    Fv: float
-
-    @classmethod
-    def of(cls, drive: dict, J: float) -> "JointLoop":
-        return cls(J, abs(drive["GearRatio"]), drive["R"], drive["L"], drive["Kt"], drive["Kb"], drive["Fv"])
-
-    def sampled(self, period: float):
-        """(Ad, Bd): the state (q, qd, i) from one sample to the next under a held voltage."""
-        from scipy.linalg import expm
-        A = np.array([[0.0, 1.0, 0.0], [0.0, -self.Fv / self.J, self.G * self.Kt / self.J],
-                      [0.0, -self.Kb * self.G / self.L, -self.R / self.L]])
-        E = expm(np.block([[A, np.array([[0.0], [0.0], [1.0 / self.L]])], [np.zeros((1, 4))]]) * period)
-        return E[:3, :3], E[:3, 3]
-
-
-def continuous_gains(loop: JointLoop, wn: float, period: float, held: JointLoop | None = None) -> dict:
+def continuous_gains(loop: JointModel, wn: float, period: float, held: JointModel | None = None) -> dict:
     """The per-sample gains of a wn, ZETA closed loop on the second-order model (the docstring);
     the integral at a tenth of the slowest root the proportional and derivative gains give
     s^2 + (a + b Kd_c) s + b Kp, on loop's inertia and on held's (M_jj: the same gains there
@@ -96,7 +74,7 @@ def _pid(gains: dict):
     return np.array([kp + ki + kd, -(kp + 2 * kd), kd]), np.array([1.0, -1.0, 0.0])
 
 
-def _plant(loop: JointLoop, period: float):
+def _plant(loop: JointModel, period: float):
     """The sampled plant from the voltage to the position as numerator and denominator in z:
     det(zI - Ad + Bd C) = det(zI - Ad) (1 + C (zI - Ad)^-1 Bd) gives the numerator."""
     Ad, Bd = loop.sampled(period)
@@ -105,14 +83,14 @@ def _plant(loop: JointLoop, period: float):
     return num[1:], den   # the leading coefficients cancel
 
 
-def closed_loop_poles(loop: JointLoop, gains: dict, period: float) -> np.ndarray:
+def closed_loop_poles(loop: JointModel, gains: dict, period: float) -> np.ndarray:
     """The poles (z) of the joint's loop closed with the PID."""
     num, den = _plant(loop, period)
     cn, cd = _pid(gains)
     return np.roots(np.polyadd(np.polymul(den, cd), np.polymul(num, cn)))
 
 
-def phase_margin(loop: JointLoop, gains: dict, period: float) -> float:
+def phase_margin(loop: JointModel, gains: dict, period: float) -> float:
     """The least phase margin (degrees) over the open loop's gain crossovers (inf without one):
     180 degrees less the angle between L(e^jwT) and -1 there."""
     num, den = _plant(loop, period)
@@ -133,7 +111,7 @@ def phase_margin(loop: JointLoop, gains: dict, period: float) -> float:
     return float(min(margins))
 
 
-def step_peaks(loop: JointLoop, gains: dict, period: float, step: float) -> tuple[float, float]:
+def step_peaks(loop: JointModel, gains: dict, period: float, step: float) -> tuple[float, float]:
     """(the largest |voltage|, the largest |motor torque|) of the linear loop's answer to a step
     of position error, sample by sample, the PID starting empty as the co-simulation does;
     the torque is G Kt (v - Kb G qd) / R, the current the held voltage drives once L/R is past."""
@@ -186,7 +164,7 @@ def design(drive: dict, kind: int, effort: float, inertias: tuple[float, float],
     joint's inertias (1/(M^-1)_jj, M_jj), found by going down from WN in steps of 10 % and
     bisecting the last step; WN_MIN's with a note saying why where none passes."""
     units = (("N.m", "kg.m2", "rad"), ("N", "kg", "m"))[kind]
-    loops = {"1/(M^-1)_jj": JointLoop.of(drive, inertias[0]), "M_jj": JointLoop.of(drive, inertias[1])}
+    loops = {"1/(M^-1)_jj": JointModel.of(drive, inertias[0]), "M_jj": JointModel.of(drive, inertias[1])}
     limit = effort if effort > 0 else math.inf
 
     def failed(wn):
