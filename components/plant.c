@@ -46,7 +46,12 @@ typedef struct {
     Cx sigma_real, sigma_complex, lu_real[NJ * NJ], lu_complex[NJ * NJ];
     int piv_real[NJ], piv_complex[NJ];
     double factor_dt;
+    double contact_dt; /* the next substep's length in a stop (contact_substep) */
     unsigned switches; /* enable/brake pattern the Jacobian was made with */
+    /* per joint the branch of its stops' torque: in co-simulation whether the spring-damper
+     * pushes, from a substep's start and held over it (stop_branches); else STOP_LAW */
+    int stop_on[NJ];
+    int jacobian_stop_on[NJ]; /* the branches the Jacobian was made with */
     double accelerations, jacobians, factorizations, iterations; /* the solver's work, counted */
 } Plant;
 
@@ -86,11 +91,38 @@ static double end_stop(const Block *b, int j, double q, double qd) {
     return 0.0;
 }
 
-/* Joint j's torque: the motor's, friction, the end stops. */
-static double joint_torque(const Block *b, int j, double q, double qd, double cur) {
+enum { STOP_LAW = -1 }; /* a branch: end_stop's law, where no substep holds a branch */
+
+/* Whether joint j has stops that can push */
+static int stops_matter(const Block *b, int j) {
+    return b->b[V_HasStops + j] && (b->r[V_StopStiffness + j] > 0 || b->r[V_StopDamping + j] > 0);
+}
+
+/* The spring-damper of the stop nearer to q (unclamped: it may pull), its edge in *edge and
+ * the sign of the way into it in *sign (+1: PosMax). */
+static double stop_push(const Block *b, int j, double q, double qd, double *edge, double *sign) {
+    const double hi = b->r[V_PosMax + j], lo = b->r[V_PosMin + j];
+    *sign = q > 0.5 * (hi + lo) ? 1.0 : -1.0;
+    *edge = *sign > 0 ? hi : lo;
+    return -b->r[V_StopStiffness + j] * (q - *edge) - b->r[V_StopDamping + j] * qd;
+}
+
+/* How far joint j is into pushing by its stop, in radians: > 0 where end_stop's law pushes
+ * (inside the stop, the spring-damper pushing out), < 0 where it gives 0; continuous, so that
+ * its sign changes are the stops' events: the entry (the depth crosses 0) and the damper's
+ * clamp (the push crosses 0). The depth, or the push over the stiffness if that is less. */
+static double stop_engagement(const Block *b, int j, double q, double qd) {
+    double edge, sign;
+    const double push = stop_push(b, j, q, qd, &edge, &sign), out = -sign * push, k = b->r[V_StopStiffness + j];
+    return fmin(sign * (q - edge), k > 0 ? out / k : out);
+}
+
+/* Joint j's torque: the motor's, friction, the end stops by their branch. */
+static double joint_torque(const Block *b, int j, double q, double qd, double cur, int branch) {
     const double *r = b->r;
-    return motor_torque(b, j, cur) - r[V_Fv + j] * qd - r[V_Fc + j] * tanh(qd / r[V_FrictionVelocity]) +
-           end_stop(b, j, q, qd);
+    double edge, sign;
+    const double stop = branch == STOP_LAW ? end_stop(b, j, q, qd) : branch ? stop_push(b, j, q, qd, &edge, &sign) : 0.0;
+    return motor_torque(b, j, cur) - r[V_Fv + j] * qd - r[V_Fc + j] * tanh(qd / r[V_FrictionVelocity]) + stop;
 }
 
 /* The accelerations under the joint torques: ABA, or the reduced dynamics with mimic or
@@ -117,7 +149,7 @@ static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
         dx[2 * NJ + j] = b->b[V_enable + j]
                              ? (v - r[V_R + j] * cur[j] - r[V_Kb + j] * G * qd[j]) / r[V_L + j]
                              : 0.0;
-        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j]);
+        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j], p->stop_on[j]);
         dx[j] = p->locked[j] ? 0.0 : qd[j];
     }
     accelerations(p, q, qd, tau, dx + NJ);
@@ -188,6 +220,8 @@ BlockStatus block_init(Block *b) {
     }
     b->state = p;
     radau_transformation(p);
+    for (int j = 0; j < NJ; j++) p->stop_on[j] = STOP_LAW;
+    p->contact_dt = r[V_max_substep] / 20; /* a first guess: the estimate sets the rest */
     for (int j = 0; j < NJ; j++) {
         b->r[V_q + j] = b->r[V_q_sampled + j] = r[V_InitialPos + j];
         b->r[V_qd + j] = 0.0;
@@ -247,6 +281,7 @@ static const double RA[3][3] = {
 #define MAX_NEWTON 20
 #define FINE 20 /* substeps per substep where a joint reverses */
 #define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
+#define CONTACT_TOL 1e-8 /* the local error of a substep in a stop, relative to 1 + |x| */
 #define MAX_SUBSTEPS 100000 /* per communication step: about a second of CPU */
 
 /* Complex numbers as pairs (Cx): C99's complex type is optional (MSVC has none). */
@@ -310,17 +345,16 @@ static void lu_solve(const Cx *a, const int *piv, int m, Cx *x) {
 
 /* The slopes of joint j's torque by its position, velocity and current: friction, stop and
  * motor are per joint, so these are exact where finite differences would straddle a kink. */
-static void torque_slopes(const Block *b, int j, double q, double qd, double cur, double *dq,
+static void torque_slopes(const Block *b, int j, double q, double qd, double cur, int branch, double *dq,
                           double *dqd, double *di) {
     const double *r = b->r, vc = r[V_FrictionVelocity], th = tanh(qd / vc);
     const double motor = r[V_GearRatio + j] * r[V_Kt + j] * cur, limit = r[V_EffortLimit + j];
     *di = limit > 0 && fabs(motor) > limit ? 0.0 : r[V_GearRatio + j] * r[V_Kt + j];
     *dqd = -r[V_Fv + j] - r[V_Fc + j] * (1 - th * th) / vc;
     *dq = 0.0;
-    if (!b->b[V_HasStops + j]) return;
-    const double k = r[V_StopStiffness + j], d = r[V_StopDamping + j];
-    const double hi = r[V_PosMax + j], lo = r[V_PosMin + j];
-    if ((q > hi && -k * (q - hi) - d * qd < 0) || (q < lo && -k * (q - lo) - d * qd > 0)) {
+    if (branch == STOP_LAW ? !(b->b[V_HasStops + j] && stop_engagement(b, j, q, qd) > 0) : !branch) return;
+    {
+        const double k = r[V_StopStiffness + j], d = r[V_StopDamping + j];
         *dq = -k;
         *dqd -= d;
     }
@@ -355,8 +389,8 @@ static int jacobian(Block *b, Plant *p, const double *x) {
     p->jacobians++;
     p->jacobian_ok = 0;
     for (int j = 0; j < NJ; j++) {
-        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j]);
-        torque_slopes(b, j, q[j], qd[j], cur[j], &dq[j], &dqd[j], &di[j]);
+        tau[j] = joint_torque(b, j, q[j], qd[j], cur[j], p->stop_on[j]);
+        torque_slopes(b, j, q[j], qd[j], cur[j], p->stop_on[j], &dq[j], &dqd[j], &di[j]);
         const int on = b->b[V_enable + j] != 0;
         p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
@@ -387,6 +421,7 @@ static int jacobian(Block *b, Plant *p, const double *x) {
         }
     p->jacobian_ok = 1;
     p->factor_dt = 0;
+    memcpy(p->jacobian_stop_on, p->stop_on, sizeof p->stop_on);
     return 1;
 }
 
@@ -532,12 +567,24 @@ static double newton_iteration(Block *b, Plant *p, const double *x, double dt, d
     return norm;
 }
 
+/* The stops' branches of a substep from x, held over it: whether each joint's spring-damper
+ * pushes there. A stop's torque switched on (or clamped) within a substep would meet a
+ * Jacobian of its start that knows nothing of it: on a long chain the damper brakes a joint's
+ * effective inertia at 1e6 /s, and Newton diverged at every substep length. With the branch
+ * held the right-hand side is smooth; where it changes is located as an event (through_stops). */
+static void stop_branches(const Block *b, Plant *p, const double *x) {
+    for (int j = 0; j < NJ; j++) p->stop_on[j] = stops_matter(b, j) && stop_engagement(b, j, x[j], x[NJ + j]) > 0;
+}
+
 /* One substep x -> out of length dt: the collocation equations Z_i = dt sum_j a_ij f(x + Z_j)
  * by simplified Newton. The Jacobian and the factorizations are kept across substeps and
  * steps, the Jacobian recomputed when a switch changed or the iteration converges slowly,
  * the factorizations when it or the substep changed. */
-static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out) {
+static double local_error(Block *b, Plant *p, const double *x, double dt, const double *Z);
+
+static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
     double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
+    if (memcmp(p->stop_on, p->jacobian_stop_on, sizeof p->stop_on) != 0) p->jacobian_ok = 0;
     if ((!p->jacobian_ok && !jacobian(b, p, x)) || (p->factor_dt != dt && !factorize(p, dt))) {
         b->log(b, BLOCK_ERROR, "Plant: the Newton matrix is singular");
         return BLOCK_ERROR;
@@ -549,6 +596,7 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         if (!isfinite(norm)) break;
         if (norm <= 1.0) {
             for (int k = 0; k < NX; k++) out[k] = x[k] + Z[2 * NX + k]; /* stiffly accurate */
+            if (error) *error = local_error(b, p, x, dt, Z);
             return BLOCK_OK;
         }
         if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes */
@@ -562,9 +610,38 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
     return BLOCK_ERROR;
 }
 
+/* The RMS over the state of e / (CONTACT_TOL (1 + |x|)), e the local error of the substep
+ * x -> x + Z_3 (length dt) by Radau IIA's embedded estimate of order 3 (Hairer & Wanner,
+ * Solving ODEs II, IV.8, (8.19)-(8.20)): e = (gamma / dt I - J)^-1 (f(x) + sum_i d_i Z_i / dt),
+ * d = (-(13 + 7 sqrt 6), -13 + 7 sqrt 6, -1) / 3, the weights that leave e = O(dt^4); where it
+ * is large, once more through f at x + e (their remedy, for stiff components). */
+static double local_error(Block *b, Plant *p, const double *x, double dt, const double *Z) {
+    static const double d[3] = {-(13 + 7 * S6) / 3, (-13 + 7 * S6) / 3, -1.0 / 3};
+    double f[NX], F2[NX], xt[NX], error = 0;
+    Cx e[NX];
+    derivatives(b, p, x, f);
+    for (int pass = 0; pass < 2; pass++) {
+        for (int k = 0; k < NX; k++) {
+            if (!pass) F2[k] = (d[0] * Z[k] + d[1] * Z[NX + k] + d[2] * Z[2 * NX + k]) / dt;
+            e[k] = cx(f[k] + F2[k], 0);
+        }
+        solve_stage(p, p->sigma_real, p->lu_real, p->piv_real, e);
+        error = 0;
+        for (int k = 0; k < NX; k++) {
+            const double r = e[k].re / (CONTACT_TOL * (1.0 + fabs(x[k])));
+            error += r * r;
+        }
+        error = sqrt(error / NX);
+        if (!(error > 1.0) || pass) break;
+        for (int k = 0; k < NX; k++) xt[k] = x[k] + e[k].re;
+        derivatives(b, p, xt, f);
+    }
+    return error;
+}
+
 /* x -> y over dt by radau, halving the substep where Newton does not converge */
 static BlockStatus advance(Block *b, Plant *p, const double *x, double dt, double *y, int depth) {
-    if (radau(b, p, x, dt, y) == BLOCK_OK) return BLOCK_OK;
+    if (radau(b, p, x, dt, y, NULL) == BLOCK_OK) return BLOCK_OK;
     double mid[NX];
     if (depth >= 10 || advance(b, p, x, dt / 2, mid, depth + 1) != BLOCK_OK ||
         advance(b, p, mid, dt / 2, y, depth + 1) != BLOCK_OK) {
@@ -587,144 +664,153 @@ static int near_reversal(const Block *b, const double *x, const double *y) {
     return 0;
 }
 
-#define MAX_CONTACTS 16 /* stop entries located per substep */
-#define EDGE 1e-12      /* how close before a stop its entry is located, relative */
+#define MAX_EVENTS 32 /* stop events located per substep */
 
-/* The cubic through g(0) = g0, g(1) = g1 with slopes d0, d1, at s */
-static double hermite(double g0, double d0, double g1, double d1, double s) {
+/* The cubic through g(0) = g0, g(1) = g1 with slopes d0, d1, at s; its slope in *slope */
+static double hermite(double g0, double d0, double g1, double d1, double s, double *slope) {
     const double s2 = s * s, s3 = s2 * s;
+    *slope = (6 * s2 - 6 * s) * g0 + (3 * s2 - 4 * s + 1) * d0 + (6 * s - 6 * s2) * g1 + (3 * s2 - 2 * s) * d1;
     return (2 * s3 - 3 * s2 + 1) * g0 + (s3 - 2 * s2 + s) * d0 + (-2 * s3 + 3 * s2) * g1 + (s3 - s2) * d1;
 }
 
-/* The earliest fraction s in (0, 1] of the substep x -> y (length dt) where a joint enters a
- * stop, from the cubic through both ends' positions and velocities; 2 if none enters. The
- * joint and the position just before its stop (the target of the location) in *joint, *edge. */
-static double stop_entry(const Block *b, const double *x, const double *y, double dt, int *joint,
-                         double *edge) {
+/* The earliest fraction s in (0, 1] of the substep x -> y (length dt, the stops' branches held)
+ * where a joint's engagement changes sign against its branch (sampled on the cubic through
+ * both ends' positions and velocities, so that a contact that begins and ends within the
+ * substep is seen too; the end exact); 2 if none. The joint in *joint. */
+static double stop_event(const Block *b, const Plant *p, const double *x, const double *y, double dt,
+                         int *joint) {
     double first = 2.0;
     for (int j = 0; j < NJ; j++) {
-        if (!b->b[V_HasStops + j]) continue;
-        const double hi = b->r[V_PosMax + j], lo = b->r[V_PosMin + j];
-        const double v0 = dt * x[NJ + j], v1 = dt * y[NJ + j];
-        for (int side = 0; side < 2; side++) { /* up into PosMax, down into PosMin */
-            const double e = side ? lo : hi, sign = side ? -1.0 : 1.0;
-            const double q0 = sign * (x[j] - e), q1 = sign * (y[j] - e);
-            if (q0 > -2 * EDGE * (1.0 + fabs(e))) continue; /* inside, or at the entry just located */
-            /* Hermite's cubic g(s) of q - e: the first sample inside, then bisection; a contact
-             * that begins and ends within the substep is found too */
-            double a = 0.0, c = 2.0;
-            for (int k = 1; k <= 16 && c > 1; k++)
-                if (hermite(q0, sign * v0, q1, sign * v1, k / 16.0) > 0) c = k / 16.0;
-            if (c > 1 || c >= first) continue;
-            a = c - 1 / 16.0;
-            for (int k = 0; k < 50; k++) {
-                const double s = (a + c) / 2;
-                if (hermite(q0, sign * v0, q1, sign * v1, s) > 0) c = s; else a = s;
+        if (!stops_matter(b, j)) continue;
+        for (int k = 1; k <= 16 && k / 16.0 < first; k++) {
+            double slope;
+            const double q = k == 16 ? y[j] : hermite(x[j], dt * x[NJ + j], y[j], dt * y[NJ + j], k / 16.0, &slope);
+            const double qd = k == 16 ? y[NJ + j] : slope / dt;
+            if ((stop_engagement(b, j, q, qd) > 0) != p->stop_on[j]) {
+                first = k / 16.0;
+                *joint = j;
             }
-            first = c;
-            *joint = j;
-            /* just before the entry: a substep that ended inside would bend its collocation
-             * polynomial by the damper's force at its end, on a stretch that had none */
-            *edge = e - sign * EDGE * (1.0 + fabs(e));
         }
     }
     return first;
 }
 
-/* Whether a joint is inside one of its stops at x */
-static int in_stop(const Block *b, const double *x) {
-    for (int j = 0; j < NJ; j++)
-        if (b->b[V_HasStops + j] && (x[j] > b->r[V_PosMax + j] || x[j] < b->r[V_PosMin + j])) return 1;
-    return 0;
-}
-
-/* The spring-damper torque of the stop joint j is in at x, before end_stop's clamp: of the
- * sign that pushes out of the stop, else clamped to 0 (the damper never pulls). */
-static double stop_push(const Block *b, int j, const double *x) {
-    const double e = x[j] > b->r[V_PosMax + j] ? b->r[V_PosMax + j] : b->r[V_PosMin + j];
-    return -b->r[V_StopStiffness + j] * (x[j] - e) - b->r[V_StopDamping + j] * x[NJ + j];
-}
-
-/* The joint whose damper's clamp switches (the torque's kink) between x and y inside a stop,
- * -1 if none. */
-static int clamp_switch(const Block *b, const double *x, const double *y) {
-    for (int j = 0; j < NJ; j++) {
-        if (!b->b[V_HasStops + j]) continue;
-        const double hi = b->r[V_PosMax + j], lo = b->r[V_PosMin + j];
-        const int above = x[j] > hi && y[j] > hi, below = x[j] < lo && y[j] < lo;
-        if ((above || below) && (stop_push(b, j, x) > 0) != (stop_push(b, j, y) > 0)) return j;
-    }
-    return -1;
-}
-
-/* x -> y over dt in FINE substeps, each ending where a damper's clamp switches (found by the
- * Illinois method on the push): the contact's spring is stiff, the clamp a kink. */
-static BlockStatus finely(Block *b, Plant *p, const double *x, double dt, double *y) {
-    double from[NX], at[NX];
-    memcpy(from, x, sizeof from);
-    for (int k = 0; k < FINE; k++) {
-        if (advance(b, p, from, dt / FINE, y, 0) != BLOCK_OK) return BLOCK_ERROR;
-        const int j = clamp_switch(b, from, y);
-        if (j >= 0) {
-            double t0 = 0, t1 = dt / FINE, g0 = stop_push(b, j, from), g1 = stop_push(b, j, y);
-            for (int it = 0; it < 40 && t1 - t0 > 1e-12 * dt; it++) {
-                double t = t1 - g1 * (t1 - t0) / (g1 - g0);
-                if (!(t > t0 && t < t1)) t = (t0 + t1) / 2;
-                if (advance(b, p, from, t, at, 0) != BLOCK_OK) return BLOCK_ERROR;
-                const double g = stop_push(b, j, at);
-                if ((g > 0) == (g1 > 0)) t1 = t, g1 = g, g0 /= 2; else t0 = t, g0 = g, g1 /= 2;
-            }
-            if (t0 > 0) { /* the switch, then the rest of this fine substep */
-                if (advance(b, p, from, t0, at, 0) != BLOCK_OK ||
-                    advance(b, p, at, dt / FINE - t0, y, 0) != BLOCK_OK)
-                    return BLOCK_ERROR;
-            }
+/* The instant t in (0, left] after from where joint j's engagement changes sign (the event the
+ * cubic saw near s left): the Illinois method on the engagement along the substeps from `from`,
+ * the bracket's end past the event returned, the state there in at (so the next substep's
+ * branch is the new one). -1 if no change is found, -2 if a substep did not converge. */
+static double event_time(Block *b, Plant *p, const double *from, const double *y, double left, int j,
+                         double s, double *at) {
+    const int branch = p->stop_on[j];
+    double t0 = 0.0, g0 = stop_engagement(b, j, from[j], from[NJ + j]), t1 = left, trial[NX];
+    memcpy(at, y, sizeof trial);
+    if (s < 1.0) { /* the cubic's sample, if the substeps agree */
+        if (advance(b, p, from, s * left, trial, 0) != BLOCK_OK) return -2;
+        if ((stop_engagement(b, j, trial[j], trial[NJ + j]) > 0) != branch) {
+            t1 = s * left;
+            memcpy(at, trial, sizeof trial);
         }
-        memcpy(from, y, sizeof from);
     }
-    return BLOCK_OK;
+    double g1 = stop_engagement(b, j, at[j], at[NJ + j]);
+    if ((g1 > 0) == branch) return -1;
+    for (int k = 0; k < 100 && t1 - t0 > 1e-12 * left; k++) {
+        double t = t1 - g1 * (t1 - t0) / (g1 - g0);
+        if (!(t > t0 && t < t1)) t = 0.5 * (t0 + t1);
+        if (advance(b, p, from, t, trial, 0) != BLOCK_OK) return -2;
+        const double g = stop_engagement(b, j, trial[j], trial[NJ + j]);
+        if ((g > 0) != branch) { /* past the event: the new end */
+            t1 = t, g1 = g, g0 *= 0.5;
+            memcpy(at, trial, sizeof trial);
+        } else {
+            t0 = t, g0 = g, g1 *= 0.5;
+        }
+    }
+    return t1;
 }
 
-/* The instant in (0, left] after from where joint j reaches edge (the entry the cubic saw
- * near t): Newton on q_j(t) = edge, safeguarded by bisection of the bracket it keeps; the
- * state there in at. -1 if not found, -2 if a substep did not converge. */
-static double onset(Block *b, Plant *p, const double *from, double left, int j, double edge,
-                    double t, double *at) {
-    const double sign = edge > from[j] ? 1.0 : -1.0; /* toward the stop */
-    double before = 0.0, after = left;
-    for (int k = 0; k < 60; k++) {
-        if (advance(b, p, from, t, at, 0) != BLOCK_OK) return -2;
-        const double g = sign * (at[j] - edge), v = sign * at[NJ + j];
-        if (fabs(g) <= 0.1 * EDGE * (1.0 + fabs(edge))) return t;
-        if (g > 0) after = t; else before = t;
-        const double next = t - g / v;
-        t = next > before && next < after ? next : (before + after) / 2;
+static int in_contact(const Block *b, const double *x);
+
+/* x -> y in a stop: a substep of at most left whose local error is within CONTACT_TOL (its
+ * length in *h), the next one's length from this one's error. A contact's damper brakes the
+ * joint's effective inertia (1 / (M^-1)_jj, on a long chain far below the M_jj it is sized
+ * on) at rates up to 1e6 /s: L-stable Radau IIA stays stable on any substep, but is accurate
+ * only on substeps that resolve the transient, which only the estimate knows. */
+static BlockStatus contact_substep(Block *b, Plant *p, const double *x, double left, double *y, double *h) {
+    double t = fmin(left, p->contact_dt), error = 0;
+    for (int k = 0; k < 200 && t > 1e-15 * left; k++) {
+        const BlockStatus s = radau(b, p, x, t, y, &error);
+        const double grow = s != BLOCK_OK ? 0.25 : error > 0 ? fmin(4.0, fmax(0.2, 0.9 * pow(error, -0.25))) : 4.0;
+        if (s == BLOCK_OK && error <= 1.0) {
+            *h = t;
+            p->contact_dt = fmax(t * grow, 1e-12);
+            return BLOCK_OK;
+        }
+        t *= fmin(grow, 0.9);
     }
-    return -1;
+    b->log(b, BLOCK_ERROR, "Plant: the solver did not converge");
+    return BLOCK_ERROR;
 }
 
-/* x -> y over dt with each stop entry an event: the substep ends where the joint enters and
- * restarts there, so no substep integrates across the damper's switching on; inside a stop,
- * substeps of a twentieth (its spring is stiff, its damper's clamp a kink). */
+/* x -> y over dt with each stop event (an entry, the damper's clamp) located: a substep
+ * holds the stops' branches of its start (stop_branches), so it integrates a smooth right-hand
+ * side, and ends where a branch changes, the next one starting there with the new branch. */
 static BlockStatus through_stops(Block *b, Plant *p, const double *x, double dt, double *y) {
-    double from[NX], at[NX], left = dt, edge = 0.0;
-    int j = 0;
+    double from[NX], at[NX], left = dt;
+    int j = 0, events = 0;
     memcpy(from, x, sizeof from);
-    for (int contact = 0;; contact++) {
-        if (advance(b, p, from, left, y, 0) != BLOCK_OK) return BLOCK_ERROR;
-        const double s = stop_entry(b, from, y, left, &j, &edge);
-        if (s > 1.0 || contact >= MAX_CONTACTS)
-            return in_stop(b, from) || in_stop(b, y) ? finely(b, p, from, left, y) : BLOCK_OK;
-        const double t = onset(b, p, from, left, j, edge, s * left, at);
-        if (t == -2) return BLOCK_ERROR;
-        if (!(t > 0)) return BLOCK_OK; /* not found: y, across it */
-        memcpy(from, at, sizeof from);
+    for (;;) {
+        stop_branches(b, p, from);
+        double h = left;
+        if (in_contact(b, from) ? contact_substep(b, p, from, left, y, &h) != BLOCK_OK
+                                : advance(b, p, from, h, y, 0) != BLOCK_OK)
+            return BLOCK_ERROR;
+        const double s = events < MAX_EVENTS ? stop_event(b, p, from, y, h, &j) : 2.0;
+        double t = h;
+        if (s <= 1.0) {
+            t = event_time(b, p, from, y, h, j, s, at);
+            if (t == -2) return BLOCK_ERROR;
+            if (t > 0) events++; else t = h; /* not found: y, across it */
+        }
+        if (t == h && h == left) return BLOCK_OK;
+        memcpy(from, t == h ? y : at, sizeof from);
         left -= t;
-        if (left <= 1e-9 * dt) {
+        if (left <= 1e-12 * dt) {
             memcpy(y, from, sizeof from);
             return BLOCK_OK;
         }
     }
+}
+
+/* Whether a joint is inside one of its stops at x */
+static int in_contact(const Block *b, const double *x) {
+    for (int j = 0; j < NJ; j++)
+        if (stops_matter(b, j) && (x[j] > b->r[V_PosMax + j] || x[j] < b->r[V_PosMin + j])) return 1;
+    return 0;
+}
+
+/* Outside a step (model exchange, the outputs) the stops act by their law alone. */
+static void stops_act(Plant *p) {
+    for (int j = 0; j < NJ; j++) p->stop_on[j] = STOP_LAW;
+}
+
+/* x over n substeps of dt; where a joint reverses (and the Coulomb friction turns around over
+ * a few FrictionVelocity), the substep redone in FINE, or the kink of the friction would cost
+ * the order. Whether a joint passed its index sensor, into index. */
+static BlockStatus substeps_of(Block *b, Plant *p, double *x, int n, double dt, int *index) {
+    double y[NX], fine[NX];
+    for (int step = 0; step < n; step++) {
+        if (through_stops(b, p, x, dt, y) != BLOCK_OK) return BLOCK_ERROR;
+        if (near_reversal(b, x, y)) {
+            memcpy(fine, x, sizeof fine);
+            for (int k = 0; k < FINE; k++) {
+                if (through_stops(b, p, fine, dt / FINE, y) != BLOCK_OK) return BLOCK_ERROR;
+                memcpy(fine, y, sizeof fine);
+            }
+        }
+        for (int j = 0; j < NJ; j++) index[j] |= crossed(x[j], y[j], b->r[V_IndexPos + j]);
+        memcpy(x, y, sizeof y);
+    }
+    return BLOCK_OK;
 }
 
 /* Communication step: Radau IIA substeps of at most max_substep; where a joint reverses
@@ -749,23 +835,12 @@ BlockStatus block_step(Block *b, double h) {
         return BLOCK_ERROR;
     }
     const int n = substeps < 1 ? 1 : (int)substeps;
-    const double dt = h / n;
-    double x[NX], y[NX];
+    double x[NX];
     int index[NJ] = {0};
     load_state(b, x);
-    for (int step = 0; step < n; step++) {
-        if (through_stops(b, p, x, dt, y) != BLOCK_OK) return BLOCK_ERROR;
-        if (near_reversal(b, x, y)) {
-            double fine[NX];
-            memcpy(fine, x, sizeof fine);
-            for (int k = 0; k < FINE; k++) {
-                if (advance(b, p, fine, dt / FINE, y, 0) != BLOCK_OK) return BLOCK_ERROR;
-                memcpy(fine, y, sizeof fine);
-            }
-        }
-        for (int j = 0; j < NJ; j++) index[j] |= crossed(x[j], y[j], b->r[V_IndexPos + j]);
-        memcpy(x, y, sizeof x);
-    }
+    const BlockStatus status = substeps_of(b, p, x, n, h / n, index);
+    stops_act(p);
+    if (status != BLOCK_OK) return status;
     store_state(b, x);
     b->r[V_solver_accelerations] = p->accelerations;
     b->r[V_solver_jacobians] = p->jacobians;

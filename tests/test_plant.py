@@ -212,12 +212,16 @@ def chain12(tmp_path_factory):
     return r, build.build([build.Request("Plant", r.n, r.starts("Plant"))], tmp, (2,))[0]
 
 
-def falling(chain, seconds):
+def falling(chain, seconds, stiffer=1.0):
     """The chain falling from horizontal with its power stages off: the Plant's q after each
-    step, and the reference's (every stop contact located as an event)."""
+    step, and the reference's (every stop contact located as an event); stiffer scales the
+    stops' springs and dampers in both."""
     r, path = chain
     n = r.n
-    p = FMU(path).instantiate("chain", {f"enable[{j}]": False for j in range(1, n + 1)})
+    lim = r.limits
+    stops = {f"Stop{k}[{j}]": stiffer * lim[f"Stop{k}"][j - 1] for k in ("Stiffness", "Damping") for j in range(1, n + 1)}
+    p = FMU(path).instantiate("chain", {**{f"enable[{j}]": False for j in range(1, n + 1)},
+                                        **(stops if stiffer != 1.0 else {})})
     p.initialize(0.0, H)
     get = p.reader([f"q[{j}]" for j in range(1, n + 1)])
     got = []
@@ -226,7 +230,9 @@ def falling(chain, seconds):
         got.append(get())
     p.terminate()
     times = np.arange(1, round(seconds / H) + 1) * H
-    want, events = FallingChain(PlantODE(r)).solve(np.zeros(n), times)
+    reference = FallingChain(PlantODE(r))
+    reference.k, reference.c = stiffer * reference.k, stiffer * reference.c
+    want, events = reference.solve(np.zeros(n), times)
     return np.array(got), want, events
 
 
@@ -269,5 +275,20 @@ def test_a_stop_contact_is_located_within_the_substep(chain12):
     an event of the integrator, located within the substep: the chain stays within 1e-6 rad of
     a reference that locates every contact exactly, through its first contacts."""
     got, want, events = falling(chain12, 1.0)
+    assert events >= 4
+    assert np.max(np.abs(got - want)) <= 1e-6
+
+
+def test_a_stop_whose_damper_outruns_newton_is_entered(chain12):
+    """A 48-link chain's Plant stopped at 4.19 s ("the solver did not converge") where its
+    joint 2 entered a stop at 3 rad/s: the stop's damper, sized on the whole chain's inertia
+    M_jj, acts on the joint's effective inertia 1 / (M^-1)_jj, 1100 times smaller there, a rate
+    of 1e6 /s. A substep across the entry switches that damper on within it, where the
+    Jacobian (at its start) knows nothing of it: Newton diverged at every substep length down
+    to max_substep / 1024. The same rate here (stops 100 times stiffer: 1.3e6 /s at the first
+    contact). Each substep now keeps the stops' branches of its start, a stop's entry found on
+    the smooth path beyond and located as the event it is; the chain is followed through
+    its entry, the damper's clamp, its exit and re-entry."""
+    got, want, events = falling(chain12, 0.52, stiffer=100.0)
     assert events >= 4
     assert np.max(np.abs(got - want)) <= 1e-6
