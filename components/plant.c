@@ -38,6 +38,9 @@ typedef struct {
     int any_locked;
     /* the Jacobian: the accelerations' by q, qd and the currents, the electrical rates */
     double jq[NJ * NJ], jqd[NJ * NJ], ji[NJ * NJ], response[NJ * NJ];
+    /* its parts: the accelerations' slopes at fixed torques (ABA's), and the torques' slopes
+     * per joint (friction, motor, stops) that reach them through the response */
+    double aq[NJ * NJ], aqd[NJ * NJ], slope_q[NJ], slope_qd[NJ], slope_i[NJ];
     double emf_rate[NJ], current_rate[NJ];
     int jacobian_ok;
     /* Radau IIA's A^-1 = T Lambda T^-1 (Lambda: a real eigenvalue, a complex pair), and the
@@ -47,12 +50,16 @@ typedef struct {
     int piv_real[NJ], piv_complex[NJ];
     double factor_dt;
     double contact_dt; /* the next substep's length in a stop (contact_substep) */
+    /* the last converged substep (start, length, stages, end): its collocation polynomial
+     * gives the next one's starting values */
+    double last_x[NX], last_dt, last_Z[3 * NX], last_end[NX];
     unsigned switches; /* enable/brake pattern the Jacobian was made with */
     /* per joint the branch of its stops' torque: in co-simulation whether the spring-damper
      * pushes, from a substep's start and held over it (stop_branches); else STOP_LAW */
     int stop_on[NJ];
     int jacobian_stop_on[NJ]; /* the branches the Jacobian was made with */
     double accelerations, jacobians, factorizations, iterations; /* the solver's work, counted */
+    double retorques; /* Jacobians whose torque slopes alone were made again */
 } Plant;
 
 /* The actuated joints' accelerations with mimic joints (and locked joints) in the tree: the
@@ -379,18 +386,34 @@ static int torque_response(Plant *p, const double *q, double *out) {
     return 1;
 }
 
+/* The Jacobian from its parts: J = A + (T'MT)^-1 diag(torque slopes). 0 if not finite. */
+static int compose_jacobian(Plant *p) {
+    const double *Minv = p->response;
+    for (int r = 0; r < NJ; r++)
+        for (int c = 0; c < NJ; c++) {
+            const double m = Minv[r * NJ + c];
+            p->jq[r * NJ + c] = p->aq[r * NJ + c] + m * p->slope_q[c];
+            p->jqd[r * NJ + c] = p->locked[c] ? 0.0 : p->aqd[r * NJ + c] + m * p->slope_qd[c];
+            p->ji[r * NJ + c] = m * p->slope_i[c];
+            if (!isfinite(p->jq[r * NJ + c]) || !isfinite(p->jqd[r * NJ + c]) || !isfinite(p->ji[r * NJ + c]))
+                return 0; /* a diverged iterate */
+        }
+    p->factor_dt = 0;
+    return 1;
+}
+
 /* The Jacobian of the dynamics at x by its structure: dq/dt = qd; the electrical equation
  * per joint; the accelerations' slopes by q and qd at fixed torques by forward differences
  * of the ABA (2N + 1 evaluations, not 3N + 1 over the whole state), and through the torques
  * (friction, stops, motor) by the reduced inverse mass matrix, exactly. 0 if not finite. */
 static int jacobian(Block *b, Plant *p, const double *x) {
     const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
-    double tau[NJ], qdd0[NJ], qdd[NJ], xt[NJ], dq[NJ], dqd[NJ], di[NJ], *Minv = p->response;
+    double tau[NJ], qdd0[NJ], qdd[NJ], xt[NJ];
     p->jacobians++;
     p->jacobian_ok = 0;
     for (int j = 0; j < NJ; j++) {
         tau[j] = joint_torque(b, j, q[j], qd[j], cur[j], p->stop_on[j]);
-        torque_slopes(b, j, q[j], qd[j], cur[j], p->stop_on[j], &dq[j], &dqd[j], &di[j]);
+        torque_slopes(b, j, q[j], qd[j], cur[j], p->stop_on[j], &p->slope_q[j], &p->slope_qd[j], &p->slope_i[j]);
         const int on = b->b[V_enable + j] != 0;
         p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
@@ -398,7 +421,7 @@ static int jacobian(Block *b, Plant *p, const double *x) {
     accelerations(p, q, qd, tau, qdd0);
     for (int c = 0; c < NJ; c++)
         for (int k = 0; k < 2; k++) { /* k = 0: by q[c], 1: by qd[c] */
-            double *J = k ? p->jqd : p->jq;
+            double *J = k ? p->aqd : p->aq;
             if (k && p->locked[c]) { /* held: its velocity stays 0 */
                 for (int r = 0; r < NJ; r++) J[r * NJ + c] = 0.0;
                 continue;
@@ -409,20 +432,35 @@ static int jacobian(Block *b, Plant *p, const double *x) {
             accelerations(p, k ? q : xt, k ? xt : qd, tau, qdd);
             for (int r = 0; r < NJ; r++) J[r * NJ + c] = (qdd[r] - qdd0[r]) / d;
         }
-    if (!torque_response(p, q, Minv)) return 0;
-    for (int r = 0; r < NJ; r++)
-        for (int c = 0; c < NJ; c++) {
-            const double m = Minv[r * NJ + c];
-            p->jq[r * NJ + c] += m * dq[c];
-            if (!p->locked[c]) p->jqd[r * NJ + c] += m * dqd[c];
-            p->ji[r * NJ + c] = m * di[c];
-            if (!isfinite(p->jq[r * NJ + c]) || !isfinite(p->jqd[r * NJ + c]) || !isfinite(p->ji[r * NJ + c]))
-                return 0; /* a diverged iterate */
-        }
+    if (!torque_response(p, q, p->response) || !compose_jacobian(p)) return 0;
     p->jacobian_ok = 1;
-    p->factor_dt = 0;
     memcpy(p->jacobian_stop_on, p->stop_on, sizeof p->stop_on);
     return 1;
+}
+
+/* Whether two slopes of a joint's torque differ enough to matter to Newton: a motor that
+ * saturates or comes out of it (G Kt or 0), friction turning around (its slope several
+ * times the viscous one). */
+static int slopes_differ(double a, double b) { return fabs(a - b) > 0.25 * (fabs(a) + fabs(b)); }
+
+/* The Jacobian's torque slopes again at x where they changed, without a call of the
+ * dynamics (the accelerations' slopes at fixed torques and the response kept): where the
+ * motion is violent the currents cross the effort limit every sample, whose kink leaves the
+ * Jacobian wrong by G Kt (T'MT)^-1 in that joint's column. Returns whether it changed. */
+static int retorque(Block *b, Plant *p, const double *x) {
+    double dq[NJ], dqd[NJ], di[NJ];
+    int changed = 0;
+    for (int j = 0; j < NJ; j++) {
+        torque_slopes(b, j, x[j], x[NJ + j], x[2 * NJ + j], p->stop_on[j], &dq[j], &dqd[j], &di[j]);
+        changed |= slopes_differ(dq[j], p->slope_q[j]) || slopes_differ(dqd[j], p->slope_qd[j]) ||
+                   slopes_differ(di[j], p->slope_i[j]);
+    }
+    if (!changed) return 0;
+    memcpy(p->slope_q, dq, sizeof dq);
+    memcpy(p->slope_qd, dqd, sizeof dqd);
+    memcpy(p->slope_i, di, sizeof di);
+    p->retorques++;
+    return compose_jacobian(p) ? 1 : -1;
 }
 
 /* S(sigma) = sigma I - J, reduced to the velocities: with u_q = (r_q + u_qd) / sigma and
@@ -582,27 +620,68 @@ static void stop_branches(const Block *b, Plant *p, const double *x) {
  * the factorizations when it or the substep changed. */
 static double local_error(Block *b, Plant *p, const double *x, double dt, const double *Z);
 
+/* Starting values of the stages of the substep x, dt (Z, and W = (T^-1 (x) I) Z) from the last
+ * converged substep's collocation polynomial (through 0 at its start and its stages Z_i at
+ * c_i): extrapolated where this substep continues it, interpolated where it restarts from
+ * the same state (an event's location); zero otherwise. Returns whether it gave them. */
+static int starting_values(const Plant *p, const double *x, double dt, double *Z, double *W) {
+    const double c[4] = {0, (4 - S6) / 10, (4 + S6) / 10, 1};
+    const int same = p->last_dt > 0 && !memcmp(x, p->last_x, sizeof p->last_x);
+    if (!same && !(p->last_dt > 0 && !memcmp(x, p->last_end, sizeof p->last_end))) return 0;
+    for (int i = 0; i < 3; i++) {
+        const double s = (same ? 0.0 : 1.0) + c[i + 1] * dt / p->last_dt;
+        double l[4]; /* Lagrange's weights at s */
+        for (int k = 0; k < 4; k++) {
+            l[k] = 1.0;
+            for (int m = 0; m < 4; m++)
+                if (m != k) l[k] *= (s - c[m]) / (c[k] - c[m]);
+        }
+        for (int k = 0; k < 2 * NJ; k++) /* not the currents: stiff, their polynomial runs off */
+            Z[i * NX + k] = l[1] * p->last_Z[k] + l[2] * p->last_Z[NX + k] + l[3] * p->last_Z[2 * NX + k] -
+                            (same ? 0.0 : p->last_Z[2 * NX + k]);
+    }
+    for (int i = 0; i < 3; i++)
+        for (int k = 0; k < NX; k++)
+            W[i * NX + k] = p->Ti[3 * i] * Z[k] + p->Ti[3 * i + 1] * Z[NX + k] + p->Ti[3 * i + 2] * Z[2 * NX + k];
+    return 1;
+}
+
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
     double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
     if (memcmp(p->stop_on, p->jacobian_stop_on, sizeof p->stop_on) != 0) p->jacobian_ok = 0;
+    if (p->jacobian_ok && retorque(b, p, x) < 0) p->jacobian_ok = 0;
     if ((!p->jacobian_ok && !jacobian(b, p, x)) || (p->factor_dt != dt && !factorize(p, dt))) {
         b->log(b, BLOCK_ERROR, "Plant: the Newton matrix is singular");
         return BLOCK_ERROR;
     }
-    int fresh = 0;
+    int fresh = 0, retorqued = 0, guessed = starting_values(p, x, dt, Z, W);
     double previous = INFINITY;
     for (int it = 0; it < MAX_NEWTON; it++) {
         const double norm = newton_iteration(b, p, x, dt, Z, W);
+        if (!isfinite(norm) && guessed) { /* the guess led astray: from zero once more */
+            guessed = it = 0;
+            memset(Z, 0, sizeof Z);
+            memset(W, 0, sizeof W);
+            previous = INFINITY;
+            continue;
+        }
         if (!isfinite(norm)) break;
-        if (norm <= 1.0) {
+        const double rate = norm / previous; /* Hairer's: the iterate's distance to the solution */
+        if (norm <= 1.0 || (it > 0 && rate < 1.0 && rate / (1.0 - rate) * norm <= 1.0)) {
             for (int k = 0; k < NX; k++) out[k] = x[k] + Z[2 * NX + k]; /* stiffly accurate */
             if (error) *error = local_error(b, p, x, dt, Z);
+            memcpy(p->last_x, x, sizeof p->last_x);
+            memcpy(p->last_Z, Z, sizeof p->last_Z);
+            memcpy(p->last_end, out, sizeof p->last_end);
+            p->last_dt = dt;
             return BLOCK_OK;
         }
-        if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes */
-            for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k];
-            if (!jacobian(b, p, xt) || !factorize(p, dt)) break;
-            fresh = 1;
+        if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes, its */
+            for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k]; /* torque slopes first */
+            const int changed = retorqued ? 0 : retorque(b, p, xt);
+            retorqued = 1;
+            if (changed < 0 || (!changed && !jacobian(b, p, xt)) || !factorize(p, dt)) break;
+            fresh = !changed;
         }
         previous = norm;
     }
@@ -742,7 +821,7 @@ static BlockStatus contact_substep(Block *b, Plant *p, const double *x, double l
         const double grow = s != BLOCK_OK ? 0.25 : error > 0 ? fmin(4.0, fmax(0.2, 0.9 * pow(error, -0.25))) : 4.0;
         if (s == BLOCK_OK && error <= 1.0) {
             *h = t;
-            p->contact_dt = fmax(t * grow, 1e-12);
+            p->contact_dt = grow >= 1.0 && grow <= 1.2 ? t : fmax(t * grow, 1e-12); /* kept: no new LU */
             return BLOCK_OK;
         }
         t *= fmin(grow, 0.9);
