@@ -67,7 +67,7 @@ typedef struct {
 static void forward_coupled(Plant *p, const double *q, const double *qd, const double *tau,
                             double *qdd) {
     const Coupling *c = &p->coupling;
-    double qb[N_BODIES], qdb[N_BODIES], taub[N_BODIES], T[N_BODIES * NJ] = {0}, x[NJ];
+    double qb[N_BODIES], qdb[N_BODIES], taub[N_BODIES], T[N_BODIES * NJ], x[NJ];
     int free_joint[NJ], m = 0;
     couple(c, q, 1, qb);
     couple(c, qd, 0, qdb);
@@ -77,9 +77,14 @@ static void forward_coupled(Plant *p, const double *q, const double *qd, const d
         qdd[j] = 0.0;
         if (!p->locked[j]) free_joint[m++] = j;
     }
-    for (int i = 0; i < N_BODIES; i++)
-        for (int r = 0; r < m; r++) T[i * m + r] = c->T[i * NJ + free_joint[r]];
-    rd_forward_coupled(p->rd, qb, qdb, taub, T, m, x);
+    if (m == NJ) { /* none locked: the coupling's own columns */
+        rd_forward_coupled(p->rd, qb, qdb, taub, c->T, m, x);
+    } else { /* the free joints' columns */
+        memset(T, 0, sizeof T);
+        for (int i = 0; i < N_BODIES; i++)
+            for (int r = 0; r < m; r++) T[i * m + r] = c->T[i * NJ + free_joint[r]];
+        rd_forward_coupled(p->rd, qb, qdb, taub, T, m, x);
+    }
     for (int r = 0; r < m; r++) qdd[free_joint[r]] = x[r];
 }
 

@@ -51,15 +51,6 @@ static void mat3_mul(const double A[9], const double B[9], double C[9]) {
             C[3 * i + j] = A[3 * i] * B[j] + A[3 * i + 1] * B[3 + j] + A[3 * i + 2] * B[6 + j];
 }
 
-static void mat6_mul(const double *A, const double *B, double *C) {
-    for (int i = 0; i < 6; i++)
-        for (int j = 0; j < 6; j++) {
-            double s = 0;
-            for (int k = 0; k < 6; k++) s += A[6 * i + k] * B[6 * k + j];
-            C[6 * i + j] = s;
-        }
-}
-
 static void mat6_vec(const double *A, const double *x, double *y) {
     for (int i = 0; i < 6; i++) {
         double s = 0;
@@ -68,22 +59,52 @@ static void mat6_vec(const double *A, const double *x, double *y) {
     }
 }
 
-static void mat6T_vec(const double *A, const double *x, double *y) { /* A^T x */
-    for (int i = 0; i < 6; i++) {
+/* y = X x and y = X^T x for a motion transform X = [E 0; -E [p]x E]: its zero block skipped */
+static void motion_vec(const double *X, const double *x, double *y) {
+    for (int i = 0; i < 3; i++) y[i] = X[6 * i] * x[0] + X[6 * i + 1] * x[1] + X[6 * i + 2] * x[2];
+    for (int i = 3; i < 6; i++) {
         double s = 0;
-        for (int k = 0; k < 6; k++) s += A[6 * k + i] * x[k];
+        for (int k = 0; k < 6; k++) s += X[6 * i + k] * x[k];
         y[i] = s;
     }
 }
 
-/* B += X^T A X: a spatial inertia A of a body moved into its parent's frame */
+static void mat6T_vec(const double *X, const double *x, double *y) { /* X^T x */
+    for (int i = 0; i < 3; i++) {
+        double s = 0;
+        for (int k = 0; k < 6; k++) s += X[6 * k + i] * x[k];
+        y[i] = s;
+    }
+    for (int i = 3; i < 6; i++) y[i] = X[18 + i] * x[3] + X[24 + i] * x[4] + X[30 + i] * x[5];
+}
+
+/* B += X^T A X: a spatial inertia A of a body moved into its parent's frame. X is a motion
+ * transform, [E 0; -E [p]x E], whose upper right block is zero: the products skip it (324
+ * multiplications where the dense ones took 432; fixed bounds, which the compiler unrolls). */
 static void add_congruent(const double *X, const double *A, double *B) {
     Mat6 AX;
-    mat6_mul(A, X, AX);
-    for (int i = 0; i < 6; i++)
+    for (int i = 0; i < 6; i++) {
+        for (int j = 0; j < 3; j++) {
+            double s = 0;
+            for (int k = 0; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
+            AX[6 * i + j] = s;
+        }
+        for (int j = 3; j < 6; j++) {
+            double s = 0;
+            for (int k = 3; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
+            AX[6 * i + j] = s;
+        }
+    }
+    for (int i = 0; i < 3; i++)
         for (int j = 0; j < 6; j++) {
             double s = 0;
             for (int k = 0; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
+            B[6 * i + j] += s;
+        }
+    for (int i = 3; i < 6; i++)
+        for (int j = 0; j < 6; j++) {
+            double s = 0;
+            for (int k = 3; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
             B[6 * i + j] += s;
         }
 }
@@ -292,8 +313,8 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
         const int p = rd->body[j].parent;
         const double *S = rd->S[j];
         double *v = rd->v[j], *a = rd->a[j];
-        mat6_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
-        mat6_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
+        motion_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
+        motion_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
         double vJ[6];
         for (int k = 0; k < 6; k++) {
             vJ[k] = S[k] * qd[j];
@@ -325,7 +346,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     for (int j = 0; j < n; j++) { /* velocities, bias accelerations and forces */
         const int p = rd->body[j].parent;
         double *v = rd->v[j], vJ[6];
-        mat6_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
+        motion_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
         for (int k = 0; k < 6; k++) {
             vJ[k] = rd->S[j][k] * qd[j];
             v[k] += vJ[k];
@@ -358,7 +379,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     for (int j = 0; j < n; j++) { /* accelerations, base to tip */
         const int p = rd->body[j].parent;
         double *a = rd->a[j];
-        mat6_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
+        motion_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
         for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
         qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) / rd->D[j];
         for (int k = 0; k < 6; k++) a[k] += rd->S[j][k] * qdd[j];
