@@ -293,7 +293,7 @@ static const double RA[3][3] = {
 #define MAX_NEWTON 20
 #define FINE 20 /* substeps per substep where a joint reverses */
 #define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
-#define CONTACT_TOL 1e-8 /* the local error of a substep in a stop, relative to 1 + |x| */
+#define CONTACT_TOL 1e-7 /* the local error of a substep in a stop, relative to 1 + |x| */
 #define MAX_SUBSTEPS 100000 /* per communication step: about a second of CPU */
 
 /* Complex numbers as pairs (Cx): C99's complex type is optional (MSVC has none). */
