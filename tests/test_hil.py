@@ -896,22 +896,31 @@ def test_the_cia402_master_starts_a_standard_drive_by_nmt():
         network.disconnect()
 
 
-def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset():
-    """A drive found in FAULT (CiA 402 transitions 13, 14) is brought back by a fault reset
-    (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
+#: faults of each class of CiA 301's emergency error codes (its table 21; CiA 402 refines them):
+#: current, voltage, temperature, device hardware, device software (data storage), additional
+#: modules (an incremental sensor), monitoring (heartbeat, following error), manufacturer's
+FAULTS = {"over-current": 0x2310, "DC link over-voltage": 0x3210, "drive temperature": 0x4310,
+          "hardware": 0x5000, "data storage": 0x5530, "incremental sensor": 0x7305,
+          "heartbeat": 0x8130, "following error": 0x8611, "manufacturer's": 0xFF00}
+
+
+@pytest.mark.parametrize("code", FAULTS.values(), ids=FAULTS.keys())
+def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset(code):
+    """A drive found in FAULT (CiA 402 transitions 13, 14), whatever the fault, is brought back
+    by a fault reset (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
     import canopen
     from drive402_model import Drive
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
-    network = canopen.Network(can.Bus(interface="virtual", channel="cia402-fault"))
+    network = canopen.Network(can.Bus(interface="virtual", channel=f"cia402-fault-{code:04x}"))
     network.connect()
     drives = [Drive(network, n, str(profile.eds)) for n in (1, 2)]
-    drives[0].fault(0x5530)
-    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="cia402-fault",
+    drives[code % 2].fault(code)
+    gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=f"cia402-fault-{code:04x}",
                  mapping=CIA402, deadline=10.0)
     try:
         gw.initialize(0.0, 0.1)
-        walked = drives[0].transitions
-        assert drives[0].state == "OPERATION ENABLED" and 15 in walked
+        walked = drives[code % 2].transitions
+        assert all(d.state == "OPERATION ENABLED" for d in drives) and 15 in walked
         assert walked[walked.index(15):] in ([15, 2, 3, 4], [15, 2, "3+4"]), walked
     finally:
         gw.safe_timeout = 0.0
