@@ -1184,7 +1184,10 @@ def served(tmp_path):
 def test_hil_console_says_that_its_run_ended_and_exits_0(served):
     console, proc, answer = served
     console.close("stopped from the console at t = 3.2 s (exit status 0)")
-    out, err = proc.communicate(timeout=60)
+    # stdin stays open until the client has exited: communicate() closes it at once, and an end
+    # of input that reaches the prompt first is a user's ^D (exit 0 without a word), a race
+    proc.wait(timeout=60)
+    out, err = proc.communicate()
     assert proc.returncode == 0, (out, err)
     last = out.strip().splitlines()[-1]
     assert last == f"hil console: the run at {console._server[1]} ended: stopped from the console at t = 3.2 s " \
