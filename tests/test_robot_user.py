@@ -96,7 +96,8 @@ def test_generic_drives_hold_the_robot_against_gravity_across_its_range(tmp_path
     assert need[0] == pytest.approx(5 * 9.81 * (0.3 + 0.6 + 0.9), rel=1e-9)   # by hand, at q = 0
     stall = np.array([d["GearRatio"] * d["Kt"] * d["V_max"] / d["R"] for d in r.drives])
     assert np.all(stall >= need), (stall, need)
-    assert main(["build", "--robot", str(path), "--fmi", "2", "--platforms", "native", "--out", str(tmp_path / "fmus")]) == 0
+    assert main(["build", "--robot", str(path), "--fmi", "2", "--platforms", "native",
+                 "--out", str(tmp_path / "fmus")]) == 0
     assert main(["system", "--robot", str(path), "--fmus", str(tmp_path / "fmus"), "-o", str(tmp_path / "pid.toml")]) == 0
     err = capsys.readouterr().err
     assert "cannot hold the robot" not in err, err

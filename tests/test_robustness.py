@@ -355,8 +355,8 @@ def test_out_naming_a_file(workdir, capsys):
 
 
 def test_output_to_a_closed_pipe(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--joints", "1", "--fmi", "2", "--platforms", "native",
-                             "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+    proc = subprocess.Popen([sys.executable, "-m", "cosim.cli", "build", "--joints", "1", "--fmi", "2",
+                             "--platforms", "native", "--out", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             cwd=tmp_path)
     proc.stdout.close()  # as `| head -0` does
     err = proc.stderr.read().decode()
@@ -444,8 +444,8 @@ def test_a_chain_deeper_than_the_urdf_parser_takes_is_refused(tmp_path, capsys):
               for i in range(1, n + 1)]
     urdf = tmp_path / "chain.urdf"
     urdf.write_text("<robot name='chain'>" + "".join(links + joints) + "</robot>")
-    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--platforms", "native", "--out",
-                        str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path)
+    r = subprocess.run([sys.executable, "-m", "cosim.cli", "build", "--robot", str(urdf), "--platforms", "native",
+                        "--out", str(tmp_path / "fmus")], capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
     assert "5001 links deep, more than the 1000 that cosim build takes" in r.stderr, r.stderr
 
