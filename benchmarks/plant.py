@@ -44,13 +44,15 @@ WORK = ("solver_accelerations", "solver_factorizations", "solver_iterations", "s
 
 
 def chain_urdf(path: Path, n: int) -> Path:
-    """A chain of n links hanging 0.1 m apart on joints about y, inside stops at +-1.5 rad."""
+    """A chain of n links hanging 0.1 m apart on joints about y, inside stops at +-1.5 rad, with no
+    effort limit (0): its generic drives are sized from the gravity over its range, as `cosim system`
+    sizes any such robot's (a fixed limit would leave a long chain unable to hold itself)."""
     inertial = ('<inertial><origin xyz="0.01 0.005 -0.05"/><mass value="1"/><inertia ixx="0.004" ixy="0.0002" '
                 'ixz="0" iyy="0.005" iyz="0.0001" izz="0.003"/></inertial>')
     links = "".join(f'<link name="l{k}">{inertial}</link>' for k in range(n))
     joints = "".join(f'<joint name="j{k}" type="revolute"><parent link="{"world" if k == 0 else f"l{k - 1}"}"/>'
                      f'<child link="l{k}"/><origin xyz="0 0 {-0.1 if k else 0}"/><axis xyz="0 1 0"/>'
-                     '<limit lower="-1.5" upper="1.5" effort="20" velocity="3"/></joint>' for k in range(n))
+                     '<limit lower="-1.5" upper="1.5" effort="0" velocity="3"/></joint>' for k in range(n))
     path.write_text(f'<?xml version="1.0"?><robot name="chain{n}"><link name="world"/>{links}{joints}</robot>')
     return path
 
