@@ -1,26 +1,40 @@
 """Real-time pacing of the Janus PID system in the compiled cycle (`cosim run --realtime`): at
 10 ms (its period), 1 ms and 0.1 ms, one row each with the samples, the overruns, the lateness
 of the samples' starts (p50, p99, max), each sample's own work (mean and max: the cycle's cost,
-what bounds the period), the latest start with its cause where known, and the host's CPU steal
-over that row's run beside it.
+what bounds the period), the latest start with its cause where known, and the CPU steal over
+that row's run beside it (of the CPU the loop runs on, with --cpu).
 
-    python benchmarks/realtime.py [--fmus DIR] [--seconds S] [--periods MS ...] [--rt-priority P] [--cpu N]
+Beside each row, run right after it with the same period, priority and CPU, the host alone:
+cyclictest (Debian's rt-tests, the field's measure of a host's wake-up latency: a thread that
+sleeps to absolute deadlines and does nothing else). Its latency is what a sleep leaves on this
+host at that moment; our cycle sleeps to SPIN before each deadline and spins the rest, so its
+lateness is what exceeds the spin, plus anything of ours. Where cyclictest is missing the row
+says so (`apt install rt-tests`).
+
+    python benchmarks/realtime.py [--fmus DIR] [--seconds S] [--periods MS ...] [--repeats R]
+        [--rt-priority P] [--cpu N] [--spin US]
 
 The issue's target: --seconds 60, 0 overruns and p99 <= 50 us at 1 ms whenever steal < 1 %.
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import math
+import re
+import shutil
+import subprocess
 from pathlib import Path
 
-from cosim.core import master
+from cosim.core import master, native
 from cosim.core.measures import cpu_times, steal_fraction
 from cosim.core.realtime import pin_cpu, rt_priority
 from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
+HEADER = ("| period | loop | samples | overruns | lateness p50 | p99 | max | work mean / max "
+          "| the latest start: its cause | steal |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
 def janus_at(fmus: str, period: float) -> tuple:
@@ -33,19 +47,60 @@ def janus_at(fmus: str, period: float) -> tuple:
     return spec, master.Sampler(system.instantiate(spec), spec.connections, period)
 
 
-def row(period: float, pacing, steal: float | None) -> str:
-    """One line of the table (the Python loop's Pacer, where the cycle is not compiled, says
-    its own summary)."""
-    steal_text = f"{steal * 100:.2f} %" if steal is not None else "-"
-    if not hasattr(pacing, "lateness"):
-        return f"| {period * 1e3:g} ms | {pacing.summary()} (Python loop) | {steal_text} |"
-    d = pacing.lateness.summary()
-    worst = pacing.worst()
+def steal_text(before, after) -> str:
+    steal = steal_fraction(before, after)
+    return "-" if steal is None or math.isnan(steal) else f"{steal * 100:.2f} %"
+
+
+def cycle_row(fmus: str, period: float, seconds: float, cpu: int | None) -> str:
+    """One run of the compiled cycle, its line of the table."""
+    spec, sampler = janus_at(fmus, period)
+    before = cpu_times(cpu)
+    res = sampler.run(round(seconds / period) * period, spec.measured, scenario.load(JANUS / "table2.toml"),
+                      realtime=True)
+    steal, pacing = steal_text(before, cpu_times(cpu)), res.pacing
+    if not hasattr(pacing, "lateness"):  # the Python loop's Pacer says its own summary
+        return f"| {period * 1e3:g} ms | Python loop | {pacing.summary()} | {steal} |"
+    d, worst = pacing.lateness.summary(), pacing.worst()
     where = (f"sample {worst['sample']} (t = {worst['time']:.4g} s): {'; '.join(worst['causes']) or '-'}"
              if worst and worst["late"] > 0 else "-")
     mean, most = pacing.work()
-    return (f"| {period * 1e3:g} ms | {pacing.samples} | {pacing.overruns} | {d['p50']:.1f} µs | "
-            f"{d['p99']:.1f} µs | {d['max']:.1f} µs | {mean * 1e6:.1f} / {most * 1e6:.0f} µs | {where} | {steal_text} |")
+    return (f"| {period * 1e3:g} ms | compiled cycle, spin {pacing.spin * 1e6:.0f} µs | {pacing.samples} | {pacing.overruns} | {d['p50']:.1f} µs | "
+            f"{d['p99']:.1f} µs | {d['max']:.1f} µs | {mean * 1e6:.1f} / {most * 1e6:.0f} µs | {where} | {steal} |")
+
+
+def cyclictest(period: float, seconds: float, priority: int | None, cpu: int | None) -> str:
+    """cyclictest over as many periods, its line of the table: its latencies are wake-ups after
+    the deadline with nothing spun; its "overruns" the wake-ups later than a whole period."""
+    exe = shutil.which("cyclictest")
+    label = f"| {period * 1e3:g} ms | cyclictest (the host alone) |"
+    if exe is None:
+        return f"{label} not installed (apt install rt-tests) |"
+    us = max(1, round(period * 1e6))
+    limit = min(max(10 * us, 1000), 20000)  # histogram buckets of 1 us up to this
+    cmd = [exe, "-q", "-i", str(us), "-l", str(round(seconds / period)), "-h", str(limit)]
+    cmd += ["-m", "-p", str(priority)] if priority is not None else []
+    cmd += ["-a", str(cpu)] if cpu is not None else []
+    before = cpu_times(cpu)
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=2 * seconds + 60)
+    steal = steal_text(before, cpu_times(cpu))
+    if done.returncode != 0:
+        why = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+        return f"{label} failed: {why} |"
+    counts = [(int(a), int(b)) for a, b in re.findall(r"^(\d+)\s+(\d+)\s*$", done.stdout, re.M)]
+    overflows = int(re.search(r"# Histogram Overflows:\s*(\d+)", done.stdout).group(1))
+    most = int(re.search(r"# Max Latencies:\s*(\d+)", done.stdout).group(1))
+    total = sum(c for _, c in counts) + overflows
+    late = sum(c for lat, c in counts if lat > us) + overflows
+
+    def quantile(q: float) -> str:
+        seen = 0
+        for lat, c in counts:
+            seen += c
+            if seen >= q * total:
+                return f"{lat} µs"
+        return f"> {limit} µs"
+    return (f"{label} {total} | {late} | {quantile(0.5)} | {quantile(0.99)} | {most} µs | - | - | {steal} |")
 
 
 def main():
@@ -53,25 +108,26 @@ def main():
     p.add_argument("--fmus", default=str(ROOT / "out" / "fmus"))
     p.add_argument("--seconds", type=float, default=10.0, help="each row's run (the issue's target: 60)")
     p.add_argument("--periods", type=float, nargs="+", default=[10.0, 1.0, 0.1], metavar="MS")
+    p.add_argument("--repeats", type=int, default=1, help="rows of each period, the cycle and cyclictest in turn")
     p.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
     p.add_argument("--cpu", type=int, metavar="N", help="run on CPU N alone")
+    p.add_argument("--spin", type=float, metavar="US", help="a fixed spin before each deadline (default: "
+                   "cosim's, learnt from the wake-ups, a quarter period at most)")
     args = p.parse_args()
+    if args.spin is not None:  # this benchmark's knob alone: Pacing's default, fixed
+        native.Pacing = functools.partial(native.Pacing, spin=args.spin * 1e-6)
     for why in (pin_cpu(args.cpu) if args.cpu is not None else None,
                 rt_priority(args.rt_priority) if args.rt_priority is not None else None):
         if why:
             print(f"realtime.py: {why}")
-    print(f"Janus PID, Table 2, {args.seconds:g} s per row, compiled cycle paced in C")
-    print("| period | samples | overruns | lateness p50 | p99 | max | work mean / max | the latest start: its cause "
-          "| steal |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    spin = f"a fixed spin of {args.spin:g} µs" if args.spin is not None else "the spin learnt (its last value)"
+    print(f"Janus PID, Table 2, {args.seconds:g} s per row, compiled cycle paced in C ({spin}); "
+          "cyclictest beside it")
+    print(HEADER)
     for ms in args.periods:
-        period = ms / 1e3
-        spec, sampler = janus_at(args.fmus, period)
-        stop = round(args.seconds / period) * period
-        before = cpu_times()
-        res = sampler.run(stop, spec.measured, scenario.load(JANUS / "table2.toml"), realtime=True)
-        steal = steal_fraction(before, cpu_times())
-        print(row(period, res.pacing, None if steal is None or math.isnan(steal) else steal), flush=True)
+        for _ in range(args.repeats):
+            print(cycle_row(args.fmus, ms / 1e3, args.seconds, args.cpu), flush=True)
+            print(cyclictest(ms / 1e3, args.seconds, args.rt_priority, args.cpu), flush=True)
 
 
 if __name__ == "__main__":

@@ -104,6 +104,53 @@ def test_the_spin_takes_up_a_wake_up_earlier_than_it():
         assert pacing.lateness.max == pytest.approx(late, abs=0.25)  # us: within two reads
 
 
+def learning_host(late_every: int, late_ns: int, n: int) -> tuple:
+    """Wake-ups 10 us after their target, and every late_every-th one late_ns: (host, wake)."""
+    wake = np.full(n, 10_000, dtype=np.int64)
+    wake[::late_every] = late_ns
+    wake[0] = 0
+    return FakeHost(wake, tick=100), wake
+
+
+def test_the_spin_learns_the_hosts_late_wake_ups():
+    """4 % of the wake-ups 150 us late (a virtual CPU's, cyclictest's tail here): a fixed 50 us
+    spin leaves them 100 us late (p99, by the rule); the learnt spin takes them up after the
+    first few dozen and settles above them, within a quarter period."""
+    n, period = 20_000, 1_000_000
+    host, wake = learning_host(25, 150_000, n)
+    fixed = host.pacing(period / 1e9, 50e-6)
+    host.run(fixed, [20_000] * n)
+    late, _ = by_hand([20_000] * n, wake, period, spin=50_000)
+    assert fixed.lateness.percentile(99) == pytest.approx(np.percentile(late, 99) / 1e3, abs=0.3) == \
+        pytest.approx(100, abs=0.3)
+    host, wake = learning_host(25, 150_000, n)
+    learnt = host.pacing(period / 1e9, None)
+    host.run(learnt, [20_000] * n)
+    assert learnt.overruns == 0 and learnt.lateness.percentile(99) <= 0.3
+    assert 150e-6 <= learnt.spin <= 250e-6
+    late_ones = np.count_nonzero(np.array(learnt.lateness.linear[3:]))  # bins above 0.3 us
+    assert late_ones > 0  # it learnt from some
+
+
+def test_the_learnt_spin_stays_within_a_quarter_period_and_comes_down_again():
+    """Wake-ups 2 ms late at 1 ms do not make it spin more than 250 us (the CPU stays the
+    host's for three quarters of each period: Linux throttles a real-time thread that never
+    sleeps); once the host is calm again it spins little more than the wake-ups need."""
+    n = 20_000
+    host, _ = learning_host(10, 2_000_000, n)
+    pacing = host.pacing(1e-3, None)
+    host.run(pacing, [20_000] * n)
+    assert pacing.spin == pytest.approx(250e-6, abs=1e-9)
+    calm = [10_000] * 40_000
+    host.wake = calm
+    for k in range(len(calm)):
+        host.k = k
+        pacing.wait(n + k)
+        host.t += 20_000
+        pacing.worked()
+    assert 10e-6 <= pacing.spin <= 20e-6
+
+
 def test_a_sample_in_time_is_no_overrun_however_late_it_wakes():
     """Late vs on time is the wait's beginning against the deadline, not the wake-up: a wake
     later than the next deadline is late, not an overrun, and said to be the scheduler's."""

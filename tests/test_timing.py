@@ -1,4 +1,5 @@
 """--profile and --realtime: consistency of the timings, not speed thresholds."""
+import os
 import time
 from pathlib import Path
 
@@ -125,3 +126,17 @@ def test_a_series_keeps_every_value_on_disk_and_its_percentiles_in_bounded_memor
         want = np.percentile(values * 1e6, q, method="nearest")
         assert want - 1.0 < series.percentile(q) <= want
     assert series.max == values.max() * 1e6
+
+
+@pytest.mark.skipif(not Path("/proc/stat").exists(), reason="Linux's /proc/stat")
+def test_cpu_times_of_one_cpu_are_that_cpus_line_of_proc_stat():
+    """A loop pinned to one CPU meets that CPU's steal: its line of /proc/stat (proc(5): "cpuN"
+    lines after the aggregate "cpu" line, user nice system idle iowait irq softirq steal ...)."""
+    from cosim.core.measures import cpu_times
+    cpus = sorted(os.sched_getaffinity(0))
+    lines = {f[0]: f[1:] for f in (line.split() for line in Path("/proc/stat").read_text().splitlines()) if f}
+    one = cpu_times(cpus[0])
+    assert len(one) == len(lines[f"cpu{cpus[0]}"]) >= 8
+    if sum(name.startswith("cpu") for name in lines) > 2:  # the aggregate and two CPUs or more
+        assert sum(one) < sum(cpu_times())  # one CPU's time, not all of theirs
+    assert cpu_times(10_000) is None

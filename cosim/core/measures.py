@@ -285,15 +285,20 @@ class Pacer:
 
 # --------------------------------------------------- `cosim timing`: a real-time budget check
 
-def cpu_times() -> list[int] | None:
-    """The host's aggregate CPU times from /proc/stat (user nice system idle iowait irq
-    softirq steal ...), or None where there is none."""
+def cpu_times(cpu: int | None = None) -> list[int] | None:
+    """The host's CPU times from /proc/stat (user nice system idle iowait irq softirq steal
+    ...): all CPUs together, or CPU `cpu`'s alone (a loop pinned there meets its steal, not
+    the average's); None where there are none."""
+    name = "cpu" if cpu is None else f"cpu{cpu}"
     try:
         with open("/proc/stat") as f:
-            fields = f.readline().split()
+            for line in f:
+                fields = line.split()
+                if fields and fields[0] == name:
+                    return [int(x) for x in fields[1:]]
     except OSError:
-        return None
-    return [int(x) for x in fields[1:]] if fields and fields[0] == "cpu" else None
+        pass
+    return None
 
 
 def steal_fraction(before: list[int] | None, after: list[int] | None) -> float | None:

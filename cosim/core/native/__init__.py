@@ -49,7 +49,8 @@ class _Pacer(C.Structure):  # schedule.c's Pacer
                 ("faults_at_start", C.c_int64), ("samples", C.c_int64), ("overruns", C.c_int64),
                 ("max_late_ns", C.c_int64), ("worst_sample", C.c_long), ("worst_cause", C.c_int),
                 ("worst_faults", C.c_int64), ("worst_work_ns", C.c_int64), ("entered", C.c_int),
-                ("worked", C.c_int64), ("work_total_ns", C.c_int64), ("work_max_ns", C.c_int64)]
+                ("worked", C.c_int64), ("work_total_ns", C.c_int64), ("work_max_ns", C.c_int64),
+                ("spin_max_ns", C.c_int64), ("wake_q_ns", C.c_double)]
 
 
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
@@ -236,7 +237,8 @@ class NativeCycle:
                              t0 + sample * h, h, in_step)
 
 
-#: the spin before a deadline: the wake-up's latency that a sleep leaves (a period's quarter at most)
+#: the spin before a deadline at the start: then learnt from how late the sleeps return
+#: (schedule.c's learn_spin), at most a quarter of the period
 SPIN = 50e-6
 _CAUSES = [(1, "the Python side ran before it (the results sink, scenario or console commands)"),
            (2, "the previous sample's work took {work}"), (4, "{faults} page faults in the period before it"),
@@ -247,6 +249,8 @@ class Pacing:
     """The compiled cycle's real time (schedule.c's Pacer): sample k starts at k periods after
     the first on CLOCK_MONOTONIC, to the nanosecond of the clock; a sample whose wait begins
     after its deadline is an overrun, and later samples catch up (the schedule never slips).
+    The sleep ends `spin` before each deadline and the rest is spun: given, or (None) learnt
+    from how late the sleeps return, within a quarter period.
     Each sample's lateness (start minus deadline) is counted in C into a Distribution in 0.1 us
     bins, so memory does not grow with the run; the latest start, its sample and what caused
     it are kept. clock, sleep_until and faults (ctypes functions: ns, ns -> None, count) replace
@@ -261,13 +265,14 @@ class Pacing:
         self.period, self.start_time = period, start_time
         self.dist = Distribution(0.1, 10_000.0)  # us
         self._functions = (clock, sleep_until, faults)  # alive while C may call them
-        spin = min(SPIN, period / 4) if spin is None else spin
+        learnt, spin = spin is None, min(SPIN, period / 4) if spin is None else spin
         pointer = [None if f is None else C.cast(f, C.c_void_p).value for f in self._functions]
         self.c = _Pacer(period_ns=round(period * 1e9), spin_ns=round(spin * 1e9), clock=pointer[0],
                         sleep_until=pointer[1], faults=pointer[2], resolution_ns=self.dist.resolution * 1e3,
                         limit_ns=self.dist.limit * 1e3, growth=self.dist.GROWTH,
                         nlinear=len(self.dist.linear), nlog=len(self.dist.log),
-                        linear=self.dist.linear.ctypes.data, log=self.dist.log.ctypes.data, first=-1)
+                        linear=self.dist.linear.ctypes.data, log=self.dist.log.ctypes.data, first=-1,
+                        spin_max_ns=round(period / 4 * 1e9) if learnt else 0, wake_q_ns=spin * 1e9)
 
     def wait(self, k: int) -> None:
         """Sample k's wait, as the cycle makes it (rc_run calls it in C)."""
@@ -280,6 +285,11 @@ class Pacing:
     @property
     def samples(self) -> int:
         return self.c.samples
+
+    @property
+    def spin(self) -> float:
+        """The spin before each deadline now (s): learnt from the wake-ups, unless given."""
+        return self.c.spin_ns / 1e9
 
     @property
     def overruns(self) -> int:
@@ -318,7 +328,7 @@ class Pacing:
         w = self.worst()
         text = (f"real time at {self.period * 1e3:g} ms (compiled cycle): {self.samples} samples in "
                 f"{self.wall_time:.3f} s of wall time, {self.overruns} overruns; lateness p50 {j['p50']:.1f} us, "
-                f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us")
+                f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us; spin {self.spin * 1e6:.0f} us before each deadline")
         if w and w["late"] > 0:
             text += (f"; the latest start: sample {w['sample']} (t = {w['time']:g} s), "
                      f"{'; '.join(w['causes']) or 'the first sample'}")

@@ -143,7 +143,8 @@ static void unwatch_signals(int watching) {
 /* Pacing: sample k starts at the absolute deadline origin + (k - first) period on
  * CLOCK_MONOTONIC (the schedule never slips: a late sample does not move the later ones). The
  * wait sleeps with clock_nanosleep(TIMER_ABSTIME) to spin_ns before the deadline, then spins
- * on the clock. A sample whose wait begins after its deadline is an overrun (no wait: it
+ * on the clock (spin_ns learnt from the wake-ups, learn_spin, unless spin_max_ns is 0). A
+ * sample whose wait begins after its deadline is an overrun (no wait: it
  * starts at once). Each sample's lateness (its start minus its deadline) goes into a bounded
  * histogram laid out as cosim.core.measures.Distribution's (linear bins below limit_ns, bins
  * growth wide above it), whose arrays the caller owns. The clock, the sleep and the page-fault
@@ -167,6 +168,8 @@ typedef struct {
     int64_t worst_faults, worst_work_ns; /* the page faults and the work of the period before it */
     int entered;                       /* the Python side ran since the last sample */
     int64_t worked, work_total_ns, work_max_ns; /* the samples' own work: start to their step's end */
+    int64_t spin_max_ns;               /* > 0: spin_ns is learnt, at most this; 0: spin_ns fixed */
+    double wake_q_ns;                  /* the learnt quantile of the wake-ups' lateness */
 } Pacer;
 
 static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
@@ -228,6 +231,22 @@ static void pace_account(Pacer *p, long k, int64_t deadline, int64_t began, int6
     p->entered = 0;
 }
 
+/* The spin from the wake-ups: how late a sleep returns is the host's (a virtual CPU woken from
+ * idle: tens of us, at times hundreds), so the spin follows the WAKE_SHARE quantile of that
+ * lateness, tracked in the log domain (up WAKE_RATE where a wake-up is later than the estimate,
+ * down WAKE_SHARE / (1 - WAKE_SHARE) of that where not: it settles where WAKE_SHARE of them
+ * are later; scale-free, so it learns as fast at 10 us as at 1 ms). Capped at spin_max_ns: a
+ * real-time thread that spins its whole period meets Linux's throttling. */
+#define WAKE_SHARE 0.005
+#define WAKE_RATE 0.05
+#define WAKE_FLOOR_NS 1000.0
+static void learn_spin(Pacer *p, int64_t late) {
+    if (p->spin_max_ns <= 0) return;
+    const double q = fmax(p->wake_q_ns, WAKE_FLOOR_NS);
+    p->wake_q_ns = (double)late > q ? q * (1 + WAKE_RATE) : q * (1 - WAKE_RATE * WAKE_SHARE / (1 - WAKE_SHARE));
+    p->spin_ns = (int64_t)fmin(p->wake_q_ns, (double)p->spin_max_ns);
+}
+
 /* Waits for sample k's deadline (the first sample waited for sets the origin). */
 void rc_pace_wait(Pacer *p, long k) {
     const int64_t began = pace_clock(p);
@@ -239,7 +258,11 @@ void rc_pace_wait(Pacer *p, long k) {
     if (began > deadline) {
         p->overruns++;
     } else {
-        if (deadline - began > p->spin_ns) sleep_until(p, deadline - p->spin_ns);
+        if (deadline - began > p->spin_ns) {
+            const int64_t target = deadline - p->spin_ns;
+            sleep_until(p, target);
+            learn_spin(p, pace_clock(p) - target);
+        }
         while (pace_clock(p) < deadline && !stop_requested) { /* a signal ends the wait */
         }
     }
