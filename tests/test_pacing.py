@@ -25,10 +25,14 @@ class FakeHost:
     """A clock that moves by a sleep to its target plus the next wake-up latency, by the work
     the test says a sample took, and by `tick` ns per read (so that a spin ends)."""
 
-    def __init__(self, wake=(), tick=0, faults_at=()):
+    def __init__(self, wake=(), tick=0, faults_at=(), switches_at=(), stolen_at=()):
         self.t, self.tick, self.wake, self.k = 1_000_000_000, tick, list(wake), 0
         self.faults_at, self.fault_count = set(faults_at), 0
-        self.clock, self.sleep, self.faults = CLOCK(self._clock), SLEEP(self._sleep), CLOCK(self._faults)
+        self.switches_at, self.switch_count = dict(switches_at), 0
+        self.stolen_at, self.cpu = dict(stolen_at), 0  # ns of a sample's work the thread did not run
+        self.clock, self.sleep = CLOCK(self._clock), SLEEP(self._sleep)
+        self.faults, self.switches = CLOCK(lambda: self.fault_count), CLOCK(lambda: self.switch_count)
+        self.cpu_clock = CLOCK(lambda: self.cpu)
 
     def _clock(self):
         t, self.t = self.t, self.t + self.tick
@@ -37,19 +41,20 @@ class FakeHost:
     def _sleep(self, until):
         self.t = max(self.t, until) + (self.wake[self.k] if self.k < len(self.wake) else 0)
 
-    def _faults(self):
-        return self.fault_count
-
     def pacing(self, period, spin):
-        return Pacing(period, spin=spin, clock=self.clock, sleep_until=self.sleep, faults=self.faults)
+        return Pacing(period, spin=spin, clock=self.clock, sleep_until=self.sleep, faults=self.faults,
+                      switches=self.switches, cpu_clock=self.cpu_clock)
 
     def run(self, pacing, work):
-        """Sample k: its wait, then work[k] ns of work (and its page faults, if any)."""
+        """Sample k: its wait, then work[k] ns of work (its page faults, context switches and
+        the part of it stolen from the thread, if any)."""
         for k, w in enumerate(work):
             self.k = k
             pacing.wait(k)
             self.t += int(w)
+            self.cpu += int(w) - self.stolen_at.get(k, 0)
             self.fault_count += k in self.faults_at
+            self.switch_count += self.switches_at.get(k, 0)
             pacing.worked()
 
 
@@ -303,3 +308,25 @@ def test_a_signal_stops_a_paced_run_in_its_wait_and_keeps_every_sample(workdir):
     assert m, err
     res = Results.read_csv(out / "results.csv")
     assert len(res) == int(m.group(2)) == round(float(m.group(1)) / 0.01)
+
+
+LONG = [20_000] * 50 + [3_000_000] + [20_000] * 5  # 3 ms of work in sample 50
+
+
+@pytest.mark.parametrize("switches, stolen, cause", [
+    ({}, {50: 2_980_000}, "its thread ran for 20.0 us of it, and no other thread did: the (virtual) CPU was taken"),
+    ({50: 2}, {50: 2_980_000}, "another thread took the CPU 2 times"),
+    ({}, {}, None),  # the thread ran all along: the work's own
+])
+def test_a_sample_whose_work_ran_past_the_deadline_says_what_took_the_time(switches, stolen, cause):
+    """3 ms of wall time for a sample's work of which its thread ran 20 us (its CPU time) and
+    no other thread took the CPU (getrusage's involuntary switches): the CPU was taken from
+    under it; with switches, another thread took it; with 3 ms of CPU time, the work was long."""
+    work = LONG
+    host = FakeHost(switches_at=switches, stolen_at=stolen)
+    pacing = host.pacing(1e-3, 0.0)
+    host.run(pacing, work)
+    causes = pacing.worst()["causes"]
+    assert causes[0].startswith("the previous sample's work took")
+    others = causes[1:]
+    assert (others == [] if cause is None else len(others) == 1 and others[0].startswith(cause)), causes

@@ -50,7 +50,9 @@ class _Pacer(C.Structure):  # schedule.c's Pacer
                 ("max_late_ns", C.c_int64), ("worst_sample", C.c_long), ("worst_cause", C.c_int),
                 ("worst_faults", C.c_int64), ("worst_work_ns", C.c_int64), ("entered", C.c_int),
                 ("worked", C.c_int64), ("work_total_ns", C.c_int64), ("work_max_ns", C.c_int64),
-                ("spin_max_ns", C.c_int64), ("wake_q_ns", C.c_double)]
+                ("spin_max_ns", C.c_int64), ("wake_q_ns", C.c_double), ("switches", C.c_void_p),
+                ("switches_at_start", C.c_int64), ("worst_switches", C.c_int64), ("cpu_clock", C.c_void_p),
+                ("cpu_at_start", C.c_int64), ("work_cpu_ns", C.c_int64), ("worst_work_cpu_ns", C.c_int64)]
 
 
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
@@ -242,7 +244,10 @@ class NativeCycle:
 SPIN = 50e-6
 _CAUSES = [(1, "the Python side ran before it (the results sink, scenario or console commands)"),
            (2, "the previous sample's work took {work}"), (4, "{faults} page faults in the period before it"),
-           (8, "a late wake-up from a wait begun in time (the scheduler: other processes, the host's steal)")]
+           (8, "a late wake-up from a wait begun in time (the scheduler: other processes, the host's steal)"),
+           (16, "another thread took the CPU {switches} times in the period before it"),
+           (32, "its thread ran for {cpu} of it, and no other thread did: the (virtual) CPU was "
+                "taken from under it (the hypervisor's steal)")]
 
 
 class Pacing:
@@ -253,18 +258,19 @@ class Pacing:
     from how late the sleeps return, within a quarter period.
     Each sample's lateness (start minus deadline) is counted in C into a Distribution in 0.1 us
     bins, so memory does not grow with the run; the latest start, its sample and what caused
-    it are kept. clock, sleep_until and faults (ctypes functions: ns, ns -> None, count) replace
-    the real ones, for tests that feed the times."""
+    it are kept. clock, sleep_until, faults, switches and cpu_clock (ctypes functions: ns,
+    ns -> None, the thread's page faults, its involuntary context switches, its CPU time in ns)
+    replace the real ones, for tests that feed them."""
 
     def __init__(self, period: float, start_time: float = 0.0, spin: float | None = None,
-                 clock=None, sleep_until=None, faults=None):
+                 clock=None, sleep_until=None, faults=None, switches=None, cpu_clock=None):
         from ..measures import Distribution
         self.lib = library()
         if self.lib is None:
             raise LookupError("no native cycle here")
         self.period, self.start_time = period, start_time
         self.dist = Distribution(0.1, 10_000.0)  # us
-        self._functions = (clock, sleep_until, faults)  # alive while C may call them
+        self._functions = (clock, sleep_until, faults, switches, cpu_clock)  # alive while C may call them
         learnt, spin = spin is None, min(SPIN, period / 4) if spin is None else spin
         pointer = [None if f is None else C.cast(f, C.c_void_p).value for f in self._functions]
         self.c = _Pacer(period_ns=round(period * 1e9), spin_ns=round(spin * 1e9), clock=pointer[0],
@@ -272,7 +278,8 @@ class Pacing:
                         limit_ns=self.dist.limit * 1e3, growth=self.dist.GROWTH,
                         nlinear=len(self.dist.linear), nlog=len(self.dist.log),
                         linear=self.dist.linear.ctypes.data, log=self.dist.log.ctypes.data, first=-1,
-                        spin_max_ns=round(period / 4 * 1e9) if learnt else 0, wake_q_ns=spin * 1e9)
+                        spin_max_ns=round(period / 4 * 1e9) if learnt else 0, wake_q_ns=spin * 1e9,
+                        switches=pointer[3], cpu_clock=pointer[4])
 
     def wait(self, k: int) -> None:
         """Sample k's wait, as the cycle makes it (rc_run calls it in C)."""
@@ -318,7 +325,9 @@ class Pacing:
         if not c.samples:
             return None
         work = f"{c.worst_work_ns / 1e3:.1f} us, past the deadline"
-        causes = [text.format(work=work, faults=c.worst_faults) for bit, text in _CAUSES if c.worst_cause & bit]
+        causes = [text.format(work=work, faults=c.worst_faults, switches=c.worst_switches,
+                              cpu=f"{c.worst_work_cpu_ns / 1e3:.1f} us")
+                  for bit, text in _CAUSES if c.worst_cause & bit]
         return {"sample": c.worst_sample, "time": self.start_time + c.worst_sample * self.period,
                 "late": c.max_late_ns / 1e9, "causes": causes}
 

@@ -147,9 +147,10 @@ static void unwatch_signals(int watching) {
  * sample whose wait begins after its deadline is an overrun (no wait: it
  * starts at once). Each sample's lateness (its start minus its deadline) goes into a bounded
  * histogram laid out as cosim.core.measures.Distribution's (linear bins below limit_ns, bins
- * growth wide above it), whose arrays the caller owns. The clock, the sleep and the page-fault
- * count are functions (NULL: the real ones), so that tests feed the times. */
-enum { CAUSE_PYTHON = 1, CAUSE_WORK = 2, CAUSE_FAULTS = 4, CAUSE_WAKE = 8 };
+ * growth wide above it), whose arrays the caller owns. The clocks, the sleep and the counts of
+ * page faults and context switches are functions (NULL: the real ones), so that tests feed them. */
+enum { CAUSE_PYTHON = 1, CAUSE_WORK = 2, CAUSE_FAULTS = 4, CAUSE_WAKE = 8, CAUSE_PREEMPTED = 16,
+       CAUSE_STALLED = 32 };
 
 typedef struct {
     int64_t period_ns, spin_ns;
@@ -170,13 +171,21 @@ typedef struct {
     int64_t worked, work_total_ns, work_max_ns; /* the samples' own work: start to their step's end */
     int64_t spin_max_ns;               /* > 0: spin_ns is learnt, at most this; 0: spin_ns fixed */
     double wake_q_ns;                  /* the learnt quantile of the wake-ups' lateness */
+    int64_t (*switches)(void);         /* NULL: this thread's involuntary context switches */
+    int64_t switches_at_start, worst_switches;
+    int64_t (*cpu_clock)(void);        /* NULL: this thread's CPU time, ns */
+    int64_t cpu_at_start, work_cpu_ns, worst_work_cpu_ns; /* the last sample's work on the CPU */
 } Pacer;
 
 static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
 
-static int64_t thread_faults(void) {
+/* This thread's page faults and involuntary context switches (another thread took its CPU),
+ * from one getrusage where neither is fed by a test. */
+static void thread_usage(const Pacer *p, int64_t *faults, int64_t *switches) {
     struct rusage u;
-    return getrusage(RUSAGE_THREAD, &u) ? 0 : (int64_t)(u.ru_minflt + u.ru_majflt);
+    if ((!p->faults || !p->switches) && getrusage(RUSAGE_THREAD, &u)) memset(&u, 0, sizeof u);
+    *faults = p->faults ? p->faults() : (int64_t)(u.ru_minflt + u.ru_majflt);
+    *switches = p->switches ? p->switches() : (int64_t)u.ru_nivcsw;
 }
 
 static void sleep_until(const Pacer *p, int64_t t) {
@@ -200,33 +209,54 @@ static void pace_count(Pacer *p, int64_t late) {
     }
 }
 
+static int64_t thread_cpu_ns(const Pacer *p) {
+    if (p->cpu_clock) return p->cpu_clock();
+    struct timespec ts;
+    return clock_gettime(CLOCK_THREAD_CPUTIME_ID, &ts) ? 0 : (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+}
+
 /* Why sample k started `late` after its deadline: the Python side ran before it, the previous
- * sample's own work ended after the deadline, page faults in the period, or a late wake-up
- * from a wait that began in time (the scheduler: another process, the hypervisor's steal). */
-static int pace_cause(const Pacer *p, int64_t deadline, int64_t began, int64_t faults) {
+ * sample's own work ended after the deadline, page faults in the period, another thread on the
+ * CPU (involuntary switches), or a late wake-up from a wait that began in time (the scheduler,
+ * the hypervisor's steal). Work past the deadline whose thread ran for less than half of it,
+ * with no other thread on the CPU, lost its CPU to the hypervisor (the thread's CPU time leaves
+ * steal out where the kernel accounts it). */
+static int pace_cause(const Pacer *p, int64_t deadline, int64_t began, int64_t faults, int64_t switches) {
     int cause = 0;
-    if (p->samples && p->work_end_ns > deadline) cause |= CAUSE_WORK;
-    else if (p->entered && began > deadline) cause |= CAUSE_PYTHON;
+    const int64_t work = p->work_end_ns - p->last_start_ns;
+    if (p->samples && p->work_end_ns > deadline) {
+        cause |= CAUSE_WORK;
+        if (!switches && 2 * p->work_cpu_ns < work) cause |= CAUSE_STALLED;
+    } else if (p->entered && began > deadline) {
+        cause |= CAUSE_PYTHON;
+    }
     if (faults) cause |= CAUSE_FAULTS;
+    if (switches) cause |= CAUSE_PREEMPTED;
     if (began <= deadline) cause |= CAUSE_WAKE;
     return cause;
 }
 
 static void pace_account(Pacer *p, long k, int64_t deadline, int64_t began, int64_t start) {
     const int64_t late = start - deadline;
-    const int64_t faults_now = p->faults ? p->faults() : thread_faults();
+    int64_t faults_now, switches_now;
+    thread_usage(p, &faults_now, &switches_now);
     const int64_t faults = p->samples ? faults_now - p->faults_at_start : 0;
+    const int64_t switches = p->samples ? switches_now - p->switches_at_start : 0;
     pace_count(p, late);
     if (!p->samples || late > p->max_late_ns) {
         p->max_late_ns = late;
         p->worst_sample = k;
-        p->worst_cause = p->samples ? pace_cause(p, deadline, began, faults) : 0;
+        p->worst_cause = p->samples ? pace_cause(p, deadline, began, faults, switches) : 0;
         p->worst_faults = faults;
+        p->worst_switches = switches;
+        p->worst_work_cpu_ns = p->samples ? p->work_cpu_ns : 0;
         p->worst_work_ns = p->samples ? p->work_end_ns - p->last_start_ns : 0;
     }
     if (!p->samples) p->first_start_ns = start;
     p->last_start_ns = start;
+    p->cpu_at_start = thread_cpu_ns(p);
     p->faults_at_start = faults_now;
+    p->switches_at_start = switches_now;
     p->samples++;
     p->entered = 0;
 }
@@ -272,6 +302,7 @@ void rc_pace_wait(Pacer *p, long k) {
 /* The end of a sample's work (its step ops), for the next sample's cause. */
 void rc_pace_worked(Pacer *p) {
     p->work_end_ns = pace_clock(p);
+    p->work_cpu_ns = thread_cpu_ns(p) - p->cpu_at_start;
     const int64_t work = p->work_end_ns - p->last_start_ns;
     p->worked++;
     p->work_total_ns += work;
