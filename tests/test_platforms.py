@@ -75,6 +75,23 @@ def native_rows(fmu: Path, steps: int = 100):
     return crossrun.run(fmu, pf.PLATFORMS["linux64"], steps)
 
 
+@pytest.fixture(scope="module")
+def cross_rows(cross):
+    """(outputs, rows) of every Janus FMU on a platform, run in one loader process for all of
+    them (crossrun.run_many: Wine and qemu start once per platform, not once per FMU)."""
+    runs = {}
+
+    def rows(name: str, fmu: str):
+        if name not in runs:
+            names = sorted(cross)
+            runs[name] = dict(zip(names, crossrun.run_many([cross[n] for n in names], need(name))))
+        result = runs[name][fmu]
+        if isinstance(result, Exception):
+            raise result
+        return result
+    return rows
+
+
 #: libm's functions that no two C libraries need to round alike (C99 Annex F.3 makes only sqrt
 #: IEEE 754's exactly rounded operation): MinGW-w64's differ from glibc's by up to 57 ulps (sin),
 #: 2 (tanh), 1 (cos, log, exp) on a few arguments in a hundred or a thousand; glibc's are the
@@ -90,14 +107,14 @@ def calls_transcendental(block: str) -> bool:
 
 @pytest.mark.parametrize("block", BLOCKS)
 @pytest.mark.parametrize("name", CROSS)
-def test_outputs_equal_the_native_ones_to_the_last_bit(cross, name, block, fmi):
+def test_outputs_equal_the_native_ones_to_the_last_bit(cross, cross_rows, name, block, fmi):
     """The same sources and the same arithmetic (no fused multiply-adds anywhere, see
     fmus/CMakeLists.txt) give the same bits, except where a block calls a libm function that
     Windows' C library rounds otherwise: there within 1e-12 of each output's range."""
-    p = need(name)
+    need(name)
     fmu = cross[f"{block}_fmi{fmi}.fmu"]
     outputs, reference = native_rows(fmu)
-    _, rows = crossrun.run(fmu, p)
+    _, rows = cross_rows(name, fmu.name)
     assert len(rows) == len(reference) == 101
     assert_same_outputs(block, name, outputs, reference, rows)
 
@@ -184,6 +201,37 @@ def test_the_native_loader_reads_what_fmpy_reads(janus, block, fmi):
     """The loader is an importer of our own: FMPy, driving the same calls, is its reference."""
     _, rows = native_rows(janus.path(block, fmi), steps=40)
     assert rows == fmpy_rows(janus.path(block, fmi), steps=40)
+
+
+def with_token(fmu: Path, out: Path) -> Path:
+    """fmu with another instantiation token in its modelDescription.xml: the binary refuses it."""
+    with zipfile.ZipFile(fmu) as z, zipfile.ZipFile(out, "w") as w:
+        for info in z.infolist():
+            data = z.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = re.sub(rb'(guid|instantiationToken)="[^"]*"', rb'\1="{not-this-one}"', data)
+            w.writestr(info, data)
+    return out
+
+
+def test_a_failure_in_a_batch_is_that_fmus_and_the_ones_after_it_run(janus, tmp_path):
+    """Many FMUs in one loader process: one whose binary refuses its token (fmi2Instantiate
+    returns NULL, FMI 2.0.4 2.1.5) fails with that call named, and the FMUs before and after
+    it give the rows they give run alone; one without a binary for the platform says so."""
+    p = pf.PLATFORMS["linux64"]
+    pid, joint = janus.path("PID", 2), janus.path("Joint", 3)
+    bad = with_token(janus.path("Plant", 2), tmp_path / "Plant_fmi2.fmu")
+    empty = tmp_path / "none.fmu"
+    with zipfile.ZipFile(pid) as z, zipfile.ZipFile(empty, "w") as w:
+        w.writestr("modelDescription.xml", z.read("modelDescription.xml"))
+    results = crossrun.run_many([pid, bad, empty, joint, pid], p, 20)
+    assert results[0][1] == results[4][1] == crossrun.run(pid, p, 20)[1]
+    assert results[3][1] == crossrun.run(joint, p, 20)[1]
+    assert [v.name for v in results[3][0]] == [v.name for v in crossrun.run(joint, p, 20)[0]]
+    assert isinstance(results[1], crossrun.RunError) and "fmi2Instantiate returned NULL" in str(results[1])
+    assert isinstance(results[2], crossrun.RunError) and "no binaries/linux64/PID.so" in str(results[2])
+    with pytest.raises(crossrun.RunError, match="fmi2Instantiate returned NULL"):
+        crossrun.run(bad, p, 20)
 
 
 def header_functions(version: int) -> set[str]:

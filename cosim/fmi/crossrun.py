@@ -113,6 +113,40 @@ def _resource_uri(p: pf.Platform, path: Path) -> str:
 def run(fmu: str | os.PathLike, p: pf.Platform, steps: int = 100) -> tuple[list, list[list[str]]]:
     """Run fmu's binary for p through the loader: (the outputs read, one row of values as the
     loader printed them per read: the step index, then each output, Reals as 16 hex digits)."""
+    result = run_many([fmu], p, steps)[0]
+    if isinstance(result, RunError):
+        raise result
+    return result
+
+
+#: FMUs per loader process (each adds five arguments; Windows' command line ends at 32767 characters)
+BATCH = 48
+
+
+def run_many(fmus: list, p: pf.Platform, steps: int = 100) -> list:
+    """run() of each FMU, in one loader process per BATCH of them (Wine and qemu start once, not
+    per FMU): for each, (outputs, rows) or the RunError that says why it did not run. An FMU that
+    fails ends its process; the FMUs after it run in the next."""
+    prefix, why = pf.runner(p)
+    if prefix is None:
+        return [RunError(f"cannot run {p.name} programs here: {why}")] * len(fmus)
+    exe = loader(p)
+    results: list = [None] * len(fmus)
+    with tempfile.TemporaryDirectory(prefix="robocosim-crossrun-") as tmp:
+        jobs = []
+        for k, fmu in enumerate(fmus):
+            try:
+                jobs.append((k, *_job(fmu, p, steps, Path(tmp) / str(k))))
+            except RunError as e:
+                results[k] = e
+        for first in range(0, len(jobs), BATCH):
+            _run_jobs(prefix + [str(exe)], p, jobs[first:first + BATCH], steps, results)
+    return results
+
+
+def _job(fmu, p: pf.Platform, steps: int, folder: Path) -> tuple[list[str], list]:
+    """The loader's five arguments for fmu, its binary and table unpacked into folder; and the
+    outputs it reads."""
     import fmpy
     from .unpack import entry_problems
 
@@ -120,38 +154,53 @@ def run(fmu: str | os.PathLike, p: pf.Platform, steps: int = 100) -> tuple[list,
     version = 2 if md.fmiVersion.startswith("2") else 3
     if md.coSimulation is None:
         raise RunError("the FMU has no co-simulation interface")
-    ident = md.coSimulation.modelIdentifier
-    name = f"binaries/{p.folder(version)}/{ident}{p.suffix}"
-    prefix, why = pf.runner(p)
-    if prefix is None:
-        raise RunError(f"cannot run {p.name} programs here: {why}")
-    exe = loader(p)
-    with tempfile.TemporaryDirectory(prefix="robocosim-crossrun-") as tmp:
-        tmp = Path(tmp)
-        with zipfile.ZipFile(fmu) as zf:
-            if name not in zf.namelist():
-                raise RunError(f"no {name} in {Path(fmu).name}")
-            wanted = [n for n in zf.namelist() if n == name or n.startswith("resources/")]
-            if entry_problems(zf, wanted):
-                raise RunError(f"unsafe entries in {Path(fmu).name}")
-            zf.extractall(tmp, wanted)
-        (tmp / "resources").mkdir(exist_ok=True)
-        text, outputs = table(md, steps)
-        (tmp / "table.txt").write_text(text)
-        token = md.guid if version == 2 else md.instantiationToken
-        resources = _resource_uri(p, tmp / "resources") if version == 2 else \
-            _host_path(p, tmp / "resources", trailing=True)
-        cmd = prefix + [str(exe), _host_path(p, tmp / PurePosixPath(name)), str(version), token,
-                        resources, _host_path(p, tmp / "table.txt")]
+    name = f"binaries/{p.folder(version)}/{md.coSimulation.modelIdentifier}{p.suffix}"
+    with zipfile.ZipFile(fmu) as zf:
+        if name not in zf.namelist():
+            raise RunError(f"no {name} in {Path(fmu).name}")
+        wanted = [n for n in zf.namelist() if n == name or n.startswith("resources/")]
+        if entry_problems(zf, wanted):
+            raise RunError(f"unsafe entries in {Path(fmu).name}")
+        zf.extractall(folder, wanted)
+    (folder / "resources").mkdir(exist_ok=True)
+    text, outputs = table(md, steps)
+    (folder / "table.txt").write_text(text)
+    token = md.guid if version == 2 else md.instantiationToken
+    resources = _resource_uri(p, folder / "resources") if version == 2 else \
+        _host_path(p, folder / "resources", trailing=True)
+    args = [_host_path(p, folder / PurePosixPath(name)), str(version), token, resources,
+            _host_path(p, folder / "table.txt")]
+    return args, outputs
+
+
+def _run_jobs(cmd: list[str], p: pf.Platform, jobs: list, steps: int, results: list) -> None:
+    """The jobs (index, arguments, outputs) in one loader process, and again from the one after
+    a job that failed; each one's result into results[index]."""
+    while jobs:
         env = pf.wine_environment(cache_dir() / "wine-prefix") if p.runner == "wine" else None
+        timeout = TIMEOUT + 10 * len(jobs)
         try:
-            r = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=TIMEOUT)
+            r = subprocess.run(cmd + [a for _, args, _ in jobs for a in args], capture_output=True, text=True,
+                               env=env, timeout=timeout)
         except subprocess.TimeoutExpired:
-            raise RunError(f"the {p.name} loader took more than {TIMEOUT} s") from None
-    if r.returncode:
-        raise RunError(f"the {p.name} loader failed (exit {r.returncode}): "
-                       + (r.stderr.strip().splitlines() or ["no message"])[-1])
-    rows = [line.split() for line in r.stdout.splitlines() if line.strip()]
+            for k, _, _ in jobs:
+                results[k] = RunError(f"the {p.name} loader took more than {timeout} s")
+            return
+        printed = r.stdout.split("end\n")
+        done = len(printed) - 1  # the jobs that ran to their end
+        for (k, _, outputs), text in zip(jobs, printed):
+            results[k] = _rows(p, text, outputs, steps)
+        if r.returncode == 0 and done == len(jobs):
+            return
+        if done < len(jobs):
+            results[jobs[done][0]] = RunError(f"the {p.name} loader failed (exit {r.returncode}): "
+                                              + (r.stderr.strip().splitlines() or ["no message"])[-1])
+        jobs = jobs[done + 1:]
+
+
+def _rows(p: pf.Platform, text: str, outputs: list, steps: int):
+    """(outputs, rows) of one FMU's printed lines, or a RunError if they are not as many."""
+    rows = [line.split() for line in text.splitlines() if line.strip()]
     if len(rows) != steps + 1 or any(len(row) != len(outputs) + 1 for row in rows):
-        raise RunError(f"the {p.name} loader printed {len(rows)} rows, not {steps + 1}")
+        return RunError(f"the {p.name} loader printed {len(rows)} rows, not {steps + 1}")
     return outputs, rows

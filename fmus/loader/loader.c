@@ -1,9 +1,10 @@
 /* A minimal FMI importer, compiled for each platform an FMU carries a binary for, so that the
  * binary is proved by running it (under Wine or qemu-aarch64 here) and not by listing files.
  *
- *   loader LIBRARY 2|3 TOKEN RESOURCE_URI_OR_PATH TABLE
+ *   loader LIBRARY 2|3 TOKEN RESOURCE_URI_OR_PATH TABLE [LIBRARY 2|3 TOKEN ... TABLE ...]
  *
- * It loads the library, looks up the FMI functions, and runs one fixed co-simulation call
+ * For each group of five (many FMUs in one process: Wine and qemu start once), it loads the
+ * library, looks up the FMI functions, and runs one fixed co-simulation call
  * sequence: instantiate; set the TABLE's values; initialise; read the outputs; then N times
  * set the step's values, doStep and read the outputs; terminate; free. TABLE lines:
  *   step H N           H: 16 hex digits of the IEEE 754 bits of the step size
@@ -11,7 +12,8 @@
  *   at K r|i|b VR X    the same, before the K-th doStep (K from 0)
  *   out r|i|b VR       read after initialisation and after every step
  * It prints one line per read, the Reals as their 16 hex bits so that two platforms' runs are
- * compared bit for bit, and exits 0, or 1 with the failing call on stderr. */
+ * compared bit for bit, and `end` after each FMU; it exits 0, or 1 at the first failing call
+ * with that call on stderr (the FMUs after it are not run). */
 #include <stdarg.h>
 #include <stdint.h>
 #include <stdio.h>
@@ -249,16 +251,25 @@ static void run3(const char *token, const char *resources, const Table *t) {
     ((fmi3FreeInstanceTYPE *)need("fmi3FreeInstance"))(c);
 }
 
-int main(int argc, char **argv) {
-    static Table table;
-    if (argc != 6) die("usage: loader LIBRARY 2|3 TOKEN RESOURCES TABLE");
-    read_table(argv[5], &table);
-    if (!(table.h > 0) || table.n < 0) die("the table has no valid step line");
-    lib = open_library(argv[1]);
+/* One FMU: its LIBRARY 2|3 TOKEN RESOURCES TABLE */
+static void run_one(char **arg, Table *table) {
+    read_table(arg[4], table);
+    if (!(table->h > 0) || table->n < 0) die("the table has no valid step line");
+    lib = open_library(arg[0]);
     if (!lib) die("cannot load the library");
-    if (!strcmp(argv[2], "2")) run2(argv[3], argv[4], &table);
-    else if (!strcmp(argv[2], "3")) run3(argv[3], argv[4], &table);
+    if (!strcmp(arg[1], "2")) run2(arg[2], arg[3], table);
+    else if (!strcmp(arg[1], "3")) run3(arg[2], arg[3], table);
     else die("the FMI version is 2 or 3");
     close_library(lib);
+}
+
+int main(int argc, char **argv) {
+    static Table table;
+    if (argc < 6 || (argc - 1) % 5) die("usage: loader LIBRARY 2|3 TOKEN RESOURCES TABLE [LIBRARY ...]");
+    for (int a = 1; a < argc; a += 5) {
+        run_one(argv + a, &table);
+        printf("end\n");
+        fflush(stdout);
+    }
     return 0;
 }
