@@ -42,6 +42,12 @@ def position_loop(d: dict, J: float, g: dict):
     return control.series(eq6(g), plant)
 
 
+#: python-control's margin() says when it falls back from its polynomial method to the
+#: frequency response (its own choice of the more accurate one): the reference's note, not ours
+MARGIN_NOTE = pytest.mark.filterwarnings("ignore:stability_margins. Falling back:UserWarning")
+
+
+@MARGIN_NOTE
 @pytest.mark.parametrize("d", DRIVES, ids=["arm7", "damped", "prismatic"])
 @pytest.mark.parametrize("J", [0.02, 0.5, 8.0])
 @pytest.mark.parametrize("hz", [0.7, 2.0, 5.0])
@@ -114,6 +120,7 @@ def _pid_gains(system: dict, n: int) -> list[dict]:
     return [system["components"][f"pid{i}"]["parameters"] for i in range(1, n + 1)]
 
 
+@MARGIN_NOTE
 def test_g1_gains_are_designed_on_the_inverse_inertia_and_each_loop_holds(g1):
     """A joint with the other joints free sees 1/(M^-1)_jj (pinocchio's computeMinverse): the
     5 Hz joints' Kp is wn^2 max(1, a / (2 zeta wn)) / b on it (by hand), and every joint's loop,
