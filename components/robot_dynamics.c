@@ -29,6 +29,7 @@ struct RobotDynamics {
     Body *body;
     /* workspace, per body */
     Mat6 *X;            /* motion transform parent -> body at the current q */
+    double (*pos)[3];   /* its translation: the body's origin in the parent's frame */
     double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6], (*S)[6];
     Mat6 *IA;
     double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
@@ -78,35 +79,48 @@ static void mat6T_vec(const double *X, const double *x, double *y) { /* X^T x */
     for (int i = 3; i < 6; i++) y[i] = X[18 + i] * x[3] + X[24 + i] * x[4] + X[30 + i] * x[5];
 }
 
-/* B += X^T A X: a spatial inertia A of a body moved into its parent's frame. X is a motion
- * transform, [E 0; -E [p]x E], whose upper right block is zero: the products skip it (324
- * multiplications where the dense ones took 432; fixed bounds, which the compiler unrolls). */
-static void add_congruent(const double *X, const double *A, double *B) {
-    Mat6 AX;
-    for (int i = 0; i < 6; i++) {
+/* 3 x 3 helpers of add_congruent, row-major */
+static void rotate3(const double *E, const double *S, double *out) { /* E^T S E */
+    double t[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) t[3 * i + j] = S[3 * i] * E[j] + S[3 * i + 1] * E[3 + j] + S[3 * i + 2] * E[6 + j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) out[3 * i + j] = E[i] * t[j] + E[3 + i] * t[3 + j] + E[6 + i] * t[6 + j];
+}
+
+/* B += X^T A X: a spatial inertia A (symmetric) of a body moved into its parent's frame. X is
+ * the motion transform [E 0; -E [p]x E] = diag(E, E) [1 0; -[p]x 1]: the rotation of A's three
+ * blocks (E^T A_ij E), then the translation by cross products with p, about 200 multiplications
+ * where the 6 x 6 products took 324 (Featherstone's, RBDA 2.13). */
+static void add_congruent(const double *X, const double *p, const double *A, double *B) {
+    double E[9], S[9], P[9], Q[9], Rm[9], W[9], Y[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) E[3 * i + j] = X[6 * i + j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j];
+    rotate3(E, S, P);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j + 3];
+    rotate3(E, S, Q);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * (i + 3) + j + 3];
+    rotate3(E, S, Rm);
+    for (int j = 0; j < 3; j++) { /* W = [p]x Rm, Y = [p]x Q^T, by columns */
+        const double r[3] = {Rm[j], Rm[3 + j], Rm[6 + j]}, q[3] = {Q[3 * j], Q[3 * j + 1], Q[3 * j + 2]};
+        W[j] = p[1] * r[2] - p[2] * r[1], W[3 + j] = p[2] * r[0] - p[0] * r[2], W[6 + j] = p[0] * r[1] - p[1] * r[0];
+        Y[j] = p[1] * q[2] - p[2] * q[1], Y[3 + j] = p[2] * q[0] - p[0] * q[2], Y[6 + j] = p[0] * q[1] - p[1] * q[0];
+    }
+    for (int i = 0; i < 3; i++) {
+        const double *w = W + 3 * i; /* row i of W [p]x: w x p */
+        const double v[3] = {w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2], w[0] * p[1] - w[1] * p[0]};
         for (int j = 0; j < 3; j++) {
-            double s = 0;
-            for (int k = 0; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
-            AX[6 * i + j] = s;
-        }
-        for (int j = 3; j < 6; j++) {
-            double s = 0;
-            for (int k = 3; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
-            AX[6 * i + j] = s;
+            const double b12 = Q[3 * i + j] + W[3 * i + j];
+            B[6 * i + j] += P[3 * i + j] + Y[3 * i + j] + Y[3 * j + i] - v[j];
+            B[6 * i + j + 3] += b12;
+            B[6 * (j + 3) + i] += b12;
+            B[6 * (i + 3) + j + 3] += Rm[3 * i + j];
         }
     }
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 6; j++) {
-            double s = 0;
-            for (int k = 0; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
-            B[6 * i + j] += s;
-        }
-    for (int i = 3; i < 6; i++)
-        for (int j = 0; j < 6; j++) {
-            double s = 0;
-            for (int k = 3; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
-            B[6 * i + j] += s;
-        }
 }
 
 static double dot6(const double *a, const double *b) {
@@ -170,6 +184,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     const size_t N = (size_t)n;
     rd->body = calloc(N, sizeof *rd->body);
     rd->X = calloc(N, sizeof *rd->X);
+    rd->pos = calloc(N, sizeof *rd->pos);
     rd->IA = calloc(N, sizeof *rd->IA);
     rd->v = calloc(N, sizeof *rd->v);
     rd->a = calloc(N, sizeof *rd->a);
@@ -187,7 +202,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
-    if (!rd->body || !rd->X || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
+    if (!rd->body || !rd->X || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
         !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
@@ -261,6 +276,7 @@ void rd_free(RobotDynamics *rd) {
     free(rd->xdd);
     free(rd->body);
     free(rd->X);
+    free(rd->pos);
     free(rd->IA);
     free(rd->v);
     free(rd->a);
@@ -294,6 +310,7 @@ static void kinematics(RobotDynamics *rd, const double *q) {
                                           b->R0[3 * k + 2] * b->axis[2]);
         }
         motion_transform(R, p, rd->X[j]);
+        memcpy(rd->pos[j], p, sizeof p);
     }
 }
 
@@ -303,10 +320,9 @@ static void base_acceleration(const RobotDynamics *rd, double *a0) {
     for (int k = 0; k < 3; k++) a0[3 + k] = -rd->gravity[k];
 }
 
-void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
-                double *tau) {
+/* RNEA at the configuration kinematics() last set */
+static void rnea(RobotDynamics *rd, const double *qd, const double *qdd, double *tau) {
     const int n = rd->n;
-    kinematics(rd, q);
     double a0[6], zero[6] = {0}, t[6], Iv[6];
     base_acceleration(rd, a0);
     for (int j = 0; j < n; j++) {
@@ -336,6 +352,12 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
             for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
         }
     }
+}
+
+void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
+                double *tau) {
+    kinematics(rd, q);
+    rnea(rd, qd, qdd, tau);
 }
 
 void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
@@ -370,7 +392,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
             for (int k = 0; k < 6; k++) Ia[6 * r + k] = rd->IA[j][6 * r + k] - U[r] * U[k] / rd->D[j];
         mat6_vec(Ia, rd->c[j], pa);
         for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * rd->u[j] / rd->D[j];
-        add_congruent(rd->X[j], Ia, rd->IA[p]);
+        add_congruent(rd->X[j], rd->pos[j], Ia, rd->IA[p]);
         mat6T_vec(rd->X[j], pa, t);
         for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
     }
@@ -386,13 +408,13 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     }
 }
 
-/* The joint-space inertia M(q) into rd->M (n x n, row-major), by CRBA. */
-static void mass_matrix(RobotDynamics *rd, const double *q) {
+/* The joint-space inertia M into rd->M (n x n, row-major), by CRBA, at the configuration
+ * kinematics() last set. */
+static void mass_matrix(RobotDynamics *rd) {
     const int n = rd->n;
-    kinematics(rd, q);
     for (int j = 0; j < n; j++) memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
     for (int j = n - 1; j >= 0; j--) /* composite inertias */
-        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->IA[j], rd->IA[rd->body[j].parent]);
+        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->pos[j], rd->IA[j], rd->IA[rd->body[j].parent]);
     for (int j = 0; j < n; j++) {
         double F[6], t[6];
         mat6_vec(rd->IA[j], rd->S[j], F);
@@ -406,15 +428,16 @@ static void mass_matrix(RobotDynamics *rd, const double *q) {
     }
 }
 
-/* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at q; 0 if A
+/* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at the
+ * configuration kinematics() last set; 0 if A
  * is singular. A over the one coordinate each body follows and the pairs of bodies on one
  * branch (M is zero for the others): O(n depth), where the dense product was O(m^2 n) and made
  * mimic joints cost far more than their count. */
-static int reduced_mass(RobotDynamics *rd, const double *q, const double *T, int m) {
+static int reduced_mass(RobotDynamics *rd, const double *T, int m) {
     const int n = rd->n;
     double *A = rd->A, *M = rd->M;
     int *col = rd->col;
-    mass_matrix(rd, q);
+    mass_matrix(rd);
     for (int i = 0; i < n; i++) {
         col[i] = -1;
         for (int r = 0; r < m && col[i] < 0; r++)
@@ -464,8 +487,9 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
     const int n = rd->n;
     double *bias = rd->bias;
     for (int j = 0; j < n; j++) rd->rhs[j] = 0;
-    rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
-    if (!reduced_mass(rd, q, T, m)) { /* NaN: singular, the shell says so */
+    kinematics(rd, q); /* once for both: RNEA's bias and CRBA's mass */
+    rnea(rd, qd, rd->rhs, bias); /* C qd + g */
+    if (!reduced_mass(rd, T, m)) { /* NaN: singular, the shell says so */
         for (int r = 0; r < m; r++) x[r] = NAN;
         return;
     }
@@ -477,7 +501,8 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
 
 int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T, int m,
                             double *inverse) {
-    if (!reduced_mass(rd, q, T, m)) return 0;
+    kinematics(rd, q);
+    if (!reduced_mass(rd, T, m)) return 0;
     for (int c = 0; c < m; c++) { /* column c of A^-1, kept row-major (A^-1 is symmetric) */
         double *x = inverse + (size_t)c * (size_t)m;
         for (int r = 0; r < m; r++) x[r] = r == c;
