@@ -46,7 +46,8 @@ typedef struct {
     /* Radau IIA's A^-1 = T Lambda T^-1 (Lambda: a real eigenvalue, a complex pair), and the
      * two stage systems for the substep factor_dt (0: none) */
     double T[9], Ti[9], Lambda[9], eig[3];
-    Cx sigma_real, sigma_complex, lu_real[NJ * NJ], lu_complex[NJ * NJ];
+    double sigma_real, lu_real[NJ * NJ]; /* the real system in real arithmetic: a third of the work */
+    Cx sigma_complex, lu_complex[NJ * NJ];
     int piv_real[NJ], piv_complex[NJ];
     double factor_dt;
     double contact_dt; /* the next substep's length in a stop (contact_substep) */
@@ -60,6 +61,10 @@ typedef struct {
     int jacobian_stop_on[NJ]; /* the branches the Jacobian was made with */
     double accelerations, jacobians, factorizations, iterations; /* the solver's work, counted */
     double retorques; /* Jacobians whose torque slopes alone were made again */
+    /* how stale the Jacobian has grown: the Newton iterations of its first substep, and the
+     * forward-dynamics calls spent since in iterations beyond that (newton_stale) */
+    int newton_base;
+    double newton_excess;
 } Plant;
 
 /* The actuated joints' accelerations with mimic joints (and locked joints) in the tree: the
@@ -355,6 +360,43 @@ static void lu_solve(const Cx *a, const int *piv, int m, Cx *x) {
     }
 }
 
+/* lu and lu_solve in real arithmetic, for the real eigenvalue's system */
+static int lu_real(double *a, int *piv, int m) {
+    for (int k = 0; k < m; k++) {
+        int p = k;
+        for (int r = k + 1; r < m; r++)
+            if (fabs(a[r * m + k]) > fabs(a[p * m + k])) p = r;
+        piv[k] = p;
+        if (!(fabs(a[p * m + k]) > 0)) return 0; /* zero, or NaN */
+        if (p != k)
+            for (int c = 0; c < m; c++) {
+                const double t = a[k * m + c];
+                a[k * m + c] = a[p * m + c];
+                a[p * m + c] = t;
+            }
+        for (int r = k + 1; r < m; r++) {
+            const double f = a[r * m + k] /= a[k * m + k];
+            if (f != 0.0)
+                for (int c = k + 1; c < m; c++) a[r * m + c] -= f * a[k * m + c];
+        }
+    }
+    return 1;
+}
+
+static void lu_real_solve(const double *a, const int *piv, int m, double *x) {
+    for (int k = 0; k < m; k++) {
+        const double t = x[piv[k]];
+        x[piv[k]] = x[k];
+        x[k] = t;
+    }
+    for (int k = 0; k < m; k++)
+        for (int r = k + 1; r < m; r++) x[r] -= a[r * m + k] * x[k];
+    for (int k = m - 1; k >= 0; k--) {
+        for (int c = k + 1; c < m; c++) x[k] -= a[k * m + c] * x[c];
+        x[k] /= a[k * m + k];
+    }
+}
+
 /* The slopes of joint j's torque by its position, velocity and current: friction, stop and
  * motor are per joint, so these are exact where finite differences would straddle a kink. */
 static void torque_slopes(const Block *b, int j, double q, double qd, double cur, int branch, double *dq,
@@ -407,13 +449,53 @@ static int compose_jacobian(Plant *p) {
     return 1;
 }
 
+/* The accelerations' slopes by q and qd at fixed torques into aq and aqd, at the state
+ * (q, qd) whose accelerations are qdd0 and whose response is p->response, by forward
+ * differences of the inverse dynamics (RNEA, half an ABA's work, where the reduced dynamics of
+ * mimic joints cost a mass matrix and its factor every call): the accelerations satisfy
+ * T'(tau - ID(q, qd, T qdd)) = 0, so with qdd held d qdd = -(T'MT)^-1 T' d ID. */
+static void acceleration_slopes(Plant *p, const double *q, const double *qd, const double *qdd0) {
+    const Coupling *cp = &p->coupling;
+    double qb[N_BODIES], qdb[N_BODIES], qddb[N_BODIES], id0[N_BODIES], id[N_BODIES], xt[N_BODIES], g[NJ];
+    int col[N_BODIES]; /* the coordinate each body follows (-1: none) */
+    for (int i = 0; i < N_BODIES; i++) {
+        col[i] = -1;
+        for (int r = 0; r < NJ && col[i] < 0; r++)
+            if (cp->T[i * NJ + r] != 0) col[i] = r;
+    }
+    couple(cp, q, 1, qb);
+    couple(cp, qd, 0, qdb);
+    couple(cp, qdd0, 0, qddb);
+    rd_inverse(p->rd, qb, qdb, qddb, id0);
+    for (int c = 0; c < NJ; c++)
+        for (int k = 0; k < 2; k++) { /* k = 0: by q[c], 1: by qd[c] */
+            double *J = k ? p->aqd : p->aq;
+            if (k && p->locked[c]) { /* held: its velocity stays 0 */
+                for (int r = 0; r < NJ; r++) J[r * NJ + c] = 0.0;
+                continue;
+            }
+            const double d = 1e-7 * fmax(1.0, fabs(k ? qd[c] : q[c]));
+            memcpy(xt, k ? qdb : qb, sizeof xt);
+            for (int i = 0; i < N_BODIES; i++) xt[i] += d * cp->T[i * NJ + c];
+            rd_inverse(p->rd, k ? qb : xt, k ? xt : qdb, qddb, id);
+            memset(g, 0, sizeof g);
+            for (int i = 0; i < N_BODIES; i++) /* T' d ID */
+                if (col[i] >= 0) g[col[i]] += cp->T[i * NJ + col[i]] * (id[i] - id0[i]) / d;
+            for (int r = 0; r < NJ; r++) {
+                double v = 0;
+                for (int s = 0; s < NJ; s++) v -= p->response[r * NJ + s] * g[s];
+                J[r * NJ + c] = v;
+            }
+        }
+}
+
 /* The Jacobian of the dynamics at x by its structure: dq/dt = qd; the electrical equation
- * per joint; the accelerations' slopes by q and qd at fixed torques by forward differences
- * of the ABA (2N + 1 evaluations, not 3N + 1 over the whole state), and through the torques
+ * per joint; the accelerations' slopes by q and qd at fixed torques (acceleration_slopes: one
+ * forward-dynamics call and 2N + 1 of the inverse dynamics), and through the torques
  * (friction, stops, motor) by the reduced inverse mass matrix, exactly. 0 if not finite. */
 static int jacobian(Block *b, Plant *p, const double *x) {
     const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
-    double tau[NJ], qdd0[NJ], qdd[NJ], xt[NJ];
+    double tau[NJ], qdd0[NJ];
     p->jacobians++;
     p->jacobian_ok = 0;
     for (int j = 0; j < NJ; j++) {
@@ -424,21 +506,12 @@ static int jacobian(Block *b, Plant *p, const double *x) {
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
     }
     accelerations(p, q, qd, tau, qdd0);
-    for (int c = 0; c < NJ; c++)
-        for (int k = 0; k < 2; k++) { /* k = 0: by q[c], 1: by qd[c] */
-            double *J = k ? p->aqd : p->aq;
-            if (k && p->locked[c]) { /* held: its velocity stays 0 */
-                for (int r = 0; r < NJ; r++) J[r * NJ + c] = 0.0;
-                continue;
-            }
-            memcpy(xt, k ? qd : q, sizeof xt);
-            const double d = 1e-7 * fmax(1.0, fabs(xt[c]));
-            xt[c] += d;
-            accelerations(p, k ? q : xt, k ? xt : qd, tau, qdd);
-            for (int r = 0; r < NJ; r++) J[r * NJ + c] = (qdd[r] - qdd0[r]) / d;
-        }
-    if (!torque_response(p, q, p->response) || !compose_jacobian(p)) return 0;
+    if (!torque_response(p, q, p->response)) return 0;
+    acceleration_slopes(p, q, qd, qdd0);
+    if (!compose_jacobian(p)) return 0;
     p->jacobian_ok = 1;
+    p->newton_base = 0;
+    p->newton_excess = 0;
     memcpy(p->jacobian_stop_on, p->stop_on, sizeof p->stop_on);
     return 1;
 }
@@ -512,12 +585,42 @@ static void solve_stage(const Plant *p, Cx sigma, const Cx *S, const int *piv, C
     }
 }
 
+/* factorize_stage and solve_stage for the real eigenvalue sigma, in real arithmetic */
+static int factorize_real_stage(Plant *p, double sigma, double *S, int *piv) {
+    p->factorizations++;
+    for (int c = 0; c < NJ; c++) {
+        const double e = p->emf_rate[c] / (sigma - p->current_rate[c]), q = !p->locked[c] / sigma;
+        for (int r = 0; r < NJ; r++)
+            S[r * NJ + c] = (r == c) * sigma - p->jqd[r * NJ + c] - p->jq[r * NJ + c] * q - p->ji[r * NJ + c] * e;
+    }
+    return lu_real(S, piv, NJ);
+}
+
+static void solve_real_stage(const Plant *p, double sigma, const double *S, const int *piv, double *u) {
+    double rq[NJ], ri[NJ], y[NJ];
+    for (int j = 0; j < NJ; j++) {
+        rq[j] = u[j] / sigma;
+        ri[j] = u[2 * NJ + j] / (sigma - p->current_rate[j]);
+    }
+    for (int r = 0; r < NJ; r++) {
+        double v = u[NJ + r];
+        for (int c = 0; c < NJ; c++) v += p->jq[r * NJ + c] * rq[c] + p->ji[r * NJ + c] * ri[c];
+        y[r] = v;
+    }
+    lu_real_solve(S, piv, NJ, y);
+    for (int j = 0; j < NJ; j++) {
+        u[NJ + j] = y[j];
+        u[j] = p->locked[j] ? rq[j] : rq[j] + y[j] / sigma;
+        u[2 * NJ + j] = ri[j] + p->emf_rate[j] * y[j] / (sigma - p->current_rate[j]);
+    }
+}
+
 /* Both stage systems for the substep dt: the real eigenvalue's and the complex pair's */
 static int factorize(Plant *p, double dt) {
-    p->sigma_real = cx(p->eig[0] / dt, 0);
+    p->sigma_real = p->eig[0] / dt;
     p->sigma_complex = cx(p->eig[1] / dt, -p->eig[2] / dt);
     p->factor_dt = 0;
-    if (!factorize_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
+    if (!factorize_real_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
         !factorize_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex))
         return 0;
     p->factor_dt = dt;
@@ -579,7 +682,8 @@ static void radau_transformation(Plant *p) {
  * of the change of Z relative to the tolerance (NaN-aware: a NaN is not converged). */
 static double newton_iteration(Block *b, Plant *p, const double *x, double dt, double *Z, double *W) {
     double xt[NX], F[3 * NX];
-    Cx u1[NX], u2[NX];
+    double u1[NX];
+    Cx u2[NX];
     const double *Ti = p->Ti, *T = p->T, *L = p->Lambda;
     p->iterations++;
     for (int i = 0; i < 3; i++) {
@@ -591,14 +695,14 @@ static double newton_iteration(Block *b, Plant *p, const double *x, double dt, d
         for (int i = 0; i < 3; i++)
             r[i] = Ti[3 * i] * F[k] + Ti[3 * i + 1] * F[NX + k] + Ti[3 * i + 2] * F[2 * NX + k] -
                    (L[3 * i] * W[k] + L[3 * i + 1] * W[NX + k] + L[3 * i + 2] * W[2 * NX + k]) / dt;
-        u1[k] = cx(r[0], 0);
+        u1[k] = r[0];
         u2[k] = cx(r[1], r[2]);
     }
-    solve_stage(p, p->sigma_real, p->lu_real, p->piv_real, u1);
+    solve_real_stage(p, p->sigma_real, p->lu_real, p->piv_real, u1);
     solve_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex, u2);
     double norm = 0;
     for (int k = 0; k < NX; k++) {
-        const double dW[3] = {u1[k].re, u2[k].re, u2[k].im};
+        const double dW[3] = {u1[k], u2[k].re, u2[k].im};
         for (int i = 0; i < 3; i++) {
             W[i * NX + k] += dW[i];
             const double dZ = T[3 * i] * dW[0] + T[3 * i + 1] * dW[1] + T[3 * i + 2] * dW[2];
@@ -651,6 +755,21 @@ static int starting_values(const Plant *p, const double *x, double dt, double *Z
     return 1;
 }
 
+/* After a converged substep of `iterations`: whether the Jacobian is to be made again at the
+ * next substep's start. A Jacobian kept across steps goes stale as the robot moves (the
+ * gravity's and Coriolis' slopes): a long chain or a humanoid then needs 5 to 8 iterations a
+ * substep instead of 2 or 3, each of 3 forward-dynamics calls. It is renewed once the calls
+ * spent beyond its first substep's count add up to what a Jacobian costs (2N + 1 calls): the
+ * rule of renting skis, never more than twice the work of the best schedule in hindsight. */
+static void newton_stale(Plant *p, int iterations) {
+    if (!p->newton_base) {
+        p->newton_base = iterations;
+        return;
+    }
+    if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
+    if (p->newton_excess >= 2 * NJ + 1) p->jacobian_ok = 0;
+}
+
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
     double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
     if (memcmp(p->stop_on, p->jacobian_stop_on, sizeof p->stop_on) != 0) p->jacobian_ok = 0;
@@ -673,12 +792,14 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         if (!isfinite(norm)) break;
         const double rate = norm / previous; /* Hairer's: the iterate's distance to the solution */
         if (norm <= 1.0 || (it > 0 && rate < 1.0 && rate / (1.0 - rate) * norm <= 1.0)) {
+
             for (int k = 0; k < NX; k++) out[k] = x[k] + Z[2 * NX + k]; /* stiffly accurate */
             if (error) *error = local_error(b, p, x, dt, Z);
             memcpy(p->last_x, x, sizeof p->last_x);
             memcpy(p->last_Z, Z, sizeof p->last_Z);
             memcpy(p->last_end, out, sizeof p->last_end);
             p->last_dt = dt;
+            newton_stale(p, it + 1);
             return BLOCK_OK;
         }
         if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes, its */
@@ -701,23 +822,20 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
  * is large, once more through f at x + e (their remedy, for stiff components). */
 static double local_error(Block *b, Plant *p, const double *x, double dt, const double *Z) {
     static const double d[3] = {-(13 + 7 * S6) / 3, (-13 + 7 * S6) / 3, -1.0 / 3};
-    double f[NX], F2[NX], xt[NX], error = 0;
-    Cx e[NX];
+    double f[NX], F2[NX], xt[NX], e[NX], error = 0;
     derivatives(b, p, x, f);
+    for (int k = 0; k < NX; k++) F2[k] = (d[0] * Z[k] + d[1] * Z[NX + k] + d[2] * Z[2 * NX + k]) / dt;
     for (int pass = 0; pass < 2; pass++) {
-        for (int k = 0; k < NX; k++) {
-            if (!pass) F2[k] = (d[0] * Z[k] + d[1] * Z[NX + k] + d[2] * Z[2 * NX + k]) / dt;
-            e[k] = cx(f[k] + F2[k], 0);
-        }
-        solve_stage(p, p->sigma_real, p->lu_real, p->piv_real, e);
+        for (int k = 0; k < NX; k++) e[k] = f[k] + F2[k];
+        solve_real_stage(p, p->sigma_real, p->lu_real, p->piv_real, e);
         error = 0;
         for (int k = 0; k < NX; k++) {
-            const double r = e[k].re / (CONTACT_TOL * (1.0 + fabs(x[k])));
+            const double r = e[k] / (CONTACT_TOL * (1.0 + fabs(x[k])));
             error += r * r;
         }
         error = sqrt(error / NX);
         if (!(error > 1.0) || pass) break;
-        for (int k = 0; k < NX; k++) xt[k] = x[k] + e[k].re;
+        for (int k = 0; k < NX; k++) xt[k] = x[k] + e[k];
         derivatives(b, p, xt, f);
     }
     return error;

@@ -503,10 +503,20 @@ int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T,
                             double *inverse) {
     kinematics(rd, q);
     if (!reduced_mass(rd, T, m)) return 0;
-    for (int c = 0; c < m; c++) { /* column c of A^-1, kept row-major (A^-1 is symmetric) */
-        double *x = inverse + (size_t)c * (size_t)m;
-        for (int r = 0; r < m; r++) x[r] = r == c;
-        reduced_solve(rd, m, x);
+    const double *L = rd->A;
+    double *x = rd->rhs;
+    for (int c = 0; c < m; c++) { /* column c of A^-1 below the diagonal: L y = e_c is zero */
+        for (int r = c; r < m; r++) { /* above c, and rows c.. of L' x = y need no others */
+            double v = r == c;
+            for (int l = c; l < r; l++) v -= L[r * m + l] * x[l];
+            x[r] = v / L[r * m + r];
+        }
+        for (int r = m - 1; r >= c; r--) {
+            double v = x[r];
+            for (int l = r + 1; l < m; l++) v -= L[l * m + r] * x[l];
+            x[r] = v / L[r * m + r];
+            inverse[r * m + c] = inverse[c * m + r] = x[r]; /* A^-1 is symmetric */
+        }
     }
     return 1;
 }
