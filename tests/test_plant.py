@@ -269,6 +269,27 @@ def test_the_solver_s_work_grows_linearly_with_the_joints(chain12):
     assert lu <= 2 * (jac + steps)  # not one per substep: 2 substeps per step
 
 
+def test_a_jacobian_gone_stale_is_renewed(chain12):
+    """A Jacobian kept across steps drifts from the dynamics as the robot moves (its gravity and
+    Coriolis slopes go with the pose): the 12-link chain swinging under sine voltages took 4.2
+    Newton iterations a substep on one Jacobian for 3 s (2-3 on a fresh one), talos_full_v2
+    under its PIDs 6 to 8. The Jacobian is now renewed once the iterations beyond its first
+    substep's count have cost about a Jacobian (2N + 1 forward-dynamics calls): counted here,
+    not timed, at most 3.3 a substep, with a few Jacobians (not one a substep)."""
+    r, path = chain12
+    n = r.n
+    p = FMU(path).instantiate("stale", {f"HasStops[{j}]": False for j in range(1, n + 1)})
+    p.initialize(0.0, H)
+    steps = 300
+    for k in range(steps):
+        p.set(**{f"voltage[{j}]": 5.0 * math.sin(math.pi * k * H + j) for j in range(1, n + 1)})
+        p.step(k * H, H)
+    its, jac = p.get("solver_iterations", "solver_jacobians")
+    p.terminate()
+    assert its / (2 * steps) <= 3.3  # 2 substeps a step
+    assert 2 <= jac <= steps / 3
+
+
 def test_a_stop_contact_is_located_within_the_substep(chain12):
     """The stops' damper switches on where a joint enters its stop: integrated across on fixed
     substeps the error jumped from 1e-10 to 1e-3 rad at the first contact. Each entry is now
