@@ -729,11 +729,38 @@ static void stop_branches(const Block *b, Plant *p, const double *x) {
  * the factorizations when it or the substep changed. */
 static double local_error(Block *b, Plant *p, const double *x, double dt, const double *Z);
 
+/* The currents' stages given the velocities' (in Z): the electrical equation is linear per
+ * joint, L di/dt = v - R i - Kb G qd, so its collocation equations (I + dt R/L A) Zi =
+ * dt A (v - R i0 - Kb G (qd0 + Zqd)) / L are solved outright, 3 x 3 a joint. A polynomial
+ * through the last substep runs off (L/R is far below the substep), and zero leaves the first
+ * Newton iteration to find where the new voltage takes the current. */
+static void current_stages(const Block *b, const double *x, double dt, double *Z) {
+    const double *r = b->r;
+    for (int j = 0; j < NJ; j++) {
+        if (!b->b[V_enable + j]) {
+            for (int i = 0; i < 3; i++) Z[i * NX + 2 * NJ + j] = 0.0;
+            continue;
+        }
+        const double L = r[V_L + j], R = r[V_R + j], K = r[V_Kb + j] * r[V_GearRatio + j], vmax = r[V_V_max + j];
+        double v = b->i[V_MotorPolarity + j] * r[V_voltage + j], M[9], Mi[9], rhs[3];
+        v = v > vmax ? vmax : v < -vmax ? -vmax : v;
+        for (int i = 0; i < 3; i++) {
+            rhs[i] = 0.0;
+            for (int l = 0; l < 3; l++) {
+                M[3 * i + l] = (i == l) + dt * R / L * RA[i][l];
+                rhs[i] += dt * RA[i][l] * (v - R * x[2 * NJ + j] - K * (x[NJ + j] + Z[l * NX + NJ + j])) / L;
+            }
+        }
+        inverse3(M, Mi);
+        for (int i = 0; i < 3; i++) Z[i * NX + 2 * NJ + j] = Mi[3 * i] * rhs[0] + Mi[3 * i + 1] * rhs[1] + Mi[3 * i + 2] * rhs[2];
+    }
+}
+
 /* Starting values of the stages of the substep x, dt (Z, and W = (T^-1 (x) I) Z) from the last
  * converged substep's collocation polynomial (through 0 at its start and its stages Z_i at
  * c_i): extrapolated where this substep continues it, interpolated where it restarts from
  * the same state (an event's location); zero otherwise. Returns whether it gave them. */
-static int starting_values(const Plant *p, const double *x, double dt, double *Z, double *W) {
+static int starting_values(const Block *b, const Plant *p, const double *x, double dt, double *Z, double *W) {
     const double c[4] = {0, (4 - S6) / 10, (4 + S6) / 10, 1};
     const int same = p->last_dt > 0 && !memcmp(x, p->last_x, sizeof p->last_x);
     if (!same && !(p->last_dt > 0 && !memcmp(x, p->last_end, sizeof p->last_end))) return 0;
@@ -749,6 +776,7 @@ static int starting_values(const Plant *p, const double *x, double dt, double *Z
             Z[i * NX + k] = l[1] * p->last_Z[k] + l[2] * p->last_Z[NX + k] + l[3] * p->last_Z[2 * NX + k] -
                             (same ? 0.0 : p->last_Z[2 * NX + k]);
     }
+    current_stages(b, x, dt, Z);
     for (int i = 0; i < 3; i++)
         for (int k = 0; k < NX; k++)
             W[i * NX + k] = p->Ti[3 * i] * Z[k] + p->Ti[3 * i + 1] * Z[NX + k] + p->Ti[3 * i + 2] * Z[2 * NX + k];
@@ -778,7 +806,7 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         b->log(b, BLOCK_ERROR, "Plant: the Newton matrix is singular");
         return BLOCK_ERROR;
     }
-    int fresh = 0, retorqued = 0, guessed = starting_values(p, x, dt, Z, W);
+    int fresh = 0, retorqued = 0, guessed = starting_values(b, p, x, dt, Z, W);
     double previous = INFINITY;
     for (int it = 0; it < MAX_NEWTON; it++) {
         const double norm = newton_iteration(b, p, x, dt, Z, W);
