@@ -61,8 +61,8 @@ typedef struct {
     int jacobian_stop_on[NJ]; /* the branches the Jacobian was made with */
     double accelerations, jacobians, factorizations, iterations; /* the solver's work, counted */
     double retorques; /* Jacobians whose torque slopes alone were made again */
-    /* how stale the Jacobian has grown: the Newton iterations of its first substep, and the
-     * forward-dynamics calls spent since in iterations beyond that (newton_stale) */
+    /* how stale the Jacobian has grown: the fewest Newton iterations a substep took on it, and
+     * the forward-dynamics calls spent in iterations beyond that (newton_stale) */
     int newton_base;
     double newton_excess;
 } Plant;
@@ -457,12 +457,7 @@ static int compose_jacobian(Plant *p) {
 static void acceleration_slopes(Plant *p, const double *q, const double *qd, const double *qdd0) {
     const Coupling *cp = &p->coupling;
     double qb[N_BODIES], qdb[N_BODIES], qddb[N_BODIES], id0[N_BODIES], id[N_BODIES], xt[N_BODIES], g[NJ];
-    int col[N_BODIES]; /* the coordinate each body follows (-1: none) */
-    for (int i = 0; i < N_BODIES; i++) {
-        col[i] = -1;
-        for (int r = 0; r < NJ && col[i] < 0; r++)
-            if (cp->T[i * NJ + r] != 0) col[i] = r;
-    }
+    const int *col = cp->column; /* the coordinate each body follows */
     couple(cp, q, 1, qb);
     couple(cp, qd, 0, qdb);
     couple(cp, qdd0, 0, qddb);
@@ -479,8 +474,7 @@ static void acceleration_slopes(Plant *p, const double *q, const double *qd, con
             for (int i = 0; i < N_BODIES; i++) xt[i] += d * cp->T[i * NJ + c];
             rd_inverse(p->rd, k ? qb : xt, k ? xt : qdb, qddb, id);
             memset(g, 0, sizeof g);
-            for (int i = 0; i < N_BODIES; i++) /* T' d ID */
-                if (col[i] >= 0) g[col[i]] += cp->T[i * NJ + col[i]] * (id[i] - id0[i]) / d;
+            for (int i = 0; i < N_BODIES; i++) g[col[i]] += cp->T[i * NJ + col[i]] * (id[i] - id0[i]) / d; /* T' d ID */
             for (int r = 0; r < NJ; r++) {
                 double v = 0;
                 for (int s = 0; s < NJ; s++) v -= p->response[r * NJ + s] * g[s];
@@ -787,13 +781,11 @@ static int starting_values(const Block *b, const Plant *p, const double *x, doub
  * next substep's start. A Jacobian kept across steps goes stale as the robot moves (the
  * gravity's and Coriolis' slopes): a long chain or a humanoid then needs 5 to 8 iterations a
  * substep instead of 2 or 3, each of 3 forward-dynamics calls. It is renewed once the calls
- * spent beyond its first substep's count add up to what a Jacobian costs (2N + 1 calls): the
+ * spent beyond the fewest iterations it has taken (not its first substep's: a Jacobian made
+ * within a slow substep counts that substep's) add up to what a Jacobian costs (2N + 1): the
  * rule of renting skis, never more than twice the work of the best schedule in hindsight. */
 static void newton_stale(Plant *p, int iterations) {
-    if (!p->newton_base) {
-        p->newton_base = iterations;
-        return;
-    }
+    if (!p->newton_base || iterations < p->newton_base) p->newton_base = iterations; /* the fewest */
     if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
     if (p->newton_excess >= 2 * NJ + 1) p->jacobian_ok = 0;
 }

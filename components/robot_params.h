@@ -15,6 +15,7 @@
 typedef struct {
     int mimic;
     int body[N_JOINTS];
+    int column[N_BODIES]; /* the one joint each body follows: T's only nonzero in its row */
     double T[N_BODIES * N_JOINTS], offset[N_BODIES];
 } Coupling;
 
@@ -34,6 +35,7 @@ static int coupling_from_parameters(Block *b, Coupling *c) {
         const int32_t leader = b->i[V_mimic_leader + i];
         if (leader == 0) {
             c->T[i * N_JOINTS + column[i]] = 1.0;
+            c->column[i] = column[i];
             continue;
         }
         if (leader < 1 || leader > N_BODIES || column[leader - 1] < 0) {
@@ -43,6 +45,7 @@ static int coupling_from_parameters(Block *b, Coupling *c) {
             return 0;
         }
         c->mimic = 1;
+        c->column[i] = column[leader - 1];
         c->T[i * N_JOINTS + column[leader - 1]] = b->r[V_mimic_multiplier + i];
         c->offset[i] = b->r[V_mimic_offset + i];
     }
@@ -57,11 +60,8 @@ static int coupling_from_parameters(Block *b, Coupling *c) {
 
 /* The bodies' positions (offset) or velocities and accelerations (no offset) of the joints'. */
 static void couple(const Coupling *c, const double *x, int with_offset, double *body) {
-    for (int i = 0; i < N_BODIES; i++) {
-        double v = with_offset ? c->offset[i] : 0.0;
-        for (int j = 0; j < N_JOINTS; j++) v += c->T[i * N_JOINTS + j] * x[j];
-        body[i] = v;
-    }
+    for (int i = 0; i < N_BODIES; i++) /* T has one nonzero a row: O(bodies), not O(bodies N) */
+        body[i] = (with_offset ? c->offset[i] : 0.0) + c->T[i * N_JOINTS + c->column[i]] * x[c->column[i]];
 }
 
 /* The dynamics of the bodies, armature[j] on actuated joint j's axis. */
