@@ -19,6 +19,15 @@ LU factorizations, Newton iterations, the Newton system's order) from the Plant'
         [--robots janus talos_full_v2 ...]   # rows for robots too (example-robot-data's: generic drives, base welded)
 
 Run it on an otherwise idle machine; the growth t(64) / t(8) is printed (linear: 8).
+
+One row's PID system alone (a chain of N links as cN, or a robot as for --robots), for an
+instruction counter: built into OUT once, then SAMPLES samples of the compiled cycle and the
+Plant's work per sample; the instructions of a sample are the difference of two runs' over
+their difference in samples (the start and the build left out):
+
+    python benchmarks/plant.py --cycle c64 OUT        # builds once
+    valgrind --tool=callgrind --collect-atstart=no --toggle-collect=fmi2DoStep \\
+        python benchmarks/plant.py --cycle c64 OUT 300     # and again with 100
 """
 from __future__ import annotations
 
@@ -143,6 +152,22 @@ def scaling(joints, samples: int, repeats: int, robots_named=()) -> None:
         print(f"t(64) / t(8) = {med['64'] / med['8']:.1f} (linear: 8, the target: at most 12)")
 
 
+def cycle(case: str, out: Path, samples: int) -> int:
+    """The PID system of case (cN: a chain of N links; else a robot's name) built into out
+    once; samples samples of its compiled cycle, the Plant's work per sample printed."""
+    if not (out / "pid.toml").exists():
+        out.mkdir(parents=True, exist_ok=True)
+        if case[:1] == "c" and case[1:].isdigit():
+            chain_system(int(case[1:]), out)
+        else:
+            robot_system(robots_by_name([case])[0][1], out)
+    if samples > 0:
+        spec = system.load(out / "pid.toml")
+        _, work = _run(spec, samples)
+        print({k: round(v / samples, 3) for k, v in work.items() if k != WORK[3]})
+    return 0
+
+
 def single(argv) -> int:
     r = robot.load(argv[0], generic=True)
     out = Path(argv[1])
@@ -168,6 +193,12 @@ def main(argv=None) -> int:
         args = p.parse_args(argv)
         scaling(args.joints, args.samples, args.repeats, args.robots)
         return 0
+    if argv[:1] == ["--cycle"]:
+        if len(argv) not in (3, 4) or (len(argv) == 4 and not argv[3].isdigit()):
+            print("plant.py: --cycle takes a case (c64, talos_full_v2), a folder and optionally a number of samples",
+                  file=sys.stderr)
+            return 2
+        return cycle(argv[1], Path(argv[2]), int(argv[3]) if len(argv) == 4 else 0)
     if len(argv) not in (2, 3):
         print(__doc__, file=sys.stderr)
         return 2
