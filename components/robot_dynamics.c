@@ -35,6 +35,8 @@ struct RobotDynamics {
     double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
     double *T, *bias, *xdd;        /* rd_forward_locked's coupling, the bias forces, its result */
     int *idx, *col; /* rd_forward_locked's free joints; the coordinate each body follows */
+    int *lambda, *mark, ltl; /* the coordinates' tree (parent coordinate, -1: none); whether rd->A
+                              * holds T'MT = L'L by that tree (ltl) or L L' dense */
 };
 
 /* ------------------------------------------------------------------ small linear algebra */
@@ -199,11 +201,13 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->A = calloc(N * N, sizeof *rd->A);
     rd->idx = calloc(N, sizeof *rd->idx);
     rd->col = calloc(N, sizeof *rd->col);
+    rd->lambda = calloc(N, sizeof *rd->lambda);
+    rd->mark = calloc(N, sizeof *rd->mark);
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
     if (!rd->body || !rd->X || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
-        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->T || !rd->bias || !rd->xdd)
+        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->lambda || !rd->mark || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
         Body *b = &rd->body[j];
@@ -271,6 +275,8 @@ invalid:
 void rd_free(RobotDynamics *rd) {
     if (!rd) return;
     free(rd->col);
+    free(rd->lambda);
+    free(rd->mark);
     free(rd->T);
     free(rd->bias);
     free(rd->xdd);
@@ -428,6 +434,53 @@ static void mass_matrix(RobotDynamics *rd) {
     }
 }
 
+/* The coordinates' tree of A = T'MT in rd->A (its lower triangle, m coordinates, rd->col set):
+ * a coordinate's parent is that of the nearest body above its first body that follows one.
+ * Returns whether every parent comes before its child, A is nonzero only between a coordinate
+ * and those above it (a robot's branches: legs, arms, a gripper's fingers on its wrist), where
+ * L'L by the tree has no fill-in (Featherstone, RBDA 6.5), and the branches are short enough
+ * to gain (on average at most m / 4 coordinates above one). */
+static int coordinate_tree(RobotDynamics *rd, int m) {
+    const int n = rd->n;
+    int *lambda = rd->lambda, *mark = rd->mark;
+    for (int r = 0; r < m; r++) lambda[r] = -2; /* not seen */
+    for (int i = 0; i < n; i++) {
+        const int r = rd->col[i];
+        if (r < 0 || lambda[r] != -2) continue;
+        int l = rd->body[i].parent;
+        while (l >= 0 && rd->col[l] < 0) l = rd->body[l].parent;
+        lambda[r] = l >= 0 ? rd->col[l] : -1;
+        if (lambda[r] >= r) return 0;
+    }
+    long depths = 0; /* a long chain gains nothing: the dense factor, and inverse, are cheaper */
+    for (int r = 0; r < m; r++) {
+        if (lambda[r] == -2) return 0;
+        for (int k = lambda[r]; k >= 0; k = lambda[k]) depths++;
+    }
+    if (4 * depths > (long)m * m) return 0;
+    for (int r = 0; r < m; r++) mark[r] = -1;
+    for (int r = 0; r < m; r++) {
+        for (int k = lambda[r]; k >= 0; k = lambda[k]) mark[k] = r;
+        for (int k = 0; k < r; k++)
+            if (rd->A[r * m + k] != 0 && mark[k] != r) return 0;
+    }
+    return 1;
+}
+
+/* A = L'L in place by the coordinates' tree (RBDA table 6.3); 0 if A is not positive definite */
+static int ltl_factor(RobotDynamics *rd, int m) {
+    double *A = rd->A;
+    const int *lambda = rd->lambda;
+    for (int k = m - 1; k >= 0; k--) {
+        if (!(A[k * m + k] > 0)) return 0;
+        A[k * m + k] = sqrt(A[k * m + k]);
+        for (int i = lambda[k]; i >= 0; i = lambda[i]) A[k * m + i] /= A[k * m + k];
+        for (int i = lambda[k]; i >= 0; i = lambda[i])
+            for (int j = i; j >= 0; j = lambda[j]) A[i * m + j] -= A[k * m + i] * A[k * m + j];
+    }
+    return 1;
+}
+
 /* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at the
  * configuration kinematics() last set; 0 if A
  * is singular. A over the one coordinate each body follows and the pairs of bodies on one
@@ -458,6 +511,8 @@ static int reduced_mass(RobotDynamics *rd, const double *T, int m) {
             else A[(r > k ? r : k) * m + (r > k ? k : r)] += v;
         }
     }
+    rd->ltl = coordinate_tree(rd, m);
+    if (rd->ltl) return ltl_factor(rd, m);
     for (int r = 0; r < m; r++) /* Cholesky: the reduced mass matrix is positive definite */
         for (int k = 0; k <= r; k++) {
             double s = A[r * m + k];
@@ -469,9 +524,22 @@ static int reduced_mass(RobotDynamics *rd, const double *T, int m) {
     return 1;
 }
 
-/* x := A^-1 x by the Cholesky factor in rd->A: L y = x, then L^T x = y */
+/* x := A^-1 x by the factor in rd->A: L' y = x, then L x = y by the tree (ltl), else
+ * L y = x, then L' x = y */
 static void reduced_solve(const RobotDynamics *rd, int m, double *x) {
     const double *A = rd->A;
+    if (rd->ltl) {
+        const int *lambda = rd->lambda;
+        for (int k = m - 1; k >= 0; k--) {
+            x[k] /= A[k * m + k];
+            for (int i = lambda[k]; i >= 0; i = lambda[i]) x[i] -= A[k * m + i] * x[k];
+        }
+        for (int k = 0; k < m; k++) {
+            for (int i = lambda[k]; i >= 0; i = lambda[i]) x[k] -= A[k * m + i] * x[i];
+            x[k] /= A[k * m + k];
+        }
+        return;
+    }
     for (int r = 0; r < m; r++) {
         for (int l = 0; l < r; l++) x[r] -= A[r * m + l] * x[l];
         x[r] /= A[r * m + r];
@@ -505,6 +573,14 @@ int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T,
     if (!reduced_mass(rd, T, m)) return 0;
     const double *L = rd->A;
     double *x = rd->rhs;
+    if (rd->ltl) { /* a solve a column: O(m depth) each */
+        for (int c = 0; c < m; c++) {
+            for (int r = 0; r < m; r++) x[r] = r == c;
+            reduced_solve(rd, m, x);
+            for (int r = 0; r < m; r++) inverse[r * m + c] = x[r];
+        }
+        return 1;
+    }
     for (int c = 0; c < m; c++) { /* column c of A^-1 below the diagonal: L y = e_c is zero */
         for (int r = c; r < m; r++) { /* above c, and rows c.. of L' x = y need no others */
             double v = r == c;
