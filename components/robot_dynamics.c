@@ -29,11 +29,14 @@ struct RobotDynamics {
     Body *body;
     /* workspace, per body */
     Mat6 *X;            /* motion transform parent -> body at the current q */
+    double (*pos)[3];   /* its translation: the body's origin in the parent's frame */
     double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6], (*S)[6];
     Mat6 *IA;
     double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
     double *T, *bias, *xdd;        /* rd_forward_locked's coupling, the bias forces, its result */
     int *idx, *col; /* rd_forward_locked's free joints; the coordinate each body follows */
+    int *lambda, *mark, ltl; /* the coordinates' tree (parent coordinate, -1: none); whether rd->A
+                              * holds T'MT = L'L by that tree (ltl) or L L' dense */
 };
 
 /* ------------------------------------------------------------------ small linear algebra */
@@ -78,35 +81,48 @@ static void mat6T_vec(const double *X, const double *x, double *y) { /* X^T x */
     for (int i = 3; i < 6; i++) y[i] = X[18 + i] * x[3] + X[24 + i] * x[4] + X[30 + i] * x[5];
 }
 
-/* B += X^T A X: a spatial inertia A of a body moved into its parent's frame. X is a motion
- * transform, [E 0; -E [p]x E], whose upper right block is zero: the products skip it (324
- * multiplications where the dense ones took 432; fixed bounds, which the compiler unrolls). */
-static void add_congruent(const double *X, const double *A, double *B) {
-    Mat6 AX;
-    for (int i = 0; i < 6; i++) {
+/* 3 x 3 helpers of add_congruent, row-major */
+static void rotate3(const double *E, const double *S, double *out) { /* E^T S E */
+    double t[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) t[3 * i + j] = S[3 * i] * E[j] + S[3 * i + 1] * E[3 + j] + S[3 * i + 2] * E[6 + j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) out[3 * i + j] = E[i] * t[j] + E[3 + i] * t[3 + j] + E[6 + i] * t[6 + j];
+}
+
+/* B += X^T A X: a spatial inertia A (symmetric) of a body moved into its parent's frame. X is
+ * the motion transform [E 0; -E [p]x E] = diag(E, E) [1 0; -[p]x 1]: the rotation of A's three
+ * blocks (E^T A_ij E), then the translation by cross products with p, about 200 multiplications
+ * where the 6 x 6 products took 324 (Featherstone's, RBDA 2.13). */
+static void add_congruent(const double *X, const double *p, const double *A, double *B) {
+    double E[9], S[9], P[9], Q[9], Rm[9], W[9], Y[9];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) E[3 * i + j] = X[6 * i + j];
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j];
+    rotate3(E, S, P);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j + 3];
+    rotate3(E, S, Q);
+    for (int i = 0; i < 3; i++)
+        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * (i + 3) + j + 3];
+    rotate3(E, S, Rm);
+    for (int j = 0; j < 3; j++) { /* W = [p]x Rm, Y = [p]x Q^T, by columns */
+        const double r[3] = {Rm[j], Rm[3 + j], Rm[6 + j]}, q[3] = {Q[3 * j], Q[3 * j + 1], Q[3 * j + 2]};
+        W[j] = p[1] * r[2] - p[2] * r[1], W[3 + j] = p[2] * r[0] - p[0] * r[2], W[6 + j] = p[0] * r[1] - p[1] * r[0];
+        Y[j] = p[1] * q[2] - p[2] * q[1], Y[3 + j] = p[2] * q[0] - p[0] * q[2], Y[6 + j] = p[0] * q[1] - p[1] * q[0];
+    }
+    for (int i = 0; i < 3; i++) {
+        const double *w = W + 3 * i; /* row i of W [p]x: w x p */
+        const double v[3] = {w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2], w[0] * p[1] - w[1] * p[0]};
         for (int j = 0; j < 3; j++) {
-            double s = 0;
-            for (int k = 0; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
-            AX[6 * i + j] = s;
-        }
-        for (int j = 3; j < 6; j++) {
-            double s = 0;
-            for (int k = 3; k < 6; k++) s += A[6 * i + k] * X[6 * k + j];
-            AX[6 * i + j] = s;
+            const double b12 = Q[3 * i + j] + W[3 * i + j];
+            B[6 * i + j] += P[3 * i + j] + Y[3 * i + j] + Y[3 * j + i] - v[j];
+            B[6 * i + j + 3] += b12;
+            B[6 * (j + 3) + i] += b12;
+            B[6 * (i + 3) + j + 3] += Rm[3 * i + j];
         }
     }
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 6; j++) {
-            double s = 0;
-            for (int k = 0; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
-            B[6 * i + j] += s;
-        }
-    for (int i = 3; i < 6; i++)
-        for (int j = 0; j < 6; j++) {
-            double s = 0;
-            for (int k = 3; k < 6; k++) s += X[6 * k + i] * AX[6 * k + j];
-            B[6 * i + j] += s;
-        }
 }
 
 static double dot6(const double *a, const double *b) {
@@ -170,6 +186,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     const size_t N = (size_t)n;
     rd->body = calloc(N, sizeof *rd->body);
     rd->X = calloc(N, sizeof *rd->X);
+    rd->pos = calloc(N, sizeof *rd->pos);
     rd->IA = calloc(N, sizeof *rd->IA);
     rd->v = calloc(N, sizeof *rd->v);
     rd->a = calloc(N, sizeof *rd->a);
@@ -184,11 +201,13 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->A = calloc(N * N, sizeof *rd->A);
     rd->idx = calloc(N, sizeof *rd->idx);
     rd->col = calloc(N, sizeof *rd->col);
+    rd->lambda = calloc(N, sizeof *rd->lambda);
+    rd->mark = calloc(N, sizeof *rd->mark);
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
-    if (!rd->body || !rd->X || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
-        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->T || !rd->bias || !rd->xdd)
+    if (!rd->body || !rd->X || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
+        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->lambda || !rd->mark || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
         Body *b = &rd->body[j];
@@ -256,11 +275,14 @@ invalid:
 void rd_free(RobotDynamics *rd) {
     if (!rd) return;
     free(rd->col);
+    free(rd->lambda);
+    free(rd->mark);
     free(rd->T);
     free(rd->bias);
     free(rd->xdd);
     free(rd->body);
     free(rd->X);
+    free(rd->pos);
     free(rd->IA);
     free(rd->v);
     free(rd->a);
@@ -294,6 +316,7 @@ static void kinematics(RobotDynamics *rd, const double *q) {
                                           b->R0[3 * k + 2] * b->axis[2]);
         }
         motion_transform(R, p, rd->X[j]);
+        memcpy(rd->pos[j], p, sizeof p);
     }
 }
 
@@ -303,10 +326,9 @@ static void base_acceleration(const RobotDynamics *rd, double *a0) {
     for (int k = 0; k < 3; k++) a0[3 + k] = -rd->gravity[k];
 }
 
-void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
-                double *tau) {
+/* RNEA at the configuration kinematics() last set */
+static void rnea(RobotDynamics *rd, const double *qd, const double *qdd, double *tau) {
     const int n = rd->n;
-    kinematics(rd, q);
     double a0[6], zero[6] = {0}, t[6], Iv[6];
     base_acceleration(rd, a0);
     for (int j = 0; j < n; j++) {
@@ -336,6 +358,12 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
             for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
         }
     }
+}
+
+void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
+                double *tau) {
+    kinematics(rd, q);
+    rnea(rd, qd, qdd, tau);
 }
 
 void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
@@ -370,7 +398,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
             for (int k = 0; k < 6; k++) Ia[6 * r + k] = rd->IA[j][6 * r + k] - U[r] * U[k] / rd->D[j];
         mat6_vec(Ia, rd->c[j], pa);
         for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * rd->u[j] / rd->D[j];
-        add_congruent(rd->X[j], Ia, rd->IA[p]);
+        add_congruent(rd->X[j], rd->pos[j], Ia, rd->IA[p]);
         mat6T_vec(rd->X[j], pa, t);
         for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
     }
@@ -386,13 +414,13 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     }
 }
 
-/* The joint-space inertia M(q) into rd->M (n x n, row-major), by CRBA. */
-static void mass_matrix(RobotDynamics *rd, const double *q) {
+/* The joint-space inertia M into rd->M (n x n, row-major), by CRBA, at the configuration
+ * kinematics() last set. */
+static void mass_matrix(RobotDynamics *rd) {
     const int n = rd->n;
-    kinematics(rd, q);
     for (int j = 0; j < n; j++) memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
     for (int j = n - 1; j >= 0; j--) /* composite inertias */
-        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->IA[j], rd->IA[rd->body[j].parent]);
+        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->pos[j], rd->IA[j], rd->IA[rd->body[j].parent]);
     for (int j = 0; j < n; j++) {
         double F[6], t[6];
         mat6_vec(rd->IA[j], rd->S[j], F);
@@ -406,15 +434,63 @@ static void mass_matrix(RobotDynamics *rd, const double *q) {
     }
 }
 
-/* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at q; 0 if A
+/* The coordinates' tree of A = T'MT in rd->A (its lower triangle, m coordinates, rd->col set):
+ * a coordinate's parent is that of the nearest body above its first body that follows one.
+ * Returns whether every parent comes before its child, A is nonzero only between a coordinate
+ * and those above it (a robot's branches: legs, arms, a gripper's fingers on its wrist), where
+ * L'L by the tree has no fill-in (Featherstone, RBDA 6.5), and the branches are short enough
+ * to gain (on average at most m / 4 coordinates above one). */
+static int coordinate_tree(RobotDynamics *rd, int m) {
+    const int n = rd->n;
+    int *lambda = rd->lambda, *mark = rd->mark;
+    for (int r = 0; r < m; r++) lambda[r] = -2; /* not seen */
+    for (int i = 0; i < n; i++) {
+        const int r = rd->col[i];
+        if (r < 0 || lambda[r] != -2) continue;
+        int l = rd->body[i].parent;
+        while (l >= 0 && rd->col[l] < 0) l = rd->body[l].parent;
+        lambda[r] = l >= 0 ? rd->col[l] : -1;
+        if (lambda[r] >= r) return 0;
+    }
+    long depths = 0; /* a long chain gains nothing: the dense factor, and inverse, are cheaper */
+    for (int r = 0; r < m; r++) {
+        if (lambda[r] == -2) return 0;
+        for (int k = lambda[r]; k >= 0; k = lambda[k]) depths++;
+    }
+    if (4 * depths > (long)m * m) return 0;
+    for (int r = 0; r < m; r++) mark[r] = -1;
+    for (int r = 0; r < m; r++) {
+        for (int k = lambda[r]; k >= 0; k = lambda[k]) mark[k] = r;
+        for (int k = 0; k < r; k++)
+            if (rd->A[r * m + k] != 0 && mark[k] != r) return 0;
+    }
+    return 1;
+}
+
+/* A = L'L in place by the coordinates' tree (RBDA table 6.3); 0 if A is not positive definite */
+static int ltl_factor(RobotDynamics *rd, int m) {
+    double *A = rd->A;
+    const int *lambda = rd->lambda;
+    for (int k = m - 1; k >= 0; k--) {
+        if (!(A[k * m + k] > 0)) return 0;
+        A[k * m + k] = sqrt(A[k * m + k]);
+        for (int i = lambda[k]; i >= 0; i = lambda[i]) A[k * m + i] /= A[k * m + k];
+        for (int i = lambda[k]; i >= 0; i = lambda[i])
+            for (int j = i; j >= 0; j = lambda[j]) A[i * m + j] -= A[k * m + i] * A[k * m + j];
+    }
+    return 1;
+}
+
+/* The Cholesky factor of A = T' M T into rd->A (its lower triangle), M by CRBA at the
+ * configuration kinematics() last set; 0 if A
  * is singular. A over the one coordinate each body follows and the pairs of bodies on one
  * branch (M is zero for the others): O(n depth), where the dense product was O(m^2 n) and made
  * mimic joints cost far more than their count. */
-static int reduced_mass(RobotDynamics *rd, const double *q, const double *T, int m) {
+static int reduced_mass(RobotDynamics *rd, const double *T, int m) {
     const int n = rd->n;
     double *A = rd->A, *M = rd->M;
     int *col = rd->col;
-    mass_matrix(rd, q);
+    mass_matrix(rd);
     for (int i = 0; i < n; i++) {
         col[i] = -1;
         for (int r = 0; r < m && col[i] < 0; r++)
@@ -435,6 +511,8 @@ static int reduced_mass(RobotDynamics *rd, const double *q, const double *T, int
             else A[(r > k ? r : k) * m + (r > k ? k : r)] += v;
         }
     }
+    rd->ltl = coordinate_tree(rd, m);
+    if (rd->ltl) return ltl_factor(rd, m);
     for (int r = 0; r < m; r++) /* Cholesky: the reduced mass matrix is positive definite */
         for (int k = 0; k <= r; k++) {
             double s = A[r * m + k];
@@ -446,9 +524,22 @@ static int reduced_mass(RobotDynamics *rd, const double *q, const double *T, int
     return 1;
 }
 
-/* x := A^-1 x by the Cholesky factor in rd->A: L y = x, then L^T x = y */
+/* x := A^-1 x by the factor in rd->A: L' y = x, then L x = y by the tree (ltl), else
+ * L y = x, then L' x = y */
 static void reduced_solve(const RobotDynamics *rd, int m, double *x) {
     const double *A = rd->A;
+    if (rd->ltl) {
+        const int *lambda = rd->lambda;
+        for (int k = m - 1; k >= 0; k--) {
+            x[k] /= A[k * m + k];
+            for (int i = lambda[k]; i >= 0; i = lambda[i]) x[i] -= A[k * m + i] * x[k];
+        }
+        for (int k = 0; k < m; k++) {
+            for (int i = lambda[k]; i >= 0; i = lambda[i]) x[k] -= A[k * m + i] * x[i];
+            x[k] /= A[k * m + k];
+        }
+        return;
+    }
     for (int r = 0; r < m; r++) {
         for (int l = 0; l < r; l++) x[r] -= A[r * m + l] * x[l];
         x[r] /= A[r * m + r];
@@ -464,8 +555,9 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
     const int n = rd->n;
     double *bias = rd->bias;
     for (int j = 0; j < n; j++) rd->rhs[j] = 0;
-    rd_inverse(rd, q, qd, rd->rhs, bias); /* C qd + g */
-    if (!reduced_mass(rd, q, T, m)) { /* NaN: singular, the shell says so */
+    kinematics(rd, q); /* once for both: RNEA's bias and CRBA's mass */
+    rnea(rd, qd, rd->rhs, bias); /* C qd + g */
+    if (!reduced_mass(rd, T, m)) { /* NaN: singular, the shell says so */
         for (int r = 0; r < m; r++) x[r] = NAN;
         return;
     }
@@ -477,11 +569,30 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
 
 int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T, int m,
                             double *inverse) {
-    if (!reduced_mass(rd, q, T, m)) return 0;
-    for (int c = 0; c < m; c++) { /* column c of A^-1, kept row-major (A^-1 is symmetric) */
-        double *x = inverse + (size_t)c * (size_t)m;
-        for (int r = 0; r < m; r++) x[r] = r == c;
-        reduced_solve(rd, m, x);
+    kinematics(rd, q);
+    if (!reduced_mass(rd, T, m)) return 0;
+    const double *L = rd->A;
+    double *x = rd->rhs;
+    if (rd->ltl) { /* a solve a column: O(m depth) each */
+        for (int c = 0; c < m; c++) {
+            for (int r = 0; r < m; r++) x[r] = r == c;
+            reduced_solve(rd, m, x);
+            for (int r = 0; r < m; r++) inverse[r * m + c] = x[r];
+        }
+        return 1;
+    }
+    for (int c = 0; c < m; c++) { /* column c of A^-1 below the diagonal: L y = e_c is zero */
+        for (int r = c; r < m; r++) { /* above c, and rows c.. of L' x = y need no others */
+            double v = r == c;
+            for (int l = c; l < r; l++) v -= L[r * m + l] * x[l];
+            x[r] = v / L[r * m + r];
+        }
+        for (int r = m - 1; r >= c; r--) {
+            double v = x[r];
+            for (int l = r + 1; l < m; l++) v -= L[l * m + r] * x[l];
+            x[r] = v / L[r * m + r];
+            inverse[r * m + c] = inverse[c * m + r] = x[r]; /* A^-1 is symmetric */
+        }
     }
     return 1;
 }
