@@ -115,7 +115,7 @@ def _copies(sampler, blocks: dict, kinds: dict) -> tuple[list[str], list[str]]:
 
 def _main(spec, sampler, blocks: dict, kinds: dict) -> list[str]:
     """The lines of main.c: the blocks' functions, then main, which times `samples` samples."""
-    lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <time.h>",
+    lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <string.h>", "#include <time.h>",
              '#include "block.h"', ""]
     for b in sorted(set(blocks.values())):
         lines += [f"Block *{b}_new(void);", f"void *{b}_ptr(Block *b, unsigned vr);",
@@ -123,18 +123,20 @@ def _main(spec, sampler, blocks: dict, kinds: dict) -> list[str]:
                   f"BlockStatus {b}_step(Block *b, double h);"]
     lines += ["", "int main(int argc, char **argv) {",
               "    const long samples = argc > 1 ? atol(argv[1]) : 1000;",
+              "    /* `cpu`: this thread's CPU time, which leaves out what the host gave others */",
+              "    const clockid_t clock = argc > 2 && !strcmp(argv[2], \"cpu\") ? CLOCK_THREAD_CPUTIME_ID : CLOCK_MONOTONIC;",
               f"    const double h = {spec.period!r};"]
     lines += _instances(spec, blocks, kinds)
     pointers, copies = _copies(sampler, blocks, kinds)
     lines += pointers
-    lines += ["    struct timespec t0, t1;", "    clock_gettime(CLOCK_MONOTONIC, &t0);",
+    lines += ["    struct timespec t0, t1;", "    clock_gettime(clock, &t0);",
               "    for (long k = 0; k < samples; k++) {"]
     lines += copies
     for name in spec.components:  # as the FMU shell does before doStep: outputs of the latest inputs
         lines.append(f"        {blocks[name]}_outputs({name});")
         lines.append(f"        if ({blocks[name]}_step({name}, h) != BLOCK_OK) return 2;")
         lines.append(f"        {name}->time += h;")
-    lines += ["    }", "    clock_gettime(CLOCK_MONOTONIC, &t1);",
+    lines += ["    }", "    clock_gettime(clock, &t1);",
               "    const double us = ((t1.tv_sec - t0.tv_sec) * 1e9 + (t1.tv_nsec - t0.tv_nsec)) / 1e3;",
               "    printf(\"%.3f\\n\", us / samples);",
               "    return 0;", "}"]
@@ -177,8 +179,10 @@ def compile_program(spec, folder: Path) -> Path:
     return folder / "build" / "monolithic"
 
 
-def time_per_sample(program: Path, samples: int) -> float:
-    return float(subprocess.run([str(program), str(samples)], capture_output=True, text=True,
+def time_per_sample(program: Path, samples: int, clock: str = "wall") -> float:
+    """Microseconds per sample of the program's loop, on the wall clock or (clock="cpu") in the
+    loop's CPU time."""
+    return float(subprocess.run([str(program), str(samples), clock], capture_output=True, text=True,
                                 check=True).stdout)
 
 

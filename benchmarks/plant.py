@@ -32,6 +32,7 @@ their difference in samples (the start and the build left out):
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import sys
 import tempfile
@@ -84,20 +85,32 @@ def robot_system(r, folder: Path, start=None):
     return system.load(path)
 
 
-def _run(spec, samples: int):
+#: how a run is timed: this thread's CPU time (what the host gave to others left out: on a shared
+#: virtual machine the wall clock's share of it swamps the differences measured), or the wall clock
+CLOCKS = {"cpu": time.thread_time, "wall": time.perf_counter}
+
+
+def _run(spec, samples: int, clock: str):
     """(seconds, the Plant's work counters at the end) of one compiled-cycle run."""
     sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=True)
-    t = time.perf_counter()
+    t = CLOCKS[clock]()
     res = sampler.run(samples * spec.period, [("plant", k) for k in WORK])
-    return time.perf_counter() - t, {k: float(res[f"plant.{k}"][-1]) for k in WORK}
+    return CLOCKS[clock]() - t, {k: float(res[f"plant.{k}"][-1]) for k in WORK}
 
 
-def compiled_cycle(spec, samples: int) -> tuple[float, dict]:
-    """Microseconds per sample of the compiled cycle without its fixed costs, (t(2n) - t(n)) / n,
-    and the Plant's work per sample over the same difference (after a run untimed: the caches)."""
-    _run(spec, 1)
-    t1, w1 = _run(spec, samples)
-    t2, w2 = _run(spec, 2 * samples)
+#: the least work a timed run holds (s): a run's fixed costs (instantiation, the results) vary
+#: by milliseconds, which over 500 samples of 40 us would be +-10 us a sample
+LEAST_RUN = 0.3
+
+
+def compiled_cycle(spec, samples: int, clock: str = "cpu") -> tuple[float, dict]:
+    """Microseconds per sample of the compiled cycle without its fixed costs, (t(2n) - t(n)) / n
+    with n at least samples and LEAST_RUN of work, and the Plant's work per sample over the
+    same difference (after a run untimed: the caches, and the estimate of n)."""
+    first, _ = _run(spec, 50, clock)
+    samples = max(samples, math.ceil(LEAST_RUN / max(first / 50, 1e-7)))
+    t1, w1 = _run(spec, samples, clock)
+    t2, w2 = _run(spec, 2 * samples, clock)
     work = {k: (w2[k] - w1[k]) / samples for k in WORK[:3]}
     work[WORK[3]] = w2[WORK[3]]
     return (t2 - t1) / samples * 1e6, work
@@ -119,7 +132,7 @@ def robots_by_name(names) -> list:
     return found
 
 
-def scaling(joints, samples: int, repeats: int, robots_named=()) -> None:
+def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "cpu") -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         cases = [(f"{n}", n, None) for n in joints] + [(label, r.n, r) for label, r in robots_by_name(robots_named)]
@@ -131,14 +144,15 @@ def scaling(joints, samples: int, repeats: int, robots_named=()) -> None:
             cycle, mono, steal = [], [], []
             for _ in range(repeats):
                 cpu = cpu_times()
-                us, work = compiled_cycle(spec, samples)
+                us, work = compiled_cycle(spec, samples, clock)
                 cycle.append(us)
-                mono.append(monolithic.time_per_sample(program, samples))
+                mono.append(monolithic.time_per_sample(program, samples, clock))
                 steal.append(100 * (steal_fraction(cpu, cpu_times()) or 0.0))
             rows.append((label, cycle, mono, max(steal), work))
             print(f"{label}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
     print(f"Generated chains of N links (and robots by name), PID system, {samples} samples of 10 ms, "
-          f"{repeats} repeats (medians, microseconds per sample, range in parentheses)")
+          f"{repeats} repeats (medians, microseconds per sample of {('CPU', 'wall')[clock == 'wall']} time, "
+          "range in parentheses)")
     print("| joints N (robot) | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
           "| Newton its / sample | Newton order | host steal |")
     print("|---|---|---|---|---|---|---|---|---|")
@@ -163,7 +177,7 @@ def cycle(case: str, out: Path, samples: int) -> int:
             robot_system(robots_by_name([case])[0][1], out)
     if samples > 0:
         spec = system.load(out / "pid.toml")
-        _, work = _run(spec, samples)
+        _, work = _run(spec, samples, "cpu")
         print({k: round(v / samples, 3) for k, v in work.items() if k != WORK[3]})
     return 0
 
@@ -188,10 +202,12 @@ def main(argv=None) -> int:
         p.add_argument("--joints", type=int, nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
         p.add_argument("--samples", type=int, default=500)
         p.add_argument("--repeats", type=int, default=5)
+        p.add_argument("--clock", choices=CLOCKS, default="cpu",
+                       help="time the runs by this thread's CPU time (default) or the wall clock")
         p.add_argument("--robots", nargs="*", default=[], metavar="NAME",
                        help="rows for robots too: janus, an example-robot-data URDF's name (talos_full_v2), a .urdf")
         args = p.parse_args(argv)
-        scaling(args.joints, args.samples, args.repeats, args.robots)
+        scaling(args.joints, args.samples, args.repeats, args.robots, args.clock)
         return 0
     if argv[:1] == ["--cycle"]:
         if len(argv) not in (3, 4) or (len(argv) == 4 and not argv[3].isdigit()):
