@@ -2,7 +2,9 @@
 10 ms (its period), 1 ms and 0.1 ms, one row each with the samples, the overruns, the lateness
 of the samples' starts (p50, p99, max), each sample's own work (mean and max: the cycle's cost,
 what bounds the period), the latest start with its cause where known, and the CPU steal over
-that row's run beside it (of the CPU the loop runs on, with --cpu).
+that row's run beside it (of the CPU the loop runs on, with --cpu). The overruns in
+parentheses began right after the Python side ran (entered at least every 0.2 s: the results
+sink, scenario and console commands).
 
 Beside each row, run right after it with the same period, priority and CPU, the host alone:
 cyclictest (Debian's rt-tests, the field's measure of a host's wake-up latency: a thread that
@@ -33,7 +35,7 @@ from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
-HEADER = ("| period | loop | samples | overruns | lateness p50 | p99 | max | work mean / max "
+HEADER = ("| period | loop | samples | overruns (after the Python side) | lateness p50 | p99 | max | work mean / max "
           "| the latest start: its cause | steal |\n| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 
 
@@ -65,7 +67,7 @@ def cycle_row(fmus: str, period: float, seconds: float, cpu: int | None) -> str:
     where = (f"sample {worst['sample']} (t = {worst['time']:.4g} s): {'; '.join(worst['causes']) or '-'}"
              if worst and worst["late"] > 0 else "-")
     mean, most = pacing.work()
-    return (f"| {period * 1e3:g} ms | compiled cycle, spin {pacing.spin * 1e6:.0f} µs | {pacing.samples} | {pacing.overruns} | {d['p50']:.1f} µs | "
+    return (f"| {period * 1e3:g} ms | compiled cycle, spin {pacing.spin * 1e6:.0f} µs | {pacing.samples} | {pacing.overruns} ({pacing.python_overruns}) | {d['p50']:.1f} µs | "
             f"{d['p99']:.1f} µs | {d['max']:.1f} µs | {mean * 1e6:.1f} / {most * 1e6:.0f} µs | {where} | {steal} |")
 
 

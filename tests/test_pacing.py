@@ -85,7 +85,7 @@ def test_overruns_and_lateness_are_counted_as_the_rule_says():
     pacing = host.pacing(period / 1e9, 0.0)
     host.run(pacing, work)
     late, overruns = by_hand(work, wake, period)
-    assert pacing.samples == n and pacing.overruns == overruns >= 4
+    assert pacing.samples == n and pacing.overruns == overruns >= 4 and pacing.python_overruns == 0
     d = pacing.lateness
     assert d.n == n and d.max == late.max() / 1e3
     for q in (50, 90, 99, 99.9, 100):
@@ -176,7 +176,7 @@ def test_the_python_side_and_page_faults_are_named_as_causes():
     host.t += 2_000_000  # the sink took 2 ms
     pacing.wait(1)
     worst = pacing.worst()
-    assert pacing.overruns == 1 and worst["sample"] == 1
+    assert pacing.overruns == pacing.python_overruns == 1 and worst["sample"] == 1
     assert worst["causes"][0].startswith("the Python side ran before it")
     assert "1 page faults in the period before it" in worst["causes"]
 

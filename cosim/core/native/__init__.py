@@ -52,7 +52,8 @@ class _Pacer(C.Structure):  # schedule.c's Pacer
                 ("worked", C.c_int64), ("work_total_ns", C.c_int64), ("work_max_ns", C.c_int64),
                 ("spin_max_ns", C.c_int64), ("wake_q_ns", C.c_double), ("switches", C.c_void_p),
                 ("switches_at_start", C.c_int64), ("worst_switches", C.c_int64), ("cpu_clock", C.c_void_p),
-                ("cpu_at_start", C.c_int64), ("work_cpu_ns", C.c_int64), ("worst_work_cpu_ns", C.c_int64)]
+                ("cpu_at_start", C.c_int64), ("work_cpu_ns", C.c_int64), ("worst_work_cpu_ns", C.c_int64),
+                ("python_overruns", C.c_int64)]
 
 
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
@@ -303,6 +304,12 @@ class Pacing:
         return self.c.overruns
 
     @property
+    def python_overruns(self) -> int:
+        """The overruns whose wait began right after the Python side ran (the results sink,
+        commands): each Python entry that took longer than the time left to its deadline."""
+        return self.c.python_overruns
+
+    @property
     def lateness(self):
         """The samples' lateness in us (a Distribution: its counts are the C ones)."""
         self.dist.n = self.c.samples
@@ -336,7 +343,8 @@ class Pacing:
         j = d.summary() if d.n else {"p50": 0, "p99": 0, "max": 0}
         w = self.worst()
         text = (f"real time at {self.period * 1e3:g} ms (compiled cycle): {self.samples} samples in "
-                f"{self.wall_time:.3f} s of wall time, {self.overruns} overruns; lateness p50 {j['p50']:.1f} us, "
+                f"{self.wall_time:.3f} s of wall time, {self.overruns} overruns "
+                f"({self.python_overruns} right after the Python side ran); lateness p50 {j['p50']:.1f} us, "
                 f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us; spin {self.spin * 1e6:.0f} us before each deadline")
         if w and w["late"] > 0:
             text += (f"; the latest start: sample {w['sample']} (t = {w['time']:g} s), "

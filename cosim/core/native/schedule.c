@@ -175,6 +175,7 @@ typedef struct {
     int64_t switches_at_start, worst_switches;
     int64_t (*cpu_clock)(void);        /* NULL: this thread's CPU time, ns */
     int64_t cpu_at_start, work_cpu_ns, worst_work_cpu_ns; /* the last sample's work on the CPU */
+    int64_t python_overruns;           /* overruns whose wait began just after the Python side ran */
 } Pacer;
 
 static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
@@ -287,6 +288,7 @@ void rc_pace_wait(Pacer *p, long k) {
     const int64_t deadline = p->origin_ns + (int64_t)(k - p->first) * p->period_ns;
     if (began > deadline) {
         p->overruns++;
+        p->python_overruns += p->entered;
     } else {
         if (deadline - began > p->spin_ns) {
             const int64_t target = deadline - p->spin_ns;
