@@ -154,15 +154,18 @@ static void accelerations(Plant *p, const double *q, const double *qd, const dou
         rd_forward(p->rd, q, qd, tau, qdd);
 }
 
+/* The voltage at joint j's motor: the input by its polarity, clamped to +-V_max. */
+static double motor_voltage(const Block *b, int j) {
+    const double v = b->i[V_MotorPolarity + j] * b->r[V_voltage + j], vmax = b->r[V_V_max + j];
+    return v > vmax ? vmax : v < -vmax ? -vmax : v;
+}
+
 static void derivatives(Block *b, Plant *p, const double *x, double *dx) {
     const double *r = b->r;
     const double *q = x, *qd = x + NJ, *cur = x + 2 * NJ;
     double tau[NJ];
     for (int j = 0; j < NJ; j++) {
-        const double G = r[V_GearRatio + j];
-        double v = b->i[V_MotorPolarity + j] * r[V_voltage + j];
-        const double vmax = r[V_V_max + j];
-        v = v > vmax ? vmax : v < -vmax ? -vmax : v;
+        const double G = r[V_GearRatio + j], v = motor_voltage(b, j);
         dx[2 * NJ + j] = b->b[V_enable + j]
                              ? (v - r[V_R + j] * cur[j] - r[V_Kb + j] * G * qd[j]) / r[V_L + j]
                              : 0.0;
@@ -735,9 +738,8 @@ static void current_stages(const Block *b, const double *x, double dt, double *Z
             for (int i = 0; i < 3; i++) Z[i * NX + 2 * NJ + j] = 0.0;
             continue;
         }
-        const double L = r[V_L + j], R = r[V_R + j], K = r[V_Kb + j] * r[V_GearRatio + j], vmax = r[V_V_max + j];
-        double v = b->i[V_MotorPolarity + j] * r[V_voltage + j], M[9], Mi[9], rhs[3];
-        v = v > vmax ? vmax : v < -vmax ? -vmax : v;
+        const double L = r[V_L + j], R = r[V_R + j], K = r[V_Kb + j] * r[V_GearRatio + j], v = motor_voltage(b, j);
+        double M[9], Mi[9], rhs[3];
         for (int i = 0; i < 3; i++) {
             rhs[i] = 0.0;
             for (int l = 0; l < 3; l++) {

@@ -176,8 +176,8 @@ def _job(fmu, p: pf.Platform, steps: int, folder: Path) -> tuple[list[str], list
 def _run_jobs(cmd: list[str], p: pf.Platform, jobs: list, steps: int, results: list) -> None:
     """The jobs (index, arguments, outputs) in one loader process, and again from the one after
     a job that failed; each one's result into results[index]."""
+    env = pf.wine_environment(cache_dir() / "wine-prefix") if p.runner == "wine" else None
     while jobs:
-        env = pf.wine_environment(cache_dir() / "wine-prefix") if p.runner == "wine" else None
         timeout = TIMEOUT + 10 * len(jobs)
         try:
             r = subprocess.run(cmd + [a for _, args, _ in jobs for a in args], capture_output=True, text=True,
