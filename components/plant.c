@@ -43,6 +43,13 @@ typedef struct {
     double aq[NJ * NJ], aqd[NJ * NJ], slope_q[NJ], slope_qd[NJ], slope_i[NJ];
     double emf_rate[NJ], current_rate[NJ];
     int jacobian_ok;
+    /* without mimic joints the stage systems are the tree's own (rd_stage_factor): the Jacobian's
+     * torque slopes through the mass matrix of the substep's start, its gravity and Coriolis
+     * slopes left to the iteration (exact: the full Jacobian, where the iteration is slow) */
+    int articulated, exact;
+    RdStage *stage_real, *stage_complex;
+    double jacobian_q[NJ];
+    Cx d_stage[2][NJ]; /* per joint the torques' answer to a stage's velocity: real, complex */
     /* Radau IIA's A^-1 = T Lambda T^-1 (Lambda: a real eigenvalue, a complex pair), and the
      * two stage systems for the substep factor_dt (0: none) */
     double T[9], Ti[9], Lambda[9], eig[3];
@@ -239,6 +246,11 @@ BlockStatus block_init(Block *b) {
         return BLOCK_ERROR;
     }
     b->state = p;
+    if (!p->coupling.mimic) {
+        p->stage_real = rd_stage_create(NJ);
+        p->stage_complex = rd_stage_create(NJ);
+        p->articulated = p->stage_real && p->stage_complex;
+    }
     radau_transformation(p);
     for (int j = 0; j < NJ; j++) p->stop_on[j] = STOP_LAW;
     p->contact_dt = r[V_max_substep] / 20; /* a first guess: the estimate sets the rest */
@@ -254,7 +266,11 @@ BlockStatus block_init(Block *b) {
 
 void block_free(Block *b) {
     Plant *p = b->state;
-    if (p) rd_free(p->rd);
+    if (p) {
+        rd_free(p->rd);
+        rd_stage_free(p->stage_real);
+        rd_stage_free(p->stage_complex);
+    }
     free(p);
     b->state = NULL;
 }
@@ -502,10 +518,15 @@ static int jacobian(Block *b, Plant *p, const double *x) {
         p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
     }
-    accelerations(p, q, qd, tau, qdd0);
-    if (!torque_response(p, q, p->response)) return 0;
-    acceleration_slopes(p, q, qd, qdd0);
-    if (!compose_jacobian(p)) return 0;
+    if (p->articulated && !p->exact) { /* the pose is all the stage systems need */
+        memcpy(p->jacobian_q, q, sizeof p->jacobian_q);
+        p->factor_dt = 0;
+    } else {
+        accelerations(p, q, qd, tau, qdd0);
+        if (!torque_response(p, q, p->response)) return 0;
+        acceleration_slopes(p, q, qd, qdd0);
+        if (!compose_jacobian(p)) return 0;
+    }
     p->jacobian_ok = 1;
     p->newton_base = 0;
     p->newton_excess = 0;
@@ -538,6 +559,47 @@ static int retorque(Block *b, Plant *p, const double *x) {
     return compose_jacobian(p) ? 1 : -1;
 }
 
+/* The stage system of sigma by the tree's own recursion, for a Jacobian that reaches the
+ * accelerations through the torques only (J = M^-1 D(sigma) in the velocities, D per joint:
+ * friction, stops, the motor's current): its velocities y solve (sigma I - M^-1 D) y =
+ * r_qd + M^-1 g with g = slope_q r_q + slope_i r_i, so with y = r_qd / sigma + w,
+ * (M - D / sigma) w = (g + D r_qd / sigma) / sigma: M's articulated factor, O(N) (stage,
+ * rd_stage_factor; a real sigma's has no imaginary part). Locked joints are welded (w = 0). */
+static void articulated_velocities(const Plant *p, Cx sigma, const Cx *D, RdStage *stage, const Cx *rq,
+                                   const Cx *ri, const Cx *rqd, Cx *y) {
+    double br[NJ], bi[NJ];
+    for (int j = 0; j < NJ; j++) {
+        const Cx t = cx_div(cx_mul(D[j], rqd[j]), sigma);
+        const Cx g = cx(p->slope_q[j] * rq[j].re + p->slope_i[j] * ri[j].re + t.re,
+                        p->slope_q[j] * rq[j].im + p->slope_i[j] * ri[j].im + t.im);
+        const Cx w = cx_div(g, sigma);
+        br[j] = w.re;
+        bi[j] = w.im;
+    }
+    rd_stage_solve(p->rd, stage, br, sigma.im != 0.0 ? bi : NULL);
+    for (int j = 0; j < NJ; j++) {
+        const Cx r = cx_div(rqd[j], sigma);
+        y[j] = cx(r.re + br[j], r.im + (sigma.im != 0.0 ? bi[j] : 0.0));
+    }
+}
+
+/* D(sigma) of both stage systems and M - D / sigma's articulated factors at the Jacobian's pose */
+static int factorize_articulated(Plant *p) {
+    double ar[NJ], ac[NJ], aci[NJ];
+    const Cx sigma[2] = {cx(p->sigma_real, 0), p->sigma_complex};
+    for (int k = 0; k < 2; k++)
+        for (int j = 0; j < NJ; j++) {
+            const Cx e = cx_div(cx(p->emf_rate[j] * p->slope_i[j], 0), cx(sigma[k].re - p->current_rate[j], sigma[k].im));
+            const Cx q = cx_div(cx(p->slope_q[j], 0), sigma[k]);
+            const Cx D = p->d_stage[k][j] = cx(p->slope_qd[j] + q.re + e.re, q.im + e.im), a = cx_div(D, sigma[k]);
+            if (k) ac[j] = -a.re, aci[j] = -a.im;
+            else ar[j] = -a.re;
+        }
+    p->factorizations += 2;
+    return rd_stage_factor(p->rd, p->stage_real, p->jacobian_q, ar, NULL, p->locked) &&
+           rd_stage_factor(p->rd, p->stage_complex, p->jacobian_q, ac, aci, p->locked);
+}
+
 /* S(sigma) = sigma I - J, reduced to the velocities: with u_q = (r_q + u_qd) / sigma and
  * u_i = (r_i + e u_qd) / (sigma - c) (e, c the electrical rates) the system of a stage is
  * (sigma I - Jqd - Jq / sigma - Ji e / (sigma - c)) u_qd = r_qd + Jq r_q / sigma + Ji r_i / (sigma - c):
@@ -564,16 +626,20 @@ static void solve_stage(const Plant *p, Cx sigma, const Cx *S, const int *piv, C
         rq[j] = cx_div(u[j], sigma);
         ri[j] = cx_div(u[2 * NJ + j], cx(sigma.re - p->current_rate[j], sigma.im));
     }
-    for (int r = 0; r < NJ; r++) {
-        Cx v = u[NJ + r];
-        for (int c = 0; c < NJ; c++) {
-            const double a = p->jq[r * NJ + c], d = p->ji[r * NJ + c];
-            v.re += a * rq[c].re + d * ri[c].re;
-            v.im += a * rq[c].im + d * ri[c].im;
+    if (p->articulated && !p->exact) {
+        articulated_velocities(p, sigma, p->d_stage[1], p->stage_complex, rq, ri, u + NJ, y);
+    } else {
+        for (int r = 0; r < NJ; r++) {
+            Cx v = u[NJ + r];
+            for (int c = 0; c < NJ; c++) {
+                const double a = p->jq[r * NJ + c], d = p->ji[r * NJ + c];
+                v.re += a * rq[c].re + d * ri[c].re;
+                v.im += a * rq[c].im + d * ri[c].im;
+            }
+            y[r] = v;
         }
-        y[r] = v;
+        lu_solve(S, piv, NJ, y);
     }
-    lu_solve(S, piv, NJ, y);
     for (int j = 0; j < NJ; j++) {
         const Cx vq = cx_div(y[j], sigma), vi = cx_mul(cx(p->emf_rate[j], 0), cx_div(y[j], cx(sigma.re - p->current_rate[j], sigma.im)));
         u[NJ + j] = y[j];
@@ -599,12 +665,19 @@ static void solve_real_stage(const Plant *p, double sigma, const double *S, cons
         rq[j] = u[j] / sigma;
         ri[j] = u[2 * NJ + j] / (sigma - p->current_rate[j]);
     }
-    for (int r = 0; r < NJ; r++) {
-        double v = u[NJ + r];
-        for (int c = 0; c < NJ; c++) v += p->jq[r * NJ + c] * rq[c] + p->ji[r * NJ + c] * ri[c];
-        y[r] = v;
+    if (p->articulated && !p->exact) {
+        Cx zq[NJ], zi[NJ], zqd[NJ], zy[NJ];
+        for (int j = 0; j < NJ; j++) zq[j] = cx(rq[j], 0), zi[j] = cx(ri[j], 0), zqd[j] = cx(u[NJ + j], 0);
+        articulated_velocities(p, cx(sigma, 0), p->d_stage[0], p->stage_real, zq, zi, zqd, zy);
+        for (int j = 0; j < NJ; j++) y[j] = zy[j].re;
+    } else {
+        for (int r = 0; r < NJ; r++) {
+            double v = u[NJ + r];
+            for (int c = 0; c < NJ; c++) v += p->jq[r * NJ + c] * rq[c] + p->ji[r * NJ + c] * ri[c];
+            y[r] = v;
+        }
+        lu_real_solve(S, piv, NJ, y);
     }
-    lu_real_solve(S, piv, NJ, y);
     for (int j = 0; j < NJ; j++) {
         u[NJ + j] = y[j];
         u[j] = p->locked[j] ? rq[j] : rq[j] + y[j] / sigma;
@@ -617,8 +690,9 @@ static int factorize(Plant *p, double dt) {
     p->sigma_real = p->eig[0] / dt;
     p->sigma_complex = cx(p->eig[1] / dt, -p->eig[2] / dt);
     p->factor_dt = 0;
-    if (!factorize_real_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
-        !factorize_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex))
+    if (p->articulated && !p->exact ? !factorize_articulated(p)
+                                     : !factorize_real_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
+                                           !factorize_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex))
         return 0;
     p->factor_dt = dt;
     return 1;
@@ -789,11 +863,12 @@ static int starting_values(const Block *b, const Plant *p, const double *x, doub
 static void newton_stale(Plant *p, int iterations) {
     if (!p->newton_base || iterations < p->newton_base) p->newton_base = iterations; /* the fewest */
     if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
-    if (p->newton_excess >= 2 * NJ + 1) p->jacobian_ok = 0;
+    if (p->newton_excess >= (p->articulated && !p->exact ? 3 : 2 * NJ + 1)) p->jacobian_ok = 0;
 }
 
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
     double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
+    if (p->articulated && p->exact) p->exact = 0, p->jacobian_ok = 0; /* EXP2 */
     if (memcmp(p->stop_on, p->jacobian_stop_on, sizeof p->stop_on) != 0) p->jacobian_ok = 0;
     if (p->jacobian_ok && retorque(b, p, x) < 0) p->jacobian_ok = 0;
     if ((!p->jacobian_ok && !jacobian(b, p, x)) || (p->factor_dt != dt && !factorize(p, dt))) {
@@ -826,6 +901,13 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         }
         if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes, its */
             for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k]; /* torque slopes first */
+            if (p->articulated && !p->exact) { /* the gravity's and Coriolis' slopes too */
+                p->exact = 1;
+                if (!jacobian(b, p, xt) || !factorize(p, dt)) break;
+                fresh = 1;
+                previous = norm;
+                continue;
+            }
             const int changed = retorqued ? 0 : retorque(b, p, xt);
             retorqued = 1;
             if (changed < 0 || (!changed && !jacobian(b, p, xt)) || !factorize(p, dt)) break;

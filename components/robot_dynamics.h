@@ -42,4 +42,17 @@ int rd_reduced_mass_inverse(RobotDynamics *rd, const double *q, const double *T,
 /* Inverse dynamics (RNEA): tau = M(q) qdd + C(q,qd) qd + g(q). */
 void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const double *qdd,
                 double *tau);
+
+/* A stage system of an implicit integrator's Newton iteration: P = M(q) + diag(a), a complex
+ * per joint (a_im may be NULL: real), the joints where locked[j] != 0 welded (left out). It is
+ * factorized by the articulated-body recursion at zero velocity and gravity, O(n) where a
+ * dense factor of M is O(n^3), so that P x = b costs two passes over the tree. */
+typedef struct RdStage RdStage;
+RdStage *rd_stage_create(int n);
+void rd_stage_free(RdStage *s);
+/* P's articulated factor into s; 0 if P is singular or not finite. */
+int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double *a_re,
+                    const double *a_im, const int *locked);
+/* x := P^-1 x (x_im NULL: a real P and x), 0 at the locked joints. */
+void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *x_re, double *x_im);
 #endif
