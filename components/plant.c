@@ -26,6 +26,11 @@
 
 #define NJ N_JOINTS
 #define NX (3 * NJ)
+/* From this many joints the stage systems are solved by the tree's recursion (O(N) a solve, the
+ * gravity's and Coriolis' slopes left to the iteration) rather than by dense LU of the full
+ * Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian): on chains both cost
+ * the same at 32 joints (benchmarks/plant.py --cycle, instructions), the recursion 17 % less at 64. */
+#define ARTICULATED_FROM 32
 
 typedef struct {
     double re, im;
@@ -246,7 +251,7 @@ BlockStatus block_init(Block *b) {
         return BLOCK_ERROR;
     }
     b->state = p;
-    if (!p->coupling.mimic) {
+    if (!p->coupling.mimic && NJ >= ARTICULATED_FROM) {
         p->stage_real = rd_stage_create(NJ);
         p->stage_complex = rd_stage_create(NJ);
         p->articulated = p->stage_real && p->stage_complex;
@@ -868,7 +873,7 @@ static void newton_stale(Plant *p, int iterations) {
 
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
     double Z[3 * NX] = {0}, W[3 * NX] = {0}, xt[NX];
-    if (p->articulated && p->exact) p->exact = 0, p->jacobian_ok = 0; /* EXP2 */
+    if (p->articulated && p->exact) p->exact = 0, p->jacobian_ok = 0; /* back from the full Jacobian */
     if (memcmp(p->stop_on, p->jacobian_stop_on, sizeof p->stop_on) != 0) p->jacobian_ok = 0;
     if (p->jacobian_ok && retorque(b, p, x) < 0) p->jacobian_ok = 0;
     if ((!p->jacobian_ok && !jacobian(b, p, x)) || (p->factor_dt != dt && !factorize(p, dt))) {

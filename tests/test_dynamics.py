@@ -22,6 +22,11 @@ def rd(tmp_path_factory):
     for f in ("rd_free", "rd_forward", "rd_inverse", "rd_forward_locked"):
         getattr(lib, f).restype = None
     lib.rd_reduced_mass_inverse.restype = C.c_int
+    lib.rd_stage_create.restype = C.c_void_p
+    lib.rd_stage_factor.restype = C.c_int
+    lib.rd_stage_factor.argtypes = [C.c_void_p] * 6
+    lib.rd_stage_solve.restype = lib.rd_stage_free.restype = None
+    lib.rd_stage_solve.argtypes = [C.c_void_p] * 4
     return lib
 
 
@@ -119,6 +124,33 @@ def test_reduced_mass_inverse_matches_pinocchio(rd):
             assert rd.rd_reduced_mass_inverse(handle, _array(q), _array(list(T.ravel())), m, out) == 1
             expected = np.linalg.inv(T.T @ M @ T)
             assert np.linalg.norm(np.array(out).reshape(m, m) - expected) <= 1e-11 * np.linalg.norm(expected)
+        rd.rd_free(handle)
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_stage_systems_match_pinocchio(rd, real):
+    """The Plant's Newton stage system P = M + diag(a) solved by the articulated recursion over
+    the free joints (locked joints welded), against numpy's solve with M from pinocchio's rnea,
+    complex a and x (and real ones)."""
+    rng = np.random.default_rng(5 + real)
+    for _ in range(40):
+        n, model, data, handle = created(rd, rng)
+        q, zero = rng.uniform(-2, 2, n), np.zeros(n)
+        M = np.column_stack([pin.rnea(model, data, q, zero, e) - pin.rnea(model, data, q, zero, zero) for e in np.eye(n)])
+        a = rng.uniform(0, 1, n) + (0 if real else 1j * rng.uniform(-1, 1, n))
+        x = rng.normal(size=n) + (0 if real else 1j * rng.normal(size=n))
+        locked = (rng.random(n) < 0.3).astype(int)
+        free = np.flatnonzero(locked == 0)
+        stage = C.c_void_p(rd.rd_stage_create(n))
+        assert rd.rd_stage_factor(handle, stage, _array(q), _array(np.real(a)), None if real else _array(np.imag(a)),
+                                  _array(list(locked), C.c_int)) == 1
+        xr, xi = _array(np.real(x)), _array(np.imag(x))
+        rd.rd_stage_solve(handle, stage, xr, None if real else xi)
+        expected = np.zeros(n, dtype=complex)
+        expected[free] = np.linalg.solve((M + np.diag(a))[np.ix_(free, free)], x[free])
+        got = np.array(xr) + (0 if real else 1j * np.array(xi))
+        assert np.linalg.norm(got - expected) <= 1e-11 * np.linalg.norm(expected)
+        rd.rd_stage_free(stage)
         rd.rd_free(handle)
 
 

@@ -313,3 +313,24 @@ def test_a_stop_whose_damper_outruns_newton_is_entered(chain12):
     got, want, events = falling(chain12, 0.52, stiffer=100.0)
     assert events >= 4
     assert np.max(np.abs(got - want)) <= 1e-6
+
+
+@pytest.fixture(scope="module")
+def chain32(tmp_path_factory):
+    from cosim.fmi import build
+    from cosim.robot import urdf as robot
+    tmp = tmp_path_factory.mktemp("chain32")
+    r = robot.load(chain_urdf(tmp / "chain32.urdf", 32), generic=True)
+    return r, build.build([build.Request("Plant", r.n, r.starts("Plant"))], tmp, (2,))[0]
+
+
+def test_a_long_chain_is_solved_by_its_tree(chain32):
+    """From 32 joints the stage systems of Newton are solved by the articulated-body recursion
+    (O(N) a solve, where dense LU of the full Jacobian was O(N^2) a solve and O(N^3) a factor),
+    their Jacobian the torques' slopes through the mass matrix, the gravity's and Coriolis'
+    left to the iteration: the same collocation solution, so the 32-link chain falling into
+    its stops stays within 1e-6 rad of the reference that locates every contact, and Newton
+    takes about as many iterations as before (3 a substep)."""
+    got, want, events = falling(chain32, 1.2)
+    assert events >= 1
+    assert np.max(np.abs(got - want)) <= 1e-6, (np.max(np.abs(got - want)), events)
