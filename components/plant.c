@@ -561,6 +561,10 @@ static int retorque(Block *b, Plant *p, const double *x) {
     memcpy(p->slope_qd, dqd, sizeof dqd);
     memcpy(p->slope_i, di, sizeof di);
     p->retorques++;
+    if (p->articulated && !p->exact) { /* the stage systems take the slopes as they are */
+        p->factor_dt = 0;
+        return 1;
+    }
     return compose_jacobian(p) ? 1 : -1;
 }
 
@@ -864,7 +868,9 @@ static int starting_values(const Block *b, const Plant *p, const double *x, doub
  * substep instead of 2 or 3, each of 3 forward-dynamics calls. It is renewed once the calls
  * spent beyond the fewest iterations it has taken (not its first substep's: a Jacobian made
  * within a slow substep counts that substep's) add up to what a Jacobian costs (2N + 1): the
- * rule of renting skis, never more than twice the work of the best schedule in hindsight. */
+ * rule of renting skis, never more than twice the work of the best schedule in hindsight. The
+ * tree's stage systems (factorize_articulated) cost one or two forward-dynamics calls:
+ * renewed once three calls were spent beyond the fewest. */
 static void newton_stale(Plant *p, int iterations) {
     if (!p->newton_base || iterations < p->newton_base) p->newton_base = iterations; /* the fewest */
     if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
