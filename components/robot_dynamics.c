@@ -17,9 +17,15 @@ typedef double Mat6[36]; /* row-major */
 
 typedef struct {
     int parent, type;
+    int at;             /* where the joint's axis sits in a spatial vector: 0 (revolute), 3 */
+    int turn;           /* how R(q) turns: about coordinate axis 0, 1, 2; not (3); else -1 */
     double axis[3];     /* unit */
     double R0[9], p0[3]; /* placement of the joint frame in the parent's at q = 0 */
+    /* R(q) = K[0] + cos q K[1] + sin q K[2]: R0 times Rodrigues' rotation about the axis, its
+     * constant parts multiplied out once (a revolute joint); R0 a (a prismatic one's direction) */
+    double K[3][9], R0a[3];
     Mat6 inertia;       /* spatial inertia in the joint frame */
+    double Io[9], h[3], m; /* its parts: rotational inertia about the origin, m c, the mass */
     double armature;
 } Body;
 
@@ -28,11 +34,11 @@ struct RobotDynamics {
     double gravity[3];
     Body *body;
     /* workspace, per body */
-    Mat6 *X;            /* motion transform parent -> body at the current q */
+    double (*R)[9];     /* the body's rotation in its parent's frame at the current q */
     double (*pos)[3];   /* its translation: the body's origin in the parent's frame */
-    double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6], (*S)[6];
+    double (*v)[6], (*a)[6], (*f)[6], (*c)[6], (*U)[6];
     Mat6 *IA;
-    double *D, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
+    double *Dinv, *u, *M, *rhs, *A; /* A: the reduced mass matrix of rd_forward_coupled */
     double *T, *bias, *xdd;        /* rd_forward_locked's coupling, the bias forces, its result */
     int *idx, *col; /* rd_forward_locked's free joints; the coordinate each body follows */
     int *lambda, *mark, ltl; /* the coordinates' tree (parent coordinate, -1: none); whether rd->A
@@ -62,51 +68,116 @@ static void mat6_vec(const double *A, const double *x, double *y) {
     }
 }
 
-/* y = X x and y = X^T x for a motion transform X = [E 0; -E [p]x E]: its zero block skipped */
-static void motion_vec(const double *X, const double *x, double *y) {
-    for (int i = 0; i < 3; i++) y[i] = X[6 * i] * x[0] + X[6 * i + 1] * x[1] + X[6 * i + 2] * x[2];
-    for (int i = 3; i < 6; i++) {
-        double s = 0;
-        for (int k = 0; k < 6; k++) s += X[6 * i + k] * x[k];
-        y[i] = s;
-    }
+static void cross3(const double *a, const double *b, double *c) {
+    c[0] = a[1] * b[2] - a[2] * b[1];
+    c[1] = a[2] * b[0] - a[0] * b[2];
+    c[2] = a[0] * b[1] - a[1] * b[0];
 }
 
-static void mat6T_vec(const double *X, const double *x, double *y) { /* X^T x */
+/* The motion transform X from the parent's frame to a child at pose (R, p) applied by its
+ * structure, 24 multiplications where the 6 x 6 matrix took 45: w_c = R^T w_p,
+ * v_c = R^T (v_p - p x w_p). */
+static void motion_in(const double R[9], const double p[3], const double *x, double *y) {
+    double pw[3], t[3];
+    cross3(p, x, pw);
+    for (int k = 0; k < 3; k++) t[k] = x[3 + k] - pw[k];
     for (int i = 0; i < 3; i++) {
-        double s = 0;
-        for (int k = 0; k < 6; k++) s += X[6 * k + i] * x[k];
-        y[i] = s;
+        y[i] = R[i] * x[0] + R[3 + i] * x[1] + R[6 + i] * x[2];
+        y[3 + i] = R[i] * t[0] + R[3 + i] * t[1] + R[6 + i] * t[2];
     }
-    for (int i = 3; i < 6; i++) y[i] = X[18 + i] * x[3] + X[24 + i] * x[4] + X[30 + i] * x[5];
 }
 
-/* 3 x 3 helpers of add_congruent, row-major */
-static void rotate3(const double *E, const double *S, double *out) { /* E^T S E */
-    double t[9];
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) t[3 * i + j] = S[3 * i] * E[j] + S[3 * i + 1] * E[3 + j] + S[3 * i + 2] * E[6 + j];
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) out[3 * i + j] = E[i] * t[j] + E[3 + i] * t[3 + j] + E[6 + i] * t[6 + j];
+/* X^T f, a force from the child's frame to its parent's: f_p = R f_c, n_p = R n_c + p x f_p */
+static void force_out(const double R[9], const double p[3], const double *f, double *y) {
+    double pf[3];
+    for (int i = 0; i < 3; i++) {
+        y[i] = R[3 * i] * f[0] + R[3 * i + 1] * f[1] + R[3 * i + 2] * f[2];
+        y[3 + i] = R[3 * i] * f[3] + R[3 * i + 1] * f[4] + R[3 * i + 2] * f[5];
+    }
+    cross3(p, y + 3, pf);
+    for (int k = 0; k < 3; k++) y[k] += pf[k];
 }
 
-/* B += X^T A X: a spatial inertia A (symmetric) of a body moved into its parent's frame. X is
- * the motion transform [E 0; -E [p]x E] = diag(E, E) [1 0; -[p]x 1]: the rotation of A's three
- * blocks (E^T A_ij E), then the translation by cross products with p, about 200 multiplications
- * where the 6 x 6 products took 324 (Featherstone's, RBDA 2.13). */
-static void add_congruent(const double *X, const double *p, const double *A, double *B) {
-    double E[9], S[9], P[9], Q[9], Rm[9], W[9], Y[9];
+/* R S R^T of a 3 x 3 block S (rows 6 apart, in a spatial matrix), general R. S symmetric (its
+ * upper triangle read): only the upper triangle of the result (45 multiplications, not 54),
+ * mirrored, so that the sums stay exactly symmetric. */
+static void rotate_symmetric(const double R[9], const double *S, double out[9]) {
+    const double u[9] = {S[0], S[1], S[2], S[1], S[7], S[8], S[2], S[8], S[14]};
+    double t[9]; /* S R^T */
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) E[3 * i + j] = X[6 * i + j];
+        for (int j = 0; j < 3; j++) t[3 * i + j] = u[3 * i] * R[3 * j] + u[3 * i + 1] * R[3 * j + 1] + u[3 * i + 2] * R[3 * j + 2];
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j];
-    rotate3(E, S, P);
+        for (int j = i; j < 3; j++)
+            out[3 * i + j] = out[3 * j + i] = R[3 * i] * t[j] + R[3 * i + 1] * t[3 + j] + R[3 * i + 2] * t[6 + j];
+}
+
+static void rotate_general(const double R[9], const double *S, double out[9]) {
+    double t[9]; /* S R^T */
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * i + j + 3];
-    rotate3(E, S, Q);
+        for (int j = 0; j < 3; j++) t[3 * i + j] = S[6 * i] * R[3 * j] + S[6 * i + 1] * R[3 * j + 1] + S[6 * i + 2] * R[3 * j + 2];
     for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) S[3 * i + j] = A[6 * (i + 3) + j + 3];
-    rotate3(E, S, Rm);
+        for (int j = 0; j < 3; j++) out[3 * i + j] = R[3 * i] * t[j] + R[3 * i + 1] * t[3 + j] + R[3 * i + 2] * t[6 + j];
+}
+
+/* R S R^T for R the rotation by (c, s) about coordinate axis k, (i, j, k) cyclic: R mixes
+ * two rows, then two columns (24 multiplications); c = 1, s = 0: a copy. S as above;
+ * symmetric: mirrored. */
+static inline void rotate_plane(const double *S, int symmetric, double c, double s, int i, int j, int k,
+                                double *out) {
+    double m[9], r[9]; /* S, then R S */
+    for (int a = 0; a < 3; a++)
+        for (int b = 0; b < 3; b++) m[3 * a + b] = symmetric && b < a ? S[6 * b + a] : S[6 * a + b];
+    if (k < 0) {
+        memcpy(out, m, sizeof m);
+        return;
+    }
+    for (int b = 0; b < 3; b++) {
+        r[3 * i + b] = c * m[3 * i + b] - s * m[3 * j + b];
+        r[3 * j + b] = s * m[3 * i + b] + c * m[3 * j + b];
+        r[3 * k + b] = m[3 * k + b];
+    }
+    for (int a = 0; a < 3; a++) {
+        out[3 * a + i] = c * r[3 * a + i] - s * r[3 * a + j];
+        out[3 * a + j] = s * r[3 * a + i] + c * r[3 * a + j];
+        out[3 * a + k] = r[3 * a + k];
+    }
+    if (symmetric) out[3] = out[1], out[6] = out[2], out[7] = out[5];
+}
+
+/* The three blocks of a spatial matrix A rotated by the body's R (R A_ij R^T): about a
+ * coordinate axis (b->turn = 0, 1, 2: the joint's axis is one and R0 = 1, as for most URDF
+ * joints) by its plane rotation, specialized by the compiler for each axis; not at all (3: a
+ * prismatic joint with R0 = 1); else by the general R. */
+static void rotate_blocks(const Body *b, const double R[9], const double *A, double P[9], double Q[9],
+                          double C[9]) {
+    const double c = b->turn >= 0 && b->turn < 3 ? R[4 * ((b->turn + 1) % 3)] : 1; /* R_ii */
+    const double s = b->turn >= 0 && b->turn < 3 ? R[3 * ((b->turn + 2) % 3) + (b->turn + 1) % 3] : 0; /* R_ji */
+    switch (b->turn) {
+    case 0:
+        rotate_plane(A, 1, c, s, 1, 2, 0, P), rotate_plane(A + 3, 0, c, s, 1, 2, 0, Q), rotate_plane(A + 21, 1, c, s, 1, 2, 0, C);
+        break;
+    case 1:
+        rotate_plane(A, 1, c, s, 2, 0, 1, P), rotate_plane(A + 3, 0, c, s, 2, 0, 1, Q), rotate_plane(A + 21, 1, c, s, 2, 0, 1, C);
+        break;
+    case 2:
+        rotate_plane(A, 1, c, s, 0, 1, 2, P), rotate_plane(A + 3, 0, c, s, 0, 1, 2, Q), rotate_plane(A + 21, 1, c, s, 0, 1, 2, C);
+        break;
+    case 3:
+        rotate_plane(A, 1, 1, 0, 0, 0, -1, P), rotate_plane(A + 3, 0, 1, 0, 0, 0, -1, Q), rotate_plane(A + 21, 1, 1, 0, 0, 0, -1, C);
+        break;
+    default:
+        rotate_symmetric(R, A, P), rotate_general(R, A + 3, Q), rotate_symmetric(R, A + 21, C);
+    }
+}
+
+/* B += X^T A X: a spatial inertia A (symmetric: the upper triangles of its diagonal blocks are
+ * read) of body b moved into its parent's frame. X is the motion transform
+ * [E 0; -E [p]x E] = diag(E, E) [1 0; -[p]x 1], E = R^T: the rotation of A's three blocks,
+ * then the translation by cross products with p (Featherstone's, RBDA 2.13), the symmetric
+ * blocks written by their upper triangles, mirrored. */
+static void add_congruent(const Body *b, const double R[9], const double *p, const double *A, double *B) {
+    double P[9], Q[9], Rm[9], W[9], Y[9];
+    rotate_blocks(b, R, A, P, Q, Rm);
     for (int j = 0; j < 3; j++) { /* W = [p]x Rm, Y = [p]x Q^T, by columns */
         const double r[3] = {Rm[j], Rm[3 + j], Rm[6 + j]}, q[3] = {Q[3 * j], Q[3 * j + 1], Q[3 * j + 2]};
         W[j] = p[1] * r[2] - p[2] * r[1], W[3 + j] = p[2] * r[0] - p[0] * r[2], W[6 + j] = p[0] * r[1] - p[1] * r[0];
@@ -117,10 +188,15 @@ static void add_congruent(const double *X, const double *p, const double *A, dou
         const double v[3] = {w[1] * p[2] - w[2] * p[1], w[2] * p[0] - w[0] * p[2], w[0] * p[1] - w[1] * p[0]};
         for (int j = 0; j < 3; j++) {
             const double b12 = Q[3 * i + j] + W[3 * i + j];
-            B[6 * i + j] += P[3 * i + j] + Y[3 * i + j] + Y[3 * j + i] - v[j];
             B[6 * i + j + 3] += b12;
             B[6 * (j + 3) + i] += b12;
-            B[6 * (i + 3) + j + 3] += Rm[3 * i + j];
+            if (j < i) continue;
+            const double b11 = P[3 * i + j] + Y[3 * i + j] + Y[3 * j + i] - v[j], b22 = Rm[3 * i + j];
+            B[6 * i + j] += b11;
+            B[6 * (i + 3) + j + 3] += b22;
+            if (j == i) continue;
+            B[6 * j + i] += b11;
+            B[6 * (j + 3) + i + 3] += b22;
         }
     }
 }
@@ -129,21 +205,6 @@ static double dot6(const double *a, const double *b) {
     double s = 0;
     for (int k = 0; k < 6; k++) s += a[k] * b[k];
     return s;
-}
-
-static void cross3(const double *a, const double *b, double *c) {
-    c[0] = a[1] * b[2] - a[2] * b[1];
-    c[1] = a[2] * b[0] - a[0] * b[2];
-    c[2] = a[0] * b[1] - a[1] * b[0];
-}
-
-/* v x u for motions: (w x uw; w x uv + vv x uw) */
-static void cross_motion(const double *v, const double *u, double *out) {
-    double t[3];
-    cross3(v, u, out);
-    cross3(v, u + 3, out + 3);
-    cross3(v + 3, u, t);
-    for (int k = 0; k < 3; k++) out[3 + k] += t[k];
 }
 
 /* v x* f for forces: (w x fn + vv x ff; w x ff) */
@@ -155,22 +216,69 @@ static void cross_force(const double *v, const double *f, double *out) {
     cross3(v, f + 3, out + 3);
 }
 
-/* The motion transform from the parent's frame to a child at pose (R, p):
- * w_c = R^T w_p, v_c = R^T (v_p - p x w_p). */
-static void motion_transform(const double R[9], const double p[3], double *X) {
-    memset(X, 0, sizeof(Mat6));
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) X[6 * i + j] = X[6 * (i + 3) + j + 3] = R[3 * j + i];
-    const double px[9] = {0, -p[2], p[1], p[2], 0, -p[0], -p[1], p[0], 0};
-    for (int i = 0; i < 3; i++)
-        for (int j = 0; j < 3; j++) {
-            double s = 0;
-            for (int k = 0; k < 3; k++) s += R[3 * k + i] * px[3 * k + j];
-            X[6 * (i + 3) + j] = -s;
-        }
+/* A joint's motion subspace S is (axis; 0) or (0; axis): its products by the axis's three
+ * entries at b->at, not six. S^T f: */
+static double joint_dot(const Body *b, const double *f) {
+    return b->axis[0] * f[b->at] + b->axis[1] * f[b->at + 1] + b->axis[2] * f[b->at + 2];
+}
+
+/* y = I S, I a spatial matrix: the columns at b->at times the axis (18 multiplications) */
+static void joint_column(const Body *b, const double *I, double *y) {
+    for (int r = 0; r < 6; r++) {
+        const double *row = I + 6 * r + b->at;
+        y[r] = row[0] * b->axis[0] + row[1] * b->axis[1] + row[2] * b->axis[2];
+    }
+}
+
+/* v += S x */
+static void joint_add(const Body *b, double x, double *v) {
+    for (int k = 0; k < 3; k++) v[b->at + k] += b->axis[k] * x;
+}
+
+/* v x (S qd), the velocity-product acceleration, v the body's velocity: (w x s; vv x s) for a
+ * revolute joint's s = axis qd, (0; w x s) for a prismatic one's */
+static void joint_bias(const Body *b, const double *v, double qd, double *c) {
+    const double s[3] = {b->axis[0] * qd, b->axis[1] * qd, b->axis[2] * qd};
+    if (b->type == RD_REVOLUTE) {
+        cross3(v, s, c);
+        cross3(v + 3, s, c + 3);
+    } else {
+        c[0] = c[1] = c[2] = 0;
+        cross3(v, s, c + 3);
+    }
+}
+
+/* y = I v for a body's rigid inertia I = [Io [h]x; -[h]x m 1]: (Io w + h x vv; m vv - h x w) */
+static void inertia_vec(const Body *b, const double *v, double *y) {
+    double hv[3], hw[3];
+    cross3(b->h, v + 3, hv);
+    cross3(b->h, v, hw);
+    for (int i = 0; i < 3; i++) {
+        y[i] = b->Io[3 * i] * v[0] + b->Io[3 * i + 1] * v[1] + b->Io[3 * i + 2] * v[2] + hv[i];
+        y[3 + i] = b->m * v[3 + i] - hw[i];
+    }
 }
 
 /* ------------------------------------------------------------------------------ the model */
+
+/* The joint's constants of kinematics(): where its axis sits, R(q)'s parts, R0 a */
+static void joint_constants(Body *b) {
+    const double *a = b->axis;
+    const double ax[9] = {0, -a[2], a[1], a[2], 0, -a[0], -a[1], a[0], 0};
+    b->at = b->type == RD_PRISMATIC ? 3 : 0;
+    for (int i = 0; i < 3; i++) b->R0a[i] = b->R0[3 * i] * a[0] + b->R0[3 * i + 1] * a[1] + b->R0[3 * i + 2] * a[2];
+    for (int i = 0; i < 3; i++) /* R0 Rq = R0 (cos q 1 + sin q [a]x + (1 - cos q) a a^T) */
+        for (int j = 0; j < 3; j++) {
+            b->K[0][3 * i + j] = b->R0a[i] * a[j];
+            b->K[1][3 * i + j] = b->R0[3 * i + j] - b->K[0][3 * i + j];
+        }
+    mat3_mul(b->R0, ax, b->K[2]);
+    int unit = 1, k = -1; /* R0 = 1 exactly; the axis is +-e_k */
+    for (int i = 0; i < 9; i++) unit &= b->R0[i] == (i % 4 == 0);
+    for (int i = 0; i < 3; i++)
+        if (fabs(a[i]) == 1) k = i;
+    b->turn = !unit ? -1 : b->type == RD_PRISMATIC ? 3 : k;
+}
 
 RobotDynamics *rd_create(int n, const int *parent, const int *type, const double *axis,
                          const double *origin, const double *inertia, const double *armature,
@@ -185,7 +293,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     memcpy(rd->gravity, gravity, sizeof rd->gravity);
     const size_t N = (size_t)n;
     rd->body = calloc(N, sizeof *rd->body);
-    rd->X = calloc(N, sizeof *rd->X);
+    rd->R = calloc(N, sizeof *rd->R);
     rd->pos = calloc(N, sizeof *rd->pos);
     rd->IA = calloc(N, sizeof *rd->IA);
     rd->v = calloc(N, sizeof *rd->v);
@@ -193,8 +301,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->f = calloc(N, sizeof *rd->f);
     rd->c = calloc(N, sizeof *rd->c);
     rd->U = calloc(N, sizeof *rd->U);
-    rd->S = calloc(N, sizeof *rd->S);
-    rd->D = calloc(N, sizeof *rd->D);
+    rd->Dinv = calloc(N, sizeof *rd->Dinv);
     rd->u = calloc(N, sizeof *rd->u);
     rd->M = calloc(N * N, sizeof *rd->M);
     rd->rhs = calloc(N, sizeof *rd->rhs);
@@ -206,8 +313,8 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
-    if (!rd->body || !rd->X || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
-        !rd->S || !rd->D || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->lambda || !rd->mark || !rd->T || !rd->bias || !rd->xdd)
+    if (!rd->body || !rd->R || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
+        !rd->Dinv || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->lambda || !rd->mark || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
     for (int j = 0; j < n; j++) {
         Body *b = &rd->body[j];
@@ -229,11 +336,6 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
             goto invalid;
         }
         for (int k = 0; k < 3; k++) b->axis[k] = ax[k] / norm;
-        double *S = rd->S[j];
-        for (int k = 0; k < 3; k++) {
-            S[k] = b->type == RD_REVOLUTE ? b->axis[k] : 0.0;
-            S[3 + k] = b->type == RD_PRISMATIC ? b->axis[k] : 0.0;
-        }
         /* URDF's rpy: R = Rz(yaw) Ry(pitch) Rx(roll) */
         const double *o = origin + 6 * j;
         const double ex[3] = {1, 0, 0}, ey[3] = {0, 1, 0}, ez[3] = {0, 0, 1};
@@ -244,6 +346,7 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
         mat3_mul(Rz, Ry, Rzy);
         mat3_mul(Rzy, Rx, b->R0);
         memcpy(b->p0, o, 3 * sizeof(double));
+        joint_constants(b);
         const double *in = inertia + 10 * j;
         const double m = in[0], *c = in + 1;
         if (!(m >= 0)) {
@@ -261,7 +364,10 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
                 I[6 * r + k + 3] = m * cx[3 * r + k];
                 I[6 * (r + 3) + k] = -m * cx[3 * r + k];
                 I[6 * (r + 3) + k + 3] = m * (r == k);
+                b->Io[3 * r + k] = I[6 * r + k];
             }
+        for (int k = 0; k < 3; k++) b->h[k] = m * c[k];
+        b->m = m;
         b->armature = armature[j];
     }
     return rd;
@@ -281,7 +387,7 @@ void rd_free(RobotDynamics *rd) {
     free(rd->bias);
     free(rd->xdd);
     free(rd->body);
-    free(rd->X);
+    free(rd->R);
     free(rd->pos);
     free(rd->IA);
     free(rd->v);
@@ -289,8 +395,7 @@ void rd_free(RobotDynamics *rd) {
     free(rd->f);
     free(rd->c);
     free(rd->U);
-    free(rd->S);
-    free(rd->D);
+    free(rd->Dinv);
     free(rd->u);
     free(rd->M);
     free(rd->rhs);
@@ -299,24 +404,20 @@ void rd_free(RobotDynamics *rd) {
     free(rd);
 }
 
-/* X[j] for the configuration q: the placement, then the joint's own motion */
+/* Each body's pose (R, p) in its parent's frame for the configuration q: the placement, then
+ * the joint's own motion (R from its precomputed parts: 18 multiplications, not 45) */
 static void kinematics(RobotDynamics *rd, const double *q) {
     for (int j = 0; j < rd->n; j++) {
         const Body *b = &rd->body[j];
-        double R[9], p[3];
+        double *R = rd->R[j], *p = rd->pos[j];
         if (b->type == RD_REVOLUTE) {
-            double Rq[9];
-            rot_axis(b->axis, q[j], Rq);
-            mat3_mul(b->R0, Rq, R);
-            memcpy(p, b->p0, sizeof p);
+            const double c = cos(q[j]), s = sin(q[j]);
+            for (int k = 0; k < 9; k++) R[k] = b->K[0][k] + c * b->K[1][k] + s * b->K[2][k];
+            memcpy(p, b->p0, 3 * sizeof *p);
         } else {
-            memcpy(R, b->R0, sizeof R);
-            for (int k = 0; k < 3; k++)
-                p[k] = b->p0[k] + q[j] * (b->R0[3 * k] * b->axis[0] + b->R0[3 * k + 1] * b->axis[1] +
-                                          b->R0[3 * k + 2] * b->axis[2]);
+            memcpy(R, b->R0, 9 * sizeof *R);
+            for (int k = 0; k < 3; k++) p[k] = b->p0[k] + q[j] * b->R0a[k];
         }
-        motion_transform(R, p, rd->X[j]);
-        memcpy(rd->pos[j], p, sizeof p);
     }
 }
 
@@ -332,29 +433,25 @@ static void rnea(RobotDynamics *rd, const double *qd, const double *qdd, double 
     double a0[6], zero[6] = {0}, t[6], Iv[6];
     base_acceleration(rd, a0);
     for (int j = 0; j < n; j++) {
-        const int p = rd->body[j].parent;
-        const double *S = rd->S[j];
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
         double *v = rd->v[j], *a = rd->a[j];
-        motion_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
-        motion_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
-        double vJ[6];
-        for (int k = 0; k < 6; k++) {
-            vJ[k] = S[k] * qd[j];
-            v[k] += vJ[k];
-            a[k] += S[k] * qdd[j];
-        }
-        cross_motion(v, vJ, t);
+        motion_in(rd->R[j], rd->pos[j], p < 0 ? zero : rd->v[p], v);
+        motion_in(rd->R[j], rd->pos[j], p < 0 ? a0 : rd->a[p], a);
+        joint_add(b, qd[j], v);
+        joint_add(b, qdd[j], a);
+        joint_bias(b, v, qd[j], t);
         for (int k = 0; k < 6; k++) a[k] += t[k];
-        mat6_vec(rd->body[j].inertia, a, rd->f[j]);
-        mat6_vec(rd->body[j].inertia, v, Iv);
+        inertia_vec(b, a, rd->f[j]);
+        inertia_vec(b, v, Iv);
         cross_force(v, Iv, t);
         for (int k = 0; k < 6; k++) rd->f[j][k] += t[k];
     }
     for (int j = n - 1; j >= 0; j--) {
-        tau[j] = dot6(rd->S[j], rd->f[j]) + rd->body[j].armature * qdd[j];
+        tau[j] = joint_dot(&rd->body[j], rd->f[j]) + rd->body[j].armature * qdd[j];
         const int p = rd->body[j].parent;
         if (p >= 0) {
-            mat6T_vec(rd->X[j], rd->f[j], t);
+            force_out(rd->R[j], rd->pos[j], rd->f[j], t);
             for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
         }
     }
@@ -366,51 +463,62 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
     rnea(rd, qd, qdd, tau);
 }
 
+/* Ia = IA - U U^T / D, symmetric: its upper triangle, mirrored, and one division for all */
+static void articulated_less_joint(const double *IA, const double *U, double Dinv, double *Ia) {
+    double UD[6];
+    for (int k = 0; k < 6; k++) UD[k] = U[k] * Dinv;
+    for (int r = 0; r < 6; r++)
+        for (int k = r; k < 6; k++) Ia[6 * r + k] = Ia[6 * k + r] = IA[6 * r + k] - U[r] * UD[k];
+}
+
+/* ABA's pass from the tip to the base: each body's articulated inertia and bias force, less
+ * its joint's share, moved into its parent's */
+static void articulated_inertias(RobotDynamics *rd, const double *tau) {
+    for (int j = rd->n - 1; j >= 0; j--) {
+        const Body *b = &rd->body[j];
+        double *U = rd->U[j];
+        joint_column(b, rd->IA[j], U);
+        rd->Dinv[j] = 1 / (joint_dot(b, U) + b->armature);
+        rd->u[j] = tau[j] - joint_dot(b, rd->f[j]);
+        const int p = b->parent;
+        if (p < 0) continue;
+        Mat6 Ia;
+        double pa[6], t[6];
+        articulated_less_joint(rd->IA[j], U, rd->Dinv[j], Ia);
+        mat6_vec(Ia, rd->c[j], pa);
+        const double uD = rd->u[j] * rd->Dinv[j];
+        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * uD;
+        add_congruent(b, rd->R[j], rd->pos[j], Ia, rd->IA[p]);
+        force_out(rd->R[j], rd->pos[j], pa, t);
+        for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
+    }
+}
+
 void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                 double *qdd) {
     const int n = rd->n;
     kinematics(rd, q);
-    double zero[6] = {0}, t[6], Iv[6];
+    double zero[6] = {0}, Iv[6];
     for (int j = 0; j < n; j++) { /* velocities, bias accelerations and forces */
-        const int p = rd->body[j].parent;
-        double *v = rd->v[j], vJ[6];
-        motion_vec(rd->X[j], p < 0 ? zero : rd->v[p], v);
-        for (int k = 0; k < 6; k++) {
-            vJ[k] = rd->S[j][k] * qd[j];
-            v[k] += vJ[k];
-        }
-        cross_motion(v, vJ, rd->c[j]);
-        memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
-        mat6_vec(rd->body[j].inertia, v, Iv);
+        const Body *b = &rd->body[j];
+        double *v = rd->v[j];
+        motion_in(rd->R[j], rd->pos[j], b->parent < 0 ? zero : rd->v[b->parent], v);
+        joint_add(b, qd[j], v);
+        joint_bias(b, v, qd[j], rd->c[j]);
+        memcpy(rd->IA[j], b->inertia, sizeof(Mat6));
+        inertia_vec(b, v, Iv);
         cross_force(v, Iv, rd->f[j]); /* the articulated bias force pA */
     }
-    for (int j = n - 1; j >= 0; j--) { /* articulated inertias, tip to base */
-        const double *S = rd->S[j];
-        double *U = rd->U[j];
-        mat6_vec(rd->IA[j], S, U);
-        rd->D[j] = dot6(S, U) + rd->body[j].armature;
-        rd->u[j] = tau[j] - dot6(S, rd->f[j]);
-        const int p = rd->body[j].parent;
-        if (p < 0) continue;
-        Mat6 Ia;
-        double pa[6];
-        for (int r = 0; r < 6; r++)
-            for (int k = 0; k < 6; k++) Ia[6 * r + k] = rd->IA[j][6 * r + k] - U[r] * U[k] / rd->D[j];
-        mat6_vec(Ia, rd->c[j], pa);
-        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * rd->u[j] / rd->D[j];
-        add_congruent(rd->X[j], rd->pos[j], Ia, rd->IA[p]);
-        mat6T_vec(rd->X[j], pa, t);
-        for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
-    }
+    articulated_inertias(rd, tau);
     double a0[6];
     base_acceleration(rd, a0);
     for (int j = 0; j < n; j++) { /* accelerations, base to tip */
-        const int p = rd->body[j].parent;
+        const Body *b = &rd->body[j];
         double *a = rd->a[j];
-        motion_vec(rd->X[j], p < 0 ? a0 : rd->a[p], a);
+        motion_in(rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
         for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
-        qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) / rd->D[j];
-        for (int k = 0; k < 6; k++) a[k] += rd->S[j][k] * qdd[j];
+        qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) * rd->Dinv[j];
+        joint_add(b, qdd[j], a);
     }
 }
 
@@ -420,16 +528,16 @@ static void mass_matrix(RobotDynamics *rd) {
     const int n = rd->n;
     for (int j = 0; j < n; j++) memcpy(rd->IA[j], rd->body[j].inertia, sizeof(Mat6));
     for (int j = n - 1; j >= 0; j--) /* composite inertias */
-        if (rd->body[j].parent >= 0) add_congruent(rd->X[j], rd->pos[j], rd->IA[j], rd->IA[rd->body[j].parent]);
+        if (rd->body[j].parent >= 0) add_congruent(&rd->body[j], rd->R[j], rd->pos[j], rd->IA[j], rd->IA[rd->body[j].parent]);
     for (int j = 0; j < n; j++) {
         double F[6], t[6];
-        mat6_vec(rd->IA[j], rd->S[j], F);
-        rd->M[j * n + j] = dot6(rd->S[j], F) + rd->body[j].armature;
+        joint_column(&rd->body[j], rd->IA[j], F);
+        rd->M[j * n + j] = joint_dot(&rd->body[j], F) + rd->body[j].armature;
         for (int i = j; rd->body[i].parent >= 0;) {
-            mat6T_vec(rd->X[i], F, t);
+            force_out(rd->R[i], rd->pos[i], F, t);
             memcpy(F, t, sizeof F);
             i = rd->body[i].parent;
-            rd->M[i * n + j] = rd->M[j * n + i] = dot6(rd->S[i], F);
+            rd->M[i * n + j] = rd->M[j * n + i] = joint_dot(&rd->body[i], F);
         }
     }
 }
