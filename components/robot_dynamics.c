@@ -463,12 +463,18 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
     rnea(rd, qd, qdd, tau);
 }
 
-/* Ia = IA - U U^T / D, symmetric: its upper triangle, mirrored, and one division for all */
+/* Ia = IA - U U^T / D, one division for all; symmetric: of its diagonal blocks only the upper
+ * triangles, which add_congruent reads (21 entries, not 36) */
 static void articulated_less_joint(const double *IA, const double *U, double Dinv, double *Ia) {
     double UD[6];
     for (int k = 0; k < 6; k++) UD[k] = U[k] * Dinv;
-    for (int r = 0; r < 6; r++)
-        for (int k = r; k < 6; k++) Ia[6 * r + k] = Ia[6 * k + r] = IA[6 * r + k] - U[r] * UD[k];
+    for (int i = 0; i < 3; i++) {
+        for (int j = 0; j < 3; j++) Ia[6 * i + 3 + j] = IA[6 * i + 3 + j] - U[i] * UD[3 + j];
+        for (int j = i; j < 3; j++) {
+            Ia[6 * i + j] = IA[6 * i + j] - U[i] * UD[j];
+            Ia[6 * i + 21 + j] = IA[6 * i + 21 + j] - U[3 + i] * UD[3 + j];
+        }
+    }
 }
 
 /* ABA's pass from the tip to the base: each body's articulated inertia and bias force, less
@@ -485,9 +491,9 @@ static void articulated_inertias(RobotDynamics *rd, const double *tau) {
         Mat6 Ia;
         double pa[6], t[6];
         articulated_less_joint(rd->IA[j], U, rd->Dinv[j], Ia);
-        mat6_vec(Ia, rd->c[j], pa);
-        const double uD = rd->u[j] * rd->Dinv[j];
-        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * uD;
+        mat6_vec(rd->IA[j], rd->c[j], pa); /* pa = pA + Ia c + U u / D, Ia c = IA c - U (U c) / D */
+        const double w = (rd->u[j] - dot6(U, rd->c[j])) * rd->Dinv[j];
+        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * w;
         add_congruent(b, rd->R[j], rd->pos[j], Ia, rd->IA[p]);
         force_out(rd->R[j], rd->pos[j], pa, t);
         for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
