@@ -29,12 +29,17 @@ def _array(x, ctype=C.c_double):
     return (ctype * len(x))(*x)
 
 
-def random_robot(rng, n):
-    """A random tree as the FMUs' parameters and the same tree as a pinocchio model."""
+def random_robot(rng, n, aligned=0.0):
+    """A random tree as the FMUs' parameters and the same tree as a pinocchio model; a share
+    `aligned` of its joints as most URDFs have them: on a coordinate axis (either way, any
+    length), placed without rotation (robot_dynamics.c turns those by plane rotations)."""
     parent = [int(rng.integers(-1, j)) if j else -1 for j in range(n)]
     kind = [int(rng.random() < 0.3) for _ in range(n)]
     axis = rng.normal(size=3 * n)
     origin = rng.uniform(-1, 1, 6 * n)
+    for j in np.flatnonzero(rng.random(n) < aligned) if aligned else ():
+        axis[3 * j:3 * j + 3] = np.eye(3)[rng.integers(3)] * rng.choice([-2.0, -1.0, 1.0, 3.0])
+        origin[6 * j + 3:6 * j + 6] = 0.0
     armature = rng.uniform(0, 0.5, n)
     gravity = rng.normal(size=3) * 5
     inertia = []
@@ -56,11 +61,11 @@ def random_robot(rng, n):
     return model, params
 
 
-def created(rd, rng):
+def created(rd, rng, aligned=0.0):
     """A random tree of 1 to 7 joints, in pinocchio and in robot_dynamics.c: (n, pinocchio's
     model and data, rd's handle)."""
     n = int(rng.integers(1, 8))
-    model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n)
+    model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n, aligned)
     error = C.create_string_buffer(256)
     handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
                                      _array(axis), _array(origin), _array(inertia),
@@ -70,9 +75,20 @@ def created(rd, rng):
 
 
 def test_matches_pinocchio_on_random_trees(rd):
-    rng = np.random.default_rng(1)
-    for _ in range(60):
-        n, model, data, handle = created(rd, rng)
+    assert_matches_pinocchio(rd, np.random.default_rng(1), 60)
+
+
+def test_matches_pinocchio_on_aligned_joints(rd):
+    """Joints on coordinate axes placed without rotation, mixed with unaligned ones: the
+    plane rotations of ABA's and CRBA's inertias and of the transforms."""
+    assert_matches_pinocchio(rd, np.random.default_rng(2), 60, aligned=0.7)
+
+
+def assert_matches_pinocchio(rd, rng, trees, aligned=0.0):
+    """rd_inverse, rd_forward and rd_forward_locked against pinocchio's rnea, aba and a solve
+    by its mass matrix, on random trees."""
+    for _ in range(trees):
+        n, model, data, handle = created(rd, rng, aligned)
         out = (C.c_double * n)()
         for _ in range(4):
             q, qd, qdd, tau = (rng.uniform(-2, 2, n) for _ in range(4))
