@@ -150,17 +150,18 @@ static inline void rotate_plane(const double *S, int symmetric, double c, double
  * prismatic joint with R0 = 1); else by the general R. */
 static void rotate_blocks(const Body *b, const double R[9], const double *A, double P[9], double Q[9],
                           double C[9]) {
-    const double c = b->turn >= 0 && b->turn < 3 ? R[4 * ((b->turn + 1) % 3)] : 1; /* R_ii */
-    const double s = b->turn >= 0 && b->turn < 3 ? R[3 * ((b->turn + 2) % 3) + (b->turn + 1) % 3] : 0; /* R_ji */
-    switch (b->turn) {
+    switch (b->turn) { /* c = R_ii, s = R_ji */
     case 0:
-        rotate_plane(A, 1, c, s, 1, 2, 0, P), rotate_plane(A + 3, 0, c, s, 1, 2, 0, Q), rotate_plane(A + 21, 1, c, s, 1, 2, 0, C);
+        rotate_plane(A, 1, R[4], R[7], 1, 2, 0, P), rotate_plane(A + 3, 0, R[4], R[7], 1, 2, 0, Q);
+        rotate_plane(A + 21, 1, R[4], R[7], 1, 2, 0, C);
         break;
     case 1:
-        rotate_plane(A, 1, c, s, 2, 0, 1, P), rotate_plane(A + 3, 0, c, s, 2, 0, 1, Q), rotate_plane(A + 21, 1, c, s, 2, 0, 1, C);
+        rotate_plane(A, 1, R[8], R[2], 2, 0, 1, P), rotate_plane(A + 3, 0, R[8], R[2], 2, 0, 1, Q);
+        rotate_plane(A + 21, 1, R[8], R[2], 2, 0, 1, C);
         break;
     case 2:
-        rotate_plane(A, 1, c, s, 0, 1, 2, P), rotate_plane(A + 3, 0, c, s, 0, 1, 2, Q), rotate_plane(A + 21, 1, c, s, 0, 1, 2, C);
+        rotate_plane(A, 1, R[0], R[3], 0, 1, 2, P), rotate_plane(A + 3, 0, R[0], R[3], 0, 1, 2, Q);
+        rotate_plane(A + 21, 1, R[0], R[3], 0, 1, 2, C);
         break;
     case 3:
         rotate_plane(A, 1, 1, 0, 0, 0, -1, P), rotate_plane(A + 3, 0, 1, 0, 0, 0, -1, Q), rotate_plane(A + 21, 1, 1, 0, 0, 0, -1, C);
@@ -168,6 +169,29 @@ static void rotate_blocks(const Body *b, const double R[9], const double *A, dou
     default:
         rotate_symmetric(R, A, P), rotate_general(R, A + 3, Q), rotate_symmetric(R, A + 21, C);
     }
+}
+
+/* y = R x for R the rotation by (c, s) about coordinate axis k, (i, j, k) cyclic */
+static inline void turn_vec(double c, double s, int i, int j, int k, const double *x, double *y) {
+    y[i] = c * x[i] - s * x[j];
+    y[j] = s * x[i] + c * x[j];
+    y[k] = x[k];
+}
+
+/* force_out for body b by the structure of its R as in rotate_blocks: a turn about a
+ * coordinate axis mixes two entries of each vector (8 multiplications, not 18) */
+static void force_out_body(const Body *b, const double R[9], const double p[3], const double *f, double *y) {
+    if (b->turn < 0 || b->turn > 2) {
+        force_out(R, p, f, y);
+        return;
+    }
+    /* c = R_ii, s = R_ji */
+    if (b->turn == 0) turn_vec(R[4], R[7], 1, 2, 0, f, y), turn_vec(R[4], R[7], 1, 2, 0, f + 3, y + 3);
+    else if (b->turn == 1) turn_vec(R[8], R[2], 2, 0, 1, f, y), turn_vec(R[8], R[2], 2, 0, 1, f + 3, y + 3);
+    else turn_vec(R[0], R[3], 0, 1, 2, f, y), turn_vec(R[0], R[3], 0, 1, 2, f + 3, y + 3);
+    double pf[3];
+    cross3(p, y + 3, pf);
+    for (int k = 0; k < 3; k++) y[k] += pf[k];
 }
 
 /* B += X^T A X: a spatial inertia A (symmetric: the upper triangles of its diagonal blocks are
@@ -540,7 +564,7 @@ static void mass_matrix(RobotDynamics *rd) {
         joint_column(&rd->body[j], rd->IA[j], F);
         rd->M[j * n + j] = joint_dot(&rd->body[j], F) + rd->body[j].armature;
         for (int i = j; rd->body[i].parent >= 0;) {
-            force_out(rd->R[i], rd->pos[i], F, t);
+            force_out_body(&rd->body[i], rd->R[i], rd->pos[i], F, t);
             memcpy(F, t, sizeof F);
             i = rd->body[i].parent;
             rd->M[i * n + j] = rd->M[j * n + i] = joint_dot(&rd->body[i], F);
