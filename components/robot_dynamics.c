@@ -74,10 +74,10 @@ static void cross3(const double *a, const double *b, double *c) {
     c[2] = a[0] * b[1] - a[1] * b[0];
 }
 
-/* The motion transform X from the parent's frame to a child at pose (R, p) applied by its
+/* The motion transform X from the parent's frame to a child at pose (R, p), any R, applied by its
  * structure, 24 multiplications where the 6 x 6 matrix took 45: w_c = R^T w_p,
  * v_c = R^T (v_p - p x w_p). */
-static void motion_in(const double R[9], const double p[3], const double *x, double *y) {
+static void motion_in_general(const double R[9], const double p[3], const double *x, double *y) {
     double pw[3], t[3];
     cross3(p, x, pw);
     for (int k = 0; k < 3; k++) t[k] = x[3 + k] - pw[k];
@@ -88,7 +88,7 @@ static void motion_in(const double R[9], const double p[3], const double *x, dou
 }
 
 /* X^T f, a force from the child's frame to its parent's: f_p = R f_c, n_p = R n_c + p x f_p */
-static void force_out(const double R[9], const double p[3], const double *f, double *y) {
+static void force_out_general(const double R[9], const double p[3], const double *f, double *y) {
     double pf[3];
     for (int i = 0; i < 3; i++) {
         y[i] = R[3 * i] * f[0] + R[3 * i + 1] * f[1] + R[3 * i + 2] * f[2];
@@ -178,11 +178,11 @@ static inline void turn_vec(double c, double s, int i, int j, int k, const doubl
     y[k] = x[k];
 }
 
-/* force_out for body b by the structure of its R as in rotate_blocks: a turn about a
+/* X^T f for body b by the structure of its R as in rotate_blocks: a turn about a
  * coordinate axis mixes two entries of each vector (8 multiplications, not 18) */
-static void force_out_body(const Body *b, const double R[9], const double p[3], const double *f, double *y) {
+static void force_out(const Body *b, const double R[9], const double p[3], const double *f, double *y) {
     if (b->turn < 0 || b->turn > 2) {
-        force_out(R, p, f, y);
+        force_out_general(R, p, f, y);
         return;
     }
     /* c = R_ii, s = R_ji */
@@ -192,6 +192,20 @@ static void force_out_body(const Body *b, const double R[9], const double p[3], 
     double pf[3];
     cross3(p, y + 3, pf);
     for (int k = 0; k < 3; k++) y[k] += pf[k];
+}
+
+/* X x for body b by the structure of its R, as force_out (R^T: the turn by -s) */
+static void motion_in(const Body *b, const double R[9], const double p[3], const double *x, double *y) {
+    if (b->turn < 0 || b->turn > 2) {
+        motion_in_general(R, p, x, y);
+        return;
+    }
+    double pw[3], t[3];
+    cross3(p, x, pw);
+    for (int k = 0; k < 3; k++) t[k] = x[3 + k] - pw[k];
+    if (b->turn == 0) turn_vec(R[4], -R[7], 1, 2, 0, x, y), turn_vec(R[4], -R[7], 1, 2, 0, t, y + 3);
+    else if (b->turn == 1) turn_vec(R[8], -R[2], 2, 0, 1, x, y), turn_vec(R[8], -R[2], 2, 0, 1, t, y + 3);
+    else turn_vec(R[0], -R[3], 0, 1, 2, x, y), turn_vec(R[0], -R[3], 0, 1, 2, t, y + 3);
 }
 
 /* B += X^T A X: a spatial inertia A (symmetric: the upper triangles of its diagonal blocks are
@@ -460,8 +474,8 @@ static void rnea(RobotDynamics *rd, const double *qd, const double *qdd, double 
         const Body *b = &rd->body[j];
         const int p = b->parent;
         double *v = rd->v[j], *a = rd->a[j];
-        motion_in(rd->R[j], rd->pos[j], p < 0 ? zero : rd->v[p], v);
-        motion_in(rd->R[j], rd->pos[j], p < 0 ? a0 : rd->a[p], a);
+        motion_in(b, rd->R[j], rd->pos[j], p < 0 ? zero : rd->v[p], v);
+        motion_in(b, rd->R[j], rd->pos[j], p < 0 ? a0 : rd->a[p], a);
         joint_add(b, qd[j], v);
         joint_add(b, qdd[j], a);
         joint_bias(b, v, qd[j], t);
@@ -475,7 +489,7 @@ static void rnea(RobotDynamics *rd, const double *qd, const double *qdd, double 
         tau[j] = joint_dot(&rd->body[j], rd->f[j]) + rd->body[j].armature * qdd[j];
         const int p = rd->body[j].parent;
         if (p >= 0) {
-            force_out(rd->R[j], rd->pos[j], rd->f[j], t);
+            force_out(&rd->body[j], rd->R[j], rd->pos[j], rd->f[j], t);
             for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
         }
     }
@@ -519,7 +533,7 @@ static void articulated_inertias(RobotDynamics *rd, const double *tau) {
         const double w = (rd->u[j] - dot6(U, rd->c[j])) * rd->Dinv[j];
         for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * w;
         add_congruent(b, rd->R[j], rd->pos[j], Ia, rd->IA[p]);
-        force_out(rd->R[j], rd->pos[j], pa, t);
+        force_out(b, rd->R[j], rd->pos[j], pa, t);
         for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
     }
 }
@@ -532,7 +546,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     for (int j = 0; j < n; j++) { /* velocities, bias accelerations and forces */
         const Body *b = &rd->body[j];
         double *v = rd->v[j];
-        motion_in(rd->R[j], rd->pos[j], b->parent < 0 ? zero : rd->v[b->parent], v);
+        motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? zero : rd->v[b->parent], v);
         joint_add(b, qd[j], v);
         joint_bias(b, v, qd[j], rd->c[j]);
         memcpy(rd->IA[j], b->inertia, sizeof(Mat6));
@@ -545,7 +559,7 @@ void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const doub
     for (int j = 0; j < n; j++) { /* accelerations, base to tip */
         const Body *b = &rd->body[j];
         double *a = rd->a[j];
-        motion_in(rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
+        motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
         for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
         qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) * rd->Dinv[j];
         joint_add(b, qdd[j], a);
@@ -564,7 +578,7 @@ static void mass_matrix(RobotDynamics *rd) {
         joint_column(&rd->body[j], rd->IA[j], F);
         rd->M[j * n + j] = joint_dot(&rd->body[j], F) + rd->body[j].armature;
         for (int i = j; rd->body[i].parent >= 0;) {
-            force_out_body(&rd->body[i], rd->R[i], rd->pos[i], F, t);
+            force_out(&rd->body[i], rd->R[i], rd->pos[i], F, t);
             memcpy(F, t, sizeof F);
             i = rd->body[i].parent;
             rd->M[i * n + j] = rd->M[j * n + i] = joint_dot(&rd->body[i], F);
