@@ -311,10 +311,10 @@ static void joint_constants(Body *b) {
             b->K[1][3 * i + j] = b->R0[3 * i + j] - b->K[0][3 * i + j];
         }
     mat3_mul(b->R0, ax, b->K[2]);
-    int unit = 1, k = -1; /* R0 = 1 exactly; the axis is +-e_k */
+    int unit = 1, k = -1; /* R0 = 1 exactly; the axis is exactly +-e_k (the others 0) */
     for (int i = 0; i < 9; i++) unit &= b->R0[i] == (i % 4 == 0);
     for (int i = 0; i < 3; i++)
-        if (fabs(a[i]) == 1) k = i;
+        if (fabs(a[i]) == 1 && a[(i + 1) % 3] == 0 && a[(i + 2) % 3] == 0) k = i;
     b->turn = !unit ? -1 : b->type == RD_PRISMATIC ? 3 : k;
 }
 
