@@ -767,8 +767,8 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
 
 struct RdStage {
     int n, complex; /* whether the last factor had an imaginary part */
-    Mat6 *X, *IAr, *IAi;  /* the factor's pose; the articulated inertias, real and imaginary */
-    double (*pos)[3], (*Ur)[6], (*Ui)[6], *Dr, *Di; /* U = IA S and 1 / (S' U + armature + a) */
+    Mat6 *IAr, *IAi;      /* the articulated inertias, real and imaginary */
+    double (*R)[9], (*pos)[3], /* the factor's pose */ (*Ur)[6], (*Ui)[6], *Dr, *Di; /* U = IA S and 1 / (S' U + armature + a) */
     double (*pr)[6], (*pi)[6], *wr, *wi;            /* a solve's bias forces and u / D */
     int *locked;
 };
@@ -778,7 +778,7 @@ RdStage *rd_stage_create(int n) {
     if (!s) return NULL;
     const size_t N = (size_t)n;
     s->n = n;
-    s->X = calloc(N, sizeof *s->X);
+    s->R = calloc(N, sizeof *s->R);
     s->IAr = calloc(N, sizeof *s->IAr);
     s->IAi = calloc(N, sizeof *s->IAi);
     s->pos = calloc(N, sizeof *s->pos);
@@ -791,7 +791,7 @@ RdStage *rd_stage_create(int n) {
     s->wr = calloc(N, sizeof *s->wr);
     s->wi = calloc(N, sizeof *s->wi);
     s->locked = calloc(N, sizeof *s->locked);
-    if (!s->X || !s->IAr || !s->IAi || !s->pos || !s->Ur || !s->Ui || !s->pr || !s->pi || !s->Dr ||
+    if (!s->R || !s->IAr || !s->IAi || !s->pos || !s->Ur || !s->Ui || !s->pr || !s->pi || !s->Dr ||
         !s->Di || !s->wr || !s->wi || !s->locked) {
         rd_stage_free(s);
         return NULL;
@@ -801,7 +801,7 @@ RdStage *rd_stage_create(int n) {
 
 void rd_stage_free(RdStage *s) {
     if (!s) return;
-    free(s->X);
+    free(s->R);
     free(s->IAr);
     free(s->IAi);
     free(s->pos);
@@ -832,7 +832,7 @@ int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double
                     const double *a_im, const int *locked) {
     const int n = rd->n;
     kinematics(rd, q);
-    memcpy(s->X, rd->X, (size_t)n * sizeof *s->X);
+    memcpy(s->R, rd->R, (size_t)n * sizeof *s->R);
     memcpy(s->pos, rd->pos, (size_t)n * sizeof *s->pos);
     s->complex = a_im != NULL;
     for (int j = 0; j < n; j++) {
@@ -841,40 +841,40 @@ int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double
         s->locked[j] = locked && locked[j];
     }
     for (int j = n - 1; j >= 0; j--) { /* tip to base, as ABA's articulated inertias */
-        const int p = rd->body[j].parent;
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
         Mat6 Iar, Iai;
         if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
             memcpy(Iar, s->IAr[j], sizeof Iar);
             memcpy(Iai, s->IAi[j], sizeof Iai);
         } else {
-            mat6_vec(s->IAr[j], rd->S[j], s->Ur[j]);
-            if (s->complex) mat6_vec(s->IAi[j], rd->S[j], s->Ui[j]);
-            const double dr = dot6(rd->S[j], s->Ur[j]) + rd->body[j].armature + a_re[j];
-            const double di = s->complex ? dot6(rd->S[j], s->Ui[j]) + a_im[j] : 0.0, d2 = dr * dr + di * di;
+            joint_column(b, s->IAr[j], s->Ur[j]);
+            if (s->complex) joint_column(b, s->IAi[j], s->Ui[j]);
+            const double dr = joint_dot(b, s->Ur[j]) + b->armature + a_re[j];
+            const double di = s->complex ? joint_dot(b, s->Ui[j]) + a_im[j] : 0.0, d2 = dr * dr + di * di;
             if (!(d2 > 0) || !isfinite(d2)) return 0;
             s->Dr[j] = dr / d2;
             s->Di[j] = -di / d2;
             if (p < 0) continue;
             if (s->complex) articulated_rest(s->IAr[j], s->IAi[j], s->Ur[j], s->Ui[j], s->Dr[j], s->Di[j], Iar, Iai);
-            else
-                for (int r = 0; r < 6; r++)
-                    for (int k = r; k < 6; k++)
-                        Iar[6 * r + k] = Iar[6 * k + r] = s->IAr[j][6 * r + k] - s->Ur[j][r] * s->Ur[j][k] * s->Dr[j];
+            else articulated_less_joint(s->IAr[j], s->Ur[j], s->Dr[j], Iar);
         }
         if (p < 0) continue;
-        add_congruent(s->X[j], s->pos[j], Iar, s->IAr[p]);
-        if (s->complex) add_congruent(s->X[j], s->pos[j], Iai, s->IAi[p]);
+        add_congruent(b, s->R[j], s->pos[j], Iar, s->IAr[p]);
+        if (s->complex) add_congruent(b, s->R[j], s->pos[j], Iai, s->IAi[p]);
     }
     return 1;
 }
 
 /* pA[p] += X' v (the imaginary part too where there is one) */
-static void to_parent(const RdStage *s, int j, int p, const double *vr, const double *vi) {
+static void to_parent(const RobotDynamics *rd, const RdStage *s, int j, const double *vr, const double *vi) {
+    const Body *b = &rd->body[j];
+    const int p = b->parent;
     double t[6];
-    mat6T_vec(s->X[j], vr, t);
+    force_out(b, s->R[j], s->pos[j], vr, t);
     for (int k = 0; k < 6; k++) s->pr[p][k] += t[k];
     if (!s->complex) return;
-    mat6T_vec(s->X[j], vi, t);
+    force_out(b, s->R[j], s->pos[j], vi, t);
     for (int k = 0; k < 6; k++) s->pi[p][k] += t[k];
 }
 
@@ -886,12 +886,13 @@ void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi)
         memset(s->pi[j], 0, sizeof s->pi[j]);
     }
     for (int j = n - 1; j >= 0; j--) { /* the bias forces, tip to base */
-        const int p = rd->body[j].parent;
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
         if (s->locked[j]) {
-            if (p >= 0) to_parent(s, j, p, s->pr[j], s->pi[j]);
+            if (p >= 0) to_parent(rd, s, j, s->pr[j], s->pi[j]);
             continue;
         }
-        const double ur = xr[j] - dot6(rd->S[j], s->pr[j]), ui = cx ? xi[j] - dot6(rd->S[j], s->pi[j]) : 0.0;
+        const double ur = xr[j] - joint_dot(b, s->pr[j]), ui = cx ? xi[j] - joint_dot(b, s->pi[j]) : 0.0;
         const double wr = s->wr[j] = ur * s->Dr[j] - ui * s->Di[j], wi = s->wi[j] = ur * s->Di[j] + ui * s->Dr[j];
         if (p < 0) continue;
         double par[6], pai[6];
@@ -899,13 +900,14 @@ void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi)
             par[k] = s->pr[j][k] + s->Ur[j][k] * wr - s->Ui[j][k] * wi;
             pai[k] = s->pi[j][k] + s->Ur[j][k] * wi + s->Ui[j][k] * wr;
         }
-        to_parent(s, j, p, par, pai);
+        to_parent(rd, s, j, par, pai);
     }
     for (int j = 0; j < n; j++) { /* the accelerations, base to tip (in pr, pi: no longer needed) */
-        const int p = rd->body[j].parent;
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
         double *ar = s->pr[j], *ai = s->pi[j];
-        motion_vec(s->X[j], p < 0 ? zero : s->pr[p], ar);
-        if (cx) motion_vec(s->X[j], p < 0 ? zero : s->pi[p], ai);
+        motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pr[p], ar);
+        if (cx) motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pi[p], ai);
         if (s->locked[j]) {
             xr[j] = 0.0;
             if (cx) xi[j] = 0.0;
@@ -915,9 +917,7 @@ void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi)
         const double si = cx ? dot6(s->Ur[j], ai) + dot6(s->Ui[j], ar) : 0.0;
         xr[j] = s->wr[j] - (sr * s->Dr[j] - si * s->Di[j]);
         if (cx) xi[j] = s->wi[j] - (sr * s->Di[j] + si * s->Dr[j]);
-        for (int k = 0; k < 6; k++) {
-            ar[k] += rd->S[j][k] * xr[j];
-            if (cx) ai[k] += rd->S[j][k] * xi[j];
-        }
+        joint_add(b, xr[j], ar);
+        if (cx) joint_add(b, xi[j], ai);
     }
 }
