@@ -28,9 +28,10 @@
 #define NX (3 * NJ)
 /* From this many joints the stage systems are solved by the tree's recursion (O(N) a solve, the
  * gravity's and Coriolis' slopes left to the iteration) rather than by dense LU of the full
- * Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian): on chains both cost
- * the same at 32 joints (benchmarks/plant.py --cycle, instructions), the recursion 17 % less at 64. */
-#define ARTICULATED_FROM 32
+ * Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian). Instructions a
+ * sample of the chains (benchmarks/plant.py --cycle): N = 8 dense 263 k, the tree's 286 k (its
+ * iterations converge more slowly); 24: 1.29 M, 1.26 M; 48: 3.32 M, 2.73 M; 64: 4.96 M, 3.85 M. */
+#define ARTICULATED_FROM 24
 
 typedef struct {
     double re, im;

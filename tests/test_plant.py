@@ -325,7 +325,7 @@ def chain32(tmp_path_factory):
 
 
 def test_a_long_chain_is_solved_by_its_tree(chain32):
-    """From 32 joints the stage systems of Newton are solved by the articulated-body recursion
+    """From 24 joints the stage systems of Newton are solved by the articulated-body recursion
     (O(N) a solve, where dense LU of the full Jacobian was O(N^2) a solve and O(N^3) a factor),
     their Jacobian the torques' slopes through the mass matrix, the gravity's and Coriolis'
     left to the iteration: the same collocation solution, so the 32-link chain falling into
