@@ -766,10 +766,13 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
 /* --------------------------------------------------------------------------- stage systems */
 
 struct RdStage {
-    int n, complex; /* whether the last factor had an imaginary part */
-    Mat6 *IAr, *IAi;      /* the articulated inertias, real and imaginary */
-    double (*R)[9], (*pos)[3], /* the factor's pose */ (*Ur)[6], (*Ui)[6], *Dr, *Di; /* U = IA S and 1 / (S' U + armature + a) */
-    double (*pr)[6], (*pi)[6], *wr, *wi;            /* a solve's bias forces and u / D */
+    int n, complex;              /* complex: whether the last factor had an imaginary part */
+    Mat6 *IAr, *IAi;             /* the articulated inertias, real and imaginary */
+    double (*R)[9], (*pos)[3];   /* the factor's pose */
+    double (*Ur)[6], (*Ui)[6];   /* U = IA S */
+    double *Dr, *Di;             /* 1 / (S' U + armature + a) */
+    double (*pr)[6], (*pi)[6];   /* a solve's bias forces, then its accelerations */
+    double *wr, *wi;             /* a solve's u / D */
     int *locked;
 };
 
