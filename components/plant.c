@@ -474,6 +474,9 @@ static int compose_jacobian(Plant *p) {
     return 1;
 }
 
+/* Whether the stage systems are the tree's now (not the full Jacobian's dense LU) */
+static int tree_stages(const Plant *p) { return p->articulated && !p->exact; }
+
 /* The accelerations' slopes by q and qd at fixed torques into aq and aqd, at the state
  * (q, qd) whose accelerations are qdd0 and whose response is p->response, by forward
  * differences of the inverse dynamics (RNEA, half an ABA's work, where the reduced dynamics of
@@ -524,7 +527,7 @@ static int jacobian(Block *b, Plant *p, const double *x) {
         p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
     }
-    if (p->articulated && !p->exact) { /* the pose is all the stage systems need */
+    if (tree_stages(p)) { /* the pose is all the stage systems need */
         memcpy(p->jacobian_q, q, sizeof p->jacobian_q);
         p->factor_dt = 0;
     } else {
@@ -562,7 +565,7 @@ static int retorque(Block *b, Plant *p, const double *x) {
     memcpy(p->slope_qd, dqd, sizeof dqd);
     memcpy(p->slope_i, di, sizeof di);
     p->retorques++;
-    if (p->articulated && !p->exact) { /* the stage systems take the slopes as they are */
+    if (tree_stages(p)) { /* the stage systems take the slopes as they are */
         p->factor_dt = 0;
         return 1;
     }
@@ -636,7 +639,7 @@ static void solve_stage(const Plant *p, Cx sigma, const Cx *S, const int *piv, C
         rq[j] = cx_div(u[j], sigma);
         ri[j] = cx_div(u[2 * NJ + j], cx(sigma.re - p->current_rate[j], sigma.im));
     }
-    if (p->articulated && !p->exact) {
+    if (tree_stages(p)) {
         articulated_velocities(p, sigma, p->d_stage[1], p->stage_complex, rq, ri, u + NJ, y);
     } else {
         for (int r = 0; r < NJ; r++) {
@@ -675,7 +678,7 @@ static void solve_real_stage(const Plant *p, double sigma, const double *S, cons
         rq[j] = u[j] / sigma;
         ri[j] = u[2 * NJ + j] / (sigma - p->current_rate[j]);
     }
-    if (p->articulated && !p->exact) {
+    if (tree_stages(p)) {
         Cx zq[NJ], zi[NJ], zqd[NJ], zy[NJ];
         for (int j = 0; j < NJ; j++) zq[j] = cx(rq[j], 0), zi[j] = cx(ri[j], 0), zqd[j] = cx(u[NJ + j], 0);
         articulated_velocities(p, cx(sigma, 0), p->d_stage[0], p->stage_real, zq, zi, zqd, zy);
@@ -700,7 +703,7 @@ static int factorize(Plant *p, double dt) {
     p->sigma_real = p->eig[0] / dt;
     p->sigma_complex = cx(p->eig[1] / dt, -p->eig[2] / dt);
     p->factor_dt = 0;
-    if (p->articulated && !p->exact ? !factorize_articulated(p)
+    if (tree_stages(p) ? !factorize_articulated(p)
                                      : !factorize_real_stage(p, p->sigma_real, p->lu_real, p->piv_real) ||
                                            !factorize_stage(p, p->sigma_complex, p->lu_complex, p->piv_complex))
         return 0;
@@ -875,7 +878,7 @@ static int starting_values(const Block *b, const Plant *p, const double *x, doub
 static void newton_stale(Plant *p, int iterations) {
     if (!p->newton_base || iterations < p->newton_base) p->newton_base = iterations; /* the fewest */
     if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
-    if (p->newton_excess >= (p->articulated && !p->exact ? 3 : 2 * NJ + 1)) p->jacobian_ok = 0;
+    if (p->newton_excess >= (tree_stages(p) ? 3 : 2 * NJ + 1)) p->jacobian_ok = 0;
 }
 
 static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double *out, double *error) {
@@ -913,7 +916,7 @@ static BlockStatus radau(Block *b, Plant *p, const double *x, double dt, double 
         }
         if (norm > 0.2 * previous && !fresh) { /* slow: a Jacobian of where the step goes, its */
             for (int k = 0; k < NX; k++) xt[k] = x[k] + Z[2 * NX + k]; /* torque slopes first */
-            if (p->articulated && !p->exact) { /* the gravity's and Coriolis' slopes too */
+            if (tree_stages(p)) { /* the gravity's and Coriolis' slopes too */
                 p->exact = 1;
                 if (!jacobian(b, p, xt) || !factorize(p, dt)) break;
                 fresh = 1;
