@@ -124,7 +124,7 @@ def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
         failure = None
         try:
             res = sampler.run(stop, record, sc, progress, start_time=spec.start_time, profile=args.profile,
-                              realtime=args.realtime, sink=csv, inbox=inbox)
+                              realtime=getattr(args, "host", None) or args.realtime, sink=csv, inbox=inbox)
         except master.RunError as e:
             res, failure = e.results, e
         except Exception as e:  # refused before the first sample
@@ -161,16 +161,19 @@ def _warn_unvalidated(args, components) -> None:
 
 def cmd_run(args) -> int:
     loaded = load_run(args)
-    realtime_host(args)
+    args.host = realtime_host(args, thread=True)
     return execute_run(args, *loaded)
 
 
-def realtime_host(args) -> None:
-    """--rt-priority and --cpu of a --realtime run, as `hil run` asks for them: refused ones
-    said in a line (the run goes on), a bad one refused before the run."""
-    from ..core.realtime import pin_cpu, rt_priority, usable_cpus
+def realtime_host(args, thread: bool = False):
+    """--rt-priority and --cpu of a --realtime run, as `hil run` asks for them: a bad one refused
+    before the run, refused ones said in a line (the run goes on). thread: returned as a
+    RealTime for the run (the compiled cycle's thread takes them, the Python loop the main
+    thread's, as it starts); else applied here, to this thread and those it starts after (hil
+    run's loop and its emulated cards). None where neither is asked for."""
+    from ..core.realtime import RealTime, usable_cpus
     if args.rt_priority is None and args.cpu is None:
-        return
+        return None
     if not args.realtime:
         raise UsageError("--rt-priority and --cpu apply to a --realtime run")
     if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
@@ -178,10 +181,11 @@ def realtime_host(args) -> None:
     cpus = usable_cpus()
     if args.cpu is not None and cpus is not None and args.cpu not in cpus:
         raise UsageError(f"--cpu {args.cpu}: this process may run on CPU {', '.join(map(str, sorted(cpus)))}")
-    for why in (pin_cpu(args.cpu) if args.cpu is not None else None,
-                rt_priority(args.rt_priority) if args.rt_priority is not None else None):
-        if why:
-            print(f"{prog_name(args)}: {why}", file=sys.stderr)
+    host = RealTime(args.rt_priority, args.cpu, say=lambda why: print(f"{prog_name(args)}: {why}", file=sys.stderr))
+    if thread:
+        return host
+    host.apply()
+    return None
 
 
 def add_run_options(r) -> None:

@@ -32,11 +32,15 @@ import numpy as np
 from .component import Component, ComponentError, ConfigurationError, Stopped, TerminateRequested, convert
 from .joints import check_move
 from .names import vector_elements
+from .realtime import RealTime
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
-#: the longest the compiled cycle runs (paced or not) before the Python side (the results sink,
-#: the scenario's and the console's commands, signals) runs again
+#: the longest the unpaced compiled cycle runs before the Python side (the results sink, the
+#: scenario's and the console's commands, signals) runs again; a paced one runs in a thread of
+#: its own up to the next scenario command, the sink fed beside it (_CompiledLoop)
 PACED_SECONDS = 0.2
+#: how soon a console command reaches a paced compiled run (the drainer looks at the inbox)
+CONSOLE_SECONDS = 0.1
 #: a run without a sink keeps its samples in memory (the Results it returns): a bound on them
 MAX_RESULTS_BYTES = 4 * 2 ** 30
 
@@ -250,9 +254,11 @@ class Sampler:
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
         paced to the wall clock and the results carry `pacing`: the compiled cycle paces in C
-        (native.Pacing: absolute deadlines on CLOCK_MONOTONIC, lateness counted there, Python
-        entered at most every PACED_SECONDS), the Python loop with measures.Pacer; Python's
-        garbage collector is off while it runs. A sink (results.ResultsFile or
+        (native.Pacing: absolute deadlines on CLOCK_MONOTONIC, lateness counted there) in a
+        thread of its own while this one hands its rows to the sink, the Python loop with
+        measures.Pacer; Python's garbage collector is off while it runs. realtime may be a
+        realtime.RealTime (--rt-priority, --cpu): the cycle's thread takes them, or this one
+        for the Python loop. A sink (results.ResultsFile or
         ParquetFile) gets the rows as the run goes, every second of wall time, from a buffer of
         bounded size: a killed run loses at most its last second, and memory does not grow with
         the run; the results are then the sink's (read from the file). inbox (a
@@ -266,13 +272,16 @@ class Sampler:
         component finishes the step, a last row is recorded at the time it stopped, and the
         RunError has exit status 0."""
         run = _Run(self, stop_time, record, scenario, start_time, profile, realtime, sink)
-        with StopRequests() as stop, _collector_off(realtime):
+        run.inbox = inbox
+        if run.host is not None and not run.loop.paces:
+            run.host.apply()  # the Python loop runs its samples here
+        with StopRequests() as stop, _collector_off(bool(realtime)):
             try:
                 for comp in run.components:
                     comp.initialize(start_time, self.period)
                 stop.check()  # asked for before the run: no sample
                 while run.current <= run.steps:
-                    run.sample(inbox)
+                    run.sample()
                     if run.requests:
                         raise run.stopped()
                     run.rows.offer()
@@ -367,16 +376,18 @@ class _Run:
         cycle = sampler.native_cycle(record)
         self.loop = (_PythonLoop(self, profile) if cycle is None else _CompiledLoop(self, cycle, profile))
         self.pacer = self.loop.pacer() if realtime else None  # in C for the compiled cycle
+        self.host = realtime if isinstance(realtime, RealTime) else None
+        self.inbox = None  # a console's commands
         self.current = 0
 
     def time(self, k: int) -> float:
         return self.start_time + k * self.h
 
-    def sample(self, inbox) -> None:
+    def sample(self) -> None:
         """The commands due at the current sample (the console's, then the scenario's), then
         the loop from it: one sample paced by the Python loop, else up to the next scenario
-        command (the compiled cycle's pacing returns here at least every PACED_SECONDS)."""
-        k = self.current
+        command (the paced compiled cycle returns early for a console command)."""
+        k, inbox = self.current, self.inbox
         t = self.time(k)
         paced_here = self.pacer is not None and not self.loop.paces
         if paced_here:
@@ -388,8 +399,6 @@ class _Run:
             self.next_action += 1
         due = self.actions[self.next_action][0] if self.next_action < len(self.actions) else None
         n = 1 if paced_here else _samples_until(k, self.steps, due, self.start_time, self.h)
-        if self.pacer is not None and not paced_here:
-            n = min(n, max(1, int(PACED_SECONDS / self.h)))
         self.current = k + self.loop.advance(k, n)
 
     def stopped(self) -> Stopped:
@@ -445,8 +454,9 @@ class _PythonLoop:
 
 
 class _CompiledLoop:
-    """schedule.c: up to n samples per advance, into the Recorder's buffer; paced in C, each
-    sample started at its deadline there (the Python side runs between advances)."""
+    """schedule.c: up to n samples per advance, into the Recorder's buffer. Unpaced, in this
+    thread for up to PACED_SECONDS at a time; paced (each sample started at its deadline in C),
+    in a thread of its own while this one drains the rows to the sink (_Drain)."""
 
     paces = True
 
@@ -467,11 +477,18 @@ class _CompiledLoop:
         """The samples done from k; a failed call raises (with run.current at its sample), a
         doStep's terminate request is noted and the other components finish the step."""
         run = self.run
-        space = run.rows.space()
-        n = min(n, len(space))
-        written, failure = self.cycle.run(space, k, n, run.start_time, run.h, k + n - 1 < run.steps, self.op_ns,
-                                           PACED_SECONDS, self.pacing)
-        run.rows.commit(written)
+        last_step = k + n - 1 < run.steps
+        if self.pacing is not None:
+            written, failure = _Drain(run, self.cycle).drained(
+                lambda ring: self.cycle.run(None, k, n, run.start_time, run.h, last_step, self.op_ns, None,
+                                            self.pacing, ring))
+        else:
+            space = run.rows.space()
+            n = min(n, len(space))
+            last_step = k + n - 1 < run.steps
+            written, failure = self.cycle.run(space, k, n, run.start_time, run.h, last_step, self.op_ns,
+                                              PACED_SECONDS)
+            run.rows.commit(written)
         if failure is None:
             return written
         run.current = failure.sample
@@ -489,6 +506,71 @@ class _CompiledLoop:
         self.profile.exchange_ns[:] = self.op_ns[:, :c.exchange_ops]
         self.profile.step_ns[:] = self.op_ns[:, c.first_step:]
         return self.profile.trimmed(n)
+
+
+class _Drain:
+    """A paced compiled run of samples in a thread of its own, its rows drained here. Why a
+    Python thread (ctypes releases the GIL for the whole rc_run) rather than a pthread in
+    schedule.c: the FMUs are called from one thread per run of samples either way, the priority
+    and CPU are the thread's own on Linux (realtime.RealTime, applied in it before the call),
+    and a failure comes back as the call's result, not across threads in C.
+    This thread (the drainer) wakes every half ring's worth of samples, the Recorder's
+    interval or CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's counter, published by
+    the cycle) to the sink when due or when the ring is half full, then publishes how many the
+    sink has. A console command in the inbox, or a signal noted, pauses the cycle after its
+    current sample; it keeps draining until the cycle has returned (a cycle waiting for room
+    must get it). Nothing it does sits between two samples."""
+
+    def __init__(self, run: _Run, cycle):
+        from .native import Ring
+        self.run, self.lib, rows = run, cycle.lib, run.rows
+        self.ring = Ring(rows.buffer.ctypes.data, rows.capacity, rows.count, rows.handed, 0)
+        self.done = threading.Event()
+        self.outcome: dict = {}
+
+    def _cycle(self, call) -> None:
+        try:
+            if self.run.host is not None:
+                self.run.host.apply()
+            self.outcome["run"] = call(self.ring)
+        except BaseException as e:  # noqa: B036 (handed to the drainer, which raises it)
+            self.outcome["error"] = e
+        finally:
+            self.done.set()
+
+    def drained(self, call):
+        """call(ring) in the cycle's thread; its result once it returned, every row drained."""
+        thread = threading.Thread(target=self._cycle, args=(call,), name="cosim cycle", daemon=True)
+        thread.start()
+        released = False
+        try:
+            self._drain()
+        except BaseException:
+            self.lib.rc_ring_pause(self.ring, 1)  # the sink failed: the cycle stops after its sample,
+            self.lib.rc_ring_hand(self.ring, 2 ** 62)  # with room: its rows go nowhere now
+            released = True
+            self.done.wait()
+            raise
+        finally:
+            thread.join()
+            rows = self.run.rows
+            rows.count = self.lib.rc_ring_written(self.ring)
+            if released:
+                rows.handed = rows.count
+        if "error" in self.outcome:
+            raise self.outcome["error"]
+        return self.outcome["run"]
+
+    def _drain(self) -> None:
+        rows, ring, lib, inbox = self.run.rows, self.ring, self.lib, self.run.inbox
+        wait = max(1e-3, min(rows.interval, rows.capacity // 2 * self.run.h, CONSOLE_SECONDS))
+        while not self.done.wait(wait):
+            rows.count = lib.rc_ring_written(ring)
+            if rows.due() or rows.count - rows.handed >= rows.capacity // 2:
+                rows.flush()
+                lib.rc_ring_hand(ring, rows.handed)
+            if (inbox is not None and not inbox.empty()) or StopRequests.pending is not None:
+                lib.rc_ring_pause(ring, 1)
 
 
 @contextlib.contextmanager

@@ -1,6 +1,9 @@
 """What a real-time run asks of the host: SCHED_FIFO and locked memory, one CPU, where
 permitted (`cosim run --realtime` and `hil run` alike). Each says why not in a sentence; the
-run goes on without it. (The CPU steal of a virtual machine over the run, reported beside the
+run goes on without it. On Linux the scheduling policy and the affinity are a thread's: each
+applies to the calling thread and the threads it starts after (the compiled cycle's thread
+takes them for itself, RealTime, and leaves the main thread, which hands rows to the results
+sink, as it was). (The CPU steal of a virtual machine over the run, reported beside the
 lateness, is cosim.core.measures's.)"""
 from __future__ import annotations
 
@@ -11,7 +14,8 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
 def rt_priority(priority: int) -> str | None:
-    """SCHED_FIFO at this priority and mlockall; None if done, else why not (a sentence)."""
+    """SCHED_FIFO at this priority for the calling thread, and mlockall (the process's memory);
+    None if done, else why not (a sentence)."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as e:
@@ -31,9 +35,30 @@ def usable_cpus() -> set[int] | None:
 
 
 def pin_cpu(cpu: int) -> str | None:
-    """This process (its threads to come) on CPU `cpu` alone; None if done, else why not."""
+    """The calling thread (and the threads it starts after) on CPU `cpu` alone; None if done,
+    else why not."""
     try:
         os.sched_setaffinity(0, {cpu})
     except (AttributeError, OSError) as e:
         return f"CPU {cpu} refused ({e}): running on any CPU"
     return None
+
+
+class RealTime:
+    """A paced run's --rt-priority and --cpu, for the thread that runs its samples: apply()
+    from that thread. What the system refuses is said once (to `say`, a sentence each), the
+    first time; a later thread of the same run is refused the same silently."""
+
+    def __init__(self, priority: int | None = None, cpu: int | None = None, say=None):
+        self.priority, self.cpu, self.say = priority, cpu, say
+        self.refused: list[str] | None = None  # None: not applied yet
+
+    def apply(self) -> list[str]:
+        """The calling thread on the CPU and at the priority asked for; what was refused."""
+        refused = [why for why in (pin_cpu(self.cpu) if self.cpu is not None else None,
+                                   rt_priority(self.priority) if self.priority is not None else None) if why]
+        if self.refused is None and self.say is not None:
+            for why in refused:
+                self.say(why)
+        self.refused = refused
+        return refused

@@ -17,45 +17,51 @@ from .resultfiles import (FORMATS, ParquetFile, Results, ResultsError, ResultsFi
 
 #: the bytes of rows a run holds in memory while its rows go to a file (the rest is on disk)
 CHUNK_BYTES = 4 * 2 ** 20
+#: the seconds of wall time between two hand-overs of rows to the sink
+INTERVAL = 1.0
 
 
 class Recorder:
-    """The rows of a run as the Sampler records them. With a sink (a ResultsFile) a buffer of
-    at most CHUNK_BYTES, handed to the sink every `interval` seconds of wall time and whenever
-    it is full, then used again: memory does not grow with the run, and a kill loses at most
-    the last interval. Without one, every row is kept in memory for the Results.
-    exact: the columns (indices into names) whose values a float64 does not hold."""
+    """The rows of a run as the Sampler records them. With a sink (a ResultsFile) a ring of at
+    most CHUNK_BYTES: row i in buffer[i % capacity], handed to the sink every `interval`
+    seconds of wall time (`due`) and whenever the ring is full; a row is written over only once
+    the sink has it. Memory does not grow with the run, and a kill loses at most the last
+    interval. Without one, every row is kept in memory for the Results.
+    `count` rows recorded, `handed` of them given to the sink. A paced compiled run writes
+    the ring from its own thread (schedule.c's Ring over this buffer): it says `count` and
+    is told `handed` (see _CompiledLoop). exact: the columns (indices into names) whose
+    values a float64 does not hold."""
 
-    def __init__(self, names: list[str], samples: int, exact=(), sink=None, interval: float = 1.0):
+    def __init__(self, names: list[str], samples: int, exact=(), sink=None, interval: float | None = None):
         width = len(names) + 1
         capacity = samples if sink is None else max(1, min(samples, CHUNK_BYTES // (8 * width)))
-        self.names, self.sink, self.interval = names, sink, interval
+        self.names, self.sink, self.interval = names, sink, INTERVAL if interval is None else interval
         self.buffer = np.zeros((capacity, width))
         self.exact = {c: np.empty(capacity, dtype=object) for c in exact}
-        self.base = self.fill = self.flushed = 0  # the buffer's first sample, rows filled, handed over
+        self.count = self.handed = 0
         self.last = time.monotonic()
 
     @property
-    def count(self) -> int:
-        """The samples recorded."""
-        return self.base + self.fill
+    def capacity(self) -> int:
+        return len(self.buffer)
 
     def space(self) -> np.ndarray:
-        """The rows where the next samples go, at least one."""
-        if self.fill == len(self.buffer):
+        """The rows where the next samples go, at least one (contiguous: up to the ring's end
+        or its first row not handed over)."""
+        if self.count - self.handed == self.capacity:
             if self.sink is None:
-                raise ComponentError(f"more than the {len(self.buffer)} samples of the run recorded")
+                raise ComponentError(f"more than the {self.capacity} samples of the run recorded")
             self.flush()
-            self.base, self.fill, self.flushed = self.base + self.fill, 0, 0
-        return self.buffer[self.fill:]
+        start = self.count % self.capacity
+        return self.buffer[start:start + self.capacity - (self.count - self.handed)]
 
     def commit(self, n: int) -> None:
         """n more rows of space() are complete."""
-        self.fill += n
+        self.count += n
 
     def record(self, t: float, readers) -> None:
         """One row: time t and what the readers read, each (read, its columns)."""
-        row, i = self.space()[0], self.fill
+        row, i = self.space()[0], self.count % self.capacity
         row[0] = t
         for read, columns in readers:
             for col, v in zip(columns, read()):
@@ -65,15 +71,22 @@ class Recorder:
                 row[col + 1] = v
         self.commit(1)
 
+    def due(self) -> bool:
+        """The sink is to have the new rows: `interval` has passed since it last had some."""
+        return self.sink is not None and time.monotonic() - self.last >= self.interval
+
     def offer(self) -> None:
-        """Hands the new rows to the sink if `interval` has passed since it last had some."""
-        if self.sink is not None and time.monotonic() - self.last >= self.interval:
+        """Hands the new rows to the sink if they are due."""
+        if self.due():
             self.flush()
 
     def flush(self) -> None:
-        if self.sink is not None and self.fill > self.flushed:
-            a, b = self.flushed, self.fill
-            self.flushed = b  # also if the sink fails: it keeps what fit and says why
+        """The rows not handed over yet to the sink, in one or two blocks (the ring's end, then
+        its start)."""
+        while self.sink is not None and self.count > self.handed:
+            a = self.handed % self.capacity
+            b = a + min(self.count - self.handed, self.capacity - a)
+            self.handed += b - a  # also if the sink fails: it keeps what fit and says why
             self.sink.write(self.buffer[a:b], {c: v[a:b] for c, v in self.exact.items()})
         self.last = time.monotonic()
 
@@ -81,8 +94,8 @@ class Recorder:
         """Every row recorded: in memory (no sink), or what the sink holds after the last rows
         went to it (a sink that failed says so in its `error`)."""
         if self.sink is None:
-            return Results(self.names, self.buffer[:self.fill],
-                           {self.names[c]: v[:self.fill] for c, v in self.exact.items()})
+            return Results(self.names, self.buffer[:self.count],
+                           {self.names[c]: v[:self.count] for c, v in self.exact.items()})
         try:
             self.flush()
         except ResultsError:

@@ -53,7 +53,15 @@ class _Pacer(C.Structure):  # schedule.c's Pacer
                 ("spin_max_ns", C.c_int64), ("wake_q_ns", C.c_double), ("switches", C.c_void_p),
                 ("switches_at_start", C.c_int64), ("worst_switches", C.c_int64), ("cpu_clock", C.c_void_p),
                 ("cpu_at_start", C.c_int64), ("work_cpu_ns", C.c_int64), ("worst_work_cpu_ns", C.c_int64),
-                ("python_overruns", C.c_int64)]
+                ("python_overruns", C.c_int64), ("ring_waits", C.c_int64), ("ring_waited", C.c_int)]
+
+
+class Ring(C.Structure):
+    """schedule.c's Ring: the rows of a paced run between the cycle's thread, which writes them,
+    and the main thread, which hands them to the results sink (row i in rows[i % capacity]).
+    Its counters are read and written through the library's rc_ring_* (C atomics)."""
+    _fields_ = [("rows", C.c_void_p), ("capacity", C.c_int64), ("written", C.c_int64),
+                ("handed", C.c_int64), ("pause", C.c_int)]
 
 
 # the C type of one value in an FMI call, by schedule.c's type and the FMI version
@@ -83,11 +91,16 @@ def library():
     dll.rc_run.argtypes = [C.POINTER(_Component), C.POINTER(_Op), C.c_int, C.c_int,
                            C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
                            C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
-                           C.c_void_p, C.c_int64, C.POINTER(_Pacer), C.POINTER(C.c_int),
-                           C.POINTER(C.c_int), C.POINTER(C.c_int)]
+                           C.c_void_p, C.c_int64, C.POINTER(_Pacer), C.POINTER(Ring),
+                           C.POINTER(C.c_int), C.POINTER(C.c_int), C.POINTER(C.c_int)]
     dll.rc_pace_wait.restype = dll.rc_pace_worked.restype = None
     dll.rc_pace_wait.argtypes = [C.POINTER(_Pacer), C.c_long]
     dll.rc_pace_worked.argtypes = [C.POINTER(_Pacer)]
+    dll.rc_ring_written.restype = C.c_int64
+    dll.rc_ring_written.argtypes = [C.POINTER(Ring)]
+    dll.rc_ring_hand.restype = dll.rc_ring_pause.restype = None
+    dll.rc_ring_hand.argtypes = [C.POINTER(Ring), C.c_int64]
+    dll.rc_ring_pause.argtypes = [C.POINTER(Ring), C.c_int]
     _library = dll
     return dll
 
@@ -213,23 +226,26 @@ class NativeCycle:
             ops.add(READ, comp, [p for p, _ in items], [s for _, s in items])
         return [ops.typed[record_slot[k]] for k in range(len(record))]
 
-    def run(self, rows: np.ndarray, k0: int, n: int, t0: float, h: float, last_step: bool,
-            op_ns: np.ndarray | None = None, seconds: float = 0.2,
-            pacing: Pacing | None = None) -> tuple[int, Failure | None]:
-        """Samples k0 .. k0+n-1 into rows[:n], each started at its deadline if paced, or
-        fewer: it returns after about `seconds` of wall time, or at once after the sample in which SIGINT or SIGTERM arrived (Python's
-        handler then runs). Returns the rows written and, if an FMI call failed or a doStep
-        asked to terminate, what and where."""
+    def run(self, rows: np.ndarray | None, k0: int, n: int, t0: float, h: float, last_step: bool,
+            op_ns: np.ndarray | None = None, seconds: float | None = 0.2,
+            pacing: Pacing | None = None, ring: Ring | None = None) -> tuple[int, Failure | None]:
+        """Samples k0 .. k0+n-1 into rows[:n] (or, with a ring, its next rows), each started at
+        its deadline if paced, or fewer: it returns after about `seconds` of wall time (None:
+        no limit), once the ring's pause is set, or at once after the sample in which SIGINT or
+        SIGTERM arrived (Python's handler then runs). The GIL is released for the whole call
+        (ctypes), so that it may run in a thread of its own. Returns the rows written and, if
+        an FMI call failed or a doStep asked to terminate, what and where."""
         failed, status, stopped = C.c_int(-1), C.c_int(0), C.c_int(0)
-        deadline = time.monotonic_ns() + int(seconds * 1e9)
-        target = rows
-        assert target.flags.c_contiguous and target.shape[1] == self.nrecord + 1 and len(target) >= n
+        deadline = 2 ** 63 - 1 if seconds is None else time.monotonic_ns() + int(seconds * 1e9)
+        if ring is None:
+            assert rows.flags.c_contiguous and rows.shape[1] == self.nrecord + 1 and len(rows) >= n
         ns = None if op_ns is None else op_ns[k0:].ctypes.data
         done = self.lib.rc_run(self._comps, self._ops, self.nops, self.first_step,
                                self.buffers[0].ctypes.data, self.buffers[1].ctypes.data,
                                self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
-                               t0, h, k0, n, int(last_step), target.ctypes.data, ns, deadline,
-                               None if pacing is None else C.byref(pacing.c), C.byref(failed), C.byref(status), C.byref(stopped))
+                               t0, h, k0, n, int(last_step), None if ring else rows.ctypes.data, ns, deadline,
+                               None if pacing is None else C.byref(pacing.c), None if ring is None else C.byref(ring),
+                               C.byref(failed), C.byref(status), C.byref(stopped))
         if failed.value < 0:
             return done, None
         op = failed.value
@@ -243,12 +259,13 @@ class NativeCycle:
 #: the spin before a deadline at the start: then learnt from how late the sleeps return
 #: (schedule.c's learn_spin), at most a quarter of the period
 SPIN = 50e-6
-_CAUSES = [(1, "the Python side ran before it (the results sink, scenario or console commands)"),
+_CAUSES = [(1, "the Python side ran before it (scenario or console commands)"),
            (2, "the previous sample's work took {work}"), (4, "{faults} page faults in the period before it"),
            (8, "a late wake-up from a wait begun in time (the scheduler: other processes, the host's steal)"),
            (16, "another thread took the CPU {switches} times in the period before it"),
            (32, "its thread ran for {cpu} of it, and no other thread did: the (virtual) CPU was "
-                "taken from under it (the hypervisor's steal)")]
+                "taken from under it (the hypervisor's steal)"),
+           (64, "its row waited for room in the ring of rows (the results sink had not taken them)")]
 
 
 class Pacing:
@@ -305,9 +322,15 @@ class Pacing:
 
     @property
     def python_overruns(self) -> int:
-        """The overruns whose wait began right after the Python side ran (the results sink,
-        commands): each Python entry that took longer than the time left to its deadline."""
+        """The overruns whose wait began right after the Python side ran (scenario and console
+        commands: the results sink runs beside the cycle): each such entry that took longer
+        than the time left to its deadline."""
         return self.c.python_overruns
+
+    @property
+    def ring_waits(self) -> int:
+        """The samples whose row waited for room in the ring (the results sink was behind)."""
+        return self.c.ring_waits
 
     @property
     def lateness(self):
@@ -344,7 +367,8 @@ class Pacing:
         w = self.worst()
         text = (f"real time at {self.period * 1e3:g} ms (compiled cycle): {self.samples} samples in "
                 f"{self.wall_time:.3f} s of wall time, {self.overruns} overruns "
-                f"({self.python_overruns} right after the Python side ran); lateness p50 {j['p50']:.1f} us, "
+                f"({self.python_overruns} right after the Python side ran, {self.ring_waits} samples waited for "
+                f"the results sink); lateness p50 {j['p50']:.1f} us, "
                 f"p99 {j['p99']:.1f} us, max {j['max']:.1f} us; spin {self.spin * 1e6:.0f} us before each deadline")
         if w and w["late"] > 0:
             text += (f"; the latest start: sample {w['sample']} (t = {w['time']:g} s), "

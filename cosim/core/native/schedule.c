@@ -105,7 +105,9 @@ static int run_ops(const Component *comps, const Op *ops, int from, int to, doub
 /* SIGINT and SIGTERM while the cycle runs: a flag the cycle looks at after every sample, then
  * the handler that was there (Python's, which raises in the interpreter once rc_run returns).
  * Only signals that already have a handler are watched, so an ignored signal stays ignored. */
-static volatile sig_atomic_t stop_requested;
+static volatile sig_atomic_t stop_requested; /* set by a handler in whichever thread the signal lands on */
+
+static int stopping(void) { return __atomic_load_n(&stop_requested, __ATOMIC_ACQUIRE); }
 static struct sigaction previous[2];
 static const int watched[2] = {SIGINT, SIGTERM};
 
@@ -114,14 +116,14 @@ static int has_handler(const struct sigaction *a) {
 }
 
 static void on_signal(int sig) {
-    stop_requested = 1;
+    __atomic_store_n(&stop_requested, 1, __ATOMIC_RELEASE);
     const struct sigaction *old = &previous[sig == SIGTERM];
     if (has_handler(old)) old->sa_handler(sig);
 }
 
 static int watch_signals(void) {
     int watching = 0;
-    stop_requested = 0;
+    __atomic_store_n(&stop_requested, 0, __ATOMIC_RELEASE);
     for (int k = 0; k < 2; k++) {
         struct sigaction old, mine;
         if (sigaction(watched[k], NULL, &old) || !has_handler(&old)) continue;
@@ -150,7 +152,7 @@ static void unwatch_signals(int watching) {
  * growth wide above it), whose arrays the caller owns. The clocks, the sleep and the counts of
  * page faults and context switches are functions (NULL: the real ones), so that tests feed them. */
 enum { CAUSE_PYTHON = 1, CAUSE_WORK = 2, CAUSE_FAULTS = 4, CAUSE_WAKE = 8, CAUSE_PREEMPTED = 16,
-       CAUSE_STALLED = 32 };
+       CAUSE_STALLED = 32, CAUSE_RING = 64 };
 
 typedef struct {
     int64_t period_ns, spin_ns;
@@ -176,6 +178,8 @@ typedef struct {
     int64_t (*cpu_clock)(void);        /* NULL: this thread's CPU time, ns */
     int64_t cpu_at_start, work_cpu_ns, worst_work_cpu_ns; /* the last sample's work on the CPU */
     int64_t python_overruns;           /* overruns whose wait began just after the Python side ran */
+    int64_t ring_waits;                /* samples whose row waited for room in the ring (the sink) */
+    int ring_waited;                   /* the last sample's did */
 } Pacer;
 
 static int64_t pace_clock(const Pacer *p) { return p->clock ? p->clock() : now_ns(); }
@@ -195,7 +199,7 @@ static void sleep_until(const Pacer *p, int64_t t) {
         return;
     }
     struct timespec ts = {(time_t)(t / 1000000000), (long)(t % 1000000000)};
-    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR && !stop_requested) {
+    while (clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, &ts, NULL) == EINTR && !stopping()) {
     }
 }
 
@@ -231,6 +235,7 @@ static int pace_cause(const Pacer *p, int64_t deadline, int64_t began, int64_t f
     } else if (p->entered && began > deadline) {
         cause |= CAUSE_PYTHON;
     }
+    if (p->ring_waited) cause |= CAUSE_RING;
     if (faults) cause |= CAUSE_FAULTS;
     if (switches) cause |= CAUSE_PREEMPTED;
     if (began <= deadline) cause |= CAUSE_WAKE;
@@ -260,6 +265,7 @@ static void pace_account(Pacer *p, long k, int64_t deadline, int64_t began, int6
     p->switches_at_start = switches_now;
     p->samples++;
     p->entered = 0;
+    p->ring_waited = 0;
 }
 
 /* The spin from the wake-ups: how late a sleep returns is the host's (a virtual CPU woken from
@@ -295,7 +301,7 @@ void rc_pace_wait(Pacer *p, long k) {
             sleep_until(p, target);
             learn_spin(p, pace_clock(p) - target);
         }
-        while (pace_clock(p) < deadline && !stop_requested) { /* a signal ends the wait */
+        while (pace_clock(p) < deadline && !stopping()) { /* a signal ends the wait */
         }
     }
     pace_account(p, k, deadline, began, pace_clock(p));
@@ -323,20 +329,76 @@ static void record_row(double *row, double t, int nrecord, const int *record_typ
     }
 }
 
+/* The rows of a paced run, between the cycle's thread and the drainer (the main thread, which
+ * hands them to the results sink): row i is rows[i % capacity]. The cycle publishes `written`
+ * after each row (release), the drainer `handed` once the sink has them (release); each reads
+ * the other's with acquire, so a row is complete before it is handed and the sink is done with
+ * a row before it is written over. A full ring is never written over: the cycle waits for room
+ * (ring_waits counts the samples that did, their lateness says the sink's), nothing computed
+ * is lost. `pause`, set by the drainer, ends the run after the current sample (a console
+ * command runs there). */
+typedef struct {
+    double *rows;
+    int64_t capacity;
+    int64_t written, handed;
+    int pause;
+} Ring;
+
+int64_t rc_ring_written(const Ring *r) { return __atomic_load_n(&r->written, __ATOMIC_ACQUIRE); }
+void rc_ring_hand(Ring *r, int64_t handed) { __atomic_store_n(&r->handed, handed, __ATOMIC_RELEASE); }
+void rc_ring_pause(Ring *r, int pause) { __atomic_store_n(&r->pause, pause, __ATOMIC_RELEASE); }
+
+/* Where the next row goes: at once if the ring has room, else after waiting for the drainer
+ * (in steps of RING_WAIT_NS, or a signal: then written over is still nothing, the row waits). */
+#define RING_WAIT_NS 20000
+static double *ring_row(Ring *r, Pacer *pacer, int width) {
+    const int64_t w = r->written; /* only this thread writes it */
+    if (w - __atomic_load_n(&r->handed, __ATOMIC_ACQUIRE) >= r->capacity) {
+        if (pacer) {
+            pacer->ring_waits++;
+            pacer->ring_waited = 1;
+        }
+        const struct timespec ts = {0, RING_WAIT_NS};
+        while (w - __atomic_load_n(&r->handed, __ATOMIC_ACQUIRE) >= r->capacity) nanosleep(&ts, NULL);
+    }
+    return r->rows + (size_t)(w % r->capacity) * (size_t)width;
+}
+
+/* One sample: its wait if paced, the exchange and the reads of the recorded signals, its row,
+ * then its step ops (unless `step` is 0). Returns 0 (its row written), or as run_ops, with
+ * *row_written saying whether its row is there. */
+static int run_sample(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
+                      int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
+                      double t, double h, long k, double *row, Ring *ring, int step, int64_t *ns,
+                      Pacer *pacer, int *status, int *row_written) {
+    *row_written = 0;
+    if (pacer) rc_pace_wait(pacer, k);
+    int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
+    if (e) return e;
+    if (ring) row = ring_row(ring, pacer, nrecord + 1);
+    record_row(row, t, nrecord, record_type, record_slot, reals, ints, bools);
+    if (ring) __atomic_store_n(&ring->written, ring->written + 1, __ATOMIC_RELEASE);
+    *row_written = 1;
+    if (!step) return 0;
+    e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns, status);
+    if (pacer) rc_pace_worked(pacer);
+    return e;
+}
+
 /* Runs samples k0 .. k0 + n - 1 at t = t0 + k h. Each sample waits for its deadline if pacer
  * is not NULL, runs the ops before first_step (the exchange, then the reads of the recorded
- * signals), copies the recorded slots (record_type[r], record_slot[r]) into rows[s][1 + r]
- * with the time in rows[s][0], then runs the step ops -- except in the last sample when
- * last_step is 0. op_ns (NULL, or n * nops) receives each op's nanoseconds, the clock read
- * once between consecutive ops. After a whole sample it returns early once the monotonic
- * clock passes deadline_ns, or when SIGINT or SIGTERM arrived (*stopped = 1), so that the
- * master flushes results and honours signals. Returns the number of rows written; *failed is
- * the index of a failed op (or of a step that asked to terminate), or -1, and *status what it
+ * signals), copies the recorded slots (record_type[r], record_slot[r]) into a row, the time
+ * first -- rows[s] or, with a ring, its next row -- then runs the step ops, except in the
+ * last sample when last_step is 0. op_ns (NULL, or n * nops) receives each op's nanoseconds,
+ * the clock read once between consecutive ops. After a whole sample it returns early once the
+ * monotonic clock passes deadline_ns, when SIGINT or SIGTERM arrived (*stopped = 1), or when
+ * the ring's pause is set (*stopped = 2). Returns the number of rows written; *failed is the
+ * index of a failed op (or of a step that asked to terminate), or -1, and *status what it
  * returned. */
 int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
            int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
            double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
-           int64_t deadline_ns, Pacer *pacer, int *failed, int *status, int *stopped) {
+           int64_t deadline_ns, Pacer *pacer, Ring *ring, int *failed, int *status, int *stopped) {
     *failed = -1;
     *status = 0;
     *stopped = 0;
@@ -349,27 +411,21 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
     while (s < n) {
         const double t = t0 + (double)(k0 + s) * h;
         int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
-        if (pacer) rc_pace_wait(pacer, k0 + s);
-        int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
+        int row_written;
+        const int e = run_sample(comps, ops, nops, first_step, reals, ints, bools, nrecord, record_type,
+                                 record_slot, t, h, k0 + s, rows + (size_t)s * (size_t)(nrecord + 1), ring,
+                                 s < n - 1 || last_step, ns, pacer, status, &row_written);
+        s += row_written; /* the row of sample s is there, even if its step failed */
         if (e) {
             *failed = e - 1;
             break;
         }
-        record_row(rows + (size_t)s * (size_t)(nrecord + 1), t, nrecord, record_type, record_slot,
-                   reals, ints, bools);
-        if (s == n - 1 && !last_step) {
-            s++;
-            break;
-        }
-        e = run_ops(comps, ops, first_step, nops, reals, ints, bools, t, h, ns, status);
-        s++; /* the row of sample s is there, even if its step failed */
-        if (pacer) rc_pace_worked(pacer);
-        if (e) {
-            *failed = e - 1;
-            break;
-        }
-        if (stop_requested) {
+        if (stopping()) {
             *stopped = 1;
+            break;
+        }
+        if (ring && __atomic_load_n(&ring->pause, __ATOMIC_ACQUIRE)) {
+            *stopped = 2;
             break;
         }
         if (now_ns() > deadline_ns) break;
