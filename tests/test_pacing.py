@@ -330,3 +330,180 @@ def test_a_sample_whose_work_ran_past_the_deadline_says_what_took_the_time(switc
     assert causes[0].startswith("the previous sample's work took")
     others = causes[1:]
     assert (others == [] if cause is None else len(others) == 1 and others[0].startswith(cause)), causes
+
+
+# The paced compiled cycle in a thread of its own, the rows drained to the sink beside it. The
+# clock is fed (FakeHost: a sleep moves it to its target), so no sample waits on the wall clock;
+# what the tests hold back they hold on Events, each with a bound that only a failure reaches.
+GATE = 10.0  # s: the longest a test waits for the other thread before it says it did not come
+
+
+class GatedHost(FakeHost):
+    """A FakeHost whose sleeps (one per sample after the first, in the cycle's thread) call
+    at(sample) first."""
+
+    def __init__(self, at):
+        super().__init__()
+        self.at, self.sleeps = at, 0
+        self.sleep = SLEEP(self._gated_sleep)
+
+    def _gated_sleep(self, until):
+        self.sleeps += 1
+        self.at(self.sleeps)
+        self._sleep(until)
+
+
+def fed_clock(monkeypatch, host):
+    """The runs' Pacing on the host's clock (the Pacing made is kept in host.made)."""
+    from cosim.core import native
+
+    def make(period, start_time=0.0):
+        host.made = host.pacing(period, 0.0)
+        return host.made
+    monkeypatch.setattr(native, "Pacing", make)
+
+
+class HookedSink:
+    """A results.csv whose write calls hook(rows) first (in the thread that drains the rows)."""
+
+    def __init__(self, path, names, hook):
+        from cosim.core.resultfiles import ResultsFile
+        self.file, self.hook = ResultsFile(path, names), hook
+
+    def write(self, rows, exact=None):
+        self.hook(rows)
+        self.file.write(rows, exact)
+
+    def __getattr__(self, name):
+        return getattr(self.file, name)
+
+
+def janus_sampler(janus):
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    return master.Sampler(system.instantiate(spec), spec.connections, spec.period), \
+        spec.desired + spec.measured + spec.signals
+
+
+def sunk_run(janus, path, seconds, scenario_=None, hook=lambda rows: None, **options):
+    sampler, record = janus_sampler(janus)
+    sink = HookedSink(path, [f"{c}.{p}" for c, p in record], hook)
+    try:
+        return sampler.run(seconds, record, scenario_, sink=sink, **options)
+    finally:
+        sink.close()
+
+
+def test_a_sink_that_blocks_does_not_hold_the_paced_cycle(janus, tmp_path, monkeypatch):
+    """The sink's first write waits until the cycle has run 200 samples past the one it was
+    called at, and the cycle waits at sample 50 until the sink has been called: with the sink
+    fed beside the cycle both go on; with the sink between runs of samples (the cycle stopped
+    for it) neither would. No sample waited for room, and the rows are the unpaced run's."""
+    from cosim.core import results
+    monkeypatch.setattr(results, "INTERVAL", 0.0)  # rows handed over at every wake of the drainer
+    called, advanced, seen = __import__("threading").Event(), __import__("threading").Event(), {}
+
+    def at(sample):
+        if sample == 50:
+            seen["sink called while the cycle waited"] = called.wait(GATE)
+        if sample >= 250:
+            advanced.set()
+
+    def hook(rows):
+        if not called.is_set():
+            called.set()
+            seen["cycle advanced while the sink waited"] = advanced.wait(GATE)
+    host = GatedHost(at)
+    fed_clock(monkeypatch, host)
+    table2 = scenario.load(JANUS / "table2.toml")
+    paced = sunk_run(janus, tmp_path / "paced.csv", 6.0, table2, hook, realtime=True)
+    assert seen == {"sink called while the cycle waited": True, "cycle advanced while the sink waited": True}
+    assert host.made.samples == len(paced) == 601 and host.made.ring_waits == 0
+    assert host.made.python_overruns == host.made.overruns == 0
+    free = sunk_run(janus, tmp_path / "free.csv", 6.0, table2)
+    assert np.array_equal(paced.load().rows, free.load().rows)
+
+
+def test_a_full_ring_waits_for_the_sink_and_loses_no_row(janus, tmp_path, monkeypatch):
+    """A ring of 16 rows and a sink whose first write does not return before the cycle has
+    found it full: the cycle waits for room (counted, and said in the summary), writes over no
+    row the sink has not had, and the rows are the unpaced run's."""
+    import time
+
+    from cosim.core import results
+    sampler, record = janus_sampler(janus)
+    monkeypatch.setattr(results, "CHUNK_BYTES", 16 * 8 * (len(record) + 1))
+    monkeypatch.setattr(results, "INTERVAL", 0.0)
+    host, seen = FakeHost(), []
+
+    def hook(rows):
+        if not seen:
+            for _ in range(int(GATE / 1e-3)):  # the cycle's count, read while it runs
+                if host.made.ring_waits:
+                    break
+                time.sleep(1e-3)
+            seen.append(host.made.ring_waits)
+    fed_clock(monkeypatch, host)
+    paced = sunk_run(janus, tmp_path / "paced.csv", 2.0, hook=hook, realtime=True)
+    assert seen[0] >= 1 and host.made.ring_waits >= 1 and host.made.samples == len(paced) == 201
+    assert f"{host.made.ring_waits} samples waited for the results sink" in host.made.summary()
+    free = sunk_run(janus, tmp_path / "free.csv", 2.0)
+    assert np.array_equal(paced.load().rows, free.load().rows)
+
+
+def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monkeypatch):
+    """A command put in the inbox while the cycle runs (at its sample 100) pauses it after a
+    sample and runs there: the rows are those of an unpaced run with the same command in the
+    scenario at that sample."""
+    import queue
+    import threading
+
+    from cosim.files.scenario import Command, Scenario
+    monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
+    inbox, ran, landed = queue.Queue(), threading.Event(), []
+    sampler, record = janus_sampler(janus)
+    write = sampler.components["generator"].writer(["target[1]", "target[2]", "duration", "command"])
+
+    def command():  # as the console's moveTo, in the main thread between two samples
+        landed.append(host.made.samples)  # the samples done: the next one's index
+        write([0.5, 1.5, 1.0, 1])
+        ran.set()
+
+    def at(sample):
+        if sample == 100:
+            inbox.put(command)
+        elif sample > 100:
+            ran.wait(2e-3)  # the cycle slowed until it has come (not needed for what is checked)
+    host = GatedHost(at)
+    fed_clock(monkeypatch, host)
+    paced = sampler.run(3.0, record, realtime=True, inbox=inbox)
+    assert len(landed) == 1 and 100 <= landed[0] < 300 and len(paced) == 301
+    k = landed[0]
+    sc = Scenario(None, None, "generator", [Command(k * 0.01, move_to=[0.5, 1.5], duration=1.0)])
+    free_sampler, _ = janus_sampler(janus)
+    free = free_sampler.run(3.0, record, sc)
+    assert np.array_equal(paced.rows, free.rows)
+    assert not np.array_equal(paced.rows[k + 1:], janus_sampler(janus)[0].run(3.0, record).rows[k + 1:])
+
+
+def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatch):
+    """--rt-priority and --cpu through a RealTime: the calls come from the cycle's thread, one
+    per run of samples (table 2 cuts the run at 5 s), none from the main thread, which drains
+    the rows; a refusal is said once, in hil run's words."""
+    import os
+    import threading
+
+    from cosim.core import realtime
+    calls, said = [], []
+
+    def refuse(*args):
+        calls.append(("priority", threading.current_thread().name))
+        raise PermissionError(1, "Operation not permitted")
+    monkeypatch.setattr(os, "sched_setscheduler", refuse)
+    monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: calls.append(("cpu", threading.current_thread().name)))
+    host = FakeHost()
+    fed_clock(monkeypatch, host)
+    sampler, record = janus_sampler(janus)
+    res = sampler.run(6.0, record, scenario.load(JANUS / "table2.toml"), realtime=realtime.RealTime(10, 0, said.append))
+    assert len(res) == 601
+    assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle")] * 2
+    assert said == ["SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority"]
