@@ -3,8 +3,8 @@
 of the samples' starts (p50, p99, max), each sample's own work (mean and max: the cycle's cost,
 what bounds the period), the latest start with its cause where known, and the CPU steal over
 that row's run beside it (of the CPU the loop runs on, with --cpu). The overruns in
-parentheses began right after the Python side ran (entered at least every 0.2 s: the results
-sink, scenario and console commands).
+parentheses began right after the Python side ran (scenario commands: the cycle runs in a
+thread of its own between them, its rows drained beside it).
 
 Beside each row, run right after it with the same period, priority and CPU, the host alone:
 cyclictest (Debian's rt-tests, the field's measure of a host's wake-up latency: a thread that
@@ -30,7 +30,7 @@ from pathlib import Path
 
 from cosim.core import master, native
 from cosim.core.measures import cpu_times, steal_fraction
-from cosim.core.realtime import pin_cpu, rt_priority
+from cosim.core.realtime import RealTime
 from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -54,13 +54,14 @@ def steal_text(before, after) -> str:
     return "-" if steal is None or math.isnan(steal) else f"{steal * 100:.2f} %"
 
 
-def cycle_row(fmus: str, period: float, seconds: float, cpu: int | None) -> str:
-    """One run of the compiled cycle, its line of the table."""
+def cycle_row(fmus: str, period: float, seconds: float, host: RealTime) -> str:
+    """One run of the compiled cycle, its line of the table (--rt-priority and --cpu its
+    thread's, as `cosim run` gives them)."""
     spec, sampler = janus_at(fmus, period)
-    before = cpu_times(cpu)
+    before = cpu_times(host.cpu)
     res = sampler.run(round(seconds / period) * period, spec.measured, scenario.load(JANUS / "table2.toml"),
-                      realtime=True)
-    steal, pacing = steal_text(before, cpu_times(cpu)), res.pacing
+                      realtime=host)
+    steal, pacing = steal_text(before, cpu_times(host.cpu)), res.pacing
     if not hasattr(pacing, "lateness"):  # the Python loop's Pacer says its own summary
         return f"| {period * 1e3:g} ms | Python loop | {pacing.summary()} | {steal} |"
     d, worst = pacing.lateness.summary(), pacing.worst()
@@ -118,17 +119,14 @@ def main():
     args = p.parse_args()
     if args.spin is not None:  # this benchmark's knob alone: Pacing's default, fixed
         native.Pacing = functools.partial(native.Pacing, spin=args.spin * 1e-6)
-    for why in (pin_cpu(args.cpu) if args.cpu is not None else None,
-                rt_priority(args.rt_priority) if args.rt_priority is not None else None):
-        if why:
-            print(f"realtime.py: {why}")
+    host = RealTime(args.rt_priority, args.cpu, say=lambda why: print(f"realtime.py: {why}"))
     spin = f"a fixed spin of {args.spin:g} µs" if args.spin is not None else "the spin learnt (its last value)"
     print(f"Janus PID, Table 2, {args.seconds:g} s per row, compiled cycle paced in C ({spin}); "
           "cyclictest beside it")
     print(HEADER)
     for ms in args.periods:
         for _ in range(args.repeats):
-            print(cycle_row(args.fmus, ms / 1e3, args.seconds, args.cpu), flush=True)
+            print(cycle_row(args.fmus, ms / 1e3, args.seconds, host), flush=True)
             print(cyclictest(ms / 1e3, args.seconds, args.rt_priority, args.cpu), flush=True)
 
 
