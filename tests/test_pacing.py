@@ -507,3 +507,44 @@ def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatc
     assert len(res) == 601
     assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle")] * 2
     assert said == ["SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority"]
+
+
+def test_a_failure_in_the_cycles_thread_ends_the_paced_run_as_an_unpaced_one(workdir, capsys, monkeypatch):
+    """The generator refuses a duration of 0 at its step at 0.5 s (a scenario command): the
+    paced run, its cycle in a thread of its own, says so in the same sentence, exits 1, and
+    keeps the same 51 rows as the unpaced run."""
+    import textwrap
+
+    from cosim.cli import main
+    from cosim.core.results import Results
+    (workdir / "fail.toml").write_text(textwrap.dedent("""
+        [[command]]
+        time = 0.5
+        set = { "generator.duration" = 0.0, "generator.command" = 7 }
+    """))
+    said, kept = [], []
+    for options in ([], ["--realtime"]):
+        fed_clock(monkeypatch, FakeHost())
+        out = workdir / f"out{len(options)}"
+        code = main(["run", str(workdir / "pid.toml"), "--scenario", str(workdir / "fail.toml"), "--stop-time", "2",
+                     "--out", str(out), *options])
+        said.append((code, capsys.readouterr().err.replace(str(out), "OUT")))
+        kept.append(Results.read_csv(out / "results.csv").rows)
+    assert said[0] == said[1] and said[0][0] == 1 and "duration must be positive" in said[0][1]
+    assert len(kept[0]) == 51 and np.array_equal(kept[0], kept[1])
+
+
+def test_a_sink_failing_while_the_cycle_runs_stops_it_and_says_so(janus, tmp_path, monkeypatch):
+    """A sink write that fails (a full disk) in the main thread while the cycle runs: the cycle
+    stops after its sample, the run ends in a RunError that says why (exit status 1), not in a
+    completed run."""
+    from cosim.core import results
+    monkeypatch.setattr(results, "INTERVAL", 0.0)
+
+    def full(rows):
+        raise results.ResultsError("cannot write paced.csv (No space left on device)")
+    fed_clock(monkeypatch, FakeHost())
+    with pytest.raises(master.RunError) as e:
+        sunk_run(janus, tmp_path / "paced.csv", 60.0, hook=full, realtime=True)
+    assert "No space left on device" in str(e.value) and e.value.exit_status == 1
+    assert str(e.value).startswith("at t = ") and not str(e.value).startswith("at t = 0 s")

@@ -515,9 +515,9 @@ class _Drain:
     and CPU are the thread's own on Linux (realtime.RealTime, applied in it before the call),
     and a failure comes back as the call's result, not across threads in C.
     This thread (the drainer) wakes every half ring's worth of samples, the Recorder's
-    interval or CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's counter, published by
-    the cycle) to the sink when due or when the ring is half full, then publishes how many the
-    sink has. A console command in the inbox, or a signal noted, pauses the cycle after its
+    interval or CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's
+    counter, published by the cycle) to the sink when due or when the ring is half full, then
+    publishes how many the sink has. A console command in the inbox, or a signal noted, pauses the cycle after its
     current sample; it keeps draining until the cycle has returned (a cycle waiting for room
     must get it). Nothing it does sits between two samples."""
 
@@ -555,8 +555,8 @@ class _Drain:
             thread.join()
             rows = self.run.rows
             rows.count = self.lib.rc_ring_written(self.ring)
-            if released:
-                rows.handed = rows.count
+            if released:  # what a failure says: the sample the cycle stopped at
+                rows.handed = self.run.current = rows.count
         if "error" in self.outcome:
             raise self.outcome["error"]
         return self.outcome["run"]
