@@ -413,7 +413,7 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
         int64_t *ns = op_ns ? op_ns + (size_t)s * (size_t)nops : NULL;
         int row_written;
         const int e = run_sample(comps, ops, nops, first_step, reals, ints, bools, nrecord, record_type,
-                                 record_slot, t, h, k0 + s, rows + (size_t)s * (size_t)(nrecord + 1), ring,
+                                 record_slot, t, h, k0 + s, ring ? NULL : rows + (size_t)s * (size_t)(nrecord + 1), ring,
                                  s < n - 1 || last_step, ns, pacer, status, &row_written);
         s += row_written; /* the row of sample s is there, even if its step failed */
         if (e) {
