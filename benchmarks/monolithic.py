@@ -114,7 +114,8 @@ def _copies(sampler, blocks: dict, kinds: dict) -> tuple[list[str], list[str]]:
 
 
 def _main(spec, sampler, blocks: dict, kinds: dict) -> list[str]:
-    """The lines of main.c: the blocks' functions, then main, which times `samples` samples."""
+    """The lines of main.c: the blocks' functions, then main, which runs `skip` samples, then
+    times the next `samples` (argv: samples, clock, skip)."""
     lines = ["#include <stdint.h>", "#include <stdio.h>", "#include <stdlib.h>", "#include <string.h>", "#include <time.h>",
              '#include "block.h"', ""]
     for b in sorted(set(blocks.values())):
@@ -125,12 +126,14 @@ def _main(spec, sampler, blocks: dict, kinds: dict) -> list[str]:
               "    const long samples = argc > 1 ? atol(argv[1]) : 1000;",
               "    /* `cpu`: this thread's CPU time, which leaves out what the host gave others */",
               "    const clockid_t clock = argc > 2 && !strcmp(argv[2], \"cpu\") ? CLOCK_THREAD_CPUTIME_ID : CLOCK_MONOTONIC;",
+              "    const long skip = argc > 3 ? atol(argv[3]) : 0;",
               f"    const double h = {spec.period!r};"]
     lines += _instances(spec, blocks, kinds)
     pointers, copies = _copies(sampler, blocks, kinds)
     lines += pointers
-    lines += ["    struct timespec t0, t1;", "    clock_gettime(clock, &t0);",
-              "    for (long k = 0; k < samples; k++) {"]
+    lines += ["    struct timespec t0, t1;",
+              "    for (long k = 0; k < skip + samples; k++) {",
+              "        if (k == skip) clock_gettime(clock, &t0);"]
     lines += copies
     for name in spec.components:  # as the FMU shell does before doStep: outputs of the latest inputs
         lines.append(f"        {blocks[name]}_outputs({name});")
@@ -179,11 +182,12 @@ def compile_program(spec, folder: Path) -> Path:
     return folder / "build" / "monolithic"
 
 
-def time_per_sample(program: Path, samples: int, clock: str = "wall") -> float:
-    """Microseconds per sample of the program's loop, on the wall clock or (clock="cpu") in the
-    loop's CPU time."""
-    return float(subprocess.run([str(program), str(samples), clock], capture_output=True, text=True,
-                                check=True).stdout)
+def time_per_sample(program: Path, samples: int, clock: str = "wall", skip: int = 0) -> float:
+    """Microseconds per sample of the program's loop over samples skip .. skip + samples - 1, on
+    the wall clock or (clock="cpu") in the loop's CPU time (the work per sample varies over a run:
+    a like-for-like comparison times the same stretch)."""
+    return float(subprocess.run([str(program), str(samples), clock, str(skip)], capture_output=True,
+                                text=True, check=True).stdout)
 
 
 def main():

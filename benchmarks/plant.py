@@ -103,17 +103,18 @@ def _run(spec, samples: int, clock: str):
 LEAST_RUN = 0.3
 
 
-def compiled_cycle(spec, samples: int, clock: str = "cpu") -> tuple[float, dict]:
+def compiled_cycle(spec, samples: int, clock: str = "cpu") -> tuple[float, dict, int]:
     """Microseconds per sample of the compiled cycle without its fixed costs, (t(2n) - t(n)) / n
-    with n at least samples and LEAST_RUN of work, and the Plant's work per sample over the
-    same difference (after a run untimed: the caches, and the estimate of n)."""
+    (samples n .. 2n - 1) with n at least samples and LEAST_RUN of work, the Plant's work per
+    sample over the same difference (after a run untimed: the caches, and the estimate of n),
+    and n."""
     first, _ = _run(spec, 50, clock)
     samples = max(samples, math.ceil(LEAST_RUN / max(first / 50, 1e-7)))
     t1, w1 = _run(spec, samples, clock)
     t2, w2 = _run(spec, 2 * samples, clock)
     work = {k: (w2[k] - w1[k]) / samples for k in WORK[:3]}
     work[WORK[3]] = w2[WORK[3]]
-    return (t2 - t1) / samples * 1e6, work
+    return (t2 - t1) / samples * 1e6, work, samples
 
 
 def robots_by_name(names) -> list:
@@ -144,15 +145,15 @@ def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "c
             cycle, mono, steal = [], [], []
             for _ in range(repeats):
                 cpu = cpu_times()
-                us, work = compiled_cycle(spec, samples, clock)
-                cycle.append(us)
-                mono.append(monolithic.time_per_sample(program, samples, clock))
+                us, work, n_run = compiled_cycle(spec, samples, clock)
+                cycle.append(us)  # and the monolithic loop over the same samples n .. 2n - 1
+                mono.append(monolithic.time_per_sample(program, n_run, clock, skip=n_run))
                 steal.append(100 * (steal_fraction(cpu, cpu_times()) or 0.0))
             rows.append((label, cycle, mono, max(steal), work))
             print(f"{label}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
-    print(f"Generated chains of N links (and robots by name), PID system, {samples} samples of 10 ms, "
-          f"{repeats} repeats (medians, microseconds per sample of {('CPU', 'wall')[clock == 'wall']} time, "
-          "range in parentheses)")
+    print(f"Generated chains of N links (and robots by name), PID system, samples n .. 2n - 1 of 10 ms "
+          f"(n >= {samples}, both loops over the same samples), {repeats} repeats (medians, microseconds "
+          f"per sample of {('CPU', 'wall')[clock == 'wall']} time, range in parentheses)")
     print("| joints N (robot) | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
           "| Newton its / sample | Newton order | host steal |")
     print("|---|---|---|---|---|---|---|---|---|")
