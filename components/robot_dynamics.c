@@ -29,6 +29,16 @@ typedef struct {
     double armature;
 } Body;
 
+/* Bodies that move with one coordinate (a leader and its mimic joints) and hang from one body,
+ * with no descendant outside them: to the articulated-body recursion one joint (grouped_forward) */
+typedef struct {
+    int count;      /* the bodies that follow the coordinate */
+    int attach;     /* the body they hang from (-1: the base; -2: not seen yet) */
+    int first;      /* the first of them (the last the pass from the tip meets) */
+    double U[6];    /* sum of X^T I J over them, in attach's frame */
+    double D, u;    /* sum of J^T I J (and armature), the coordinate's force less the bias' */
+} Group;
+
 struct RobotDynamics {
     int n;
     double gravity[3];
@@ -43,6 +53,14 @@ struct RobotDynamics {
     int *idx, *col; /* rd_forward_locked's free joints; the coordinate each body follows */
     int *lambda, *mark, ltl; /* the coordinates' tree (parent coordinate, -1: none); whether rd->A
                               * holds T'MT = L'L by that tree (ltl) or L L' dense */
+    /* rd_forward_coupled by groups (coupling_groups): per body its multiplier (0: welded) and
+     * group (-1: a joint of its own), its motion per unit rate of its group's coordinate J
+     * and I J; per coordinate its group */
+    double *t, (*J)[6], (*W)[6];
+    int *follows, *grp; /* the coordinate each body follows (-1: welded), its group */
+    Group *group;
+    double *groups_T; /* the T they are of (a copy; m_groups 0: none yet), and whether it fits */
+    int m_groups, groups_fit;
 };
 
 /* ------------------------------------------------------------------ small linear algebra */
@@ -351,6 +369,15 @@ RobotDynamics *rd_create(int n, const int *parent, const int *type, const double
     rd->T = calloc(N * N, sizeof *rd->T);
     rd->bias = calloc(N, sizeof *rd->bias);
     rd->xdd = calloc(N, sizeof *rd->xdd);
+    rd->t = calloc(N, sizeof *rd->t);
+    rd->J = calloc(N, sizeof *rd->J);
+    rd->W = calloc(N, sizeof *rd->W);
+    rd->grp = calloc(N, sizeof *rd->grp);
+    rd->follows = calloc(N, sizeof *rd->follows);
+    rd->group = calloc(N, sizeof *rd->group);
+    rd->groups_T = calloc(N * N, sizeof *rd->groups_T);
+    if (!rd->t || !rd->J || !rd->W || !rd->grp || !rd->follows || !rd->group || !rd->groups_T)
+        goto out_of_memory;
     if (!rd->body || !rd->R || !rd->pos || !rd->IA || !rd->v || !rd->a || !rd->f || !rd->c || !rd->U ||
         !rd->Dinv || !rd->u || !rd->M || !rd->rhs || !rd->A || !rd->idx || !rd->col || !rd->lambda || !rd->mark || !rd->T || !rd->bias || !rd->xdd)
         goto out_of_memory;
@@ -418,6 +445,13 @@ invalid:
 
 void rd_free(RobotDynamics *rd) {
     if (!rd) return;
+    free(rd->t);
+    free(rd->J);
+    free(rd->W);
+    free(rd->grp);
+    free(rd->follows);
+    free(rd->group);
+    free(rd->groups_T);
     free(rd->col);
     free(rd->lambda);
     free(rd->mark);
@@ -515,54 +549,212 @@ static void articulated_less_joint(const double *IA, const double *U, double Din
     }
 }
 
+/* ABA at a joint from the tip: its U = IA S, 1 / D, u = tau - S^T pA, and, where it has a
+ * parent, its articulated inertia less the joint's share moved into the parent's; its bias
+ * force for the parent (pa = pA + Ia c + U u / D, Ia c = IA c - U (U c) / D) into pa */
+static inline void articulate_joint(RobotDynamics *rd, int j, const double *tau, double *pa) {
+    const Body *b = &rd->body[j];
+    double *U = rd->U[j];
+    joint_column(b, rd->IA[j], U);
+    rd->Dinv[j] = 1 / (joint_dot(b, U) + b->armature);
+    rd->u[j] = tau[j] - joint_dot(b, rd->f[j]);
+    if (b->parent < 0) return;
+    Mat6 Ia;
+    articulated_less_joint(rd->IA[j], U, rd->Dinv[j], Ia);
+    mat6_vec(rd->IA[j], rd->c[j], pa);
+    const double w = (rd->u[j] - dot6(U, rd->c[j])) * rd->Dinv[j];
+    for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * w;
+    add_congruent(b, rd->R[j], rd->pos[j], Ia, rd->IA[b->parent]);
+}
+
+/* a force of body j (its frame) added to its parent's f */
+static inline void force_to_parent(RobotDynamics *rd, int j, const double *f) {
+    double t[6];
+    force_out(&rd->body[j], rd->R[j], rd->pos[j], f, t);
+    for (int k = 0; k < 6; k++) rd->f[rd->body[j].parent][k] += t[k];
+}
+
 /* ABA's pass from the tip to the base: each body's articulated inertia and bias force, less
  * its joint's share, moved into its parent's */
 static void articulated_inertias(RobotDynamics *rd, const double *tau) {
     for (int j = rd->n - 1; j >= 0; j--) {
-        const Body *b = &rd->body[j];
-        double *U = rd->U[j];
-        joint_column(b, rd->IA[j], U);
-        rd->Dinv[j] = 1 / (joint_dot(b, U) + b->armature);
-        rd->u[j] = tau[j] - joint_dot(b, rd->f[j]);
-        const int p = b->parent;
-        if (p < 0) continue;
-        Mat6 Ia;
-        double pa[6], t[6];
-        articulated_less_joint(rd->IA[j], U, rd->Dinv[j], Ia);
-        mat6_vec(rd->IA[j], rd->c[j], pa); /* pa = pA + Ia c + U u / D, Ia c = IA c - U (U c) / D */
-        const double w = (rd->u[j] - dot6(U, rd->c[j])) * rd->Dinv[j];
-        for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k] + U[k] * w;
-        add_congruent(b, rd->R[j], rd->pos[j], Ia, rd->IA[p]);
-        force_out(b, rd->R[j], rd->pos[j], pa, t);
-        for (int k = 0; k < 6; k++) rd->f[p][k] += t[k];
+        double pa[6];
+        articulate_joint(rd, j, tau, pa);
+        if (rd->body[j].parent >= 0) force_to_parent(rd, j, pa);
     }
+}
+
+/* ABA's pass from the base at body j: its velocity, bias acceleration c = v x S qd, rigid
+ * inertia as its articulated one and bias force pA = v x* I v */
+static inline void velocity_and_bias(RobotDynamics *rd, int j, const double *qd) {
+    static const double zero[6] = {0};
+    const Body *b = &rd->body[j];
+    double *v = rd->v[j], Iv[6];
+    motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? zero : rd->v[b->parent], v);
+    joint_add(b, qd[j], v);
+    joint_bias(b, v, qd[j], rd->c[j]);
+    memcpy(rd->IA[j], b->inertia, sizeof(Mat6));
+    inertia_vec(b, v, Iv);
+    cross_force(v, Iv, rd->f[j]);
+}
+
+/* body j's acceleration without its joint's: X a_parent + c (a0 the base's) */
+static inline void acceleration_in(RobotDynamics *rd, int j, const double *a0) {
+    const Body *b = &rd->body[j];
+    double *a = rd->a[j];
+    motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
+    for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
 }
 
 void rd_forward(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                 double *qdd) {
-    const int n = rd->n;
     kinematics(rd, q);
-    double zero[6] = {0}, Iv[6];
-    for (int j = 0; j < n; j++) { /* velocities, bias accelerations and forces */
-        const Body *b = &rd->body[j];
-        double *v = rd->v[j];
-        motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? zero : rd->v[b->parent], v);
-        joint_add(b, qd[j], v);
-        joint_bias(b, v, qd[j], rd->c[j]);
-        memcpy(rd->IA[j], b->inertia, sizeof(Mat6));
-        inertia_vec(b, v, Iv);
-        cross_force(v, Iv, rd->f[j]); /* the articulated bias force pA */
-    }
+    for (int j = 0; j < rd->n; j++) velocity_and_bias(rd, j, qd);
     articulated_inertias(rd, tau);
     double a0[6];
     base_acceleration(rd, a0);
-    for (int j = 0; j < n; j++) { /* accelerations, base to tip */
+    for (int j = 0; j < rd->n; j++) { /* accelerations, base to tip */
+        acceleration_in(rd, j, a0);
+        qdd[j] = (rd->u[j] - dot6(rd->U[j], rd->a[j])) * rd->Dinv[j];
+        joint_add(&rd->body[j], qdd[j], rd->a[j]);
+    }
+}
+
+/* ------------------------------------------------------------ coupled joints by ABA (groups) */
+
+/* T (n x m) as groups the articulated-body recursion takes: each body follows at most one
+ * coordinate (col[i], at the multiplier t[i]; none: welded); a coordinate followed by more
+ * than one body, or by one at a multiplier other than 1, is a group (grp[i]), with the bodies
+ * welded to its bodies. Every group hangs from one body and has no descendant outside it, as
+ * a gripper's mimic fingers. 0 where T is not of that form (the reduced mass matrix then). */
+static int find_groups(RobotDynamics *rd, const double *T, int m) {
+    const int n = rd->n;
+    int *col = rd->follows, *grp = rd->grp;
+    for (int r = 0; r < m; r++) rd->group[r].count = 0, rd->group[r].attach = -2, rd->group[r].first = -1;
+    for (int i = 0; i < n; i++) {
+        col[i] = -1;
+        rd->t[i] = 0.0;
+        for (int r = 0; r < m; r++) {
+            if (T[i * m + r] == 0) continue;
+            if (col[i] >= 0) return 0; /* two coordinates */
+            col[i] = r;
+            rd->t[i] = T[i * m + r];
+        }
+        if (col[i] >= 0) rd->group[col[i]].count++;
+    }
+    for (int i = 0; i < n; i++) {
+        const int r = col[i], p = rd->body[i].parent;
+        grp[i] = r >= 0 ? (rd->group[r].count > 1 || rd->t[i] != 1.0 ? r : -1) : p >= 0 ? grp[p] : -1;
+        if (p >= 0 && grp[p] >= 0 && grp[i] != grp[p]) return 0; /* a descendant outside */
+        if (grp[i] < 0 || (p >= 0 && grp[p] == grp[i])) continue;
+        Group *g = &rd->group[grp[i]]; /* one of its bodies that hangs from outside it */
+        if (g->attach != -2 && g->attach != p) return 0;
+        g->attach = p;
+        if (g->first < 0) g->first = i;
+    }
+    return 1;
+}
+
+/* find_groups of T, kept while T is the same (a mimic coupling is constant: one comparison a
+ * call where finding them scans T) */
+static int coupling_groups(RobotDynamics *rd, const double *T, int m) {
+    const size_t size = (size_t)rd->n * (size_t)m * sizeof *T;
+    if (m != rd->m_groups || memcmp(T, rd->groups_T, size) != 0) {
+        rd->groups_fit = find_groups(rd, T, m);
+        memcpy(rd->groups_T, T, size);
+        rd->m_groups = m;
+    }
+    return rd->groups_fit;
+}
+
+/* ABA's pass from the base for the groups' bodies: J = X J_parent + t S (its motion per unit
+ * rate of the coordinate, relative to the body the group hangs from), the bias accelerations
+ * summed the same way (c), the bias force I c + v x* I v (f), I J (W); and each group's
+ * J^T I J (D) and its coordinate's force less J^T f (u). */
+static void group_body(RobotDynamics *rd, int j, const double *tau) {
+    const Body *b = &rd->body[j];
+    const int p = b->parent;
+    Group *g = &rd->group[rd->grp[j]];
+    double *J = rd->J[j], *c = rd->c[j], t[6];
+    if (p >= 0 && rd->grp[p] == rd->grp[j]) {
+        motion_in(b, rd->R[j], rd->pos[j], rd->J[p], J);
+        motion_in(b, rd->R[j], rd->pos[j], rd->c[p], t);
+        for (int k = 0; k < 6; k++) c[k] += t[k];
+    } else {
+        memset(J, 0, 6 * sizeof *J);
+    }
+    joint_add(b, rd->t[j], J);
+    inertia_vec(b, c, t);
+    for (int k = 0; k < 6; k++) rd->f[j][k] += t[k];
+    inertia_vec(b, J, rd->W[j]);
+    g->D += dot6(J, rd->W[j]) + rd->t[j] * rd->t[j] * b->armature;
+    g->u += rd->t[j] * tau[j] - dot6(J, rd->f[j]);
+}
+
+/* A group's share of the articulated inertia and bias force of the body it hangs from, once
+ * all its bodies are in: their rigid inertia and bias forces came as a welded body's, less
+ * U U^T / D, plus U u / D (the coordinate free to move: as ABA's joint, U over the group). */
+static void close_group(RobotDynamics *rd, const Group *g) {
+    if (g->attach < 0) return;
+    double *IA = rd->IA[g->attach], *f = rd->f[g->attach];
+    const double Dinv = 1 / g->D;
+    for (int i = 0; i < 6; i++) {
+        f[i] += g->U[i] * g->u * Dinv;
+        for (int k = 0; k < 6; k++) IA[6 * i + k] -= g->U[i] * g->U[k] * Dinv;
+    }
+}
+
+/* ABA's pass from the tip: a joint of its own as ABA's; a welded body and a group's body move
+ * their whole inertia and bias force into the parent, and I J into the group's U */
+static void grouped_inertias(RobotDynamics *rd, const double *tau) {
+    for (int j = rd->n - 1; j >= 0; j--) {
         const Body *b = &rd->body[j];
-        double *a = rd->a[j];
-        motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
-        for (int k = 0; k < 6; k++) a[k] += rd->c[j][k];
-        qdd[j] = (rd->u[j] - dot6(rd->U[j], a)) * rd->Dinv[j];
-        joint_add(b, qdd[j], a);
+        const int p = b->parent, r = rd->grp[j];
+        double pa[6] = {0}, t[6];
+        if (r < 0 && rd->follows[j] >= 0) {
+            articulate_joint(rd, j, tau, pa);
+        } else { /* welded, or a group's (its c and f are the sums already) */
+            if (r < 0) mat6_vec(rd->IA[j], rd->c[j], pa);
+            for (int k = 0; k < 6; k++) pa[k] += rd->f[j][k];
+            if (p >= 0) add_congruent(b, rd->R[j], rd->pos[j], rd->IA[j], rd->IA[p]);
+        }
+        if (r >= 0) { /* I J towards the body the group hangs from */
+            force_out(b, rd->R[j], rd->pos[j], rd->W[j], t);
+            double *into = p >= 0 && rd->grp[p] == r ? rd->W[p] : rd->group[r].U;
+            for (int k = 0; k < 6; k++) into[k] += t[k];
+        }
+        if (p >= 0) force_to_parent(rd, j, pa);
+        if (r >= 0 && rd->group[r].first == j) close_group(rd, &rd->group[r]);
+    }
+}
+
+/* rd_forward_coupled where T is of groups (coupling_groups): ABA with each group one joint,
+ * O(n), where the reduced mass matrix costs CRBA and a factor */
+static void grouped_forward(RobotDynamics *rd, const double *qd, const double *tau, int m, double *x) {
+    for (int r = 0; r < m; r++) {
+        Group *g = &rd->group[r];
+        g->D = g->u = 0;
+        memset(g->U, 0, sizeof g->U);
+    }
+    for (int j = 0; j < rd->n; j++) {
+        velocity_and_bias(rd, j, qd);
+        if (rd->grp[j] >= 0) group_body(rd, j, tau);
+    }
+    grouped_inertias(rd, tau);
+    double a0[6];
+    base_acceleration(rd, a0);
+    for (int j = 0; j < rd->n; j++) {
+        const int r = rd->grp[j];
+        if (r >= 0) { /* no body outside the group hangs from it: its coordinate alone */
+            const Group *g = &rd->group[r];
+            if (g->first == j) x[r] = (g->u - dot6(g->U, g->attach < 0 ? a0 : rd->a[g->attach])) / g->D;
+            continue;
+        }
+        acceleration_in(rd, j, a0);
+        if (rd->follows[j] < 0) continue; /* welded */
+        const double xdd = (rd->u[j] - dot6(rd->U[j], rd->a[j])) * rd->Dinv[j];
+        x[rd->follows[j]] = xdd;
+        joint_add(&rd->body[j], xdd, rd->a[j]);
     }
 }
 
@@ -708,6 +900,10 @@ void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, co
     double *bias = rd->bias;
     for (int j = 0; j < n; j++) rd->rhs[j] = 0;
     kinematics(rd, q); /* once for both: RNEA's bias and CRBA's mass */
+    if (coupling_groups(rd, T, m)) {
+        grouped_forward(rd, qd, tau, m, x);
+        return;
+    }
     rnea(rd, qd, rd->rhs, bias); /* C qd + g */
     if (!reduced_mass(rd, T, m)) { /* NaN: singular, the shell says so */
         for (int r = 0; r < m; r++) x[r] = NAN;

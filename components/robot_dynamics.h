@@ -32,7 +32,10 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
 /* Forward dynamics of m coordinates x coupled to the joints by qd = T xd (T: n x m, row-major,
  * constant): xdd = (T' M T)^-1 T' (tau - C(q,qd) qd - g(q)), as for mimic joints that follow a
  * leader (q = multiplier q_leader + offset) or locked joints (T the free joints' columns): each
- * row of T has at most one nonzero (a body follows one coordinate). NaN if T' M T is singular. */
+ * row of T has at most one nonzero (a body follows one coordinate). Where the bodies of each
+ * coordinate hang from one body with nothing else below them (a gripper's mimic fingers,
+ * locked joints) by ABA, each such group one joint: O(n); else by the reduced mass matrix
+ * (CRBA). NaN if T' M T is singular. */
 void rd_forward_coupled(RobotDynamics *rd, const double *q, const double *qd, const double *tau,
                         const double *T, int m, double *xdd);
 /* (T' M(q) T)^-1 into inverse (m x m, row-major): how the coordinates of rd_forward_coupled

@@ -19,7 +19,7 @@ def rd(tmp_path_factory):
                    check=True)
     lib = C.CDLL(str(so))
     lib.rd_create.restype = C.c_void_p
-    for f in ("rd_free", "rd_forward", "rd_inverse", "rd_forward_locked"):
+    for f in ("rd_free", "rd_forward", "rd_inverse", "rd_forward_locked", "rd_forward_coupled"):
         getattr(lib, f).restype = None
     lib.rd_reduced_mass_inverse.restype = C.c_int
     lib.rd_stage_create.restype = C.c_void_p
@@ -141,6 +141,73 @@ def test_reduced_mass_inverse_matches_pinocchio(rd):
             expected = np.linalg.inv(T.T @ M @ T)
             assert np.linalg.norm(np.array(out).reshape(m, m) - expected) <= 1e-11 * np.linalg.norm(expected)
         rd.rd_free(handle)
+
+
+def mimic_coupling(rng, parent, stray=False):
+    """T (n x m) of a gripper's kind: a random body's children (some of them) and all below them
+    follow one coordinate at random multipliers (some 0: welded to the group), the other joints
+    one each (some locked: welded). stray: the last joint, if it hangs elsewhere, follows the
+    group too (not a group the articulated recursion takes). The group's joints."""
+    n = len(parent)
+    children = lambda i: [j for j in range(n) if parent[j] == i]  # noqa: E731
+    attach = int(rng.integers(-1, n))
+    roots = [j for j in children(attach) if rng.random() < 0.7] or children(attach)[:1]
+    group, todo = set(), list(roots)
+    while todo:
+        j = todo.pop()
+        group.add(j)
+        todo += children(j)
+    stray = stray and bool(group) and n - 1 not in group and parent[n - 1] not in group
+    columns, follow = [], np.zeros(n)
+    for j in range(n):
+        if j in group or (stray and j == n - 1):
+            follow[j] = rng.choice([0.0, -1.0, 1.0, rng.uniform(-2, 2)], p=[0.15, 0.25, 0.2, 0.4])
+        elif rng.random() < 0.8:
+            columns.append(np.eye(n)[:, j])
+    if group:
+        follow[min(group)] = follow[min(group)] or 1.0  # a coordinate's own joint moves
+        follow[n - 1] = follow[n - 1] or (0.5 if stray else 0.0)
+        columns.append(follow)
+    return np.column_stack(columns) if columns else np.zeros((n, 0)), sorted(group), stray
+
+
+def test_coupled_groups_match_pinocchio(rd):
+    """rd_forward_coupled by the articulated-body recursion with a group of mimic-coupled bodies
+    as one joint (and welded ones), against (T' M T)^-1 T' (tau - b) from pinocchio's rnea; a
+    coupling that is not of groups (a body that follows the group hangs elsewhere) by the
+    reduced mass."""
+    rng = np.random.default_rng(23)
+    strays = 0
+    for trial in range(80):
+        n = int(rng.integers(2, 13))
+        model, (parent, *_rest) = random_robot(rng, n, aligned=0.5)
+        args = [_array(parent, C.c_int)] + [_array(a, C.c_int if k == 0 else C.c_double) for k, a in enumerate(_rest)]
+        error = C.create_string_buffer(256)
+        handle = C.c_void_p(rd.rd_create(n, *args, error, 256))
+        assert handle.value, error.value
+        data = model.createData()
+        T, group, stray = mimic_coupling(rng, parent, stray=trial % 2 == 1)
+        strays += stray
+        m = T.shape[1]
+        if m == 0:
+            rd.rd_free(handle)
+            continue
+        q, qd, tau = rng.uniform(-2, 2, n), T @ rng.uniform(-2, 2, m), rng.uniform(-2, 2, n)
+        zero = np.zeros(n)
+        M = np.column_stack([pin.rnea(model, data, q, zero, e) - pin.rnea(model, data, q, zero, zero) for e in np.eye(n)])
+        expected = np.linalg.solve(T.T @ M @ T, T.T @ (tau - pin.rnea(model, data, q, qd, zero)))
+        out = (C.c_double * m)()
+        rd.rd_forward_coupled(handle, _array(q), _array(qd), _array(tau), _array(list(T.ravel())), m, out)
+        assert np.linalg.norm(np.array(out) - expected) <= 1e-10 * max(1.0, np.linalg.norm(expected)), trial
+        # another coupling in between (the locked joints'): what is kept of the groups follows T
+        inverse, locked = (C.c_double * (n * n))(), np.ones(n, dtype=int)
+        rd.rd_reduced_mass_inverse(handle, _array(q), _array(list(np.eye(n).ravel())), n, inverse)
+        rd.rd_forward_locked(handle, _array(q), _array(zero), _array(tau), _array(list(locked), C.c_int), (C.c_double * n)())
+        again = (C.c_double * m)()
+        rd.rd_forward_coupled(handle, _array(q), _array(qd), _array(tau), _array(list(T.ravel())), m, again)
+        assert list(again) == list(out)
+        rd.rd_free(handle)
+    assert strays >= 5
 
 
 @pytest.mark.parametrize("real", [False, True])
