@@ -765,14 +765,33 @@ void rd_forward_locked(RobotDynamics *rd, const double *q, const double *qd, con
 
 /* --------------------------------------------------------------------------- stage systems */
 
+/* P = M + dID/dqd / sigma + diag(a), factorized by the articulated-body recursion. With y the
+ * joints' velocity changes, sigma P y is RNEA linearized at (q, qd) in delta qd = y,
+ * delta qdd = sigma y, plus sigma a y: per body
+ *   dv_i = X dv_p + S y_i,   da_i = X da_p + sigma S y_i + v_i x S y_i + dv_i x S qd_i,
+ *   df_i = I da_i + dv_i x* (I v_i) + v_i x* (I dv_i) + the children's,   S' df_i.
+ * alpha = da / sigma differs from dv by O(|v| / |sigma|) y; put for dv in the terms over
+ * sigma, an error O((|v| / |sigma|)^2), it leaves one 6-vector recursion
+ *   alpha_i = X^ alpha_p + S^ y_i,   df_i / sigma = I^ alpha_i + the children's, with
+ *   X^ = (1 + J / sigma) X, J x = x x S qd_i;   S^ = S + (v_i x S) / sigma;
+ *   I^ = I + B / sigma, B x = x x* (I v_i) + v_i x* (I x),
+ * and ABA's elimination with separate right and left vectors: U = IA S^, V' = S' IA,
+ * D = S' IA S^ + armature + a, (IA - U V' / D)(1 + J / sigma) into the parent. At qd = 0 it
+ * is exact (S^ = S, I^ = I, X^ = X) and symmetric. */
 struct RdStage {
-    int n, complex;              /* complex: whether the last factor had an imaginary part */
+    int n, complex, moving;      /* an imaginary part; qd != 0 somewhere (the slope counts) */
+    double sr, si;               /* 1 / sigma (0 at rest) */
     Mat6 *IAr, *IAi;             /* the articulated inertias, real and imaginary */
     double (*R)[9], (*pos)[3];   /* the factor's pose */
-    double (*Ur)[6], (*Ui)[6];   /* U = IA S */
-    double *Dr, *Di;             /* 1 / (S' U + armature + a) */
+    double (*Sr)[6], (*Si)[6];   /* S^, the joint's subspace turned by the body's velocity */
+    double (*Ur)[6], (*Ui)[6];   /* U = IA S^ */
+    double (*Vr)[6], (*Vi)[6];   /* V = IA' S */
+    double *Dr, *Di;             /* 1 / D */
     double (*pr)[6], (*pi)[6];   /* a solve's bias forces, then its accelerations */
+    double (*ar)[6], (*ai)[6];   /* a solve's accelerations under r at rest (M r) */
     double *wr, *wi;             /* a solve's u / D */
+    double *qd;                  /* the factor's joint velocities, 0 at the locked joints */
+    double (*v)[6];              /* the bodies' velocities at them */
     int *locked;
 };
 
@@ -782,20 +801,29 @@ RdStage *rd_stage_create(int n) {
     const size_t N = (size_t)n;
     s->n = n;
     s->R = calloc(N, sizeof *s->R);
+    s->pos = calloc(N, sizeof *s->pos);
     s->IAr = calloc(N, sizeof *s->IAr);
     s->IAi = calloc(N, sizeof *s->IAi);
-    s->pos = calloc(N, sizeof *s->pos);
+    s->Sr = calloc(N, sizeof *s->Sr);
+    s->Si = calloc(N, sizeof *s->Si);
     s->Ur = calloc(N, sizeof *s->Ur);
     s->Ui = calloc(N, sizeof *s->Ui);
+    s->Vr = calloc(N, sizeof *s->Vr);
+    s->Vi = calloc(N, sizeof *s->Vi);
     s->pr = calloc(N, sizeof *s->pr);
     s->pi = calloc(N, sizeof *s->pi);
+    s->ar = calloc(N, sizeof *s->ar);
+    s->ai = calloc(N, sizeof *s->ai);
+    s->v = calloc(N, sizeof *s->v);
     s->Dr = calloc(N, sizeof *s->Dr);
     s->Di = calloc(N, sizeof *s->Di);
     s->wr = calloc(N, sizeof *s->wr);
     s->wi = calloc(N, sizeof *s->wi);
+    s->qd = calloc(N, sizeof *s->qd);
     s->locked = calloc(N, sizeof *s->locked);
-    if (!s->R || !s->IAr || !s->IAi || !s->pos || !s->Ur || !s->Ui || !s->pr || !s->pi || !s->Dr ||
-        !s->Di || !s->wr || !s->wi || !s->locked) {
+    if (!s->R || !s->pos || !s->IAr || !s->IAi || !s->Sr || !s->Si || !s->Ur || !s->Ui || !s->Vr ||
+        !s->Vi || !s->pr || !s->pi || !s->ar || !s->ai || !s->v || !s->Dr || !s->Di || !s->wr ||
+        !s->wi || !s->qd || !s->locked) {
         rd_stage_free(s);
         return NULL;
     }
@@ -805,68 +833,157 @@ RdStage *rd_stage_create(int n) {
 void rd_stage_free(RdStage *s) {
     if (!s) return;
     free(s->R);
+    free(s->pos);
     free(s->IAr);
     free(s->IAi);
-    free(s->pos);
+    free(s->Sr);
+    free(s->Si);
     free(s->Ur);
     free(s->Ui);
+    free(s->Vr);
+    free(s->Vi);
     free(s->pr);
     free(s->pi);
+    free(s->ar);
+    free(s->ai);
+    free(s->v);
     free(s->Dr);
     free(s->Di);
     free(s->wr);
     free(s->wi);
+    free(s->qd);
     free(s->locked);
     free(s);
 }
 
-/* Ia = IA - U U' / D over the complex numbers (re, im parts), U U' / D symmetric */
-static void articulated_rest(const double *IAr, const double *IAi, const double *Ur, const double *Ui,
-                             double dr, double di, double *Iar, double *Iai) {
-    for (int r = 0; r < 6; r++)
-        for (int k = r; k < 6; k++) {
-            const double wr = Ur[r] * Ur[k] - Ui[r] * Ui[k], wi = Ur[r] * Ui[k] + Ui[r] * Ur[k];
-            Iar[6 * r + k] = Iar[6 * k + r] = IAr[6 * r + k] - (wr * dr - wi * di);
-            Iai[6 * r + k] = Iai[6 * k + r] = IAi[6 * r + k] - (wr * di + wi * dr);
+/* Body j's velocity at the factor's qd (its parent's set), its I^ = I + B / sigma into IA and
+ * its S^ = S + (v x S) / sigma (at rest: I and S) */
+static void stage_body(const RobotDynamics *rd, RdStage *s, int j) {
+    const Body *b = &rd->body[j];
+    double *v = s->v[j], zero[6] = {0}, h[6], c[6];
+    motion_in(b, s->R[j], s->pos[j], b->parent < 0 ? zero : s->v[b->parent], v);
+    joint_add(b, s->qd[j], v);
+    memcpy(s->IAr[j], b->inertia, sizeof(Mat6));
+    memset(s->IAi[j], 0, sizeof(Mat6));
+    memset(s->Sr[j], 0, sizeof s->Sr[j]);
+    memset(s->Si[j], 0, sizeof s->Si[j]);
+    joint_add(b, 1.0, s->Sr[j]);
+    if (!s->moving) return;
+    inertia_vec(b, v, h);
+    for (int k = 0; k < 6; k++) { /* B's column k: e_k x* (I v) + v x* (I e_k) */
+        double e[6] = {0}, Ie[6], t[6];
+        e[k] = 1;
+        cross_force(e, h, t);
+        for (int r = 0; r < 6; r++) Ie[r] = b->inertia[6 * r + k];
+        cross_force(v, Ie, c);
+        for (int r = 0; r < 6; r++) {
+            s->IAr[j][6 * r + k] += s->sr * (t[r] + c[r]);
+            s->IAi[j][6 * r + k] = s->si * (t[r] + c[r]);
         }
+    }
+    joint_bias(b, v, 1.0, c); /* v x S */
+    for (int k = 0; k < 6; k++) s->Sr[j][k] += s->sr * c[k], s->Si[j][k] = s->si * c[k];
+}
+
+/* O = A (1 + J / sigma), J x = x x S qd: the parent's acceleration turned by the joint's
+ * motion (X^), column by column */
+static void turned(const Body *b, const RdStage *s, double qd, const double *Ar, const double *Ai,
+                   double *Or, double *Oi) {
+    memcpy(Or, Ar, sizeof(Mat6));
+    memcpy(Oi, Ai, sizeof(Mat6));
+    if (qd == 0.0) return;
+    for (int k = 0; k < 6; k++) {
+        double e[6] = {0}, c[6];
+        e[k] = 1;
+        joint_bias(b, e, qd, c); /* e_k x S qd */
+        for (int r = 0; r < 6; r++) {
+            double xr = 0, xi = 0;
+            for (int m = 0; m < 6; m++) xr += Ar[6 * r + m] * c[m], xi += Ai[6 * r + m] * c[m];
+            Or[6 * r + k] += xr * s->sr - xi * s->si;
+            Oi[6 * r + k] += xr * s->si + xi * s->sr;
+        }
+    }
+}
+
+/* Body j's joint out of its articulated inertia IA[j]: U, V, 1 / D into s, the rest
+ * (IA - U V' / D)(1 + J / sigma) into Ir, Ii. 0 if D is 0 or not finite. */
+static int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im, double *Ir, double *Ii) {
+    const double *Ar = s->IAr[j], *Ai = s->IAi[j], *Sr = s->Sr[j], *Si = s->Si[j];
+    double *Ur = s->Ur[j], *Ui = s->Ui[j], *Vr = s->Vr[j], *Vi = s->Vi[j];
+    Mat6 Lr, Li;
+    for (int r = 0; r < 6; r++) {
+        double ur = 0, ui = 0, vr = 0, vi = 0;
+        for (int k = 0; k < 6; k++) {
+            ur += Ar[6 * r + k] * Sr[k] - Ai[6 * r + k] * Si[k];
+            ui += Ar[6 * r + k] * Si[k] + Ai[6 * r + k] * Sr[k];
+        }
+        for (int m = 0; m < 3; m++) vr += b->axis[m] * Ar[6 * (b->at + m) + r], vi += b->axis[m] * Ai[6 * (b->at + m) + r];
+        Ur[r] = ur, Ui[r] = ui, Vr[r] = vr, Vi[r] = vi;
+    }
+    const double dr = joint_dot(b, Ur) + b->armature + a_re, di = joint_dot(b, Ui) + a_im, d2 = dr * dr + di * di;
+    if (!(d2 > 0) || !isfinite(d2)) return 0;
+    const double Dr = s->Dr[j] = dr / d2, Di = s->Di[j] = -di / d2;
+    for (int r = 0; r < 6; r++) {
+        const double gr = Ur[r] * Dr - Ui[r] * Di, gi = Ur[r] * Di + Ui[r] * Dr; /* U / D */
+        for (int k = 0; k < 6; k++) {
+            Lr[6 * r + k] = Ar[6 * r + k] - (gr * Vr[k] - gi * Vi[k]);
+            Li[6 * r + k] = Ai[6 * r + k] - (gr * Vi[k] + gi * Vr[k]);
+        }
+    }
+    turned(b, s, s->qd[j], Lr, Li, Ir, Ii);
+    return 1;
+}
+
+/* B += X' A X for any A (not symmetric): X e_k, A times it, X' of that, a column each */
+static void add_congruent_any(const Body *b, const double R[9], const double *p, const double *A, double *B) {
+    for (int k = 0; k < 6; k++) {
+        double e[6] = {0}, x[6], y[6], z[6];
+        e[k] = 1;
+        motion_in(b, R, p, e, x);
+        mat6_vec(A, x, y);
+        force_out(b, R, p, y, z);
+        for (int r = 0; r < 6; r++) B[6 * r + k] += z[r];
+    }
+}
+
+int rd_stage_factor_moving(RobotDynamics *rd, RdStage *s, const double *q, const double *qd, double sigma_re,
+                           double sigma_im, const double *a_re, const double *a_im, const int *locked) {
+    const int n = rd->n;
+    const double d = sigma_re * sigma_re + sigma_im * sigma_im;
+    kinematics(rd, q);
+    memcpy(s->R, rd->R, (size_t)n * sizeof *s->R);
+    memcpy(s->pos, rd->pos, (size_t)n * sizeof *s->pos);
+    s->moving = 0;
+    for (int j = 0; j < n; j++) {
+        s->locked[j] = locked && locked[j];
+        s->qd[j] = qd && !s->locked[j] ? qd[j] : 0.0;
+        s->moving |= s->qd[j] != 0.0;
+    }
+    if (s->moving && !(d > 0 && isfinite(d))) return 0;
+    s->sr = s->moving ? sigma_re / d : 0.0;
+    s->si = s->moving ? -sigma_im / d : 0.0;
+    s->complex = a_im != NULL || s->si != 0.0;
+    for (int j = 0; j < n; j++) stage_body(rd, s, j); /* base to tip: the velocities */
+    for (int j = n - 1; j >= 0; j--) { /* tip to base, as ABA's articulated inertias */
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
+        Mat6 Ir, Ii;
+        if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
+            memcpy(Ir, s->IAr[j], sizeof Ir);
+            memcpy(Ii, s->IAi[j], sizeof Ii);
+        } else if (!eliminate(b, s, j, a_re[j], a_im ? a_im[j] : 0.0, Ir, Ii)) {
+            return 0;
+        }
+        if (p < 0) continue;
+        add_congruent_any(b, s->R[j], s->pos[j], Ir, s->IAr[p]);
+        if (s->complex) add_congruent_any(b, s->R[j], s->pos[j], Ii, s->IAi[p]);
+    }
+    return 1;
 }
 
 int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double *a_re,
                     const double *a_im, const int *locked) {
-    const int n = rd->n;
-    kinematics(rd, q);
-    memcpy(s->R, rd->R, (size_t)n * sizeof *s->R);
-    memcpy(s->pos, rd->pos, (size_t)n * sizeof *s->pos);
-    s->complex = a_im != NULL;
-    for (int j = 0; j < n; j++) {
-        memcpy(s->IAr[j], rd->body[j].inertia, sizeof(Mat6));
-        memset(s->IAi[j], 0, sizeof(Mat6));
-        s->locked[j] = locked && locked[j];
-    }
-    for (int j = n - 1; j >= 0; j--) { /* tip to base, as ABA's articulated inertias */
-        const Body *b = &rd->body[j];
-        const int p = b->parent;
-        Mat6 Iar, Iai;
-        if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
-            memcpy(Iar, s->IAr[j], sizeof Iar);
-            memcpy(Iai, s->IAi[j], sizeof Iai);
-        } else {
-            joint_column(b, s->IAr[j], s->Ur[j]);
-            if (s->complex) joint_column(b, s->IAi[j], s->Ui[j]);
-            const double dr = joint_dot(b, s->Ur[j]) + b->armature + a_re[j];
-            const double di = s->complex ? joint_dot(b, s->Ui[j]) + a_im[j] : 0.0, d2 = dr * dr + di * di;
-            if (!(d2 > 0) || !isfinite(d2)) return 0;
-            s->Dr[j] = dr / d2;
-            s->Di[j] = -di / d2;
-            if (p < 0) continue;
-            if (s->complex) articulated_rest(s->IAr[j], s->IAi[j], s->Ur[j], s->Ui[j], s->Dr[j], s->Di[j], Iar, Iai);
-            else articulated_less_joint(s->IAr[j], s->Ur[j], s->Dr[j], Iar);
-        }
-        if (p < 0) continue;
-        add_congruent(b, s->R[j], s->pos[j], Iar, s->IAr[p]);
-        if (s->complex) add_congruent(b, s->R[j], s->pos[j], Iai, s->IAi[p]);
-    }
-    return 1;
+    return rd_stage_factor_moving(rd, s, q, NULL, 1.0, 0.0, a_re, a_im, locked);
 }
 
 /* pA[p] += X' v (the imaginary part too where there is one) */
@@ -881,13 +998,81 @@ static void to_parent(const RobotDynamics *rd, const RdStage *s, int j, const do
     for (int k = 0; k < 6; k++) s->pi[p][k] += t[k];
 }
 
-void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
+/* M r's share of a solve (r NULL: none): each body's force I da under the accelerations of r at
+ * rest (da_j = X da_p + S r_j, r_j = 0 at a locked joint) into s->p, whose pass up the tree
+ * adds the children's as M r's columns do; the armature's share into x. The bias forces are
+ * what the joints' torques overcome: -I da (da of -r). */
+static void mass_forces(const RobotDynamics *rd, RdStage *s, const double *rr, const double *ri, double *xr,
+                        double *xi) {
+    const int n = rd->n, im = s->complex && ri;
+    double zero[6] = {0};
+    for (int j = 0; j < n; j++) {
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
+        if (!rr) {
+            memset(s->pr[j], 0, sizeof s->pr[j]);
+            memset(s->pi[j], 0, sizeof s->pi[j]);
+            continue;
+        }
+        motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->ar[p], s->ar[j]);
+        if (!s->locked[j]) joint_add(b, -rr[j], s->ar[j]), xr[j] += b->armature * rr[j];
+        inertia_vec(b, s->ar[j], s->pr[j]);
+        if (!im) {
+            memset(s->pi[j], 0, sizeof s->pi[j]);
+            continue;
+        }
+        motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->ai[p], s->ai[j]);
+        if (!s->locked[j]) joint_add(b, -ri[j], s->ai[j]), xi[j] += b->armature * ri[j];
+        inertia_vec(b, s->ai[j], s->pi[j]);
+    }
+}
+
+/* The accelerations' pass, base to tip: a := X^ a_p, the joint's x, a += S^ x */
+static void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
     const int n = rd->n, cx = s->complex;
     double zero[6] = {0};
     for (int j = 0; j < n; j++) {
-        memset(s->pr[j], 0, sizeof s->pr[j]);
-        memset(s->pi[j], 0, sizeof s->pi[j]);
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
+        double *ar = s->pr[j], *ai = s->pi[j];
+        motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pr[p], ar);
+        if (cx) motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pi[p], ai);
+        if (s->locked[j]) {
+            xr[j] = 0.0;
+            if (cx) xi[j] = 0.0;
+            continue;
+        }
+        if (s->qd[j] != 0.0) { /* X^ = (1 + J / sigma) X */
+            double cr[6], ci[6] = {0};
+            joint_bias(b, ar, s->qd[j], cr);
+            if (cx) joint_bias(b, ai, s->qd[j], ci);
+            for (int k = 0; k < 6; k++) {
+                ar[k] += cr[k] * s->sr - ci[k] * s->si;
+                if (cx) ai[k] += cr[k] * s->si + ci[k] * s->sr;
+            }
+        }
+        const double *Vr = s->Vr[j], *Vi = s->Vi[j];
+        const double tr = dot6(Vr, ar) - (cx ? dot6(Vi, ai) : 0.0), ti = cx ? dot6(Vr, ai) + dot6(Vi, ar) : 0.0;
+        const double yr = s->wr[j] - (tr * s->Dr[j] - ti * s->Di[j]), yi = cx ? s->wi[j] - (tr * s->Di[j] + ti * s->Dr[j]) : 0.0;
+        xr[j] = yr;
+        if (cx) xi[j] = yi;
+        if (!s->moving) {
+            joint_add(b, yr, ar);
+            if (cx) joint_add(b, yi, ai);
+            continue;
+        }
+        const double *Sr = s->Sr[j], *Si = s->Si[j];
+        for (int k = 0; k < 6; k++) {
+            ar[k] += Sr[k] * yr - Si[k] * yi;
+            if (cx) ai[k] += Sr[k] * yi + Si[k] * yr;
+        }
     }
+}
+
+void rd_stage_solve_mass(const RobotDynamics *rd, RdStage *s, double *xr, double *xi, const double *rr,
+                         const double *ri) {
+    const int n = rd->n, cx = s->complex;
+    mass_forces(rd, s, rr, ri, xr, xi);
     for (int j = n - 1; j >= 0; j--) { /* the bias forces, tip to base */
         const Body *b = &rd->body[j];
         const int p = b->parent;
@@ -905,22 +1090,9 @@ void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi)
         }
         to_parent(rd, s, j, par, pai);
     }
-    for (int j = 0; j < n; j++) { /* the accelerations, base to tip (in pr, pi: no longer needed) */
-        const Body *b = &rd->body[j];
-        const int p = b->parent;
-        double *ar = s->pr[j], *ai = s->pi[j];
-        motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pr[p], ar);
-        if (cx) motion_in(b, s->R[j], s->pos[j], p < 0 ? zero : s->pi[p], ai);
-        if (s->locked[j]) {
-            xr[j] = 0.0;
-            if (cx) xi[j] = 0.0;
-            continue;
-        }
-        const double sr = dot6(s->Ur[j], ar) - (cx ? dot6(s->Ui[j], ai) : 0.0);
-        const double si = cx ? dot6(s->Ur[j], ai) + dot6(s->Ui[j], ar) : 0.0;
-        xr[j] = s->wr[j] - (sr * s->Dr[j] - si * s->Di[j]);
-        if (cx) xi[j] = s->wi[j] - (sr * s->Di[j] + si * s->Dr[j]);
-        joint_add(b, xr[j], ar);
-        if (cx) joint_add(b, xi[j], ai);
-    }
+    stage_accelerations(rd, s, xr, xi); /* the accelerations, in pr, pi (no longer needed) */
+}
+
+void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
+    rd_stage_solve_mass(rd, s, xr, xi, NULL, NULL);
 }

@@ -55,4 +55,16 @@ int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double
                     const double *a_im, const int *locked);
 /* x := P^-1 x (x_im NULL: a real P and x), 0 at the locked joints. */
 void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *x_re, double *x_im);
+/* The stage system with the joints moving at qd (0 at the locked joints, NULL: at rest):
+ * P = M(q) + dID/dqd(q, qd) / sigma + diag(a), sigma P the Newton matrix of the velocities
+ * whose accelerations' slope by qd at fixed torques is -M^-1 dID/dqd (Coriolis and
+ * centrifugal). Factorized by the same recursion, exact to first order in |qd| / |sigma| (the
+ * error of O((|v| / |sigma|)^2), |v| the bodies' velocities). 0 if P is singular or not
+ * finite. */
+int rd_stage_factor_moving(RobotDynamics *rd, RdStage *s, const double *q, const double *qd, double sigma_re,
+                           double sigma_im, const double *a_re, const double *a_im, const int *locked);
+/* x := P^-1 (x + M r) (r NULL: P^-1 x; r_im NULL: real r), r's locked joints taken as 0:
+ * M r costs one more pass over the tree, and no solve by M is needed. */
+void rd_stage_solve_mass(const RobotDynamics *rd, RdStage *s, double *x_re, double *x_im, const double *r_re,
+                         const double *r_im);
 #endif

@@ -27,6 +27,10 @@ def rd(tmp_path_factory):
     lib.rd_stage_factor.argtypes = [C.c_void_p] * 6
     lib.rd_stage_solve.restype = lib.rd_stage_free.restype = None
     lib.rd_stage_solve.argtypes = [C.c_void_p] * 4
+    lib.rd_stage_factor_moving.restype = C.c_int
+    lib.rd_stage_factor_moving.argtypes = [C.c_void_p] * 4 + [C.c_double] * 2 + [C.c_void_p] * 3
+    lib.rd_stage_solve_mass.restype = None
+    lib.rd_stage_solve_mass.argtypes = [C.c_void_p] * 6
     return lib
 
 
@@ -34,11 +38,19 @@ def _array(x, ctype=C.c_double):
     return (ctype * len(x))(*x)
 
 
-def random_robot(rng, n, aligned=0.0):
+def random_robot(rng, n, aligned=0.0, depth_first=False):
     """A random tree as the FMUs' parameters and the same tree as a pinocchio model; a share
     `aligned` of its joints as most URDFs have them: on a coordinate axis (either way, any
-    length), placed without rotation (robot_dynamics.c turns those by plane rotations)."""
+    length), placed without rotation (robot_dynamics.c turns those by plane rotations).
+    depth_first: each joint hangs from the previous one or one of its ancestors (the order
+    pinocchio's derivatives assume: computeRNEADerivatives is wrong on the others)."""
     parent = [int(rng.integers(-1, j)) if j else -1 for j in range(n)]
+    if depth_first:
+        for j in range(1, n):
+            path = [j - 1]
+            while path[-1] >= 0:
+                path.append(parent[path[-1]])
+            parent[j] = path[int(rng.integers(len(path)))]
     kind = [int(rng.random() < 0.3) for _ in range(n)]
     axis = rng.normal(size=3 * n)
     origin = rng.uniform(-1, 1, 6 * n)
@@ -66,11 +78,11 @@ def random_robot(rng, n, aligned=0.0):
     return model, params
 
 
-def created(rd, rng, aligned=0.0):
+def created(rd, rng, aligned=0.0, depth_first=False):
     """A random tree of 1 to 7 joints, in pinocchio and in robot_dynamics.c: (n, pinocchio's
     model and data, rd's handle)."""
     n = int(rng.integers(1, 8))
-    model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n, aligned)
+    model, (parent, kind, axis, origin, inertia, armature, gravity) = random_robot(rng, n, aligned, depth_first)
     error = C.create_string_buffer(256)
     handle = C.c_void_p(rd.rd_create(n, _array(parent, C.c_int), _array(kind, C.c_int),
                                      _array(axis), _array(origin), _array(inertia),
@@ -168,6 +180,71 @@ def test_stage_systems_match_pinocchio(rd, real):
         assert np.linalg.norm(got - expected) <= 1e-11 * np.linalg.norm(expected)
         rd.rd_stage_free(stage)
         rd.rd_free(handle)
+
+
+def _moving_stage_solve(rd, handle, n, q, qd, sigma, a, locked, x, r):
+    """x := P^-1 (x + M r) by rd_stage_factor_moving and rd_stage_solve_mass; real if sigma,
+    a, x and r are."""
+    real = not any(np.iscomplexobj(z) for z in (sigma, a, x, r))
+    stage = C.c_void_p(rd.rd_stage_create(n))
+    try:
+        assert rd.rd_stage_factor_moving(handle, stage, _array(q), _array(qd), float(np.real(sigma)),
+                                         float(np.imag(sigma)), _array(np.real(a)),
+                                         None if real else _array(np.imag(a)), _array(list(locked), C.c_int)) == 1
+        xr, xi = _array(np.real(x)), _array(np.imag(x))
+        rd.rd_stage_solve_mass(handle, stage, xr, None if real else xi, _array(np.real(r)),
+                               None if real else _array(np.imag(r)))
+        return np.array(xr) + (0 if real else 1j * np.array(xi))
+    finally:
+        rd.rd_stage_free(stage)
+
+
+@pytest.mark.parametrize("real", [False, True])
+def test_moving_stage_systems_match_pinocchio(rd, real):
+    """The stage system with the velocity slope, P = M + dID/dqd / sigma + diag(a) (the
+    Newton matrix sigma M + dID/dqd - D over sigma), solved for P x = b + M r by the
+    articulated recursion, against numpy's solve with M from pinocchio's rnea and dID/dqd from
+    its computeRNEADerivatives, locked joints held (qd = 0) and left out. The recursion puts
+    the body's velocity change for its acceleration change over sigma, so its error is second
+    order in |v| / |sigma|: at most 4 (|v| / |sigma|)^2 relative (|v| the sum of |qd|), a
+    quarter of it at twice sigma, a twentieth of the first-order error of leaving it out; at
+    qd = 0 it is exact."""
+    rng = np.random.default_rng(21 + real)
+    first, second = [], []  # the errors without the slope and with it, each tree
+    for _ in range(40):
+        n, model, data, handle = created(rd, rng, depth_first=True)
+        q, zero = rng.uniform(-2, 2, n), np.zeros(n)
+        locked = (rng.random(n) < 0.3).astype(int)
+        locked[rng.integers(n)] = 0  # one free joint at least
+        free = np.flatnonzero(locked == 0)
+        qd = rng.uniform(-2, 2, n) * (1 - locked)
+        M = np.column_stack([pin.rnea(model, data, q, zero, e) - pin.rnea(model, data, q, zero, zero) for e in np.eye(n)])
+        pin.computeRNEADerivatives(model, data, q, qd, zero)
+        slope = data.dtau_dv.copy()
+        a = rng.uniform(0, 1, n) + (0 if real else 1j * rng.uniform(-1, 1, n))
+        x, r = (rng.normal(size=n) + (0 if real else 1j * rng.normal(size=n)) for _ in range(2))
+        r[locked == 1] = 0  # M r over the free joints: the locked ones' r is left out
+        speed = 1.0 + np.abs(qd).sum()
+        sigma = 50 * speed * (1.0 if real else np.exp(1j * rng.uniform(-1.2, 1.2)))
+        errors = []
+        for s, v in ((sigma, qd), (2 * sigma, qd), (sigma, zero)):
+            P = M + slope * (v.any() / s) + np.diag(a)
+            expected = np.zeros(n, dtype=complex)
+            expected[free] = np.linalg.solve(P[np.ix_(free, free)], (x + M @ r)[free])
+            got = _moving_stage_solve(rd, handle, n, q, v, s, a, locked, x, r)
+            errors.append(np.linalg.norm(got - expected) / np.linalg.norm(expected))
+        rest = np.zeros(n, dtype=complex)  # the slope left out: first order
+        P = M + slope / sigma + np.diag(a)
+        rest[free] = np.linalg.solve(P[np.ix_(free, free)], (x + M @ r)[free])
+        at_rest = _moving_stage_solve(rd, handle, n, q, zero, sigma, a, locked, x, r)
+        first_order = np.linalg.norm(at_rest - rest) / np.linalg.norm(rest)
+        assert errors[0] <= 4 * (speed / abs(sigma)) ** 2
+        assert errors[1] <= 0.3 * errors[0] + 1e-13
+        assert errors[2] <= 1e-11
+        second.append(errors[0])
+        first.append(first_order)
+        rd.rd_free(handle)
+    assert sum(second) <= 0.05 * sum(first)
 
 
 @pytest.mark.parametrize("change, message", [
