@@ -27,8 +27,8 @@
 #define NJ N_JOINTS
 #define NX (3 * NJ)
 /* From this many joints the stage systems are solved by the tree's recursion (O(N) a solve, the
- * gravity's and Coriolis' slopes left to the iteration) rather than by dense LU of the full
- * Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian). Instructions a
+ * Coriolis slope to first order in qd / sigma, the gravity's left to the iteration) rather than
+ * by dense LU of the full Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian). Instructions a
  * sample of the chains (benchmarks/plant.py --cycle): N = 8 dense 263 k, the tree's 286 k (its
  * iterations converge more slowly); 24: 1.29 M, 1.26 M; 48: 3.32 M, 2.73 M; 64: 4.96 M, 3.85 M. */
 #define ARTICULATED_FROM 24
@@ -49,13 +49,12 @@ typedef struct {
     double aq[NJ * NJ], aqd[NJ * NJ], slope_q[NJ], slope_qd[NJ], slope_i[NJ];
     double emf_rate[NJ], current_rate[NJ];
     int jacobian_ok;
-    /* without mimic joints the stage systems are the tree's own (rd_stage_factor): the Jacobian's
-     * torque slopes through the mass matrix of the substep's start, its gravity and Coriolis
-     * slopes left to the iteration (exact: the full Jacobian, where the iteration is slow) */
+    /* without mimic joints the stage systems are the tree's own (rd_stage_factor_moving): the
+     * Jacobian's torque slopes and Coriolis slope through the mass matrix of its state, its
+     * gravity's slope left to the iteration (exact: the full Jacobian, where the iteration is slow) */
     int articulated, exact;
     RdStage *stage_real, *stage_complex;
-    double jacobian_q[NJ];
-    Cx d_stage[2][NJ]; /* per joint the torques' answer to a stage's velocity: real, complex */
+    double jacobian_q[NJ], jacobian_qd[NJ];
     /* Radau IIA's A^-1 = T Lambda T^-1 (Lambda: a real eigenvalue, a complex pair), and the
      * two stage systems for the substep factor_dt (0: none) */
     double T[9], Ti[9], Lambda[9], eig[3];
@@ -527,8 +526,9 @@ static int jacobian(Block *b, Plant *p, const double *x) {
         p->emf_rate[j] = on ? -b->r[V_Kb + j] * b->r[V_GearRatio + j] / b->r[V_L + j] : 0.0;
         p->current_rate[j] = on ? -b->r[V_R + j] / b->r[V_L + j] : 0.0;
     }
-    if (tree_stages(p)) { /* the pose is all the stage systems need */
+    if (tree_stages(p)) { /* the state is all the stage systems need */
         memcpy(p->jacobian_q, q, sizeof p->jacobian_q);
+        for (int j = 0; j < NJ; j++) p->jacobian_qd[j] = p->locked[j] ? 0.0 : qd[j];
         p->factor_dt = 0;
     } else {
         accelerations(p, q, qd, tau, qdd0);
@@ -573,30 +573,30 @@ static int retorque(Block *b, Plant *p, const double *x) {
 }
 
 /* The stage system of sigma by the tree's own recursion, for a Jacobian that reaches the
- * accelerations through the torques only (J = M^-1 D(sigma) in the velocities, D per joint:
- * friction, stops, the motor's current): its velocities y solve (sigma I - M^-1 D) y =
- * r_qd + M^-1 g with g = slope_q r_q + slope_i r_i, so with y = r_qd / sigma + w,
- * (M - D / sigma) w = (g + D r_qd / sigma) / sigma: M's articulated factor, O(N) (stage,
- * rd_stage_factor; a real sigma's has no imaginary part). Locked joints are welded (w = 0). */
-static void articulated_velocities(const Plant *p, Cx sigma, const Cx *D, RdStage *stage, const Cx *rq,
-                                   const Cx *ri, const Cx *rqd, Cx *y) {
-    double br[NJ], bi[NJ];
+ * accelerations through the torques (per joint: friction, stops, the motor's current) and
+ * the Coriolis slope at fixed torques, -M^-1 C with C = dID/dqd: its velocities y solve
+ * (sigma I + M^-1 (C - D)) y = r_qd + M^-1 g with g = slope_q r_q + slope_i r_i (the gravity's
+ * slope left out), so P y = (M r_qd + g) / sigma with P = M + (C - D) / sigma: the tree's
+ * factor (stage, rd_stage_factor_moving, C to first order in qd / sigma; a real sigma's has
+ * no imaginary part) and M r_qd in the solve's passes, O(N). Locked joints are welded and
+ * keep y = r_qd / sigma (their rows of J are 0). */
+static void articulated_velocities(const Plant *p, Cx sigma, RdStage *stage, const Cx *rq, const Cx *ri,
+                                   const Cx *rqd, Cx *y) {
+    double br[NJ], bi[NJ], rr[NJ], rim[NJ];
+    const int complex = sigma.im != 0.0;
     for (int j = 0; j < NJ; j++) {
-        const Cx t = cx_div(cx_mul(D[j], rqd[j]), sigma);
-        const Cx g = cx(p->slope_q[j] * rq[j].re + p->slope_i[j] * ri[j].re + t.re,
-                        p->slope_q[j] * rq[j].im + p->slope_i[j] * ri[j].im + t.im);
-        const Cx w = cx_div(g, sigma);
-        br[j] = w.re;
-        bi[j] = w.im;
+        br[j] = p->slope_q[j] * rq[j].re + p->slope_i[j] * ri[j].re;
+        bi[j] = p->slope_q[j] * rq[j].im + p->slope_i[j] * ri[j].im;
+        rr[j] = p->locked[j] ? 0.0 : rqd[j].re;
+        rim[j] = p->locked[j] ? 0.0 : rqd[j].im;
     }
-    rd_stage_solve(p->rd, stage, br, sigma.im != 0.0 ? bi : NULL);
-    for (int j = 0; j < NJ; j++) {
-        const Cx r = cx_div(rqd[j], sigma);
-        y[j] = cx(r.re + br[j], r.im + (sigma.im != 0.0 ? bi[j] : 0.0));
-    }
+    rd_stage_solve_mass(p->rd, stage, br, complex ? bi : NULL, rr, complex ? rim : NULL);
+    for (int j = 0; j < NJ; j++)
+        y[j] = p->locked[j] ? cx_div(rqd[j], sigma) : cx_div(cx(br[j], complex ? bi[j] : 0.0), sigma);
 }
 
-/* D(sigma) of both stage systems and M - D / sigma's articulated factors at the Jacobian's pose */
+/* D(sigma) of both stage systems and M + (C - D) / sigma's articulated factors at the
+ * Jacobian's state */
 static int factorize_articulated(Plant *p) {
     double ar[NJ], ac[NJ], aci[NJ];
     const Cx sigma[2] = {cx(p->sigma_real, 0), p->sigma_complex};
@@ -604,13 +604,15 @@ static int factorize_articulated(Plant *p) {
         for (int j = 0; j < NJ; j++) {
             const Cx e = cx_div(cx(p->emf_rate[j] * p->slope_i[j], 0), cx(sigma[k].re - p->current_rate[j], sigma[k].im));
             const Cx q = cx_div(cx(p->slope_q[j], 0), sigma[k]);
-            const Cx D = p->d_stage[k][j] = cx(p->slope_qd[j] + q.re + e.re, q.im + e.im), a = cx_div(D, sigma[k]);
+            const Cx D = cx(p->slope_qd[j] + q.re + e.re, q.im + e.im), a = cx_div(D, sigma[k]);
             if (k) ac[j] = -a.re, aci[j] = -a.im;
             else ar[j] = -a.re;
         }
     p->factorizations += 2;
-    return rd_stage_factor(p->rd, p->stage_real, p->jacobian_q, ar, NULL, p->locked) &&
-           rd_stage_factor(p->rd, p->stage_complex, p->jacobian_q, ac, aci, p->locked);
+    return rd_stage_factor_moving(p->rd, p->stage_real, p->jacobian_q, p->jacobian_qd, sigma[0].re, 0.0, ar, NULL,
+                                  p->locked) &&
+           rd_stage_factor_moving(p->rd, p->stage_complex, p->jacobian_q, p->jacobian_qd, sigma[1].re, sigma[1].im,
+                                  ac, aci, p->locked);
 }
 
 /* S(sigma) = sigma I - J, reduced to the velocities: with u_q = (r_q + u_qd) / sigma and
@@ -640,7 +642,7 @@ static void solve_stage(const Plant *p, Cx sigma, const Cx *S, const int *piv, C
         ri[j] = cx_div(u[2 * NJ + j], cx(sigma.re - p->current_rate[j], sigma.im));
     }
     if (tree_stages(p)) {
-        articulated_velocities(p, sigma, p->d_stage[1], p->stage_complex, rq, ri, u + NJ, y);
+        articulated_velocities(p, sigma, p->stage_complex, rq, ri, u + NJ, y);
     } else {
         for (int r = 0; r < NJ; r++) {
             Cx v = u[NJ + r];
@@ -681,7 +683,7 @@ static void solve_real_stage(const Plant *p, double sigma, const double *S, cons
     if (tree_stages(p)) {
         Cx zq[NJ], zi[NJ], zqd[NJ], zy[NJ];
         for (int j = 0; j < NJ; j++) zq[j] = cx(rq[j], 0), zi[j] = cx(ri[j], 0), zqd[j] = cx(u[NJ + j], 0);
-        articulated_velocities(p, cx(sigma, 0), p->d_stage[0], p->stage_real, zq, zi, zqd, zy);
+        articulated_velocities(p, cx(sigma, 0), p->stage_real, zq, zi, zqd, zy);
         for (int j = 0; j < NJ; j++) y[j] = zy[j].re;
     } else {
         for (int r = 0; r < NJ; r++) {
