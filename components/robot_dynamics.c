@@ -791,6 +791,7 @@ struct RdStage {
     double (*ar)[6], (*ai)[6];   /* a solve's accelerations under r at rest (M r) */
     double *wr, *wi;             /* a solve's u / D */
     double *qd;                  /* the factor's joint velocities, 0 at the locked joints */
+    double (*cr)[3], (*ci)[3];   /* axis qd / sigma: X^ a = a + a x (S qd / sigma) */
     double (*v)[6];              /* the bodies' velocities at them */
     int *locked;
 };
@@ -820,10 +821,12 @@ RdStage *rd_stage_create(int n) {
     s->wr = calloc(N, sizeof *s->wr);
     s->wi = calloc(N, sizeof *s->wi);
     s->qd = calloc(N, sizeof *s->qd);
+    s->cr = calloc(N, sizeof *s->cr);
+    s->ci = calloc(N, sizeof *s->ci);
     s->locked = calloc(N, sizeof *s->locked);
     if (!s->R || !s->pos || !s->IAr || !s->IAi || !s->Sr || !s->Si || !s->Ur || !s->Ui || !s->Vr ||
         !s->Vi || !s->pr || !s->pi || !s->ar || !s->ai || !s->v || !s->Dr || !s->Di || !s->wr ||
-        !s->wi || !s->qd || !s->locked) {
+        !s->wi || !s->qd || !s->cr || !s->ci || !s->locked) {
         rd_stage_free(s);
         return NULL;
     }
@@ -852,57 +855,70 @@ void rd_stage_free(RdStage *s) {
     free(s->wr);
     free(s->wi);
     free(s->qd);
+    free(s->cr);
+    free(s->ci);
     free(s->locked);
     free(s);
 }
 
 /* Body j's velocity at the factor's qd (its parent's set), its I^ = I + B / sigma into IA and
- * its S^ = S + (v x S) / sigma (at rest: I and S) */
+ * its S^ = S + (v x S) / sigma (at rest: I and S). B = H + crf(v) I with H x = x x* (I v):
+ * for I v = (n; f), H = [-[n]x -[f]x; -[f]x 0]. */
 static void stage_body(const RobotDynamics *rd, RdStage *s, int j) {
     const Body *b = &rd->body[j];
-    double *v = s->v[j], zero[6] = {0}, h[6], c[6];
+    double *v = s->v[j], zero[6] = {0}, h[6], c[6], B[36];
     motion_in(b, s->R[j], s->pos[j], b->parent < 0 ? zero : s->v[b->parent], v);
     joint_add(b, s->qd[j], v);
     memcpy(s->IAr[j], b->inertia, sizeof(Mat6));
-    memset(s->IAi[j], 0, sizeof(Mat6));
+    if (s->complex) memset(s->IAi[j], 0, sizeof(Mat6));
     memset(s->Sr[j], 0, sizeof s->Sr[j]);
     memset(s->Si[j], 0, sizeof s->Si[j]);
     joint_add(b, 1.0, s->Sr[j]);
     if (!s->moving) return;
     inertia_vec(b, v, h);
-    for (int k = 0; k < 6; k++) { /* B's column k: e_k x* (I v) + v x* (I e_k) */
-        double e[6] = {0}, Ie[6], t[6];
-        e[k] = 1;
-        cross_force(e, h, t);
-        for (int r = 0; r < 6; r++) Ie[r] = b->inertia[6 * r + k];
-        cross_force(v, Ie, c);
-        for (int r = 0; r < 6; r++) {
-            s->IAr[j][6 * r + k] += s->sr * (t[r] + c[r]);
-            s->IAi[j][6 * r + k] = s->si * (t[r] + c[r]);
-        }
+    for (int k = 0; k < 6; k++) { /* crf(v) I, a column at a time (I symmetric: its row k) */
+        cross_force(v, b->inertia + 6 * k, c);
+        for (int r = 0; r < 6; r++) B[6 * r + k] = c[r];
+    }
+    const double *n = h, *f = h + 3;
+    const double N[9] = {0, -n[2], n[1], n[2], 0, -n[0], -n[1], n[0], 0}; /* [n]x */
+    const double F[9] = {0, -f[2], f[1], f[2], 0, -f[0], -f[1], f[0], 0}; /* [f]x */
+    for (int r = 0; r < 3; r++) /* + H */
+        for (int k = 0; k < 3; k++) B[6 * r + k] -= N[3 * r + k], B[6 * r + k + 3] -= F[3 * r + k], B[6 * (r + 3) + k] -= F[3 * r + k];
+    for (int k = 0; k < 36; k++) {
+        s->IAr[j][k] += s->sr * B[k];
+        if (s->complex) s->IAi[j][k] = s->si * B[k];
     }
     joint_bias(b, v, 1.0, c); /* v x S */
     for (int k = 0; k < 6; k++) s->Sr[j][k] += s->sr * c[k], s->Si[j][k] = s->si * c[k];
+    for (int k = 0; k < 3; k++) s->cr[j][k] = b->axis[k] * s->qd[j] * s->sr, s->ci[j][k] = b->axis[k] * s->qd[j] * s->si;
 }
 
-/* O = A (1 + J / sigma), J x = x x S qd: the parent's acceleration turned by the joint's
- * motion (X^), column by column */
-static void turned(const Body *b, const RdStage *s, double qd, const double *Ar, const double *Ai,
-                   double *Or, double *Oi) {
-    memcpy(Or, Ar, sizeof(Mat6));
-    memcpy(Oi, Ai, sizeof(Mat6));
+/* x x c for a 3-vector x with stride d: y = x x c */
+static void cross_strided(const double *x, int d, const double *c, double *y) {
+    y[0] = x[d] * c[2] - x[2 * d] * c[1];
+    y[1] = x[2 * d] * c[0] - x[0] * c[2];
+    y[2] = x[0] * c[1] - x[d] * c[0];
+}
+
+/* A (1 + J / sigma), J x = x x S qd in place: the parent's acceleration turned by the joint's
+ * motion (X^). With c = axis qd: J = -diag([c]x, [c]x) (revolute), [0 0; -[c]x 0] (prismatic);
+ * a row m' of A times -[c]x is (c x m)' = -(m x c)'. */
+static void turned(const Body *b, const RdStage *s, double qd, double *Ar, double *Ai) {
     if (qd == 0.0) return;
-    for (int k = 0; k < 6; k++) {
-        double e[6] = {0}, c[6];
-        e[k] = 1;
-        joint_bias(b, e, qd, c); /* e_k x S qd */
-        for (int r = 0; r < 6; r++) {
-            double xr = 0, xi = 0;
-            for (int m = 0; m < 6; m++) xr += Ar[6 * r + m] * c[m], xi += Ai[6 * r + m] * c[m];
-            Or[6 * r + k] += xr * s->sr - xi * s->si;
-            Oi[6 * r + k] += xr * s->si + xi * s->sr;
+    const double c[3] = {b->axis[0] * qd, b->axis[1] * qd, b->axis[2] * qd};
+    const int blocks = b->type == RD_REVOLUTE ? 2 : 1, from = b->type == RD_REVOLUTE ? 0 : 3;
+    for (int r = 0; r < 6; r++)
+        for (int k = 0; k < blocks; k++) {
+            double jr[3], ji[3] = {0, 0, 0}; /* (A J) row r, columns 3k..3k+2: -(A_r,from.. x c) */
+            cross_strided(Ar + 6 * r + from + 3 * k, 1, c, jr);
+            if (s->complex) cross_strided(Ai + 6 * r + from + 3 * k, 1, c, ji);
+            for (int m = 0; m < 3; m++) {
+                const int at = 6 * r + 3 * k + m;
+                Ar[at] -= jr[m] * s->sr - ji[m] * s->si;
+                if (s->complex) Ai[at] -= jr[m] * s->si + ji[m] * s->sr;
+            }
         }
-    }
 }
 
 /* Body j's joint out of its articulated inertia IA[j]: U, V, 1 / D into s, the rest
@@ -910,14 +926,15 @@ static void turned(const Body *b, const RdStage *s, double qd, const double *Ar,
 static int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im, double *Ir, double *Ii) {
     const double *Ar = s->IAr[j], *Ai = s->IAi[j], *Sr = s->Sr[j], *Si = s->Si[j];
     double *Ur = s->Ur[j], *Ui = s->Ui[j], *Vr = s->Vr[j], *Vi = s->Vi[j];
-    Mat6 Lr, Li;
+    const int cx = s->complex;
     for (int r = 0; r < 6; r++) {
         double ur = 0, ui = 0, vr = 0, vi = 0;
-        for (int k = 0; k < 6; k++) {
-            ur += Ar[6 * r + k] * Sr[k] - Ai[6 * r + k] * Si[k];
-            ui += Ar[6 * r + k] * Si[k] + Ai[6 * r + k] * Sr[k];
+        for (int k = 0; k < 6; k++) ur += Ar[6 * r + k] * Sr[k];
+        for (int m = 0; m < 3; m++) vr += b->axis[m] * Ar[6 * (b->at + m) + r];
+        if (cx) {
+            for (int k = 0; k < 6; k++) ur -= Ai[6 * r + k] * Si[k], ui += Ar[6 * r + k] * Si[k] + Ai[6 * r + k] * Sr[k];
+            for (int m = 0; m < 3; m++) vi += b->axis[m] * Ai[6 * (b->at + m) + r];
         }
-        for (int m = 0; m < 3; m++) vr += b->axis[m] * Ar[6 * (b->at + m) + r], vi += b->axis[m] * Ai[6 * (b->at + m) + r];
         Ur[r] = ur, Ui[r] = ui, Vr[r] = vr, Vi[r] = vi;
     }
     const double dr = joint_dot(b, Ur) + b->armature + a_re, di = joint_dot(b, Ui) + a_im, d2 = dr * dr + di * di;
@@ -926,23 +943,50 @@ static int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im,
     for (int r = 0; r < 6; r++) {
         const double gr = Ur[r] * Dr - Ui[r] * Di, gi = Ur[r] * Di + Ui[r] * Dr; /* U / D */
         for (int k = 0; k < 6; k++) {
-            Lr[6 * r + k] = Ar[6 * r + k] - (gr * Vr[k] - gi * Vi[k]);
-            Li[6 * r + k] = Ai[6 * r + k] - (gr * Vi[k] + gi * Vr[k]);
+            Ir[6 * r + k] = Ar[6 * r + k] - (gr * Vr[k] - gi * Vi[k]);
+            if (cx) Ii[6 * r + k] = Ai[6 * r + k] - (gr * Vi[k] + gi * Vr[k]);
         }
     }
-    turned(b, s, s->qd[j], Lr, Li, Ir, Ii);
+    turned(b, s, s->qd[j], Ir, Ii);
     return 1;
 }
 
-/* B += X' A X for any A (not symmetric): X e_k, A times it, X' of that, a column each */
+/* B += X' A X for any A (not symmetric): with A' = diag(R, R) A diag(R', R') (its four blocks
+ * rotated as in rotate_blocks) and P = [p]x, X' A X = [A11' + P A21' - B12 P, B12; A21' - A22' P,
+ * A22'] where B12 = A12' + P A22' (RBDA 2.13 without the symmetry). */
 static void add_congruent_any(const Body *b, const double R[9], const double *p, const double *A, double *B) {
-    for (int k = 0; k < 6; k++) {
-        double e[6] = {0}, x[6], y[6], z[6];
-        e[k] = 1;
-        motion_in(b, R, p, e, x);
-        mat6_vec(A, x, y);
-        force_out(b, R, p, y, z);
-        for (int r = 0; r < 6; r++) B[6 * r + k] += z[r];
+    double Q[4][9]; /* A11', A12', A21', A22' */
+    static const int at[4] = {0, 3, 18, 21};
+    for (int k = 0; k < 4; k++) {
+        switch (b->turn) {
+        case 0: rotate_plane(A + at[k], 0, R[4], R[7], 1, 2, 0, Q[k]); break;
+        case 1: rotate_plane(A + at[k], 0, R[8], R[2], 2, 0, 1, Q[k]); break;
+        case 2: rotate_plane(A + at[k], 0, R[0], R[3], 0, 1, 2, Q[k]); break;
+        case 3: rotate_plane(A + at[k], 0, 1, 0, 0, 0, -1, Q[k]); break;
+        default: rotate_general(R, A + at[k], Q[k]);
+        }
+    }
+    double B12[9], t[3];
+    for (int k = 0; k < 3; k++) { /* P M a column at a time: p x M_k */
+        const double m[3] = {Q[3][k], Q[3][3 + k], Q[3][6 + k]};
+        cross3(p, m, t);
+        for (int r = 0; r < 3; r++) B12[3 * r + k] = Q[1][3 * r + k] + t[r];
+    }
+    for (int k = 0; k < 3; k++) {
+        const double m[3] = {Q[2][k], Q[2][3 + k], Q[2][6 + k]};
+        cross3(p, m, t);
+        for (int r = 0; r < 3; r++) Q[0][3 * r + k] += t[r]; /* + P A21' */
+    }
+    for (int r = 0; r < 3; r++) {
+        double u[3], w[3]; /* M P a row at a time: m' [p]x = (m x p)' */
+        cross_strided(B12 + 3 * r, 1, p, u);
+        cross_strided(Q[3] + 3 * r, 1, p, w);
+        for (int k = 0; k < 3; k++) {
+            B[6 * r + k] += Q[0][3 * r + k] - u[k];
+            B[6 * r + 3 + k] += B12[3 * r + k];
+            B[6 * (r + 3) + k] += Q[2][3 * r + k] - w[k];
+            B[6 * (r + 3) + 3 + k] += Q[3][3 * r + k];
+        }
     }
 }
 
@@ -970,7 +1014,7 @@ int rd_stage_factor_moving(RobotDynamics *rd, RdStage *s, const double *q, const
         Mat6 Ir, Ii;
         if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
             memcpy(Ir, s->IAr[j], sizeof Ir);
-            memcpy(Ii, s->IAi[j], sizeof Ii);
+            if (s->complex) memcpy(Ii, s->IAi[j], sizeof Ii);
         } else if (!eliminate(b, s, j, a_re[j], a_im ? a_im[j] : 0.0, Ir, Ii)) {
             return 0;
         }
@@ -1027,6 +1071,23 @@ static void mass_forces(const RobotDynamics *rd, RdStage *s, const double *rr, c
     }
 }
 
+/* a += a x c, c = S qd / sigma (complex: c_r + i c_i): the turn of X^; a revolute joint's
+ * S qd = (c; 0) turns both halves, a prismatic one's (0; c) moves the linear by the angular */
+static void turn_acceleration(const Body *b, const double *c_r, const double *c_i, int cx, double *ar, double *ai) {
+    const int revolute = b->type == RD_REVOLUTE;
+    double t[4][3];
+    for (int h = 0; h < 1 + revolute; h++) { /* from x = a's angular (h = 0) or linear half into y */
+        const double *xr = ar + 3 * h, *xi = ai + 3 * h;
+        double *yr = ar + (revolute ? 3 * h : 3), *yi = ai + (revolute ? 3 * h : 3);
+        cross3(xr, c_r, t[0]);
+        if (cx) cross3(xi, c_i, t[1]), cross3(xr, c_i, t[2]), cross3(xi, c_r, t[3]);
+        for (int k = 0; k < 3; k++) {
+            yr[k] += t[0][k] - (cx ? t[1][k] : 0.0);
+            if (cx) yi[k] += t[2][k] + t[3][k];
+        }
+    }
+}
+
 /* The accelerations' pass, base to tip: a := X^ a_p, the joint's x, a += S^ x */
 static void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
     const int n = rd->n, cx = s->complex;
@@ -1042,15 +1103,7 @@ static void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr,
             if (cx) xi[j] = 0.0;
             continue;
         }
-        if (s->qd[j] != 0.0) { /* X^ = (1 + J / sigma) X */
-            double cr[6], ci[6] = {0};
-            joint_bias(b, ar, s->qd[j], cr);
-            if (cx) joint_bias(b, ai, s->qd[j], ci);
-            for (int k = 0; k < 6; k++) {
-                ar[k] += cr[k] * s->sr - ci[k] * s->si;
-                if (cx) ai[k] += cr[k] * s->si + ci[k] * s->sr;
-            }
-        }
+        if (s->qd[j] != 0.0) turn_acceleration(b, s->cr[j], s->ci[j], cx, ar, ai); /* X^ = (1 + J / sigma) X */
         const double *Vr = s->Vr[j], *Vi = s->Vi[j];
         const double tr = dot6(Vr, ar) - (cx ? dot6(Vi, ai) : 0.0), ti = cx ? dot6(Vr, ai) + dot6(Vi, ar) : 0.0;
         const double yr = s->wr[j] - (tr * s->Dr[j] - ti * s->Di[j]), yi = cx ? s->wi[j] - (tr * s->Di[j] + ti * s->Dr[j]) : 0.0;
