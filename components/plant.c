@@ -28,9 +28,10 @@
 #define NX (3 * NJ)
 /* From this many joints the stage systems are solved by the tree's recursion (O(N) a solve, the
  * Coriolis slope to first order in qd / sigma, the gravity's left to the iteration) rather than
- * by dense LU of the full Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a Jacobian). Instructions a
- * sample of the chains (benchmarks/plant.py --cycle): N = 8 dense 263 k, the tree's 286 k (its
- * iterations converge more slowly); 24: 1.29 M, 1.26 M; 48: 3.32 M, 2.73 M; 64: 4.96 M, 3.85 M. */
+ * by dense LU of the full Jacobian (O(N^2) a solve, O(N^3) a factor, 2N + 1 RNEA calls a
+ * Jacobian). Instructions a sample of the chains (benchmarks/plant.py --cycle), dense and the
+ * tree's without the Coriolis slope: N = 8 263 k, 286 k; 24: 1.29 M, 1.26 M; 48: 3.32 M,
+ * 2.73 M; 64: 4.96 M, 3.85 M; with it, N = 64: 3.46 M (5.2 Newton iterations a sample, not 7). */
 #define ARTICULATED_FROM 24
 
 typedef struct {
@@ -875,8 +876,10 @@ static int starting_values(const Block *b, const Plant *p, const double *x, doub
  * spent beyond the fewest iterations it has taken (not its first substep's: a Jacobian made
  * within a slow substep counts that substep's) add up to what a Jacobian costs (2N + 1): the
  * rule of renting skis, never more than twice the work of the best schedule in hindsight. The
- * tree's stage systems (factorize_articulated) cost one or two forward-dynamics calls:
- * renewed once three calls were spent beyond the fewest. */
+ * tree's stage systems (factorize_articulated) cost about six forward-dynamics calls since
+ * they carry the Coriolis slope, but a kept factor's rate grows from 1e-5 to 1e-4 within a
+ * substep or two: renewed once three calls were spent beyond the fewest (measured against
+ * six on the 64-link chain: fewer instructions). */
 static void newton_stale(Plant *p, int iterations) {
     if (!p->newton_base || iterations < p->newton_base) p->newton_base = iterations; /* the fewest */
     if (iterations > p->newton_base) p->newton_excess += 3.0 * (iterations - p->newton_base);
