@@ -15,6 +15,14 @@
 
 typedef double Mat6[36]; /* row-major */
 
+/* ABA's steps shared by its two loops (rd_forward, grouped_forward) are inlined into both: as
+ * calls they cost a tenth more instructions a forward-dynamics call */
+#if defined(__GNUC__)
+#define SHARED_STEP static inline __attribute__((always_inline))
+#else
+#define SHARED_STEP static inline
+#endif
+
 typedef struct {
     int parent, type;
     int at;             /* where the joint's axis sits in a spatial vector: 0 (revolute), 3 */
@@ -537,7 +545,7 @@ void rd_inverse(RobotDynamics *rd, const double *q, const double *qd, const doub
 
 /* Ia = IA - U U^T / D, one division for all; symmetric: of its diagonal blocks only the upper
  * triangles, which add_congruent reads (21 entries, not 36) */
-static void articulated_less_joint(const double *IA, const double *U, double Dinv, double *Ia) {
+SHARED_STEP void articulated_less_joint(const double *IA, const double *U, double Dinv, double *Ia) {
     double UD[6];
     for (int k = 0; k < 6; k++) UD[k] = U[k] * Dinv;
     for (int i = 0; i < 3; i++) {
@@ -552,7 +560,7 @@ static void articulated_less_joint(const double *IA, const double *U, double Din
 /* ABA at a joint from the tip: its U = IA S, 1 / D, u = tau - S^T pA, and, where it has a
  * parent, its articulated inertia less the joint's share moved into the parent's; its bias
  * force for the parent (pa = pA + Ia c + U u / D, Ia c = IA c - U (U c) / D) into pa */
-static inline void articulate_joint(RobotDynamics *rd, int j, const double *tau, double *pa) {
+SHARED_STEP void articulate_joint(RobotDynamics *rd, int j, const double *tau, double *pa) {
     const Body *b = &rd->body[j];
     double *U = rd->U[j];
     joint_column(b, rd->IA[j], U);
@@ -568,7 +576,7 @@ static inline void articulate_joint(RobotDynamics *rd, int j, const double *tau,
 }
 
 /* a force of body j (its frame) added to its parent's f */
-static inline void force_to_parent(RobotDynamics *rd, int j, const double *f) {
+SHARED_STEP void force_to_parent(RobotDynamics *rd, int j, const double *f) {
     double t[6];
     force_out(&rd->body[j], rd->R[j], rd->pos[j], f, t);
     for (int k = 0; k < 6; k++) rd->f[rd->body[j].parent][k] += t[k];
@@ -586,7 +594,7 @@ static void articulated_inertias(RobotDynamics *rd, const double *tau) {
 
 /* ABA's pass from the base at body j: its velocity, bias acceleration c = v x S qd, rigid
  * inertia as its articulated one and bias force pA = v x* I v */
-static inline void velocity_and_bias(RobotDynamics *rd, int j, const double *qd) {
+SHARED_STEP void velocity_and_bias(RobotDynamics *rd, int j, const double *qd) {
     static const double zero[6] = {0};
     const Body *b = &rd->body[j];
     double *v = rd->v[j], Iv[6];
@@ -599,7 +607,7 @@ static inline void velocity_and_bias(RobotDynamics *rd, int j, const double *qd)
 }
 
 /* body j's acceleration without its joint's: X a_parent + c (a0 the base's) */
-static inline void acceleration_in(RobotDynamics *rd, int j, const double *a0) {
+SHARED_STEP void acceleration_in(RobotDynamics *rd, int j, const double *a0) {
     const Body *b = &rd->body[j];
     double *a = rd->a[j];
     motion_in(b, rd->R[j], rd->pos[j], b->parent < 0 ? a0 : rd->a[b->parent], a);
