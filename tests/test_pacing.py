@@ -509,6 +509,29 @@ def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatc
     assert said == ["SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority"]
 
 
+def test_memory_is_locked_once_a_run(janus, monkeypatch):
+    """mlockall takes the process's pages now and to come (MCL_FUTURE): the run's later cycle
+    threads (table 2 cuts the run at 5 s) only take their priority. Locked again at each, the
+    1 ms row of benchmarks/realtime.py started 18 ms late after a scenario command."""
+    import os
+
+    from cosim.core import realtime
+    locks, priorities = [], []
+
+    class Libc:
+        def mlockall(self, flags):
+            locks.append(flags)
+            return 0
+    sampler, record = janus_sampler(janus)
+    library()  # loaded before ctypes.CDLL is replaced
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *args: priorities.append(args[1]))
+    monkeypatch.setattr(realtime.ctypes, "CDLL", lambda *args, **kwargs: Libc())
+    fed_clock(monkeypatch, FakeHost())
+    sampler.run(6.0, record, scenario.load(JANUS / "table2.toml"), realtime=realtime.RealTime(10))
+    assert priorities == [os.SCHED_FIFO] * 2
+    assert locks == [realtime.MCL_CURRENT | realtime.MCL_FUTURE]
+
+
 def test_a_failure_in_the_cycles_thread_ends_the_paced_run_as_an_unpaced_one(workdir, capsys, monkeypatch):
     """The generator refuses a duration of 0 at its step at 0.5 s (a scenario command): the
     paced run, its cycle in a thread of its own, says so in the same sentence, exits 1, and

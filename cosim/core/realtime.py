@@ -16,10 +16,20 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 def rt_priority(priority: int) -> str | None:
     """SCHED_FIFO at this priority for the calling thread, and mlockall (the process's memory);
     None if done, else why not (a sentence)."""
+    return fifo(priority) or lock_memory()
+
+
+def fifo(priority: int) -> str | None:
+    """SCHED_FIFO at this priority for the calling thread; None if done, else why not."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as e:
         return f"SCHED_FIFO {priority} refused ({e}): running at normal priority"
+    return None
+
+
+def lock_memory() -> str | None:
+    """mlockall: the process's pages, now and to come, kept in memory; None if done, else why not."""
     libc = ctypes.CDLL(None, use_errno=True)
     if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
         return f"mlockall refused ({os.strerror(ctypes.get_errno())}): memory may be paged"
@@ -54,10 +64,15 @@ class RealTime:
         self.refused: list[str] | None = None  # None: not applied yet
 
     def apply(self) -> list[str]:
-        """The calling thread on the CPU and at the priority asked for; what was refused."""
-        refused = [why for why in (pin_cpu(self.cpu) if self.cpu is not None else None,
-                                   rt_priority(self.priority) if self.priority is not None else None) if why]
-        if self.refused is None and self.say is not None:
+        """The calling thread on the CPU and at the priority asked for, the memory locked the
+        first time (it stays locked: locking again costs milliseconds between two samples);
+        what was refused."""
+        first = self.refused is None
+        cpu = pin_cpu(self.cpu) if self.cpu is not None else None
+        priority = fifo(self.priority) if self.priority is not None else None
+        memory = lock_memory() if first and self.priority is not None and not priority else None
+        refused = [why for why in (cpu, priority, memory) if why]
+        if first and self.say is not None:
             for why in refused:
                 self.say(why)
         self.refused = refused
