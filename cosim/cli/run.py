@@ -36,11 +36,12 @@ def load_run(args):
     return spec, sc, stop, output_folder(args.out)
 
 
-def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
+def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) -> int:
     """Instantiate and run the system, keep everything (see the README's "Bad input"), write
     the results, plots and summary. setup(components, sampler), before the run, may return an
     inbox for the run (hil's console); after(components, results, failure) adds what the
-    caller keeps (hil's trace and timing). Returns the exit status."""
+    caller keeps (hil's trace and timing); host (a RealTime): the priority and CPU of the
+    thread that runs the samples. Returns the exit status."""
     from ..core import master, plots, results
     from ..files import system
 
@@ -60,7 +61,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
             "scenario": str(args.scenario) if args.scenario else None, "period": spec.period,
             "start_time": spec.start_time, "stop_time": stop, "desired": desired, "measured": measured, "status": "running"}
 
-    res, failure, late_signal, kept = _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox)
+    res, failure, late_signal, kept = _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox, host)
     if late_signal is not None and failure is None:  # after the last sample: all is written
         print(f"{prog_name(args)}: {master.Stopped.by_signal(late_signal)} after the last sample (all "
               f"{kept} samples are in {out / f'results.{args.format}'})", file=sys.stderr)
@@ -96,7 +97,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None) -> int:
     return 0
 
 
-def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
+def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox, host):
     """The run, with run.json written first (status running) and last, results.csv as the run
     goes. From run.json's first byte to its last SIGINT and SIGTERM are only noted: the Sampler
     stops between samples for one that came before or during the loop, so that the status is
@@ -124,7 +125,7 @@ def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox):
         failure = None
         try:
             res = sampler.run(stop, record, sc, progress, start_time=spec.start_time, profile=args.profile,
-                              realtime=getattr(args, "host", None) or args.realtime, sink=csv, inbox=inbox)
+                              realtime=host or args.realtime, sink=csv, inbox=inbox)
         except master.RunError as e:
             res, failure = e.results, e
         except Exception as e:  # refused before the first sample
@@ -161,8 +162,7 @@ def _warn_unvalidated(args, components) -> None:
 
 def cmd_run(args) -> int:
     loaded = load_run(args)
-    args.host = realtime_host(args, thread=True)
-    return execute_run(args, *loaded)
+    return execute_run(args, *loaded, host=realtime_host(args, thread=True))
 
 
 def realtime_host(args, thread: bool = False):
