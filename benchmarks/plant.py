@@ -11,9 +11,11 @@ wall-clock times mean little:
 The scaling table (issue 22): generated planar chains of N links (N = 2 .. 64 by default),
 each the PID system `cosim system` writes for it, started 0.1 rad off the hanging pose;
 microseconds per sample of the compiled cycle and of the monolithic C loop
-(benchmarks/monolithic.py) in the same run, medians over the repeats with their range, the
-host's CPU steal beside each row, and the solver's work per sample (forward-dynamics calls,
-LU factorizations, Newton iterations, the Newton system's order) from the Plant's counters:
+(benchmarks/monolithic.py), each timed within one run of its own over the same samples
+n .. 2n - 1 (n at least --samples and 0.3 s of work, one n per row) on the same clock, medians
+over the repeats with their range, the host's CPU steal beside each row, and the solver's work
+per sample over those samples (forward-dynamics calls, LU factorizations, Newton iterations,
+the Newton system's order) from the Plant's counters:
 
     python benchmarks/plant.py --scaling [--joints 2 4 8 16 24 32 48 64] [--samples 500] [--repeats 5]
         [--robots janus talos_full_v2 ...]   # rows for robots too (example-robot-data's: generic drives, base welded)
@@ -98,23 +100,65 @@ def _run(spec, samples: int, clock: str):
     return CLOCKS[clock]() - t, {k: float(res[f"plant.{k}"][-1]) for k in WORK}
 
 
-#: the least work a timed run holds (s): a run's fixed costs (instantiation, the results) vary
-#: by milliseconds, which over 500 samples of 40 us would be +-10 us a sample
+def stretch(sampler, n: int, clock, record, mark: tuple[str, object]):
+    """(clock's difference over samples n .. 2n - 1, the run's results) of one run to sample 2n + 1.
+
+    Why this way: the unpaced compiled cycle runs in this thread and returns to Python before
+    a scenario command's sample (and every master.PACED_SECONDS), calling `progress` there, so a
+    command at samples n and 2n makes the cycle hand back exactly there, and clock (this
+    thread's CPU time, as the monolithic loop's) is read in progress. The command is `mark`: a
+    tunable parameter set to the value it has (a no-op for the dynamics). Inside the difference
+    besides samples n .. 2n - 1: one such set and the Python between runs of samples, some us
+    over the whole stretch. The alternative, a profiled run, sums op_ns, which schedule.c
+    reads on CLOCK_MONOTONIC (the wall clock, not "cpu") and between ops only (the rows left
+    out), at two clock reads per op."""
+    from cosim.files.scenario import Command, Scenario
+    h, (signal, value) = sampler.period, mark
+    marks = Scenario(None, None, "generator", [Command(k * h, set={signal: value}) for k in (n, 2 * n)])
+    read = {}
+
+    def progress(t):  # called with the time of the next sample to run
+        k = round(t / h)
+        if k in (n, 2 * n) and k not in read:
+            read[k] = clock()
+
+    res = sampler.run((2 * n + 1) * h, record, scenario=marks, progress=progress)
+    if set(read) != {n, 2 * n}:  # the master no longer returns at a command: nothing timed
+        raise RuntimeError(f"plant.py: the run did not return to Python at samples {n} and {2 * n}")
+    return read[2 * n] - read[n], res
+
+
+def _mark(spec) -> tuple[str, float]:
+    """The no-op command of stretch: the first PID's Kp set to the value the system gives it."""
+    kp = spec.components["pid1"].parameters.get("Kp") if "pid1" in spec.components else None
+    if kp is None:
+        sys.exit("plant.py: the system has no pid1.Kp to mark samples n and 2n with")
+    return "pid1.Kp", float(kp)
+
+
+#: the least work the timed stretch holds (s): a one-off in it (a page fault, an interrupt's
+#: work, the cache after another process ran) then weighs little per sample
 LEAST_RUN = 0.3
 
 
-def compiled_cycle(spec, samples: int, clock: str = "cpu") -> tuple[float, dict, int]:
-    """Microseconds per sample of the compiled cycle without its fixed costs, (t(2n) - t(n)) / n
-    (samples n .. 2n - 1) with n at least samples and LEAST_RUN of work, the Plant's work per
-    sample over the same difference (after a run untimed: the caches, and the estimate of n),
-    and n."""
-    first, _ = _run(spec, 50, clock)
-    samples = max(samples, math.ceil(LEAST_RUN / max(first / 50, 1e-7)))
-    t1, w1 = _run(spec, samples, clock)
-    t2, w2 = _run(spec, 2 * samples, clock)
-    work = {k: (w2[k] - w1[k]) / samples for k in WORK[:3]}
-    work[WORK[3]] = w2[WORK[3]]
-    return (t2 - t1) / samples * 1e6, work, samples
+def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
+    """Microseconds per sample of the compiled cycle over samples n .. 2n - 1 of one run
+    (stretch), and the Plant's work per sample over the same samples."""
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=True)
+    if sampler.native_cycle(()) is None:
+        sys.exit("plant.py: no compiled cycle here (schedule.c did not build): nothing to time")
+    seconds, res = stretch(sampler, n, CLOCKS[clock], [("plant", k) for k in WORK], _mark(spec))
+    counters = {k: res[f"plant.{k}"] for k in WORK}
+    work = {k: float(counters[k][2 * n] - counters[k][n]) / n for k in WORK[:3]}
+    work[WORK[3]] = float(counters[WORK[3]][2 * n])
+    return seconds / n * 1e6, work
+
+
+def samples_for(spec, samples: int, clock: str = "cpu") -> int:
+    """n for a case: at least samples and LEAST_RUN of work, from a short stretch (n = 25), the
+    same n for every repeat (the work per sample varies over a run)."""
+    us, _ = compiled_cycle(spec, 25, clock)
+    return max(samples, math.ceil(LEAST_RUN / max(us * 1e-6, 1e-7)))
 
 
 def robots_by_name(names) -> list:
@@ -143,17 +187,19 @@ def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "c
             spec = chain_system(n, folder) if r is None else robot_system(r, folder)
             program = monolithic.compile_program(spec, folder / "monolithic")
             cycle, mono, steal = [], [], []
+            n_run = samples_for(spec, samples, clock)
             for _ in range(repeats):
                 cpu = cpu_times()
-                us, work, n_run = compiled_cycle(spec, samples, clock)
+                us, work = compiled_cycle(spec, n_run, clock)
                 cycle.append(us)  # and the monolithic loop over the same samples n .. 2n - 1
                 mono.append(monolithic.time_per_sample(program, n_run, clock, skip=n_run))
                 steal.append(100 * (steal_fraction(cpu, cpu_times()) or 0.0))
             rows.append((label, cycle, mono, max(steal), work))
-            print(f"{label}: {statistics.median(cycle):.1f} us per sample", file=sys.stderr)
+            print(f"{label}: {statistics.median(cycle):.1f} us per sample over samples {n_run} .. {2 * n_run - 1}",
+                  file=sys.stderr)
     print(f"Generated chains of N links (and robots by name), PID system, samples n .. 2n - 1 of 10 ms "
-          f"(n >= {samples}, both loops over the same samples), {repeats} repeats (medians, microseconds "
-          f"per sample of {('CPU', 'wall')[clock == 'wall']} time, range in parentheses)")
+          f"(n >= {samples}, both loops timed within a run over the same samples), {repeats} repeats "
+          f"(medians, microseconds per sample of {('CPU', 'wall')[clock == 'wall']} time, range in parentheses)")
     print("| joints N (robot) | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
           "| Newton its / sample | Newton order | host steal |")
     print("|---|---|---|---|---|---|---|---|---|")
