@@ -486,9 +486,9 @@ def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monke
 
 
 def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatch):
-    """--rt-priority and --cpu through a RealTime: the calls come from the cycle's thread, one
-    per run of samples (table 2 cuts the run at 5 s), none from the main thread, which drains
-    the rows; a refusal is said once, in hil run's words."""
+    """--rt-priority and --cpu through a RealTime: the calls come from the cycle's thread, once
+    for the run (table 2's command at 5 s runs in that thread), none from the main thread, which
+    drains the rows; a refusal is said once, in hil run's words."""
     import os
     import threading
 
@@ -505,14 +505,14 @@ def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatc
     sampler, record = janus_sampler(janus)
     res = sampler.run(6.0, record, scenario.load(JANUS / "table2.toml"), realtime=realtime.RealTime(10, 0, said.append))
     assert len(res) == 601
-    assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle")] * 2
+    assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle")]
     assert said == ["SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority"]
 
 
 def test_memory_is_locked_once_a_run(janus, monkeypatch):
-    """mlockall takes the process's pages now and to come (MCL_FUTURE): the run's later cycle
-    threads (table 2 cuts the run at 5 s) only take their priority. Locked again at each, the
-    1 ms row of benchmarks/realtime.py started 18 ms late after a scenario command."""
+    """mlockall takes the process's pages now and to come (MCL_FUTURE), once: the run's one
+    cycle thread takes its priority once, table 2's command at 5 s run in it. (Locked again
+    after a scenario command, the 1 ms row of benchmarks/realtime.py started 18 ms late.)"""
     import os
 
     from cosim.core import realtime
@@ -528,7 +528,7 @@ def test_memory_is_locked_once_a_run(janus, monkeypatch):
     monkeypatch.setattr(realtime.ctypes, "CDLL", lambda *args, **kwargs: Libc())
     fed_clock(monkeypatch, FakeHost())
     sampler.run(6.0, record, scenario.load(JANUS / "table2.toml"), realtime=realtime.RealTime(10))
-    assert priorities == [os.SCHED_FIFO] * 2
+    assert priorities == [os.SCHED_FIFO]
     assert locks == [realtime.MCL_CURRENT | realtime.MCL_FUTURE]
 
 
@@ -571,3 +571,73 @@ def test_a_sink_failing_while_the_cycle_runs_stops_it_and_says_so(janus, tmp_pat
         sunk_run(janus, tmp_path / "paced.csv", 60.0, hook=full, realtime=True)
     assert "No space left on device" in str(e.value) and e.value.exit_status == 1
     assert str(e.value).startswith("at t = ") and not str(e.value).startswith("at t = 0 s")
+
+
+def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatch):
+    """Table 2 to 30 s (commands at 5, 17 and 28 s) and a console command at sample 100: one
+    thread named "cosim cycle" is started for the whole run, the RealTime is applied once, in
+    it, and the commands of both kinds run in it, between its runs of samples."""
+    import queue
+    import threading
+
+    from cosim.core import realtime
+    monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
+    started, applied, ran = [], [], []
+    start = threading.Thread.start
+
+    def counted(self):
+        started.append(self.name)
+        start(self)
+    monkeypatch.setattr(threading.Thread, "start", counted)
+
+    class Host(realtime.RealTime):
+        def apply(self):
+            applied.append(threading.current_thread().name)
+            return []
+    sampler, record = janus_sampler(janus)
+    table2 = scenario.load(JANUS / "table2.toml")
+    actions = master._scenario_actions  # each scenario command says which thread ran it
+
+    def noted(*args):
+        return [(t, lambda f=f: (ran.append(threading.current_thread().name), f())) for t, f in actions(*args)]
+    monkeypatch.setattr(master, "_scenario_actions", noted)
+    inbox = queue.Queue()
+    host = GatedHost(lambda sample: inbox.put(lambda: ran.append("console " + threading.current_thread().name))
+                     if sample == 100 else None)
+    fed_clock(monkeypatch, host)
+    res = sampler.run(30.0, record, table2, realtime=Host(), inbox=inbox)
+    assert len(res) == host.made.samples == 3001
+    assert started.count("cosim cycle") == 1 and applied == ["cosim cycle"]
+    assert ran.count("console cosim cycle") == 1 and len(ran) == 1 + 3
+    assert set(ran) == {"cosim cycle", "console cosim cycle"}
+
+
+def test_a_sink_that_blocks_sits_beside_the_scenarios_commands_not_between_them(janus, tmp_path, monkeypatch):
+    """Table 2 to 20 s (commands at 5 and 17 s) with a sink whose every write takes three
+    periods of the fed clock: a write returns once the cycle's clock has gone three periods on
+    beside it; where the cycle does not go on (stopped for the write, as when the rows were
+    handed over between its runs of samples) the write moves the clock itself. Beside the
+    cycle no write is in its schedule, and a scenario command costs only its writes (no time
+    on the fed clock): no overrun at all, none right after the Python side ran. Between runs
+    of samples each command's sample would be an overrun right after the Python side ran."""
+    import time
+
+    from cosim.core import results
+    monkeypatch.setattr(results, "INTERVAL", 0.0)  # rows handed over at every wake of the drainer
+    host, took, total, beside = FakeHost(), 3 * 10_000_000, 2001, []
+
+    def hook(rows):
+        start = host.t
+        for _ in range(1000):  # up to 1 s: long for a cycle on a fed clock
+            if host.t >= start + took or host.made.samples >= total:
+                beside.append(host.t >= start + took)
+                return
+            time.sleep(1e-3)
+        host.t += took  # no sample went on while it wrote: the write took the cycle's time
+    fed_clock(monkeypatch, host)
+    table2 = scenario.load(JANUS / "table2.toml")
+    paced = sunk_run(janus, tmp_path / "paced.csv", 20.0, table2, hook, realtime=True)
+    assert host.made.samples == len(paced) == total and any(beside)
+    assert host.made.python_overruns == host.made.overruns == 0
+    free = sunk_run(janus, tmp_path / "free.csv", 20.0, table2)
+    assert np.array_equal(paced.load().rows, free.load().rows)
