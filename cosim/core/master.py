@@ -23,6 +23,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from collections import defaultdict
 from dataclasses import dataclass
 from typing import Callable, Sequence
@@ -36,8 +37,9 @@ from .realtime import RealTime
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
 #: the longest the unpaced compiled cycle runs before the Python side (the results sink, the
-#: scenario's and the console's commands, signals) runs again; a paced one runs in a thread of
-#: its own up to the next scenario command, the sink fed beside it (_CompiledLoop)
+#: scenario's and the console's commands, signals) runs again; a paced one runs the whole run in
+#: one thread of its own, the commands in it between its runs of samples, the sink fed beside
+#: it (_CompiledLoop)
 PACED_SECONDS = 0.2
 #: how soon a console command reaches a paced compiled run (the drainer looks at the inbox)
 CONSOLE_SECONDS = 0.1
@@ -272,7 +274,7 @@ class Sampler:
         component finishes the step, a last row is recorded at the time it stopped, and the
         RunError has exit status 0."""
         run = _Run(self, stop_time, record, scenario, start_time, profile, realtime, sink)
-        run.inbox = inbox
+        run.inbox, run.progress = inbox, progress
         if run.host is not None and not run.loop.paces:
             run.host.apply()  # the Python loop runs its samples here
         with StopRequests() as stop, _collector_off(bool(realtime)):
@@ -378,28 +380,44 @@ class _Run:
         self.pacer = self.loop.pacer() if realtime else None  # in C for the compiled cycle
         self.host = realtime if isinstance(realtime, RealTime) else None
         self.inbox = None  # a console's commands
+        self.progress = None  # called with the time reached (a paced compiled run: by the drainer)
         self.current = 0
 
     def time(self, k: int) -> float:
         return self.start_time + k * self.h
 
     def sample(self) -> None:
-        """The commands due at the current sample (the console's, then the scenario's), then
-        the loop from it: one sample paced by the Python loop, else up to the next scenario
-        command (the paced compiled cycle returns early for a console command)."""
-        k, inbox = self.current, self.inbox
-        t = self.time(k)
-        paced_here = self.pacer is not None and not self.loop.paces
-        if paced_here:
+        """The commands due at the current sample, then the loop from it: one sample paced by
+        the Python loop, else up to the next scenario command. A paced compiled run goes on to
+        its end (or a stop) at once, its commands run in the cycle's thread (_CompiledLoop.paced)."""
+        if self.pacer is not None and self.loop.paces:
+            self.loop.paced()
+            return
+        k = self.current
+        if self.pacer is not None:
             self.pacer.wait(k)
+        self.commands()
+        n = 1 if self.pacer is not None else self.stretch()
+        self.current = k + self.loop.advance(k, n)
+
+    def commands(self) -> None:
+        """The commands due at the current sample: the console's (the inbox), then the scenario's."""
+        inbox, t = self.inbox, self.time(self.current)
         while inbox is not None and not inbox.empty():
             inbox.get_nowait()()
         while self.next_action < len(self.actions) and self.actions[self.next_action][0] <= t + 1e-9 * self.h:
             self.actions[self.next_action][1]()
             self.next_action += 1
-        due = self.actions[self.next_action][0] if self.next_action < len(self.actions) else None
-        n = 1 if paced_here else _samples_until(k, self.steps, due, self.start_time, self.h)
-        self.current = k + self.loop.advance(k, n)
+
+    def next_command(self) -> float | None:
+        """When the next scenario command is due, or None (also read from the drainer's thread)."""
+        i = self.next_action
+        return self.actions[i][0] if i < len(self.actions) else None
+
+    def stretch(self) -> int:
+        """How many samples the compiled cycle may run from the current one: up to the next
+        scenario command, at least one."""
+        return _samples_until(self.current, self.steps, self.next_command(), self.start_time, self.h)
 
     def stopped(self) -> Stopped:
         """A component asked to terminate: the last row, what the components hold when they
@@ -454,9 +472,13 @@ class _PythonLoop:
 
 
 class _CompiledLoop:
-    """schedule.c: up to n samples per advance, into the Recorder's buffer. Unpaced, in this
-    thread for up to PACED_SECONDS at a time; paced (each sample started at its deadline in C),
-    in a thread of its own while this one drains the rows to the sink (_Drain)."""
+    """schedule.c: up to n samples per call, into the Recorder's buffer. Unpaced (advance), in
+    this thread for up to PACED_SECONDS at a time. Paced (paced: each sample started at its
+    deadline in C), the whole run in one thread of its own, the cycle's, which takes the
+    run's priority and CPU once (_Drain): the commands due run in it between two runs of
+    samples -- the scenario's at theirs, the console's where the drainer pauses the cycle for
+    one -- while this thread only drains the rows to the sink. A command so costs its own
+    writes, not a thread started and joined, an affinity changed or rows handed to the sink."""
 
     paces = True
 
@@ -474,23 +496,44 @@ class _CompiledLoop:
         return self.pacing
 
     def advance(self, k: int, n: int) -> int:
+        """Unpaced: the samples done from k, in this thread."""
+        run = self.run
+        space = run.rows.space()
+        n = min(n, len(space))
+        written, failure = self.cycle.run(space, k, n, run.start_time, run.h, k + n - 1 < run.steps, self.op_ns,
+                                          PACED_SECONDS)
+        run.rows.commit(written)
+        return self._done(k, written, failure)
+
+    def paced(self) -> None:
+        """Paced: the rest of the run in the cycle's thread, every row it wrote drained here;
+        run.current is where it ended (what ended it is raised, or in run.requests)."""
+        _Drain(self.run, self.cycle).drained(self._stretches)
+
+    def _stretches(self, drain: _Drain) -> None:
+        """In the cycle's thread, to the run's end: the commands due, then the samples up to the
+        next scenario command (or a pause). It ends early for a terminate request, a signal or
+        a sink that failed (drain.stopping), the main thread saying why. Python runs here only
+        between two rc_run calls, and rc_run notes on entry that it did (the Pacer's
+        `entered`), so the overruns right after the Python side (python_overruns) are the
+        commands' (and a pause's)."""
+        run = self.run
+        while run.current <= run.steps and not drain.stopping():
+            run.commands()
+            k, n = run.current, run.stretch()
+            written, failure = self.cycle.run(None, k, n, run.start_time, run.h, k + n - 1 < run.steps,
+                                              self.op_ns, None, self.pacing, drain.ring)
+            run.current = k + self._done(k, written, failure)
+            if run.requests or self.cycle.stopped == 1:  # a signal: the main thread raises it
+                return
+            drain.resume()
+
+    def _done(self, k: int, written: int, failure) -> int:
         """The samples done from k; a failed call raises (with run.current at its sample), a
         doStep's terminate request is noted and the other components finish the step."""
-        run = self.run
-        last_step = k + n - 1 < run.steps
-        if self.pacing is not None:
-            written, failure = _Drain(run, self.cycle).drained(
-                lambda ring: self.cycle.run(None, k, n, run.start_time, run.h, last_step, self.op_ns, None,
-                                            self.pacing, ring))
-        else:
-            space = run.rows.space()
-            n = min(n, len(space))
-            last_step = k + n - 1 < run.steps
-            written, failure = self.cycle.run(space, k, n, run.start_time, run.h, last_step, self.op_ns,
-                                              PACED_SECONDS)
-            run.rows.commit(written)
         if failure is None:
             return written
+        run = self.run
         run.current = failure.sample
         if not failure.step:
             raise failure.error()
@@ -509,44 +552,62 @@ class _CompiledLoop:
 
 
 class _Drain:
-    """A paced compiled run of samples in a thread of its own, its rows drained here. Why a
-    Python thread (ctypes releases the GIL for the whole rc_run) rather than a pthread in
-    schedule.c: the FMUs are called from one thread per run of samples either way, the priority
-    and CPU are the thread's own on Linux (realtime.RealTime, applied in it before the call),
-    and a failure comes back as the call's result, not across threads in C.
-    This thread (the drainer) wakes every half ring's worth of samples, the Recorder's
-    interval or CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's
-    counter, published by the cycle) to the sink when due or when the ring is half full, then
-    publishes how many the sink has. A console command in the inbox, or a signal noted, pauses the cycle after its
-    current sample; it keeps draining until the cycle has returned (a cycle waiting for room
-    must get it). Nothing it does sits between two samples."""
+    """A paced compiled run in a thread of its own, its rows drained here. Why a Python thread
+    (ctypes releases the GIL for the whole rc_run) rather than a pthread in schedule.c: the
+    FMUs are called from one thread either way, the priority and CPU are the thread's own on
+    Linux (realtime.RealTime, applied in it once, before its first sample), and a failure
+    comes back as a call's result, not across threads in C.
+    Which thread runs what: the cycle's thread runs the samples and, between two runs of them,
+    the scenario's and the console's commands (they write FMU inputs: the FMUs stay one
+    thread's, and a command lands at a sample boundary as in the Python loop). This thread
+    (the drainer) wakes every half ring's worth of samples, the Recorder's interval or
+    CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's counter,
+    published by the cycle) to the sink when due or when the ring is half full, then publishes
+    how many the sink has. Due rows wait while a scenario command comes within two wakes
+    (the command would wait for the GIL the sink's write holds), up to an interval more. A
+    console command in the inbox, or a signal noted, pauses the cycle after its current
+    sample: its thread runs the command there (or ends, for a signal) and goes on. It keeps
+    draining until the cycle's thread has returned (a cycle waiting for room must get it).
+    Nothing it does sits between two samples."""
 
     def __init__(self, run: _Run, cycle):
         from .native import Ring
         self.run, self.lib, rows = run, cycle.lib, run.rows
         self.ring = Ring(rows.buffer.ctypes.data, rows.capacity, rows.count, rows.handed, 0)
+        self.wait = max(1e-3, min(rows.interval, rows.capacity // 2 * run.h, CONSOLE_SECONDS))
         self.done = threading.Event()
+        self.failed = False  # the sink failed: the cycle's thread ends after its sample
         self.outcome: dict = {}
+
+    def stopping(self) -> bool:
+        """Whether the cycle's thread is to end: a signal noted, or the sink failed."""
+        return self.failed or StopRequests.pending is not None
+
+    def resume(self) -> None:
+        """The cycle's thread, between two runs of samples: a pause is taken."""
+        self.lib.rc_ring_pause(self.ring, 0)
 
     def _cycle(self, call) -> None:
         try:
             if self.run.host is not None:
                 self.run.host.apply()
-            self.outcome["run"] = call(self.ring)
+            call(self)
         except BaseException as e:  # noqa: B036 (handed to the drainer, which raises it)
             self.outcome["error"] = e
         finally:
             self.done.set()
 
-    def drained(self, call):
-        """call(ring) in the cycle's thread; its result once it returned, every row drained."""
+    def drained(self, call) -> None:
+        """call(self) in the cycle's thread; returns (or raises what it raised) once it
+        returned, every row it wrote drained."""
         thread = threading.Thread(target=self._cycle, args=(call,), name="cosim cycle", daemon=True)
         thread.start()
         released = False
         try:
             self._drain()
         except BaseException:
-            self.lib.rc_ring_pause(self.ring, 1)  # the sink failed: the cycle stops after its sample,
+            self.failed = True  # the sink failed: the cycle stops after its sample,
+            self.lib.rc_ring_pause(self.ring, 1)
             self.lib.rc_ring_hand(self.ring, 2 ** 62)  # with room: its rows go nowhere now
             released = True
             self.done.wait()
@@ -559,18 +620,29 @@ class _Drain:
                 rows.handed = self.run.current = rows.count
         if "error" in self.outcome:
             raise self.outcome["error"]
-        return self.outcome["run"]
 
     def _drain(self) -> None:
         rows, ring, lib, inbox = self.run.rows, self.ring, self.lib, self.run.inbox
-        wait = max(1e-3, min(rows.interval, rows.capacity // 2 * self.run.h, CONSOLE_SECONDS))
-        while not self.done.wait(wait):
+        while not self.done.wait(self.wait):
             rows.count = lib.rc_ring_written(ring)
-            if rows.due() or rows.count - rows.handed >= rows.capacity // 2:
+            if self.hand_now(rows):
                 rows.flush()
                 lib.rc_ring_hand(ring, rows.handed)
+                if self.run.progress is not None and rows.count:
+                    self.run.progress(self.run.time(rows.count - 1))
             if (inbox is not None and not inbox.empty()) or StopRequests.pending is not None:
                 lib.rc_ring_pause(ring, 1)
+
+    def hand_now(self, rows) -> bool:
+        """Whether the rows go to the sink at this wake: the ring half full, or they are due and
+        no scenario command comes within two wakes, or they are an interval overdue."""
+        if rows.count - rows.handed >= rows.capacity // 2:
+            return True
+        if not rows.due():
+            return False
+        due = self.run.next_command()
+        return due is None or due - self.run.time(rows.count) > 2 * self.wait or \
+            time.monotonic() - rows.last >= 2 * rows.interval
 
 
 @contextlib.contextmanager

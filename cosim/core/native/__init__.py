@@ -200,6 +200,7 @@ class NativeCycle:
         self.buffers = [np.zeros(max(1, counts[0])), np.zeros(max(1, counts[1]), dtype=np.int32),
                         np.zeros(max(1, counts[2]), dtype=np.int32)]
         self.nrecord = len(record)
+        self.stopped = 0  # why the last run returned early (run)
         self._rtype = (C.c_int * max(1, len(record)))(*[t for t, _ in record_slots])
         self._rslot = (C.c_int * max(1, len(record)))(*[s for _, s in record_slots])
 
@@ -234,7 +235,8 @@ class NativeCycle:
         no limit), once the ring's pause is set, or at once after the sample in which SIGINT or
         SIGTERM arrived (Python's handler then runs). The GIL is released for the whole call
         (ctypes), so that it may run in a thread of its own. Returns the rows written and, if
-        an FMI call failed or a doStep asked to terminate, what and where."""
+        an FMI call failed or a doStep asked to terminate, what and where; `stopped` says why
+        it returned early (1: a signal, 2: the ring's pause, 0: neither)."""
         failed, status, stopped = C.c_int(-1), C.c_int(0), C.c_int(0)
         deadline = 2 ** 63 - 1 if seconds is None else time.monotonic_ns() + int(seconds * 1e9)
         if ring is None:
@@ -246,6 +248,7 @@ class NativeCycle:
                                t0, h, k0, n, int(last_step), None if ring else rows.ctypes.data, ns, deadline,
                                None if pacing is None else C.byref(pacing.c), None if ring is None else C.byref(ring),
                                C.byref(failed), C.byref(status), C.byref(stopped))
+        self.stopped = stopped.value
         if failed.value < 0:
             return done, None
         op = failed.value
