@@ -641,3 +641,75 @@ def test_a_sink_that_blocks_sits_beside_the_scenarios_commands_not_between_them(
     assert host.made.python_overruns == host.made.overruns == 0
     free = sunk_run(janus, tmp_path / "free.csv", 20.0, table2)
     assert np.array_equal(paced.load().rows, free.load().rows)
+
+
+@pytest.fixture(scope="module")
+def decay(tmp_path_factory):
+    import testfmus
+    return testfmus.build(tmp_path_factory.mktemp("decay"), "decay")
+
+
+def decay_run(decay, realtime, actions=None):
+    """tests/data/decay.c (it asks to terminate past t_end = 0.55 s) with its input set at 0.2
+    and 0.4 s: the RunError that ended the run."""
+    from cosim.core.fmu import FMU
+    from cosim.files.scenario import Command, Scenario
+    sc = Scenario(None, None, "generator", [Command(0.2, set={"m.u": 1.0}), Command(0.4, set={"m.u": -2.0})])
+    sampler = master.Sampler({"m": FMU(decay).instantiate("m", {"t_end": 0.55})}, [], 0.05)
+    with pytest.raises(master.RunError) as e:
+        sampler.run(1.0, [("m", "x"), ("m", "u")], sc, realtime=realtime)
+    return e.value
+
+
+def test_a_terminate_request_after_commands_ends_a_paced_run_as_an_unpaced_one(decay, monkeypatch):
+    """The request comes in the cycle's one thread after two scenario commands ran in it: the
+    same sentence, exit status 0, the same rows (the last at the time it stopped)."""
+    fed_clock(monkeypatch, FakeHost())
+    paced, free = decay_run(decay, True), decay_run(decay, False)
+    assert str(paced) == str(free) and paced.exit_status == free.exit_status == 0
+    assert "asked to terminate the simulation" in str(paced)
+    assert np.array_equal(paced.results.rows, free.results.rows) and len(paced.results) < 21
+
+
+def test_a_scenario_command_that_raises_in_the_cycles_thread_ends_the_run_as_unpaced(decay, monkeypatch):
+    """The command at 0.4 s raises (in the cycle's thread, paced): the run ends in the same
+    RunError as unpaced, at that sample, with the rows before it."""
+    actions = master._scenario_actions
+
+    def refused():
+        raise RuntimeError("refused")
+
+    def failing(*args):
+        return [(t, refused if t == 0.4 else f) for t, f in actions(*args)]
+    monkeypatch.setattr(master, "_scenario_actions", failing)
+    fed_clock(monkeypatch, FakeHost())
+    paced, free = decay_run(decay, True), decay_run(decay, False)
+    assert str(paced) == str(free) == "at t = 0.4 s: RuntimeError: refused"
+    assert paced.exit_status == free.exit_status == 1
+    assert np.array_equal(paced.results.rows, free.results.rows) and len(paced.results) == 8
+
+
+def test_the_drainer_holds_due_rows_back_while_a_scenario_command_is_near():
+    """At 1 ms with the Recorder's 1 s interval the drainer wakes every 0.1 s: due rows go to
+    the sink unless a scenario command comes within two wakes (0.2 s: it runs in the cycle's
+    thread, which would wait for the GIL the sink's write holds), and then once they are an
+    interval overdue; a half-full ring is emptied whatever comes."""
+    import time
+    from types import SimpleNamespace
+
+    from cosim.core.results import Recorder
+    rows = Recorder(["x"], 100_000, sink=object(), interval=1.0)
+    run = SimpleNamespace(rows=rows, h=1e-3, time=lambda k: k * 1e-3, next_command=lambda: None)
+    drain = master._Drain(run, SimpleNamespace(lib=library()))
+    assert drain.wait == pytest.approx(0.1)
+    rows.count = rows.handed = 1000  # at t = 1 s
+
+    def hands(due_in, since_handed, count=1000):
+        run.next_command = lambda: None if due_in is None else 1.0 + due_in
+        rows.count, rows.last = count, time.monotonic() - since_handed
+        return drain.hand_now(rows)
+    assert not hands(None, 0.0)  # not due
+    assert hands(None, 1.5) and hands(0.25, 1.5)
+    assert not hands(0.15, 1.5) and not hands(0.0, 1.5)  # a command near: held back
+    assert hands(0.15, 2.5)  # an interval overdue
+    assert hands(0.15, 0.0, count=1000 + rows.capacity // 2)  # the ring half full
