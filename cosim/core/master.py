@@ -256,16 +256,16 @@ class Sampler:
         """Run from start_time to stop_time; returns the recorded Results. With profile, the
         results carry `timing` (every call of every sample timed); with realtime, samples are
         paced to the wall clock and the results carry `pacing`: the compiled cycle paces in C
-        (native.Pacing: absolute deadlines on CLOCK_MONOTONIC, lateness counted there) in a
-        thread of its own while this one hands its rows to the sink, the Python loop with
-        measures.Pacer; Python's garbage collector is off while it runs. realtime may be a
-        realtime.RealTime (--rt-priority, --cpu): the cycle's thread takes them, or this one
-        for the Python loop. A sink (results.ResultsFile or
-        ParquetFile) gets the rows as the run goes, every second of wall time, from a buffer of
-        bounded size: a killed run loses at most its last second, and memory does not grow with
-        the run; the results are then the sink's (read from the file). inbox (a
-        queue.Queue of functions: a console's commands) is emptied at the start of every
-        sample, each function called there.
+        (native.Pacing: absolute deadlines on CLOCK_MONOTONIC, lateness counted there) in one
+        thread of its own, the commands run in it, while this one hands its rows to the sink,
+        the Python loop with measures.Pacer; Python's garbage collector is off while it runs.
+        realtime may be a realtime.RealTime (--rt-priority, --cpu): the cycle's thread takes
+        them, or this one for the Python loop. A sink (results.ResultsFile or ParquetFile)
+        gets the rows as the run goes, every second of wall time, from a buffer of bounded
+        size: a killed run loses at most its last second, and memory does not grow with the
+        run; the results are then the sink's (read from the file). inbox (a queue.Queue of
+        functions: a console's commands) is emptied at the start of every sample, each
+        function called there (in the cycle's thread, paced compiled).
 
         SIGINT or SIGTERM ends the run after the sample in which it arrived, in the Python loop
         and the compiled cycle alike; that and any failure come as a RunError that says when,
