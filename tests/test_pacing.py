@@ -689,27 +689,29 @@ def test_a_scenario_command_that_raises_in_the_cycles_thread_ends_the_run_as_unp
     assert np.array_equal(paced.results.rows, free.results.rows) and len(paced.results) == 8
 
 
-def test_the_drainer_holds_due_rows_back_while_a_scenario_command_is_near():
-    """At 1 ms with the Recorder's 1 s interval the drainer wakes every 0.1 s: due rows go to
-    the sink unless a scenario command comes within two wakes (0.2 s: it runs in the cycle's
-    thread, which would wait for the GIL the sink's write holds), and then once they are an
-    interval overdue; a half-full ring is emptied whatever comes."""
+def test_the_drainer_holds_due_rows_back_while_a_scenario_command_is_near(monkeypatch):
+    """At 1 ms, with a 10 s interval and the inbox looked at every second, the drainer wakes
+    every second: due rows go to the sink unless a scenario command comes within two wakes
+    (2 s: it runs in the cycle's thread, which would wait for the GIL the sink's write holds),
+    and then after three wakes (3 s) at most; a half-full ring is emptied whatever comes.
+    (Seconds apart, so that no stall of the test's process changes an answer.)"""
     import time
     from types import SimpleNamespace
 
     from cosim.core.results import Recorder
-    rows = Recorder(["x"], 100_000, sink=object(), interval=1.0)
+    monkeypatch.setattr(master, "CONSOLE_SECONDS", 1.0)
+    rows = Recorder(["x"], 100_000, sink=object(), interval=10.0)
     run = SimpleNamespace(rows=rows, h=1e-3, time=lambda k: k * 1e-3, next_command=lambda: None)
     drain = master._Drain(run, SimpleNamespace(lib=library()))
-    assert drain.wait == pytest.approx(0.1)
-    rows.count = rows.handed = 1000  # at t = 1 s
+    assert drain.wait == 1.0
+    rows.handed = 1000  # at t = 1 s
 
     def hands(due_in, since_handed, count=1000):
         run.next_command = lambda: None if due_in is None else 1.0 + due_in
         rows.count, rows.last = count, time.monotonic() - since_handed
         return drain.hand_now(rows)
     assert not hands(None, 0.0)  # not due
-    assert hands(None, 1.5) and hands(0.25, 1.5)
-    assert not hands(0.15, 1.5) and not hands(0.0, 1.5)  # a command near: held back
-    assert hands(0.15, 2.5)  # an interval overdue
-    assert hands(0.15, 0.0, count=1000 + rows.capacity // 2)  # the ring half full
+    assert hands(None, 10.5) and hands(3.0, 10.5)
+    assert not hands(1.5, 10.5) and not hands(0.0, 10.5)  # a command near: held back
+    assert hands(1.5, 14.0)  # three wakes held back
+    assert hands(1.5, 0.0, count=1000 + rows.capacity // 2)  # the ring half full

@@ -564,7 +564,7 @@ class _Drain:
     CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's counter,
     published by the cycle) to the sink when due or when the ring is half full, then publishes
     how many the sink has. Due rows wait while a scenario command comes within two wakes
-    (the command would wait for the GIL the sink's write holds), up to an interval more. A
+    (the command would wait for the GIL the sink's write holds), three wakes at most. A
     console command in the inbox, or a signal noted, pauses the cycle after its current
     sample: its thread runs the command there (or ends, for a signal) and goes on. It keeps
     draining until the cycle's thread has returned (a cycle waiting for room must get it).
@@ -635,14 +635,15 @@ class _Drain:
 
     def hand_now(self, rows) -> bool:
         """Whether the rows go to the sink at this wake: the ring half full, or they are due and
-        no scenario command comes within two wakes, or they are an interval overdue."""
+        no scenario command comes within two wakes, or they have waited three (so a killed run
+        loses little more than the interval)."""
         if rows.count - rows.handed >= rows.capacity // 2:
             return True
         if not rows.due():
             return False
         due = self.run.next_command()
         return due is None or due - self.run.time(rows.count) > 2 * self.wait or \
-            time.monotonic() - rows.last >= 2 * rows.interval
+            time.monotonic() - rows.last >= rows.interval + 3 * self.wait
 
 
 @contextlib.contextmanager
