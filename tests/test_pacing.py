@@ -715,3 +715,29 @@ def test_the_drainer_holds_due_rows_back_while_a_scenario_command_is_near(monkey
     assert not hands(1.5, 10.5) and not hands(0.0, 10.5)  # a command near: held back
     assert hands(1.5, 14.0)  # three wakes held back
     assert hands(1.5, 0.0, count=1000 + rows.capacity // 2)  # the ring half full
+
+
+def test_a_console_stop_in_the_cycles_thread_ends_the_paced_run_with_its_rows(janus, monkeypatch):
+    """The console's `stop` (a Stopped raised by the command) runs in the cycle's thread at a
+    sample boundary: the run ends in the RunError an unpaced run gives (exit status 0), the
+    time it says that of the first sample not run, every sample before it kept."""
+    import queue
+    import re
+
+    from cosim.core.component import Stopped
+    monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
+    inbox = queue.Queue()
+
+    def stop():
+        raise Stopped("stopped from the console", 0)
+    host = GatedHost(lambda sample: inbox.put(stop) if sample == 100 else None)
+    fed_clock(monkeypatch, host)
+    sampler, record = janus_sampler(janus)
+    with pytest.raises(master.RunError) as e:
+        sampler.run(3.0, record, realtime=True, inbox=inbox)
+    m = re.fullmatch(r"stopped from the console at t = ([\d.]+) s", str(e.value))
+    assert m and e.value.exit_status == 0
+    k = round(float(m.group(1)) / 0.01)
+    assert 100 <= k < 300 and len(e.value.results) == k == host.made.samples
+    free = janus_sampler(janus)[0].run(3.0, record)
+    assert np.array_equal(e.value.results.rows, free.rows[:k])
