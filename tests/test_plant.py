@@ -334,3 +334,24 @@ def test_a_long_chain_is_solved_by_its_tree(chain32):
     got, want, events = falling(chain32, 1.2)
     assert events >= 1
     assert np.max(np.abs(got - want)) <= 1e-6, (np.max(np.abs(got - want)), events)
+
+
+def test_newton_converges_in_the_rms_of_its_change_as_radau5(chain32):
+    """Newton's convergence test measures the change of the 3 x 3N stage values by its RMS,
+    scaled per component as radau5's (Hairer & Wanner, Solving ODEs II, IV.8: ||.|| =
+    sqrt(sum (dZ_i / sc_i)^2 / n)), not by its largest component: the max of 3 x 3N changes
+    grows with N (on the 64-link chain a few joints at the tip set it, 8 times the 8-link
+    chain's), so a long chain took a third iteration a substep that did not move its result
+    beyond the tolerance. Counted here, not timed: the 32-link chain swinging under sine
+    voltages takes 2.5 iterations a substep (2.8 with the largest)."""
+    r, path = chain32
+    n = r.n
+    p = FMU(path).instantiate("rms", {f"HasStops[{j}]": False for j in range(1, n + 1)})
+    p.initialize(0.0, H)
+    steps = 200
+    for k in range(steps):
+        p.set(**{f"voltage[{j}]": 5.0 * math.sin(math.pi * k * H + j) for j in range(1, n + 1)})
+        p.step(k * H, H)
+    its = p.get("solver_iterations")
+    p.terminate()
+    assert its / (2 * steps) <= 2.6, its / (2 * steps)  # 2 substeps a step
