@@ -322,7 +322,7 @@ static const double RA[3][3] = {
     {(16 - S6) / 36, (16 + S6) / 36, 1.0 / 9}};
 #define MAX_NEWTON 20
 #define FINE 20 /* substeps per substep where a joint reverses */
-#define NEWTON_TOL 1e-10 /* of the stage values, relative to 1 + |x| */
+#define NEWTON_TOL 1e-10 /* the RMS of the stage values' change, each relative to 1 + |x| */
 #define CONTACT_TOL 1e-7 /* the local error of a substep in a stop, relative to 1 + |x| */
 #define MAX_SUBSTEPS 100000 /* per communication step: about a second of CPU */
 
@@ -765,8 +765,9 @@ static void radau_transformation(Plant *p) {
 }
 
 /* One Newton iteration in the transformed stages W = (T^-1 (x) I) Z: the residual
- * T^-1 F(Z) - (Lambda W) / dt solved by the real and the complex system; returns the norm
- * of the change of Z relative to the tolerance (NaN-aware: a NaN is not converged). */
+ * T^-1 F(Z) - (Lambda W) / dt solved by the real and the complex system; returns the RMS of
+ * the change of Z relative to the tolerance, as radau5's (a NaN stays NaN: not converged). The
+ * RMS, not the largest component: that grows with N, a long chain's tip setting it. */
 static double newton_iteration(Block *b, Plant *p, const double *x, double dt, double *Z, double *W) {
     double xt[NX], F[3 * NX];
     double u1[NX];
@@ -794,11 +795,11 @@ static double newton_iteration(Block *b, Plant *p, const double *x, double dt, d
             W[i * NX + k] += dW[i];
             const double dZ = T[3 * i] * dW[0] + T[3 * i + 1] * dW[1] + T[3 * i + 2] * dW[2];
             Z[i * NX + k] += dZ;
-            const double e = fabs(dZ) / (NEWTON_TOL * (1.0 + fabs(x[k])));
-            if (!(e <= norm)) norm = e; /* not fmax, which drops a NaN: a diverged iteration */
+            const double e = dZ / (NEWTON_TOL * (1.0 + fabs(x[k])));
+            norm += e * e;
         }
     }
-    return norm;
+    return sqrt(norm / (3 * NX));
 }
 
 /* The stops' branches of a substep from x, held over it: whether each joint's spring-damper
