@@ -1235,13 +1235,14 @@ int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double
 }
 
 /* pA[p] += X' v (the imaginary part too where there is one) */
-static void to_parent(const RobotDynamics *rd, const RdStage *s, int j, const double *vr, const double *vi) {
+SHARED_STEP void to_parent(const RobotDynamics *rd, const RdStage *s, int j, const double *vr, const double *vi,
+                           const int cx) {
     const Body *b = &rd->body[j];
     const int p = b->parent;
     double t[6];
     force_out(b, s->R[j], s->pos[j], vr, t);
     for (int k = 0; k < 6; k++) s->pr[p][k] += t[k];
-    if (!s->complex) return;
+    if (!cx) return;
     force_out(b, s->R[j], s->pos[j], vi, t);
     for (int k = 0; k < 6; k++) s->pi[p][k] += t[k];
 }
@@ -1250,9 +1251,9 @@ static void to_parent(const RobotDynamics *rd, const RdStage *s, int j, const do
  * rest (da_j = X da_p + S r_j, r_j = 0 at a locked joint) into s->p, whose pass up the tree
  * adds the children's as M r's columns do; the armature's share into x. The bias forces are
  * what the joints' torques overcome: -I da (da of -r). */
-static void mass_forces(const RobotDynamics *rd, RdStage *s, const double *rr, const double *ri, double *xr,
-                        double *xi) {
-    const int n = rd->n, im = s->complex && ri;
+SHARED_STEP void mass_forces(const RobotDynamics *rd, RdStage *s, const double *rr, const double *ri, double *xr,
+                             double *xi, const int cx) {
+    const int n = rd->n, im = cx && ri;
     double zero[6] = {0};
     for (int j = 0; j < n; j++) {
         const Body *b = &rd->body[j];
@@ -1277,7 +1278,8 @@ static void mass_forces(const RobotDynamics *rd, RdStage *s, const double *rr, c
 
 /* a += a x c, c = S qd / sigma (complex: c_r + i c_i): the turn of X^; a revolute joint's
  * S qd = (c; 0) turns both halves, a prismatic one's (0; c) moves the linear by the angular */
-static void turn_acceleration(const Body *b, const double *c_r, const double *c_i, int cx, double *ar, double *ai) {
+SHARED_STEP void turn_acceleration(const Body *b, const double *c_r, const double *c_i, const int cx, double *ar,
+                                   double *ai) {
     const int revolute = b->type == RD_REVOLUTE;
     double t[4][3];
     for (int h = 0; h < 1 + revolute; h++) { /* from x = a's angular (h = 0) or linear half into y */
@@ -1293,8 +1295,8 @@ static void turn_acceleration(const Body *b, const double *c_r, const double *c_
 }
 
 /* The accelerations' pass, base to tip: a := X^ a_p, the joint's x, a += S^ x */
-static void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
-    const int n = rd->n, cx = s->complex;
+SHARED_STEP void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr, double *xi, const int cx) {
+    const int n = rd->n;
     double zero[6] = {0};
     for (int j = 0; j < n; j++) {
         const Body *b = &rd->body[j];
@@ -1326,28 +1328,37 @@ static void stage_accelerations(const RobotDynamics *rd, RdStage *s, double *xr,
     }
 }
 
-void rd_stage_solve_mass(const RobotDynamics *rd, RdStage *s, double *xr, double *xi, const double *rr,
-                         const double *ri) {
-    const int n = rd->n, cx = s->complex;
-    mass_forces(rd, s, rr, ri, xr, xi);
+/* rd_stage_solve_mass for a real (cx 0) or a complex factor: the compiler's copy of each
+ * leaves the other's tests and imaginary parts out of the loops */
+SHARED_STEP void stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi, const double *rr,
+                             const double *ri, const int cx) {
+    const int n = rd->n;
+    mass_forces(rd, s, rr, ri, xr, xi, cx);
     for (int j = n - 1; j >= 0; j--) { /* the bias forces, tip to base */
         const Body *b = &rd->body[j];
         const int p = b->parent;
         if (s->locked[j]) {
-            if (p >= 0) to_parent(rd, s, j, s->pr[j], s->pi[j]);
+            if (p >= 0) to_parent(rd, s, j, s->pr[j], s->pi[j], cx);
             continue;
         }
         const double ur = xr[j] - joint_dot(b, s->pr[j]), ui = cx ? xi[j] - joint_dot(b, s->pi[j]) : 0.0;
-        const double wr = s->wr[j] = ur * s->Dr[j] - ui * s->Di[j], wi = s->wi[j] = ur * s->Di[j] + ui * s->Dr[j];
+        const double wr = s->wr[j] = cx ? ur * s->Dr[j] - ui * s->Di[j] : ur * s->Dr[j];
+        const double wi = s->wi[j] = cx ? ur * s->Di[j] + ui * s->Dr[j] : 0.0;
         if (p < 0) continue;
         double par[6], pai[6];
         for (int k = 0; k < 6; k++) {
-            par[k] = s->pr[j][k] + s->Ur[j][k] * wr - s->Ui[j][k] * wi;
-            pai[k] = s->pi[j][k] + s->Ur[j][k] * wi + s->Ui[j][k] * wr;
+            par[k] = s->pr[j][k] + s->Ur[j][k] * wr - (cx ? s->Ui[j][k] * wi : 0.0);
+            pai[k] = cx ? s->pi[j][k] + s->Ur[j][k] * wi + s->Ui[j][k] * wr : 0.0;
         }
-        to_parent(rd, s, j, par, pai);
+        to_parent(rd, s, j, par, pai, cx);
     }
-    stage_accelerations(rd, s, xr, xi); /* the accelerations, in pr, pi (no longer needed) */
+    stage_accelerations(rd, s, xr, xi, cx); /* the accelerations, in pr, pi (no longer needed) */
+}
+
+void rd_stage_solve_mass(const RobotDynamics *rd, RdStage *s, double *xr, double *xi, const double *rr,
+                         const double *ri) {
+    if (s->complex) stage_solve(rd, s, xr, xi, rr, ri, 1);
+    else stage_solve(rd, s, xr, xi, rr, ri, 0);
 }
 
 void rd_stage_solve(const RobotDynamics *rd, RdStage *s, double *xr, double *xi) {
