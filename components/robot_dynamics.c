@@ -1108,7 +1108,7 @@ static void cross_strided(const double *x, int d, const double *c, double *y) {
 /* A (1 + J / sigma), J x = x x S qd in place: the parent's acceleration turned by the joint's
  * motion (X^). With c = axis qd: J = -diag([c]x, [c]x) (revolute), [0 0; -[c]x 0] (prismatic);
  * a row m' of A times -[c]x is (c x m)' = -(m x c)'. */
-static void turned(const Body *b, const RdStage *s, double qd, double *Ar, double *Ai) {
+SHARED_STEP void turned(const Body *b, const RdStage *s, double qd, double *Ar, double *Ai, const int cx) {
     if (qd == 0.0) return;
     const double c[3] = {b->axis[0] * qd, b->axis[1] * qd, b->axis[2] * qd};
     const int blocks = b->type == RD_REVOLUTE ? 2 : 1, from = b->type == RD_REVOLUTE ? 0 : 3;
@@ -1116,21 +1116,21 @@ static void turned(const Body *b, const RdStage *s, double qd, double *Ar, doubl
         for (int k = 0; k < blocks; k++) {
             double jr[3], ji[3] = {0, 0, 0}; /* (A J) row r, columns 3k..3k+2: -(A_r,from.. x c) */
             cross_strided(Ar + 6 * r + from + 3 * k, 1, c, jr);
-            if (s->complex) cross_strided(Ai + 6 * r + from + 3 * k, 1, c, ji);
+            if (cx) cross_strided(Ai + 6 * r + from + 3 * k, 1, c, ji);
             for (int m = 0; m < 3; m++) {
                 const int at = 6 * r + 3 * k + m;
-                Ar[at] -= jr[m] * s->sr - ji[m] * s->si;
-                if (s->complex) Ai[at] -= jr[m] * s->si + ji[m] * s->sr;
+                Ar[at] -= cx ? jr[m] * s->sr - ji[m] * s->si : jr[m] * s->sr;
+                if (cx) Ai[at] -= jr[m] * s->si + ji[m] * s->sr;
             }
         }
 }
 
 /* Body j's joint out of its articulated inertia IA[j]: U, V, 1 / D into s, the rest
  * (IA - U V' / D)(1 + J / sigma) into Ir, Ii. 0 if D is 0 or not finite. */
-static int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im, double *Ir, double *Ii) {
+SHARED_STEP int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im, double *Ir, double *Ii,
+                          const int cx) {
     const double *Ar = s->IAr[j], *Ai = s->IAi[j], *Sr = s->Sr[j], *Si = s->Si[j];
     double *Ur = s->Ur[j], *Ui = s->Ui[j], *Vr = s->Vr[j], *Vi = s->Vi[j];
-    const int cx = s->complex;
     for (int r = 0; r < 6; r++) {
         double ur = 0, ui = 0, vr = 0, vi = 0;
         for (int k = 0; k < 6; k++) ur += Ar[6 * r + k] * Sr[k];
@@ -1147,11 +1147,11 @@ static int eliminate(const Body *b, RdStage *s, int j, double a_re, double a_im,
     for (int r = 0; r < 6; r++) {
         const double gr = Ur[r] * Dr - Ui[r] * Di, gi = Ur[r] * Di + Ui[r] * Dr; /* U / D */
         for (int k = 0; k < 6; k++) {
-            Ir[6 * r + k] = Ar[6 * r + k] - (gr * Vr[k] - gi * Vi[k]);
+            Ir[6 * r + k] = Ar[6 * r + k] - (cx ? gr * Vr[k] - gi * Vi[k] : gr * Vr[k]);
             if (cx) Ii[6 * r + k] = Ai[6 * r + k] - (gr * Vi[k] + gi * Vr[k]);
         }
     }
-    turned(b, s, s->qd[j], Ir, Ii);
+    turned(b, s, s->qd[j], Ir, Ii, cx);
     return 1;
 }
 
@@ -1194,6 +1194,26 @@ static void add_congruent_any(const Body *b, const double R[9], const double *p,
     }
 }
 
+/* Tip to base, as ABA's articulated inertias, for a real (cx 0) or a complex factor (as stage_solve) */
+SHARED_STEP int articulate_stage(const RobotDynamics *rd, RdStage *s, const double *a_re, const double *a_im,
+                                 const int cx) {
+    for (int j = rd->n - 1; j >= 0; j--) {
+        const Body *b = &rd->body[j];
+        const int p = b->parent;
+        Mat6 Ir, Ii;
+        if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
+            memcpy(Ir, s->IAr[j], sizeof Ir);
+            if (cx) memcpy(Ii, s->IAi[j], sizeof Ii);
+        } else if (!eliminate(b, s, j, a_re[j], a_im ? a_im[j] : 0.0, Ir, Ii, cx)) {
+            return 0;
+        }
+        if (p < 0) continue;
+        add_congruent_any(b, s->R[j], s->pos[j], Ir, s->IAr[p]);
+        if (cx) add_congruent_any(b, s->R[j], s->pos[j], Ii, s->IAi[p]);
+    }
+    return 1;
+}
+
 int rd_stage_factor_moving(RobotDynamics *rd, RdStage *s, const double *q, const double *qd, double sigma_re,
                            double sigma_im, const double *a_re, const double *a_im, const int *locked) {
     const int n = rd->n;
@@ -1212,21 +1232,7 @@ int rd_stage_factor_moving(RobotDynamics *rd, RdStage *s, const double *q, const
     s->si = s->moving ? -sigma_im / d : 0.0;
     s->complex = a_im != NULL || s->si != 0.0;
     for (int j = 0; j < n; j++) stage_body(rd, s, j); /* base to tip: the velocities */
-    for (int j = n - 1; j >= 0; j--) { /* tip to base, as ABA's articulated inertias */
-        const Body *b = &rd->body[j];
-        const int p = b->parent;
-        Mat6 Ir, Ii;
-        if (s->locked[j]) { /* welded: the whole inertia moves with the parent */
-            memcpy(Ir, s->IAr[j], sizeof Ir);
-            if (s->complex) memcpy(Ii, s->IAi[j], sizeof Ii);
-        } else if (!eliminate(b, s, j, a_re[j], a_im ? a_im[j] : 0.0, Ir, Ii)) {
-            return 0;
-        }
-        if (p < 0) continue;
-        add_congruent_any(b, s->R[j], s->pos[j], Ir, s->IAr[p]);
-        if (s->complex) add_congruent_any(b, s->R[j], s->pos[j], Ii, s->IAi[p]);
-    }
-    return 1;
+    return s->complex ? articulate_stage(rd, s, a_re, a_im, 1) : articulate_stage(rd, s, a_re, a_im, 0);
 }
 
 int rd_stage_factor(RobotDynamics *rd, RdStage *s, const double *q, const double *a_re,
