@@ -489,6 +489,18 @@ def c_header(block: Block) -> str:
         vals = [fmt(v.start if v.start is not None else 0) for v in block.variables if v.type == type_]
         return f"static const {ctype} START_{type_.upper()}[] = {{{', '.join(vals + ['0'])}}};"
 
+    # the Reals the block computes, which the shell checks for finiteness after each outputs
+    # and step computation (parameters and inputs hold a start value or one a set checked), as
+    # runs of offsets [first, end): a loop over a run has no offset to load, and vectorizes
+    runs = []
+    for v in block.variables:
+        if v.type == "Real" and v.causality in ("output", "local", "calculatedParameter"):
+            if runs and runs[-1][1] == v.offset:
+                runs[-1][1] += 1
+            else:
+                runs.append([v.offset, v.offset + 1])
+    lines.append("static const int COMPUTED_REALS[] = {%s};" % ", ".join(
+        [f"{a}, {b}" for a, b in runs] + ["-1"]))
     lines.append(starts("Real", "double", lambda x: repr(float(x))))
     lines.append(starts("Integer", "int32_t", lambda x: str(int(x))))
     lines.append(starts("Boolean", "int", lambda x: str(int(bool(x)))))

@@ -226,3 +226,147 @@ def test_null_out_pointers_are_errors(janus, fmi, tmp_path):
         assert raw.errors() and "NULL" in raw.errors()[-1], (name, raw.errors())
         assert raw.reset(inst) == 0 and raw.initialize(inst) == 0
     raw.free(inst)
+
+
+# ------------------------------------------- what the shell's per-call checks still guarantee
+
+def test_a_local_gone_infinite_in_do_step_is_named(janus, fmi, tmp_path):
+    """A local variable a step computes is looked at after doStep: a moveTo of the Generator
+    to 1e308 in 1 s makes the quintic's cubic coefficient (20 d - ...) / (2 T^3) = +Inf (20 d
+    overflows), coefficients[4], the fourth of joint 1's six; no output has changed yet."""
+    raw = _raw(janus, "Generator", fmi, tmp_path)
+    h = raw.instantiate()
+    assert raw.initialize(h) == 0
+    assert raw.set_real(h, raw.vr["target[1]"], 1e308) == 0
+    assert raw.set_real(h, raw.vr["duration"], 1.0) == 0
+    assert raw.set_integer(h, raw.vr["command"], 1) == 0
+    assert raw.do_step(h, 0.0, 0.01) == ERROR
+    assert any(m == 'Generator: "coefficients[4]" became +Inf in doStep (an input or parameter out '
+               'of range?)' for m in raw.errors()), raw.errors()
+    raw.free(h)
+
+
+def _me_calls(raw, fmi):
+    import ctypes as C
+    L = raw.lib
+    names = {2: ("fmi2EnterContinuousTimeMode", "fmi2GetContinuousStates", "fmi2SetContinuousStates",
+                 "fmi2GetDerivatives"),
+             3: ("fmi3EnterContinuousTimeMode", "fmi3GetContinuousStates", "fmi3SetContinuousStates",
+                 "fmi3GetContinuousStateDerivatives")}[fmi]
+    calls = [getattr(L, n) for n in names]
+    calls[0].argtypes = [C.c_void_p]
+    for f in calls[1:]:
+        f.argtypes = [C.c_void_p, C.POINTER(C.c_double), C.c_size_t]
+    return calls
+
+
+def test_a_derivative_gone_infinite_is_discarded_in_model_exchange(janus, fmi, tmp_path):
+    """Model Exchange: the states are the importer's, a non-finite derivative at states it
+    tried is Discard (FMI 2.0.5 2.1.3: retry with a smaller step) naming the variable, and the
+    instance goes on. qd = 1e200 squares to +Inf in the Coriolis terms: der(qd), a local."""
+    import ctypes as C
+    raw = _raw(janus, "Plant", fmi, tmp_path)
+    continuous, get_states, set_states, get_derivatives = _me_calls(raw, fmi)
+    h = raw.instantiate_me()
+    assert raw.set_logging(h, True, []) == 0  # a Discard's reason is a warning: asked for here
+    assert raw.initialize(h) == 0 and continuous(h) == 0
+    n = janus.robot.n
+    x, dx = (C.c_double * (3 * n))(), (C.c_double * (3 * n))()
+    assert get_states(h, x, 3 * n) == 0
+    good = list(x)
+    x[n] = 1e200  # qd[1]
+    assert set_states(h, x, 3 * n) == 0
+    assert get_derivatives(h, dx, 3 * n) == 2
+    assert any(re.fullmatch(r'Plant: "der\(qd\[\d\]\)" became (NaN|[+-]Inf) computing the outputs at '
+                            r'these states: discarded, try a smaller step', m)
+               for s, c, m in raw.messages if s == 2), [m for m in raw.messages if m[1] != "logCalls"]
+    x[:] = good
+    assert set_states(h, x, 3 * n) == 0 and get_derivatives(h, dx, 3 * n) == 0
+    assert all(math.isfinite(v) for v in dx)
+    raw.free(h)
+
+
+def test_log_calls_logs_every_call_and_nothing_else_does(raw):
+    """logCalls on: one message per call, naming it; logging on with other categories only, or
+    logCalls asked for with logging off: not one (FMI 2.0 2.1.5, FMI 3.0 2.3.1)."""
+    prefix = "fmi2" if raw.version == 2 else "fmi3"
+    h = raw.instantiate()
+    assert raw.initialize(h) == 0
+    t = 0.0
+    for on, categories, want in ((True, ["logEvents", "logStatusWarning"], 0), (False, ["logCalls"], 0),
+                                 (True, ["logCalls"], 4)):
+        assert raw.set_logging(h, on, categories) == 0
+        raw.messages.clear()
+        assert raw.get_real(h, raw.vr["Position"])[0] == 0
+        assert raw.set_real(h, raw.vr["Voltage"], 1.0) == 0
+        assert raw.do_step(h, t, 0.01) == 0
+        t += 0.01
+        assert raw.get_real(h, raw.vr["Position"])[0] == 0
+        calls = [m for s, c, m in raw.messages if c == "logCalls"]
+        assert len(calls) == want, (on, categories, raw.messages)
+        assert all(m.startswith(prefix) for m in calls), calls
+    raw.free(h)
+
+
+def test_many_instances_and_their_freed_handles(raw):
+    """100 instances of one binary live at once are each usable; freed, a call on any of them
+    is an error naming it (a freed handle is known until its slot is reused), none crashes."""
+    handles = [raw.instantiate(name=f"j{k}".encode()) for k in range(100)]
+    assert all(handles) and len(set(handles)) == 100
+    for h in handles:
+        assert raw.initialize(h) == 0 and raw.do_step(h, 0.0, 0.01) == 0
+    for h in handles:
+        raw.free(h)
+    raw.messages.clear()
+    for k, h in enumerate(handles):
+        assert raw.do_step(h, 0.01, 0.01) == ERROR
+        assert raw.errors()[-1].endswith(f'instance "j{k}" was already freed'), raw.errors()[-1:]
+
+
+def test_a_foreign_handle_is_an_error_not_a_crash(raw):
+    import ctypes as C
+    junk = C.create_string_buffer(b"\xff" * 4096)
+    for handle in (C.addressof(junk), C.addressof(junk) + 8, 8, None):
+        assert raw.do_step(handle, 0.0, 0.01) == ERROR
+        assert raw.set_real(handle, raw.vr["Voltage"], 1.0) == ERROR
+        raw.free(handle)
+
+
+def test_instances_used_from_threads_while_others_come_and_go(raw):
+    """FMI lets an importer call different instances from different threads (FMI 2.0 2.1.1,
+    FMI 3.0 2.2.1): instances stepped in two threads never see an error while a third thread
+    instantiates and frees others, the registry growing meanwhile."""
+    import threading
+    steps, failures = 400, []
+    workers = [raw.instantiate(name=f"w{k}".encode()) for k in range(2)]
+    assert all(raw.initialize(h) == 0 for h in workers)
+
+    def work(h):
+        for k in range(steps):
+            s = raw.do_step(h, k * 0.01, 0.01)
+            r, _ = raw.get_real(h, raw.vr["Position"])
+            if s or r:
+                failures.append((h, k, s, r))
+
+    def churn():
+        kept = []
+        for k in range(steps):
+            h = raw.instantiate(name=f"c{k}".encode())
+            if not h:
+                failures.append(("instantiate", k))
+                continue
+            kept.append(h)
+            if k % 3 == 0:  # keep some live: the registry grows while the workers run
+                raw.free(kept.pop(0))
+        for h in kept:
+            raw.free(h)
+
+    threads = [threading.Thread(target=work, args=(h,)) for h in workers] + [threading.Thread(target=churn)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not failures, failures[:5]
+    assert not raw.errors(), raw.errors()[:5]
+    for h in workers:
+        raw.free(h)

@@ -59,14 +59,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (fmuResourceLocation && *fmuResourceLocation) {
         resources = instance_uri_to_path(fmuResourceLocation);
         if (!resources)
-            instance_log(&tmp, S_WARNING, "logStatusWarning",
+            instance_log(&tmp, S_WARNING, LOG_WARNING,
                          "fmi2Instantiate: fmuResourceLocation \"%s\" is not a file: URI; "
                          "resources are not available", fmuResourceLocation);
     }
-    Instance *inst = instance_new(instanceName, fmuGUID, resources, fmuType == fmi2ModelExchange,
-                                  emit2, tmp.env, tmp.logger, loggingOn);
+    void *handle = instance_new(instanceName, fmuGUID, resources, fmuType == fmi2ModelExchange,
+                                emit2, tmp.env, tmp.logger, loggingOn);
     free(resources);
-    return inst;
+    return handle;
 }
 
 void fmi2FreeInstance(fmi2Component c) { instance_free(c, "fmi2FreeInstance"); }

@@ -79,15 +79,16 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3IntermediateUpdateCallback intermediateUpdate) {
     (void)visible, (void)earlyReturnAllowed, (void)requiredIntermediateVariables,
         (void)nRequiredIntermediateVariables, (void)intermediateUpdate;
-    Instance *inst = instantiate(instanceName, instantiationToken, resourcePath, loggingOn,
-                                 instanceEnvironment, logMessage, 0);
-    if (inst && eventModeUsed) {
-        instance_error(inst, "fmi3InstantiateCoSimulation: hasEventMode is false, eventModeUsed "
-                       "must be false");
-        instance_free(inst, "fmi3InstantiateCoSimulation");
+    void *handle = instantiate(instanceName, instantiationToken, resourcePath, loggingOn,
+                               instanceEnvironment, logMessage, 0);
+    if (handle && eventModeUsed) {
+        instance_error(instance_enter(handle, "fmi3InstantiateCoSimulation", ST_INSTANTIATED),
+                       "fmi3InstantiateCoSimulation: hasEventMode is false, eventModeUsed must be "
+                       "false");
+        instance_free(handle, "fmi3InstantiateCoSimulation");
         return NULL;
     }
-    return inst;
+    return handle;
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(

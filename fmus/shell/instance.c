@@ -11,69 +11,137 @@
 
 #define MAGIC 0x524f424fu /* "ROBO" */
 
-/* The one process-wide structure: which handles are live, and the last freed ones with their
- * loggers. It holds no model data (instances never see each other); it exists so that a call
- * on a freed or foreign handle -- freeInstance twice above all -- is an error with a message
- * instead of a use-after-free. */
-#define GRAVEYARD 64
-typedef struct {
-    const void *handle;
-    Emit emit;
+/* The one process-wide structure: which handles are live, and who to tell about a call on a
+ * freed one. It holds no model data (instances never see each other); it exists so that a
+ * call on a freed or foreign handle -- freeInstance twice above all -- is an error with a
+ * message instead of a use-after-free.
+ *
+ * A handle is a Slot in one of the chunks below, not the Instance itself: chunks are never
+ * freed while the binary is loaded, so any pointer can be checked by address alone (is it a
+ * slot of one of ours?) and a slot read without a lock on every call. Why that is safe with
+ * threads (FMI lets different instances be called from different threads at once, one
+ * instance only from one at a time):
+ * - a chunk's pointer is stored once, under the lock, with release; a reader loads it with
+ *   acquire, so it sees the slots zeroed; a reader that misses a chunk being added is looking
+ *   for a handle that is not in it (handles are handed out only after the chunk is published);
+ * - a slot's inst is written only under the lock: with release when its instance is made
+ *   (after the Instance is complete), NULL when freed. The only concurrent writes a reader can
+ *   meet are to other slots, so it sees its own slot's inst exactly: the instance, or NULL
+ *   once freed (freeing an instance while calling it from another thread is the importer's
+ *   race, as it always was);
+ * - a freed slot's ghost (the logger it had) is written and read under the lock only: the slow
+ *   path of a call on a freed handle.
+ * Freed slots are reused oldest first, and only once the newest chunk is used up: a stale
+ * handle stays recognised as freed for as long as possible. */
+typedef struct Slot Slot;
+#define SLOT_BYTES 128 /* a power of 2: a handle's slot found by shifts, not divisions */
+struct Slot {
+    Instance *inst; /* the live instance; NULL when free (atomic: read without the lock) */
+    Slot *next_free;
+    Emit emit; /* the ghost of the last instance in it, for report_dead_handle */
     void *env;
     Logger logger;
-    char name[64];
-} Ghost;
+    char name[SLOT_BYTES - 3 * sizeof(void *) - sizeof(Emit) - sizeof(Logger)];
+};
+typedef char slot_is_slot_bytes[sizeof(Slot) == SLOT_BYTES ? 1 : -1];
+#define FIRST_CHUNK 8 /* chunk k holds FIRST_CHUNK << k slots: 8 (2^24 - 1) instances in all */
+#define CHUNKS 24
 static Lock registry_lock = LOCK_INITIALIZER;
-static Instance **live;
-static size_t n_live, cap_live;
-static Ghost ghosts[GRAVEYARD];
-static size_t next_ghost;
+static Slot *chunks[CHUNKS];  /* written once each, under the lock (atomic reads) */
+static size_t used_in_newest; /* slots handed out of the newest chunk */
+static Slot *oldest_free, *newest_free;
+static size_t n_live;
 
-static int registry_add(Instance *inst) {
-    int ok = 1;
-    lock_acquire(&registry_lock);
-    if (n_live == cap_live) {
-        size_t cap = cap_live ? 2 * cap_live : 16;
-        Instance **p = realloc(live, cap * sizeof *p);
-        if (p) { live = p; cap_live = cap; } else ok = 0;
+static size_t chunk_size(size_t k) { return (size_t)FIRST_CHUNK << k; }
+
+/* Under the lock: a slot never handed out, a freed one, or one in a new chunk; NULL when out
+ * of memory. */
+static Slot *take_slot(void) {
+    size_t n = 0;
+    while (n < CHUNKS && chunks[n]) n++;
+    if (n && used_in_newest < chunk_size(n - 1)) return &chunks[n - 1][used_in_newest++];
+    if (oldest_free) {
+        Slot *s = oldest_free;
+        oldest_free = s->next_free;
+        if (!oldest_free) newest_free = NULL;
+        return s;
     }
-    if (ok) live[n_live++] = inst;
-    for (size_t k = 0; k < GRAVEYARD; k++) /* the address may be reused by malloc */
-        if (ghosts[k].handle == inst) ghosts[k].handle = NULL;
-    lock_release(&registry_lock);
-    return ok;
+    Slot *chunk = n < CHUNKS ? calloc(chunk_size(n), sizeof *chunk) : NULL;
+    if (!chunk) return NULL;
+    ATOMIC_STORE_RELEASE(&chunks[n], chunk);
+    used_in_newest = 1;
+    return chunk;
 }
 
-static int registry_is_live(const void *handle) {
-    int found = 0;
+static Slot *registry_add(Instance *inst) {
     lock_acquire(&registry_lock);
-    for (size_t k = 0; k < n_live && !found; k++) found = live[k] == handle;
+    Slot *s = take_slot();
+    if (s) {
+        s->emit = NULL; /* no ghost: the handle is live again */
+        s->next_free = NULL;
+        ATOMIC_STORE_RELEASE(&s->inst, inst);
+        n_live++;
+    }
     lock_release(&registry_lock);
-    return found;
+    return s;
 }
 
-static void registry_remove(Instance *inst) {
+/* The slot that handle is, or NULL for a pointer we never handed out; by address only, no
+ * lock, the handle never dereferenced before it is known to be a slot. */
+static Slot *registry_slot(const void *handle) {
+    const uintptr_t h = (uintptr_t)handle;
+    for (size_t k = 0; k < CHUNKS; k++) {
+        Slot *chunk = ATOMIC_LOAD_ACQUIRE(&chunks[k]);
+        if (!chunk) break;
+        const uintptr_t at = h - (uintptr_t)chunk; /* wraps to large below the chunk */
+        if (at < chunk_size(k) * SLOT_BYTES) return at % SLOT_BYTES ? NULL : chunk + at / SLOT_BYTES;
+    }
+    return NULL;
+}
+
+static Instance *registry_live(const void *handle) {
+    Slot *s = registry_slot(handle);
+    return s ? ATOMIC_LOAD_ACQUIRE(&s->inst) : NULL;
+}
+
+static void registry_remove(Slot *s) {
     lock_acquire(&registry_lock);
-    for (size_t k = 0; k < n_live; k++)
-        if (live[k] == inst) { live[k] = live[--n_live]; break; }
-    Ghost *g = &ghosts[next_ghost++ % GRAVEYARD];
-    g->handle = inst;
-    g->emit = inst->emit;
-    g->env = inst->env;
-    g->logger = inst->logger;
-    snprintf(g->name, sizeof g->name, "%s", inst->name ? inst->name : "");
-    if (n_live == 0) { free(live); live = NULL; cap_live = 0; }
+    Instance *inst = s->inst;
+    s->emit = inst->emit;
+    s->env = inst->env;
+    s->logger = inst->logger;
+    snprintf(s->name, sizeof s->name, "%s", inst->name ? inst->name : "");
+    ATOMIC_STORE_RELEASE(&s->inst, (Instance *)NULL);
+    if (newest_free) newest_free->next_free = s;
+    else oldest_free = s;
+    newest_free = s;
+    n_live--;
     lock_release(&registry_lock);
 }
+
+#if defined(__GNUC__)
+/* The binary unloaded after its last instance was freed: the chunks go with it. Not while an
+ * instance lives: at the process's exit a thread may still be calling one (the compiled
+ * cycle's), and its handle must stay readable to the end. */
+__attribute__((destructor)) static void registry_unload(void) {
+    lock_acquire(&registry_lock);
+    for (size_t k = 0; k < CHUNKS && !n_live; k++) {
+        free(chunks[k]);
+        chunks[k] = NULL;
+    }
+    lock_release(&registry_lock);
+}
+#endif
 
 /* A call on a handle that is not live: tell the logger it had, if we still know it. */
 static void report_dead_handle(const void *handle, const char *function) {
-    Ghost g = {0};
+    Slot *s = registry_slot(handle);
+    if (!s) return; /* NULL or a pointer we never made: nobody to tell */
+    Slot g = {0};
     lock_acquire(&registry_lock);
-    for (size_t k = 0; k < GRAVEYARD; k++)
-        if (handle && ghosts[k].handle == handle) g = ghosts[k];
+    if (!s->inst) g = *s;
     lock_release(&registry_lock);
-    if (!g.emit) return; /* NULL or a pointer we never made: nobody to tell */
+    if (!g.emit) return;
     char msg[256];
     snprintf(msg, sizeof msg, "%s: instance \"%s\" was already freed", function, g.name);
     Instance ghost = {0};
@@ -85,20 +153,28 @@ static void report_dead_handle(const void *handle, const char *function) {
 
 /* ------------------------------------------------------------------------------ logging */
 
-void instance_log(Instance *inst, Status status, const char *category, const char *fmt, ...) {
-    unsigned bit = !strcmp(category, "logEvents")          ? LOG_EVENTS
-                   : !strcmp(category, "logStatusWarning") ? LOG_WARNING
-                   : !strcmp(category, "logCalls")         ? LOG_CALLS
-                                                           : LOG_ERROR;
-    /* errors always reach the importer; the rest only when asked for */
-    if (!inst->emit || (bit != LOG_ERROR && !(inst->logging_on && (inst->categories & bit))))
-        return;
+/* errors always reach the importer; the rest only when asked for */
+static int logs(const Instance *inst, unsigned category) {
+    return category == LOG_ERROR || (inst->logging_on && (inst->categories & category));
+}
+
+static const char *category_name(unsigned category) {
+    switch (category) {
+    case LOG_EVENTS: return "logEvents";
+    case LOG_WARNING: return "logStatusWarning";
+    case LOG_CALLS: return "logCalls";
+    default: return "logStatusError";
+    }
+}
+
+void instance_log(Instance *inst, Status status, unsigned category, const char *fmt, ...) {
+    if (!inst->emit || !logs(inst, category)) return;
     char msg[1024];
     va_list ap;
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
-    inst->emit(inst, status, category, msg);
+    inst->emit(inst, status, category_name(category), msg);
 }
 
 /* One rule for every error, the standard's (FMI 2.0 2.1.3, FMI 3.0 2.2.3): after fmiError,
@@ -110,7 +186,7 @@ Status instance_error(Instance *inst, const char *fmt, ...) {
     va_start(ap, fmt);
     vsnprintf(msg, sizeof msg, fmt, ap);
     va_end(ap);
-    instance_log(inst, S_ERROR, "logStatusError", "%s", msg);
+    instance_log(inst, S_ERROR, LOG_ERROR, "%s", msg);
     if (inst->magic == MAGIC && inst->state != ST_FATAL) inst->state = ST_ERROR;
     return S_ERROR;
 }
@@ -118,11 +194,11 @@ Status instance_error(Instance *inst, const char *fmt, ...) {
 static void block_log(const Block *b, BlockStatus status, const char *message) {
     Instance *inst = b->host;
     if (status == BLOCK_ERROR)
-        instance_log(inst, S_ERROR, "logStatusError", "%s", message);
+        instance_log(inst, S_ERROR, LOG_ERROR, "%s", message);
     else if (status == BLOCK_WARNING)
-        instance_log(inst, S_WARNING, "logStatusWarning", "%s", message);
+        instance_log(inst, S_WARNING, LOG_WARNING, "%s", message);
     else
-        instance_log(inst, S_OK, "logEvents", "%s", message);
+        instance_log(inst, S_OK, LOG_EVENTS, "%s", message);
 }
 
 Status instance_set_logging(Instance *inst, int on, size_t n, const char *const categories[]) {
@@ -160,7 +236,7 @@ static char *copy_string(const char *s) {
     return copy ? memcpy(copy, s, n) : NULL;
 }
 
-Instance *instance_new(const char *name, const char *token, const char *resources,
+void *instance_new(const char *name, const char *token, const char *resources,
                        int model_exchange, Emit emit, void *env, Logger logger, int logging_on) {
     Instance tmp = {0}; /* enough to log through before anything is allocated */
     tmp.name = (char *)(name ? name : "");
@@ -203,27 +279,27 @@ Instance *instance_new(const char *name, const char *token, const char *resource
     if (resources) {
         inst->resources = copy_string(resources);
         inst->block.resources = inst->resources;
-        instance_log(inst, S_OK, "logEvents", "resources at \"%s\"", resources);
+        instance_log(inst, S_OK, LOG_EVENTS, "resources at \"%s\"", resources);
     }
     load_start_values(inst);
-    if (!registry_add(inst)) {
+    Slot *handle = registry_add(inst);
+    if (!handle) {
         instance_error(&tmp, "instantiate: out of memory");
         free(inst->resources);
         free(inst->name);
         free(inst);
-        return NULL;
     }
-    return inst;
+    return handle;
 }
 
 void instance_free(void *handle, const char *function) {
-    if (!registry_is_live(handle)) {
+    Instance *inst = registry_live(handle);
+    if (!inst) {
         report_dead_handle(handle, function);
         return;
     }
-    Instance *inst = handle;
-    instance_log(inst, S_OK, "logCalls", "%s", function);
-    registry_remove(inst);
+    if (logs(inst, LOG_CALLS)) instance_log(inst, S_OK, LOG_CALLS, "%s", function);
+    registry_remove(handle);
     if (inst->block.state) block_free(&inst->block);
     inst->magic = 0;
     free(inst->resources);
@@ -244,18 +320,28 @@ static const char *state_name(State s) {
     }
 }
 
-Instance *instance_enter(void *handle, const char *function, unsigned allowed) {
-    if (!registry_is_live(handle)) {
+/* instance_enter's rarer cases: a dead handle, a call to log, a call in the wrong state */
+#if defined(__GNUC__)
+__attribute__((noinline))
+#endif
+static Instance *enter_slowly(Instance *inst, void *handle, const char *function, unsigned allowed) {
+    if (!inst) {
         report_dead_handle(handle, function);
         return NULL;
     }
-    Instance *inst = handle;
-    instance_log(inst, S_OK, "logCalls", "%s", function);
+    if (logs(inst, LOG_CALLS)) instance_log(inst, S_OK, LOG_CALLS, "%s", function);
     if (!(inst->state & allowed)) {
         instance_error(inst, "%s: not allowed in state %s", function, state_name(inst->state));
         return NULL;
     }
     return inst;
+}
+
+Instance *instance_enter(void *handle, const char *function, unsigned allowed) {
+    Instance *inst = registry_live(handle);
+    /* the common case in a few instructions: no registers to save, no call, no formatting */
+    if (inst && !logs(inst, LOG_CALLS) && (inst->state & allowed)) return inst;
+    return enter_slowly(inst, handle, function, allowed);
 }
 
 /* Parameters are final for now: (re)build the block's state from them. */
@@ -272,22 +358,39 @@ static Status ensure_init(Instance *inst) {
 
 static const char *nonfinite_name(double x) { return isnan(x) ? "NaN" : x > 0 ? "+Inf" : "-Inf"; }
 
+/* The name of the Real at offset, for a message */
+static const char *real_name(int offset) {
+    for (size_t k = 1; k < NUM_VARIABLES; k++)
+        if (VARIABLES[k].type == TYPE_REAL && VARIABLES[k].offset == offset) return VARIABLES[k].name;
+    return "?";
+}
+
 /* A block's equations never hand a non-finite value on with an OK status: an overflow (inputs
  * too large, a singular mass matrix, a solver gone astray) is an error naming the variable. In
  * Model Exchange the states are the importer's: there it is Discard, which FMI 2.0.5 §2.1.3
- * recommends so that the importer retries with a smaller step; the instance stays usable. */
+ * recommends so that the importer retries with a smaller step; the instance stays usable.
+ * Only what the block computes is looked at (COMPUTED_REALS: its outputs, locals -- the states
+ * and derivatives among them -- and calculated parameters): a parameter or an input holds its
+ * start value (a C literal, finite) or what a set checked, and a block writes neither (block.h:
+ * it computes outputs and its state; the FMU's parameters are the importer's). */
 static Status check_finite(Instance *inst, const char *after) {
-    for (size_t k = 1; k < NUM_VARIABLES; k++) {
-        const VariableInfo *v = &VARIABLES[k];
-        if (v->type != TYPE_REAL || v->offset < 0 || isfinite(inst->r[v->offset])) continue;
+    for (const int *run = COMPUTED_REALS; run[0] >= 0; run += 2) {
+        /* x * 0 is 0 for a finite x, NaN for an infinite or NaN one; the sum of them is NaN if
+         * any is (no branch per variable: a loop the compiler vectorizes) */
+        double sum = 0;
+        for (int k = run[0]; k < run[1]; k++) sum += inst->r[k] * 0.0;
+        if (sum == 0) continue;
+        int o = run[0];
+        while (isfinite(inst->r[o])) o++;
+        const double x = inst->r[o];
         if (inst->model_exchange) {
-            instance_log(inst, S_DISCARD, "logStatusWarning", "%s: \"%s\" became %s %s at these "
-                         "states: discarded, try a smaller step", MODEL_NAME, v->name,
-                         nonfinite_name(inst->r[v->offset]), after);
+            instance_log(inst, S_DISCARD, LOG_WARNING, "%s: \"%s\" became %s %s at these "
+                         "states: discarded, try a smaller step", MODEL_NAME, real_name(o),
+                         nonfinite_name(x), after);
             return S_DISCARD;
         }
         return instance_error(inst, "%s: \"%s\" became %s %s (an input or parameter out of "
-                              "range?)", MODEL_NAME, v->name, nonfinite_name(inst->r[v->offset]), after);
+                              "range?)", MODEL_NAME, real_name(o), nonfinite_name(x), after);
     }
     return S_OK;
 }

@@ -46,6 +46,7 @@ typedef enum {
 /* Status codes, equal in FMI 2 and FMI 3 for OK/Warning/Discard/Error/Fatal. */
 typedef enum { S_OK = 0, S_WARNING = 1, S_DISCARD = 2, S_ERROR = 3, S_FATAL = 4 } Status;
 
+/* The log categories, as bits (instance_log takes one; errors are always logged) */
 enum { LOG_EVENTS = 1, LOG_WARNING = 2, LOG_ERROR = 4, LOG_CALLS = 8 };
 
 typedef struct Instance Instance;
@@ -75,8 +76,9 @@ struct Instance {
 };
 
 /* name/token/resources as the importer gave them; resources already decoded to a path.
- * Returns NULL on failure, after logging why through emit. */
-Instance *instance_new(const char *name, const char *token, const char *resources,
+ * Returns the handle the importer is given (not the Instance: instance_enter turns it into
+ * one), or NULL on failure after logging why through emit. */
+void *instance_new(const char *name, const char *token, const char *resources,
                        int model_exchange, Emit emit, void *env, Logger logger, int logging_on);
 void instance_free(void *handle, const char *function);
 
@@ -90,7 +92,7 @@ Instance *instance_enter(void *handle, const char *function, unsigned allowed);
 #else
 #define PRINTF_LIKE(f, a)
 #endif
-void instance_log(Instance *inst, Status status, const char *category, const char *fmt, ...)
+void instance_log(Instance *inst, Status status, unsigned category, const char *fmt, ...)
     PRINTF_LIKE(4, 5);
 Status instance_error(Instance *inst, const char *fmt, ...) PRINTF_LIKE(2, 3);
 Status instance_set_logging(Instance *inst, int on, size_t n, const char *const categories[]);

@@ -23,4 +23,16 @@ static void lock_acquire(Lock *lock) { pthread_mutex_lock(lock); }
 static void lock_release(Lock *lock) { pthread_mutex_unlock(lock); }
 #endif
 
+/* Loads and stores of a pointer that another thread may write meanwhile, for the registry's
+ * lock-free reads: GCC's and Clang's builtins (MinGW's too), or Windows' interlocked calls. */
+#if defined(__GNUC__)
+#define ATOMIC_LOAD_ACQUIRE(p) __atomic_load_n((p), __ATOMIC_ACQUIRE)
+#define ATOMIC_STORE_RELEASE(p, v) __atomic_store_n((p), (v), __ATOMIC_RELEASE)
+#elif defined(_WIN32)
+#define ATOMIC_LOAD_ACQUIRE(p) InterlockedCompareExchangePointer((PVOID volatile *)(p), NULL, NULL)
+#define ATOMIC_STORE_RELEASE(p, v) (void)InterlockedExchangePointer((PVOID volatile *)(p), (v))
+#else
+#error "no atomic pointer loads and stores for this compiler"
+#endif
+
 #endif
