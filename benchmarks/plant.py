@@ -12,12 +12,13 @@ The scaling table (issue 22): generated planar chains of N links (N = 2 .. 64 by
 each the PID system `cosim system` writes for it, started 0.1 rad off the hanging pose;
 microseconds per sample of the compiled cycle and of the monolithic C loop
 (benchmarks/monolithic.py), each timed within one run of its own over the same samples
-n .. 2n - 1 (n at least --samples and 0.3 s of work, one n per row) on the same clock, medians
+n .. 2n - 1 (n = --samples for every row: the work per sample varies over a run, the robot
+settling, so rows timed over different stretches would not compare) on the same clock, medians
 over the repeats with their range, the host's CPU steal beside each row, and the solver's work
 per sample over those samples (forward-dynamics calls, LU factorizations, Newton iterations,
 the Newton system's order) from the Plant's counters:
 
-    python benchmarks/plant.py --scaling [--joints 2 4 8 16 24 32 48 64] [--samples 500] [--repeats 5]
+    python benchmarks/plant.py --scaling [--joints 2 4 8 16 24 32 48 64] [--samples 1000] [--repeats 5]
         [--robots janus talos_full_v2 ...]   # rows for robots too (example-robot-data's: generic drives, base welded)
 
 Run it on an otherwise idle machine; the growth t(64) / t(8) is printed (linear: 8).
@@ -34,7 +35,6 @@ their difference in samples (the start and the build left out):
 from __future__ import annotations
 
 import argparse
-import math
 import statistics
 import sys
 import tempfile
@@ -136,11 +136,6 @@ def _mark(spec) -> tuple[str, float]:
     return "pid1.Kp", float(kp)
 
 
-#: the least work the timed stretch holds (s): a one-off in it (a page fault, an interrupt's
-#: work, the cache after another process ran) then weighs little per sample
-LEAST_RUN = 0.3
-
-
 def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
     """Microseconds per sample of the compiled cycle over samples n .. 2n - 1 of one run
     (stretch), and the Plant's work per sample over the same samples."""
@@ -153,12 +148,6 @@ def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
     work[WORK[3]] = float(counters[WORK[3]][2 * n])
     return seconds / n * 1e6, work
 
-
-def samples_for(spec, samples: int, clock: str = "cpu") -> int:
-    """n for a case: at least samples and LEAST_RUN of work, from a short stretch (n = 25), the
-    same n for every repeat (the work per sample varies over a run)."""
-    us, _ = compiled_cycle(spec, 25, clock)
-    return max(samples, math.ceil(LEAST_RUN / max(us * 1e-6, 1e-7)))
 
 
 def robots_by_name(names) -> list:
@@ -187,7 +176,7 @@ def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "c
             spec = chain_system(n, folder) if r is None else robot_system(r, folder)
             program = monolithic.compile_program(spec, folder / "monolithic")
             cycle, mono, steal = [], [], []
-            n_run = samples_for(spec, samples, clock)
+            n_run = samples  # every row over the same samples: the work per sample varies over a run
             for _ in range(repeats):
                 cpu = cpu_times()
                 us, work = compiled_cycle(spec, n_run, clock)
@@ -198,7 +187,7 @@ def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "c
             print(f"{label}: {statistics.median(cycle):.1f} us per sample over samples {n_run} .. {2 * n_run - 1}",
                   file=sys.stderr)
     print(f"Generated chains of N links (and robots by name), PID system, samples n .. 2n - 1 of 10 ms "
-          f"(n >= {samples}, both loops timed within a run over the same samples), {repeats} repeats "
+          f"(n = {samples} for every row, both loops timed within a run over the same samples), {repeats} repeats "
           f"(medians, microseconds per sample of {('CPU', 'wall')[clock == 'wall']} time, range in parentheses)")
     print("| joints N (robot) | compiled cycle | monolithic C loop | ratio | ABA calls / sample | LU / sample "
           "| Newton its / sample | Newton order | host steal |")
@@ -247,7 +236,8 @@ def main(argv=None) -> int:
         p = argparse.ArgumentParser(description="the Plant's scaling table")
         p.add_argument("--scaling", action="store_true")
         p.add_argument("--joints", type=int, nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
-        p.add_argument("--samples", type=int, default=500)
+        p.add_argument("--samples", type=int, default=1000,
+                       help="n: every row times samples n .. 2n - 1 (the same stretch of each run)")
         p.add_argument("--repeats", type=int, default=5)
         p.add_argument("--clock", choices=CLOCKS, default="cpu",
                        help="time the runs by this thread's CPU time (default) or the wall clock")
