@@ -269,6 +269,21 @@ def test_the_solver_s_work_grows_linearly_with_the_joints(chain12):
     assert lu <= 2 * (jac + steps)  # not one per substep: 2 substeps per step
 
 
+def swinging(chain, steps, *counters):
+    """The chain's Plant without its stops swinging under sine voltages for steps steps of H:
+    the counters' values at the end."""
+    r, path = chain
+    n = r.n
+    p = FMU(path).instantiate("swinging", {f"HasStops[{j}]": False for j in range(1, n + 1)})
+    p.initialize(0.0, H)
+    for k in range(steps):
+        p.set(**{f"voltage[{j}]": 5.0 * math.sin(math.pi * k * H + j) for j in range(1, n + 1)})
+        p.step(k * H, H)
+    values = p.get(*counters)
+    p.terminate()
+    return values
+
+
 def test_a_jacobian_gone_stale_is_renewed(chain12):
     """A Jacobian kept across steps drifts from the dynamics as the robot moves (its gravity and
     Coriolis slopes go with the pose): the 12-link chain swinging under sine voltages took 4.2
@@ -276,16 +291,8 @@ def test_a_jacobian_gone_stale_is_renewed(chain12):
     under its PIDs 6 to 8. The Jacobian is now renewed once the iterations beyond its first
     substep's count have cost about a Jacobian (2N + 1 forward-dynamics calls): counted here,
     not timed, at most 3.3 a substep, with a few Jacobians (not one a substep)."""
-    r, path = chain12
-    n = r.n
-    p = FMU(path).instantiate("stale", {f"HasStops[{j}]": False for j in range(1, n + 1)})
-    p.initialize(0.0, H)
     steps = 300
-    for k in range(steps):
-        p.set(**{f"voltage[{j}]": 5.0 * math.sin(math.pi * k * H + j) for j in range(1, n + 1)})
-        p.step(k * H, H)
-    its, jac = p.get("solver_iterations", "solver_jacobians")
-    p.terminate()
+    its, jac = swinging(chain12, steps, "solver_iterations", "solver_jacobians")
     assert its / (2 * steps) <= 3.3  # 2 substeps a step
     assert 2 <= jac <= steps / 3
 
@@ -344,14 +351,6 @@ def test_newton_converges_in_the_rms_of_its_change_as_radau5(chain32):
     chain's), so a long chain took a third iteration a substep that did not move its result
     beyond the tolerance. Counted here, not timed: the 32-link chain swinging under sine
     voltages takes 2.5 iterations a substep (2.8 with the largest)."""
-    r, path = chain32
-    n = r.n
-    p = FMU(path).instantiate("rms", {f"HasStops[{j}]": False for j in range(1, n + 1)})
-    p.initialize(0.0, H)
     steps = 200
-    for k in range(steps):
-        p.set(**{f"voltage[{j}]": 5.0 * math.sin(math.pi * k * H + j) for j in range(1, n + 1)})
-        p.step(k * H, H)
-    its = p.get("solver_iterations")
-    p.terminate()
+    its = swinging(chain32, steps, "solver_iterations")
     assert its / (2 * steps) <= 2.6, its / (2 * steps)  # 2 substeps a step
