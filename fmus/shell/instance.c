@@ -298,7 +298,7 @@ void instance_free(void *handle, const char *function) {
         report_dead_handle(handle, function);
         return;
     }
-    if (logs(inst, LOG_CALLS)) instance_log(inst, S_OK, LOG_CALLS, "%s", function);
+    instance_log(inst, S_OK, LOG_CALLS, "%s", function);
     registry_remove(handle);
     if (inst->block.state) block_free(&inst->block);
     inst->magic = 0;
@@ -329,7 +329,7 @@ static Instance *enter_slowly(Instance *inst, void *handle, const char *function
         report_dead_handle(handle, function);
         return NULL;
     }
-    if (logs(inst, LOG_CALLS)) instance_log(inst, S_OK, LOG_CALLS, "%s", function);
+    instance_log(inst, S_OK, LOG_CALLS, "%s", function);
     if (!(inst->state & allowed)) {
         instance_error(inst, "%s: not allowed in state %s", function, state_name(inst->state));
         return NULL;
