@@ -41,6 +41,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
@@ -100,40 +102,40 @@ def _run(spec, samples: int, clock: str):
     return CLOCKS[clock]() - t, {k: float(res[f"plant.{k}"][-1]) for k in WORK}
 
 
-def stretch(sampler, n: int, clock, record, mark: tuple[str, object]):
-    """(clock's difference over samples n .. 2n - 1, the run's results) of one run to sample 2n + 1.
+def stretch(sampler, n: int, clock, record):
+    """(clock's difference over samples n .. 2n - 1, the recorded columns of samples 0 .. 2n) of
+    one run of the compiled cycle.
 
-    Why this way: the unpaced compiled cycle runs in this thread and returns to Python before
-    a scenario command's sample (and every master.PACED_SECONDS), calling `progress` there, so a
-    command at samples n and 2n makes the cycle hand back exactly there, and clock (this
-    thread's CPU time, as the monolithic loop's) is read in progress. The command is `mark`: a
-    tunable parameter set to the value it has (a no-op for the dynamics). Inside the difference
-    besides samples n .. 2n - 1: one such set and the Python between runs of samples, some us
-    over the whole stretch. The alternative, a profiled run, sums op_ns, which schedule.c
-    reads on CLOCK_MONOTONIC (the wall clock, not "cpu") and between ops only (the rows left
-    out), at two clock reads per op."""
-    from cosim.files.scenario import Command, Scenario
-    h, (signal, value) = sampler.period, mark
-    marks = Scenario(None, None, "generator", [Command(k * h, set={signal: value}) for k in (n, 2 * n)])
-    read = {}
-
-    def progress(t):  # called with the time of the next sample to run
-        k = round(t / h)
-        if k in (n, 2 * n) and k not in read:
-            read[k] = clock()
-
-    res = sampler.run((2 * n + 1) * h, record, scenario=marks, progress=progress)
-    if set(read) != {n, 2 * n}:  # the master no longer returns at a command: nothing timed
-        raise RuntimeError(f"plant.py: the run did not return to Python at samples {n} and {2 * n}")
-    return read[2 * n] - read[n], res
+    Why this way: the cycle is driven as Sampler.run drives it (the components initialized,
+    then rc_run for runs of samples, no wall-time limit) in three calls: samples 0 .. n - 1,
+    then n .. 2n - 1 between two reads of clock (this thread's CPU time, as the monolithic
+    loop's), then the row of sample 2n. Inside the difference besides those samples: one
+    call from Python, some us over the whole stretch. (The cycle runs a scenario's commands
+    itself, so a command no longer hands it back to Python at a sample.)"""
+    cycle, h = sampler.native_cycle(record), sampler.period
+    rows = np.zeros((2 * n + 1, len(record) + 1))
+    for comp in sampler.components.values():
+        comp.initialize(0.0, h)
+    try:
+        _samples(cycle, rows, 0, n, h)
+        before = clock()
+        _samples(cycle, rows, n, n, h)
+        elapsed = clock() - before
+        _samples(cycle, rows, 2 * n, 1, h, step=False)
+    finally:
+        for comp in sampler.components.values():
+            comp.terminate()
+    return elapsed, {f"{c}.{p}": rows[:, 1 + k] for k, (c, p) in enumerate(record)}
 
 
-def _mark(spec) -> tuple[str, float]:
-    """The no-op command of stretch: the first PID's Kp set to the value the system gives it."""
-    kp = spec.components["pid1"].parameters.get("Kp") if "pid1" in spec.components else None
-    if kp is None:
-        sys.exit("plant.py: the system has no pid1.Kp to mark samples n and 2n with")
-    return "pid1.Kp", float(kp)
+def _samples(cycle, rows, k0: int, n: int, h: float, step: bool = True) -> None:
+    """Samples k0 .. k0 + n - 1 of the compiled cycle into rows[k0:], each stepped (the last
+    one only if step); a failed call raises."""
+    written, failure = cycle.run(rows[k0:], k0, n, 0.0, h, step, seconds=None)
+    if failure is not None:
+        raise failure.error()
+    if written != n:
+        raise RuntimeError(f"plant.py: the compiled cycle stopped at sample {k0 + written} (a signal?)")
 
 
 def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
@@ -142,7 +144,7 @@ def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
     sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=True)
     if sampler.native_cycle(()) is None:
         sys.exit("plant.py: no compiled cycle here (schedule.c did not build): nothing to time")
-    seconds, res = stretch(sampler, n, CLOCKS[clock], [("plant", k) for k in WORK], _mark(spec))
+    seconds, res = stretch(sampler, n, CLOCKS[clock], [("plant", k) for k in WORK])
     counters = {k: res[f"plant.{k}"] for k in WORK}
     work = {k: float(counters[k][2 * n] - counters[k][n]) / n for k in WORK[:3]}
     work[WORK[3]] = float(counters[WORK[3]][2 * n])

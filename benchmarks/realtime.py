@@ -3,8 +3,9 @@
 of the samples' starts (p50, p99, max), each sample's own work (mean and max: the cycle's cost,
 what bounds the period), the latest start with its cause where known, and the CPU steal over
 that row's run beside it (of the CPU the loop runs on, with --cpu). The overruns in
-parentheses began right after the Python side ran (scenario commands, run in the cycle's
-one thread between its runs of samples; its rows are drained beside it).
+parentheses began right after the Python side ran (between two of the cycle's runs of samples,
+in its one thread: a console command, or a scenario command on a port the cycle does not move;
+the scenario's other commands are the cycle's own writes, its rows are drained beside it).
 
 Beside each row, run right after it with the same period, priority and CPU, the host alone:
 cyclictest (Debian's rt-tests, the field's measure of a host's wake-up latency: a thread that

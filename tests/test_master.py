@@ -215,6 +215,40 @@ def test_compiled_cycle_equals_the_python_loop(janus, version):
     assert np.array_equal(rows[True], rows[False])
 
 
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_compiled_cycle_runs_the_scenarios_commands_itself(janus, version, monkeypatch):
+    """Table 2 to 40 s (moveTo at 5, 17, 28 and 38 s) and sets of gains, one due before the
+    first sample, two at one sample, two a few picoseconds off the grid (within a billionth
+    of a period of 7 s: at sample 700; beyond it after 7.5 s: at 751): the compiled cycle
+    runs them all itself, one rc_run call for the whole run (with no wall-time limit), and
+    its rows are the Python loop's, which calls each command as a function at its sample."""
+    from cosim.core.native import NativeCycle
+    from cosim.files.scenario import Command
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    for c in spec.components.values():
+        c.fmu = c.fmu.with_name(c.fmu.name.replace("_fmi2", f"_fmi{version}"))
+    sc = scenario.load(JANUS / "table2.toml")
+    sc.commands += [Command(-1.0, set={"pid1.Kd": 0.05}), Command(3.005, set={"pid1.Kp": 20.0}),
+                    Command(12.0, set={"pid2.Ki": 0.5, "pid2.Kp": 40.0}),
+                    Command(7.0 + 5e-12, set={"pid1.Ki": 0.5}), Command(7.5 + 5e-11, set={"pid2.Kd": 0.1})]
+    record = spec.desired + spec.measured + [("pid1", "Kp"), ("pid1", "Ki"), ("pid2", "Kd")]
+    calls, run = [], NativeCycle.run
+
+    def counted(self, *args, **kwargs):
+        calls.append(args[1])
+        return run(self, *args, **kwargs)
+    monkeypatch.setattr(NativeCycle, "run", counted)
+    monkeypatch.setattr(master, "PACED_SECONDS", None)
+    rows = {}
+    for native in (True, False):
+        sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=native)
+        rows[native] = sampler.run(40.0, record, sc)
+    assert calls == [0]
+    assert np.array_equal(rows[True].rows, rows[False].rows)
+    ki, kd = rows[True]["pid1.Ki"], rows[True]["pid2.Kd"]
+    assert ki[699] != 0.5 and ki[700] == 0.5 and kd[750] != 0.1 and kd[751] == 0.1
+
+
 def test_system_file_with_a_python_component(janus, tmp_path):
     """A component written in Python sits in a system file beside FMUs, as the CAN gateway will."""
     fmu = janus.path("ActuatorDemux", 2)

@@ -576,19 +576,27 @@ def test_a_sink_failing_while_the_cycle_runs_stops_it_and_says_so(janus, tmp_pat
 def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatch):
     """Table 2 to 30 s (commands at 5, 17 and 28 s) and a console command at sample 100: one
     thread named "cosim cycle" is started for the whole run, the RealTime is applied once, in
-    it, and the commands of both kinds run in it, between its runs of samples."""
+    it, and the commands of both kinds run in it: the console's between its runs of samples,
+    the scenario's inside them (the cycle's own writes: no Python runs for them), as in the
+    unpaced run."""
     import queue
     import threading
 
     from cosim.core import realtime
+    from cosim.core.native import NativeCycle
     monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
-    started, applied, ran = [], [], []
-    start = threading.Thread.start
+    started, applied, ran, cycled = [], [], [], []
+    start, run = threading.Thread.start, NativeCycle.run
 
     def counted(self):
         started.append(self.name)
         start(self)
     monkeypatch.setattr(threading.Thread, "start", counted)
+
+    def noted(self, *args, **kwargs):  # which thread runs the samples
+        cycled.append(threading.current_thread().name)
+        return run(self, *args, **kwargs)
+    monkeypatch.setattr(NativeCycle, "run", noted)
 
     class Host(realtime.RealTime):
         def apply(self):
@@ -596,11 +604,6 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
             return []
     sampler, record = janus_sampler(janus)
     table2 = scenario.load(JANUS / "table2.toml")
-    actions = master._scenario_actions  # each scenario command says which thread ran it
-
-    def noted(*args):
-        return [(t, lambda f=f: (ran.append(threading.current_thread().name), f())) for t, f in actions(*args)]
-    monkeypatch.setattr(master, "_scenario_actions", noted)
     inbox = queue.Queue()
     host = GatedHost(lambda sample: inbox.put(lambda: ran.append("console " + threading.current_thread().name))
                      if sample == 100 else None)
@@ -608,8 +611,8 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
     res = sampler.run(30.0, record, table2, realtime=Host(), inbox=inbox)
     assert len(res) == host.made.samples == 3001
     assert started.count("cosim cycle") == 1 and applied == ["cosim cycle"]
-    assert ran.count("console cosim cycle") == 1 and len(ran) == 1 + 3
-    assert set(ran) == {"cosim cycle", "console cosim cycle"}
+    assert ran == ["console cosim cycle"] and set(cycled) == {"cosim cycle"}
+    assert np.array_equal(res.rows, janus_sampler(janus)[0].run(30.0, record, table2).rows)
 
 
 def test_a_sink_that_blocks_sits_beside_the_scenarios_commands_not_between_them(janus, tmp_path, monkeypatch):
@@ -651,10 +654,12 @@ def decay(tmp_path_factory):
 
 def decay_run(decay, realtime, actions=None):
     """tests/data/decay.c (it asks to terminate past t_end = 0.55 s) with its input set at 0.2
-    and 0.4 s: the RunError that ended the run."""
+    and 0.4 s (the compiled cycle's own writes) and its String label at 0.4 s (a Python
+    command: no String in the cycle): the RunError that ended the run."""
     from cosim.core.fmu import FMU
     from cosim.files.scenario import Command, Scenario
-    sc = Scenario(None, None, "generator", [Command(0.2, set={"m.u": 1.0}), Command(0.4, set={"m.u": -2.0})])
+    sc = Scenario(None, None, "generator", [Command(0.2, set={"m.u": 1.0}),
+                                            Command(0.4, set={"m.u": -2.0, "m.label": "late"})])
     sampler = master.Sampler({"m": FMU(decay).instantiate("m", {"t_end": 0.55})}, [], 0.05)
     with pytest.raises(master.RunError) as e:
         sampler.run(1.0, [("m", "x"), ("m", "u")], sc, realtime=realtime)
@@ -672,21 +677,41 @@ def test_a_terminate_request_after_commands_ends_a_paced_run_as_an_unpaced_one(d
 
 
 def test_a_scenario_command_that_raises_in_the_cycles_thread_ends_the_run_as_unpaced(decay, monkeypatch):
-    """The command at 0.4 s raises (in the cycle's thread, paced): the run ends in the same
-    RunError as unpaced, at that sample, with the rows before it."""
-    actions = master._scenario_actions
+    """The Python command at 0.4 s (the label) raises (in the cycle's thread, paced): the run
+    ends in the same RunError as unpaced, at that sample, with the rows before it."""
+    action = master._ScenarioWrite.action
 
     def refused():
         raise RuntimeError("refused")
 
-    def failing(*args):
-        return [(t, refused if t == 0.4 else f) for t, f in actions(*args)]
-    monkeypatch.setattr(master, "_scenario_actions", failing)
+    def failing(self, components):
+        return refused if self.ports == ["label"] else action(self, components)
+    monkeypatch.setattr(master._ScenarioWrite, "action", failing)
     fed_clock(monkeypatch, FakeHost())
     paced, free = decay_run(decay, True), decay_run(decay, False)
     assert str(paced) == str(free) == "at t = 0.4 s: RuntimeError: refused"
     assert paced.exit_status == free.exit_status == 1
     assert np.array_equal(paced.results.rows, free.results.rows) and len(paced.results) == 8
+
+
+def test_a_scenario_command_the_fmu_refuses_ends_every_loop_alike(janus, monkeypatch):
+    """Joint 1's gear ratio (a fixed parameter) set at 0.5 s: the FMU refuses it. In the
+    compiled cycle, paced and not, and in the Python loop the run ends in the same sentence at
+    that sample, exit status 1, with the same 50 rows before it."""
+    from cosim.files.scenario import Command, Scenario
+    sc = Scenario(None, None, "generator", [Command(0.5, set={"joint1.GearRatio": 50.0})])
+    ended = []
+    for native, realtime in ((True, False), (True, True), (False, False)):
+        fed_clock(monkeypatch, FakeHost())
+        sampler, record = janus_sampler(janus)
+        sampler.native = native
+        with pytest.raises(master.RunError) as e:
+            sampler.run(2.0, record, sc, realtime=realtime)
+        ended.append(e.value)
+    assert len({str(e) for e in ended}) == 1 and {e.exit_status for e in ended} == {1}
+    assert str(ended[0]).startswith("at t = 0.5 s: joint1: fmi2SetReal returned fmi2Error")
+    assert "fixed parameter" in str(ended[0])
+    assert all(len(e.results) == 50 and np.array_equal(e.results.rows, ended[0].results.rows) for e in ended)
 
 
 def test_the_drainer_holds_due_rows_back_while_a_scenario_command_is_near(monkeypatch):

@@ -37,9 +37,9 @@ from .realtime import RealTime
 
 PORT_ORDER, JACOBI = "port-order", "jacobi"
 #: the longest the unpaced compiled cycle runs before the Python side (the results sink, the
-#: scenario's and the console's commands, signals) runs again; a paced one runs the whole run in
-#: one thread of its own, the commands in it between its runs of samples, the sink fed beside
-#: it (_CompiledLoop)
+#: console's commands, signals) runs again; a paced one runs the whole run in one thread of its
+#: own, the console's commands in it between its runs of samples, the sink fed beside it
+#: (_CompiledLoop). The scenario's commands are the cycle's own writes at their samples.
 PACED_SECONDS = 0.2
 #: how soon a console command reaches a paced compiled run (the drainer looks at the inbox)
 CONSOLE_SECONDS = 0.1
@@ -368,8 +368,6 @@ class _Run:
         self.sampler, self.start_time, self.h = sampler, start_time, sampler.period
         self.steps = sampler._steps(start_time, stop_time, len(record), sink)
         self.readers = sampler._record_readers(record)
-        self.actions = _scenario_actions(sampler.components, scenario, sampler.connections) if scenario else []
-        self.next_action = 0
         exact = [k for k, kind in enumerate(sampler.record_kinds(record)) if kind != "Real"]
         self.rows = Recorder([f"{c}.{p}" for c, p in record], self.steps + 1, exact, sink)
         self.components = list(sampler.components.values())
@@ -377,6 +375,10 @@ class _Run:
         self.steppers = [_stepper(c, self.requests) for c in self.components]
         cycle = sampler.native_cycle(record)
         self.loop = (_PythonLoop(self, profile) if cycle is None else _CompiledLoop(self, cycle, profile))
+        writes = _scenario_writes(sampler.components, scenario, sampler.connections) if scenario else []
+        # the commands the compiled cycle runs itself, at their samples; the rest in Python
+        self.actions = [(w.time, w.action(sampler.components)) for w in self.loop.compile(writes)]
+        self.next_action = 0
         self.pacer = self.loop.pacer() if realtime else None  # in C for the compiled cycle
         self.host = realtime if isinstance(realtime, RealTime) else None
         self.inbox = None  # a console's commands
@@ -401,7 +403,8 @@ class _Run:
         self.current = k + self.loop.advance(k, n)
 
     def commands(self) -> None:
-        """The commands due at the current sample: the console's (the inbox), then the scenario's."""
+        """The commands due at the current sample: the console's (the inbox), then the scenario's
+        that run in Python (all in the Python loop; in the compiled cycle those it cannot run)."""
         inbox, t = self.inbox, self.time(self.current)
         while inbox is not None and not inbox.empty():
             inbox.get_nowait()()
@@ -410,13 +413,13 @@ class _Run:
             self.next_action += 1
 
     def next_command(self) -> float | None:
-        """When the next scenario command is due, or None (also read from the drainer's thread)."""
+        """When the next scenario command in Python is due, or None (also read from the drainer's thread)."""
         i = self.next_action
         return self.actions[i][0] if i < len(self.actions) else None
 
     def stretch(self) -> int:
         """How many samples the compiled cycle may run from the current one: up to the next
-        scenario command, at least one."""
+        scenario command in Python, at least one."""
         return _samples_until(self.current, self.steps, self.next_command(), self.start_time, self.h)
 
     def stopped(self) -> Stopped:
@@ -451,6 +454,11 @@ class _PythonLoop:
         labels = [f"{kind} ({len(ports)})" for kind, _, ports, _ in s.plan]
         self.profile = Profile([c for c, _ in s.calls], list(s.components), run.steps + 1, labels) if profile else None
 
+    @staticmethod
+    def compile(writes: list) -> list:
+        """The scenario's writes it leaves to Python: all of them."""
+        return writes
+
     def advance(self, k: int, n: int) -> int:
         run, s, profile = self.run, self.run.sampler, self.profile
         t = run.time(k)
@@ -475,10 +483,13 @@ class _CompiledLoop:
     """schedule.c: up to n samples per call, into the Recorder's buffer. Unpaced (advance), in
     this thread for up to PACED_SECONDS at a time. Paced (paced: each sample started at its
     deadline in C), the whole run in one thread of its own, the cycle's, which takes the
-    run's priority and CPU once (_Drain): the commands due run in it between two runs of
-    samples -- the scenario's at theirs, the console's where the drainer pauses the cycle for
-    one -- while this thread only drains the rows to the sink. A command so costs its own
-    writes, not a thread started and joined, an affinity changed or rows handed to the sink."""
+    run's priority and CPU once (_Drain): the console's commands run in it between two runs of
+    samples, where the drainer pauses the cycle for one, while this thread only drains the
+    rows to the sink. A command so costs its own writes, not a thread started and joined, an
+    affinity changed or rows handed to the sink. The scenario's commands are the cycle's own
+    (compile): rc_run makes their writes at the start of their samples, paced or not, with no
+    Python between; a command it cannot make (a port of a type it does not move) runs in
+    Python at its sample, as the console's do."""
 
     paces = True
 
@@ -494,6 +505,13 @@ class _CompiledLoop:
         from .native import Pacing
         self.pacing = Pacing(self.run.h, self.run.start_time)
         return self.pacing
+
+    def compile(self, writes: list) -> list:
+        """The scenario's writes run by the cycle itself at the start of their samples, where
+        _Run.commands would run them (no return to Python for them); those it leaves to Python
+        (a port it cannot move)."""
+        run = self.run
+        return self.cycle.compile_commands([(_due_sample(w.time, run.start_time, run.h), w) for w in writes])
 
     def advance(self, k: int, n: int) -> int:
         """Unpaced: the samples done from k, in this thread."""
@@ -511,8 +529,8 @@ class _CompiledLoop:
         _Drain(self.run, self.cycle).drained(self._stretches)
 
     def _stretches(self, drain: _Drain) -> None:
-        """In the cycle's thread, to the run's end: the commands due, then the samples up to the
-        next scenario command (or a pause). It ends early for a terminate request, a signal or
+        """In the cycle's thread, to the run's end: the commands due in Python, then the samples
+        up to the next of them (or a pause). It ends early for a terminate request, a signal or
         a sink that failed (drain.stopping), the main thread saying why. Python runs here only
         between two rc_run calls, and rc_run notes on entry that it did (the Pacer's
         `entered`), so the overruns right after the Python side (python_overruns) are the
@@ -558,12 +576,12 @@ class _Drain:
     Linux (realtime.RealTime, applied in it once, before its first sample), and a failure
     comes back as a call's result, not across threads in C.
     Which thread runs what: the cycle's thread runs the samples and, between two runs of them,
-    the scenario's and the console's commands (they write FMU inputs: the FMUs stay one
-    thread's, and a command lands at a sample boundary as in the Python loop). This thread
+    the console's commands and the scenario's left to Python (they write FMU inputs: the FMUs
+    stay one thread's, and a command lands at a sample boundary as in the Python loop). This thread
     (the drainer) wakes every half ring's worth of samples, the Recorder's interval or
     CONSOLE_SECONDS, whichever is shortest; it hands the rows written (the ring's counter,
     published by the cycle) to the sink when due or when the ring is half full, then publishes
-    how many the sink has. Due rows wait while a scenario command comes within two wakes
+    how many the sink has. Due rows wait while a scenario command in Python comes within two wakes
     (the command would wait for the GIL the sink's write holds), three wakes at most. A
     console command in the inbox, or a signal noted, pauses the cycle after its current
     sample: its thread runs the command there (or ends, for a signal) and goes on. It keeps
@@ -681,8 +699,21 @@ def _samples_until(k: int, steps: int, due: float | None, start_time: float, h: 
     due at `due` (None: none left), at least one."""
     n = steps + 1 - k
     if due is not None:
-        n = min(n, max(1, int(math.ceil((due - start_time) / h - 1e-9)) - k))
+        n = min(n, max(1, _due_sample(due, start_time, h) - k))
     return n
+
+
+def _due_sample(due: float, start_time: float, h: float) -> int:
+    """The sample at whose start a command due at `due` runs: the first whose time is due
+    (_Run.commands' test, within a billionth of a period)."""
+    def reached(k):
+        return due <= start_time + k * h + 1e-9 * h
+    k = max(0, int(math.ceil((due - start_time) / h - 1e-9)))
+    while k > 0 and reached(k - 1):
+        k -= 1
+    while not reached(k):
+        k += 1
+    return k
 
 
 def _record_kind(port) -> str:
@@ -711,12 +742,27 @@ def _stepper(comp: Component, requests: list):
     return step
 
 
-def _scenario_actions(components, scenario, connections=()):
-    """The scenario's commands as (time, function) pairs, checked before the run starts (a
-    moveTo also against the limits of the joints it moves)."""
-    actions = []
+@dataclass
+class _ScenarioWrite:
+    """A scenario command as what it does: ports of one component set to values at a time."""
+    time: float
+    component: str
+    ports: list[str]
+    values: list
+    move: bool = False  # a moveTo: its command number follows the values
+
+    def action(self, components):
+        """The command as a Python function (the Python loop's, or one the cycle cannot run)."""
+        write = components[self.component].writer(self.ports)
+        return lambda: write(self.values)
+
+
+def _scenario_writes(components, scenario, connections=()) -> list[_ScenarioWrite]:
+    """The scenario's commands as writes in time order, checked before the run starts (a
+    moveTo also against the limits of the joints it moves); the moves numbered 1, 2, ... in
+    the order they run (a new number starts the Generator's move)."""
+    writes = []
     gen = components.get(scenario.generator)
-    counter = [0]
     for cmd in scenario.commands:
         if cmd.move_to is not None:
             if gen is None:
@@ -727,12 +773,8 @@ def _scenario_actions(components, scenario, connections=()):
                                      f"targets, {scenario.generator} has {len(targets)} joints")
             check_move(components, connections, cmd.move_to, scenario.generator,
                        f"scenario: moveTo at t = {cmd.time:g} s")
-            write = gen.writer(targets + ["duration", "command"])
-
-            def move(write=write, values=list(cmd.move_to) + [cmd.duration]):
-                counter[0] += 1
-                write(values + [counter[0]])
-            actions.append((cmd.time, move))
+            writes.append(_ScenarioWrite(cmd.time, scenario.generator, targets + ["duration", "command"],
+                                         list(cmd.move_to) + [cmd.duration], move=True))
         for target, value in cmd.set.items():
             comp_name, _, port = target.partition(".")
             comp = components.get(comp_name)
@@ -741,7 +783,8 @@ def _scenario_actions(components, scenario, connections=()):
             if comp.ports[port].causality not in ("input", "parameter"):
                 raise ConfigurationError(f"scenario: set {target!r}: it is an {comp.ports[port].causality}")
             value = convert(f"scenario: set at t = {cmd.time:g} s: {comp_name}", comp.ports[port], value)
-            write = comp.writer([port])
-            actions.append((cmd.time, lambda write=write, value=value: write([value])))
-    actions.sort(key=lambda a: a[0])
-    return actions
+            writes.append(_ScenarioWrite(cmd.time, comp_name, [port], [value]))
+    writes.sort(key=lambda w: w.time)
+    for number, w in enumerate((w for w in writes if w.move), start=1):
+        w.values.append(number)
+    return writes

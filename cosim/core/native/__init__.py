@@ -26,7 +26,7 @@ log.addHandler(logging.NullHandler())
 
 HERE = Path(__file__).resolve().parent
 TYPES = {t: k for k, t in enumerate(component_types)}  # schedule.c's T_REAL, T_INTEGER, T_BOOLEAN
-READ, WRITE, STEP = 0, 1, 2
+READ, WRITE, STEP, SET = 0, 1, 2, 3
 RC_TERMINATE = 100  # schedule.c: an FMI 3 doStep that asked to terminate
 
 
@@ -38,6 +38,10 @@ class _Component(C.Structure):
 class _Op(C.Structure):
     _fields_ = [("kind", C.c_int), ("comp", C.c_int), ("type", C.c_int), ("n", C.c_int),
                 ("vr", C.POINTER(C.c_uint)), ("slot", C.POINTER(C.c_int)), ("values", C.c_void_p)]
+
+
+class _Commands(C.Structure):  # schedule.c's Commands
+    _fields_ = [("ops", C.POINTER(_Op)), ("sample", C.POINTER(C.c_long)), ("n", C.c_int), ("next", C.c_int)]
 
 
 class _Pacer(C.Structure):  # schedule.c's Pacer
@@ -92,7 +96,7 @@ def library():
                            C.c_void_p, C.c_void_p, C.c_void_p, C.c_int, C.c_void_p, C.c_void_p,
                            C.c_double, C.c_double, C.c_long, C.c_int, C.c_int, C.c_void_p,
                            C.c_void_p, C.c_int64, C.POINTER(_Pacer), C.POINTER(Ring),
-                           C.POINTER(C.c_int), C.POINTER(C.c_int), C.POINTER(C.c_int)]
+                           C.POINTER(_Commands), C.POINTER(C.c_int), C.POINTER(C.c_int), C.POINTER(C.c_int)]
     dll.rc_pace_wait.restype = dll.rc_pace_worked.restype = None
     dll.rc_pace_wait.argtypes = [C.POINTER(_Pacer), C.c_long]
     dll.rc_pace_worked.argtypes = [C.POINTER(_Pacer)]
@@ -117,8 +121,8 @@ class Failure:
     h: float
     step: bool           # a doStep (its sample's row is there)
 
-    def error(self):
-        return self.component.error(self.function, self.status, self.time)
+    def error(self):  # the RunError says when
+        return self.component.error(self.function, self.status)
 
     def step_outcome(self):
         """A doStep's: TerminateRequested if the FMU asked to end the run, else raised."""
@@ -150,23 +154,33 @@ class _Ops:
 
     def add(self, kind, comp, ports, slots) -> None:
         """One op per type of the ports: a read or a write of one component."""
+        def typed(port, s):
+            return self.typed_slot(comp, port, s) if kind != WRITE else self.typed[s]
+        self._add(kind, comp, ports, [typed(p, s) for p, s in zip(ports, slots)])
+
+    def add_set(self, comp, ports, values) -> None:
+        """One op per type that sets the ports to these values (a scenario command)."""
+        types = [TYPES[self.sampler.components[comp].ports[p].type] for p in ports]
+        self._add(SET, comp, ports, list(zip(types, values)))
+
+    def _add(self, kind, comp, ports, typed) -> None:
+        """One op per type; typed: each port's (type, slot), or (type, value) to SET."""
         by_type = {}
-        for port, s in zip(ports, slots):
+        for port, (t, x) in zip(ports, typed):
             vr = self.sampler.components[comp].native_reference(port)  # LookupError: not native
-            t, ts = self.typed_slot(comp, port, s) if kind != WRITE else self.typed[s]
-            by_type.setdefault(t, ([], []))
-            by_type[t][0].append(vr)
-            by_type[t][1].append(ts)
+            vrs, xs = by_type.setdefault(t, ([], []))
+            vrs.append(vr)
+            xs.append(x)
         version = self.versions[comp]
-        for t, (vrs, tslots) in by_type.items():
+        for t, (vrs, xs) in by_type.items():
             vr = (C.c_uint * len(vrs))(*vrs)
-            sl = (C.c_int * len(tslots))(*tslots)
-            values = (_VALUE_TYPES[t, version] * len(vrs))()
+            sl = None if kind == SET else (C.c_int * len(xs))(*xs)
+            values = (_VALUE_TYPES[t, version] * len(vrs))(*(xs if kind == SET else ()))
             self.keep.extend([vr, sl, values])
             self.ops.append(_Op(kind, self.index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
             self.components.append(comp)
             name = function_name(version, self.FMI_TYPES[version - 2][t], kind == READ)
-            self.functions.append(f"{name} ({len(vrs)})")
+            self.functions.append(name if kind == SET else f"{name} ({len(vrs)})")
 
     def add_step(self, comp: str) -> None:
         self.ops.append(_Op(STEP, self.index[comp], 0, 0, None, None))
@@ -196,6 +210,7 @@ class NativeCycle:
         self._ops = (_Op * len(ops.ops))(*ops.ops)
         self._keep = ops.keep
         self.nops = len(ops.ops)
+        self._builder, self._commands = ops, None
         counts = ops.counts
         self.buffers = [np.zeros(max(1, counts[0])), np.zeros(max(1, counts[1]), dtype=np.int32),
                         np.zeros(max(1, counts[2]), dtype=np.int32)]
@@ -214,6 +229,27 @@ class NativeCycle:
             self._comps[k] = _Component(version, instance, (C.c_void_p * 3)(*get),
                                         (C.c_void_p * 3)(*set_), step)
         return versions
+
+    def compile_commands(self, due: list) -> list:
+        """(sample, write) pairs in the order they run, each write a component's `ports` set to
+        `values`: ops (after the cycle's, op nops + i in op_components and op_functions) that
+        rc_run runs at the start of their samples. Returns the writes it cannot run (a port not
+        native), for Python (at a sample, they run before the cycle's own)."""
+        ops, left, samples = self._builder, [], []
+        for sample, w in due:
+            before = len(ops.ops)
+            try:
+                ops.add_set(w.component, w.ports, w.values)  # all its ops, or none
+            except LookupError:
+                left.append(w)
+                continue
+            samples += [sample] * (len(ops.ops) - before)
+        n = len(samples)
+        if n:
+            arrays = (_Op * n)(*ops.ops[self.nops:]), (C.c_long * n)(*samples)
+            self._keep.extend(arrays)
+            self._commands = _Commands(*arrays, n, 0)
+        return left
 
     @staticmethod
     def _record_ops(ops: _Ops, sampler, record) -> list:
@@ -247,12 +283,12 @@ class NativeCycle:
                                self.buffers[2].ctypes.data, self.nrecord, self._rtype, self._rslot,
                                t0, h, k0, n, int(last_step), None if ring else rows.ctypes.data, ns, deadline,
                                None if pacing is None else C.byref(pacing.c), None if ring is None else C.byref(ring),
-                               C.byref(failed), C.byref(status), C.byref(stopped))
+                               self._commands, C.byref(failed), C.byref(status), C.byref(stopped))
         self.stopped = stopped.value
         if failed.value < 0:
             return done, None
         op = failed.value
-        in_step = op >= self.first_step  # its sample's row was written
+        in_step = self.first_step <= op < self.nops  # its sample's row was written
         sample = k0 + done - (1 if in_step else 0)
         index = self.names.index(self.op_components[op])
         return done, Failure(self.comps[index], index, self.op_functions[op], status.value, sample,
@@ -262,7 +298,7 @@ class NativeCycle:
 #: the spin before a deadline at the start: then learnt from how late the sleeps return
 #: (schedule.c's learn_spin), at most a quarter of the period
 SPIN = 50e-6
-_CAUSES = [(1, "the Python side ran before it (scenario or console commands)"),
+_CAUSES = [(1, "the Python side ran before it (console commands, or scenario commands the cycle cannot make)"),
            (2, "the previous sample's work took {work}"), (4, "{faults} page faults in the period before it"),
            (8, "a late wake-up from a wait begun in time (the scheduler: other processes, the host's steal)"),
            (16, "another thread took the CPU {switches} times in the period before it"),

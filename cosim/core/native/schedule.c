@@ -13,7 +13,8 @@
 #include <sys/resource.h>
 #include <time.h>
 
-enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2 };
+/* OP_SET: a write of the op's own values (a scenario command's), not of buffer slots */
+enum { OP_READ = 0, OP_WRITE = 1, OP_STEP = 2, OP_SET = 3 };
 enum { T_REAL = 0, T_INTEGER = 1, T_BOOLEAN = 2 };
 /* what an op returns beyond the FMI statuses: an FMI 3 doStep that asked to terminate */
 enum { RC_TERMINATE = 100 };
@@ -364,16 +365,41 @@ static double *ring_row(Ring *r, Pacer *pacer, int width) {
     return r->rows + (size_t)(w % r->capacity) * (size_t)width;
 }
 
+/* A scenario's commands compiled: each a set of constant values (OP_SET ops, in the order the
+ * scenario gives them), due at the start of its sample (sample[i], non-decreasing) before the
+ * exchange, where the Python loop runs it; `next` is the first not yet run (the caller's, kept
+ * across calls), so a command costs its FMI calls and no return to Python. */
+typedef struct {
+    const Op *ops;
+    const long *sample;
+    int n, next;
+} Commands;
+
+/* The commands due at sample k; 0, or 1 + nops + the index of the one that failed. */
+static int run_commands(const Component *comps, Commands *c, long k, int nops, double t, double h,
+                        int *status) {
+    for (; c->next < c->n && c->sample[c->next] <= k; c->next++) {
+        const int s = run_op(&comps[c->ops[c->next].comp], &c->ops[c->next], NULL, NULL, NULL, t, h);
+        if (s > 1) {
+            *status = s;
+            return 1 + nops + c->next++;
+        }
+    }
+    return 0;
+}
+
 /* One sample: its wait if paced, the exchange and the reads of the recorded signals, its row,
  * then its step ops (unless `step` is 0). Returns 0 (its row written), or as run_ops, with
  * *row_written saying whether its row is there. */
 static int run_sample(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
                       int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
                       double t, double h, long k, double *row, Ring *ring, int step, int64_t *ns,
-                      Pacer *pacer, int *status, int *row_written) {
+                      Pacer *pacer, Commands *commands, int *status, int *row_written) {
     *row_written = 0;
     if (pacer) rc_pace_wait(pacer, k);
-    int e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
+    int e = commands ? run_commands(comps, commands, k, nops, t, h, status) : 0;
+    if (e) return e;
+    e = run_ops(comps, ops, 0, first_step, reals, ints, bools, t, h, ns, status);
     if (e) return e;
     if (ring) row = ring_row(ring, pacer, nrecord + 1);
     record_row(row, t, nrecord, record_type, record_slot, reals, ints, bools);
@@ -392,13 +418,14 @@ static int run_sample(const Component *comps, const Op *ops, int nops, int first
  * last sample when last_step is 0. op_ns (NULL, or n * nops) receives each op's nanoseconds,
  * the clock read once between consecutive ops. After a whole sample it returns early once the
  * monotonic clock passes deadline_ns, when SIGINT or SIGTERM arrived (*stopped = 1), or when
- * the ring's pause is set (*stopped = 2). Returns the number of rows written; *failed is the
- * index of a failed op (or of a step that asked to terminate), or -1, and *status what it
- * returned. */
+ * the ring's pause is set (*stopped = 2). The commands (NULL: none) due at a sample run at its
+ * start. Returns the number of rows written; *failed is the index of a failed op (or of a
+ * step that asked to terminate; nops + i: command i), or -1, and *status what it returned. */
 int rc_run(const Component *comps, const Op *ops, int nops, int first_step, double *reals,
            int32_t *ints, int *bools, int nrecord, const int *record_type, const int *record_slot,
            double t0, double h, long k0, int n, int last_step, double *rows, int64_t *op_ns,
-           int64_t deadline_ns, Pacer *pacer, Ring *ring, int *failed, int *status, int *stopped) {
+           int64_t deadline_ns, Pacer *pacer, Ring *ring, Commands *commands, int *failed, int *status,
+           int *stopped) {
     *failed = -1;
     *status = 0;
     *stopped = 0;
@@ -414,7 +441,7 @@ int rc_run(const Component *comps, const Op *ops, int nops, int first_step, doub
         int row_written;
         const int e = run_sample(comps, ops, nops, first_step, reals, ints, bools, nrecord, record_type,
                                  record_slot, t, h, k0 + s, ring ? NULL : rows + (size_t)s * (size_t)(nrecord + 1), ring,
-                                 s < n - 1 || last_step, ns, pacer, status, &row_written);
+                                 s < n - 1 || last_step, ns, pacer, commands, status, &row_written);
         s += row_written; /* the row of sample s is there, even if its step failed */
         if (e) {
             *failed = e - 1;
