@@ -158,7 +158,7 @@ def _cmake(folder: Path, blocks: dict) -> list[str]:
                 if p.suffix == ".c" and p.name not in ("instance.c", "fmi2.c", "fmi3.c", "robot_dynamics.c")]
         if (folder / b / "robot_dynamics.c").exists():
             needs_dynamics = b
-        renames = " ".join(f"block_{f}={b}_{f}" for f in ("init", "free", "outputs", "step", "event"))
+        renames = " ".join(f"block_{f}={b}_{f}" for f in ("init", "free", "outputs", "derivatives", "step", "event"))
         cmake += [f"add_library({b}_obj OBJECT {' '.join(f'{b}/{s}' for s in srcs)})",
                   f"target_include_directories({b}_obj PRIVATE {b} ${{FMI_HEADERS}})",
                   f"target_compile_definitions({b}_obj PRIVATE {renames})",

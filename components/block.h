@@ -32,14 +32,18 @@ struct Block {
  * Called again (after block_free) when a parameter changes before initialization ends. */
 BlockStatus block_init(Block *b);
 void block_free(Block *b);
-/* Outputs, and state derivatives if the block has continuous states, from the current
- * inputs and state. Called before outputs are read whenever an input or the state changed. */
+/* Outputs from the current inputs and state. Called before outputs are read whenever an
+ * input or the state changed. */
 BlockStatus block_outputs(Block *b);
 /* Advance the state from b->time over a communication step h: discrete blocks latch their
  * state (the inputs were those of sample b->time), continuous ones integrate. */
 BlockStatus block_step(Block *b, double h);
 
-/* Blocks with continuous states (Model Exchange) also define: handle an event at b->time
+/* Blocks with continuous states (Model Exchange) also define: the state derivatives (their
+ * der() variables) from the current inputs and state, after block_outputs; called only when
+ * one is read (getDerivatives, or a get of one). */
+BlockStatus block_derivatives(Block *b);
+/* and: handle an event at b->time
  * (inputs of discrete variability may have changed, or a time event is due). Returns 1 if
  * the continuous states changed; *next_time is the next time event (< 0 for none). */
 int block_event(Block *b, double *next_time);

@@ -299,15 +299,18 @@ static void store_state(Block *b, const double *x) {
 }
 
 BlockStatus block_outputs(Block *b) {
-    Plant *p = b->state;
+    for (int j = 0; j < NJ; j++) b->r[V_tau_motor + j] = motor_torque(b, j, b->r[V_current + j]);
+    return BLOCK_OK;
+}
+
+BlockStatus block_derivatives(Block *b) {
     double x[NX], dx[NX];
     load_state(b, x);
-    derivatives(b, p, x, dx);
+    derivatives(b, b->state, x, dx);
     for (int j = 0; j < NJ; j++) {
         b->r[V_der_q + j] = dx[j];
         b->r[V_der_qd + j] = dx[NJ + j];
         b->r[V_der_current + j] = dx[2 * NJ + j];
-        b->r[V_tau_motor + j] = motor_torque(b, j, x[2 * NJ + j]);
     }
     return BLOCK_OK;
 }

@@ -491,16 +491,23 @@ def c_header(block: Block) -> str:
 
     # the Reals the block computes, which the shell checks for finiteness after each outputs
     # and step computation (parameters and inputs hold a start value or one a set checked), as
-    # runs of offsets [first, end): a loop over a run has no offset to load, and vectorizes
-    runs = []
-    for v in block.variables:
-        if v.type == "Real" and v.causality in ("output", "local", "calculatedParameter"):
-            if runs and runs[-1][1] == v.offset:
-                runs[-1][1] += 1
-            else:
-                runs.append([v.offset, v.offset + 1])
-    lines.append("static const int COMPUTED_REALS[] = {%s};" % ", ".join(
-        [f"{a}, {b}" for a, b in runs] + ["-1"]))
+    # runs of offsets [first, end): a loop over a run has no offset to load, and vectorizes;
+    # the state derivatives apart (computed when read, block_derivatives)
+    derivative = {id(d) for d in block.derivatives}
+
+    def runs(keep) -> str:
+        found = []
+        for v in block.variables:
+            if keep(v):
+                if found and found[-1][1] == v.offset:
+                    found[-1][1] += 1
+                else:
+                    found.append([v.offset, v.offset + 1])
+        return ", ".join([f"{a}, {b}" for a, b in found] + ["-1"])
+    lines.append("static const int COMPUTED_REALS[] = {%s};" % runs(
+        lambda v: v.type == "Real" and v.causality in ("output", "local", "calculatedParameter")
+        and id(v) not in derivative))
+    lines.append("static const int DERIVATIVE_REALS[] = {%s};" % runs(lambda v: id(v) in derivative))
     lines.append(starts("Real", "double", lambda x: repr(float(x))))
     lines.append(starts("Integer", "int32_t", lambda x: str(int(x))))
     lines.append(starts("Boolean", "int", lambda x: str(int(bool(x)))))

@@ -277,7 +277,7 @@ def test_a_derivative_gone_infinite_is_discarded_in_model_exchange(janus, fmi, t
     x[n] = 1e200  # qd[1]
     assert set_states(h, x, 3 * n) == 0
     assert get_derivatives(h, dx, 3 * n) == 2
-    assert any(re.fullmatch(r'Plant: "der\(qd\[\d\]\)" became (NaN|[+-]Inf) computing the outputs at '
+    assert any(re.fullmatch(r'Plant: "der\(qd\[\d\]\)" became (NaN|[+-]Inf) computing the derivatives at '
                             r'these states: discarded, try a smaller step', m)
                for s, c, m in raw.messages if s == 2), [m for m in raw.messages if m[1] != "logCalls"]
     x[:] = good
@@ -370,3 +370,38 @@ def test_instances_used_from_threads_while_others_come_and_go(raw):
     assert not raw.errors(), raw.errors()[:5]
     for h in workers:
         raw.free(h)
+
+
+@pytest.mark.parametrize("version", [2, 3])
+def test_the_plant_computes_its_derivatives_when_they_are_read(janus, version):
+    """Co-simulation, the Janus Plant under a voltage: der(q), der(qd), der(current) are
+    locals nobody in the loop reads, so a sample costs only its step's forward-dynamics calls
+    (the Plant's solver_accelerations counter) unless they are read. Reading der(qd[1]) after
+    every step costs one call a sample more, however often it is read, and moves nothing:
+    the same q. (That the values read are the dynamics' is tests/test_dynamics.py's.)"""
+    from cosim.core.fmu import FMU
+
+    def run(reads):
+        plant = FMU(janus.path("Plant", version)).instantiate("plant", {})
+        plant.initialize(0.0, 0.01)
+        put = plant.writer(["voltage[1]", "voltage[2]", "enable[1]", "enable[2]"])
+        count, der = plant.reader(["solver_accelerations"]), plant.reader(["der(qd[1])", "q[1]", "qd[1]"])
+        calls, seen = [], []
+        for k in range(30):
+            put([6.0 * math.sin(0.3 * k), -4.0, True, True])
+            before = count()[0]
+            plant.step(0.01 * k, 0.01)
+            for _ in range(reads):
+                seen.append(der())
+            calls.append(count()[0] - before)
+        q = plant.get("q[1]", "q[2]")
+        plant.terminate()
+        return calls, seen, q
+
+    plain, _, q_plain = run(0)
+    once, seen, q_once = run(1)
+    twice, _, q_twice = run(2)
+    assert q_plain == q_once == q_twice
+    # the counter is the one at the step's end: a read's call shows in the next step's count
+    assert [b - a for a, b in zip(plain, once)] == [0] + [1] * 29 and once == twice
+    assert len({x for x, _, _ in seen}) > 1 and all(math.isfinite(x) for x, _, _ in seen)

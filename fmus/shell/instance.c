@@ -372,9 +372,10 @@ static const char *real_name(int offset) {
  * Only what the block computes is looked at (COMPUTED_REALS: its outputs, locals -- the states
  * and derivatives among them -- and calculated parameters): a parameter or an input holds its
  * start value (a C literal, finite) or what a set checked, and a block writes neither (block.h:
- * it computes outputs and its state; the FMU's parameters are the importer's). */
-static Status check_finite(Instance *inst, const char *after) {
-    for (const int *run = COMPUTED_REALS; run[0] >= 0; run += 2) {
+ * it computes outputs and its state; the FMU's parameters are the importer's). The state
+ * derivatives are DERIVATIVE_REALS, checked where they are computed. */
+static Status check_finite(Instance *inst, const int *runs, const char *after) {
+    for (const int *run = runs; run[0] >= 0; run += 2) {
         /* x * 0 is 0 for a finite x, NaN for an infinite or NaN one; the sum of them is NaN if
          * any is (no branch per variable: a loop the compiler vectorizes) */
         double sum = 0;
@@ -401,12 +402,34 @@ static Status ensure_outputs(Instance *inst) {
     if (inst->dirty) {
         BlockStatus b = block_outputs(&inst->block);
         if (b == BLOCK_ERROR) return S_ERROR;
-        Status finite = check_finite(inst, "computing the outputs");
+        Status finite = check_finite(inst, COMPUTED_REALS, "computing the outputs");
         if (finite) return finite;  /* Discard keeps dirty: the next states are computed anew */
         inst->dirty = 0;
+        inst->derivatives_stale = 1;
         if ((Status)b > s) s = (Status)b;
     }
     return s;
+}
+
+/* The state derivatives, computed when one is read (getDerivatives, or a get of der(x)), not
+ * at every change of an input or the state: a co-simulation loop reads none, and for the
+ * Plant they are a forward-dynamics call each time (two a sample otherwise). */
+static Status ensure_derivatives(Instance *inst) {
+    Status s = ensure_outputs(inst);
+#if HAS_MODEL_EXCHANGE
+    if (s > S_WARNING || !inst->derivatives_stale) return s;
+    if (block_derivatives(&inst->block) == BLOCK_ERROR) return S_ERROR;
+    Status finite = check_finite(inst, DERIVATIVE_REALS, "computing the derivatives");
+    if (finite) return finite; /* Discard keeps them stale */
+    inst->derivatives_stale = 0;
+#endif
+    return s;
+}
+
+static int is_derivative(int offset) {
+    for (const int *run = DERIVATIVE_REALS; run[0] >= 0; run += 2)
+        if (offset >= run[0] && offset < run[1]) return 1;
+    return 0;
 }
 
 /* --------------------------------------------------------------------------- variables */
@@ -503,6 +526,12 @@ Status instance_get_real(Instance *inst, const char *function, const unsigned vr
         if (vr[k] == 0) { values[k] = inst->block.time; continue; }
         const VariableInfo *v = lookup(inst, function, vr[k], TYPE_REAL);
         if (!v) return S_ERROR;
+        if (inst->derivatives_stale && v->causality == CAUSALITY_LOCAL && is_derivative(v->offset) &&
+            !(inst->state & (ST_ERROR | ST_TERMINATED))) {
+            const Status d = ensure_derivatives(inst);
+            if (d > S_WARNING) return d;
+            if (d > s) s = d;
+        }
         values[k] = inst->r[v->offset];
     }
     return s;
@@ -581,7 +610,7 @@ Status instance_do_step(Instance *inst, double t, double h) {
         inst->state = ST_ERROR;
         return S_ERROR;
     }
-    if (check_finite(inst, "in doStep")) return S_ERROR;
+    if (check_finite(inst, COMPUTED_REALS, "in doStep")) return S_ERROR;
     inst->block.time = t + h;
     inst->dirty = 1;
     return (Status)b > s ? (Status)b : s;
@@ -655,7 +684,7 @@ Status instance_set_states(Instance *inst, const double x[], size_t nx) {
 
 Status instance_get_derivatives(Instance *inst, double dx[], size_t nx) {
     if (check_nx(inst, nx, dx, "getDerivatives")) return S_ERROR;
-    Status s = ensure_outputs(inst);
+    Status s = ensure_derivatives(inst);
     if (s > S_WARNING) return s;
     for (size_t k = 0; k < nx; k++) dx[k] = inst->r[DERIVATIVE_OFFSETS[k]];
     return s;

@@ -69,6 +69,7 @@ struct Instance {
     char *resources;
     int needs_init; /* a parameter changed: block_init again before computing */
     int dirty;      /* inputs or state changed: block_outputs before outputs are read */
+    int derivatives_stale; /* the outputs changed since block_derivatives: again before one is read */
     Block block;
     double r[NUM_REALS + 1];
     int32_t i[NUM_INTEGERS + 1];
