@@ -370,7 +370,7 @@ static const char *real_name(int offset) {
  * Model Exchange the states are the importer's: there it is Discard, which FMI 2.0.5 §2.1.3
  * recommends so that the importer retries with a smaller step; the instance stays usable.
  * Only what the block computes is looked at (COMPUTED_REALS: its outputs, locals -- the states
- * and derivatives among them -- and calculated parameters): a parameter or an input holds its
+ * among them -- and calculated parameters): a parameter or an input holds its
  * start value (a C literal, finite) or what a set checked, and a block writes neither (block.h:
  * it computes outputs and its state; the FMU's parameters are the importer's). The state
  * derivatives are DERIVATIVE_REALS, checked where they are computed. */
