@@ -454,6 +454,19 @@ def build_description(block: Block, sources: list[str], defines: dict[str, str])
 
 # ---------------------------------------------------------------- model.h
 
+def _real_runs(block: Block, keep) -> str:
+    """The offsets of the variables kept, as runs [first, end) ending in -1: a loop over a run
+    has no offset to load, and vectorizes."""
+    found = []
+    for v in block.variables:
+        if keep(v):
+            if found and found[-1][1] == v.offset:
+                found[-1][1] += 1
+            else:
+                found.append([v.offset, v.offset + 1])
+    return ", ".join([f"{a}, {b}" for a, b in found] + ["-1"])
+
+
 def c_header(block: Block) -> str:
     """The variable table the shells and the component compile against."""
     nr, ni, nb = block.count("Real"), block.count("Integer"), block.count("Boolean")
@@ -490,24 +503,12 @@ def c_header(block: Block) -> str:
         return f"static const {ctype} START_{type_.upper()}[] = {{{', '.join(vals + ['0'])}}};"
 
     # the Reals the block computes, which the shell checks for finiteness after each outputs
-    # and step computation (parameters and inputs hold a start value or one a set checked), as
-    # runs of offsets [first, end): a loop over a run has no offset to load, and vectorizes;
+    # and step computation (parameters and inputs hold a start value or one a set checked);
     # the state derivatives apart (computed when read, block_derivatives)
     derivative = {id(d) for d in block.derivatives}
-
-    def runs(keep) -> str:
-        found = []
-        for v in block.variables:
-            if keep(v):
-                if found and found[-1][1] == v.offset:
-                    found[-1][1] += 1
-                else:
-                    found.append([v.offset, v.offset + 1])
-        return ", ".join([f"{a}, {b}" for a, b in found] + ["-1"])
-    lines.append("static const int COMPUTED_REALS[] = {%s};" % runs(
-        lambda v: v.type == "Real" and v.causality in ("output", "local", "calculatedParameter")
-        and id(v) not in derivative))
-    lines.append("static const int DERIVATIVE_REALS[] = {%s};" % runs(lambda v: id(v) in derivative))
+    lines.append("static const int COMPUTED_REALS[] = {%s};" % _real_runs(block, lambda v: (
+        v.type == "Real" and v.causality in ("output", "local", "calculatedParameter") and id(v) not in derivative)))
+    lines.append("static const int DERIVATIVE_REALS[] = {%s};" % _real_runs(block, lambda v: id(v) in derivative))
     lines.append(starts("Real", "double", lambda x: repr(float(x))))
     lines.append(starts("Integer", "int32_t", lambda x: str(int(x))))
     lines.append(starts("Boolean", "int", lambda x: str(int(bool(x)))))
