@@ -158,7 +158,9 @@ class Console:
             now = (current() if command else start) if None in values else values  # no move yet: the start pose
             given = [x if x is not None else float(c) for x, c in zip(values[:len(targets)], now)]
             given.append(values[-1])  # the duration
-            write(given + [command + 1])  # a new command number starts the move
+            # a new command number starts the move: the console's are negative, so that none is
+            # the number a scenario's next move writes (they count 1, 2, ...), nor the current one
+            write(given + [min(command, 0) - 1])
         return move
 
     def _named(self, pairs, n: int) -> list[float | None]:

@@ -1202,3 +1202,33 @@ def test_a_command_after_the_end_is_one_sentence_and_exit_2(served):
     out, err = proc.communicate("status\n", timeout=60)
     assert proc.returncode == 2, (out, err)
     assert len(err.strip().splitlines()) == 1 and "has ended" in err and "'status' was not carried out" in err
+
+
+def test_a_console_move_between_two_scenario_moves_loses_neither(janus):
+    """The scenario moves to 0.2 rad at 0.5 s and to 0.8 rad at 2 s; the console's moveTo to
+    0.5 rad comes at 1 s (Python loop, so that it lands at that sample). Each move is a new
+    command number (the Generator starts a move when the number changes): the console's must
+    not take the number the scenario's next move will write, or that move is lost."""
+    from cosim.files.scenario import Command, Scenario
+    from hil.console import Console
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=False)
+    console, said = Console(sampler), []
+    moves = Scenario(None, None, "generator", [Command(0.5, move_to=[0.2, 0.2], duration=0.5),
+                                               Command(2.0, move_to=[0.8, 0.8], duration=0.5)])
+
+    class AtSecond:  # the inbox as the loop sees it: the console's line arrives at sample 100
+        def __init__(self):
+            self.looked = 0
+
+        def empty(self):
+            self.looked += 1
+            return self.looked <= 100 or console.inbox.empty()
+
+        def get_nowait(self):
+            return console.inbox.get_nowait()
+    console.submit("moveTo 0.5 0.5 0.5", said.append)
+    res = sampler.run(3.0, [("generator", "reference[1]")], moves, inbox=AtSecond())
+    ref = res["generator.reference[1]"]
+    assert said == ["ok"]
+    assert ref[100] == pytest.approx(0.2) and ref[200] == pytest.approx(0.5) and ref[300] == pytest.approx(0.8)
