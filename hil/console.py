@@ -158,9 +158,7 @@ class Console:
             now = (current() if command else start) if None in values else values  # no move yet: the start pose
             given = [x if x is not None else float(c) for x, c in zip(values[:len(targets)], now)]
             given.append(values[-1])  # the duration
-            # a new command number starts the move: the console's are negative, so that none is
-            # the number a scenario's next move writes (they count 1, 2, ...), nor the current one
-            write(given + [min(command, 0) - 1])
+            write(given + [_own_number(command)])
         return move
 
     def _named(self, pairs, n: int) -> list[float | None]:
@@ -294,7 +292,7 @@ class Console:
         if not targets or len(targets) != len(q):
             return
         read = gen.reader(["command"])
-        gen.writer(targets + ["duration", "command"])(q + [self.sampler.period, int(read()[0]) + 1])
+        gen.writer(targets + ["duration", "command"])(q + [self.sampler.period, _own_number(int(read()[0]))])
 
     @staticmethod
     def _set(gateway, what, j, value) -> None:
@@ -515,3 +513,10 @@ def _prompt(client, path, prompt) -> int:
         print(answer)
         if line.strip() == "stop":
             return 0
+
+
+def _own_number(command: int) -> int:
+    """The command number of a console's move (a moveTo, or a hold) after `command`: a new number
+    starts the Generator's move. The console's are negative, so that none is the number a
+    scenario's next move writes (they count 1, 2, ...), nor the current one."""
+    return min(command, 0) - 1

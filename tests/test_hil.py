@@ -1232,3 +1232,19 @@ def test_a_console_move_between_two_scenario_moves_loses_neither(janus):
     ref = res["generator.reference[1]"]
     assert said == ["ok"]
     assert ref[100] == pytest.approx(0.2) and ref[200] == pytest.approx(0.5) and ref[300] == pytest.approx(0.8)
+
+
+def test_a_console_hold_between_two_scenario_moves_loses_neither(fmus):
+    """`disable` and `brake N on` stop the move in progress where the joints are (a hold: a
+    move of its own, with a new command number). Between the scenario's move to 0.5 rad at
+    0.1 s and its move to 1 rad at 2 s, the hold must not take the number that second move
+    writes (the Generator starts a move when the number changes), or the robot stays put."""
+    sc = scenario.Scenario(None, None, "generator", [scenario.Command(0.1, move_to=[0.5, 0.5], duration=0.5),
+                                                     scenario.Command(2.0, move_to=[1.0, 1.0], duration=0.5)])
+    op = Operator({1.0: "disable", 1.5: "enable"})
+    res, _, _ = hil_run(fmus, "hold", 3.0, sc, extra={"operator": op}, sampled=op)
+    assert not hasattr(res, "exit_status"), str(res)
+    assert set(op.answers.values()) == {"ok"}, op.answers
+    ref = res["generator.reference[1]"]
+    assert ref[150] == pytest.approx(0.5, abs=0.05) and ref[150] == ref[199]  # held where the joint was
+    assert ref[290] == pytest.approx(1.0)
