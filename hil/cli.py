@@ -397,7 +397,7 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    return dispatch(parser().parse_args(argv), "hil", (ProtocolError, FaultSpecError))  # BusConfigError too
+    return dispatch(parser, argv, "hil", (ProtocolError, FaultSpecError))  # BusConfigError too
 
 
 if __name__ == "__main__":

@@ -208,6 +208,39 @@ def test_a_signal_while_starting_is_one_line(workdir):
     assert r.returncode == 143 and r.stderr == "cosim: terminated (SIGTERM)\n", r.stderr
 
 
+def test_a_signal_during_the_commands_imports_is_one_line(workdir):
+    """SIGTERM while the command's first module loads (cosim.robot.urdf, some 170 ms, once
+    the arguments are parsed): one line and 143, not a traceback and 1."""
+    code = ("import os, signal, sys, importlib.abc; sys.argv = ['cosim', 'run', 'pid.toml', '--out', 'o']\n"
+            "class Hook(importlib.abc.MetaPathFinder):\n"
+            "    def find_spec(self, name, path, target=None):\n"
+            "        if name == 'cosim.robot.urdf': os.kill(os.getpid(), signal.SIGTERM)\n"
+            "import cosim.cli as c\nassert 'cosim.robot.urdf' not in sys.modules\n"
+            "sys.meta_path.insert(0, Hook()); sys.exit(c.main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
+                       preexec_fn=default_signals)
+    assert r.returncode == 143 and r.stderr == "cosim run: terminated (SIGTERM)\n", r.stderr
+
+
+def test_a_signal_python_drops_where_it_lands_still_ends_the_command(workdir):
+    """A Ctrl-C whose exception lands in code that Python lets no exception out of (a __del__,
+    a weakref's callback: "Exception ignored in ..."; it happened in the import lock's
+    callbacks and in lxml's import) must not be lost: the command ends as interrupted (130),
+    never "completed" with 0."""
+    code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'pid.toml', '--out', 'o', '--stop-time', '0.1']\n"
+            "import cosim.cli as c, cosim.files.system as s\nload = s.load\n"
+            "class Drops:\n"
+            "    def __del__(self): os.kill(os.getpid(), signal.SIGINT)\n"
+            "def dropping(*a, **k):\n"
+            "    Drops()\n"
+            "    return load(*a, **k)\n"
+            "s.load = dropping; sys.exit(c.main())")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
+                       preexec_fn=default_signals)
+    assert "Exception ignored in" in r.stderr  # where Python dropped it
+    assert r.returncode == 130 and r.stderr.splitlines()[-1].startswith("cosim run: interrupted"), r.stderr
+
+
 def test_a_full_disk_keeps_whole_rows_and_says_so(workdir):
     """No room for results.csv after 300 kB (RLIMIT_FSIZE in the child: the write fails with
     EFBIG as it would with ENOSPC on a full disk): the rows before are whole, run.json says the

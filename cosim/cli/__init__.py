@@ -10,6 +10,7 @@ import sys
 
 from . import fmu, run, studies
 from .common import UsageError
+from ..core.component import Stopped
 
 
 def _run_commands(sub) -> None:
@@ -28,17 +29,22 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def stop_on_signals() -> dict:
+def stop_on_signals(previous: dict) -> None:
     """SIGINT and SIGTERM raise Stopped (an ignored one stays ignored, as a background job's
-    SIGINT); returns the handlers they had."""
+    SIGINT); the handlers they had go into previous as they are replaced. Each signal is also
+    noted in _received: where Python drops the exception it raised (a __del__, a weakref's
+    callback), the command still ends as stopped."""
     import signal
 
-    from ..core.component import Stopped
-
     def stop(signum, frame):
+        _received.append(signum)
         raise Stopped.by_signal(signum)
-    return {sig: signal.signal(sig, stop) for sig in (signal.SIGINT, signal.SIGTERM)
-            if signal.getsignal(sig) not in (signal.SIG_IGN, None)}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+            previous[sig] = signal.signal(sig, stop)
+
+
+_received: list[int] = []  # the signals stop() raised Stopped for, in this command
 
 
 def restore_signals(previous: dict) -> None:
@@ -48,29 +54,40 @@ def restore_signals(previous: dict) -> None:
 
 
 def main(argv=None) -> int:
-    previous = stop_on_signals()  # first: from here a signal ends in one line and its exit status
+    return dispatch(parser, argv)
+
+
+def dispatch(make_parser, argv=None, prog: str = "cosim", usage_errors: tuple = ()) -> int:
+    """The command argv asks for, args.func(args) with args = make_parser().parse_args(argv):
+    every failure a one-line message and an exit status (2 bad input, 1 a failure, 130/143 a
+    signal, 141 a closed pipe), never a traceback. The signals' handlers are the first thing
+    in place and the last gone: a signal anywhere between (modules loading, the arguments
+    parsed) is one line too."""
+    previous, args = {}, None
+    _received.clear()
     try:
-        try:
-            args = parser().parse_args(argv)
-        except KeyboardInterrupt as e:
-            print(f"cosim: {e}", file=sys.stderr)
-            return getattr(e, "exit_status", 130)
-        return dispatch(args)
+        stop_on_signals(previous)  # SIGTERM as Ctrl-C: stop, keep the results, clean up
+        args = make_parser().parse_args(argv)
+        status = _command(args, prog, usage_errors)
+        if _received and status == 0:  # Python dropped the Stopped where it landed: no success
+            raise Stopped.by_signal(_received[0])
+        return status
+    except KeyboardInterrupt as e:  # before the command's own handling, or after it
+        print(f"{prog if args is None else f'{prog} {args.command}'}: {e}", file=sys.stderr)
+        return getattr(e, "exit_status", 130)
     finally:
         restore_signals(previous)
 
 
-def dispatch(args, prog: str = "cosim", usage_errors: tuple = ()) -> int:
-    """Run args.func(args) as a command: every failure a one-line message and an exit status
-    (2 bad input, 1 a failure, 130/143 a signal, 141 a closed pipe), never a traceback."""
+def _command(args, prog: str, usage_errors: tuple) -> int:
+    """args.func(args), each exception it raises as the message and exit status it gives."""
     import os
 
-    from ..core.component import ComponentError, ConfigurationError, Stopped
+    from ..core.component import ComponentError, ConfigurationError
     from ..robot.urdf import RobotError
     from ..files.system import SystemFileError
 
     args.prog = prog
-    previous = stop_on_signals()  # SIGTERM as Ctrl-C: stop, keep the results, clean up
     try:
         return args.func(args)
     except (UsageError, SystemFileError, RobotError, ConfigurationError, *usage_errors) as e:
@@ -92,5 +109,3 @@ def dispatch(args, prog: str = "cosim", usage_errors: tuple = ()) -> int:
         print(f"{prog} {args.command}: internal error: {type(e).__name__}: {e} "
               "(COSIM_DEBUG=1 shows where)", file=sys.stderr)
         return 1
-    finally:
-        restore_signals(previous)
