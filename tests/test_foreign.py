@@ -15,6 +15,7 @@ from cosim.cli import main
 from cosim.core.component import ComponentError, ConfigurationError
 from cosim.core.fmu import FMU
 from cosim.core.results import Results
+from cosim.files.scenario import Command, Scenario
 from cosim.fmi.validate import validate
 
 
@@ -52,6 +53,63 @@ def test_a_terminate_request_ends_the_run_cleanly_as_in_fmpy(fmus, name, t_end, 
     assert len(e.results) == len(theirs) < 11
     assert np.array_equal(e.results.time, theirs["time"])
     assert same(e.results[f"m.{out}"], theirs[out])
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_a_terminate_request_at_a_sample_is_stamped_with_its_time_as_in_fmpy(fmus, native):
+    """Decay with t_end = 0.55 s and h = 0.05 s: its clock, a sum of eleven steps, is
+    0.5499999999999999 when the next step asks to terminate. The row at the stop is at the
+    sample's time, 0.55 s, as FMPy records both (never a time before the row above it)."""
+    e = run(fmus["decay"], {"t_end": 0.55}, 0.05, 1.0, ["x"], native)
+    assert isinstance(e, master.RunError) and e.exit_status == 0 and str(e).endswith(" at t = 0.55 s")
+    theirs = fmpy.simulate_fmu(str(fmus["decay"]), stop_time=1.0, step_size=0.05, output_interval=0.05,
+                               start_values={"t_end": 0.55}, output=["x"])
+    assert np.array_equal(e.results.time, theirs["time"]) and list(theirs["time"][-2:]) == [0.55, 0.55]
+    assert same(e.results["m.x"], theirs["x"])
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_an_fmi3_early_return_ends_the_run_at_the_fmus_time_as_in_fmpy(fmus, tmp_path, native):
+    """Kinds built to end a step across t_end = 0.55 s there, with earlyReturn (and
+    terminateSimulation): the last row is at its lastSuccessfulTime, 0.55 s, as FMPy records
+    it (which takes an early return only where allowed), not at the step's end, 0.6 s."""
+    early = testfmus.build(tmp_path, "kinds", ["-DEARLY_RETURN"])
+    e = run(early, {"t_end": 0.55}, 0.1, 1.0, ["total"], native)
+    assert isinstance(e, master.RunError) and e.exit_status == 0
+    assert str(e) == "m asked to terminate the simulation (fmi3DoStep: terminateSimulation) at t = 0.55 s"
+    theirs = fmpy.simulate_fmu(str(early), stop_time=1.0, step_size=0.1, output_interval=0.1,
+                               start_values={"t_end": 0.55}, output=["total"], early_return_allowed=True)
+    assert theirs["time"][-1] == 0.55 and len(e.results) == len(theirs)
+    assert same(e.results.time, theirs["time"]) and same(e.results["m.total"], theirs["total"])
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_commands_due_at_one_sample_run_in_time_order_in_either_loop(fmus, janus, native):
+    """Due at sample 41 (h = 10 ms): at 0.405 s a set of Joint's GearRatio (a Real, which the
+    compiled cycle makes itself), at 0.41 s one of Kinds' Binary blob_in (a type it leaves to
+    Python). Both are refused (a fixed parameter; 65 bytes where Kinds holds 64): the first in
+    time is the one that ends the run, in the compiled cycle as in the Python loop."""
+    sc = Scenario(None, None, "generator", [Command(0.405, set={"j.GearRatio": 50.0}),
+                                            Command(0.41, set={"k.blob_in": "00" * 65})])
+    comps = {"j": FMU(janus.path("Joint", 2)).instantiate("j"), "k": FMU(fmus["kinds"]).instantiate("k")}
+    with pytest.raises(master.RunError) as e:
+        master.Sampler(comps, [], 0.01, native=native).run(1.0, [("j", "Position"), ("k", "total")], sc)
+    assert str(e.value).startswith("at t = 0.41 s: j: fmi2SetReal returned fmi2Error")
+    assert len(e.value.results) == 41
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_a_failed_get_is_named_alike_in_either_loop(tmp_path, native):
+    """Decay built so that fmi2GetReal fails once its input u is above 5; a.x -> b.u, and a.u
+    set to 9 at 0.3 s: the run ends there with the FMI function's name alone in both loops
+    (the compiled cycle's per-op labels, which count the values for --profile, are not names)."""
+    fmu = FMU(testfmus.build(tmp_path, "decay", ["-DGET_FAILS_ABOVE=5"]))
+    sc = Scenario(None, None, "generator", [Command(0.3, set={"a.u": 9.0})])
+    comps = {"a": fmu.instantiate("a"), "b": fmu.instantiate("b")}
+    with pytest.raises(master.RunError) as e:
+        master.Sampler(comps, [("a", "x", "b", "u")], 0.05, native=native).run(1.0, [("b", "x")], sc)
+    assert str(e.value).startswith("at t = 0.3 s: a: fmi2GetReal returned fmi2Error")
+    assert len(e.value.results) == 6
 
 
 def test_cosim_run_says_who_asked_to_terminate_and_exits_0(fmus, tmp_path, capsys):

@@ -249,6 +249,22 @@ def test_the_compiled_cycle_runs_the_scenarios_commands_itself(janus, version, m
     assert ki[699] != 0.5 and ki[700] == 0.5 and kd[750] != 0.1 and kd[751] == 0.1
 
 
+@pytest.mark.parametrize("far", [1e22, 2.0 ** 64 * 0.01], ids=["1e22s", "2^64periods"])
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_a_command_after_the_run_never_runs_however_far_off(janus, native, far):
+    """Commands due after the stop time are never made, in either loop: at 1e22 s (where a
+    float's spacing is coarser than a period, so no count of periods reaches it exactly: the
+    search for its sample ran for ever) and at 2^64 periods (a sample number no C long holds:
+    it wrapped round to a negative one, and the compiled cycle made the set at t = 0)."""
+    from cosim.files.scenario import Command, Scenario
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    sc = Scenario(None, None, "generator", [Command(0.5, set={"pid1.Kp": 35.0}), Command(far, set={"pid1.Kp": 99.0})])
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=native)
+    kp = sampler.run(1.0, [("pid1", "Kp")], sc)["pid1.Kp"]
+    assert len(kp) == 101 and kp[0] == spec.components["pid1"].parameters["Kp"]
+    assert kp[49] == kp[0] and set(kp[50:]) == {35.0}
+
+
 def test_system_file_with_a_python_component(janus, tmp_path):
     """A component written in Python sits in a system file beside FMUs, as the CAN gateway will."""
     fmu = janus.path("ActuatorDemux", 2)

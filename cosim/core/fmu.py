@@ -493,14 +493,16 @@ class FMUComponent(Component):
 
     def native_functions(self):
         """What the native cycle calls: (FMI version, instance, get and set functions for
-        Real, Integer, Boolean, doStep), as addresses."""
+        Real, Integer, Boolean, doStep), as addresses; and where FMI 3's doStep is to write
+        earlyReturn and lastSuccessfulTime (this component's own, which step_status reads)."""
         v = self.fmu.fmi_version
         types = ("Real", "Integer", "Boolean") if v == 2 else ("Float64", "Int32", "Boolean")
 
         def address(f):  # the C function itself, not FMPy's wrapper
             return ctypes.cast(getattr(self._fmu.dll, f), ctypes.c_void_p).value
+        step_out = (ctypes.addressof(self._flags[2]), ctypes.addressof(self._last)) if self._v3 else (None, None)
         return (v, self._fmu.component, [address(function_name(v, t, True)) for t in types],
-                [address(function_name(v, t, False)) for t in types], address(f"fmi{v}DoStep"))
+                [address(function_name(v, t, False)) for t in types], address(f"fmi{v}DoStep"), step_out)
 
     def error(self, function: str, status: int | None = None, t: float | None = None) -> ComponentError:
         """The error of a failed FMI call: which call, its status, when, the FMU's last message."""

@@ -376,6 +376,8 @@ class _Run:
         cycle = sampler.native_cycle(record)
         self.loop = (_PythonLoop(self, profile) if cycle is None else _CompiledLoop(self, cycle, profile))
         writes = _scenario_writes(sampler.components, scenario, sampler.connections) if scenario else []
+        # those due after the last sample never run: not planned either (however far off)
+        writes = [w for w in writes if w.time <= self.time(self.steps) + 1e-9 * self.h]
         # the commands the compiled cycle runs itself, at their samples; the rest in Python
         self.actions = [(w.time, w.action(sampler.components)) for w in self.loop.compile(writes)]
         self.next_action = 0
@@ -425,7 +427,7 @@ class _Run:
     def stopped(self) -> Stopped:
         """A component asked to terminate: the last row, what the components hold when they
         stopped, and the Stopped that ends the run (exit status 0)."""
-        stopped_at = _stop_time(self.requests[0], self.time(self.current), self.h)
+        stopped_at = _stop_time(self.requests[0], self.time(self.current), self.start_time, self.h)
         if self.rows.count <= self.steps:
             self.rows.record(stopped_at, self.readers)
         return Stopped(f"{self.requests[0]} at t = {stopped_at:g} s", 0)
@@ -497,7 +499,7 @@ class _CompiledLoop:
         from .measures import Profile
         self.run, self.cycle = run, cycle
         self.profile = Profile(cycle.op_components[:cycle.exchange_ops], cycle.names, run.steps + 1,
-                               cycle.op_functions[:cycle.exchange_ops]) if profile else None
+                               cycle.op_labels[:cycle.exchange_ops]) if profile else None
         self.op_ns = np.zeros((run.steps + 1, cycle.nops), dtype=np.int64) if profile else None
         self.pacing = None
 
@@ -726,10 +728,14 @@ def _record_kind(port) -> str:
     return "Real"
 
 
-def _stop_time(request: TerminateRequested, grid: float, h: float) -> float:
-    """When a terminate request's run ends: the component's last successful time, or the
-    sample after the step (grid) where that is it, or it gave none."""
-    return grid if request.time is None or abs(request.time - grid) <= 1e-9 * h else request.time
+def _stop_time(request: TerminateRequested, grid: float, start_time: float, h: float) -> float:
+    """When a terminate request's run ends: the sample after the step (grid) if the component
+    gave no time; else its last successful time, or the time of the sample it is (within a
+    billionth of a period: the FMU's clock, a sum of steps, drifts from k h by round-off)."""
+    if request.time is None:
+        return grid
+    sample = start_time + round((request.time - start_time) / h) * h  # as _Run.time computes it
+    return sample if abs(request.time - sample) <= 1e-9 * h else request.time
 
 
 def _stepper(comp: Component, requests: list):

@@ -154,7 +154,8 @@ class InputFile(PythonComponent):
         def address(f):
             return C.cast(getattr(lib, f), C.c_void_p).value
         get = [address(f"rc_table_get_{k}") for k in ("real", "integer", "boolean")]
-        return (2, C.addressof(self._table), get, [address("rc_table_set")] * 3, address("rc_table_do_step"))
+        return (2, C.addressof(self._table), get, [address("rc_table_set")] * 3, address("rc_table_do_step"),
+                (None, None))
 
     def native_reference(self, name: str) -> int:
         names = list(self.columns)

@@ -41,6 +41,9 @@ static double *var(Decay *d, fmi2ValueReference vr) {
          : vr == 4 ? &d->t_end : NULL;
 }
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t n, fmi2Real v[]) {
+#ifdef GET_FAILS_ABOVE /* a get that fails once the input u is above this */
+    if (((Decay *)c)->u > GET_FAILS_ABOVE) return fmi2Error;
+#endif
     for (size_t i = 0; i < n; i++) {
         double *p = var(c, vr[i]);
         if (!p) return fmi2Error;

@@ -238,10 +238,13 @@ fmi3Status fmi3DoStep(fmi3Instance i, fmi3Float64 t, fmi3Float64 h, fmi3Boolean 
     (void)nos;
     Kinds *k = i;
     const double sign = k->mode == 1 ? 1.0 : -1.0;
+    *event = *early = fmi3False;
+#ifdef EARLY_RETURN /* a step across t_end ends there: it returns early and asks to terminate */
+    if (t + h > k->t_end + 1e-12) h = k->t_end - t, *early = fmi3True;
+#endif
     for (int j = 0; j < 3; j++) k->s[j] += sign * k->u[j] * h;
     k->steps++;
     k->t = t + h;
-    *event = *early = fmi3False;
     *terminate = k->t >= k->t_end - 1e-12;
     *last = k->t;
     return fmi3OK;

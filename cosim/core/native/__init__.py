@@ -32,7 +32,8 @@ RC_TERMINATE = 100  # schedule.c: an FMI 3 doStep that asked to terminate
 
 class _Component(C.Structure):
     _fields_ = [("version", C.c_int), ("instance", C.c_void_p), ("get", C.c_void_p * 3),
-                ("set", C.c_void_p * 3), ("do_step", C.c_void_p)]
+                ("set", C.c_void_p * 3), ("do_step", C.c_void_p),
+                ("early", C.c_void_p), ("last", C.c_void_p)]  # where FMI 3's doStep writes earlyReturn, lastSuccessfulTime
 
 
 class _Op(C.Structure):
@@ -143,7 +144,7 @@ class _Ops:
     def __init__(self, sampler, versions: dict, index: dict):
         self.sampler, self.versions, self.index = sampler, versions, index
         self.typed, self.counts = {}, [0, 0, 0]
-        self.ops, self.components, self.functions, self.keep = [], [], [], []
+        self.ops, self.components, self.functions, self.labels, self.keep = [], [], [], [], []
 
     def typed_slot(self, comp, port, slot):
         if slot not in self.typed:
@@ -180,12 +181,14 @@ class _Ops:
             self.ops.append(_Op(kind, self.index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
             self.components.append(comp)
             name = function_name(version, self.FMI_TYPES[version - 2][t], kind == READ)
-            self.functions.append(name if kind == SET else f"{name} ({len(vrs)})")
+            self.functions.append(name)  # what a failure names; a label counts the values too (--profile)
+            self.labels.append(name if kind == SET else f"{name} ({len(vrs)})")
 
     def add_step(self, comp: str) -> None:
         self.ops.append(_Op(STEP, self.index[comp], 0, 0, None, None))
         self.components.append(comp)
         self.functions.append(f"fmi{self.versions[comp]}DoStep")
+        self.labels.append(self.functions[-1])
 
 
 class NativeCycle:
@@ -206,7 +209,7 @@ class NativeCycle:
         self.first_step = len(ops.ops)
         for comp in comps:
             ops.add_step(comp.name)
-        self.op_components, self.op_functions = ops.components, ops.functions
+        self.op_components, self.op_functions, self.op_labels = ops.components, ops.functions, ops.labels
         self._ops = (_Op * len(ops.ops))(*ops.ops)
         self._keep = ops.keep
         self.nops = len(ops.ops)
@@ -224,25 +227,26 @@ class NativeCycle:
         self._comps = (_Component * len(comps))()
         versions = {}
         for k, c in enumerate(comps):  # LookupError: this one cannot
-            version, instance, get, set_, step = c.native_functions()
+            version, instance, get, set_, step, (early, last) = c.native_functions()
             versions[c.name] = version
             self._comps[k] = _Component(version, instance, (C.c_void_p * 3)(*get),
-                                        (C.c_void_p * 3)(*set_), step)
+                                        (C.c_void_p * 3)(*set_), step, early, last)
         return versions
 
     def compile_commands(self, due: list) -> list:
         """(sample, write) pairs in the order they run, each write a component's `ports` set to
         `values`: ops (after the cycle's, op nops + i in op_components and op_functions) that
-        rc_run runs at the start of their samples. Returns the writes it cannot run (a port not
-        native), for Python (at a sample, they run before the cycle's own)."""
+        rc_run runs at the start of their samples. Returns the writes left to Python: those it
+        cannot run (a port not native), and every other one due at their samples, so that the
+        writes of a sample still run in their order (Python's run before the cycle's own)."""
         ops, left, samples = self._builder, [], []
+        in_python = {sample for sample, w in due if not self._native(w)}
         for sample, w in due:
-            before = len(ops.ops)
-            try:
-                ops.add_set(w.component, w.ports, w.values)  # all its ops, or none
-            except LookupError:
+            if sample in in_python:
                 left.append(w)
                 continue
+            before = len(ops.ops)
+            ops.add_set(w.component, w.ports, w.values)
             samples += [sample] * (len(ops.ops) - before)
         n = len(samples)
         if n:
@@ -250,6 +254,16 @@ class NativeCycle:
             self._keep.extend(arrays)
             self._commands = _Commands(*arrays, n, 0)
         return left
+
+    def _native(self, write) -> bool:
+        """Whether the cycle can make this write (each of its ports one it moves)."""
+        comp = self._builder.sampler.components[write.component]
+        try:
+            for port in write.ports:
+                comp.native_reference(port)
+        except LookupError:
+            return False
+        return True
 
     @staticmethod
     def _record_ops(ops: _Ops, sampler, record) -> list:

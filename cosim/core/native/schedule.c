@@ -25,6 +25,8 @@ typedef struct {
     void *get[3];   /* GetReal, GetInteger, GetBoolean (FMI 3: Float64, Int32, Boolean) */
     void *set[3];
     void *do_step;
+    bool *early;  /* FMI 3: where doStep writes earlyReturn and lastSuccessfulTime (the */
+    double *last; /* component's own, which tell when a terminate request ends the run); or NULL */
 } Component;
 
 typedef struct {
@@ -52,7 +54,8 @@ static int run_op(const Component *c, const Op *op, double *reals, int32_t *ints
         if (c->version == 2) return ((Step2)c->do_step)(c->instance, t, h, 1);
         bool ev = false, term = false, early = false;
         double last = t;
-        const int status = ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, &early, &last);
+        const int status = ((Step3)c->do_step)(c->instance, t, h, true, &ev, &term, c->early ? c->early : &early,
+                                                c->last ? c->last : &last);
         return status <= 1 && term ? RC_TERMINATE : status;
     }
     void *values = op->values;
