@@ -84,6 +84,23 @@ def test_a_signal_stops_the_run_and_keeps_every_sample(workdir, loop, sig, statu
     assert not unpack_dirs(proc.pid)
 
 
+def test_a_paced_run_stopped_by_a_signal_keeps_its_summary_and_its_pacing(workdir):
+    """--realtime, Ctrl-C after some rows: besides the rows (above), what was measured of the
+    samples that ran is kept: summary.txt says the run stopped, then the tracking over the rows
+    kept and the pacing's line (lateness, overruns), which stdout shows too."""
+    proc = start(workdir, "--realtime", "--scenario", str(workdir / "table2.toml"))
+    wait_for_rows(workdir / "out" / "results.csv", 10, proc)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130 and len(err.splitlines()) == 1, err
+    samples = int(re.search(r"the (\d+) samples before it", err).group(1))
+    summary = (workdir / "out" / "summary.txt").read_text()
+    assert summary.startswith(f"stopped: interrupted at t = {samples * H:g} s\n"), summary
+    pacing = f"real time at 10 ms (compiled cycle): {samples} samples in "
+    assert "RMS error" in summary and pacing in summary, summary
+    assert pacing in out, out
+
+
 def test_a_second_signal_ends_a_run_that_a_hung_component_holds(workdir):
     """A component's step that never returns (an FMU's doStep) holds the loop, so the first
     SIGTERM can only be noted: the second ends the process at once, with a line that says so

@@ -42,7 +42,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) ->
     inbox for the run (hil's console); after(components, results, failure) adds what the
     caller keeps (hil's trace and timing); host (a RealTime): the priority and CPU of the
     thread that runs the samples. Returns the exit status."""
-    from ..core import master, plots, results
+    from ..core import master
     from ..files import system
 
     components = system.instantiate(spec, validate=not getattr(args, "no_validate", False))
@@ -71,30 +71,43 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) ->
     if res.timing is not None and len(res):
         res.timing.write_csv(out / "timing.csv", res.time)
         res.timing.plot_timeline(out / "timeline.png", f"{spec.name}: one control cycle")
-    if failure and failure.exit_status:
+    ended = failure is not None and failure.exit_status
+    if ended:
         print(f"{prog_name(args)}: {failure} (the {kept} samples before it are in "
               f"{out / f'results.{args.format}'})", file=sys.stderr)
-        if after is not None:
-            after(components, res, failure)
-        return failure.exit_status
-    if failure:  # a stop that is no failure (the console's `stop`)
+    elif failure:  # a stop that is no failure (the console's `stop`)
         print(f"{prog_name(args)}: {failure}")
-    print(f"{spec.name}: {len(res)} samples to {res.end_time:g} s ({args.algorithm}), "
-          f"results in {out}")
-    if desired and len(res):
-        stats = results.tracking(res, desired, measured)
-        text = results.summary_text(stats, spec.joints)
-        (out / "summary.txt").write_text(text + "\n")
-        plots.plot_positions(res, desired, measured, out / "positions.png", spec.name, spec.joints)
-        plots.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
-        print(text)
-    if res.timing is not None:
-        print(res.timing.summary())
-    if res.pacing is not None:
-        print(res.pacing.summary())
+    if not ended:
+        print(f"{spec.name}: {len(res)} samples to {res.end_time:g} s ({args.algorithm}), "
+              f"results in {out}")
+    try:
+        _report(spec, res, desired, measured, out, failure if ended else None)
+    except KeyboardInterrupt as e:  # Ctrl-C at the plots: the rows are all kept, and said so
+        if not ended:
+            print(f"{prog_name(args)}: {e} while writing the summary and the plots (all {kept} samples are "
+                  f"in {out / f'results.{args.format}'})", file=sys.stderr)
+        return getattr(e, "exit_status", 130)
     if after is not None:
         after(components, res, failure)
-    return 0
+    return failure.exit_status if ended else 0
+
+
+def _report(spec, res, desired, measured, out: Path, stopped) -> None:
+    """summary.txt and stdout: the tracking over the rows kept, the timing's and the pacing's
+    summaries (what was measured of the samples that ran is kept, also when the run stopped:
+    said first, in the file); the plots of a whole run."""
+    from ..core import plots, results
+    lines = []
+    if desired and len(res):
+        lines.append(results.summary_text(results.tracking(res, desired, measured), spec.joints))
+    lines += [m.summary() for m in (res.timing, res.pacing) if m is not None]
+    if lines:
+        (out / "summary.txt").write_text("\n".join([f"stopped: {stopped}"] * bool(stopped) + lines) + "\n")
+    if desired and len(res) and not stopped:
+        plots.plot_positions(res, desired, measured, out / "positions.png", spec.name, spec.joints)
+        plots.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")
+    for text in lines:
+        print(text)
 
 
 def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox, host):
@@ -171,16 +184,13 @@ def realtime_host(args, thread: bool = False):
     RealTime for the run (the compiled cycle's thread takes them, the Python loop the main
     thread's, as it starts); else applied here, to this thread and those it starts after (hil
     run's loop and its emulated cards). None where neither is asked for."""
-    from ..core.realtime import RealTime, usable_cpus
+    from ..core.realtime import RealTime, bad_request
     if args.rt_priority is None and args.cpu is None:
         return None
     if not args.realtime:
         raise UsageError("--rt-priority and --cpu apply to a --realtime run")
-    if args.rt_priority is not None and not 1 <= args.rt_priority <= 99:
-        raise UsageError(f"--rt-priority {args.rt_priority}: SCHED_FIFO priorities are 1 to 99")
-    cpus = usable_cpus()
-    if args.cpu is not None and cpus is not None and args.cpu not in cpus:
-        raise UsageError(f"--cpu {args.cpu}: this process may run on CPU {', '.join(map(str, sorted(cpus)))}")
+    if (why := bad_request(args.rt_priority, args.cpu)) is not None:
+        raise UsageError(why)
     host = RealTime(args.rt_priority, args.cpu, say=lambda why: print(f"{prog_name(args)}: {why}", file=sys.stderr))
     if thread:
         return host
