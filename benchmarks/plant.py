@@ -46,6 +46,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+from cosim.cli.common import positive  # noqa: E402
 from cosim.fmi import build  # noqa: E402
 from cosim.robot import generate, urdf as robot
 from cosim.core import master
@@ -237,7 +238,8 @@ def main(argv=None) -> int:
     if argv[:1] == ["--scaling"]:
         p = argparse.ArgumentParser(description="the Plant's scaling table")
         p.add_argument("--scaling", action="store_true")
-        p.add_argument("--joints", type=int, nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
+        p.add_argument("--joints", type=lambda t: int(positive(t, "must be a positive whole number of links")),
+                       nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
         p.add_argument("--samples", type=int, default=1000,
                        help="n: every row times samples n .. 2n - 1 (the same stretch of each run)")
         p.add_argument("--repeats", type=int, default=5)
@@ -254,6 +256,9 @@ def main(argv=None) -> int:
                   file=sys.stderr)
             return 2
         return cycle(argv[1], Path(argv[2]), int(argv[3]) if len(argv) == 4 else 0)
+    if argv[:1] in (["-h"], ["--help"]):
+        print(__doc__)
+        return 0
     if len(argv) not in (2, 3):
         print(__doc__, file=sys.stderr)
         return 2

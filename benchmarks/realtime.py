@@ -31,7 +31,8 @@ from pathlib import Path
 
 from cosim.core import master, native
 from cosim.core.measures import cpu_times, steal_fraction
-from cosim.core.realtime import RealTime
+from cosim.cli.common import positive
+from cosim.core.realtime import RealTime, bad_request
 from cosim.files import scenario, system
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -79,7 +80,7 @@ def cyclictest(period: float, seconds: float, priority: int | None, cpu: int | N
     exe = shutil.which("cyclictest")
     label = f"| {period * 1e3:g} ms | cyclictest (the host alone) |"
     if exe is None:
-        return f"{label} not installed (apt install rt-tests) |"
+        return f"{label} not installed (apt install rt-tests) |" + " |" * 7
     us = max(1, round(period * 1e6))
     limit = min(max(10 * us, 1000), 20000)  # histogram buckets of 1 us up to this
     cmd = [exe, "-q", "-i", str(us), "-l", str(round(seconds / period)), "-h", str(limit)]
@@ -110,18 +111,27 @@ def cyclictest(period: float, seconds: float, priority: int | None, cpu: int | N
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--fmus", default=str(ROOT / "out" / "fmus"))
-    p.add_argument("--seconds", type=float, default=10.0, help="each row's run (the issue's target: 60)")
-    p.add_argument("--periods", type=float, nargs="+", default=[10.0, 1.0, 0.1], metavar="MS")
-    p.add_argument("--repeats", type=int, default=1, help="rows of each period, the cycle and cyclictest in turn")
+    p.add_argument("--seconds", type=lambda t: positive(t, "must be a positive number of seconds"), default=10.0,
+                   help="each row's run (the issue's target: 60)")
+    p.add_argument("--periods", type=lambda t: positive(t, "must be a positive number of milliseconds"), nargs="+",
+                   default=[10.0, 1.0, 0.1], metavar="MS")
+    p.add_argument("--repeats", type=lambda t: int(positive(t, "must be a positive whole number")), default=1,
+                   help="rows of each period, the cycle and cyclictest in turn")
     p.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
     p.add_argument("--cpu", type=int, metavar="N", help="run on CPU N alone")
-    p.add_argument("--spin", type=float, metavar="US", help="a fixed spin before each deadline (default: "
-                   "cosim's, learnt from the wake-ups, a quarter period at most)")
+    p.add_argument("--spin", type=lambda t: positive(t, "must be a positive number of microseconds"), metavar="US",
+                   help="a fixed spin before each deadline (default: cosim's, learnt from the wake-ups, a quarter "
+                        "period at most)")
     args = p.parse_args()
+    if (why := bad_request(args.rt_priority, args.cpu)) is not None:
+        p.error(why)
+    if not (Path(args.fmus) / "Plant_fmi2.fmu").exists():
+        p.error(f"--fmus {args.fmus}: no Janus FMUs there (cosim build --robot examples/janus/janus.urdf "
+                f"--out {args.fmus})")
     if args.spin is not None:  # this benchmark's knob alone: Pacing's default, fixed
         native.Pacing = functools.partial(native.Pacing, spin=args.spin * 1e-6)
     host = RealTime(args.rt_priority, args.cpu, say=lambda why: print(f"realtime.py: {why}"))
-    spin = f"a fixed spin of {args.spin:g} µs" if args.spin is not None else "the spin learnt (its last value)"
+    spin = f"a fixed spin of {args.spin:g} µs" if args.spin is not None else "the spin learnt from the wake-ups"
     print(f"Janus PID, Table 2, {args.seconds:g} s per row, compiled cycle paced in C ({spin}); "
           "cyclictest beside it")
     print(HEADER)

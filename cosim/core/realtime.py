@@ -54,6 +54,17 @@ def pin_cpu(cpu: int) -> str | None:
     return None
 
 
+def bad_request(priority: int | None, cpu: int | None) -> str | None:
+    """Why --rt-priority priority and --cpu cpu cannot be asked for at all here, or None: a
+    SCHED_FIFO priority is 1 to 99, and the CPU one this process may run on."""
+    if priority is not None and not 1 <= priority <= 99:
+        return f"--rt-priority {priority}: SCHED_FIFO priorities are 1 to 99"
+    cpus = usable_cpus()
+    if cpu is not None and cpus is not None and cpu not in cpus:
+        return f"--cpu {cpu}: this process may run on CPU {', '.join(map(str, sorted(cpus)))}"
+    return None
+
+
 class RealTime:
     """A paced run's --rt-priority and --cpu, for the thread that runs its samples: apply()
     from that thread. What the system refuses is said once (to `say`, a sentence each), the
