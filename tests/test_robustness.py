@@ -215,13 +215,18 @@ def test_a_signal_at_the_edges_of_the_run_keeps_every_row_and_says_so(workdir, c
         assert info["status"].startswith(f"stopped: {word}")
 
 
+def python_child(code: str, cwd: Path):
+    """code run by a Python of its own in cwd, its signals as a terminal's."""
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd,
+                          preexec_fn=default_signals)
+
+
 def test_a_signal_while_starting_is_one_line(workdir):
     """SIGTERM at the first line of main, before anything is imported or parsed."""
     code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'x.toml', '--out', 'o']; "
             "import cosim.cli as c; real = c.parser; "
             "c.parser = lambda: (os.kill(os.getpid(), signal.SIGTERM), real())[1]; sys.exit(c.main())")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
-                       preexec_fn=default_signals)
+    r = python_child(code, workdir)
     assert r.returncode == 143 and r.stderr == "cosim: terminated (SIGTERM)\n", r.stderr
 
 
@@ -234,8 +239,7 @@ def test_a_signal_during_the_commands_imports_is_one_line(workdir):
             "        if name == 'cosim.robot.urdf': os.kill(os.getpid(), signal.SIGTERM)\n"
             "import cosim.cli as c\nassert 'cosim.robot.urdf' not in sys.modules\n"
             "sys.meta_path.insert(0, Hook()); sys.exit(c.main())")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
-                       preexec_fn=default_signals)
+    r = python_child(code, workdir)
     assert r.returncode == 143 and r.stderr == "cosim run: terminated (SIGTERM)\n", r.stderr
 
 
@@ -252,8 +256,7 @@ def test_a_signal_python_drops_where_it_lands_still_ends_the_command(workdir):
             "    Drops()\n"
             "    return load(*a, **k)\n"
             "s.load = dropping; sys.exit(c.main())")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=workdir,
-                       preexec_fn=default_signals)
+    r = python_child(code, workdir)
     assert "Exception ignored in" in r.stderr  # where Python dropped it
     assert r.returncode == 130 and r.stderr.splitlines()[-1].startswith("cosim run: interrupted"), r.stderr
 
