@@ -215,6 +215,25 @@ def test_a_signal_at_the_edges_of_the_run_keeps_every_row_and_says_so(workdir, c
         assert info["status"].startswith(f"stopped: {word}")
 
 
+@pytest.mark.parametrize("sig, word", [(signal.SIGINT, "interrupted"), (signal.SIGTERM, "terminated (SIGTERM)")])
+def test_a_signal_at_the_plots_says_every_row_is_kept(workdir, capsys, monkeypatch, signals_delivered, sig, word):
+    """The signal comes while the plots are drawn, after the last sample: one line that says
+    all the rows are there, the exit status of the signal, run.json's "completed" true."""
+    from cosim.core import plots
+    real = plots.plot_positions
+
+    def with_signal(*args, **kwargs):
+        os.kill(os.getpid(), sig)
+        return real(*args, **kwargs)
+    monkeypatch.setattr(plots, "plot_positions", with_signal)
+    code = main(["run", str(workdir / "pid.toml"), "--out", str(workdir / "out"), "--stop-time", "1"])
+    err = capsys.readouterr().err
+    assert code == 128 + sig and len(err.splitlines()) == 1, err
+    assert f"{word} while writing the summary and the plots (all 101 samples are in " in err, err
+    assert json.loads((workdir / "out" / "run.json").read_text())["status"] == "completed"
+    assert len(Results.read_csv(workdir / "out" / "results.csv")) == 101
+
+
 def python_child(code: str, cwd: Path):
     """code run by a Python of its own in cwd, its signals as a terminal's."""
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=cwd,

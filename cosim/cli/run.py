@@ -80,16 +80,17 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) ->
     if not ended:
         print(f"{spec.name}: {len(res)} samples to {res.end_time:g} s ({args.algorithm}), "
               f"results in {out}")
+    status = failure.exit_status if ended else 0
     try:
         _report(spec, res, desired, measured, out, failure if ended else None)
     except KeyboardInterrupt as e:  # Ctrl-C at the plots: the rows are all kept, and said so
         if not ended:
             print(f"{prog_name(args)}: {e} while writing the summary and the plots (all {kept} samples are "
                   f"in {out / f'results.{args.format}'})", file=sys.stderr)
-        return getattr(e, "exit_status", 130)
-    if after is not None:
+        status = getattr(e, "exit_status", 130)
+    if after is not None:  # what the caller keeps, whatever became of the report
         after(components, res, failure)
-    return failure.exit_status if ended else 0
+    return status
 
 
 def _report(spec, res, desired, measured, out: Path, stopped) -> None:
