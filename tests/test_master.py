@@ -9,7 +9,7 @@ import pytest
 from cosim.core import master
 from cosim.files import scenario, system
 from cosim.cli import main
-from cosim.core.component import Port, PythonComponent
+from cosim.core.component import ConfigurationError, Port, PythonComponent
 from cosim.core.fmu import FMU
 from conftest import edit
 
@@ -263,6 +263,18 @@ def test_a_command_after_the_run_never_runs_however_far_off(janus, native, far):
     kp = sampler.run(1.0, [("pid1", "Kp")], sc)["pid1.Kp"]
     assert len(kp) == 101 and kp[0] == spec.components["pid1"].parameters["Kp"]
     assert kp[49] == kp[0] and set(kp[50:]) == {35.0}
+
+
+@pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
+def test_a_second_run_of_a_sampler_whose_fmus_were_freed_is_refused_clearly(janus, native):
+    """A run frees its FMUs' instances at its end (unless they are reusable, as a sweep's):
+    running the Sampler again is a ConfigurationError that says so, not an AttributeError
+    from deep inside."""
+    spec = system.load(JANUS / "pid.toml", fmu_dir=janus.paths[0].parent)
+    sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=native)
+    assert len(sampler.run(0.1, [("plant", "q[1]")])) == 11
+    with pytest.raises(ConfigurationError, match=r"^plant, .*: freed at the end of an earlier run "):
+        sampler.run(0.2, [("plant", "q[1]")], start_time=0.1)
 
 
 def test_system_file_with_a_python_component(janus, tmp_path):

@@ -557,6 +557,11 @@ class FMUComponent(Component):
         if not self.reusable:
             self.free()
 
+    @property
+    def freed(self) -> bool:
+        """Whether the instance is gone (free: the end of a run, unless reusable)."""
+        return self._fmu is None
+
     def free(self) -> None:
         if self._fmu is not None:
             self._fmu.freeInstance()

@@ -365,6 +365,10 @@ class _Run:
 
     def __init__(self, sampler: Sampler, stop_time, record, scenario, start_time, profile, realtime, sink):
         from .results import Recorder
+        freed = [c.name for c in sampler.components.values() if getattr(c, "freed", False)]
+        if freed:
+            raise ConfigurationError(f"{', '.join(freed)}: freed at the end of an earlier run (an FMU "
+                                     "runs once unless reusable, as a sweep's are: instantiate it again)")
         self.sampler, self.start_time, self.h = sampler, start_time, sampler.period
         self.steps = sampler._steps(start_time, stop_time, len(record), sink)
         self.readers = sampler._record_readers(record)
