@@ -265,9 +265,9 @@ def test_a_signal_during_the_commands_imports_is_one_line(workdir):
 def test_a_signal_python_drops_where_it_lands_still_ends_the_command(workdir):
     """A Ctrl-C whose exception lands in code that Python lets no exception out of (a __del__,
     a weakref's callback: "Exception ignored in ..."; it happened in the import lock's
-    callbacks and in lxml's import) must not be lost: the command ends as interrupted (130),
-    never "completed" with 0."""
-    code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'pid.toml', '--out', 'o', '--stop-time', '0.1']\n"
+    callbacks and in lxml's import) must not be lost: the run stops before its first sample and
+    the command ends as interrupted (130), never "completed" with 0."""
+    code = ("import os, signal, sys; sys.argv = ['cosim', 'run', 'pid.toml', '--out', 'o', '--stop-time', '10']\n"
             "import cosim.cli as c, cosim.files.system as s\nload = s.load\n"
             "class Drops:\n"
             "    def __del__(self): os.kill(os.getpid(), signal.SIGINT)\n"
@@ -277,7 +277,9 @@ def test_a_signal_python_drops_where_it_lands_still_ends_the_command(workdir):
             "s.load = dropping; sys.exit(c.main())")
     r = python_child(code, workdir)
     assert "Exception ignored in" in r.stderr  # where Python dropped it
-    assert r.returncode == 130 and r.stderr.splitlines()[-1].startswith("cosim run: interrupted"), r.stderr
+    assert r.returncode == 130 and r.stderr.splitlines()[-1].startswith("cosim run: interrupted at t = 0 s"), r.stderr
+    info = json.loads((workdir / "o" / "run.json").read_text())
+    assert info["status"].startswith("stopped: interrupted") and info["samples"] == 0
 
 
 def test_a_full_disk_keeps_whole_rows_and_says_so(workdir):

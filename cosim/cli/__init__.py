@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from . import fmu, run, studies
-from .common import UsageError
+from .common import UsageError, received, restore_signals, stop_on_signals
 from ..core.component import Stopped
 
 
@@ -29,30 +29,6 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def stop_on_signals(previous: dict) -> None:
-    """SIGINT and SIGTERM raise Stopped (an ignored one stays ignored, as a background job's
-    SIGINT); the handlers they had go into previous as they are replaced. Each signal is also
-    noted in _received: where Python drops the exception it raised (a __del__, a weakref's
-    callback), the command still ends as stopped."""
-    import signal
-
-    def stop(signum, frame):
-        _received.append(signum)
-        raise Stopped.by_signal(signum)
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(sig) not in (signal.SIG_IGN, None):
-            previous[sig] = signal.signal(sig, stop)
-
-
-_received: list[int] = []  # the signals stop() raised Stopped for, in this command
-
-
-def restore_signals(previous: dict) -> None:
-    import signal
-    for sig, handler in previous.items():
-        signal.signal(sig, handler)
-
-
 def main(argv=None) -> int:
     return dispatch(parser, argv)
 
@@ -64,13 +40,13 @@ def dispatch(make_parser, argv=None, prog: str = "cosim", usage_errors: tuple = 
     in place and the last gone: a signal anywhere between (modules loading, the arguments
     parsed) is one line too."""
     previous, args = {}, None
-    _received.clear()
+    received.clear()
     try:
         stop_on_signals(previous)  # SIGTERM as Ctrl-C: stop, keep the results, clean up
         args = make_parser().parse_args(argv)
         status = _command(args, prog, usage_errors)
-        if _received and status == 0:  # Python dropped the Stopped where it landed: no success
-            raise Stopped.by_signal(_received[0])
+        if received and status == 0:  # Python dropped the Stopped where it landed: no success
+            raise Stopped.by_signal(received[0])
         return status
     except KeyboardInterrupt as e:  # before the command's own handling, or after it
         print(f"{prog if args is None else f'{prog} {args.command}'}: {e}", file=sys.stderr)

@@ -113,3 +113,29 @@ def start_values(args, spec, model: str | None = None) -> None:
             except Exception:
                 pass  # instantiating it says what is wrong
         c.parameters[var] = _start_value(text, kind)
+
+
+def stop_on_signals(previous: dict) -> None:
+    """SIGINT and SIGTERM raise Stopped (an ignored one stays ignored, as a background job's
+    SIGINT); the handlers they had go into previous as they are replaced. Each signal is also
+    noted in `received`: where Python drops the exception it raised (a __del__, a weakref's
+    callback), the command still ends as stopped."""
+    import signal
+
+    from ..core.component import Stopped
+
+    def stop(signum, frame):
+        received.append(signum)
+        raise Stopped.by_signal(signum)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        if signal.getsignal(sig) not in (signal.SIG_IGN, None):
+            previous[sig] = signal.signal(sig, stop)
+
+
+received: list[int] = []  # the signals stop_on_signals' handler raised Stopped for, in this command
+
+
+def restore_signals(previous: dict) -> None:
+    import signal
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)

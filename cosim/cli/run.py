@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from .common import UsageError, prog_name, finite_seconds, output_folder, positive_seconds, start_values
+from .common import UsageError, prog_name, finite_seconds, output_folder, positive_seconds, received, start_values
 
 
 def load_run(args):
@@ -120,6 +120,8 @@ def _run_and_keep(args, spec, sc, stop, out, sampler, record, info, inbox, host)
     from ..core import master, results
 
     with master.StopRequests():
+        for signum in received[:1]:  # one whose Stopped Python dropped while setting up: no sample
+            master.StopRequests.note(signum)
         results.write_json(out / "run.json", info)
         if sc:  # said once the run is set up, as it starts
             late = [c.time for c in sc.commands if c.time > stop * (1 + 1e-12)]

@@ -82,6 +82,13 @@ class StopRequests:
             os.kill(os.getpid(), signum)
         StopRequests.pending = signum
 
+    @staticmethod
+    def note(signum: int) -> None:
+        """A signal noted elsewhere (the command's handler, whose exception Python dropped): the
+        loop stops for it as for its own."""
+        if StopRequests.pending is None:
+            StopRequests.pending = signum
+
     def check(self):
         signum, StopRequests.pending = StopRequests.pending, None
         if signum is not None:
