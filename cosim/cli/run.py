@@ -103,7 +103,8 @@ def _report(spec, res, desired, measured, out: Path, stopped) -> None:
         lines.append(results.summary_text(results.tracking(res, desired, measured), spec.joints))
     lines += [m.summary() for m in (res.timing, res.pacing) if m is not None]
     if lines:
-        (out / "summary.txt").write_text("\n".join([f"stopped: {stopped}"] * bool(stopped) + lines) + "\n")
+        said = [f"stopped: {stopped}"] if stopped else []
+        (out / "summary.txt").write_text("\n".join(said + lines) + "\n")
     if desired and len(res) and not stopped:
         plots.plot_positions(res, desired, measured, out / "positions.png", spec.name, spec.joints)
         plots.plot_errors([(spec.name, res, desired, measured)], out / "errors.png")

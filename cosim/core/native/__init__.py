@@ -144,7 +144,7 @@ class _Ops:
     def __init__(self, sampler, versions: dict, index: dict):
         self.sampler, self.versions, self.index = sampler, versions, index
         self.typed, self.counts = {}, [0, 0, 0]
-        self.ops, self.components, self.functions, self.labels, self.keep = [], [], [], [], []
+        self.ops, self.components, self.functions, self.keep = [], [], [], []
 
     def typed_slot(self, comp, port, slot):
         if slot not in self.typed:
@@ -181,14 +181,12 @@ class _Ops:
             self.ops.append(_Op(kind, self.index[comp], t, len(vrs), vr, sl, C.cast(values, C.c_void_p)))
             self.components.append(comp)
             name = function_name(version, self.FMI_TYPES[version - 2][t], kind == READ)
-            self.functions.append(name)  # what a failure names; a label counts the values too (--profile)
-            self.labels.append(name if kind == SET else f"{name} ({len(vrs)})")
+            self.functions.append(name)
 
     def add_step(self, comp: str) -> None:
         self.ops.append(_Op(STEP, self.index[comp], 0, 0, None, None))
         self.components.append(comp)
         self.functions.append(f"fmi{self.versions[comp]}DoStep")
-        self.labels.append(self.functions[-1])
 
 
 class NativeCycle:
@@ -209,7 +207,9 @@ class NativeCycle:
         self.first_step = len(ops.ops)
         for comp in comps:
             ops.add_step(comp.name)
-        self.op_components, self.op_functions, self.op_labels = ops.components, ops.functions, ops.labels
+        self.op_components, self.op_functions = ops.components, ops.functions  # what a failure names
+        # --profile's labels: a read's or a write's count their values too
+        self.op_labels = [f if op.kind in (SET, STEP) else f"{f} ({op.n})" for f, op in zip(ops.functions, ops.ops)]
         self._ops = (_Op * len(ops.ops))(*ops.ops)
         self._keep = ops.keep
         self.nops = len(ops.ops)
