@@ -488,24 +488,33 @@ def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monke
 def test_only_the_cycles_thread_takes_the_priority_and_the_cpu(janus, monkeypatch):
     """--rt-priority and --cpu through a RealTime: the calls come from the cycle's thread, once
     for the run (table 2's command at 5 s runs in that thread), none from the main thread, which
-    drains the rows; a refusal is said once, in hil run's words."""
+    drains the rows; a refusal is said once, in hil run's words. mlockall, the other half of
+    --rt-priority, is tried all the same (a process may be let lock its memory and not be let
+    SCHED_FIFO: CAP_IPC_LOCK, a memlock limit)."""
     import os
     import threading
 
     from cosim.core import realtime
     calls, said = [], []
 
+    class Libc:
+        def mlockall(self, flags):
+            calls.append(("memory", threading.current_thread().name))
+            return 0
+
     def refuse(*args):
         calls.append(("priority", threading.current_thread().name))
         raise PermissionError(1, "Operation not permitted")
     monkeypatch.setattr(os, "sched_setscheduler", refuse)
     monkeypatch.setattr(os, "sched_setaffinity", lambda pid, cpus: calls.append(("cpu", threading.current_thread().name)))
+    library()  # loaded before ctypes.CDLL is replaced
+    monkeypatch.setattr(realtime.ctypes, "CDLL", lambda *args, **kwargs: Libc())
     host = FakeHost()
     fed_clock(monkeypatch, host)
     sampler, record = janus_sampler(janus)
     res = sampler.run(6.0, record, scenario.load(JANUS / "table2.toml"), realtime=realtime.RealTime(10, 0, said.append))
     assert len(res) == 601
-    assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle")]
+    assert calls == [("cpu", "cosim cycle"), ("priority", "cosim cycle"), ("memory", "cosim cycle")]
     assert said == ["SCHED_FIFO 10 refused ([Errno 1] Operation not permitted): running at normal priority"]
 
 

@@ -13,12 +13,6 @@ import os
 MCL_CURRENT, MCL_FUTURE = 1, 2
 
 
-def rt_priority(priority: int) -> str | None:
-    """SCHED_FIFO at this priority for the calling thread, and mlockall (the process's memory);
-    None if done, else why not (a sentence)."""
-    return fifo(priority) or lock_memory()
-
-
 def fifo(priority: int) -> str | None:
     """SCHED_FIFO at this priority for the calling thread; None if done, else why not."""
     try:
@@ -81,7 +75,7 @@ class RealTime:
         first = self.refused is None
         cpu = pin_cpu(self.cpu) if self.cpu is not None else None
         priority = fifo(self.priority) if self.priority is not None else None
-        memory = lock_memory() if first and self.priority is not None and not priority else None
+        memory = lock_memory() if first and self.priority is not None else None  # whether FIFO was or not
         refused = [why for why in (cpu, priority, memory) if why]
         if first and self.say is not None:
             for why in refused:
