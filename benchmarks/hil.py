@@ -10,7 +10,6 @@ bus), not the gateway's; a run stops at the first reply later than 0.9 periods, 
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import tempfile
 from pathlib import Path
@@ -27,6 +26,7 @@ from cosim.core.fmu import FMU  # noqa: E402
 from hil import CardEmulator, Gateway  # noqa: E402
 from hil.protocol import frame_bits  # noqa: E402
 from cosim.core.measures import cpu_times, steal_fraction  # noqa: E402
+from cosim.cli.common import Parser  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 DEADLINE = 0.9  # of the period: at 1 ms the emulator's own Python latency needs most of it
@@ -58,7 +58,7 @@ def measure(urdf: Path, fmus: Path, period: float, seconds: float, channel: str)
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=3.0)
     args = ap.parse_args(argv)
     rows = []

@@ -12,12 +12,13 @@ Run it alone on the machine: it takes as long as the runs (an hour of 1 ms sampl
 minutes here)."""
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+from cosim.cli.common import Parser
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -47,7 +48,7 @@ def peak_rss_mib(system: Path, seconds: float, out: Path, fmt: str = "csv") -> f
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = Parser(description=__doc__.split("\n")[0])
     p.add_argument("--fmus", required=True, help="the folder of `cosim build --robot examples/janus/janus.urdf`")
     p.add_argument("--minutes", type=float, nargs="+", default=[1, 60], help="stop times (default 1 60)")
     p.add_argument("--format", choices=["csv", "parquet"], default="csv", help="the results' format")

@@ -7,7 +7,6 @@ its architecture with, built from the same sources the FMUs carry (sources/ in e
 """
 from __future__ import annotations
 
-import argparse
 import subprocess
 import tempfile
 import zipfile
@@ -16,6 +15,7 @@ from pathlib import Path
 from cosim.fmi import build
 from cosim.core import master
 from cosim.files import system
+from cosim.cli.common import Parser
 
 GLUE = """/* glue for one block: an instance with its start values, and pointers to its variables */
 #define MODEL_VARIABLE_TABLE
@@ -191,7 +191,7 @@ def time_per_sample(program: Path, samples: int, clock: str = "wall", skip: int 
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("system")
     p.add_argument("--fmus")
     p.add_argument("--samples", type=int, default=2000)

@@ -11,7 +11,6 @@ It edits the installed package in place (restored afterwards, also on Ctrl-C): r
 beside a test run of the same environment. Exit status 1 if a mutant survived."""
 from __future__ import annotations
 
-import argparse
 import os
 import signal
 import subprocess
@@ -20,6 +19,8 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+
+from cosim.cli.common import Parser
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -119,7 +120,7 @@ def try_mutant(m: Mutant, site: Path, python: str) -> tuple[bool, float]:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p = Parser(description=__doc__.split("\n")[0])
     p.add_argument("names", nargs="*", help="mutants to try (default: all)")
     p.add_argument("--python", default=str(ROOT / ".venv" / "bin" / "python"),
                    help="the Python whose installed robocosim is mutated (default .venv/bin/python)")

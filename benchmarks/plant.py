@@ -34,7 +34,6 @@ their difference in samples (the start and the build left out):
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import tempfile
@@ -46,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from cosim.cli.common import positive  # noqa: E402
+from cosim.cli.common import Parser, positive  # noqa: E402
 from cosim.fmi import build  # noqa: E402
 from cosim.robot import generate, urdf as robot
 from cosim.core import master
@@ -236,7 +235,7 @@ def single(argv) -> int:
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--scaling"]:
-        p = argparse.ArgumentParser(description="the Plant's scaling table")
+        p = Parser(description="the Plant's scaling table")
         p.add_argument("--scaling", action="store_true")
         p.add_argument("--joints", type=lambda t: int(positive(t, "must be a positive whole number of links")),
                        nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
@@ -259,8 +258,9 @@ def main(argv=None) -> int:
     if argv[:1] in (["-h"], ["--help"]):
         print(__doc__)
         return 0
-    if len(argv) not in (2, 3):
-        print(__doc__, file=sys.stderr)
+    if len(argv) not in (2, 3) or argv[0].startswith("-"):
+        print("plant.py: takes ROBOT.urdf OUT [SECONDS], --scaling [options] or --cycle CASE OUT [SAMPLES]"
+              " (see plant.py --help)", file=sys.stderr)
         return 2
     return single(argv)
 

@@ -21,7 +21,6 @@ The issue's target: --seconds 60, 0 overruns and p99 <= 50 us at 1 ms whenever s
 """
 from __future__ import annotations
 
-import argparse
 import functools
 import math
 import re
@@ -31,7 +30,7 @@ from pathlib import Path
 
 from cosim.core import master, native
 from cosim.core.measures import cpu_times, steal_fraction
-from cosim.cli.common import positive
+from cosim.cli.common import Parser, positive
 from cosim.core.realtime import RealTime, bad_request
 from cosim.files import scenario, system
 
@@ -108,8 +107,18 @@ def cyclictest(period: float, seconds: float, priority: int | None, cpu: int | N
     return (f"{label} {total} | {late} | {quantile(0.5)} | {quantile(0.99)} | {most} µs | - | - | {steal} |")
 
 
+def _spin(text: str) -> float:
+    """--spin: 0 (each sleep ends at its deadline: cyclictest's way) or a positive number of µs."""
+    try:
+        if float(text) == 0:
+            return 0.0
+    except ValueError:
+        pass
+    return positive(text, "must be 0 or a positive number of microseconds")
+
+
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--fmus", default=str(ROOT / "out" / "fmus"))
     p.add_argument("--seconds", type=lambda t: positive(t, "must be a positive number of seconds"), default=10.0,
                    help="each row's run (the issue's target: 60)")
@@ -119,8 +128,8 @@ def main():
                    help="rows of each period, the cycle and cyclictest in turn")
     p.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
     p.add_argument("--cpu", type=int, metavar="N", help="run on CPU N alone")
-    p.add_argument("--spin", type=lambda t: positive(t, "must be a positive number of microseconds"), metavar="US",
-                   help="a fixed spin before each deadline (default: cosim's, learnt from the wake-ups, a quarter "
+    p.add_argument("--spin", type=_spin, metavar="US",
+                   help="a fixed spin before each deadline, 0 for none (default: cosim's, learnt from the wake-ups, a quarter "
                         "period at most)")
     args = p.parse_args()
     if (why := bad_request(args.rt_priority, args.cpu)) is not None:

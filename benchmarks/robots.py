@@ -14,7 +14,6 @@ The times are CPU times of this machine while it runs; compare them only within 
 """
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 import tempfile
@@ -30,6 +29,7 @@ from cosim.core import master
 from cosim.files import scenario, system
 from cosim.core.component import ComponentError
 from cosim.core.results import tracking
+from cosim.cli.common import Parser
 
 #: the quintic move's peak velocity is 1.875 times its mean
 PEAK = 1.875
@@ -147,7 +147,7 @@ def _package(urdf: Path) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("words", nargs="*", help="only the URDFs whose file name contains one of these")
     args = p.parse_args(argv)
     every = urdfs()

@@ -12,7 +12,6 @@ alternating; the medians and their ratios are printed.
 """
 from __future__ import annotations
 
-import argparse
 import statistics
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from cosim.fmi import build  # noqa: E402
 from cosim.core import master
 from cosim.robot import urdf as robot
 from cosim.files import ssp, system
+from cosim.cli.common import Parser
 import monolithic  # noqa: E402
 
 
@@ -58,7 +58,7 @@ def per_sample(f, n):
 
 
 def main():
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p = Parser(description=__doc__.split("\n\n")[0])
     p.add_argument("--fmus", help="Janus FMUs (default: built into a temporary folder)")
     p.add_argument("--samples", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=5)

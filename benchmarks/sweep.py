@@ -32,6 +32,7 @@ import numpy as np
 from cosim.core import master
 from cosim.files import scenario, system
 from cosim.studies import sweep as studies
+from cosim.cli.common import Parser
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -120,7 +121,7 @@ def spread(values) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap = Parser(description=__doc__.split("\n")[0])
     ap.add_argument("--fmus", required=True, help="the Janus FMUs (cosim build --robot ... --out DIR)")
     ap.add_argument("--points", type=int, default=24)
     ap.add_argument("--repeats", type=int, default=5)

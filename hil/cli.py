@@ -11,7 +11,7 @@ import sys
 import time
 from pathlib import Path
 
-from cosim.cli import UsageError, dispatch
+from cosim.cli import Parser, UsageError, dispatch
 from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
 from .emulator import CardEmulator, Faults, FaultSpecError
@@ -341,8 +341,8 @@ def cmd_console(args) -> int:
     return attach(args.socket)
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="hil", description=__doc__.split("\n")[0])
+def parser() -> Parser:
+    p = Parser(prog="hil", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
 
     r = sub.add_parser("run", help="run a system against the joint cards, paced in real time")

@@ -675,3 +675,22 @@ def test_an_unreadable_urdf_is_one_line(tmp_path):
                        capture_output=True, text=True, cwd=tmp_path)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "does not specify limits" in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("argv, prog, message", [
+    (["run"], "cosim run", "the following arguments are required: system, --out"),
+    (["run", "pid.toml", "--rt-priority", "abc"], "cosim run", "argument --rt-priority: invalid int value: 'abc'"),
+    (["run", "pid.toml", "--out", "o", "--no-such-option"], "cosim", "unrecognized arguments: --no-such-option"),
+    (["simulate"], "cosim", "argument command: invalid choice: 'simulate'"),
+    (["hil", "run", "--rt-priority", "abc"], "hil run", "argument --rt-priority: invalid int value: 'abc'"),
+])
+def test_a_command_line_argparse_refuses_is_one_line_that_points_to_help(capsys, argv, prog, message):
+    """As every other bad input: one line, exit 2. argparse's usage block (a dozen lines for `cosim
+    run`) is what --help prints, so the line says where it is instead."""
+    from hil.cli import main as hil_main
+
+    with pytest.raises(SystemExit) as e:
+        hil_main(argv[1:]) if argv[0] == "hil" else main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and len(err.splitlines()) == 1, err
+    assert err.startswith(f"{prog}: {message}") and err.endswith(f" (see {prog} --help)\n"), err

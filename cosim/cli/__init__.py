@@ -5,11 +5,10 @@ export-ssp, plot, compare; studies: sweep, tune, analyze) and their shared argum
 exit, never a traceback."""
 from __future__ import annotations
 
-import argparse
 import sys
 
 from . import fmu, run, studies
-from .common import UsageError, received, restore_signals, stop_on_signals
+from .common import Parser, UsageError, received, restore_signals, stop_on_signals
 from ..core.component import Stopped
 
 
@@ -20,8 +19,8 @@ def _run_commands(sub) -> None:
     studies.add_analyze_parser(sub)
 
 
-def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="cosim", description="robocosim: FMI co-simulation of component-based robot control.")
+def parser() -> Parser:
+    p = Parser(prog="cosim", description="robocosim: FMI co-simulation of component-based robot control.")
     sub = p.add_subparsers(dest="command", required=True)
     fmu.add_parsers(sub)
     _run_commands(sub)

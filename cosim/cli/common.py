@@ -12,6 +12,15 @@ class UsageError(Exception):
     """Bad input from the user: printed as one line, exit status 2."""
 
 
+class Parser(argparse.ArgumentParser):
+    """argparse's parser, whose bad input is one line as every other (exit 2): the usage block,
+    a dozen lines for `cosim run`, is what --help prints, so the line says where to find it.
+    Subparsers are of the same class."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def prog_name(args) -> str:
     return f"{getattr(args, 'prog', 'cosim')} {args.command}"
 
