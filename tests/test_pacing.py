@@ -5,6 +5,7 @@ deadline is an overrun and starts at once; the schedule never slips), worked out
 from __future__ import annotations
 
 import ctypes as C
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -109,26 +110,52 @@ def test_the_spin_takes_up_a_wake_up_earlier_than_it():
         assert pacing.lateness.max == pytest.approx(late, abs=0.25)  # us: within two reads
 
 
-def learning_host(late_every: int, late_ns: int, n: int) -> tuple:
+class CClockHost(FakeHost):
+    """A FakeHost whose clock is read in C (its time and tick are the C library's): a spin of
+    250 us at 0.1 us a read is 2500 reads a sample, and a ctypes callback costs about a
+    microsecond a read (the two learning tests below took 70 s of the suite with Python's)."""
+
+    def __init__(self, lib, *args, **kwargs):
+        self._t, self._tick = C.c_int64.in_dll(lib, "fake_t"), C.c_int64.in_dll(lib, "fake_tick")
+        super().__init__(*args, **kwargs)
+        self.clock = C.cast(lib.fake_clock, CLOCK)
+
+    t = property(lambda self: self._t.value, lambda self, value: setattr(self._t, "value", value))
+    tick = property(lambda self: self._tick.value, lambda self, value: setattr(self._tick, "value", value))
+
+
+@pytest.fixture(scope="module")
+def c_clock(tmp_path_factory):
+    """FakeHost._clock in C, for CClockHost."""
+    folder = tmp_path_factory.mktemp("clock")
+    (folder / "clock.c").write_text("#include <stdint.h>\nint64_t fake_t, fake_tick;\n"
+                                    "int64_t fake_clock(void) { const int64_t t = fake_t; fake_t += fake_tick; "
+                                    "return t; }\n")
+    subprocess.run(["cc", "-O2", "-Wall", "-Werror", "-shared", "-fPIC", "-o", str(folder / "clock.so"),
+                    str(folder / "clock.c")], check=True)
+    return C.CDLL(str(folder / "clock.so"))
+
+
+def learning_host(c_clock, late_every: int, late_ns: int, n: int) -> tuple:
     """Wake-ups 10 us after their target, and every late_every-th one late_ns: (host, wake)."""
     wake = np.full(n, 10_000, dtype=np.int64)
     wake[::late_every] = late_ns
     wake[0] = 0
-    return FakeHost(wake, tick=100), wake
+    return CClockHost(c_clock, wake, tick=100), wake
 
 
-def test_the_spin_learns_the_hosts_late_wake_ups():
+def test_the_spin_learns_the_hosts_late_wake_ups(c_clock):
     """4 % of the wake-ups 150 us late (a virtual CPU's, cyclictest's tail here): a fixed 50 us
     spin leaves them 100 us late (p99, by the rule); the learnt spin takes them up after the
     first few dozen and settles above them, within a quarter period."""
     n, period = 20_000, 1_000_000
-    host, wake = learning_host(25, 150_000, n)
+    host, wake = learning_host(c_clock, 25, 150_000, n)
     fixed = host.pacing(period / 1e9, 50e-6)
     host.run(fixed, [20_000] * n)
     late, _ = by_hand([20_000] * n, wake, period, spin=50_000)
     assert fixed.lateness.percentile(99) == pytest.approx(np.percentile(late, 99) / 1e3, abs=0.3) == \
         pytest.approx(100, abs=0.3)
-    host, wake = learning_host(25, 150_000, n)
+    host, wake = learning_host(c_clock, 25, 150_000, n)
     learnt = host.pacing(period / 1e9, None)
     host.run(learnt, [20_000] * n)
     assert learnt.overruns == 0 and learnt.lateness.percentile(99) <= 0.3
@@ -137,12 +164,12 @@ def test_the_spin_learns_the_hosts_late_wake_ups():
     assert late_ones > 0  # it learnt from some
 
 
-def test_the_learnt_spin_stays_within_a_quarter_period_and_comes_down_again():
+def test_the_learnt_spin_stays_within_a_quarter_period_and_comes_down_again(c_clock):
     """Wake-ups 2 ms late at 1 ms do not make it spin more than 250 us (the CPU stays the
     host's for three quarters of each period: Linux throttles a real-time thread that never
     sleeps); once the host is calm again it spins little more than the wake-ups need."""
     n = 20_000
-    host, _ = learning_host(10, 2_000_000, n)
+    host, _ = learning_host(c_clock, 10, 2_000_000, n)
     pacing = host.pacing(1e-3, None)
     host.run(pacing, [20_000] * n)
     assert pacing.spin == pytest.approx(250e-6, abs=1e-9)
