@@ -44,6 +44,7 @@ class PlantODE:
         self.hi, self.lo = np.array(lim["PosMax"]), np.array(lim["PosMin"])
         self.stops = np.array(lim["HasStops"], dtype=bool)
         self.limited = self.effort > 0
+        self.any_limited, self.any_stops = bool(self.limited.any()), bool(self.stops.any())
         nq = [self.model.joints[j].nq for j in range(1, self.model.njoints)]
         self.plain = len(nq) if all(k == 1 for k in nq) else None  # no continuous joint: q is q
 
@@ -52,10 +53,11 @@ class PlantODE:
         (given q) the end stops: a spring and a damper that never pulls, inside a stop only."""
         d, effort = self.d, self.effort
         motor = d["GearRatio"] * d["Kt"] * current
-        if np.any(self.limited & (np.abs(motor) > effort)):
+        # ndarray.any, not np.any, whose dispatch cost a sixth of f (it runs ~10^6 times a test)
+        if self.any_limited and (self.limited & (np.abs(motor) > effort)).any():
             motor = np.where(self.limited, np.minimum(np.maximum(motor, -effort), effort), motor)
         tau = motor - d["Fv"] * qd - d["Fc"] * np.tanh(qd / self.vc)
-        if q is not None and np.any(self.stops & ((q > self.hi) | (q < self.lo))):
+        if q is not None and self.any_stops and (self.stops & ((q > self.hi) | (q < self.lo))).any():
             # (tested first: f runs ~10^5 times per reference, almost always outside the stops)
             k, c, hi, lo, on = self.stop_k, self.stop_c, self.hi, self.lo, self.stops
             above = np.minimum(0.0, -k * (q - hi) - c * qd)
