@@ -49,8 +49,9 @@ cross-tools:
 	  echo "the win64/aarch64 tests will skip: install $(CROSS_PACKAGES) (sudo apt-get install ...)"; \
 	fi
 
+# a pytest worker per CPU (pytest-xdist)
 test: install cross-tools
-	$(BIN)/pytest -q
+	$(BIN)/pytest -q -n auto
 
 # the user guide (docs/, mkdocs.yml) into site/, in strict mode: a broken link or anchor, a
 # missing reference or a mkdocstrings warning fails the build. The reference is read from the
