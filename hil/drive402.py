@@ -8,9 +8,10 @@ power-on values, PRE-OPERATIONAL), its device type (profile 402) and vendor (the
 mapped and their transmission types written by SDO (CiA 301's procedure: the PDO made not
 valid, its mapping emptied, written, counted, made valid again), its heartbeat producer time
 (0x1017) and its consumer time for the gateway's heartbeat (0x1016) written, the mode of
-operation (0x6060) written and confirmed in 0x6061, the CiA 402 state machine walked to
-OPERATION ENABLED (canopen's transitions, over SDO; a fault reset first if it is in FAULT),
-and an NMT start (CiA 301: no PDO before). Then per cycle the gateway sends its heartbeat when
+operation (0x6060) written and confirmed in 0x6061 and the target written 0; then an NMT start
+of every drive (CiA 301: no PDO before, and the safe state is a PDO); then each one's CiA 402
+state machine walked to OPERATION ENABLED (canopen's transitions, over SDO; a fault reset first
+if it is in FAULT). Then per cycle the gateway sends its heartbeat when
 due and SYNC, every drive answers with TPDO1 (statusword, position actual in encoder counts),
 and after the controller the gateway sends RPDO1 (controlword, target voltage in mV): two
 frames per joint and one SYNC per cycle. Every cycle the statusword is compared with what was
@@ -233,10 +234,13 @@ class Cia402Gateway(Gateway, profile="cia402"):
         for j, node in enumerate(self.drives):
             self._boot(node, j)
             self._configure(node, j)
-            self._enable(node, j)
-        for node in self.drives:  # CiA 301: PDOs flow only in OPERATIONAL
+        # started before any is enabled: CiA 301 lets only OPERATIONAL drives take PDOs, and the
+        # safe state after a failed enable below is a PDO
+        for node in self.drives:
             self._transmit(lambda node=node: setattr(node.nmt, "state", "OPERATIONAL"), f"NMT start to drive {node.id}")
             self._nmt[node.id] = (OPERATIONAL, self._now())
+        for j, node in enumerate(self.drives):
+            self._enable(node, j)
 
     def _drive(self, j: int) -> str:
         return f"{self.name}: drive {self.drives[j].id} (joint {j + 1})"
@@ -274,7 +278,7 @@ class Cia402Gateway(Gateway, profile="cia402"):
 
     def _configure(self, node, j: int) -> None:
         """In PRE-OPERATIONAL: the PDOs of the EDS (canopen's save is CiA 301's procedure), the
-        heartbeats and the mode of operation, confirmed."""
+        heartbeats, the mode of operation (confirmed) and a target of 0, which the enable applies."""
         p = self.protocol
         self._sdo(node.rpdo[1].save, j, "RPDO1's configuration (0x1400, 0x1600)")
         self._sdo(node.tpdo[1].save, j, "TPDO1's configuration (0x1800, 0x1A00)")
@@ -282,6 +286,9 @@ class Cia402Gateway(Gateway, profile="cia402"):
         self._sdo(lambda: setattr(node.sdo[0x1016][1], "raw", p.master << 16 | CONSUMER_FACTOR * p.heartbeat), j,
                   "a heartbeat consumer time (0x1016)")
         self._sdo(lambda: setattr(node.sdo[0x6060], "raw", p.mode), j, f"mode of operation {p.mode} (0x6060)")
+        mapped = node.rpdo[1][1]  # the target: the manufacturer's object, which a reset leaves as it was
+        target = node.sdo[mapped.index][mapped.subindex] if mapped.subindex else node.sdo[mapped.index]
+        self._sdo(lambda: setattr(target, "raw", 0), j, f"a target of 0 (0x{mapped.index:04X})")
         end = time.monotonic() + self._wait(MODE_WAIT)
         while (shown := self._sdo(lambda: node.sdo[0x6061].raw, j, "a read of 0x6061")) != p.mode:
             if time.monotonic() > end:

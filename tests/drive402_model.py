@@ -83,10 +83,12 @@ class Drive:
     the heartbeat on the model's clock."""
 
     def __init__(self, network, node_id: int, eds: str, position: int = 0, clock=lambda: 0.0,
-                 modes=(-1,), confirms_mode: bool = True):
+                 modes=(-1,), confirms_mode: bool = True, powered: bool = True):
         self.node = canopen.LocalNode(node_id, eds)
         network.add_node(self.node)
         self.network, self.clock, self.modes, self.confirms_mode = network, clock, set(modes), confirms_mode
+        self.powered = powered  # False: no DC link voltage, so "switch on" is not taken (transition 3)
+        self.enabled_with = []  # the target (its RPDO1's second object) at each OPERATION ENABLED
         # the heartbeat is the model's, on its clock: not LocalNode's wall-clock timer
         self.node._write_callbacks.remove(self.node.nmt.on_write)
         self.state, self.controlword, self.position = "NOT READY TO SWITCH ON", 0, position
@@ -179,6 +181,9 @@ class Drive:
 
     # -- the state machine (CiA 402-2)
     def _set(self, state: str, transition) -> None:
+        if state == "OPERATION ENABLED":  # what the power stage applies from now on
+            entry = self._raw(0x1600, 2)
+            self.enabled_with.append(self._raw(entry >> 16, entry >> 8 & 0xFF))
         self.state = state
         self.transitions.append(transition)
         self._store(0x6041, 0, STATES[state][1])
@@ -186,6 +191,8 @@ class Drive:
     def _command(self, cw: int) -> None:
         step = TRANSITIONS.get((command(cw, self.controlword), self.state))
         self.controlword = cw
+        if step and not self.powered and step[1] in ("SWITCHED ON", "OPERATION ENABLED"):
+            return  # CiA 402-2, transition 3: switch on needs the high voltage
         if step:
             self._set(step[1], step[0])
 

@@ -94,6 +94,36 @@ def test_a_mode_of_operation_not_confirmed_stops_before_any_enable(bench, messag
     assert [d.state for d in drives] == ["SWITCH ON DISABLED"] * 2 and 3 not in drives[0].transitions
 
 
+def test_a_drive_that_cannot_switch_on_leaves_no_drive_enabled(bench):
+    """Drive 2 has no high voltage: it stays READY TO SWITCH ON, and the start-up fails in one
+    sentence. Drive 1, enabled before it, is made safe by the safe state the master's clean-up
+    asks for, which is a PDO: CiA 301 lets only OPERATIONAL drives take PDOs, so the drives are
+    started (NMT) before any is enabled."""
+    import time
+    gw, drives, now = bench
+    drives[1].powered = False
+    with pytest.raises(hil.HilFault, match=r"drive 2 \(joint 2\) does not reach OPERATION ENABLED"):
+        gw.initialize(0.0, H)
+    gw.terminate()
+    for _ in range(200):  # the drives take the RPDOs in the bus's thread: until they have
+        if all(d.state == "SWITCH ON DISABLED" for d in drives):
+            break
+        time.sleep(0.01)
+    assert [(d.nmt, d.state) for d in drives] == [("OPERATIONAL", "SWITCH ON DISABLED")] * 2
+    assert drives[0].enabled_with == [0]
+
+
+def test_the_target_is_zeroed_before_the_power_stage_is_enabled(bench):
+    """The target (0x2010, mV, the RPDO's second object) is the manufacturer's: a reset
+    communication leaves it as an earlier session left it (CiA 301 resets 0x1000-0x1FFF alone).
+    The power stage is enabled with a target of 0, not 3 V held until the first cycle's RPDO."""
+    gw, drives, now = bench
+    for d in drives:
+        d._store(0x2010, 0, 3000)
+    gw.initialize(0.0, H)
+    assert [d.enabled_with for d in drives] == [[0], [0]]
+
+
 def test_a_lost_heartbeat_or_a_reset_drive_is_a_fault(bench):
     """CiA 301: a drive's heartbeat (0x1017 = 100 ms) missing for 3 producer times is a fault,
     judged on the loop's clock; a boot-up message in the run says the drive was reset."""
