@@ -127,7 +127,8 @@ def _setup(args, spec, sc, out, gateways, plant, bus, faults, held):
 
 def _after(spec, out, gateways, held):
     """What execute_run calls after the run: hil_timing.csv, each gateway's summary, a safe
-    state not confirmed; how the run ended, for the console's clients."""
+    state not confirmed (a failure: exit 1 where the run had ended well); how the run ended,
+    for the console's clients."""
     from cosim.core.measures import cpu_times, steal_fraction
 
     def after(components, res, failure):
@@ -138,8 +139,11 @@ def _after(spec, out, gateways, held):
             print(_summary(g, spec.period, steal))
             if unconfirmed(g):
                 print(f"hil run: {unconfirmed(g)}", file=sys.stderr)
+        unsafe = any(unconfirmed(g) for g in gws)
         held["ended"] = f"{failure} (exit status {failure.exit_status})" if failure else \
+            "ended, but the safe state was not confirmed (exit status 1)" if unsafe else \
             f"ended at t = {res.end_time:g} s (exit status 0)"
+        return unsafe
     return after
 
 

@@ -340,6 +340,16 @@ def test_hil_run_sigterm_gives_the_safe_state(hilwork):
     assert len(Results.read_csv(csv)) > 50
 
 
+def test_a_run_whose_cards_do_not_confirm_the_safe_state_is_no_success(hilwork):
+    """Card 1 falls silent after the last sample (1.005 s), so the run's every sample is kept but
+    its end, the safe state, is not confirmed: a fault, which never looks like success."""
+    proc = hil_cli(hilwork, "--stop-time", "1", "--fault", "silent=1@1.005")
+    out, err = proc.communicate(timeout=60)
+    assert err.splitlines() == ["hil run: plant: the cards did not confirm the safe state within 0.2 s: check them"]
+    assert proc.returncode == 1, err
+    assert len(Results.read_csv(hilwork / "out" / "results.csv")) == 101
+
+
 def test_a_killed_run_keeps_its_trace_but_the_last_second(hilwork):
     """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before."""
     proc = hil_cli(hilwork, "--stop-time", "60")
