@@ -309,7 +309,8 @@ class Console:
                 card = "no reply yet" if r is None else \
                     f"card {'on' if r.actuator_on else 'off'}, brake {'on' if r.brake_on else 'off'}" + \
                     (", watchdog" if r.watchdog else "") + (", fault" if r.fault else "")
-                lines.append(f"{g.name} joint {j + 1}: q {g.values[f'q[{j + 1}]']:+.4f} rad, "
+                q = g.values[f"q[{j + 1}]"]  # None before the first sample's reading
+                lines.append(f"{g.name} joint {j + 1}: q {'not read yet' if q is None else f'{q:+.4f} rad'}, "
                              f"voltage sent {g.volts[j]:+.3f} V, {card}")
         if self.gateways:
             lines.append(f"t = {self.gateways[0].time:g} s")

@@ -1191,6 +1191,20 @@ def served(tmp_path):
     console.close()
 
 
+def test_status_before_the_first_sample_says_so_and_the_run_goes_on():
+    """Before the gateway's first reading (a console on a run still starting its drives, which
+    can take seconds) `status` has no position to show: it says so instead of failing the run."""
+    from types import SimpleNamespace
+    from hil.console import Console
+    gw = Gateway("plant", str(JANUS / "janus.urdf"))
+    console, said = Console(SimpleNamespace(components={"plant": gw}, connections=[], period=H)), []
+    console.submit("status", said.append)
+    while not console.inbox.empty():
+        console.inbox.get_nowait()()
+    assert said == ["plant joint 1: q not read yet, voltage sent +0.000 V, no reply yet\n"
+                    "plant joint 2: q not read yet, voltage sent +0.000 V, no reply yet\nt = 0 s"]
+
+
 def test_hil_console_says_that_its_run_ended_and_exits_0(served):
     console, proc, answer = served
     console.close("stopped from the console at t = 3.2 s (exit status 0)")
