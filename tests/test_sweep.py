@@ -76,6 +76,35 @@ def test_a_failing_point_is_recorded_and_the_rest_run(workdir, capsys):
     assert "2 points, 1 ok, 1 failed" in capsys.readouterr().out
 
 
+def test_a_point_cosim_run_refuses_is_a_failed_row_that_says_why(workdir, capsys):
+    """Each point goes through the checks `cosim run --start-values` makes of its start (the
+    reference of a row is that single run, and it refuses these, exit 2): a joint started in its
+    end stop, a reference that does not start where the joint does, a Joint that converts the
+    encoder otherwise than the Plant counts. Each row says what `cosim run` says; the good point
+    runs."""
+    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 "--points", str(edit_points(workdir)), "--workers", "1"])
+    assert code == 0
+    t = table(workdir / "sw")
+    assert list(t["status"]) == ["failed", "failed", "failed", "ok"]
+    capsys.readouterr()
+    for k, start in enumerate(["plant.InitialPos[1]=10", "generator.InitialPos[1]=0.5", "joint1.CountsPerRev=1000"]):
+        assert main(["run", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "one"),
+                     "--start-values", start]) == 2
+        assert capsys.readouterr().err == f"cosim run: {t.loc[k, 'message']}\n"
+    assert "but plant.InitialPos[1] = 10.0" in t.loc[0, "message"]
+    assert "the reference starts where the joint does" in t.loc[1, "message"]
+    assert "joint1.CountsPerRev = 1000 but plant.CountsPerRev[1] = 2000" in t.loc[2, "message"]
+
+
+def edit_points(workdir):
+    """Four points, one per line of a points file: three that `cosim run` refuses, one it runs."""
+    path = workdir / "points.csv"
+    path.write_text("plant.InitialPos[1],generator.InitialPos[1],joint1.CountsPerRev\n"
+                    "10,0,2000\n0,0.5,2000\n0,0,1000\n0,0,2000\n")
+    return path
+
+
 def test_resume_after_sigkill_loses_only_points_in_flight(workdir):
     args = [sys.executable, "-m", "cosim.cli", "sweep", str(workdir / "pid.toml"), "--stop-time", "30",
             "--out", str(workdir / "sw"), "--grid", "pid1.Kp=10:100:5", "--workers", "1"]

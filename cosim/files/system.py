@@ -42,7 +42,7 @@ from pathlib import Path
 
 
 from ..core.component import Component, SystemFileError, convert
-from ..core.joints import check_start
+from ..core.joints import check_start, value as joint_value
 
 
 @dataclass
@@ -228,8 +228,7 @@ def instantiate(spec: SystemSpec, validate: bool = True) -> dict[str, Component]
             if c.source is not None:
                 from ..core.source import InputFile
                 components[name] = InputFile(name, str(c.source), _source_kinds(spec, name, c, components))
-        check_conversions(spec, components)
-        check_start(components, spec.connections)
+        check_parameters(spec, components)
         _check_joint_count(spec, components)
     except Exception:
         for comp in components.values():
@@ -252,6 +251,14 @@ _CONVERSIONS = (("GearRatio", "GearRatio"), ("CountsPerRev", "CountsPerRev"), ("
                 ("SensorSign", "EncoderPolarity"), ("ActuatorSign", "MotorPolarity"))
 
 
+def check_parameters(spec: SystemSpec, components: dict[str, Component]) -> None:
+    """The checks of the components' parameters as they are now (instantiated, or reset to a
+    sweep's point): the Joints convert as the Plant counts, the start pose is within the limits
+    and the reference starts there."""
+    check_conversions(spec, components)
+    check_start(components, spec.connections)
+
+
 def check_conversions(spec: SystemSpec, components: dict[str, Component]) -> None:
     """A Joint fed by the Plant's encoder[i] must convert as the Plant counts: the same gear
     ratio, counts per revolution, initial position and wiring. A Joint left at its defaults
@@ -259,8 +266,7 @@ def check_conversions(spec: SystemSpec, components: dict[str, Component]) -> Non
     from ..core.component import ConfigurationError
 
     def value(comp, name):
-        c = spec.components[comp]
-        return c.parameters.get(name, components[comp].ports[name].start)
+        return joint_value(components[comp], name)  # as the component was set: a sweep resets them
     for src, out, dst, inp in spec.connections:
         m = re.fullmatch(r"encoder\[(\d+)\]", out)
         if not m or inp != "DisplacementSensor":

@@ -407,7 +407,9 @@ class Runner:
     def run(self, point: dict, index: int) -> dict:
         """The point's row; any failure of the point is a failed row with its message, a
         signal (KeyboardInterrupt, or a run stopped by one) abandons the point."""
+        from ..core.component import ConfigurationError
         from ..core.master import RunError, Stopped
+        from ..files import system
         start = time.perf_counter()
         row = {"point": index, **point}
         try:
@@ -417,6 +419,7 @@ class Runner:
                     parameters[c][p] = value
             for name, c in self.components.items():
                 c.reset(parameters[name])
+            system.check_parameters(self.spec, self.components)  # as `cosim run --start-values` does
             res = self.sampler.run(self.stop, self.record, self.scenario)
             if self.job.keep_runs:
                 row["_results"] = res  # written by the client, into its --out
@@ -427,7 +430,7 @@ class Runner:
                 raise Stopped(str(e), e.exit_status) from None
             row["status"], row["message"] = "failed", str(e).replace("\n", " ")
         except Exception as e:
-            text = str(e) if isinstance(e, (SweepError, ValueError)) else f"{type(e).__name__}: {e}"
+            text = str(e) if isinstance(e, (SweepError, ValueError, ConfigurationError)) else f"{type(e).__name__}: {e}"
             row["status"], row["message"] = "failed", text.replace("\n", " ")
         row["wall_s"] = time.perf_counter() - start
         return row
