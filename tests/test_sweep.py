@@ -97,6 +97,18 @@ def test_a_point_cosim_run_refuses_is_a_failed_row_that_says_why(workdir, capsys
     assert "joint1.CountsPerRev = 1000 but plant.CountsPerRev[1] = 2000" in t.loc[2, "message"]
 
 
+def test_best_txt_of_a_boolean_point_is_what_cosim_run_takes(workdir, capsys):
+    """best.txt's --start-values of a Boolean sweep (pandas' numpy.bool_ in the table) is
+    `true`/`false`, as cosim run reads them, not Python's True."""
+    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 "--grid", "joint2.BrakeApply=false,true", "--workers", "1"]) == 0
+    line = next(t for t in (workdir / "sw" / "best.txt").read_text().splitlines() if "--start-values" in t)
+    values = line.split("--start-values", 1)[1].split()
+    assert values in (["joint2.BrakeApply=false"], ["joint2.BrakeApply=true"]), line
+    assert main(["run", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "one"),
+                 "--start-values", *values]) == 0
+
+
 def edit_points(workdir):
     """Four points, one per line of a points file: three that `cosim run` refuses, one it runs."""
     path = workdir / "points.csv"

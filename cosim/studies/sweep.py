@@ -824,9 +824,10 @@ def _by_component(point: dict, components) -> dict[str, dict]:
 
 
 def _toml(v) -> str:
+    v = v.item() if isinstance(v, np.generic) else v  # a table's numpy.bool_ is no bool
     if isinstance(v, bool):
         return "true" if v else "false"
-    return repr(v.item() if isinstance(v, np.generic) else v)
+    return repr(v)
 
 
 def metric_names(table) -> list[str]:
