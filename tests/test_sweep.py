@@ -109,6 +109,19 @@ def test_best_txt_of_a_boolean_point_is_what_cosim_run_takes(workdir, capsys):
                  "--start-values", *values]) == 0
 
 
+@pytest.mark.parametrize("command", [["sweep", "--grid", "pid1.Kp=10,20"], ["tune", "--bound", "pid1.Kp=10:20"]])
+def test_a_stop_time_cosim_run_refuses_is_refused_before_any_point(workdir, capsys, command):
+    """0.015 s is no whole number of 10 ms periods: bad input, as for cosim run (exit 2, its
+    sentence), before any point runs; not a table of failed rows that a corrected stop time
+    could then not resume."""
+    name, *rest = command
+    code = main([name, str(workdir / "pid.toml"), "--stop-time", "0.015", "--out", str(workdir / "sw"), *rest])
+    err = capsys.readouterr().err
+    assert code == 2 and err == f"cosim {name}: the stop time 0.015 s is not a positive multiple of the period " \
+                                "0.01 s\n", err
+    assert not (workdir / "sw" / "sweep.csv").exists()
+
+
 def edit_points(workdir):
     """Four points, one per line of a points file: three that `cosim run` refuses, one it runs."""
     path = workdir / "points.csv"

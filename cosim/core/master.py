@@ -333,7 +333,7 @@ class Sampler:
         ports = [getattr(self.components.get(c), "ports", {}).get(p) for c, p in record]
         return [_record_kind(port) if port is not None else "Real" for port in ports]
 
-    def _steps(self, start_time: float, stop_time: float, signals: int, sink=None) -> int:
+    def steps(self, start_time: float, stop_time: float, signals: int, sink=None) -> int:
         """The number of steps to stop_time, refused if it is no whole number of periods or
         would record more than MAX_RESULTS_BYTES in memory, or more than the sink has room for
         (a float64 per value: a CSV row takes more)."""
@@ -377,7 +377,7 @@ class _Run:
             raise ConfigurationError(f"{', '.join(freed)}: freed at the end of an earlier run (an FMU "
                                      "runs once unless reusable, as a sweep's are: instantiate it again)")
         self.sampler, self.start_time, self.h = sampler, start_time, sampler.period
-        self.steps = sampler._steps(start_time, stop_time, len(record), sink)
+        self.steps = sampler.steps(start_time, stop_time, len(record), sink)
         self.readers = sampler._record_readers(record)
         exact = [k for k, kind in enumerate(sampler.record_kinds(record)) if kind != "Real"]
         self.rows = Recorder([f"{c}.{p}" for c, p in record], self.steps + 1, exact, sink)

@@ -350,6 +350,7 @@ class Runner:
 
     def __init__(self, job: Job):
         from ..core import master
+        from ..core.component import ConfigurationError
         from ..files import scenario, system
         self.job = job = job.unpacked()
         self.spec = system.load(job.system, job.fmus)
@@ -366,6 +367,11 @@ class Runner:
             c.reusable = True
         self.sampler = master.Sampler(self.components, self.spec.connections, self.spec.period, job.algorithm)
         self.record = list(dict.fromkeys(self.spec.desired + self.spec.measured + self.spec.signals))
+        try:  # refused as cosim run refuses it, before any point
+            self.sampler.steps(0.0, self.stop, len(self.record))  # the points run from 0, as run() below
+        except ConfigurationError as e:
+            self.close()
+            raise SweepError(str(e)) from None
         self.pairs = list(zip(self.spec.desired, self.spec.measured))
         self.starts = moves(self.scenario)
         self.power = []
