@@ -44,7 +44,7 @@ from canopen.profiles.p402 import State402
 
 from .emulator import CardEmulator
 from .gateway import Gateway, HilFault, Reading
-from .protocol import Joint, ProtocolError, frame_bits, open_bus
+from .protocol import Joint, ProtocolError, bitrate, frame_bits, joint_table, open_bus
 
 BRAKE_BIT, INDEX_BIT, BRAKE_ON_BIT = 1 << 15, 1 << 15, 1 << 14
 FAULT_BIT = 1 << 3  # statusword: set in FAULT REACTION ACTIVE and FAULT, whatever the other bits say
@@ -86,11 +86,7 @@ class Cia402Profile:
         eds = path.parent / data.get("eds", "cia402.eds")
         if not eds.is_file():
             raise ProtocolError(f"{path}: EDS file not found: {eds}")
-        table = data.get("joint", [])
-        if table and len(table) != n:
-            raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {n} joints")
-        joints = [Joint(int(t.get("node", k + 1)), int(t.get("polarity", 1))) for k, t in enumerate(table)] \
-            or [Joint(k + 1, 1) for k in range(n)]
+        joints = joint_table(path, data, n)
         mode, heartbeat, master = data.get("mode", -1), data.get("heartbeat", 100), data.get("master", 127)
         if mode != -1:  # a torque target (10, cyclic synchronous torque) needs the motor's rated torque
             raise ProtocolError(f"{path}: mode = {mode!r}: only -1, the drive's voltage mode (its target "
@@ -101,7 +97,7 @@ class Cia402Profile:
         if not isinstance(master, int) or not 1 <= master <= 127 or master in {j.node for j in joints}:
             raise ProtocolError(f"{path}: master = {master!r}: the gateway's node id, 1 to 127 and no drive's")
         _check_pdos(path, eds)
-        return cls(path, eds, float(data.get("bitrate", 1_000_000)), joints, mode, heartbeat, master)
+        return cls(path, eds, bitrate(path, data), joints, mode, heartbeat, master)
 
 
 def _check_pdos(path: Path, eds: Path) -> None:

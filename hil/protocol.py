@@ -154,7 +154,7 @@ class Protocol:
             raise ProtocolError(f"{path}: DBC file not found: {dbc}") from None
         except Exception as e:  # cantools raises its own parse errors
             raise ProtocolError(f"{dbc}: not a DBC file cantools reads ({e})") from None
-        self.bitrate = float(data.get("bitrate", 1_000_000))
+        self.bitrate = bitrate(path, data)
         self.sync = bool(data.get("sync", False))
         roles = {**ROLES, **data.get("roles", {})}
         self.signal = {**SIGNALS, **data.get("signals", {})}
@@ -172,16 +172,7 @@ class Protocol:
             missing = [self.signal[k] for k in keys if self.signal[k] not in self.codec[role].signals]
             if missing:
                 raise ProtocolError(f"{path}: {self.codec[role].name} has no signal {missing[0]!r}")
-        table = data.get("joint", [])
-        if joints is not None and table and len(table) != joints:
-            raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {joints} joints")
-        self.joints = [Joint(int(t.get("node", k + 1)), int(t.get("polarity", 1))) for k, t in enumerate(table)] \
-            or [Joint(k + 1, 1) for k in range(joints or 0)]
-        nodes = [j.node for j in self.joints]
-        if len(set(nodes)) != len(nodes) or not all(1 <= n <= 127 for n in nodes):
-            raise ProtocolError(f"{path}: card nodes {nodes} must be distinct, 1 to 127")
-        if not all(j.polarity in (1, -1) for j in self.joints):
-            raise ProtocolError(f"{path}: a polarity must be +1 or -1")
+        self.joints = joint_table(path, data, joints)
         v = self.codec["voltage"].signals[self.signal["voltage"]]
         self.voltage_limit = min(abs(v.minimum or math.inf), abs(v.maximum or math.inf))
 
@@ -192,6 +183,39 @@ class Protocol:
         """The node a frame of this role comes from, or None if it is not one."""
         n = frame_id - self.codec[role].base
         return n if 1 <= n <= 127 else None
+
+
+def joint_table(path: Path, data: dict, n: int | None) -> list[Joint]:
+    """A mapping's [[joint]] tables, one per joint in the Plant's order (without them joint i is
+    node i, polarity +1), checked alike for every profile: whole numbers, the nodes distinct and
+    1 to 127, a polarity +1 or -1."""
+    table = data.get("joint", [])
+    if not isinstance(table, list) or not all(isinstance(t, dict) for t in table):
+        raise ProtocolError(f"{path}: joint must be [[joint]] tables")
+    if n is not None and table and len(table) != n:
+        raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {n} joints")
+
+    def whole(k: int, t: dict, key: str, default: int) -> int:
+        value = t.get(key, default)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ProtocolError(f"{path}: [[joint]] {k + 1}: {key} = {value!r} is not a whole number")
+        return value
+    joints = [Joint(whole(k, t, "node", k + 1), whole(k, t, "polarity", 1)) for k, t in enumerate(table)] \
+        or [Joint(k + 1, 1) for k in range(n or 0)]
+    nodes = [j.node for j in joints]
+    if len(set(nodes)) != len(nodes) or not all(1 <= node <= 127 for node in nodes):
+        raise ProtocolError(f"{path}: [[joint]] nodes {nodes} must be distinct, 1 to 127")
+    if not all(j.polarity in (1, -1) for j in joints):
+        raise ProtocolError(f"{path}: a polarity must be +1 or -1")
+    return joints
+
+
+def bitrate(path: Path, data: dict) -> float:
+    """A mapping's bitrate (1 Mbit/s unless it says), a positive number."""
+    value = data.get("bitrate", 1_000_000)
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 < value < math.inf:
+        raise ProtocolError(f"{path}: bitrate = {value!r}: bits per second, a positive number")
+    return float(value)
 
 
 def frame_bits(dlc: int) -> float:

@@ -12,7 +12,7 @@ import pytest
 import hil
 import hil.drive402
 from cosim.core.fmu import FMU
-from hil import Gateway
+from hil import Gateway, Protocol
 
 from drive402_model import CONTROLWORDS, STATES, TRANSITIONS, Drive, command
 
@@ -331,6 +331,32 @@ def test_a_cia402_mapping_is_refused_in_one_sentence(tmp_path, line, message):
     with pytest.raises(hil.protocol.ProtocolError) as e:
         hil.drive402.Cia402Profile.load(tmp_path / "m.toml", 2)
     assert message in str(e.value) and "\n" not in str(e.value)
+
+
+@pytest.mark.parametrize("profile", ["cia402", "aic"])
+@pytest.mark.parametrize("tables, message", [
+    ("[[joint]]\nnode = 200\n[[joint]]\nnode = 2\n", "nodes [200, 2] must be distinct, 1 to 127"),
+    ("[[joint]]\nnode = 1\n[[joint]]\nnode = 1\n", "nodes [1, 1] must be distinct, 1 to 127"),
+    ("[[joint]]\npolarity = 2\n[[joint]]\npolarity = 0\n", "a polarity must be +1 or -1"),
+    ('[[joint]]\nnode = "one"\n[[joint]]\nnode = 2\n', "[[joint]] 1: node = 'one' is not a whole number"),
+    ("[[joint]]\nnode = 1.5\n[[joint]]\nnode = 2\n", "[[joint]] 1: node = 1.5 is not a whole number"),
+    ('bitrate = "fast"\n', "bitrate = 'fast': bits per second, a positive number"),
+])
+def test_a_mappings_joints_and_bitrate_are_checked_alike_in_either_profile(tmp_path, profile, tables, message):
+    """cia402.toml says its [[joint]] tables are aic.toml's: the same checks, one sentence each
+    (a node above 127 ran, two drives on one node failed inside canopen, a string node was an
+    internal error)."""
+    import shutil
+    source = Path(hil.__file__).parent
+    for name in ("cia402.eds", "aic.dbc"):
+        shutil.copy(source / name, tmp_path / name)
+    base = "\n".join(x for x in (source / f"{profile}.toml").read_text().splitlines()
+                     if not (tables.startswith("bitrate") and x.startswith("bitrate")))
+    (tmp_path / "m.toml").write_text(f"{tables}{base}\n" if tables.startswith("bitrate") else f"{base}\n{tables}")
+    load = hil.drive402.Cia402Profile.load if profile == "cia402" else Protocol
+    with pytest.raises(hil.protocol.ProtocolError) as e:
+        load(tmp_path / "m.toml", 2)
+    assert message in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
 def test_the_models_table_agrees_with_canopens():
