@@ -102,7 +102,8 @@ class Cia402Profile:
 
 def _check_pdos(path: Path, eds: Path) -> None:
     """The PDOs the gateway writes to the drives are the EDS's; it reads and writes them by
-    place: TPDO1 statusword, position actual; RPDO1 controlword, the target."""
+    place: TPDO1 statusword, position actual (and what else it maps); RPDO1 controlword, the
+    target."""
     import canopen
     try:
         od = canopen.import_od(str(eds))
@@ -110,10 +111,11 @@ def _check_pdos(path: Path, eds: Path) -> None:
                   for index in (0x1600, 0x1A00)}
     except Exception as e:  # canopen's parser raises what it meets
         raise ProtocolError(f"{path}: {eds} does not read as an EDS with RPDO1 and TPDO1: {e}") from None
-    if mapped[0x1A00][:2] != [0x6041, 0x6064] or len(mapped[0x1600]) < 2 or mapped[0x1600][0] != 0x6040:
+    # RPDO1 exactly two: the gateway fills those each cycle, a third object would go out as 0
+    if mapped[0x1A00][:2] != [0x6041, 0x6064] or len(mapped[0x1600]) != 2 or mapped[0x1600][0] != 0x6040:
         raise ProtocolError(f"{path}: {eds.name} maps TPDO1 to {[hex(i) for i in mapped[0x1A00]]} and RPDO1 to "
                             f"{[hex(i) for i in mapped[0x1600]]}: the gateway needs TPDO1 = statusword (0x6041), "
-                            "position actual (0x6064) and RPDO1 = controlword (0x6040), the target")
+                            "position actual (0x6064) and RPDO1 = controlword (0x6040), the target, nothing else")
 
 
 def _state(statusword: int) -> str:

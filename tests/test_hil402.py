@@ -359,6 +359,26 @@ def test_a_mappings_joints_and_bitrate_are_checked_alike_in_either_profile(tmp_p
     assert message in str(e.value) and "\n" not in str(e.value), str(e.value)
 
 
+def test_an_rpdo1_with_more_than_the_controlword_and_the_target_is_refused(tmp_path):
+    """RPDO1 as many vendors ship it, with modes of operation (0x6060) third: the gateway fills
+    the controlword and the target each cycle, so the third object would go out as 0 and undo
+    the mode written by SDO. Refused in one sentence, before any drive is touched."""
+    source = (Path(hil.__file__).parent / "cia402.eds").read_text()
+    three = source.replace("[1600]\nParameterName=RPDO1 mapping parameter\nObjectType=0x9\nSubNumber=3",
+                           "[1600]\nParameterName=RPDO1 mapping parameter\nObjectType=0x9\nSubNumber=4")
+    three = three.replace("[1600sub0]\nParameterName=Number of mapped objects\nObjectType=0x7\nDataType=0x0005\n"
+                          "AccessType=rw\nDefaultValue=2", "[1600sub0]\nParameterName=Number of mapped objects\n"
+                          "ObjectType=0x7\nDataType=0x0005\nAccessType=rw\nDefaultValue=3")
+    three = three.replace("[1600sub2]", "[1600sub3]\nParameterName=Modes of operation\nObjectType=0x7\n"
+                          "DataType=0x0007\nAccessType=rw\nDefaultValue=0x60600008\nPDOMapping=0\n\n[1600sub2]")
+    assert three.count("DefaultValue=0x60600008") == 1
+    (tmp_path / "cia402.eds").write_text(three)
+    (tmp_path / "m.toml").write_text(Path(CIA402).read_text())
+    with pytest.raises(hil.protocol.ProtocolError) as e:
+        hil.drive402.Cia402Profile.load(tmp_path / "m.toml", 2)
+    assert "RPDO1 to ['0x6040', '0x2010', '0x6060']" in str(e.value) and "\n" not in str(e.value), str(e.value)
+
+
 def test_the_models_table_agrees_with_canopens():
     """The reference itself, against a second reading of CiA 402: every commanded transition in
     canopen's State402.TRANSITIONTABLE (the automatic ones, 0, 1 and 14, aside) is the model's."""
