@@ -189,6 +189,11 @@ def test_metrics_against_hand_computations():
 def test_grids():
     assert sw.values("10:30:10") == [10, 20, 30]
     assert sw.values("0:1:0.25") == [0.0, 0.25, 0.5, 0.75, 1.0]
+    # the numbers the range writes, as `--start-values pid1.Kd=0.3` reads them: not a float sum's
+    # 0.30000000000000004 (0.1 + 2 * 0.1), nor 0.6000000000000001 (6 * 0.1)
+    assert sw.values("0.1:0.3:0.1") == [0.1, 0.2, 0.3]
+    assert sw.values("0:1:0.1") == [float(f"0.{k}") for k in range(10)] + [1.0]
+    assert sw.values("1e-3:3e-3:1e-3") == [0.001, 0.002, 0.003]
     assert sw.values("0,0.5,1") == [0, 0.5, 1]
     assert sw.values("log:1e-3:1:4") == pytest.approx([1e-3, 1e-2, 1e-1, 1])
     points = sw.sample({"a": (0, 1), "b": (10, 20)}, 8, "lhs", seed=3)

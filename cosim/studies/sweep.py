@@ -31,6 +31,7 @@ import threading
 import time
 import tomllib
 from dataclasses import dataclass, field
+from decimal import Decimal
 from pathlib import Path
 
 import numpy as np
@@ -87,7 +88,8 @@ def values(spec) -> list:
         n = int(math.floor((b - a) / step + 1e-9)) + 1
         if n > 100_000:
             raise SweepError(f"{text!r}: {n} values")
-        out = [a + k * step for k in range(n)]
+        first, by = Decimal(parts[0].strip()), Decimal(parts[2].strip())  # the decimals written: 0.1:0.3:0.1
+        out = [first + k * by for k in range(n)]                              # ends at 0.3, not 0.30000000000000004
         return [int(v) if all(isinstance(x, int) for x in (a, b, step)) else float(v) for v in out]
     return [_number(v) for v in text.split(",")]
 
