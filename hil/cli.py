@@ -205,12 +205,12 @@ def _write_timing(path: Path, gateways, period: float, block: int = 65536) -> No
         series += [st.reply, st.compute, st.codec, st.bits, st.bus_now, st.tx_errors, st.rx_errors]
         scales += [1e6, 1e6, 1e6, 100 / (g.protocol.bitrate * period), 1, 1, 1]
         # the bus state: 0 active, 1 warning, 2 passive, 3 bus-off (the last error frame's); the
-        # error counters as the last error frame that carried them gave them (empty: none yet)
+        # error counters as the last error frame that carried them gave them (nan: none yet)
         names += [f"{g.name}.{x}" for x in ("reply_us", "compute_us", "codec_us", "bus_load_pct", "bus_state",
                                             "tx_errors", "rx_errors")]
     if not series:
         return
-    # a stopped run's last cycle may lack its compute and codec times: those cells are empty
+    # a stopped run's last cycle may lack its compute and codec times: those cells are nan
     n = min(min(len(g.stats.reply), len(g.stats.compute) + 1, len(g.stats.bits) + 1) for g in gateways)
     readers = [s.blocks(block) for s in series]
     pending = [np.empty(0) for _ in series]
