@@ -305,6 +305,14 @@ class Cia402Gateway(Gateway, profile="cia402"):
             quiet.setLevel(level)
 
     def _close(self) -> None:
+        import can
+        import canopen
+        if self.safe:  # made safe: the drives stop watching for the heartbeat that ends now (CiA
+            for node in self.drives:  # 301: consumer time 0, not used), or a clean end faults them
+                try:
+                    node.sdo[0x1016][1].raw = 0
+                except (canopen.SdoError, can.CanError):
+                    pass  # that drive's consumer faults it instead, which is safe too
         self.network.disconnect()
 
     def _on_tpdo(self, pdo_map) -> None:  # in canopen's notifier thread

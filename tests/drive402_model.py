@@ -83,11 +83,14 @@ class Drive:
     the heartbeat on the model's clock."""
 
     def __init__(self, network, node_id: int, eds: str, position: int = 0, clock=lambda: 0.0,
-                 modes=(-1,), confirms_mode: bool = True, powered: bool = True):
+                 modes=(-1,), confirms_mode: bool = True, powered: bool = True, brake: bool = False):
         self.node = canopen.LocalNode(node_id, eds)
         network.add_node(self.node)
         self.network, self.clock, self.modes, self.confirms_mode = network, clock, set(modes), confirms_mode
         self.powered = powered  # False: no DC link voltage, so "switch on" is not taken (transition 3)
+        # a holding brake on the manufacturer's bits hil/cia402.eds documents: applied by
+        # controlword bit 15, shown in statusword bit 14
+        self.brake = brake
         self.enabled_with = []  # the target (its RPDO1's second object) at each OPERATION ENABLED
         # the heartbeat is the model's, on its clock: not LocalNode's wall-clock timer
         self.node._write_callbacks.remove(self.node.nmt.on_write)
@@ -143,6 +146,8 @@ class Drive:
             self._communication(index, subindex, value)
         elif 0x1600 <= index <= 0x17FF or 0x1A00 <= index <= 0x1BFF:
             self._mapping(index, subindex, value)
+        elif index == 0x1016 and not value & 0xFFFF:  # CiA 301: a consumer time of 0 is not used
+            self.consumer = None
         elif index == 0x1016:
             self.consumer = (value >> 16 & 0x7F, (value & 0xFFFF) / 1000.0)
             self.network.subscribe(0x700 + self.consumer[0], self._on_master_beat)
@@ -180,21 +185,26 @@ class Drive:
                 raise SdoAbortedError(0x06040042)
 
     # -- the state machine (CiA 402-2)
+    def _status(self) -> None:
+        braked = self.brake and self.controlword & 0x8000
+        self._store(0x6041, 0, STATES[self.state][1] | (0x4000 if braked else 0))
+
     def _set(self, state: str, transition) -> None:
         if state == "OPERATION ENABLED":  # what the power stage applies from now on
             entry = self._raw(0x1600, 2)
             self.enabled_with.append(self._raw(entry >> 16, entry >> 8 & 0xFF))
         self.state = state
         self.transitions.append(transition)
-        self._store(0x6041, 0, STATES[state][1])
+        self._status()
 
     def _command(self, cw: int) -> None:
         step = TRANSITIONS.get((command(cw, self.controlword), self.state))
         self.controlword = cw
         if step and not self.powered and step[1] in ("SWITCHED ON", "OPERATION ENABLED"):
-            return  # CiA 402-2, transition 3: switch on needs the high voltage
+            step = None  # CiA 402-2, transition 3: switch on needs the high voltage
         if step:
             self._set(step[1], step[0])
+        self._status()
 
     def apply(self, name: str) -> None:
         """A command from the drive's own side (its terminals, a safe torque off)."""

@@ -145,6 +145,23 @@ def test_a_lost_heartbeat_or_a_reset_drive_is_a_fault(bench):
         cycle(gw, now)
 
 
+def test_a_clean_end_leaves_the_drives_safe_and_not_watching_for_the_gateway(bench):
+    """The safe state confirmed, the gateway's heartbeat ends with the run: the drives no longer
+    watch for it (0x1016:01 consumer time 0, CiA 301's "not used"), or every clean end would be a
+    heartbeat fault (EMCY 0x8130) that the next run finds and resets."""
+    gw, drives, now = bench
+    for d in drives:
+        d.brake = True  # so that the safe state is confirmed: power stage off, brake on
+    gw.initialize(0.0, H)
+    for _ in range(3):
+        cycle(gw, now)
+    gw.terminate()
+    assert gw.safe is True
+    for d in drives:
+        d._consume(now[0] + 10.0)  # ten seconds later, as the drive's own timer would look
+        assert d.state == "SWITCH ON DISABLED" and d.consumer is None, (d.state, d.consumer)
+
+
 def test_the_statusword_is_compared_with_the_command_every_cycle(bench):
     """Disabled and enabled again by the system, a drive walks 9, then 2 and 3+4 back to
     OPERATION ENABLED; leaving it by itself (a safe torque off at its terminals: disable
