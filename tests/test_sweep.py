@@ -215,6 +215,28 @@ def test_bad_grids_are_one_line_errors(workdir, capsys, grid, message):
     assert code == 2 and message in err and len(err.strip().splitlines()) == 1, err
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--grid", "pid1.Kp=10,20", "--grid", "pid1.Kp=30,40"], "pid1.Kp is given twice"),
+    (["--grid", "pid1.Kp=10,20", "--points", "points.csv"], "pid1.Kp is given twice"),
+    (["--file", "sample.toml", "--grid", "pid1.Kp=20,30"], "pid1.Kp is given twice"),
+    (["--points", "twice.csv"], "pid1.Kp is given twice"),
+    (["--grid", "pid*.Kp=10,20", "--grid", "pid1.Kp=30,40"], "pid*.Kp and pid1.Kp both set pid1.Kp"),
+    (["--file", "nobounds.toml"], "[sample] has no bounds: nothing to sample"),
+])
+def test_a_parameter_given_twice_is_refused_not_dropped(workdir, capsys, args, message):
+    """Two sources for one parameter: one would silently win (a grid dropped, rows that repeat
+    each other, a column that says 10 where 30 ran); refused in one sentence before any point."""
+    (workdir / "points.csv").write_text("pid1.Kp,pid1.Ki\n10,0\n20,0.5\n")
+    (workdir / "twice.csv").write_text("pid1.Kp,pid1.Kp\n10,20\n")
+    (workdir / "sample.toml").write_text('[sample]\nn = 4\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n')
+    (workdir / "nobounds.toml").write_text("[sample]\nn = 4\n")
+    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 *[str(workdir / a) if a.endswith((".csv", ".toml")) else a for a in args]])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert not (workdir / "sw" / "sweep.csv").exists()
+
+
 def test_unreachable_scheduler(workdir, capsys, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(sw, "SCHEDULER_TIMEOUT", "1s")  # nothing listens on port 9: no answer is coming

@@ -135,6 +135,10 @@ def point_list(path) -> list[dict]:
     rows = list(csv.reader(text.splitlines()))
     if len(rows) < 2 or not all(rows[0]):
         raise SweepError(f"{path}: a header of parameter names and a row per point")
+    names = [n.strip() for n in rows[0]]
+    twice = next((n for n in names if names.count(n) > 1), None)
+    if twice:
+        raise SweepError(f"{path}: {twice} is given twice, as two columns: give it once")
     points = []
     for k, row in enumerate(rows[1:], start=2):
         if not row:
@@ -182,10 +186,12 @@ class Plan:
         if path:
             plan._read(path)
         for g in grids.items() if isinstance(grids, dict) else grids:
-            name, vals = (g[0], values(g[1])) if isinstance(g, tuple) else parse_grid(g)
-            plan.axes[name] = vals
+            plan._axis(*((g[0], values(g[1])) if isinstance(g, tuple) else parse_grid(g)))
         for p in [points] if isinstance(points, (str, Path)) else points:
             plan.samples += point_list(p) if isinstance(p, (str, Path)) else [dict(p)]
+        for name in plan.samples[0] if plan.samples else ():
+            if name in plan.axes:
+                raise SweepError(f"{name} is given twice, as a grid and in the points: give it once")
         if metrics:
             plan.metrics = list(metrics)
         bad = [m for m in plan.metrics if not callable(m) and m not in METRICS]
@@ -199,6 +205,11 @@ class Plan:
                              + " and ".join(", ".join(n) for n in sorted(names)[:2]))
         return plan
 
+    def _axis(self, name: str, vals: list) -> None:
+        if name in self.axes:  # one grid would be dropped
+            raise SweepError(f"{name} is given twice, as two grids: give it once")
+        self.axes[name] = vals
+
     def _read(self, path) -> None:
         try:
             data = tomllib.loads(Path(path).read_text())
@@ -209,6 +220,8 @@ class Plan:
         s = data.get("sample")
         if s:
             bounds = {k: tuple(map(float, v)) for k, v in s.get("bounds", {}).items()}
+            if not bounds:
+                raise SweepError(f"{path}: [sample] has no bounds: nothing to sample")
             self.samples = sample(bounds, int(s.get("n", 10)), s.get("method", "lhs"), int(s.get("seed", 0)))
         self.metrics = list(data.get("metrics", self.metrics))
 
@@ -737,8 +750,12 @@ def sweep(system, scenario=None, grid=(), file=None, metrics=("rms",), out=None,
     check = Runner(job)  # every name resolves before anything runs
     try:
         all_points = plan.points()
+        setting = {}  # (component, parameter) -> the first name that sets it
         for name in all_points[0]:
-            check.targets(name)
+            for target in check.targets(name):
+                if target in setting:
+                    raise SweepError(f"{setting[target]} and {name} both set {'.'.join(target)}: give it once")
+                setting[target] = name
         columns = ["point", *all_points[0], *check.columns(), "status", "message", "wall_s"]
         return _sweep(job, check, all_points, columns, out, workers, scheduler, dask_local, progress, retry_failed)
     finally:
