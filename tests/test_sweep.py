@@ -237,6 +237,38 @@ def test_a_parameter_given_twice_is_refused_not_dropped(workdir, capsys, args, m
     assert not (workdir / "sw" / "sweep.csv").exists()
 
 
+@pytest.mark.parametrize("toml, message", [
+    ('[sample]\nn = "x"\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n', "[sample] n = 'x': a whole number of points, 1 or more"),
+    ('[sample]\nn = -2\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n', "[sample] n = -2: a whole number of points, 1 or more"),
+    ('[sample]\nn = 2.7\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n', "[sample] n = 2.7: a whole number of points, 1 or more"),
+    ('[sample]\nseed = "abc"\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n', "[sample] seed = 'abc': a whole number"),
+    ('[sample]\n[sample.bounds]\n"pid1.Kp" = 5\n', "[sample.bounds] pid1.Kp = 5: [LOW, HIGH], two numbers, LOW < HIGH"),
+    ('[sample]\n[sample.bounds]\n"pid1.Kp" = ["a", "b"]\n', "[sample.bounds] pid1.Kp = ['a', 'b']: [LOW, HIGH]"),
+    ('[sample]\n[sample.bounds]\n"pid1.Kp" = [100.0, 10.0]\n', "[sample.bounds] pid1.Kp = [100.0, 10.0]: [LOW, HIGH]"),
+    ('[grid]\n"pid1.Kp" = []\n', "[grid] pid1.Kp = []: no values"),
+    ("grid = 5\n", "grid = 5: a table"),
+    ("sample = 5\n", "sample = 5: a table"),
+])
+def test_a_sweep_files_bad_values_are_one_sentence(workdir, capsys, toml, message):
+    (workdir / "sweep.toml").write_text(toml)
+    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 "--file", str(workdir / "sweep.toml")])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and message in err and "internal error" not in err, err
+
+
+def test_a_points_file_that_is_no_text_or_a_scheduler_address_that_is_none_is_one_sentence(workdir, capsys):
+    (workdir / "points.csv").write_bytes(b"pid1.Kp\n\xff\xfe\n")
+    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 "--points", str(workdir / "points.csv")]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "points.csv: not UTF-8 text" in err, err
+    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
+                 "--grid", "pid1.Kp=1", "--scheduler", "foo"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "cannot reach the Dask scheduler foo" in err, err
+
+
 def test_unreachable_scheduler(workdir, capsys, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(sw, "SCHEDULER_TIMEOUT", "1s")  # nothing listens on port 9: no answer is coming

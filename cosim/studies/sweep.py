@@ -127,9 +127,11 @@ def point_list(path) -> list[dict]:
     SSP parameter set (.ssv: one point, its parameters named COMPONENT.PARAMETER)."""
     path = Path(path)
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8-sig")  # Excel's CSV export starts with a BOM
     except OSError as e:
         raise SweepError(f"{path}: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise SweepError(f"{path}: not UTF-8 text (byte {e.start})") from None
     if path.suffix.lower() == ".ssv":
         return [_parameter_set(path, text)]
     rows = list(csv.reader(text.splitlines()))
@@ -215,15 +217,41 @@ class Plan:
             data = tomllib.loads(Path(path).read_text())
         except (OSError, tomllib.TOMLDecodeError) as e:
             raise SweepError(f"{path}: {e}") from None
+        for key in ("grid", "sample"):
+            if not isinstance(data.get(key, {}), dict):
+                raise SweepError(f"{path}: {key} = {data[key]!r}: a table ([{key}])")
         for name, spec in data.get("grid", {}).items():
+            if isinstance(spec, list) and not spec:
+                raise SweepError(f"{path}: [grid] {name} = []: no values")
             self.axes[name] = values(spec)
         s = data.get("sample")
         if s:
-            bounds = {k: tuple(map(float, v)) for k, v in s.get("bounds", {}).items()}
-            if not bounds:
-                raise SweepError(f"{path}: [sample] has no bounds: nothing to sample")
-            self.samples = sample(bounds, int(s.get("n", 10)), s.get("method", "lhs"), int(s.get("seed", 0)))
+            self.samples = sample(_sample_bounds(path, s.get("bounds", {})), _whole(path, s, "n", 10, 1),
+                                  s.get("method", "lhs"), _whole(path, s, "seed", 0, None))
         self.metrics = list(data.get("metrics", self.metrics))
+
+
+def _whole(path, table: dict, key: str, default: int, least: int | None) -> int:
+    """[sample]'s n or seed: a whole number (n at least 1)."""
+    value = table.get(key, default)
+    if isinstance(value, bool) or not isinstance(value, int) or (least is not None and value < least):
+        raise SweepError(f"{path}: [sample] {key} = {value!r}: a whole number"
+                         + (" of points, 1 or more" if least is not None else ""))
+    return value
+
+
+def _sample_bounds(path, bounds) -> dict[str, tuple[float, float]]:
+    """[sample.bounds]: NAME = [LOW, HIGH] each, at least one."""
+    if not isinstance(bounds, dict) or not bounds:
+        raise SweepError(f"{path}: [sample] has no bounds: nothing to sample")
+    out = {}
+    for name, b in bounds.items():
+        ok = isinstance(b, list) and len(b) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in b)
+        if not ok or not b[0] < b[1]:
+            raise SweepError(f"{path}: [sample.bounds] {name} = {b!r}: [LOW, HIGH], two numbers, LOW < HIGH")
+        out[name] = (float(b[0]), float(b[1]))
+    return out
 
 
 def metric_name(m) -> str:
@@ -547,7 +575,7 @@ class Backend:
         if scheduler:
             try:
                 self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
-            except (OSError, TimeoutError) as e:
+            except (OSError, TimeoutError, ValueError) as e:  # ValueError: no address (a port missing)
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
         else:
             self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
