@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 
 from cosim.cli import Parser, UsageError, dispatch
+from cosim.cli.common import positive, positive_seconds
 from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
 from .emulator import CardEmulator, Faults, FaultSpecError
@@ -323,21 +324,33 @@ def cmd_replay(args) -> int:
 
 
 def cmd_dbc(args) -> int:
+    from .gateway import _profile
     from .protocol import Protocol, per_node_dbc
+    if args.mapping and _profile(args.mapping) != "aic":  # a CiA 402 trace decodes with its EDS (canopen)
+        raise UsageError(f"{args.mapping} is a CiA 402 mapping: hil dbc writes the AIC cards' DBC")
     text = per_node_dbc(Protocol(args.mapping), _nodes(args.nodes))
-    Path(args.out).write_text(text)
+    try:
+        Path(args.out).write_text(text)
+    except OSError as e:
+        raise UsageError(f"-o {args.out}: {e.strerror}") from None
     return 0
 
 
 def _nodes(text: str) -> list[int]:
-    """1..N, or a list 1,2,5."""
+    """1..N, or a list 1,2,5: each node once."""
     try:
         if ".." in text:
             lo, _, hi = text.partition("..")
-            return list(range(int(lo), int(hi) + 1))
-        return [int(x) for x in text.split(",")]
+            nodes = list(range(int(lo), int(hi) + 1))
+        else:
+            nodes = [int(x) for x in text.split(",")]
     except ValueError:
         raise UsageError(f"--nodes {text!r}: give 1..N or a list such as 1,2,5") from None
+    if not nodes:
+        raise UsageError(f"--nodes {text!r}: no nodes (1..N counts up)")
+    if len(set(nodes)) != len(nodes):
+        raise UsageError(f"--nodes {text!r}: each node once")
+    return nodes
 
 
 def cmd_console(args) -> int:
@@ -376,10 +389,11 @@ def parser() -> Parser:
     e.add_argument("--channel", help="python-can channel (udp_multicast: default 239.74.163.2, IPv4)")
     e.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's)")
     e.add_argument("--mapping", help="the cards' protocol and nodes (default: hil/aic.toml)")
-    e.add_argument("--period", type=float, default=0.01, help="s, the Sampler's period")
+    e.add_argument("--period", type=positive_seconds, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
     e.add_argument("--fault", action="append", help="as for hil run")
-    e.add_argument("--watchdog", type=int, default=3, metavar="N",
+    e.add_argument("--watchdog", type=lambda t: int(positive(t, "must be a positive whole number of periods")),
+                   default=3, metavar="N",
                    help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)
 

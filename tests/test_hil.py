@@ -780,6 +780,29 @@ def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
     assert main(["dbc", "--nodes", "1..x", "-o", str(out)]) == 2
 
 
+@pytest.mark.parametrize("argv, message", [
+    (["dbc", "--nodes", "1,1", "-o", "{tmp}/x.dbc"], "--nodes '1,1': each node once"),
+    (["dbc", "--nodes", "2..1", "-o", "{tmp}/x.dbc"], "--nodes '2..1': no nodes"),
+    (["dbc", "--nodes", "1..2", "-o", "{tmp}/missing/x.dbc"], "-o {tmp}/missing/x.dbc: No such file or directory"),
+    (["dbc", "--nodes", "1..2", "--mapping", "{cia402}", "-o", "{tmp}/x.dbc"],
+     "{cia402} is a CiA 402 mapping: hil dbc writes the AIC cards' DBC"),
+    (["emulate", "--robot", "{urdf}", "--period", "-1"], "argument --period: must be a positive number of seconds"),
+    (["emulate", "--robot", "{urdf}", "--period", "0"], "argument --period: must be a positive number of seconds"),
+    (["emulate", "--robot", "{urdf}", "--watchdog", "0"], "argument --watchdog: must be a positive whole number of periods"),
+])
+def test_hils_other_commands_refuse_bad_input_in_one_sentence(tmp_path, capsys, argv, message):
+    from hil.cli import main
+    where = {"tmp": tmp_path, "cia402": Path(hil.__file__).parent / "cia402.toml", "urdf": JANUS / "janus.urdf"}
+    argv = [a.format(**where) for a in argv]
+    try:
+        code = main(argv)
+    except SystemExit as e:  # argparse's
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and message.format(**where) in err, err
+    assert not (tmp_path / "x.dbc").exists()
+
+
 def test_a_bus_that_cannot_open_says_what_to_set_or_install(monkeypatch, tmp_path):
     """No interface anywhere, an interface whose vendor library is missing: one sentence each
     (python-can's own errors are a NameError and 'Unknown interface type "None"')."""
