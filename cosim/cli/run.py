@@ -40,8 +40,9 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) ->
     """Instantiate and run the system, keep everything (see the README's "Bad input"), write
     the results, plots and summary. setup(components, sampler), before the run, may return an
     inbox for the run (hil's console); after(components, results, failure) adds what the
-    caller keeps (hil's trace and timing) and returns whether the run failed after all; host (a RealTime): the priority and CPU of the
-    thread that runs the samples. Returns the exit status."""
+    caller keeps (hil's trace and timing) and returns whether the run failed after all (hil:
+    an unconfirmed safe state); host (a RealTime): the priority and CPU of the thread that
+    runs the samples. Returns the exit status."""
     from ..core import master
     from ..files import system
 
@@ -89,7 +90,7 @@ def execute_run(args, spec, sc, stop, out, setup=None, after=None, host=None) ->
                   f"in {out / f'results.{args.format}'})", file=sys.stderr)
         status = getattr(e, "exit_status", 130)
     if after is not None:  # what the caller keeps, whatever became of the report
-        failed = after(components, res, failure)  # a fault after the last sample (hil: an unconfirmed safe state)
+        failed = after(components, res, failure)  # a fault after the last sample
         status = status or (1 if failed else 0)
     return status
 
