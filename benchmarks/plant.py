@@ -45,7 +45,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from cosim.cli.common import Parser, positive  # noqa: E402
+from cosim.cli.common import Parser, positive_whole  # noqa: E402
 from cosim.fmi import build  # noqa: E402
 from cosim.robot import generate, urdf as robot
 from cosim.core import master
@@ -237,7 +237,7 @@ def main(argv=None) -> int:
     if argv[:1] == ["--scaling"]:
         p = Parser(description="the Plant's scaling table")
         p.add_argument("--scaling", action="store_true")
-        p.add_argument("--joints", type=lambda t: int(positive(t, "must be a positive whole number of links")),
+        p.add_argument("--joints", type=lambda t: positive_whole(t, "must be a positive whole number of links"),
                        nargs="+", default=[2, 4, 8, 16, 24, 32, 48, 64])
         p.add_argument("--samples", type=int, default=1000,
                        help="n: every row times samples n .. 2n - 1 (the same stretch of each run)")

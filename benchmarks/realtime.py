@@ -30,7 +30,7 @@ from pathlib import Path
 
 from cosim.core import master, native
 from cosim.core.measures import cpu_times, steal_fraction
-from cosim.cli.common import Parser, positive
+from cosim.cli.common import Parser, positive, positive_whole
 from cosim.core.realtime import RealTime, bad_request
 from cosim.files import scenario, system
 
@@ -124,7 +124,7 @@ def main():
                    help="each row's run (the issue's target: 60)")
     p.add_argument("--periods", type=lambda t: positive(t, "must be a positive number of milliseconds"), nargs="+",
                    default=[10.0, 1.0, 0.1], metavar="MS")
-    p.add_argument("--repeats", type=lambda t: int(positive(t, "must be a positive whole number")), default=1,
+    p.add_argument("--repeats", type=lambda t: positive_whole(t, "must be a positive whole number"), default=1,
                    help="rows of each period, the cycle and cyclictest in turn")
     p.add_argument("--rt-priority", type=int, metavar="P", help="SCHED_FIFO priority P and mlockall")
     p.add_argument("--cpu", type=int, metavar="N", help="run on CPU N alone")

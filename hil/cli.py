@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from cosim.cli import Parser, UsageError, dispatch
-from cosim.cli.common import positive, positive_seconds
+from cosim.cli.common import positive_seconds, positive_whole
 from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
 from .emulator import CardEmulator, Faults, FaultSpecError
@@ -392,7 +392,7 @@ def parser() -> Parser:
     e.add_argument("--period", type=positive_seconds, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
     e.add_argument("--fault", action="append", help="as for hil run")
-    e.add_argument("--watchdog", type=lambda t: int(positive(t, "must be a positive whole number of periods")),
+    e.add_argument("--watchdog", type=lambda t: positive_whole(t, "must be a positive whole number of periods"),
                    default=3, metavar="N",
                    help="periods without a voltage before a card trips (default 3)")
     e.set_defaults(func=cmd_emulate)

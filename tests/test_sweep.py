@@ -269,6 +269,15 @@ def test_a_points_file_that_is_no_text_or_a_scheduler_address_that_is_none_is_on
     assert len(err.splitlines()) == 1 and "cannot reach the Dask scheduler foo" in err, err
 
 
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_worker_count_below_one_is_refused(workdir, capsys, command):
+    """--workers -3 ran in this process as if 1 had been given."""
+    with pytest.raises(SystemExit) as e:
+        main([command, str(workdir / "pid.toml"), "--out", str(workdir / "sw"), "--workers", "-3"])
+    err = capsys.readouterr().err
+    assert e.value.code == 2 and "argument --workers: must be a positive whole number of processes" in err, err
+
+
 def test_unreachable_scheduler(workdir, capsys, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(sw, "SCHEDULER_TIMEOUT", "1s")  # nothing listens on port 9: no answer is coming

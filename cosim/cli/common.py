@@ -76,6 +76,18 @@ def positive(text: str, what: str) -> float:
     return value
 
 
+def positive_whole(text: str, what: str) -> int:
+    """text as a whole number of at least 1; else argparse's error: what, not text (2.5 is no
+    whole number: not truncated to 2)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{what}, not {text!r}")
+    return value
+
+
 def finite_seconds(text: str) -> float:
     """argparse type of --start-time: a finite number of seconds."""
     try:

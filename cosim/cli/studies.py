@@ -5,7 +5,7 @@ import math
 import sys
 import time
 
-from .common import UsageError, output_folder, positive_seconds
+from .common import UsageError, output_folder, positive_seconds, positive_whole
 
 
 def cmd_sweep(args) -> int:
@@ -94,7 +94,8 @@ def add_parsers(sub) -> None:
         q.add_argument("system", help="system file (TOML)")
         q.add_argument("--scenario", help="scenario file of timed commands (TOML)")
         q.add_argument("--out", required=True, help=out_help)
-        q.add_argument("--workers", type=int, help="processes (default: the CPU count)")
+        q.add_argument("--workers", type=lambda t: positive_whole(t, "must be a positive whole number of processes"),
+                       help="processes (default: the CPU count)")
         q.add_argument("--stop-time", type=positive_seconds, help="s (default: the scenario's or the system's)")
         q.add_argument("--fmus", help="folder to find the system's FMU files in")
         q.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
