@@ -278,6 +278,16 @@ def test_a_worker_count_below_one_is_refused(workdir, capsys, command):
     assert e.value.code == 2 and "argument --workers: must be a positive whole number of processes" in err, err
 
 
+def test_a_budget_smaller_than_one_generation_is_one_sentence(workdir, capsys):
+    """scipy turned the budget's refusal inside its map callable into a RuntimeError: an internal
+    error. Two bounds make a generation of 4 points (scipy's popsize 2 per parameter)."""
+    code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "tu"),
+                 "--bound", "pid1.Kp=5:100", "--bound", "pid1.Ki=0:2", "--method", "differential-evolution",
+                 "--budget", "3"])
+    err = capsys.readouterr().err
+    assert code == 2 and err == "cosim tune: a budget of 3 runs is smaller than one generation (4)\n", err
+
+
 def test_unreachable_scheduler(workdir, capsys, monkeypatch):
     pytest.importorskip("distributed")
     monkeypatch.setattr(sw, "SCHEDULER_TIMEOUT", "1s")  # nothing listens on port 9: no answer is coming

@@ -1079,8 +1079,6 @@ def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
     def generation(func, xs):  # differential evolution's population at once, on the workers
         xs = list(xs)
         if runs() + len(xs) > budget:  # a generation runs whole, or not at all
-            if not runs():
-                raise SweepError(f"a budget of {budget} runs is smaller than one generation ({len(xs)})")
             raise _Budget
         return evaluate([dict(zip(names, map(float, x))) for x in xs])
     try:
@@ -1089,6 +1087,8 @@ def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
                               options={"maxfev": 10 * budget, "xatol": 1e-6, "fatol": 1e-12})
         elif method == "differential-evolution":
             popsize = max(2, min(15, budget // (4 * len(names)) or 1))
+            if budget < popsize * len(names):  # refused here: scipy makes it a RuntimeError in generation
+                raise SweepError(f"a budget of {budget} runs is smaller than one generation ({popsize * len(names)})")
             optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
                                             maxiter=max(1, budget // (popsize * len(names))), polish=False,
                                             updating="deferred", workers=generation)
