@@ -681,6 +681,28 @@ def test_the_python_api_takes_a_dict_of_lists_and_a_custom_metric(workdir):
     assert table.loc[1, "final_error[2]"] == abs(res["generator.reference[2]"][-1] - res["joint2.Position"][-1])
 
 
+@pytest.mark.parametrize("way", ["default", "closure"])
+def test_a_custom_metric_whose_defaults_or_closure_changed_is_another_metric(workdir, way):
+    """The same code with another default argument, or made by a factory from another value, is
+    another metric: its table is not resumed with the old values."""
+    import cosim
+    from cosim.studies.sweep import SweepError
+
+    def metric(scale):
+        if way == "default":
+            def final_error(t, desired, measured, scale=scale):
+                return scale * abs(desired[-1] - measured[-1])
+        else:
+            def final_error(t, desired, measured):
+                return scale * abs(desired[-1] - measured[-1])
+        return final_error
+    run = dict(grid={"pid1.Kp": [20]}, stop_time=0.5, out=workdir / "api")
+    first = cosim.sweep(workdir / "pid.toml", metrics=[metric(1.0)], **run)
+    with pytest.raises(SweepError, match="metrics"):
+        cosim.sweep(workdir / "pid.toml", metrics=[metric(1000.0)], **run)
+    assert cosim.sweep(workdir / "pid.toml", metrics=[metric(1.0)], **run).equals(first)  # the same: resumed
+
+
 def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
     """The points of a file are what `cosim run --start-values` gives for them."""
     (workdir / "points.csv").write_text("pid1.Kp,pid2.Ki\n25,0.5\n35.5,1\n")

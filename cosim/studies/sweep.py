@@ -25,6 +25,7 @@ import itertools
 import json
 import math
 import os
+import re
 import shutil
 import signal
 import threading
@@ -671,7 +672,25 @@ def _metric_id(m) -> str:
     if isinstance(m, str):
         return m
     code = getattr(m, "__code__", None)
-    return f"{m.__qualname__}:{_digest(code.co_code + repr(code.co_consts).encode()) if code else ''}"
+    if code is None:
+        return f"{m.__qualname__}:"
+    # the values it was made with count as its code does: defaults, and a factory's closure
+    made = [m.__defaults__, m.__kwdefaults__, [c.cell_contents for c in m.__closure__ or ()]]
+    return f"{m.__qualname__}:{_digest(code.co_code + repr(code.co_consts).encode() + _value_id(made).encode())}"
+
+
+def _value_id(v) -> str:
+    """A value's identity across processes: its repr without addresses, an array's bytes, a
+    function's _metric_id."""
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value_id(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k!r}: {_value_id(x)}" for k, x in v.items()) + "}"
+    if isinstance(v, np.ndarray):
+        return f"array({v.dtype}, {v.shape}, {_digest(v.tobytes())})"
+    if callable(v) and hasattr(v, "__code__"):
+        return _metric_id(v)
+    return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(v))
 
 
 def definition(job: Job, stop: float, points: list[dict], **more) -> dict:
