@@ -209,7 +209,7 @@ class Cia402Gateway(Gateway, profile="cia402"):
             raise HilFault(f"{self.name}: heartbeat = {p.heartbeat} ms in {p.path} is too short for the "
                            f"{self.period * 1e3:g} ms period: {CONSUMER_FACTOR} of them must exceed two periods")
         self.bus = self._open_bus()
-        self.drives, self._tpdo, self._nmt, self._booted = [], {}, {}, {}
+        self.drives, self._tpdo, self._nmt, self._booted, self._reset = [], {}, {}, {}, set()
         self._arrived = threading.Condition()
         self._pending, self._safing, self._beaten = None, False, None
         self.network = _Network(self.bus, self.listeners, self._clock, self._count, self.bus_config.get("channel"),
@@ -320,6 +320,8 @@ class Cia402Gateway(Gateway, profile="cia402"):
             self._tpdo[self._cob[pdo_map.cob_id]] = (int(pdo_map[0].raw), int(pdo_map[1].raw), pdo_map.timestamp)
 
     def _on_heartbeat(self, node: int, state: int) -> None:  # in canopen's notifier thread
+        if state == 0 and self._nmt.get(node, (None,))[0] is not None:  # started, then reset: kept,
+            self._reset.add(node)  # since its next heartbeat (PRE-OPERATIONAL) would hide why
         self._nmt[node] = (state, self._now())
         if state == 0:
             self._booted[node].set()
@@ -379,7 +381,7 @@ class Cia402Gateway(Gateway, profile="cia402"):
         hb, now = self.protocol.heartbeat, self._now()
         for j, node in enumerate(self.drives):
             state, seen = self._nmt[node.id]
-            if state == 0:
+            if state == 0 or node.id in self._reset:
                 raise HilFault(f"{self._drive(j)} was reset (a boot-up message): it is in PRE-OPERATIONAL "
                                "with its power-on configuration")
             if state != OPERATIONAL:

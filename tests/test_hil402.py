@@ -140,7 +140,8 @@ def test_a_lost_heartbeat_or_a_reset_drive_is_a_fault(bench):
     assert now[0] - last == 3 * H  # the first sample past 300 ms
     drives[1].beating = True
     gw._nmt[2] = (5, now[0])
-    drives[0]._boot()  # a drive reset under the run: it says so with its boot-up message
+    drives[0]._boot()  # a drive reset under the run: it says so with its boot-up message,
+    drives[0].network.send_message(0x701, [0x7F])  # and its heartbeat may follow before the next cycle
     with pytest.raises(hil.HilFault, match=r"drive 1 \(joint 1\) was reset \(a boot-up message\)"):
         cycle(gw, now)
 
