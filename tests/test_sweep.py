@@ -328,6 +328,27 @@ def test_differential_evolution_is_the_same_on_one_worker_and_two(workdir):
     assert len(traces[0]) <= 24
 
 
+@pytest.mark.parametrize("args, message", [
+    (["--pid", "plant"], "plant is no PID component (it has no Kp, Ki, Kd)"),
+    (["--pid", "joint1"], "joint1 is no PID component (it has no Kp, Ki, Kd)"),
+    (["--at", "a,b"], "argument --at: one position per joint, comma-separated numbers, not 'a,b'"),
+    (["--at", "nan,0"], "argument --at: one position per joint, comma-separated numbers, not 'nan,0'"),
+    (["--step", "nan"], "argument --step: must be a finite, non-zero number of radians, not 'nan'"),
+    (["--wn", "-5"], "argument --wn: must be a positive frequency in rad/s, not '-5'"),
+    (["--wn", "nan"], "argument --wn: must be a positive frequency in rad/s, not 'nan'"),
+    (["--wn", "20", "--damping", "0"], "argument --damping: must be a positive damping ratio, not '0'"),
+    (["--wn", "20", "--damping", "-1"], "argument --damping: must be a positive damping ratio, not '-1'"),
+])
+def test_analyze_refuses_bad_input_in_one_sentence(workdir, capsys, args, message):
+    """They were a KeyError, ValueErrors, a LinAlgError, an IndexError, a ZeroDivisionError."""
+    try:
+        code = main(["analyze", str(workdir / "pid.toml"), "--joint", "1", "--out", str(workdir / "an"), *args])
+    except SystemExit as e:  # argparse's
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
 def test_analyze_predicts_the_co_simulated_step(one_joint, tmp_path, capsys):
     """The linear one-joint system (no gravity, no Coulomb friction): python-control's
     discrete closed loop and the co-simulation of the Plant and PID FMUs agree to 1e-6 rad (the

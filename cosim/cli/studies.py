@@ -1,11 +1,12 @@
 """`cosim sweep`, `cosim tune`, `cosim analyze`: many runs of one system, and one joint's loop."""
 from __future__ import annotations
 
+import argparse
 import math
 import sys
 import time
 
-from .common import UsageError, output_folder, positive_seconds, positive_whole
+from .common import UsageError, output_folder, positive, positive_seconds, positive_whole
 
 
 def cmd_sweep(args) -> int:
@@ -76,14 +77,35 @@ def cmd_analyze(args) -> int:
     from ..robot import analyze
     from ..files import system
     spec = system.load(args.system, args.fmus)
-    at = [float(x) for x in args.at.split(",")] if args.at else None
     out = output_folder(args.out)
-    r = analyze.analyze(spec, args.joint, args.pid, at, args.step, args.duration, args.wn, args.damping, out)
+    r = analyze.analyze(spec, args.joint, args.pid, args.at, args.step, args.duration, args.wn, args.damping, out)
     text = analyze.report(r)
     (out / "analysis.txt").write_text(text + "\n")
     print(text)
     print(f"plots: {out / 'bode.png'}, {out / 'step.png'}")
     return 0
+
+
+def _positions(text: str) -> list[float]:
+    """--at: finite numbers, comma-separated."""
+    try:
+        q = [float(x) for x in text.split(",")]
+    except ValueError:
+        q = [math.nan]
+    if not all(map(math.isfinite, q)):
+        raise argparse.ArgumentTypeError(f"one position per joint, comma-separated numbers, not {text!r}")
+    return q
+
+
+def _step(text: str) -> float:
+    """--step: a finite number of radians, not 0 (either sign)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not math.isfinite(value) or value == 0:
+        raise argparse.ArgumentTypeError(f"must be a finite, non-zero number of radians, not {text!r}")
+    return value
 
 
 def add_parsers(sub) -> None:
@@ -130,11 +152,14 @@ def add_analyze_parser(sub) -> None:
     a.add_argument("system", help="system file (TOML)")
     a.add_argument("--joint", type=int, required=True, help="1-based")
     a.add_argument("--pid", help="the joint's PID component (default pid<joint>)")
-    a.add_argument("--at", help="operating point q0, one position per joint, comma-separated (default InitialPos)")
-    a.add_argument("--step", type=float, default=0.1, help="rad, the step compared with a co-simulation")
+    a.add_argument("--at", type=_positions,
+                   help="operating point q0, one position per joint, comma-separated (default InitialPos)")
+    a.add_argument("--step", type=_step, default=0.1, help="rad, the step compared with a co-simulation")
     a.add_argument("--duration", type=positive_seconds, default=2.0, help="s")
-    a.add_argument("--wn", type=float, help="wanted closed-loop natural frequency (rad/s): suggests gains")
-    a.add_argument("--damping", type=float, default=0.7, help="wanted damping ratio with --wn")
+    a.add_argument("--wn", type=lambda t: positive(t, "must be a positive frequency in rad/s"),
+                   help="wanted closed-loop natural frequency (rad/s): suggests gains")
+    a.add_argument("--damping", type=lambda t: positive(t, "must be a positive damping ratio"), default=0.7,
+                   help="wanted damping ratio with --wn")
     a.add_argument("--fmus", help="folder to find the system's FMU files in")
     a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
     a.set_defaults(func=cmd_analyze)

@@ -157,6 +157,7 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     pid = pid or f"pid{joint}"
     if pid not in spec.components or spec.components[pid].fmu is None:
         raise ConfigurationError(f"no PID component {pid!r} (give --pid NAME)")
+    gains = _pid_gains(spec, pid)
     starts, urdf = _plant_data(spec, plant)
     n = sum(1 for k in starts if k.startswith("R["))
     q0 = [float(x) for x in at] if at is not None else [_value(starts, "InitialPos", k) for k in range(1, n + 1)]
@@ -164,7 +165,6 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
         raise ConfigurationError(f"--at needs {n} positions, one per joint")
     model = joint_model(starts, urdf, joint, q0)
     T = spec.period
-    gains = _pid_gains(spec, pid)
     Pd = control.c2d(model.plant(), T, "zoh")
     loop = control.series(pid_tf(gains["Kp"], gains["Ki"], gains["Kd"], T), Pd)
     closed = control.feedback(loop, 1)
@@ -202,6 +202,8 @@ def _pid_gains(spec, pid: str) -> dict:
     c = spec.components[pid]
     md = fmpy.read_model_description(str(c.fmu))
     starts = {v.name: float(v.start) for v in md.modelVariables if v.name in ("Kp", "Ki", "Kd")}
+    if len(starts) != 3:
+        raise ConfigurationError(f"{pid} is no PID component (it has no Kp, Ki, Kd): give --pid NAME")
     starts.update({k: float(v) for k, v in c.parameters.items() if k in ("Kp", "Ki", "Kd")})
     return starts
 
