@@ -90,12 +90,17 @@ def positive_whole(text: str, what: str) -> int:
 
 def finite_seconds(text: str) -> float:
     """argparse type of --start-time: a finite number of seconds."""
+    return finite(text, "must be a finite number of seconds")
+
+
+def finite(text: str, what: str) -> float:
+    """text as a finite number; else argparse's error: what, not text."""
     try:
         value = float(text)
     except ValueError:
         value = math.nan
     if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"must be a finite number of seconds, not {text!r}")
+        raise argparse.ArgumentTypeError(f"{what}, not {text!r}")
     return value
 
 

@@ -6,7 +6,7 @@ import math
 import sys
 import time
 
-from .common import UsageError, output_folder, positive, positive_seconds, positive_whole
+from .common import UsageError, finite, output_folder, positive, positive_seconds, positive_whole
 
 
 def cmd_sweep(args) -> int:
@@ -99,13 +99,10 @@ def _positions(text: str) -> list[float]:
 
 def _step(text: str) -> float:
     """--step: a finite number of radians, not 0 (either sign)."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not math.isfinite(value) or value == 0:
-        raise argparse.ArgumentTypeError(f"must be a finite, non-zero number of radians, not {text!r}")
-    return value
+    what = "must be a finite, non-zero number of radians"
+    if finite(text, what) == 0:
+        raise argparse.ArgumentTypeError(f"{what}, not {text!r}")
+    return float(text)
 
 
 def add_parsers(sub) -> None:
