@@ -16,7 +16,7 @@ from cosim.cli.common import positive_seconds, positive_whole
 from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
 from .emulator import CardEmulator, Faults, FaultSpecError
-from .gateway import _profile
+from .gateway import profile_of
 from .protocol import ProtocolError
 
 
@@ -279,7 +279,7 @@ def cmd_emulate(args) -> int:
         bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel), ("bitrate", args.bitrate))
                if v}
         faults = Faults.parse(args.fault or [])
-        if args.mapping and _profile(args.mapping) == "cia402":
+        if args.mapping and profile_of(args.mapping) == "cia402":
             from .drive402 import Cia402Profile, Drive402Emulator
             protocol = Cia402Profile.load(args.mapping, n)
             emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults, watchdog=args.watchdog)
@@ -324,9 +324,8 @@ def cmd_replay(args) -> int:
 
 
 def cmd_dbc(args) -> int:
-    from .gateway import _profile
     from .protocol import Protocol, per_node_dbc
-    if args.mapping and _profile(args.mapping) != "aic":  # a CiA 402 trace decodes with its EDS (canopen)
+    if args.mapping and profile_of(args.mapping) != "aic":  # a CiA 402 trace decodes with its EDS (canopen)
         raise UsageError(f"{args.mapping} is a CiA 402 mapping: hil dbc writes the AIC cards' DBC")
     text = per_node_dbc(Protocol(args.mapping), _nodes(args.nodes))
     try:

@@ -35,7 +35,7 @@ from .motion import Gravity, StuckEncoder, bounds
 from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, frame_bits, open_bus
 
 
-def _profile(mapping) -> str:
+def profile_of(mapping) -> str:
     import tomllib
     try:
         return tomllib.loads(open(mapping).read()).get("profile", "aic")
@@ -139,7 +139,7 @@ class Gateway(Component):
     def __new__(cls, name, robot, motors=None, mapping=None, **options):
         """The card profile is the mapping's: `profile = "cia402"` gives CiA 402 drives."""
         if cls is Gateway and mapping:
-            cls = Gateway.profiles.get(_profile(mapping), cls)
+            cls = Gateway.profiles.get(profile_of(mapping), cls)
         return super().__new__(cls)
 
     def __init__(self, name, robot, motors=None, mapping=None, interface=None, channel=None,

@@ -82,8 +82,7 @@ def test_a_point_cosim_run_refuses_is_a_failed_row_that_says_why(workdir, capsys
     end stop, a reference that does not start where the joint does, a Joint that converts the
     encoder otherwise than the Plant counts. Each row says what `cosim run` says; the good point
     runs."""
-    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 "--points", str(edit_points(workdir)), "--workers", "1"])
+    code = short_sweep(workdir, "--points", str(edit_points(workdir)))
     assert code == 0
     t = table(workdir / "sw")
     assert list(t["status"]) == ["failed", "failed", "failed", "ok"]
@@ -100,8 +99,7 @@ def test_a_point_cosim_run_refuses_is_a_failed_row_that_says_why(workdir, capsys
 def test_best_txt_of_a_boolean_point_is_what_cosim_run_takes(workdir, capsys):
     """best.txt's --start-values of a Boolean sweep (pandas' numpy.bool_ in the table) is
     `true`/`false`, as cosim run reads them, not Python's True."""
-    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 "--grid", "joint2.BrakeApply=false,true", "--workers", "1"]) == 0
+    assert short_sweep(workdir, "--grid", "joint2.BrakeApply=false,true") == 0
     line = next(t for t in (workdir / "sw" / "best.txt").read_text().splitlines() if "--start-values" in t)
     values = line.split("--start-values", 1)[1].split()
     assert values in (["joint2.BrakeApply=false"], ["joint2.BrakeApply=true"]), line
@@ -230,8 +228,7 @@ def test_a_parameter_given_twice_is_refused_not_dropped(workdir, capsys, args, m
     (workdir / "twice.csv").write_text("pid1.Kp,pid1.Kp\n10,20\n")
     (workdir / "sample.toml").write_text('[sample]\nn = 4\n[sample.bounds]\n"pid1.Kp" = [10.0, 100.0]\n')
     (workdir / "nobounds.toml").write_text("[sample]\nn = 4\n")
-    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 *[str(workdir / a) if a.endswith((".csv", ".toml")) else a for a in args]])
+    code = short_sweep(workdir, *[str(workdir / a) if a.endswith((".csv", ".toml")) else a for a in args])
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and message in err, err
     assert not (workdir / "sw" / "sweep.csv").exists()
@@ -251,20 +248,17 @@ def test_a_parameter_given_twice_is_refused_not_dropped(workdir, capsys, args, m
 ])
 def test_a_sweep_files_bad_values_are_one_sentence(workdir, capsys, toml, message):
     (workdir / "sweep.toml").write_text(toml)
-    code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 "--file", str(workdir / "sweep.toml")])
+    code = short_sweep(workdir, "--file", str(workdir / "sweep.toml"))
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and message in err and "internal error" not in err, err
 
 
 def test_a_points_file_that_is_no_text_or_a_scheduler_address_that_is_none_is_one_sentence(workdir, capsys):
     (workdir / "points.csv").write_bytes(b"pid1.Kp\n\xff\xfe\n")
-    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 "--points", str(workdir / "points.csv")]) == 2
+    assert short_sweep(workdir, "--points", str(workdir / "points.csv")) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "points.csv: not UTF-8 text" in err, err
-    assert main(["sweep", str(workdir / "pid.toml"), "--stop-time", "0.5", "--out", str(workdir / "sw"),
-                 "--grid", "pid1.Kp=1", "--scheduler", "foo"]) == 2
+    assert short_sweep(workdir, "--grid", "pid1.Kp=1", "--scheduler", "foo") == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "cannot reach the Dask scheduler foo" in err, err
 
