@@ -15,7 +15,7 @@ from cosim.cli import Parser, UsageError, dispatch
 from cosim.cli.common import positive_seconds, positive_whole
 from cosim.cli.run import add_run_options, execute_run, load_run, realtime_host
 
-from .emulator import CardEmulator, Faults, FaultSpecError
+from .emulator import WATCHDOG_PERIODS, CardEmulator, Faults, FaultSpecError
 from .gateway import profile_of
 from .protocol import ProtocolError
 
@@ -115,7 +115,7 @@ def _setup(args, spec, sc, out, gateways, plant, bus, faults, held):
             components[name].listeners.append(held["trace"])
         if plant is not None:  # the cards of the first gateway, listening before it sends
             held["emulator"] = components[gateways[0]].emulator(plant, spec.period, bus, free_run=args.free_run,
-                                                                faults=faults).start()
+                                                                faults=faults, watchdog=args.watchdog).start()
         if args.console:
             console = held["console"] = Console(sampler, sc.generator if sc else "generator", spec.joints)
             console.serve_socket(out / "console.sock")
@@ -357,6 +357,13 @@ def cmd_console(args) -> int:
     return attach(args.socket)
 
 
+def add_watchdog(p) -> None:
+    """The emulated cards' watchdog, for `hil emulate` and `hil run --emulate` alike."""
+    p.add_argument("--watchdog", type=lambda t: positive_whole(t, "must be a positive whole number of periods"),
+                   default=WATCHDOG_PERIODS, metavar="N",
+                   help=f"emulated cards: periods without a voltage before a card trips (default {WATCHDOG_PERIODS})")
+
+
 def parser() -> Parser:
     p = Parser(prog="hil", description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="command", required=True)
@@ -369,6 +376,7 @@ def parser() -> Parser:
     r.add_argument("--bitrate", type=int, help="bit/s (default: the mapping's bitrate, 1 Mbit/s for the AIC cards)")
     r.add_argument("--emulate", action="store_true", help="emulated cards on a virtual bus, in this process")
     r.add_argument("--free-run", action="store_true", help="the emulated cards run on the wall clock")
+    add_watchdog(r)
     r.add_argument("--fault", action="append", help="inject a fault into the emulated cards (repeat it for "
                    "several): drop=P and delay=S from start=T, silent=NODE@T, stuck=NODE@T, corrupt=NODE@T, "
                    "bus_off=T, seed=N (T in s of simulated time)")
@@ -391,9 +399,7 @@ def parser() -> Parser:
     e.add_argument("--period", type=positive_seconds, default=0.01, help="s, the Sampler's period")
     e.add_argument("--free-run", action="store_true", help="advance on the wall clock, not per request")
     e.add_argument("--fault", action="append", help="as for hil run")
-    e.add_argument("--watchdog", type=lambda t: positive_whole(t, "must be a positive whole number of periods"),
-                   default=3, metavar="N",
-                   help="periods without a voltage before a card trips (default 3)")
+    add_watchdog(e)
     e.set_defaults(func=cmd_emulate)
 
     y = sub.add_parser("replay", help="re-run the controller offline against a recorded trace's sensor replies")

@@ -93,7 +93,7 @@ class CardEmulator:
         self.bus_config = bus_config or {}
         self.free_run = free_run
         self.watchdog_periods = watchdog
-        self.clock = clock  # the wall clock of the watchdog outside lockstep (a test's own)
+        self.clock = clock  # outside lockstep the cards' wall clock, perf_counter's scale (a test's own)
         self.faults = faults or Faults()
         self.t = start_time
         self.cards = {joint.node: Card(joint.node, j) for j, joint in enumerate(protocol.joints)}
@@ -163,25 +163,35 @@ class CardEmulator:
 
     # -- the cards' loop
     def _run(self):
+        """Free-running cards take the frames stamped before a period's end in that period, even
+        when this thread comes late (the host, the GIL): real cards have a CPU of their own."""
         try:
-            next_tick = time.perf_counter() + self.period
+            tick, held = self.clock() + self.period, None
             while not self._stop.is_set():
-                timeout = max(0.0, next_tick - time.perf_counter()) if self.free_run else self.period
-                msg = self.bus.recv(timeout=timeout)
-                if msg is not None:
+                msg = held or self.bus.recv(timeout=max(0.0, tick - self.clock()) if self.free_run else self.period)
+                due = self.free_run and self.clock() >= tick
+                held = msg if due and msg is not None and self._arrival(msg) > tick else None
+                if msg is not None and held is None:
                     self._handle(msg)
                     self._done()
-                if self.free_run and time.perf_counter() >= next_tick:
+                elif due:
                     self._advance()
-                    next_tick += self.period
-                elif not self.lockstep:
-                    self._wall_watchdog()
+                    tick += self.period
+                if not self.free_run and not self.lockstep:
+                    self._wall_watchdog(self.clock() if msg is None else self._arrival(msg))
         except Exception as e:  # the gateway, the test or `hil emulate` hears of it
             self._fail(e)
 
-    def _wall_watchdog(self) -> None:
-        """Synchronous cards whose gateway stopped sending anything still trip on time."""
+    def _arrival(self, msg) -> float:
+        """When a frame came, on the cards' clock (the scale of perf_counter); now for a bus that
+        stamps on a clock of its own (a device's uptime)."""
         now = self.clock()
+        stamp = msg.timestamp - (time.time() - time.perf_counter())
+        return stamp if abs(stamp - now) < 60.0 else now
+
+    def _wall_watchdog(self, now: float) -> None:
+        """Synchronous cards whose gateway stopped sending anything still trip on time; `now` is
+        when the frame just handled came (frames waiting for this thread came on time)."""
         for c in self.cards.values():
             if c.enable and not c.watchdog and c.last_voltage is not None and \
                     now - c.last_voltage >= self.watchdog_periods * self.period:
@@ -218,7 +228,7 @@ class CardEmulator:
                 elif not card.watchdog:
                     card.voltage = p.joints[card.joint].polarity * values[p.signal["voltage"]]
                     card.since_voltage = 0
-                    card.last_voltage = self.clock()
+                    card.last_voltage = self._arrival(msg)
                 return
 
     def _cycle(self, sequence, cards):

@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -573,10 +574,12 @@ def test_one_sync_broadcast_per_cycle(fmus, tmp_path):
 
 def test_free_running_cards_and_rt_priority(hilwork):
     """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted. Cards
-    on the wall clock cannot be in lockstep: the deadline is the longest there is."""
+    on the wall clock cannot be in lockstep: the deadline is the longest there is, and so is
+    the cards' watchdog (3 periods would trip whenever a busy host holds the run up 30 ms)."""
     edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", deadline = 10 }')
     (hilwork / "pid-hil.toml").write_text(edit)
-    proc = hil_cli(hilwork, "--stop-time", "1", "--free-run", "--rt-priority", "10", "--trace", "can.asc")
+    proc = hil_cli(hilwork, "--stop-time", "1", "--free-run", "--watchdog", "100", "--rt-priority", "10",
+                   "--trace", "can.asc")
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 0, err
     assert err == "" or "running at normal priority" in err
@@ -722,18 +725,19 @@ def test_an_emulator_failure_is_reported_as_such(fmus, tmp_path):
 
 def test_the_emulated_watchdog_counts_the_wall_clock_and_bus_off_hears_nothing(fmus):
     """Safety 5: outside lockstep the cards' watchdog trips on time when no voltage comes (a
-    gateway killed: no request either), on a clock the test drives; a card off the bus acts on
-    no command."""
+    gateway killed: no request either), on a clock the test drives and stamps its frames on; a
+    card off the bus acts on no command."""
     protocol, now = Protocol(None, 2), [0.0]
     trips = []
     emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), protocol, H,
                             dict(interface="virtual", channel="wall-watchdog"), clock=lambda: now[0])
     emulator.on_trip = trips.append
     s = protocol.signal
-    with emulator, can.Bus(interface="virtual", channel="wall-watchdog") as bus:
+    offset = time.time() - time.perf_counter()  # the frames' stamps are time.time()'s
+    with emulator, can.Bus(interface="virtual", channel="wall-watchdog", preserve_timestamps=True) as bus:
         for node in (1, 2):
             bus.send(can.Message(arbitration_id=protocol.frame_id("voltage", node), is_extended_id=False,
-                                 data=protocol.codec["voltage"].encode({s["voltage"]: 1.0})))
+                                 timestamp=offset + now[0], data=protocol.codec["voltage"].encode({s["voltage"]: 1.0})))
         _settled(emulator, 2)
         now[0] = 0.029  # 2.9 periods: not yet
         _settled(emulator, 2, extra_loop=True)
@@ -746,10 +750,73 @@ def test_the_emulated_watchdog_counts_the_wall_clock_and_bus_off_hears_nothing(f
         assert trips[0].startswith("card 1 (joint 1): watchdog tripped")
         emulator.faults.bus_off = 0.0
         bus.send(can.Message(arbitration_id=protocol.frame_id("command", 1), is_extended_id=False,
-                             data=protocol.codec["command"].encode({s["actuator_on"]: 0, s["brake_apply"]: 1,
+                             timestamp=offset + now[0], data=protocol.codec["command"].encode({s["actuator_on"]: 0, s["brake_apply"]: 1,
                                                                     s["clear_fault"]: 1})))
         _settled(emulator, 3)
         assert emulator.cards[1].watchdog and emulator.cards[1].enable  # the command went unheard
+
+
+class HeldUpBus:
+    """The cards' bus, on the test's clock `now`: the first `on_time` frames come at 0, then the
+    cards' thread is held up (by the host, or by the gateway's thread holding the GIL) until
+    `late`, and the other frames wait for it, each stamped when it came."""
+
+    def __init__(self, frames, on_time, now, late):
+        self.frames, self.sent, self.now = list(frames), [], now
+        self._late = (on_time, late)
+        self.waiting = threading.Event()  # every frame handed out, and no period of the cards due
+        self._down = threading.Event()
+
+    def recv(self, timeout=None):
+        on_time, late = self._late
+        if on_time == 0:
+            self.now[0] = late
+        self._late = (on_time - 1, late)
+        if self.frames:
+            return self.frames.pop(0)
+        if timeout:
+            self.waiting.set()
+        self._down.wait(timeout)
+        return None
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+    def shutdown(self):
+        self._down.set()
+
+
+@pytest.mark.parametrize("free_run", [True, False], ids=["free-running", "synchronous"])
+@pytest.mark.parametrize("periods_with_voltages, trips", [(8, False), (4, True)])
+def test_cards_held_up_take_each_frame_at_the_time_it_came(fmus, monkeypatch, free_run, periods_with_voltages,
+                                                           trips):
+    """Cards outside lockstep whose thread is held up from the first period's end to 8.5 periods,
+    with 7 periods of frames waiting. A frame is judged at its stamp, as on cards with a CPU of
+    their own: the gateway's voltages sent on time trip no watchdog, and a gateway that stopped
+    sending them still trips it. Free-running cards catch up on 8 periods, synchronous ones
+    advance per request."""
+    protocol, s = Protocol(None, 2), Protocol(None, 2).signal
+    offset = time.time() - time.perf_counter()  # the frames' stamps are time.time()'s
+    frames = []
+    for k in range(8):
+        stamp = offset + k * H + 0.002
+        roles = ("request", "voltage") if k < periods_with_voltages else ("request",)
+        for role in roles:
+            values = {s["sequence"]: k} if role == "request" else {s["voltage"]: 0.5}
+            frames += [can.Message(arbitration_id=protocol.frame_id(role, node), is_extended_id=False,
+                                   timestamp=stamp, data=protocol.codec[role].encode(values)) for node in (1, 2)]
+    now = [0.0]
+    bus = HeldUpBus(frames, 4, now, 8.5 * H)
+    monkeypatch.setattr(hil.emulator, "open_bus", lambda options: bus)
+    emulator = CardEmulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), protocol, H, free_run=free_run,
+                            clock=lambda: now[0])
+    tripped = []
+    emulator.on_trip = tripped.append
+    with emulator:
+        assert bus.waiting.wait(30)  # a guard against a hang, no deadline
+    assert emulator.error is None and emulator.cycles == (8 if free_run else 7)
+    assert bool(tripped) is trips, tripped
+    assert [protocol.codec["reply"].decode(m.data)[s["watchdog"]] for m in bus.sent[-2:]] == [int(trips)] * 2
 
 
 def _settled(emulator, frames, extra_loop=False):
@@ -789,10 +856,13 @@ def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
     (["emulate", "--robot", "{urdf}", "--period", "-1"], "argument --period: must be a positive number of seconds"),
     (["emulate", "--robot", "{urdf}", "--period", "0"], "argument --period: must be a positive number of seconds"),
     (["emulate", "--robot", "{urdf}", "--watchdog", "0"], "argument --watchdog: must be a positive whole number of periods"),
+    (["run", "{janus}/pid-hil.toml", "--emulate", "--watchdog", "2.5"],
+     "argument --watchdog: must be a positive whole number of periods"),
 ])
 def test_hils_other_commands_refuse_bad_input_in_one_sentence(tmp_path, capsys, argv, message):
     from hil.cli import main
-    where = {"tmp": tmp_path, "cia402": Path(hil.__file__).parent / "cia402.toml", "urdf": JANUS / "janus.urdf"}
+    where = {"tmp": tmp_path, "cia402": Path(hil.__file__).parent / "cia402.toml", "urdf": JANUS / "janus.urdf",
+             "janus": JANUS}
     argv = [a.format(**where) for a in argv]
     try:
         code = main(argv)
