@@ -28,7 +28,9 @@ PDO), so the CiA 402 state machine is written here: controlword in, statusword o
 writes and RPDOs; at each SYNC the plant advances one period (synchronous mode), TPDO1 goes
 out (in OPERATIONAL) and the heartbeat when due, on the plant's clock; an NMT reset gets the
 boot-up message. No RPDO for 3 SYNC periods is a fault (FAULT state, power off, brake on),
-cleared, as any fault, by a fault reset.
+cleared, as any fault, by a fault reset; so is the gateway's heartbeat lost for the consumer
+time (0x1016, EMCY 0x8130): on the plant's clock in lockstep, else on the wall clock, so that
+the drives of a killed gateway (no SYNC any more) fault too.
 """
 from __future__ import annotations
 
@@ -482,12 +484,15 @@ class Drive402Emulator(CardEmulator):
     """Emulated CiA 402 drives, one canopen LocalNode per joint, on one bus."""
 
     def __init__(self, plant, profile: Cia402Profile, period: float, bus_config=None, faults=None,
-                 start_time: float = 0.0, watchdog: int = 3):
+                 start_time: float = 0.0, watchdog: int = 3, clock=time.perf_counter):
         super().__init__(plant, profile, period, bus_config, faults=faults, start_time=start_time,
-                         watchdog=watchdog)
+                         watchdog=watchdog, clock=clock)
         for card in self.cards.values():
             card.enable, card.brake, card.state = False, True, "SWITCH ON DISABLED"
-            card.controlword, card.beaten = 0, None
+            card.controlword, card.beaten, card.master_seen = 0, None, None
+        self._lock = threading.Lock()  # canopen's notifier thread and the consumer's watch
+        self._consumed = set()  # the heartbeat COB-IDs listened to
+        self._watch = None
 
     def start(self) -> "Drive402Emulator":
         import canopen
@@ -509,9 +514,15 @@ class Drive402Emulator(CardEmulator):
             self._publish(card)
         self.network.subscribe(0x80, self._on_sync)
         self.network.subscribe(0x000, self._on_nmt)
+        if not self.lockstep:  # a gateway killed sends nothing: the consumer needs a clock of its own
+            self._watch = threading.Thread(target=self._watch_heartbeats, name="drive-consumer", daemon=True)
+            self._watch.start()
         return self
 
     def stop(self) -> None:
+        self._stop.set()
+        if self._watch is not None:
+            self._watch.join(timeout=5)
         self.network.disconnect()
         self.bus.shutdown()
         self.plant.terminate()
@@ -531,12 +542,17 @@ class Drive402Emulator(CardEmulator):
             if data[1] in (0, node.id):
                 for index in [i for i in node.data_store if 0x1000 <= i <= 0x1FFF]:
                     del node.data_store[index]
-                self.cards[node.id].beaten = None
+                self.cards[node.id].beaten = self.cards[node.id].master_seen = None
                 node.nmt.send_command(0x82)  # the boot-up message
                 node.nmt.send_command(0x80)
 
     def _on_write(self, card, index, od, data):  # an SDO download (before the run)
-        if index == 0x6040:
+        if index == 0x1016 and od.decode_raw(data) & 0xFFFF:
+            cob = 0x700 + (od.decode_raw(data) >> 16 & 0x7F)
+            if cob not in self._consumed:
+                self._consumed.add(cob)
+                self.network.subscribe(cob, self._on_master_beat)
+        elif index == 0x6040:
             self._guarded(self._controlword, card, int.from_bytes(data[:2], "little"))
         elif index == 0x6060:  # the only mode: the voltage one (-1)
             import canopen
@@ -559,9 +575,44 @@ class Drive402Emulator(CardEmulator):
         if self._off_bus():
             return
         try:
-            act(*args)
+            with self._lock:
+                act(*args)
         except Exception as e:
             self._fail(e)
+
+    # -- CiA 301's heartbeat consumer: the plant's clock in lockstep, else the wall clock
+    def _consumer(self, card) -> tuple[int, int] | None:
+        """0x1016:1: (the node watched, ms), or None: 0 ms is "not used"."""
+        raw = self.nodes[card.node].sdo[0x1016][1].raw
+        return (raw >> 16 & 0x7F, raw & 0xFFFF) if raw & 0xFFFF else None
+
+    def _on_master_beat(self, can_id, data, timestamp):  # in canopen's notifier thread
+        self._guarded(self._master_beat, can_id - 0x700, timestamp)
+
+    def _master_beat(self, master: int, timestamp: float) -> None:
+        now = self.t if self.lockstep else self._arrival(timestamp)
+        self._consume(now)  # the consumer's time ran out before this beat, if it came late
+        for card in self.cards.values():
+            if (self._consumer(card) or (None,))[0] == master:
+                card.master_seen = now
+
+    def _watch_heartbeats(self) -> None:
+        while not self._stop.wait(self.period):
+            self._guarded(self._consume, self.clock())
+
+    def _consume(self, now: float) -> None:
+        """Monitored from the first beat on (CiA 301); a beat lost is a fault (0x6007 = 1)."""
+        for card in sorted(self.cards.values(), key=lambda c: c.joint):
+            consumer = self._consumer(card)
+            if consumer and card.master_seen is not None and now - card.master_seen > consumer[1] / 1000:
+                card.master_seen, card.watchdog = None, True
+                card.enable, card.brake, card.state = False, True, "FAULT"
+                self._publish(card)
+                self.nodes[card.node].emcy.send(0x8130, 0x11)  # heartbeat error: generic, communication
+                if self.on_trip is not None:
+                    self.on_trip(f"drive {card.node} (joint {card.joint + 1}): no heartbeat from node {consumer[0]} "
+                                 f"for {consumer[1]} ms (its consumer time): FAULT (EMCY 0x8130), power stage off, "
+                                 "brake on")
 
     def _controlword(self, card, cw: int) -> None:
         """The CiA 402 transitions, by command coding (bits 7, 3-0) and state."""
@@ -600,10 +651,16 @@ class Drive402Emulator(CardEmulator):
 
     def _on_sync(self, can_id, data, timestamp):  # in canopen's notifier thread
         self._stamp = timestamp
+        with self._lock:
+            self._sync()
+
+    def _sync(self):
         try:
             if self._sequence is not None:  # the first SYNC finds the plant where it starts
                 self._advance()  # counts the periods without RPDO: the watchdog
             self._sequence = 0
+            if self.lockstep:
+                self._consume(self.t)
             for card in sorted(self.cards.values(), key=lambda c: c.joint):
                 if card.watchdog:
                     card.enable, card.brake, card.state = False, True, "FAULT"

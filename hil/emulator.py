@@ -170,7 +170,7 @@ class CardEmulator:
             while not self._stop.is_set():
                 msg = held or self.bus.recv(timeout=max(0.0, tick - self.clock()) if self.free_run else self.period)
                 due = self.free_run and self.clock() >= tick
-                held = msg if due and msg is not None and self._arrival(msg) > tick else None
+                held = msg if due and msg is not None and self._arrival(msg.timestamp) > tick else None
                 if msg is not None and held is None:
                     self._handle(msg)
                     self._done()
@@ -178,15 +178,15 @@ class CardEmulator:
                     self._advance()
                     tick += self.period
                 if not self.free_run and not self.lockstep:
-                    self._wall_watchdog(self.clock() if msg is None else self._arrival(msg))
+                    self._wall_watchdog(self.clock() if msg is None else self._arrival(msg.timestamp))
         except Exception as e:  # the gateway, the test or `hil emulate` hears of it
             self._fail(e)
 
-    def _arrival(self, msg) -> float:
-        """When a frame came, on the cards' clock (the scale of perf_counter); now for a bus that
-        stamps on a clock of its own (a device's uptime)."""
+    def _arrival(self, timestamp: float) -> float:
+        """When a frame came, on the cards' clock (the scale of perf_counter), from its stamp
+        (time.time()'s); now for a bus that stamps on a clock of its own (a device's uptime)."""
         now = self.clock()
-        stamp = msg.timestamp - (time.time() - time.perf_counter())
+        stamp = timestamp - (time.time() - time.perf_counter())
         return stamp if abs(stamp - now) < 60.0 else now
 
     def _wall_watchdog(self, now: float) -> None:
@@ -228,7 +228,7 @@ class CardEmulator:
                 elif not card.watchdog:
                     card.voltage = p.joints[card.joint].polarity * values[p.signal["voltage"]]
                     card.since_voltage = 0
-                    card.last_voltage = self._arrival(msg)
+                    card.last_voltage = self._arrival(msg.timestamp)
                 return
 
     def _cycle(self, sequence, cards):

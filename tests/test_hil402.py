@@ -277,6 +277,51 @@ def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
             second.terminate()
 
 
+def test_the_emulated_drives_fault_when_their_gateways_heartbeat_stops(plant):
+    """CiA 301's heartbeat consumer (0x1016: node << 16 | ms) on the emulated drives, outside
+    lockstep (`hil emulate` beside a gateway killed with SIGKILL: no SYNC, no RPDO, no beat
+    any more): monitored from the first beat on, and `consumer time` after the last one a drive
+    faults (EMCY 0x8130, CiA 301's heartbeat error; FAULT, power stage off, brake on). A
+    consumer time of 0 is "not used". The drives' clock is the test's; beats are stamped on it."""
+    import threading
+    import time
+    from canopen.profiles.p402 import BaseNode402
+    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    now, trips = [0.0], []
+    emulator = hil.drive402.Drive402Emulator(plant, profile, H, dict(interface="virtual", channel="consumer"),
+                                             clock=lambda: now[0])
+    emulator.on_trip = trips.append
+    network = canopen.Network(can.Bus(interface="virtual", channel="consumer"))
+    network.connect()
+    masters = [BaseNode402(n, str(profile.eds)) for n in (1, 2)]
+    for m in masters:
+        network.add_node(m)
+    emcy = threading.Event()
+    network.subscribe(0x81, lambda can_id, data, stamp: emcy.set())
+    offset = time.time() - time.perf_counter()  # the frames' stamps are time.time()'s
+    with emulator, can.Bus(interface="virtual", channel="consumer", preserve_timestamps=True) as beats:
+        masters[0].sdo[0x1016][1].raw = 127 << 16 | 300
+        masters[1].sdo[0x1016][1].raw = 0
+        for cw in (0x06, 0x07, 0x0F):  # shutdown, switch on, enable operation
+            masters[0].sdo[0x6040].raw = cw
+        assert masters[0].state == "OPERATION ENABLED"
+        now[0] = 5.0
+        time.sleep(3 * H)  # the drives look every period: before a first beat nothing is monitored
+        assert masters[0].state == "OPERATION ENABLED" and not trips
+        beats.send(can.Message(arbitration_id=0x77F, data=[0x05], is_extended_id=False, timestamp=offset + now[0]))
+        now[0] = 5.29
+        time.sleep(3 * H)
+        assert masters[0].state == "OPERATION ENABLED" and not trips
+        now[0] = 5.31
+        assert emcy.wait(30)  # a guard against a hang, no deadline
+        assert masters[0].state == "FAULT" and masters[0].sdo[0x6041].raw & 1 << 14  # brake on
+        assert masters[1].state != "FAULT"
+        assert masters[0].emcy.log[-1].code == 0x8130 and masters[0].emcy.log[-1].register == 0x11
+        assert trips == ["drive 1 (joint 1): no heartbeat from node 127 for 300 ms (its consumer time): "
+                         "FAULT (EMCY 0x8130), power stage off, brake on"]
+    network.disconnect()
+
+
 # ------------------------------------------------------------------ a real drive, replayed
 
 class Replay:
