@@ -288,6 +288,18 @@ class Gateway(Component):
         self._codec, self._bits = 0.0, 0
         self._stale = True
 
+    def counted_with(self, parameter: str, m: int) -> tuple[object, str] | None:
+        """What the cards count joint m (1-based) with, for the Joint that converts it
+        (system.check_conversions): (the value, those words for a message); None if they do not say."""
+        d = self.robot.drives[m - 1]
+        if parameter in ("GearRatio", "CountsPerRev"):
+            return d[parameter], f"{self.name}'s cards count joint {m} with {parameter} = {d[parameter]!r} " \
+                                 "(its robot's drive data)"
+        if parameter == "InitialPos":
+            return self.initial[m - 1], f"{self.name}'s count 0 of joint {m} is at {self.initial[m - 1]!r} rad " \
+                                        "(its initial_position)"
+        return None
+
     def joint_limits(self, m: int) -> tuple[float, float] | None:
         """(lower, upper) of joint m (1-based), the URDF's end stops as the Plant has them;
         None for a joint without (what moveTo targets are checked against)."""

@@ -572,6 +572,28 @@ def test_one_sync_broadcast_per_cycle(fmus, tmp_path):
     assert not any(gw.protocol.node_of("request", m.arbitration_id) for m in trace)
 
 
+@pytest.mark.parametrize("joint, old, new, message", [
+    ("joint1", "GearRatio = 66.0, CountsPerRev = 2000", "GearRatio = 66.0, CountsPerRev = 8000",
+     "joint1.CountsPerRev = 8000 but plant's cards count joint 1 with CountsPerRev = 2000 (its robot's drive data)"),
+    ("joint2", "GearRatio = 111.0", "GearRatio = 100.0",
+     "joint2.GearRatio = 100.0 but plant's cards count joint 2 with GearRatio = 111.0 (its robot's drive data)"),
+    ("joint1", "GearRatio = 66.0, CountsPerRev = 2000", "GearRatio = 66.0, CountsPerRev = 2000, InitialPos = 0.3",
+     "joint1.InitialPos = 0.3 but plant's count 0 of joint 1 is at 0.0 rad (its initial_position)"),
+])
+def test_a_joint_that_converts_otherwise_than_the_cards_count_is_refused(hilwork, joint, old, new, message):
+    """The Joints convert the cards' counts, which count as janus.motors.toml says (CountsPerRev
+    2000, gear ratios 66 and 111) from the gateway's initial_position (0 rad): another value
+    would run with every position off by the ratio or the offset (exit 0 with positions off by 4
+    before). One sentence, exit 2, before any frame."""
+    text = (hilwork / "pid-hil.toml").read_text()
+    assert old in text
+    (hilwork / "pid-hil.toml").write_text(text.replace(old, new, 1))
+    proc = hil_cli(hilwork, "--stop-time", "0.1")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and len(err.splitlines()) == 1 and message in err, err
+    assert not (hilwork / "out" / "results.csv").exists()
+
+
 def test_free_running_cards_and_rt_priority(hilwork):
     """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted. Cards
     on the wall clock cannot be in lockstep: the deadline is the longest there is, and so is

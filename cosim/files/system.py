@@ -265,21 +265,31 @@ def check_conversions(spec: SystemSpec, components: dict[str, Component]) -> Non
     (a gear ratio of 1, 2000 counts) would run and report nonsense."""
     from ..core.component import ConfigurationError
 
-    def value(comp, name):
-        return joint_value(components[comp], name)  # as the component was set: a sweep resets them
     for src, out, dst, inp in spec.connections:
         m = re.fullmatch(r"encoder\[(\d+)\]", out)
         if not m or inp != "DisplacementSensor":
             continue
         for joint_name, plant_name in _CONVERSIONS:
-            plant_port = f"{plant_name}[{m.group(1)}]"
-            if joint_name not in components[dst].ports or plant_port not in components[src].ports:
+            counted = _counted_with(src, components[src], plant_name, int(m.group(1)))
+            if joint_name not in components[dst].ports or counted is None:
                 continue
-            a, b = value(dst, joint_name), value(src, plant_port)
+            a, (b, which) = joint_value(components[dst], joint_name), counted  # as set: a sweep resets them
             if a is not None and b is not None and float(a) != float(b):
                 raise ConfigurationError(
-                    f"{spec.path}: {dst}.{joint_name} = {a!r} but {src}.{plant_port} = {b!r}: the Joint "
+                    f"{spec.path}: {dst}.{joint_name} = {a!r} but {which}: the Joint "
                     f"converts {src}.{out} as the Plant counts it (set {dst}'s {joint_name} to {b!r})")
+
+
+def _counted_with(name: str, plant: Component, parameter: str, m: int) -> tuple[object, str] | None:
+    """(what the Plant counts joint m with, those words for a message); None if it does not say.
+    A component in the Plant's place without its parameters (the HIL gateway) says counted_with."""
+    port = f"{parameter}[{m}]"
+    if port in plant.ports:
+        value = joint_value(plant, port)
+        return value, f"{name}.{port} = {value!r}"
+    if hasattr(plant, "counted_with"):
+        return plant.counted_with(parameter, m)
+    return None
 
 
 def _source_kinds(spec: SystemSpec, name: str, c: ComponentSpec, components) -> dict:
