@@ -22,16 +22,20 @@ class Recording:
 
 
 def read_trace(path, protocol) -> Recording:
-    """The cycles of an AIC trace, read with python-can's reader."""
+    """The cycles of an AIC trace, read with python-can's reader. In a trace that marks the
+    gateway's frames Tx (its own), a gateway's frame marked Rx is its interface's echo of it
+    (udp_multicast hands every frame back to its sender, a cycle late): not the bus's."""
     import can
     p, s = protocol, protocol.signal
+    frames = [msg for msg in can.LogReader(str(path)) if not msg.is_error_frame]
+    directions = any(not msg.is_rx for msg in frames)
     rec, sequence = Recording(), None
-    for msg in can.LogReader(str(path)):
-        if msg.is_error_frame:
-            continue
+    for msg in frames:
         fid = msg.arbitration_id
         role = next((r for r in ("sync", "request", "reply", "voltage") if r in p.codec and
                      (fid == p.frame_id("sync", 0) if r == "sync" else p.node_of(r, fid) is not None)), None)
+        if directions and msg.is_rx and role in ("sync", "request", "voltage"):
+            continue
         if role in ("sync", "request"):
             seq = p.codec[role].decode(msg.data)[s["sequence"]]
             if seq != sequence:

@@ -993,6 +993,48 @@ def test_hil_replay_reproduces_a_recorded_runs_voltages(recorded, tmp_path):
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
 
 
+def echoed(frames, protocol):
+    """The frames as a gateway on udp_multicast logs them: python-can's interface hands every
+    frame sent back to its sender (IP multicast loopback), read, and logged as Rx, when the
+    gateway next reads the bus: after the next request it sends."""
+    out, pending = [], []
+    for msg in frames:
+        out.append(msg)
+        if msg.is_rx:
+            continue
+        if protocol.node_of("request", msg.arbitration_id) is not None:
+            out += pending
+            pending = []
+        pending.append(can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, data=msg.data,
+                                   is_extended_id=msg.is_extended_id, is_rx=True, channel=msg.channel))
+    return out + pending
+
+
+@pytest.mark.parametrize("logged", ["echoed", "all-rx"])
+def test_hil_replay_of_a_trace_with_the_interfaces_echoes_or_without_directions(recorded, tmp_path, logged):
+    """A trace recorded over udp_multicast holds the gateway's own frames twice, Tx and (a
+    cycle late) Rx: the voltages were read one cycle off, a regression that was none. A trace of
+    another logger marks every frame Rx: then every frame is the bus's."""
+    hilwork, code, out, err = recorded
+    assert code == 0, err
+    frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
+    if logged == "echoed":
+        frames = echoed(frames, Protocol(None, 2))
+    else:
+        for msg in frames:
+            msg.is_rx = True
+    trace = tmp_path / "bus.blf"
+    with can.BLFWriter(str(trace)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(trace), str(hilwork / "pid-hil.toml"),
+                        "--scenario", str(hilwork / "table2.toml"), "--stop-time", "2", "--out", str(tmp_path / "r")],
+                       capture_output=True, text=True, env=env, cwd=hilwork)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in r.stdout
+
+
 def test_the_cia402_master_starts_a_standard_drive_by_nmt():
     """Against drives written from CiA 402's state table and CiA 301's NMT (tests/drive402_model.py,
     not the emulator): the gateway walks each to OPERATION ENABLED and starts it by NMT, for
