@@ -53,6 +53,7 @@ def cmd_run(args) -> int:
     if not gateways:
         raise UsageError(f"{args.system} has no hil.gateway component: nothing talks to the cards")
     faults, bus = _bus(args)
+    _free_run(args, spec, gateways)
     for name in gateways:
         spec.components[name].parameters.update(bus)
     if not args.emulate:
@@ -88,6 +89,17 @@ def _bus(args) -> tuple:
     if args.bitrate:
         bus["bitrate"] = args.bitrate
     return faults, bus
+
+
+def _free_run(args, spec, gateways) -> None:
+    """--free-run shapes emulated cards, the first gateway's; CiA 402 drives advance on SYNC."""
+    if not args.free_run:
+        return
+    if not args.emulate:
+        raise UsageError("--free-run runs the emulated cards on the wall clock: it needs --emulate")
+    mapping = spec.components[gateways[0]].parameters.get("mapping")
+    if mapping and profile_of(mapping) == "cia402":
+        raise UsageError("--free-run: the emulated CiA 402 drives advance on SYNC only")
 
 
 def _interface_set(spec, gateways) -> None:
@@ -308,6 +320,9 @@ def cmd_replay(args) -> int:
     if not gateways:
         raise UsageError(f"{args.system} has no hil.gateway component to replay")
     for name in gateways:
+        mapping = spec.components[name].parameters.get("mapping")
+        if mapping and profile_of(mapping) != "aic":  # its frames would be decoded as the AIC cards'
+            raise UsageError(f"hil replay reads the AIC cards' traces: {name}'s mapping is a CiA 402 one ({mapping})")
         spec.components[name].python = "hil.replay:ReplayGateway"
         spec.components[name].parameters["trace"] = str(Path(args.trace).resolve())
     args.realtime = False

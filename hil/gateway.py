@@ -36,11 +36,17 @@ from .protocol import BusConfigError, Protocol, ProtocolError, decode_error, fra
 
 
 def profile_of(mapping) -> str:
+    """A mapping's card profile: "aic" (the default) or one registered in Gateway.profiles."""
     import tomllib
     try:
-        return tomllib.loads(open(mapping).read()).get("profile", "aic")
+        profile = tomllib.loads(open(mapping).read()).get("profile", "aic")
     except (OSError, tomllib.TOMLDecodeError):
         return "aic"  # Protocol says what is wrong with it
+    known = ["aic", *Gateway.profiles]
+    if profile not in known:
+        raise ProtocolError(f"{mapping}: profile = {profile!r}: the card profiles are "
+                            f"{', '.join(map(repr, known[:-1]))} and {known[-1]!r}")
+    return profile
 
 
 #: s the cards have to answer the first request of a run

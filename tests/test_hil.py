@@ -594,6 +594,33 @@ def test_a_joint_that_converts_otherwise_than_the_cards_count_is_refused(hilwork
     assert not (hilwork / "out" / "results.csv").exists()
 
 
+def test_a_mapping_of_a_profile_there_is_none_of_is_one_sentence(hilwork):
+    """`profile = "cia401"`: it was read as the AIC cards' mapping, which said "DBC not found"."""
+    (hilwork / "cia401.toml").write_text('profile = "cia401"\neds = "vendor.eds"\n')
+    text = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }', 'robot = "janus.urdf", mapping = "cia401.toml" }')
+    (hilwork / "pid-hil.toml").write_text(text)
+    proc = hil_cli(hilwork, "--stop-time", "0.1")
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and len(err.splitlines()) == 1, err
+    assert "cia401.toml: profile = 'cia401': the card profiles are 'aic' and 'cia402'" in err, err
+
+
+@pytest.mark.parametrize("options, mapping, message", [
+    (["--emulate", "--free-run"], CIA402, "--free-run: the emulated CiA 402 drives advance on SYNC only"),
+    (["--free-run", "--interface", "virtual"], None, "--free-run runs the emulated cards on the wall clock: it needs --emulate"),
+])
+def test_free_running_cards_that_cannot_be_are_refused_before_the_run(hilwork, options, mapping, message):
+    """Exit 1 from inside the run before (CiA 402), or ignored (no --emulate)."""
+    if mapping:
+        text = (hilwork / "pid-hil.toml").read_text()
+        (hilwork / "pid-hil.toml").write_text(text.replace('robot = "janus.urdf" }', f'robot = "janus.urdf", mapping = "{mapping}" }}'))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(hilwork / "pid-hil.toml"), "--out", str(hilwork / "out"),
+                        "--stop-time", "0.1", *options], capture_output=True, text=True, env=env, cwd=hilwork, timeout=60)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1 and message in r.stderr, r.stderr
+    assert not (hilwork / "out" / "results.csv").exists()
+
+
 def test_free_running_cards_and_rt_priority(hilwork):
     """Cards on the wall clock (not per request), the loop at SCHED_FIFO where permitted. Cards
     on the wall clock cannot be in lockstep: the deadline is the longest there is, and so is
@@ -880,11 +907,16 @@ def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
     (["emulate", "--robot", "{urdf}", "--watchdog", "0"], "argument --watchdog: must be a positive whole number of periods"),
     (["run", "{janus}/pid-hil.toml", "--emulate", "--watchdog", "2.5"],
      "argument --watchdog: must be a positive whole number of periods"),
+    (["emulate", "--robot", "{urdf}", "--mapping", "{cia401}"],
+     "{cia401}: profile = 'cia401': the card profiles are 'aic' and 'cia402'"),
+    (["dbc", "--nodes", "1..2", "--mapping", "{cia401}", "-o", "{tmp}/x.dbc"],
+     "{cia401}: profile = 'cia401': the card profiles are 'aic' and 'cia402'"),
 ])
 def test_hils_other_commands_refuse_bad_input_in_one_sentence(tmp_path, capsys, argv, message):
     from hil.cli import main
     where = {"tmp": tmp_path, "cia402": Path(hil.__file__).parent / "cia402.toml", "urdf": JANUS / "janus.urdf",
-             "janus": JANUS}
+             "janus": JANUS, "cia401": tmp_path / "cia401.toml"}
+    (tmp_path / "cia401.toml").write_text('profile = "cia401"\neds = "vendor.eds"\n')  # a profile there is none of
     argv = [a.format(**where) for a in argv]
     try:
         code = main(argv)
@@ -1033,6 +1065,21 @@ def test_hil_replay_of_a_trace_with_the_interfaces_echoes_or_without_directions(
                        capture_output=True, text=True, env=env, cwd=hilwork)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in r.stdout
+
+
+def test_hil_replay_of_a_cia402_system_is_refused_in_one_sentence(recorded, tmp_path):
+    """Not yet replayed (docs/hil.md): it was a ProtocolError from inside the run, exit 1."""
+    hilwork, code, out, err = recorded
+    system = tmp_path / "pid-hil-402.toml"
+    system.write_text((hilwork / "pid-hil.toml").read_text().replace(
+        'robot = "janus.urdf" }', f'robot = "{hilwork / "janus.urdf"}", mapping = "{CIA402}" }}').replace(
+        'fmu_dir = "fmus"', f'fmu_dir = "{hilwork / "fmus"}"'))
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(hilwork / "out" / "can.blf"), str(system),
+                        "--stop-time", "2", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=env)
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "hil replay reads the AIC cards' traces: plant's mapping is a CiA 402 one" in r.stderr, r.stderr
+    assert not (tmp_path / "r" / "results.csv").exists()
 
 
 def test_the_cia402_master_starts_a_standard_drive_by_nmt():
