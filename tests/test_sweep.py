@@ -674,6 +674,42 @@ def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, 
     assert float(np.sqrt(np.mean(e ** 2))) == row["rms[1]"]
 
 
+def test_differential_evolution_resumed_with_a_larger_budget_goes_on_with_its_search(workdir, capsys):
+    """The population followed --budget: a larger one was another search, which took none of
+    the trace's rows and appended its own. Now the resume keeps the trace's population, takes
+    its rows and goes on: the whole trace is the points scipy's differential evolution asks for
+    in one search of that population (replayed here on the trace's values), each once."""
+    from scipy import optimize
+    tune = ["tune", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+            "--out", str(workdir / "tu"), "--workers", "1", "--bound", "pid1.Kp=5:100", "--method",
+            "differential-evolution"]
+    assert main(tune + ["--budget", "12"]) == 0  # a population of 3 (12 // 4)
+    first = exact(workdir / "tu" / "sweep.csv")
+    capsys.readouterr()
+    assert main(tune + ["--budget", "24"]) == 0  # alone, a population of 6
+    said = capsys.readouterr().out
+    after = exact(workdir / "tu" / "sweep.csv")
+    assert f"resumed: {len(first)} runs taken from " in said, said
+    assert 12 < len(after) <= 24 and not after.duplicated(["pid1.Kp"]).any()
+    pd.testing.assert_frame_equal(after.iloc[:len(first)], first)  # wall_s too: taken, not run again
+    score = dict(zip(after["pid1.Kp"], after[["rms[1]", "rms[2]"]].mean(axis=1)))
+    asked = []
+
+    class Past(Exception):
+        """A generation beyond the trace."""
+
+    def generation(func, xs):
+        xs = [float(x[0]) for x in xs]
+        if not all(x in score for x in xs):
+            raise Past
+        asked.extend(x for x in xs if x not in asked)
+        return [score[x] for x in xs]
+    with pytest.raises((Past, RuntimeError)):  # scipy may wrap it
+        optimize.differential_evolution(lambda x: 0.0, [(5, 100)], popsize=3, seed=0, maxiter=100, polish=False,
+                                        updating="deferred", workers=generation, tol=0)
+    assert asked == list(after["pid1.Kp"])
+
+
 def test_tune_refuses_a_bound_given_twice(workdir, capsys):
     code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
                  "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])

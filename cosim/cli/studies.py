@@ -59,6 +59,10 @@ def cmd_tune(args) -> int:
     except studies.SweepError as e:
         raise UsageError(str(e)) from None
     over = f"weighted {args.weights}" if args.weights else "mean over the joints"
+    if table.attrs["resumed"]:
+        kept = table.attrs["population"]
+        print(f"resumed: {table.attrs['resumed']} runs taken from {out / 'sweep.csv'}"
+              + (f", the search's population of {kept} per parameter kept" if kept else ""))
     print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} ({over}), "
           f"trace in {out / 'sweep.csv'}")
     for name in table.attrs["on_bound"]:

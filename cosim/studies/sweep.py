@@ -693,9 +693,10 @@ def _value_id(v) -> str:
     return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(v))
 
 
-def definition(job: Job, stop: float, points: list[dict], **more) -> dict:
+def definition(job: Job, stop: float, points: list[dict], population=None, **more) -> dict:
     """What defines a sweep's rows, part by part (a digest each): the files, the stop time,
-    the algorithm, the metrics, the points (and a search's settings)."""
+    the algorithm, the metrics, the points (and a search's settings; differential evolution's
+    population as it is, for its resume to read)."""
     files = job.files()
     parts = {"system file": _digest(files.pop("system.toml")),
              "scenario": _digest(files.pop("scenario.toml", b"")),
@@ -703,6 +704,8 @@ def definition(job: Job, stop: float, points: list[dict], **more) -> dict:
              "stop time": cell(float(stop)), "algorithm": job.algorithm,
              "metrics": [_metric_id(m) for m in job.metrics],
              "points": _digest([[[n, cell(v)] for n, v in p.items()] for p in points])}
+    if population is not None:
+        parts["population"] = population
     return {**parts, **{k: _digest(v) for k, v in more.items()}}
 
 
@@ -993,11 +996,13 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
         names = list(bounds)
         columns = ["point", *names, *runner.columns(), "status", "message", "wall_s"]
         search = _Search(job, runner, names, columns, metric, _weights(weights, len(runner.pairs)))
-        search.open(Path(out).resolve() if out else None, method=method, bounds=bounds, seed=seed,
-                    weights=search.weights)
+        out = Path(out).resolve() if out else None
+        population = _population(out, budget, len(names)) if method == "differential-evolution" else None
+        search.open(out, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
         backend = Backend(job, runner, workers, scheduler)
         try:
-            _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed)
+            _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed,
+                    population)
         finally:
             backend.close()
             search.close()
@@ -1011,7 +1016,21 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
     best = int(np.argmin(scores))
     point = {n: search.rows[best][n] for n in names}
     table.attrs["on_bound"] = [n for n in names if point[n] in bounds[n]]
+    table.attrs["resumed"], table.attrs["population"] = search.taken, population
     return point, scores[best], table
+
+
+def _population(out: Path | None, budget: int, n: int) -> int:
+    """Differential evolution's population, per parameter (scipy's popsize): from the budget,
+    about four generations of 2 to 15 each; on a resume, its trace's (sweep.json), since
+    another population is another search, which would take none of the trace's points."""
+    try:
+        stored = json.loads((out / "sweep.json").read_text()).get("population") if out else None
+    except (OSError, ValueError, AttributeError):
+        stored = None
+    if isinstance(stored, int) and (out / "sweep.csv").exists():
+        return stored
+    return max(2, min(15, budget // (4 * n) or 1))
 
 
 def _weights(given, joints: int) -> list[float]:
@@ -1035,12 +1054,13 @@ class _Search:
         self.job, self.runner, self.names, self.columns, self.metric = job, runner, names, columns, metric
         self.weights = weights
         self.rows, self.seen, self.trace, self.store = [], {}, {}, None
+        self.taken = 0  # rows of the trace used instead of runs
 
-    def open(self, out: Path | None, **settings) -> None:
+    def open(self, out: Path | None, population=None, **settings) -> None:
         if out is None:
             return
         out.mkdir(parents=True, exist_ok=True)
-        self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], **settings))
+        self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], population, **settings))
         for r in self.store.rows:
             self.trace.setdefault(self._key({n: _typed(r[n]) for n in self.names}), _typed_row(r, self.names))
 
@@ -1063,6 +1083,7 @@ class _Search:
                 key = self._key(p)
                 if key not in self.seen and key not in new:
                     new[key] = (len(self.rows) + len(new), p)
+            self.taken += sum(key in self.trace for key in new)
             for row in backend.rows([kp for key, kp in new.items() if key not in self.trace]):
                 row.pop("_results", None)
                 self.trace[self._key(row)] = row
@@ -1083,9 +1104,10 @@ class _Budget(Exception):
     """The search has used its runs."""
 
 
-def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
+def _search(evaluate, runs, names, bounds, method, budget, seed, popsize=None) -> None:
     """scipy.optimize's search over evaluate(points) -> values, until the budget of runs (a
-    point evaluated before costs none, hence scipy's own count is set well above it)."""
+    point evaluated before costs none, hence scipy's own count is set well above it);
+    differential evolution's population of popsize per parameter."""
     from scipy import optimize
     lo = np.array([bounds[n][0] for n in names])
     hi = np.array([bounds[n][1] for n in names])
@@ -1105,7 +1127,6 @@ def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
             optimize.minimize(objective, (lo + hi) / 2, method="Nelder-Mead", bounds=list(zip(lo, hi)),
                               options={"maxfev": 10 * budget, "xatol": 1e-6, "fatol": 1e-12})
         elif method == "differential-evolution":
-            popsize = max(2, min(15, budget // (4 * len(names)) or 1))
             if budget < popsize * len(names):  # refused here: scipy makes it a RuntimeError in generation
                 raise SweepError(f"a budget of {budget} runs is smaller than one generation ({popsize * len(names)})")
             optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
