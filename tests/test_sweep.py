@@ -485,6 +485,25 @@ def test_the_pool_workers_die_with_a_killed_sweep(workdir):
     assert not any(map(running, workers))
 
 
+def test_a_second_sweep_into_a_busy_out_is_refused_and_a_killed_one_frees_it(workdir, capsys):
+    """Two sweeps into one --out at once both appended their rows (duplicates): the second is
+    refused in one sentence while the first runs; the first killed (SIGKILL, its pool's
+    workers too), its resume runs, each point once."""
+    args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_rows(workdir / "sw" / "sweep.csv", 1, proc)
+    assert proc.poll() is None, "the first sweep ended too soon"
+    code = main(args[3:])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "another sweep is writing into" in err, err
+    proc.kill()
+    proc.wait()
+    before = len(pd.read_csv(workdir / "sw" / "sweep.csv"))
+    assert 1 <= before < 6
+    assert main(args[3:]) == 0, capsys.readouterr().err
+    assert sorted(pd.read_csv(workdir / "sw" / "sweep.csv")["point"]) == list(range(6))
+
+
 def test_a_sweep_whose_every_point_fails_exits_1(workdir, capsys):
     code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "sw"),
                  "--grid", "pid1.u_min=30,40", "--workers", "1"])

@@ -19,6 +19,7 @@ resume, not recorded as failed.
 from __future__ import annotations
 
 import csv
+import fcntl
 import fnmatch
 import hashlib
 import itertools
@@ -544,6 +545,8 @@ def _worker_start() -> None:
     cancels what is queued), and it ends when its parent does, even by SIGKILL."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for fd in _locks:  # forked with the parent's: its --out is free the moment the parent ends
+        os.close(fd)
     parent = os.getppid()
 
     def watch():
@@ -715,17 +718,25 @@ class SweepFile:
     new rows appended and flushed as they come."""
 
     def __init__(self, folder: Path, columns: list[str], defined: dict):
+        self.lock = _lock(folder)
         self.path, self.meta = folder / "sweep.csv", folder / "sweep.json"
         self.columns = columns
+        try:
+            self._open(defined)
+        except BaseException:  # refused: the folder is free again (a notebook's next sweep)
+            self._unlock()
+            raise
+
+    def _open(self, defined: dict) -> None:
         if self.path.exists() and self.path.stat().st_size:
             self.rows = self._resumed(defined)
         else:
             self.meta.write_text(json.dumps(defined, indent=1) + "\n")
             with open(self.path, "w", newline="") as f:
-                csv.writer(f, lineterminator="\n").writerow(columns)
+                csv.writer(f, lineterminator="\n").writerow(self.columns)
             self.rows = []
         self.file = open(self.path, "a", newline="")
-        self.writer = csv.DictWriter(self.file, columns, extrasaction="ignore", lineterminator="\n")
+        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore", lineterminator="\n")
 
     def _resumed(self, defined: dict) -> list[dict]:
         try:
@@ -768,6 +779,28 @@ class SweepFile:
 
     def close(self) -> None:
         self.file.close()
+        self._unlock()
+
+    def _unlock(self) -> None:
+        _locks.remove(self.lock)
+        os.close(self.lock)
+
+
+_locks: list[int] = []  # the descriptors of the sweep.lock files this process holds
+
+
+def _lock(folder: Path) -> int:
+    """folder/sweep.lock, locked (flock) for as long as a sweep writes there; the kernel frees
+    it when the process ends, a crash too. Another sweep holding it: refused."""
+    fd = os.open(folder / "sweep.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise SweepError(f"another sweep is writing into {folder} (it holds {folder / 'sweep.lock'}): "
+                         "wait for it to end, or give another --out") from None
+    _locks.append(fd)
+    return fd
 
 
 def _key(index, point: dict) -> tuple:
@@ -834,21 +867,21 @@ def _progress(progress):
 def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, progress, retry_failed=False):
     import pandas as pd
     names = list(points[0])
-    done, store = {}, None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        store = SweepFile(out, columns, definition(job, check.stop, points))
-        if retry_failed:
-            store.drop_failed()
-        for row in store.rows:
-            done.setdefault(_key(row["point"], {n: row[n] for n in names}), _typed_row(row, names))
-    planned = {_key(k, p) for k, p in enumerate(points)}
-    rows = [r for key, r in done.items() if key in planned]
-    todo = [(k, p) for k, p in enumerate(points) if _key(k, p) not in done]
-    if job.keep_runs and todo:
-        (out / "runs").mkdir(exist_ok=True)
+    store = SweepFile(out, columns, definition(job, check.stop, points)) if out is not None else None
     backend = None
-    try:
+    try:  # sweep.csv closed, its --out free again, whatever fails
+        done = {}
+        if retry_failed and store:
+            store.drop_failed()
+        for row in store.rows if store else ():
+            done.setdefault(_key(row["point"], {n: row[n] for n in names}), _typed_row(row, names))
+        planned = {_key(k, p) for k, p in enumerate(points)}
+        rows = [r for key, r in done.items() if key in planned]
+        todo = [(k, p) for k, p in enumerate(points) if _key(k, p) not in done]
+        if job.keep_runs and todo:
+            (out / "runs").mkdir(exist_ok=True)
         backend = Backend(job, check, workers, scheduler, dask_local) if todo else None
         for row in backend.rows(todo) if backend else ():
             results = row.pop("_results", None)
@@ -999,12 +1032,14 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
         out = Path(out).resolve() if out else None
         population = _population(out, budget, len(names)) if method == "differential-evolution" else None
         search.open(out, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
-        backend = Backend(job, runner, workers, scheduler)
-        try:
+        backend = None
+        try:  # the trace closed (its --out free again) whatever fails
+            backend = Backend(job, runner, workers, scheduler)
             _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed,
                     population)
         finally:
-            backend.close()
+            if backend:
+                backend.close()
             search.close()
     finally:
         runner.close()
