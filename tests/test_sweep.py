@@ -547,6 +547,25 @@ def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
     assert "its system file differs" in capsys.readouterr().err
 
 
+def test_a_resume_says_how_many_points_it_took_and_that_they_have_no_kept_run(workdir, capsys):
+    """A resumed sweep did not say how many rows it took from sweep.csv, and --keep-runs given
+    on the resume silently kept nothing of those: both are said, the runs of the points run
+    now are kept."""
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    csv.write_text("".join(csv.read_text().splitlines(keepends=True)[:3]))  # points 0 and 1: killed there
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40", "--keep-runs") == 0
+    said = capsys.readouterr()
+    assert f"resumed: 2 of 3 points from {csv}" in said.out, said.out
+    assert sorted(p.name for p in (workdir / "sw" / "runs").iterdir()) == ["point-00002.csv"]
+    assert said.err.strip() == (f"cosim sweep: --keep-runs: {workdir / 'sw' / 'runs'} has no run of the points "
+                                f"taken from {csv} (2 of 3; run them again into another --out to keep theirs)")
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0  # all there, --keep-runs not asked
+    said = capsys.readouterr()
+    assert "resumed: 3 of 3 points from" in said.out and not said.err
+
+
 def test_sampled_points_resume_exactly(workdir, capsys):
     """Floats that a CSV parser may not read back exactly (pandas before 3 by default): the
     resume matches points by their index and the exact text of their values."""

@@ -35,6 +35,12 @@ def cmd_sweep(args) -> int:
     for k, m in enumerate(studies.metric_names(table) if len(ok) and params else ()):  # the first: heatmap.png
         studies.plot(table, params, out / (f"{kind}.png" if not k else f"{kind}-{m}.png"), m)
     failed = len(table) - len(ok)
+    if table.attrs["resumed"]:
+        print(f"resumed: {table.attrs['resumed']} of {len(table)} points from {out / 'sweep.csv'}")
+    if table.attrs["unkept"]:  # a run is made by running its point: those were not run now
+        print(f"{args.prog} sweep: --keep-runs: {out / 'runs'} has no run of the points taken from "
+              f"{out / 'sweep.csv'} ({table.attrs['unkept']} of {len(table)}; run them again into another "
+              "--out to keep theirs)", file=sys.stderr)
     print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
           f"table in {out / 'sweep.csv'}")
     for line in lines:

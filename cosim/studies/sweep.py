@@ -880,6 +880,9 @@ def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, pro
         planned = {_key(k, p) for k, p in enumerate(points)}
         rows = [r for key, r in done.items() if key in planned]
         todo = [(k, p) for k, p in enumerate(points) if _key(k, p) not in done]
+        unkept = [r for r in rows if not (out / "runs" / f"point-{r['point']:05d}.csv").exists()] \
+            if job.keep_runs else []
+        resumed = len(rows)
         if job.keep_runs and todo:
             (out / "runs").mkdir(exist_ok=True)
         backend = Backend(job, check, workers, scheduler, dask_local) if todo else None
@@ -899,6 +902,7 @@ def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, pro
             store.close()
     table = pd.DataFrame(rows, columns=columns).sort_values("point").reset_index(drop=True)
     table.attrs["parameters"] = names
+    table.attrs["resumed"], table.attrs["unkept"] = resumed, len(unkept)  # rows from sweep.csv; without a kept run
     return table
 
 
