@@ -813,6 +813,27 @@ def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
     assert t.iloc[2]["rms[2]"] == float(np.sqrt(np.mean(e ** 2)))
 
 
+def test_points_files_in_any_column_order_and_bad_values_named_by_file_and_line(workdir, capsys):
+    """The same columns in another order were refused ("... name different parameters: pid1.Kp,
+    pid1.Ki and pid1.Ki, pid1.Kp"); a bad value said neither its file nor its line."""
+    (workdir / "a.csv").write_text("pid1.Kp,pid1.Ki\n20,0.1\n")
+    (workdir / "b.csv").write_text("pid1.Ki,pid1.Kp\n0.3,60\n")
+    assert short_sweep(workdir, "--points", str(workdir / "a.csv"), "--points", str(workdir / "b.csv")) == 0
+    t = exact(workdir / "sw" / "sweep.csv").sort_values("point")
+    assert list(t["pid1.Kp"]) == [20, 60] and list(t["pid1.Ki"]) == [0.1, 0.3]
+    capsys.readouterr()
+    for text, message in [("pid1.Kp\n10\nabc\n", "3: pid1.Kp = 'abc' is not a number"),
+                          ("pid1.Kp,pid1.Ki\n10,0.1\n\n20\n", "4: 1 values for 2 parameters")]:
+        (workdir / "bad.csv").write_text(text)
+        assert short_sweep(workdir, "--points", str(workdir / "bad.csv"), out="bad") == 2
+        assert capsys.readouterr().err == f"cosim sweep: {workdir / 'bad.csv'}:{message}\n"
+    (workdir / "c.csv").write_text("pid1.Kp,pid2.Ki\n30,0.2\n")
+    assert short_sweep(workdir, "--points", str(workdir / "a.csv"), "--points", str(workdir / "c.csv"),
+                       out="other") == 2
+    assert capsys.readouterr().err == (f"cosim sweep: {workdir / 'c.csv'} names pid1.Kp, pid2.Ki, the points "
+                                       "before it pid1.Ki, pid1.Kp: give every point the same parameters\n")
+
+
 def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     """Janus's tilt joint carries a static gravity torque at q0; the PID's integrator comes to
     hold it. With Coulomb friction off the rest is linear: the prediction (the step, and the

@@ -147,9 +147,15 @@ def point_list(path) -> list[dict]:
     for k, row in enumerate(rows[1:], start=2):
         if not row:
             continue
-        if len(row) != len(rows[0]):
-            raise SweepError(f"{path}, line {k}: {len(row)} values for {len(rows[0])} parameters")
-        points.append({n.strip(): _number(v) for n, v in zip(rows[0], row)})
+        if len(row) != len(names):
+            raise SweepError(f"{path}:{k}: {len(row)} values for {len(names)} parameters")
+        point = {}
+        for n, v in zip(names, row):
+            try:
+                point[n] = _number(v)
+            except SweepError as e:  # "'abc' is not a number"
+                raise SweepError(f"{path}:{k}: {n} = {e}") from None
+        points.append(point)
     return points
 
 
@@ -192,7 +198,7 @@ class Plan:
         for g in grids.items() if isinstance(grids, dict) else grids:
             plan._axis(*((g[0], values(g[1])) if isinstance(g, tuple) else parse_grid(g)))
         for p in [points] if isinstance(points, (str, Path)) else points:
-            plan.samples += point_list(p) if isinstance(p, (str, Path)) else [dict(p)]
+            plan._add(point_list(p) if isinstance(p, (str, Path)) else [dict(p)], p)
         for name in plan.samples[0] if plan.samples else ():
             if name in plan.axes:
                 raise SweepError(f"{name} is given twice, as a grid and in the points: give it once")
@@ -203,11 +209,18 @@ class Plan:
             raise SweepError(f"unknown metric {bad[0]!r} (one of {', '.join(METRICS)})")
         if not plan.axes and not plan.samples:
             raise SweepError("nothing to sweep: give --grid NAME=VALUES, --points FILE or a sweep file")
-        names = {tuple(s) for s in plan.samples}
-        if len(names) > 1:
-            raise SweepError("the sampled and listed points name different parameters: "
-                             + " and ".join(", ".join(n) for n in sorted(names)[:2]))
         return plan
+
+    def _add(self, points: list[dict], source) -> None:
+        """Listed points after the sampled and listed ones so far: the same parameters, in any
+        order (put in the first points' order, which the rows' columns follow)."""
+        first = list(self.samples[0]) if self.samples else list(points[0])
+        for p in points:
+            if set(p) != set(first):
+                where = source if isinstance(source, (str, Path)) else f"the point {p}"
+                raise SweepError(f"{where} names {', '.join(sorted(p))}, the points before it "
+                                 f"{', '.join(sorted(first))}: give every point the same parameters")
+            self.samples.append({n: p[n] for n in first})
 
     def _axis(self, name: str, vals: list) -> None:
         if name in self.axes:  # one grid would be dropped
