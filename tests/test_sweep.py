@@ -856,6 +856,53 @@ def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     assert abs(g) > 0.1 and a["model"].tau_g == pytest.approx(g)  # N m
 
 
+def janus_urdf_in_its_plant(workdir):
+    """The URDF in the Plant FMU's resources, as `cosim build --robot` packs it (cosim analyze
+    reads it there)."""
+    import zipfile
+    from conftest import JANUS_URDF
+    with zipfile.ZipFile(workdir / "fmus" / "Plant_fmi2.fmu", "a") as z:
+        z.write(JANUS_URDF, f"resources/{JANUS_URDF.name}")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--at", "6,0"], "--at 6,0: joint 1 at 6.0 lies outside its limits [-5.0, 5.0] (in its end stop)"),
+    (["--at", "0,-5.5"], "--at 0,-5.5: joint 2 at -5.5 lies outside its limits [-5.0, 5.0] (in its end stop)"),
+    (["--damping", "0.5"], "--damping needs --wn: it is the damping ratio of the gains --wn suggests"),
+    (["--duration", "0.005"], "--duration 0.005 s is shorter than the system's period (0.01 s)"),
+], ids=["at-joint-1", "at-joint-2", "damping-alone", "duration-short"])
+def test_analyze_refuses_what_it_ignored_or_raised_on_in_one_sentence(workdir, capsys, args, message):
+    """--at outside the limits was analysed, --damping without --wn ignored, a duration shorter
+    than a period a ValueError (after a RuntimeWarning)."""
+    janus_urdf_in_its_plant(workdir)
+    code = main(["analyze", str(workdir / "pid.toml"), "--joint", "1", "--out", str(workdir / "an"), *args])
+    assert (code, capsys.readouterr().err) == (2, f"cosim analyze: {message}\n")
+
+
+def test_analyze_flags_an_unstable_suggestion(workdir, capsys):
+    """--wn 200 on Janus's pan joint: the gains found leave closed-loop poles outside the unit
+    circle (python-control's, of the plant and eq. (6)'s PID built here); they were printed as
+    any others. A reachable wn is not flagged."""
+    import control
+    janus_urdf_in_its_plant(workdir)
+    for wn, unstable in (("200", True), ("20", False)):
+        assert main(["analyze", str(workdir / "pid.toml"), "--joint", "1", "--wn", wn, "--out",
+                     str(workdir / f"an{wn}")]) == 0
+        said = capsys.readouterr().out.splitlines()
+        line = next(x for x in said if x.startswith("for the wanted wn and damping"))
+        kp, ki, kd = (float(line.split(f"{k} = ")[1].split(",")[0].split(" ")[0]) for k in ("Kp", "Ki", "Kd"))
+        from cosim.files import system
+        from cosim.robot import analyze
+        m = analyze.analyze(system.load(workdir / "pid.toml"), 1, duration=0.1)["model"]
+        plant = control.c2d(control.ss([[0, 1, 0], [-m.Kg / m.J, -m.Fv / m.J, m.G * m.Kt / m.J],
+                                        [0, -m.Kb * m.G / m.L, -m.R / m.L]], [[0], [0], [1 / m.L]],
+                                       [[1, 0, 0]], [[0]]), 0.01, "zoh")
+        pid = control.tf([kp + ki + kd, -kp - 2 * kd, kd], [1, -1, 0], 0.01)
+        poles = control.poles(control.feedback(pid * plant, 1))
+        assert (np.abs(poles).max() >= 1) == unstable
+        assert ("UNSTABLE" in line) == unstable, line
+
+
 def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):
     assert short_sweep(workdir, "--grid", "pid1.Kp=20,40", "--grid", "pid2.Kp=30,50", "--metric", "rms",
                        "--metric", "iae") == 0

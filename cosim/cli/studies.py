@@ -86,9 +86,12 @@ def cmd_tune(args) -> int:
 def cmd_analyze(args) -> int:
     from ..robot import analyze
     from ..files import system
+    if args.damping is not None and args.wn is None:
+        raise UsageError("--damping needs --wn: it is the damping ratio of the gains --wn suggests")
     spec = system.load(args.system, args.fmus)
     out = output_folder(args.out)
-    r = analyze.analyze(spec, args.joint, args.pid, args.at, args.step, args.duration, args.wn, args.damping, out)
+    damping = {} if args.damping is None else {"zeta": args.damping}
+    r = analyze.analyze(spec, args.joint, args.pid, args.at, args.step, args.duration, args.wn, out=out, **damping)
     text = analyze.report(r)
     (out / "analysis.txt").write_text(text + "\n")
     print(text)
@@ -165,8 +168,8 @@ def add_analyze_parser(sub) -> None:
     a.add_argument("--duration", type=positive_seconds, default=2.0, help="s")
     a.add_argument("--wn", type=lambda t: positive(t, "must be a positive frequency in rad/s"),
                    help="wanted closed-loop natural frequency (rad/s): suggests gains")
-    a.add_argument("--damping", type=lambda t: positive(t, "must be a positive damping ratio"), default=0.7,
-                   help="wanted damping ratio with --wn")
+    a.add_argument("--damping", type=lambda t: positive(t, "must be a positive damping ratio"),
+                   help="wanted damping ratio with --wn (default 0.7)")
     a.add_argument("--fmus", help="folder to find the system's FMU files in")
     a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
     a.set_defaults(func=cmd_analyze)

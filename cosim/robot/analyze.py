@@ -163,8 +163,11 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     q0 = [float(x) for x in at] if at is not None else [_value(starts, "InitialPos", k) for k in range(1, n + 1)]
     if len(q0) != n:
         raise ConfigurationError(f"--at needs {n} positions, one per joint")
-    model = joint_model(starts, urdf, joint, q0)
+    _within_limits(starts, q0, at)
     T = spec.period
+    if duration < T:  # no step response of a single sample
+        raise ConfigurationError(f"--duration {duration:g} s is shorter than the system's period ({T:g} s)")
+    model = joint_model(starts, urdf, joint, q0)
     Pd = control.c2d(model.plant(), T, "zoh")
     loop = control.series(pid_tf(gains["Kp"], gains["Ki"], gains["Kd"], T), Pd)
     closed = control.feedback(loop, 1)
@@ -187,9 +190,23 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
         c2 = control.feedback(control.series(pid_tf(suggested["Kp"], suggested["Ki"], suggested["Kd"], T), Pd), 1)
         result["suggested"] = suggested
         result["suggested_poles"] = control.poles(c2)
+        result["suggested_stable"] = bool(np.all(np.abs(result["suggested_poles"]) < 1))
     if out is not None:
         _plots(result, loop, out)
     return result
+
+
+def _within_limits(starts: dict, q0, at) -> None:
+    """q0 inside the end stops of the joints that have them (HasStops, PosMin, PosMax): a
+    joint there is thrown out, not linear."""
+    for k, q in enumerate(q0, start=1):
+        if str(starts.get(f"HasStops[{k}]", "false")).lower() not in ("true", "1"):
+            continue
+        lo, hi = _value(starts, "PosMin", k), _value(starts, "PosMax", k)
+        if not lo <= q <= hi:
+            given = "--at " + ",".join(f"{x:g}" for x in at) if at is not None else "InitialPos"
+            raise ConfigurationError(f"{given}: joint {k} at {q!r} lies outside its limits [{lo!r}, {hi!r}] "
+                                     "(in its end stop)")
 
 
 def _model_name(fmu: Path) -> str:
@@ -278,5 +295,7 @@ def report(r: dict) -> str:
     if "suggested" in r:
         g = r["suggested"]
         s.append(f"for the wanted wn and damping: Kp = {g['Kp']:.4g}, Ki = {g['Ki']:.4g}, Kd = {g['Kd']:.4g} "
-                 f"(closed-loop poles {', '.join(f'{abs(p):.3f}' for p in r['suggested_poles'])} in |z|)")
+                 f"(closed-loop poles {', '.join(f'{abs(p):.3f}' for p in r['suggested_poles'])} in |z|)"
+                 + ("" if r["suggested_stable"] else "  -- UNSTABLE: no stable gains found for this wn "
+                    "(ask for a lower --wn)"))
     return "\n".join(s)
