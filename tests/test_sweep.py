@@ -534,7 +534,7 @@ def test_a_resume_refuses_another_sweep_in_one_sentence(workdir, capsys, args, p
     capsys.readouterr()
     code = main(sweep + [str(workdir / a) if a.endswith(".toml") else a for a in args])
     err = capsys.readouterr().err
-    assert code == 2 and "holds another sweep" in err and part in err and "to start afresh" in err, err
+    assert code == 2 and "holds another sweep" in err and f"(its {part})" in err and "to start afresh" in err, err
     assert len(err.strip().splitlines()) == 1
     assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2  # nothing lost, nothing merged
 
@@ -564,6 +564,26 @@ def test_a_resume_says_how_many_points_it_took_and_that_they_have_no_kept_run(wo
     assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0  # all there, --keep-runs not asked
     said = capsys.readouterr()
     assert "resumed: 3 of 3 points from" in said.out and not said.err
+
+
+def test_a_missing_sweep_file_is_named_once(workdir, capsys):
+    """Its path was said twice, the second time inside Python's OSError."""
+    assert short_sweep(workdir, "--file", str(workdir / "none.toml")) == 2
+    assert capsys.readouterr().err == f"cosim sweep: {workdir / 'none.toml'}: No such file or directory\n"
+
+
+def test_a_sweep_runs_from_the_systems_start_time_as_cosim_run_does(workdir, monkeypatch):
+    """The points ran from 0 whatever the system's start_time said. A system file has none (0):
+    one is given here to the system as loaded, for the sweep and for `cosim run` alike."""
+    import dataclasses
+    from cosim.files import system
+    load = system.load
+    monkeypatch.setattr(system, "load", lambda *a, **k: dataclasses.replace(load(*a, **k), start_time=1.0))
+    assert short_sweep(workdir, "--grid", "pid1.Kp=30", "--stop-time", "2", "--keep-runs") == 0
+    assert main(["run", str(workdir / "pid.toml"), "--stop-time", "2", "--out", str(workdir / "one")]) == 0
+    single = (workdir / "one" / "results.csv").read_text()
+    assert float(single.splitlines()[1].split(",")[0]) == 1.0
+    assert (workdir / "sw" / "runs" / "point-00000.csv").read_text() == single
 
 
 def test_sampled_points_resume_exactly(workdir, capsys):

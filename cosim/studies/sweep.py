@@ -230,7 +230,9 @@ class Plan:
     def _read(self, path) -> None:
         try:
             data = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
+        except OSError as e:  # its text names the path again
+            raise SweepError(f"{path}: {e.strerror}") from None
+        except tomllib.TOMLDecodeError as e:
             raise SweepError(f"{path}: {e}") from None
         for key in ("grid", "sample"):
             if not isinstance(data.get(key, {}), dict):
@@ -426,7 +428,7 @@ class Runner:
         self.sampler = master.Sampler(self.components, self.spec.connections, self.spec.period, job.algorithm)
         self.record = list(dict.fromkeys(self.spec.desired + self.spec.measured + self.spec.signals))
         try:  # refused as cosim run refuses it, before any point
-            self.sampler.steps(0.0, self.stop, len(self.record))  # the points run from 0, as run() below
+            self.sampler.steps(self.spec.start_time, self.stop, len(self.record))
         except ConfigurationError as e:
             self.close()
             raise SweepError(str(e)) from None
@@ -484,7 +486,7 @@ class Runner:
             for name, c in self.components.items():
                 c.reset(parameters[name])
             system.check_parameters(self.spec, self.components)  # as `cosim run --start-values` does
-            res = self.sampler.run(self.stop, self.record, self.scenario)
+            res = self.sampler.run(self.stop, self.record, self.scenario, start_time=self.spec.start_time)
             if self.job.keep_runs:
                 row["_results"] = res  # written by the client, into its --out
             row.update(self._metrics(res))
@@ -761,7 +763,8 @@ class SweepFile:
         if not stored:
             raise SweepError(f"{self.path} has no readable {self.meta.name} to say which sweep wrote it: {afresh}")
         if differ:
-            what = f"{', '.join(differ[:-1])} and {differ[-1]} differ" if len(differ) > 1 else f"{differ[0]} differs"
+            one = "differ" if differ[0].endswith("s") else "differs"  # its points, metrics, FMUs, bounds
+            what = f"{', '.join(differ[:-1])} and {differ[-1]} differ" if len(differ) > 1 else f"{differ[0]} {one}"
             raise SweepError(f"{self.path} holds another sweep (its {what}): {afresh}")
         data = self.path.read_bytes()
         if not data.endswith(b"\n"):  # a torn last line: the point runs again
