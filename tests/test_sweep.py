@@ -537,6 +537,7 @@ def test_a_resume_refuses_another_sweep_in_one_sentence(workdir, capsys, args, p
     assert code == 2 and "holds another sweep" in err and f"(its {part})" in err and "to start afresh" in err, err
     assert len(err.strip().splitlines()) == 1
     assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2  # nothing lost, nothing merged
+    assert main(sweep + BASE) == 0  # the refused one let go of the --out's lock
 
 
 def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
