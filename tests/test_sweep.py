@@ -485,6 +485,25 @@ def test_the_pool_workers_die_with_a_killed_sweep(workdir):
     assert not any(map(running, workers))
 
 
+def test_a_second_sweep_into_a_busy_out_is_refused_and_a_killed_one_frees_it(workdir, capsys):
+    """Two sweeps into one --out at once both appended their rows (duplicates): the second is
+    refused in one sentence while the first runs; the first killed (SIGKILL, its pool's
+    workers too), its resume runs, each point once."""
+    args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "2")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    wait_rows(workdir / "sw" / "sweep.csv", 1, proc)
+    assert proc.poll() is None, "the first sweep ended too soon"
+    code = main(args[3:])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "another sweep is writing into" in err, err
+    proc.kill()
+    proc.wait()
+    before = len(pd.read_csv(workdir / "sw" / "sweep.csv"))
+    assert 1 <= before < 6
+    assert main(args[3:]) == 0, capsys.readouterr().err
+    assert sorted(pd.read_csv(workdir / "sw" / "sweep.csv")["point"]) == list(range(6))
+
+
 def test_a_sweep_whose_every_point_fails_exits_1(workdir, capsys):
     code = main(["sweep", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "sw"),
                  "--grid", "pid1.u_min=30,40", "--workers", "1"])
@@ -515,9 +534,10 @@ def test_a_resume_refuses_another_sweep_in_one_sentence(workdir, capsys, args, p
     capsys.readouterr()
     code = main(sweep + [str(workdir / a) if a.endswith(".toml") else a for a in args])
     err = capsys.readouterr().err
-    assert code == 2 and "holds another sweep" in err and part in err and "to start afresh" in err, err
+    assert code == 2 and "holds another sweep" in err and f"(its {part})" in err and "to start afresh" in err, err
     assert len(err.strip().splitlines()) == 1
     assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2  # nothing lost, nothing merged
+    assert main(sweep + BASE) == 0  # the refused one let go of the --out's lock
 
 
 def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
@@ -526,6 +546,45 @@ def test_a_resume_refuses_a_changed_system_file(workdir, capsys):
     capsys.readouterr()
     assert short_sweep(workdir, "--grid", "pid1.Kp=20,40") == 2
     assert "its system file differs" in capsys.readouterr().err
+
+
+def test_a_resume_says_how_many_points_it_took_and_that_they_have_no_kept_run(workdir, capsys):
+    """A resumed sweep did not say how many rows it took from sweep.csv, and --keep-runs given
+    on the resume silently kept nothing of those: both are said, the runs of the points run
+    now are kept."""
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0
+    csv = workdir / "sw" / "sweep.csv"
+    csv.write_text("".join(csv.read_text().splitlines(keepends=True)[:3]))  # points 0 and 1: killed there
+    capsys.readouterr()
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40", "--keep-runs") == 0
+    said = capsys.readouterr()
+    assert f"resumed: 2 of 3 points from {csv}" in said.out, said.out
+    assert sorted(p.name for p in (workdir / "sw" / "runs").iterdir()) == ["point-00002.csv"]
+    assert said.err.strip() == (f"cosim sweep: --keep-runs: {workdir / 'sw' / 'runs'} has no run of the points "
+                                f"taken from {csv} (2 of 3; run them again into another --out to keep theirs)")
+    assert short_sweep(workdir, "--grid", "pid1.Kp=20,30,40") == 0  # all there, --keep-runs not asked
+    said = capsys.readouterr()
+    assert "resumed: 3 of 3 points from" in said.out and not said.err
+
+
+def test_a_missing_sweep_file_is_named_once(workdir, capsys):
+    """Its path was said twice, the second time inside Python's OSError."""
+    assert short_sweep(workdir, "--file", str(workdir / "none.toml")) == 2
+    assert capsys.readouterr().err == f"cosim sweep: {workdir / 'none.toml'}: No such file or directory\n"
+
+
+def test_a_sweep_runs_from_the_systems_start_time_as_cosim_run_does(workdir, monkeypatch):
+    """The points ran from 0 whatever the system's start_time said. A system file has none (0):
+    one is given here to the system as loaded, for the sweep and for `cosim run` alike."""
+    import dataclasses
+    from cosim.files import system
+    load = system.load
+    monkeypatch.setattr(system, "load", lambda *a, **k: dataclasses.replace(load(*a, **k), start_time=1.0))
+    assert short_sweep(workdir, "--grid", "pid1.Kp=30", "--stop-time", "2", "--keep-runs") == 0
+    assert main(["run", str(workdir / "pid.toml"), "--stop-time", "2", "--out", str(workdir / "one")]) == 0
+    single = (workdir / "one" / "results.csv").read_text()
+    assert float(single.splitlines()[1].split(",")[0]) == 1.0
+    assert (workdir / "sw" / "runs" / "point-00000.csv").read_text() == single
 
 
 def test_sampled_points_resume_exactly(workdir, capsys):
@@ -674,6 +733,42 @@ def test_tune_runs_no_point_twice_and_says_when_the_best_is_on_a_bound(workdir, 
     assert float(np.sqrt(np.mean(e ** 2))) == row["rms[1]"]
 
 
+def test_differential_evolution_resumed_with_a_larger_budget_goes_on_with_its_search(workdir, capsys):
+    """The population followed --budget: a larger one was another search, which took none of
+    the trace's rows and appended its own. Now the resume keeps the trace's population, takes
+    its rows and goes on: the whole trace is the points scipy's differential evolution asks for
+    in one search of that population (replayed here on the trace's values), each once."""
+    from scipy import optimize
+    tune = ["tune", str(workdir / "pid.toml"), "--scenario", str(workdir / "table2.toml"), "--stop-time", "8",
+            "--out", str(workdir / "tu"), "--workers", "1", "--bound", "pid1.Kp=5:100", "--method",
+            "differential-evolution"]
+    assert main(tune + ["--budget", "12"]) == 0  # a population of 3 (12 // 4)
+    first = exact(workdir / "tu" / "sweep.csv")
+    capsys.readouterr()
+    assert main(tune + ["--budget", "24"]) == 0  # alone, a population of 6
+    said = capsys.readouterr().out
+    after = exact(workdir / "tu" / "sweep.csv")
+    assert f"resumed: {len(first)} runs taken from " in said, said
+    assert 12 < len(after) <= 24 and not after.duplicated(["pid1.Kp"]).any()
+    pd.testing.assert_frame_equal(after.iloc[:len(first)], first)  # wall_s too: taken, not run again
+    score = dict(zip(after["pid1.Kp"], after[["rms[1]", "rms[2]"]].mean(axis=1)))
+    asked = []
+
+    class Past(Exception):
+        """A generation beyond the trace."""
+
+    def generation(func, xs):
+        xs = [float(x[0]) for x in xs]
+        if not all(x in score for x in xs):
+            raise Past
+        asked.extend(x for x in xs if x not in asked)
+        return [score[x] for x in xs]
+    with pytest.raises((Past, RuntimeError)):  # scipy may wrap it
+        optimize.differential_evolution(lambda x: 0.0, [(5, 100)], popsize=3, seed=0, maxiter=100, polish=False,
+                                        updating="deferred", workers=generation, tol=0)
+    assert asked == list(after["pid1.Kp"])
+
+
 def test_tune_refuses_a_bound_given_twice(workdir, capsys):
     code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
                  "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])
@@ -739,6 +834,27 @@ def test_points_from_a_csv_file_and_an_ssp_parameter_set(workdir, capsys):
     assert t.iloc[2]["rms[2]"] == float(np.sqrt(np.mean(e ** 2)))
 
 
+def test_points_files_in_any_column_order_and_bad_values_named_by_file_and_line(workdir, capsys):
+    """The same columns in another order were refused ("... name different parameters: pid1.Kp,
+    pid1.Ki and pid1.Ki, pid1.Kp"); a bad value said neither its file nor its line."""
+    (workdir / "a.csv").write_text("pid1.Kp,pid1.Ki\n20,0.1\n")
+    (workdir / "b.csv").write_text("pid1.Ki,pid1.Kp\n0.3,60\n")
+    assert short_sweep(workdir, "--points", str(workdir / "a.csv"), "--points", str(workdir / "b.csv")) == 0
+    t = exact(workdir / "sw" / "sweep.csv").sort_values("point")
+    assert list(t["pid1.Kp"]) == [20, 60] and list(t["pid1.Ki"]) == [0.1, 0.3]
+    capsys.readouterr()
+    for text, message in [("pid1.Kp\n10\nabc\n", "3: pid1.Kp = 'abc' is not a number"),
+                          ("pid1.Kp,pid1.Ki\n10,0.1\n\n20\n", "4: 1 values for 2 parameters")]:
+        (workdir / "bad.csv").write_text(text)
+        assert short_sweep(workdir, "--points", str(workdir / "bad.csv"), out="bad") == 2
+        assert capsys.readouterr().err == f"cosim sweep: {workdir / 'bad.csv'}:{message}\n"
+    (workdir / "c.csv").write_text("pid1.Kp,pid2.Ki\n30,0.2\n")
+    assert short_sweep(workdir, "--points", str(workdir / "a.csv"), "--points", str(workdir / "c.csv"),
+                       out="other") == 2
+    assert capsys.readouterr().err == (f"cosim sweep: {workdir / 'c.csv'} names pid1.Kp, pid2.Ki, the points "
+                                       "before it pid1.Ki, pid1.Kp: give every point the same parameters\n")
+
+
 def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     """Janus's tilt joint carries a static gravity torque at q0; the PID's integrator comes to
     hold it. With Coulomb friction off the rest is linear: the prediction (the step, and the
@@ -759,6 +875,53 @@ def test_analyze_the_tilt_joint_at_its_gravity_equilibrium(workdir):
     g = pin.rnea(model, model.createData(), q0, np.zeros(2), np.zeros(2))[1]
     assert np.max(np.abs(a["predicted"] - a["simulated"])) <= 2e-4  # 4.4e-3 without the torque
     assert abs(g) > 0.1 and a["model"].tau_g == pytest.approx(g)  # N m
+
+
+def janus_urdf_in_its_plant(workdir):
+    """The URDF in the Plant FMU's resources, as `cosim build --robot` packs it (cosim analyze
+    reads it there)."""
+    import zipfile
+    from conftest import JANUS_URDF
+    with zipfile.ZipFile(workdir / "fmus" / "Plant_fmi2.fmu", "a") as z:
+        z.write(JANUS_URDF, f"resources/{JANUS_URDF.name}")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--at", "6,0"], "--at 6,0: joint 1 at 6.0 lies outside its limits [-5.0, 5.0] (in its end stop)"),
+    (["--at", "0,-5.5"], "--at 0,-5.5: joint 2 at -5.5 lies outside its limits [-5.0, 5.0] (in its end stop)"),
+    (["--damping", "0.5"], "--damping needs --wn: it is the damping ratio of the gains --wn suggests"),
+    (["--duration", "0.005"], "--duration 0.005 s is shorter than the system's period (0.01 s)"),
+], ids=["at-joint-1", "at-joint-2", "damping-alone", "duration-short"])
+def test_analyze_refuses_what_it_ignored_or_raised_on_in_one_sentence(workdir, capsys, args, message):
+    """--at outside the limits was analysed, --damping without --wn ignored, a duration shorter
+    than a period a ValueError (after a RuntimeWarning)."""
+    janus_urdf_in_its_plant(workdir)
+    code = main(["analyze", str(workdir / "pid.toml"), "--joint", "1", "--out", str(workdir / "an"), *args])
+    assert (code, capsys.readouterr().err) == (2, f"cosim analyze: {message}\n")
+
+
+def test_analyze_flags_an_unstable_suggestion(workdir, capsys):
+    """--wn 200 on Janus's pan joint: the gains found leave closed-loop poles outside the unit
+    circle (python-control's, of the plant and eq. (6)'s PID built here); they were printed as
+    any others. A reachable wn is not flagged."""
+    import control
+    janus_urdf_in_its_plant(workdir)
+    for wn, unstable in (("200", True), ("20", False)):
+        assert main(["analyze", str(workdir / "pid.toml"), "--joint", "1", "--wn", wn, "--out",
+                     str(workdir / f"an{wn}")]) == 0
+        said = capsys.readouterr().out.splitlines()
+        line = next(x for x in said if x.startswith("for the wanted wn and damping"))
+        kp, ki, kd = (float(line.split(f"{k} = ")[1].split(",")[0].split(" ")[0]) for k in ("Kp", "Ki", "Kd"))
+        from cosim.files import system
+        from cosim.robot import analyze
+        m = analyze.analyze(system.load(workdir / "pid.toml"), 1, duration=0.1)["model"]
+        plant = control.c2d(control.ss([[0, 1, 0], [-m.Kg / m.J, -m.Fv / m.J, m.G * m.Kt / m.J],
+                                        [0, -m.Kb * m.G / m.L, -m.R / m.L]], [[0], [0], [1 / m.L]],
+                                       [[1, 0, 0]], [[0]]), 0.01, "zoh")
+        pid = control.tf([kp + ki + kd, -kp - 2 * kd, kd], [1, -1, 0], 0.01)
+        poles = control.poles(control.feedback(pid * plant, 1))
+        assert (np.abs(poles).max() >= 1) == unstable
+        assert ("UNSTABLE" in line) == unstable, line
 
 
 def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):

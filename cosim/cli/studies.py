@@ -35,6 +35,12 @@ def cmd_sweep(args) -> int:
     for k, m in enumerate(studies.metric_names(table) if len(ok) and params else ()):  # the first: heatmap.png
         studies.plot(table, params, out / (f"{kind}.png" if not k else f"{kind}-{m}.png"), m)
     failed = len(table) - len(ok)
+    if table.attrs["resumed"]:
+        print(f"resumed: {table.attrs['resumed']} of {len(table)} points from {out / 'sweep.csv'}")
+    if table.attrs["unkept"]:  # a run is made by running its point: those were not run now
+        print(f"{args.prog} sweep: --keep-runs: {out / 'runs'} has no run of the points taken from "
+              f"{out / 'sweep.csv'} ({table.attrs['unkept']} of {len(table)}; run them again into another "
+              "--out to keep theirs)", file=sys.stderr)
     print(f"{len(table)} points, {len(ok)} ok, {failed} failed, in {time.monotonic() - start:.1f} s; "
           f"table in {out / 'sweep.csv'}")
     for line in lines:
@@ -59,6 +65,10 @@ def cmd_tune(args) -> int:
     except studies.SweepError as e:
         raise UsageError(str(e)) from None
     over = f"weighted {args.weights}" if args.weights else "mean over the joints"
+    if table.attrs["resumed"]:
+        kept = table.attrs["population"]
+        print(f"resumed: {table.attrs['resumed']} runs taken from {out / 'sweep.csv'}"
+              + (f", the search's population of {kept} per parameter kept" if kept else ""))
     print(f"{len(table)} runs ({args.method}); best {args.metric} {score:.4g} ({over}), "
           f"trace in {out / 'sweep.csv'}")
     for name in table.attrs["on_bound"]:
@@ -76,9 +86,12 @@ def cmd_tune(args) -> int:
 def cmd_analyze(args) -> int:
     from ..robot import analyze
     from ..files import system
+    if args.damping is not None and args.wn is None:
+        raise UsageError("--damping needs --wn: it is the damping ratio of the gains --wn suggests")
     spec = system.load(args.system, args.fmus)
     out = output_folder(args.out)
-    r = analyze.analyze(spec, args.joint, args.pid, args.at, args.step, args.duration, args.wn, args.damping, out)
+    damping = {} if args.damping is None else {"zeta": args.damping}
+    r = analyze.analyze(spec, args.joint, args.pid, args.at, args.step, args.duration, args.wn, out=out, **damping)
     text = analyze.report(r)
     (out / "analysis.txt").write_text(text + "\n")
     print(text)
@@ -155,8 +168,8 @@ def add_analyze_parser(sub) -> None:
     a.add_argument("--duration", type=positive_seconds, default=2.0, help="s")
     a.add_argument("--wn", type=lambda t: positive(t, "must be a positive frequency in rad/s"),
                    help="wanted closed-loop natural frequency (rad/s): suggests gains")
-    a.add_argument("--damping", type=lambda t: positive(t, "must be a positive damping ratio"), default=0.7,
-                   help="wanted damping ratio with --wn")
+    a.add_argument("--damping", type=lambda t: positive(t, "must be a positive damping ratio"),
+                   help="wanted damping ratio with --wn (default 0.7)")
     a.add_argument("--fmus", help="folder to find the system's FMU files in")
     a.add_argument("--out", required=True, help="folder for bode.png, step.png, analysis.txt")
     a.set_defaults(func=cmd_analyze)

@@ -19,6 +19,7 @@ resume, not recorded as failed.
 from __future__ import annotations
 
 import csv
+import fcntl
 import fnmatch
 import hashlib
 import itertools
@@ -146,9 +147,15 @@ def point_list(path) -> list[dict]:
     for k, row in enumerate(rows[1:], start=2):
         if not row:
             continue
-        if len(row) != len(rows[0]):
-            raise SweepError(f"{path}, line {k}: {len(row)} values for {len(rows[0])} parameters")
-        points.append({n.strip(): _number(v) for n, v in zip(rows[0], row)})
+        if len(row) != len(names):
+            raise SweepError(f"{path}:{k}: {len(row)} values for {len(names)} parameters")
+        point = {}
+        for n, v in zip(names, row):
+            try:
+                point[n] = _number(v)
+            except SweepError as e:  # "'abc' is not a number"
+                raise SweepError(f"{path}:{k}: {n} = {e}") from None
+        points.append(point)
     return points
 
 
@@ -191,7 +198,7 @@ class Plan:
         for g in grids.items() if isinstance(grids, dict) else grids:
             plan._axis(*((g[0], values(g[1])) if isinstance(g, tuple) else parse_grid(g)))
         for p in [points] if isinstance(points, (str, Path)) else points:
-            plan.samples += point_list(p) if isinstance(p, (str, Path)) else [dict(p)]
+            plan._add(point_list(p) if isinstance(p, (str, Path)) else [dict(p)], p)
         for name in plan.samples[0] if plan.samples else ():
             if name in plan.axes:
                 raise SweepError(f"{name} is given twice, as a grid and in the points: give it once")
@@ -202,11 +209,18 @@ class Plan:
             raise SweepError(f"unknown metric {bad[0]!r} (one of {', '.join(METRICS)})")
         if not plan.axes and not plan.samples:
             raise SweepError("nothing to sweep: give --grid NAME=VALUES, --points FILE or a sweep file")
-        names = {tuple(s) for s in plan.samples}
-        if len(names) > 1:
-            raise SweepError("the sampled and listed points name different parameters: "
-                             + " and ".join(", ".join(n) for n in sorted(names)[:2]))
         return plan
+
+    def _add(self, points: list[dict], source) -> None:
+        """Listed points after the sampled and listed ones so far: the same parameters, in any
+        order (put in the first points' order, which the rows' columns follow)."""
+        first = list(self.samples[0]) if self.samples else list(points[0])
+        for p in points:
+            if set(p) != set(first):
+                where = source if isinstance(source, (str, Path)) else f"the point {p}"
+                raise SweepError(f"{where} names {', '.join(sorted(p))}, the points before it "
+                                 f"{', '.join(sorted(first))}: give every point the same parameters")
+            self.samples.append({n: p[n] for n in first})
 
     def _axis(self, name: str, vals: list) -> None:
         if name in self.axes:  # one grid would be dropped
@@ -216,7 +230,9 @@ class Plan:
     def _read(self, path) -> None:
         try:
             data = tomllib.loads(Path(path).read_text())
-        except (OSError, tomllib.TOMLDecodeError) as e:
+        except OSError as e:  # its text names the path again
+            raise SweepError(f"{path}: {e.strerror}") from None
+        except tomllib.TOMLDecodeError as e:
             raise SweepError(f"{path}: {e}") from None
         for key in ("grid", "sample"):
             if not isinstance(data.get(key, {}), dict):
@@ -412,7 +428,7 @@ class Runner:
         self.sampler = master.Sampler(self.components, self.spec.connections, self.spec.period, job.algorithm)
         self.record = list(dict.fromkeys(self.spec.desired + self.spec.measured + self.spec.signals))
         try:  # refused as cosim run refuses it, before any point
-            self.sampler.steps(0.0, self.stop, len(self.record))  # the points run from 0, as run() below
+            self.sampler.steps(self.spec.start_time, self.stop, len(self.record))
         except ConfigurationError as e:
             self.close()
             raise SweepError(str(e)) from None
@@ -470,7 +486,7 @@ class Runner:
             for name, c in self.components.items():
                 c.reset(parameters[name])
             system.check_parameters(self.spec, self.components)  # as `cosim run --start-values` does
-            res = self.sampler.run(self.stop, self.record, self.scenario)
+            res = self.sampler.run(self.stop, self.record, self.scenario, start_time=self.spec.start_time)
             if self.job.keep_runs:
                 row["_results"] = res  # written by the client, into its --out
             row.update(self._metrics(res))
@@ -544,6 +560,8 @@ def _worker_start() -> None:
     cancels what is queued), and it ends when its parent does, even by SIGKILL."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    for fd in _locks:  # forked with the parent's: its --out is free the moment the parent ends
+        os.close(fd)
     parent = os.getppid()
 
     def watch():
@@ -693,9 +711,10 @@ def _value_id(v) -> str:
     return re.sub(r" at 0x[0-9a-fA-F]+", "", repr(v))
 
 
-def definition(job: Job, stop: float, points: list[dict], **more) -> dict:
+def definition(job: Job, stop: float, points: list[dict], population=None, **more) -> dict:
     """What defines a sweep's rows, part by part (a digest each): the files, the stop time,
-    the algorithm, the metrics, the points (and a search's settings)."""
+    the algorithm, the metrics, the points (and a search's settings; differential evolution's
+    population as it is, for its resume to read)."""
     files = job.files()
     parts = {"system file": _digest(files.pop("system.toml")),
              "scenario": _digest(files.pop("scenario.toml", b"")),
@@ -703,6 +722,8 @@ def definition(job: Job, stop: float, points: list[dict], **more) -> dict:
              "stop time": cell(float(stop)), "algorithm": job.algorithm,
              "metrics": [_metric_id(m) for m in job.metrics],
              "points": _digest([[[n, cell(v)] for n, v in p.items()] for p in points])}
+    if population is not None:
+        parts["population"] = population
     return {**parts, **{k: _digest(v) for k, v in more.items()}}
 
 
@@ -712,17 +733,25 @@ class SweepFile:
     new rows appended and flushed as they come."""
 
     def __init__(self, folder: Path, columns: list[str], defined: dict):
+        self.lock = _lock(folder)
         self.path, self.meta = folder / "sweep.csv", folder / "sweep.json"
         self.columns = columns
+        try:
+            self._open(defined)
+        except BaseException:  # refused: the folder is free again (a notebook's next sweep)
+            self._unlock()
+            raise
+
+    def _open(self, defined: dict) -> None:
         if self.path.exists() and self.path.stat().st_size:
             self.rows = self._resumed(defined)
         else:
             self.meta.write_text(json.dumps(defined, indent=1) + "\n")
             with open(self.path, "w", newline="") as f:
-                csv.writer(f, lineterminator="\n").writerow(columns)
+                csv.writer(f, lineterminator="\n").writerow(self.columns)
             self.rows = []
         self.file = open(self.path, "a", newline="")
-        self.writer = csv.DictWriter(self.file, columns, extrasaction="ignore", lineterminator="\n")
+        self.writer = csv.DictWriter(self.file, self.columns, extrasaction="ignore", lineterminator="\n")
 
     def _resumed(self, defined: dict) -> list[dict]:
         try:
@@ -734,7 +763,8 @@ class SweepFile:
         if not stored:
             raise SweepError(f"{self.path} has no readable {self.meta.name} to say which sweep wrote it: {afresh}")
         if differ:
-            what = f"{', '.join(differ[:-1])} and {differ[-1]} differ" if len(differ) > 1 else f"{differ[0]} differs"
+            one = "differ" if differ[0].endswith("s") else "differs"  # its points, metrics, FMUs, bounds
+            what = f"{', '.join(differ[:-1])} and {differ[-1]} differ" if len(differ) > 1 else f"{differ[0]} {one}"
             raise SweepError(f"{self.path} holds another sweep (its {what}): {afresh}")
         data = self.path.read_bytes()
         if not data.endswith(b"\n"):  # a torn last line: the point runs again
@@ -765,6 +795,28 @@ class SweepFile:
 
     def close(self) -> None:
         self.file.close()
+        self._unlock()
+
+    def _unlock(self) -> None:
+        _locks.remove(self.lock)
+        os.close(self.lock)
+
+
+_locks: list[int] = []  # the descriptors of the sweep.lock files this process holds
+
+
+def _lock(folder: Path) -> int:
+    """folder/sweep.lock, locked (flock) for as long as a sweep writes there; the kernel frees
+    it when the process ends, a crash too. Another sweep holding it: refused."""
+    fd = os.open(folder / "sweep.lock", os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise SweepError(f"another sweep is writing into {folder} (it holds {folder / 'sweep.lock'}): "
+                         "wait for it to end, or give another --out") from None
+    _locks.append(fd)
+    return fd
 
 
 def _key(index, point: dict) -> tuple:
@@ -831,21 +883,24 @@ def _progress(progress):
 def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, progress, retry_failed=False):
     import pandas as pd
     names = list(points[0])
-    done, store = {}, None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-        store = SweepFile(out, columns, definition(job, check.stop, points))
-        if retry_failed:
-            store.drop_failed()
-        for row in store.rows:
-            done.setdefault(_key(row["point"], {n: row[n] for n in names}), _typed_row(row, names))
-    planned = {_key(k, p) for k, p in enumerate(points)}
-    rows = [r for key, r in done.items() if key in planned]
-    todo = [(k, p) for k, p in enumerate(points) if _key(k, p) not in done]
-    if job.keep_runs and todo:
-        (out / "runs").mkdir(exist_ok=True)
+    store = SweepFile(out, columns, definition(job, check.stop, points)) if out is not None else None
     backend = None
-    try:
+    try:  # sweep.csv closed, its --out free again, whatever fails
+        done = {}
+        if retry_failed and store:
+            store.drop_failed()
+        for row in store.rows if store else ():
+            done.setdefault(_key(row["point"], {n: row[n] for n in names}), _typed_row(row, names))
+        planned = {_key(k, p) for k, p in enumerate(points)}
+        rows = [r for key, r in done.items() if key in planned]
+        todo = [(k, p) for k, p in enumerate(points) if _key(k, p) not in done]
+        unkept = [r for r in rows if not (out / "runs" / f"point-{r['point']:05d}.csv").exists()] \
+            if job.keep_runs else []
+        resumed = len(rows)
+        if job.keep_runs and todo:
+            (out / "runs").mkdir(exist_ok=True)
         backend = Backend(job, check, workers, scheduler, dask_local) if todo else None
         for row in backend.rows(todo) if backend else ():
             results = row.pop("_results", None)
@@ -863,6 +918,7 @@ def _sweep(job, check, points, columns, out, workers, scheduler, dask_local, pro
             store.close()
     table = pd.DataFrame(rows, columns=columns).sort_values("point").reset_index(drop=True)
     table.attrs["parameters"] = names
+    table.attrs["resumed"], table.attrs["unkept"] = resumed, len(unkept)  # rows from sweep.csv; without a kept run
     return table
 
 
@@ -993,13 +1049,17 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
         names = list(bounds)
         columns = ["point", *names, *runner.columns(), "status", "message", "wall_s"]
         search = _Search(job, runner, names, columns, metric, _weights(weights, len(runner.pairs)))
-        search.open(Path(out).resolve() if out else None, method=method, bounds=bounds, seed=seed,
-                    weights=search.weights)
-        backend = Backend(job, runner, workers, scheduler)
-        try:
-            _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed)
+        out = Path(out).resolve() if out else None
+        population = _population(out, budget, len(names)) if method == "differential-evolution" else None
+        search.open(out, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
+        backend = None
+        try:  # the trace closed (its --out free again) whatever fails
+            backend = Backend(job, runner, workers, scheduler)
+            _search(search.evaluate(backend), lambda: len(search.rows), names, bounds, method, budget, seed,
+                    population)
         finally:
-            backend.close()
+            if backend:
+                backend.close()
             search.close()
     finally:
         runner.close()
@@ -1011,7 +1071,21 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
     best = int(np.argmin(scores))
     point = {n: search.rows[best][n] for n in names}
     table.attrs["on_bound"] = [n for n in names if point[n] in bounds[n]]
+    table.attrs["resumed"], table.attrs["population"] = search.taken, population
     return point, scores[best], table
+
+
+def _population(out: Path | None, budget: int, n: int) -> int:
+    """Differential evolution's population, per parameter (scipy's popsize): from the budget,
+    about four generations of 2 to 15 each; on a resume, its trace's (sweep.json), since
+    another population is another search, which would take none of the trace's points."""
+    try:
+        stored = json.loads((out / "sweep.json").read_text()).get("population") if out else None
+    except (OSError, ValueError, AttributeError):
+        stored = None
+    if isinstance(stored, int) and (out / "sweep.csv").exists():
+        return stored
+    return max(2, min(15, budget // (4 * n) or 1))
 
 
 def _weights(given, joints: int) -> list[float]:
@@ -1035,12 +1109,13 @@ class _Search:
         self.job, self.runner, self.names, self.columns, self.metric = job, runner, names, columns, metric
         self.weights = weights
         self.rows, self.seen, self.trace, self.store = [], {}, {}, None
+        self.taken = 0  # rows of the trace used instead of runs
 
-    def open(self, out: Path | None, **settings) -> None:
+    def open(self, out: Path | None, population=None, **settings) -> None:
         if out is None:
             return
         out.mkdir(parents=True, exist_ok=True)
-        self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], **settings))
+        self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], population, **settings))
         for r in self.store.rows:
             self.trace.setdefault(self._key({n: _typed(r[n]) for n in self.names}), _typed_row(r, self.names))
 
@@ -1063,6 +1138,7 @@ class _Search:
                 key = self._key(p)
                 if key not in self.seen and key not in new:
                     new[key] = (len(self.rows) + len(new), p)
+            self.taken += sum(key in self.trace for key in new)
             for row in backend.rows([kp for key, kp in new.items() if key not in self.trace]):
                 row.pop("_results", None)
                 self.trace[self._key(row)] = row
@@ -1083,9 +1159,10 @@ class _Budget(Exception):
     """The search has used its runs."""
 
 
-def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
+def _search(evaluate, runs, names, bounds, method, budget, seed, popsize=None) -> None:
     """scipy.optimize's search over evaluate(points) -> values, until the budget of runs (a
-    point evaluated before costs none, hence scipy's own count is set well above it)."""
+    point evaluated before costs none, hence scipy's own count is set well above it);
+    differential evolution's population of popsize per parameter."""
     from scipy import optimize
     lo = np.array([bounds[n][0] for n in names])
     hi = np.array([bounds[n][1] for n in names])
@@ -1105,7 +1182,6 @@ def _search(evaluate, runs, names, bounds, method, budget, seed) -> None:
             optimize.minimize(objective, (lo + hi) / 2, method="Nelder-Mead", bounds=list(zip(lo, hi)),
                               options={"maxfev": 10 * budget, "xatol": 1e-6, "fatol": 1e-12})
         elif method == "differential-evolution":
-            popsize = max(2, min(15, budget // (4 * len(names)) or 1))
             if budget < popsize * len(names):  # refused here: scipy makes it a RuntimeError in generation
                 raise SweepError(f"a budget of {budget} runs is smaller than one generation ({popsize * len(names)})")
             optimize.differential_evolution(objective, list(zip(lo, hi)), popsize=popsize, seed=seed,
