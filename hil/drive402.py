@@ -301,10 +301,21 @@ class Cia402Gateway(Gateway, profile="cia402"):
         quiet.setLevel(logging.ERROR)  # "not a configured TPDO, fallback to SDO": as meant here
         try:  # the state machine, as canopen walks it
             node.state = "OPERATION ENABLED"
-        except Exception as e:  # canopen raises RuntimeError or its SDO errors
+        except RuntimeError:  # canopen's time limits ran out
+            raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED within canopen's "
+                           f"{node.TIMEOUT_SWITCH_STATE_FINAL:g} s ({node.TIMEOUT_SWITCH_STATE_SINGLE:g} s a "
+                           f"transition): it stays in {self._state_now(node)}{self._said(j)}") from None
+        except Exception as e:  # its SDO errors
             raise HilFault(f"{self._drive(j)} does not reach OPERATION ENABLED: {e}{self._said(j)}") from None
         finally:
             quiet.setLevel(level)
+
+    @staticmethod
+    def _state_now(node) -> str:
+        try:
+            return node.state  # its statusword, read by SDO
+        except Exception as e:  # no answer either
+            return f"a state it does not say ({e})"
 
     def _close(self) -> None:
         import can

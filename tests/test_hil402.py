@@ -96,13 +96,15 @@ def test_a_mode_of_operation_not_confirmed_stops_before_any_enable(bench, messag
 
 def test_a_drive_that_cannot_switch_on_leaves_no_drive_enabled(bench):
     """Drive 2 has no high voltage: it stays READY TO SWITCH ON, and the start-up fails in one
-    sentence. Drive 1, enabled before it, is made safe by the safe state the master's clean-up
+    sentence that says where it stays and how long canopen waited. Drive 1, enabled before it, is made safe by the safe state the master's clean-up
     asks for, which is a PDO: CiA 301 lets only OPERATIONAL drives take PDOs, so the drives are
     started (NMT) before any is enabled."""
     import time
     gw, drives, now = bench
     drives[1].powered = False
-    with pytest.raises(hil.HilFault, match=r"drive 2 \(joint 2\) does not reach OPERATION ENABLED"):
+    with pytest.raises(hil.HilFault, match=r"drive 2 \(joint 2\) does not reach OPERATION ENABLED within "
+                                           r"canopen's 0.8 s \(0.4 s a transition\): it stays in READY TO "
+                                           r"SWITCH ON"):
         gw.initialize(0.0, H)
     gw.terminate()
     for _ in range(200):  # the drives take the RPDOs in the bus's thread: until they have
