@@ -253,11 +253,15 @@ def test_a_sweep_files_bad_values_are_one_sentence(workdir, capsys, toml, messag
     assert code == 2 and len(err.splitlines()) == 1 and message in err and "internal error" not in err, err
 
 
-def test_a_points_file_that_is_no_text_or_a_scheduler_address_that_is_none_is_one_sentence(workdir, capsys):
+def test_a_points_or_sweep_file_that_is_no_text_or_a_scheduler_that_is_none_is_one_sentence(workdir, capsys):
     (workdir / "points.csv").write_bytes(b"pid1.Kp\n\xff\xfe\n")
     assert short_sweep(workdir, "--points", str(workdir / "points.csv")) == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "points.csv: not UTF-8 text" in err, err
+    (workdir / "sweep.toml").write_bytes(b"[grid]\n\xff = [1]\n")
+    assert short_sweep(workdir, "--file", str(workdir / "sweep.toml")) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and "sweep.toml: not UTF-8 text" in err, err
     assert short_sweep(workdir, "--grid", "pid1.Kp=1", "--scheduler", "foo") == 2
     err = capsys.readouterr().err
     assert len(err.splitlines()) == 1 and "cannot reach the Dask scheduler foo" in err, err

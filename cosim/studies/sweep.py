@@ -232,6 +232,8 @@ class Plan:
             data = tomllib.loads(Path(path).read_text())
         except OSError as e:  # its text names the path again
             raise SweepError(f"{path}: {e.strerror}") from None
+        except UnicodeDecodeError as e:
+            raise SweepError(f"{path}: not UTF-8 text (byte {e.start})") from None
         except tomllib.TOMLDecodeError as e:
             raise SweepError(f"{path}: {e}") from None
         for key in ("grid", "sample"):
