@@ -320,9 +320,6 @@ def cmd_replay(args) -> int:
     if not gateways:
         raise UsageError(f"{args.system} has no hil.gateway component to replay")
     for name in gateways:
-        mapping = spec.components[name].parameters.get("mapping")
-        if mapping and profile_of(mapping) != "aic":  # its frames would be decoded as the AIC cards'
-            raise UsageError(f"hil replay reads the AIC cards' traces: {name}'s mapping is a CiA 402 one ({mapping})")
         spec.components[name].python = "hil.replay:ReplayGateway"
         spec.components[name].parameters["trace"] = str(Path(args.trace).resolve())
     args.realtime = False

@@ -120,6 +120,17 @@ def _check_pdos(path: Path, eds: Path) -> None:
                             "position actual (0x6064) and RPDO1 = controlword (0x6040), the target, nothing else")
 
 
+def reading(status: int, count: int) -> Reading:
+    """A drive's TPDO1 (statusword, position actual) as the gateway reads it."""
+    return Reading(count, bool(status & INDEX_BIT), _state(status) == "OPERATION ENABLED",
+                   bool(status & BRAKE_ON_BIT), bool(status & FAULT_BIT))
+
+
+def target_mv(volts: float) -> int:
+    """RPDO1's target: mV in an INTEGER16."""
+    return max(-32768, min(32767, round(1000 * volts)))
+
+
 def _state(statusword: int) -> str:
     for state, (mask, value) in State402.SW_MASK.items():
         if statusword & mask == value:
@@ -376,9 +387,8 @@ class Cia402Gateway(Gateway, profile="cia402"):
         readings = []
         for j, n in enumerate(want):
             status, count, _ = got[n]
-            state = self._reported[j] = _state(status)
-            readings.append(Reading(count, bool(status & INDEX_BIT), state == "OPERATION ENABLED",
-                                    bool(status & BRAKE_ON_BIT), bool(status & FAULT_BIT)))
+            self._reported[j] = _state(status)
+            readings.append(reading(status, count))
         self._codec += time.perf_counter() - c0
         if not self._safing:
             for j, r in enumerate(readings):
@@ -472,7 +482,7 @@ class Cia402Gateway(Gateway, profile="cia402"):
         c0 = time.perf_counter()
         pdo = node.rpdo[1]
         pdo[0].raw = controlword  # by place, as the EDS maps them: controlword, target
-        pdo[1].raw = max(-32768, min(32767, round(1000 * volts)))
+        pdo[1].raw = target_mv(volts)
         self._codec += time.perf_counter() - c0
         self._transmit(pdo.transmit, f"RPDO1 to drive {node.id}")
         self._bits += frame_bits(4)
@@ -698,4 +708,4 @@ class Drive402Emulator(CardEmulator):
             self.network.send_message(0x700 + card.node, [0x05 if node.nmt.state == "OPERATIONAL" else 0x7F])
 
 
-__all__ = ["Cia402Gateway", "Cia402Profile", "Drive402Emulator"]
+__all__ = ["Cia402Gateway", "Cia402Profile", "Drive402Emulator", "reading", "target_mv"]

@@ -4,15 +4,19 @@ sample, so that a controller change can be regression-tested against a hardware 
 
 The gateway is swapped for a ReplayGateway: the same conversion of the cards' replies into q,
 qd and the index (and the same fault checks), but cycle k's replies come from the trace, and
-the voltages the controller computes are kept instead of sent. Cycle k of the trace starts at
-a request (or SYNC) with a new sequence number; its replies are the ones with that sequence,
-its voltages the first VoltageSet per card after them (the safe state's come later).
+the voltages the controller computes are kept instead of sent. Cycle k of an AIC trace starts
+at a request (or SYNC) with a new sequence number; its replies are the ones with that sequence,
+its voltages the first VoltageSet per card after them (the safe state's come later). Cycle k of
+a CiA 402 trace starts at a SYNC; its replies are each drive's first TPDO1 after it, its
+voltages the first RPDO1's target.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from .gateway import Gateway, HilFault, Reading
+from .drive402 import Cia402Profile, reading, target_mv
+from .gateway import Gateway, HilFault, Reading, profile_of
+from .protocol import Protocol
 
 
 @dataclass
@@ -22,20 +26,34 @@ class Recording:
 
 
 def read_trace(path, protocol) -> Recording:
-    """The cycles of an AIC trace, read with python-can's reader. In a trace that marks the
+    """The cycles of a trace, read with python-can's reader. In a trace that marks the
     gateway's frames Tx (its own), a gateway's frame marked Rx is its interface's echo of it
     (udp_multicast hands every frame back to its sender, a cycle late): not the bus's."""
     import can
-    p, s = protocol, protocol.signal
     frames = [msg for msg in can.LogReader(str(path)) if not msg.is_error_frame]
     directions = any(not msg.is_rx for msg in frames)
+    read = _read_cia402 if isinstance(protocol, Cia402Profile) else _read_aic
+    return read([m for m in frames if not (directions and m.is_rx and _sent(m, protocol))], protocol)
+
+
+def _sent(msg, protocol) -> bool:
+    """A frame the gateway sends: SYNC, requests and voltages (AIC); SYNC and RPDOs (CiA 402)."""
+    fid = msg.arbitration_id
+    if isinstance(protocol, Cia402Profile):
+        return fid == 0x80 or 0x200 < fid < 0x280
+    return (fid == protocol.frame_id("sync", 0) if "sync" in protocol.codec else False) or \
+        any(protocol.node_of(r, fid) is not None for r in ("request", "voltage") if r in protocol.codec)
+
+
+def _read_aic(frames, protocol) -> Recording:
+    """Cycle k: a request (or SYNC) with a new sequence, the replies with it, the first
+    VoltageSet per card after them."""
+    p, s = protocol, protocol.signal
     rec, sequence = Recording(), None
     for msg in frames:
         fid = msg.arbitration_id
         role = next((r for r in ("sync", "request", "reply", "voltage") if r in p.codec and
                      (fid == p.frame_id("sync", 0) if r == "sync" else p.node_of(r, fid) is not None)), None)
-        if directions and msg.is_rx and role in ("sync", "request", "voltage"):
-            continue
         if role in ("sync", "request"):
             seq = p.codec[role].decode(msg.data)[s["sequence"]]
             if seq != sequence:
@@ -53,6 +71,35 @@ def read_trace(path, protocol) -> Recording:
     return rec
 
 
+def _read_cia402(frames, profile) -> Recording:
+    """Cycle k: a SYNC, the first TPDO1 of each drive after it, the first RPDO1's target;
+    decoded by place as the mapping's EDS maps them (canopen, on a network never connected)."""
+    import canopen
+    network, maps = canopen.Network(), {}
+    for joint in profile.joints:
+        node = canopen.RemoteNode(joint.node, str(profile.eds))
+        network.add_node(node)
+        node.tpdo.read(from_od=True)
+        node.rpdo.read(from_od=True)
+        maps[node.tpdo[1].cob_id] = ("reply", joint.node, node.tpdo[1])
+        maps[node.rpdo[1].cob_id] = ("voltage", joint.node, node.rpdo[1])
+    rec = Recording()
+    for msg in frames:
+        if msg.arbitration_id == 0x80:
+            rec.replies.append({})
+            rec.voltages.append({})
+            continue
+        role, node, pdo = maps.get(msg.arbitration_id, (None, None, None))
+        if role is None or not rec.replies:
+            continue
+        pdo.on_message(msg.arbitration_id, bytearray(msg.data), msg.timestamp)
+        if role == "reply":
+            rec.replies[-1].setdefault(node, reading(int(pdo[0].raw), int(pdo[1].raw)))
+        else:
+            rec.voltages[-1].setdefault(node, int(pdo[1].raw) / 1000)
+    return rec
+
+
 class ReplayGateway(Gateway):
     """The gateway's ports and conversions, the cards played back from a trace."""
 
@@ -62,6 +109,11 @@ class ReplayGateway(Gateway):
             raise HilFault(f"{name}: a replay needs the trace")
         self.trace = trace
         self.computed = []  # per cycle: node -> volts as they would go on the wire
+
+    @staticmethod
+    def load_protocol(mapping, n):
+        """Either profile's: the trace is decoded as the mapping says."""
+        return Cia402Profile.load(mapping, n) if mapping and profile_of(mapping) == "cia402" else Protocol(mapping, n)
 
     def _fits(self, period: float) -> None:
         pass  # no bus
@@ -83,10 +135,21 @@ class ReplayGateway(Gateway):
         return [got[j.node] for j in self.protocol.joints]
 
     def _write_cards(self, volts, switches) -> None:
-        codec, s = self.protocol.codec["voltage"], self.protocol.signal["voltage"]
-        self.computed.append({j.node: codec.decode(codec.encode({s: j.polarity * v}))[s]  # the frame's resolution
-                              for j, v in zip(self.protocol.joints, volts)})
+        self.computed.append({j.node: self._on_wire(j.polarity * v) for j, v in zip(self.protocol.joints, volts)})
         self.cycle += 1
+
+    def _on_wire(self, volts: float) -> float:
+        """V as the voltage frame carries them (its resolution)."""
+        if isinstance(self.protocol, Cia402Profile):
+            return target_mv(volts) / 1000
+        codec, s = self.protocol.codec["voltage"], self.protocol.signal["voltage"]
+        return codec.decode(codec.encode({s: volts}))[s]
+
+    @property
+    def resolution(self) -> float:
+        if isinstance(self.protocol, Cia402Profile):
+            return 0.001
+        return self.protocol.codec["voltage"].signals[self.protocol.signal["voltage"]].scale
 
     def terminate(self) -> None:
         pass  # no cards to make safe
@@ -108,11 +171,11 @@ class Comparison:
 
 def compare(gateway: ReplayGateway) -> Comparison:
     """The computed voltages against the recorded ones, sample by sample."""
-    v = gateway.protocol.codec["voltage"].signals[gateway.protocol.signal["voltage"]]
+    resolution = gateway.resolution
     worst, first = 0.0, None
     for k, (mine, theirs) in enumerate(zip(gateway.computed, gateway.recording.voltages)):
         diff = max((abs(mine[n] - theirs[n]) for n in mine if n in theirs), default=0.0)
         worst = max(worst, diff)
-        if first is None and diff > v.scale / 2:
+        if first is None and diff > resolution / 2:
             first = k
-    return Comparison(min(len(gateway.computed), len(gateway.recording.voltages)), worst, first, v.scale)
+    return Comparison(min(len(gateway.computed), len(gateway.recording.voltages)), worst, first, resolution)

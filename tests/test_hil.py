@@ -1067,19 +1067,29 @@ def test_hil_replay_of_a_trace_with_the_interfaces_echoes_or_without_directions(
     assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in r.stdout
 
 
-def test_hil_replay_of_a_cia402_system_is_refused_in_one_sentence(recorded, tmp_path):
-    """Not yet replayed (docs/hil.md): it was a ProtocolError from inside the run, exit 1."""
-    hilwork, code, out, err = recorded
-    system = tmp_path / "pid-hil-402.toml"
-    system.write_text((hilwork / "pid-hil.toml").read_text().replace(
-        'robot = "janus.urdf" }', f'robot = "{hilwork / "janus.urdf"}", mapping = "{CIA402}" }}').replace(
-        'fmu_dir = "fmus"', f'fmu_dir = "{hilwork / "fmus"}"'))
+def test_hil_replay_of_cia402_drives_reproduces_the_recorded_voltages(hilwork, tmp_path):
+    """A CiA 402 run's trace (SYNC, each drive's TPDO1 and RPDO1, decoded by place with canopen
+    from the mapping's EDS): the controller re-run against its TPDOs gives the RPDOs' targets to
+    the mV, and a changed controller is found. Before, the frames were decoded as the AIC
+    cards' (a ProtocolError, exit 1)."""
+    folder = hilwork
+    text = (folder / "pid-hil.toml").read_text()
+    (folder / "pid-hil.toml").write_text(text.replace('robot = "janus.urdf" }', f'robot = "janus.urdf", mapping = "{CIA402}" }}'))
+    proc = hil_cli(folder, "--stop-time", "2", "--scenario", str(folder / "table2.toml"))
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
-    r = subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(hilwork / "out" / "can.blf"), str(system),
-                        "--stop-time", "2", "--out", str(tmp_path / "r")], capture_output=True, text=True, env=env)
-    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
-    assert "hil replay reads the AIC cards' traces: plant's mapping is a CiA 402 one" in r.stderr, r.stderr
-    assert not (tmp_path / "r" / "results.csv").exists()
+
+    def replay(*extra):
+        return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(folder / "out" / "can.blf"),
+                               str(folder / "pid-hil.toml"), "--scenario", str(folder / "table2.toml"),
+                               "--stop-time", "2", *extra], capture_output=True, text=True, env=env, cwd=folder)
+    same = replay("--out", str(tmp_path / "replay"))
+    assert same.returncode == 0, same.stdout + same.stderr
+    assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
+    changed = replay("--out", str(tmp_path / "replay-kp"), "--start-values", "pid2.Kp=80")
+    assert changed.returncode == 1, changed.stderr
+    assert "the voltages differ from the recorded ones from sample" in changed.stdout
 
 
 def test_the_cia402_master_starts_a_standard_drive_by_nmt():
