@@ -26,14 +26,16 @@ class Recording:
 
 
 def read_trace(path, protocol) -> Recording:
-    """The cycles of a trace, read with python-can's reader. In a trace that marks the
-    gateway's frames Tx (its own), a gateway's frame marked Rx is its interface's echo of it
-    (udp_multicast hands every frame back to its sender, a cycle late): not the bus's."""
+    """The cycles of a trace, read with python-can's reader. A trace that holds the gateway's
+    frames received (Rx) is read by those alone: they are its interface's echoes (udp_multicast
+    hands every frame back to its sender), or every frame of another logger, and either way the
+    bus's order as received. The Tx records of the frames sent are logged when their send
+    returns, after what came in meanwhile, or a cycle apart from their echo."""
     import can
     frames = [msg for msg in can.LogReader(str(path)) if not msg.is_error_frame]
-    directions = any(not msg.is_rx for msg in frames)
-    read = _read_cia402 if isinstance(protocol, Cia402Profile) else _read_aic
-    return read([m for m in frames if not (directions and m.is_rx and _sent(m, protocol))], protocol)
+    if any(msg.is_rx and _sent(msg, protocol) for msg in frames):
+        frames = [msg for msg in frames if msg.is_rx]
+    return (_read_cia402 if isinstance(protocol, Cia402Profile) else _read_aic)(frames, protocol)
 
 
 def _sent(msg, protocol) -> bool:

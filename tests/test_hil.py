@@ -1025,21 +1025,36 @@ def test_hil_replay_reproduces_a_recorded_runs_voltages(recorded, tmp_path):
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
 
 
-def echoed(frames, protocol):
+def echoed(frames, sent_late=False):
     """The frames as a gateway on udp_multicast logs them: python-can's interface hands every
-    frame sent back to its sender (IP multicast loopback), read, and logged as Rx, when the
-    gateway next reads the bus: after the next request it sends."""
-    out, pending = [], []
-    for msg in frames:
-        out.append(msg)
+    frame sent back to its sender (IP multicast loopback), received in the bus's order and
+    logged as Rx when the gateway next reads the bus: the echoes of a cycle's voltages just
+    before the next cycle's first reply, after that cycle's requests went out. sent_late:
+    canopen logs a frame it sent after the send returns, so the receiving thread may log the
+    echo and the answers first (a SYNC's Tx after its TPDOs, as in a trace of two processes)."""
+    out, echoes, held = [], [], []
+    for k, msg in enumerate(frames):
         if msg.is_rx:
+            out += echoes + [msg]  # the echoes came in before this answer
+            echoes = []
             continue
-        if protocol.node_of("request", msg.arbitration_id) is not None:
-            out += pending
-            pending = []
-        pending.append(can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, data=msg.data,
-                                   is_extended_id=msg.is_extended_id, is_rx=True, channel=msg.channel))
-    return out + pending
+        echoes.append(can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id, data=msg.data,
+                                  is_extended_id=msg.is_extended_id, is_rx=True, channel=msg.channel))
+        if not sent_late:
+            out.append(msg)
+            continue
+        if held and frames[k - 1].is_rx:  # the answers logged meanwhile: now the sends held back
+            out += held
+            held = []
+        held.append(msg)
+    return out + echoes + held
+
+
+def write_blf(path, frames):
+    with can.BLFWriter(str(path)) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+    return path
 
 
 @pytest.mark.parametrize("logged", ["echoed", "all-rx"])
@@ -1051,14 +1066,11 @@ def test_hil_replay_of_a_trace_with_the_interfaces_echoes_or_without_directions(
     assert code == 0, err
     frames = list(can.BLFReader(str(hilwork / "out" / "can.blf")))
     if logged == "echoed":
-        frames = echoed(frames, Protocol(None, 2))
+        frames = echoed(frames)
     else:
         for msg in frames:
             msg.is_rx = True
-    trace = tmp_path / "bus.blf"
-    with can.BLFWriter(str(trace)) as writer:
-        for msg in frames:
-            writer.on_message_received(msg)
+    trace = write_blf(tmp_path / "bus.blf", frames)
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
     r = subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(trace), str(hilwork / "pid-hil.toml"),
                         "--scenario", str(hilwork / "table2.toml"), "--stop-time", "2", "--out", str(tmp_path / "r")],
@@ -1080,14 +1092,17 @@ def test_hil_replay_of_cia402_drives_reproduces_the_recorded_voltages(hilwork, t
     assert proc.returncode == 0, err
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
 
-    def replay(*extra):
-        return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(folder / "out" / "can.blf"),
+    def replay(trace, *extra):
+        return subprocess.run([sys.executable, "-m", "hil.cli", "replay", str(trace),
                                str(folder / "pid-hil.toml"), "--scenario", str(folder / "table2.toml"),
                                "--stop-time", "2", *extra], capture_output=True, text=True, env=env, cwd=folder)
-    same = replay("--out", str(tmp_path / "replay"))
-    assert same.returncode == 0, same.stdout + same.stderr
-    assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
-    changed = replay("--out", str(tmp_path / "replay-kp"), "--start-values", "pid2.Kp=80")
+    echoes = write_blf(tmp_path / "echoed.blf", echoed(list(can.BLFReader(str(folder / "out" / "can.blf"))),
+                                                       sent_late=True))
+    for trace in (folder / "out" / "can.blf", echoes):  # as recorded, and as on udp_multicast
+        same = replay(trace, "--out", str(tmp_path / "replay"))
+        assert same.returncode == 0, same.stdout + same.stderr
+        assert "hil replay: 200 samples, max difference 0 V: the voltages equal the recorded ones" in same.stdout
+    changed = replay(folder / "out" / "can.blf", "--out", str(tmp_path / "replay-kp"), "--start-values", "pid2.Kp=80")
     assert changed.returncode == 1, changed.stderr
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
 
