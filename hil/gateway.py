@@ -533,7 +533,7 @@ class Gateway(Component):
             qd = delta * self.rad_per_count[j] / h
             v, on = self.volts[j], switches[j][0]  # what went out, as the operator switched it
             self.values.update({
-                f"encoder[{j + 1}]": r.count, f"index[{j + 1}]": r.index,
+                f"encoder[{j + 1}]": self.counts[j], f"index[{j + 1}]": r.index,
                 f"q[{j + 1}]": q[j], f"qd[{j + 1}]": qd,
                 f"tau_motor[{j + 1}]": d["GearRatio"] * d["Kt"] * (v - d["Kb"] * d["GearRatio"] * qd) / d["R"] if on else 0.0})
 
@@ -541,20 +541,21 @@ class Gateway(Component):
         """Card j's reading taken: its fault bits, its count unwrapped; returns the counts since
         the last reading, after checking no joint could have turned that far in a period."""
         self.status[j] = r
+        count = self.protocol.joints[j].encoder * r.count  # in the joint's direction, as the Plant counts
         if r.fault or r.watchdog:
             what = "a tripped watchdog" if r.watchdog else "a fault"
             raise HilFault(f"{self.name}: {self.DEVICE} {self.protocol.joints[j].node} (joint {j + 1}) reports {what}"
                            f"{self._fault_detail(j)}")
         if self.counts[j] is None:
-            delta, self.unwrapped[j] = 0, r.count
+            delta, self.unwrapped[j] = 0, count
         else:
-            delta = ((r.count - self.counts[j] + 2 ** 31) % 2 ** 32) - 2 ** 31  # it wraps
+            delta = ((count - self.counts[j] + 2 ** 31) % 2 ** 32) - 2 ** 31  # it wraps
             self.unwrapped[j] += delta
         dq = delta * self.rad_per_count[j]
         if abs(dq) > self.max_speed[j] * self.period:
             raise HilFault(f"{self.name}: joint {j + 1}'s encoder jumped {delta} counts "
                            f"({dq:.3g} rad) in one period: no joint moves that fast")
-        self.counts[j] = r.count
+        self.counts[j] = count
         return delta
 
     def _fault_detail(self, j: int) -> str:

@@ -131,7 +131,8 @@ class Codec:
 @dataclass
 class Joint:
     node: int
-    polarity: int
+    polarity: int     # -1: a positive voltage turns the joint backwards (its motor's leads swapped)
+    encoder: int = 1  # -1: the card counts the joint's turn backwards (a drive reversed in itself: both)
 
 
 class Protocol:
@@ -187,26 +188,30 @@ class Protocol:
 
 def joint_table(path: Path, data: dict, n: int | None) -> list[Joint]:
     """A mapping's [[joint]] tables, one per joint in the Plant's order (without them joint i is
-    node i, polarity +1), checked alike for every profile: whole numbers, the nodes distinct and
-    1 to 127, a polarity +1 or -1."""
+    node i, polarity and encoder +1), checked alike for every profile: only those keys, whole
+    numbers, the nodes distinct and 1 to 127, a polarity and an encoder +1 or -1."""
     table = data.get("joint", [])
     if not isinstance(table, list) or not all(isinstance(t, dict) for t in table):
         raise ProtocolError(f"{path}: joint must be [[joint]] tables")
     if n is not None and table and len(table) != n:
         raise ProtocolError(f"{path}: {len(table)} [[joint]] tables for {n} joints")
+    for k, t in enumerate(table):
+        unknown = sorted(set(t) - {"node", "polarity", "encoder"})
+        if unknown:  # a key misspelt would be a joint wired as it is not
+            raise ProtocolError(f"{path}: [[joint]] {k + 1}: unknown key {unknown[0]!r} (node, polarity, encoder)")
 
     def whole(k: int, t: dict, key: str, default: int) -> int:
         value = t.get(key, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise ProtocolError(f"{path}: [[joint]] {k + 1}: {key} = {value!r} is not a whole number")
         return value
-    joints = [Joint(whole(k, t, "node", k + 1), whole(k, t, "polarity", 1)) for k, t in enumerate(table)] \
-        or [Joint(k + 1, 1) for k in range(n or 0)]
+    joints = [Joint(whole(k, t, "node", k + 1), whole(k, t, "polarity", 1), whole(k, t, "encoder", 1))
+              for k, t in enumerate(table)] or [Joint(k + 1, 1) for k in range(n or 0)]
     nodes = [j.node for j in joints]
     if len(set(nodes)) != len(nodes) or not all(1 <= node <= 127 for node in nodes):
         raise ProtocolError(f"{path}: [[joint]] nodes {nodes} must be distinct, 1 to 127")
-    if not all(j.polarity in (1, -1) for j in joints):
-        raise ProtocolError(f"{path}: a polarity must be +1 or -1")
+    if not all(j.polarity in (1, -1) and j.encoder in (1, -1) for j in joints):
+        raise ProtocolError(f"{path}: a polarity or an encoder must be +1 or -1")
     return joints
 
 

@@ -56,10 +56,11 @@ def profile(request):
 
 
 def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None, profile="aic", before=None,
-            emulator_fails=False, sampled=None, spec=None):
+            emulator_fails=False, sampled=None, spec=None, hardware=None):
     """The HIL system (pid-hil.toml, unless spec) against emulated cards, unpaced; returns
     (results or RunError, gateway, trace). extra components come after the system's, `before`
-    ones before them."""
+    ones before them. hardware: (the Plant's parameters, the cards' own mapping), the robot and
+    cards behind the bus as they are, whatever the gateway's mapping says of them."""
     spec = spec or system.load(JANUS / "pid-hil.toml", fmus)
     # the emulator runs in lockstep with the gateway: nothing here depends on the host's load
     options = {**PROFILES[profile], **(gateway or {})}
@@ -68,8 +69,14 @@ def hil_run(fmus, channel, stop, sc=None, faults=None, extra=None, gateway=None,
     gw = comps["plant"]
     trace = []
     gw.listeners.append(trace.append)
-    emulator = gw.emulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), spec.period,
-                           dict(interface="virtual", channel=channel), faults=faults)
+    bus = dict(interface="virtual", channel=channel)
+    if hardware is None:
+        emulator = gw.emulator(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards"), spec.period, bus, faults=faults)
+    else:
+        wiring, cards = hardware
+        kind = hil.drive402.Drive402Emulator if isinstance(cards, hil.drive402.Cia402Profile) else CardEmulator
+        emulator = gw._attach(kind(FMU(fmus / "Plant_fmi2.fmu").instantiate("cards", wiring), cards, spec.period, bus),
+                              bus)
     for c in (extra or {}).values():
         c.gateway = gw
     gc.collect()
@@ -201,6 +208,43 @@ def test_the_emulated_watchdog_trips_when_voltages_stop(fmus):
         assert [r[s["watchdog"]] for r in replies] == [0, 0, 0, 1, 1, 1]
         assert replies[-1][s["actuator_on"]] == 0 and replies[-1][s["brake_on"]] == 1
         assert emulator.cycles == 5
+
+
+def reversed_mapping(tmp_path, profile, joint1):
+    """The profile's mapping with [[joint]] tables: joint 1's keys as given, joint 2 node 2."""
+    import shutil
+    source = Path(hil.__file__).parent
+    for name in ("cia402.eds", "aic.dbc"):
+        shutil.copy(source / name, tmp_path / name)
+    mapping = tmp_path / f"{profile}-reversed.toml"
+    mapping.write_text((source / f"{profile}.toml").read_text() +
+                       f"\n[[joint]]\nnode = 1\n{joint1}\n[[joint]]\nnode = 2\n")
+    return str(mapping)
+
+
+@pytest.mark.parametrize("tell", ["polarity = -1\nencoder = -1", "polarity = -1"])
+def test_a_drive_reversed_in_itself_runs_as_the_simulation_once_the_mapping_says_so(fmus, profile, tmp_path,
+                                                                                      table2_simulated, tell):
+    """Joint 1's drive turns and counts backwards (a CiA 402 drive reversed by its own 0x607E,
+    or a motor and an encoder wired the other way round): behind the bus the Plant FMU with
+    EncoderPolarity[1] = MotorPolarity[1] = -1, and cards of the default mapping. The gateway's
+    mapping says polarity = -1 (a positive voltage turns it backwards) and encoder = -1 (it
+    counts backwards): Table 2 runs as the simulation of the robot wired straight, to one count.
+    Told only the polarity (all there was), the loop feeds back positively: the gateway stops it
+    (the joint runs away, faster than it can turn in a period)."""
+    cards = hil.drive402.Cia402Profile.load(CIA402, 2) if profile == "cia402" else Protocol(None, 2)
+    mapping = reversed_mapping(tmp_path, profile, tell)
+    res, gw, trace = hil_run(fmus, f"reversed-{profile}-{len(tell)}", 10.0, scenario.load(JANUS / "table2.toml"),
+                             gateway={"mapping": mapping},
+                             hardware=({"EncoderPolarity[1]": -1, "MotorPolarity[1]": -1}, cards))
+    if "encoder" not in tell:
+        assert isinstance(res, master.RunError), "a joint fed back positively ran to the end"
+        return
+    assert not isinstance(res, master.RunError), str(res)
+    ref = table2_simulated
+    for j, gear in ((1, 66.0), (2, 111.0)):
+        count = 2 * math.pi / (gear * 2000)
+        assert np.max(np.abs(res[f"joint{j}.Position"] - ref[f"joint{j}.Position"][:1001])) <= 1.01 * count
 
 
 def test_protocol_round_trips_at_its_extremes():

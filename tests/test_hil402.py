@@ -402,7 +402,9 @@ def test_a_cia402_mapping_is_refused_in_one_sentence(tmp_path, line, message):
 @pytest.mark.parametrize("tables, message", [
     ("[[joint]]\nnode = 200\n[[joint]]\nnode = 2\n", "nodes [200, 2] must be distinct, 1 to 127"),
     ("[[joint]]\nnode = 1\n[[joint]]\nnode = 1\n", "nodes [1, 1] must be distinct, 1 to 127"),
-    ("[[joint]]\npolarity = 2\n[[joint]]\npolarity = 0\n", "a polarity must be +1 or -1"),
+    ("[[joint]]\npolarity = 2\n[[joint]]\npolarity = 0\n", "a polarity or an encoder must be +1 or -1"),
+    ("[[joint]]\nencoder = 0\n[[joint]]\nnode = 2\n", "a polarity or an encoder must be +1 or -1"),
+    ("[[joint]]\npolarty = -1\n[[joint]]\nnode = 2\n", "[[joint]] 1: unknown key 'polarty' (node, polarity, encoder)"),
     ('[[joint]]\nnode = "one"\n[[joint]]\nnode = 2\n', "[[joint]] 1: node = 'one' is not a whole number"),
     ("[[joint]]\nnode = 1.5\n[[joint]]\nnode = 2\n", "[[joint]] 1: node = 1.5 is not a whole number"),
     ('bitrate = "fast"\n', "bitrate = 'fast': bits per second, a positive number"),
