@@ -91,6 +91,9 @@ def _bus(args) -> tuple:
     return faults, bus
 
 
+FREE_RUN_402 = "--free-run: the emulated CiA 402 drives advance on SYNC only"
+
+
 def _free_run(args, spec, gateways) -> None:
     """--free-run shapes emulated cards, the first gateway's; CiA 402 drives advance on SYNC."""
     if not args.free_run:
@@ -99,7 +102,7 @@ def _free_run(args, spec, gateways) -> None:
         raise UsageError("--free-run runs the emulated cards on the wall clock: it needs --emulate")
     mapping = spec.components[gateways[0]].parameters.get("mapping")
     if mapping and profile_of(mapping) == "cia402":
-        raise UsageError("--free-run: the emulated CiA 402 drives advance on SYNC only")
+        raise UsageError(FREE_RUN_402)
 
 
 def _interface_set(spec, gateways) -> None:
@@ -277,6 +280,9 @@ def cmd_emulate(args) -> int:
     from .protocol import Protocol
     if bool(args.robot) == bool(args.fmus):
         raise UsageError("give --robot URDF or --fmus DIR")
+    drives = bool(args.mapping) and profile_of(args.mapping) == "cia402"
+    if drives and args.free_run:
+        raise UsageError(FREE_RUN_402)
     with tempfile.TemporaryDirectory(prefix="hil-emulate-") as tmp:
         if args.robot:
             from cosim.fmi import build
@@ -291,7 +297,7 @@ def cmd_emulate(args) -> int:
         bus = {k: v for k, v in (("interface", args.interface), ("channel", args.channel), ("bitrate", args.bitrate))
                if v}
         faults = Faults.parse(args.fault or [])
-        if args.mapping and profile_of(args.mapping) == "cia402":
+        if drives:
             from .drive402 import Cia402Profile, Drive402Emulator
             protocol = Cia402Profile.load(args.mapping, n)
             emulator = Drive402Emulator(plant, protocol, args.period, bus, faults=faults, watchdog=args.watchdog)
@@ -301,8 +307,9 @@ def cmd_emulate(args) -> int:
                                     watchdog=args.watchdog)
         emulator.on_trip = lambda text: print(f"hil emulate: {text}", flush=True)
         with emulator:
-            print(f"hil emulate: {n} cards (nodes {', '.join(str(j.node) for j in protocol.joints)}) on "
-                  f"{bus or 'python-can config'}, {'free-running' if args.free_run else 'synchronous'} "
+            clock = "on SYNC" if drives else "free-running" if args.free_run else "synchronous"
+            print(f"hil emulate: {n} {'CiA 402 drives' if drives else 'cards'} (nodes "
+                  f"{', '.join(str(j.node) for j in protocol.joints)}) on {bus or 'python-can config'}, {clock} "
                   f"at {args.period * 1e3:g} ms; Ctrl-C stops", flush=True)
             while emulator.error is None:
                 time.sleep(0.2)

@@ -951,6 +951,8 @@ def test_a_trace_decodes_with_the_per_node_dbc_in_cantools(fmus, tmp_path):
     (["emulate", "--robot", "{urdf}", "--watchdog", "0"], "argument --watchdog: must be a positive whole number of periods"),
     (["run", "{janus}/pid-hil.toml", "--emulate", "--watchdog", "2.5"],
      "argument --watchdog: must be a positive whole number of periods"),
+    (["emulate", "--robot", "{urdf}", "--mapping", "{cia402}", "--free-run"],
+     "--free-run: the emulated CiA 402 drives advance on SYNC only"),
     (["emulate", "--robot", "{urdf}", "--mapping", "{cia401}"],
      "{cia401}: profile = 'cia401': the card profiles are 'aic' and 'cia402'"),
     (["dbc", "--nodes", "1..2", "--mapping", "{cia401}", "-o", "{tmp}/x.dbc"],
