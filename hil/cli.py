@@ -57,7 +57,7 @@ def cmd_run(args) -> int:
     for name in gateways:
         spec.components[name].parameters.update(bus)
     if not args.emulate:
-        _interface_set(spec, gateways)
+        _bus_opens(spec, gateways)
     plant = _plant(Path(args.fmus) if args.fmus else spec.fmu_dir) if args.emulate else None
     args.realtime = True
     realtime_host(args)
@@ -105,14 +105,15 @@ def _free_run(args, spec, gateways) -> None:
         raise UsageError(FREE_RUN_402)
 
 
-def _interface_set(spec, gateways) -> None:
+def _bus_opens(spec, gateways) -> None:
     """Refused before the run, in one sentence: a gateway with no CAN interface from the
-    command line, its parameters or python-can's configuration."""
-    from .protocol import BusConfigError, bus_interface
+    command line, its parameters or python-can's configuration, or one whose bus does not open
+    (a vendor library missing, no such channel). Each is opened once and closed again."""
+    from .protocol import BusConfigError, open_bus
     for name in gateways:
         p = spec.components[name].parameters
         try:
-            bus_interface({k: p[k] for k in ("interface", "channel") if p.get(k)})
+            open_bus({k: p[k] for k in ("interface", "channel", "bitrate") if p.get(k)}).shutdown()
         except BusConfigError as e:
             raise UsageError(f"{name}: {e}") from None
 

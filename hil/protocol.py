@@ -11,6 +11,7 @@ us); messages with big-endian signals go through cantools itself.
 """
 from __future__ import annotations
 
+import logging
 import math
 import tomllib
 from dataclasses import dataclass
@@ -62,14 +63,20 @@ def open_bus(config: dict):
     interface = bus_interface(config)
     if interface == "udp_multicast" and "channel" not in config:
         config = {**config, "channel": UDP_GROUP}
-    try:
+    quiet = logging.getLogger("can.pcan")
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)  # "uptime library not available": frames stamped on another
+    try:  # clock are taken at their receive time (gateway._stamp)
         return can.Bus(**config)
     except (ImportError, NameError, AttributeError, can.CanInterfaceNotImplementedError) as e:
         raise BusConfigError(f"the CAN interface {interface!r} cannot be used here ({type(e).__name__}: {e}): "
                              "install its vendor driver and library (python-can's page of the interface says which)") from None
     except (can.CanError, OSError, ValueError, TypeError) as e:
         vendor = ": install its vendor library" if "librar" in str(e).lower() else ""
-        raise BusConfigError(f"cannot open the CAN bus {config or '(python-can configuration)'}: {e}{vendor}") from None
+        why = str(e).rstrip(".")
+        raise BusConfigError(f"cannot open the CAN bus {config or '(python-can configuration)'}: {why}{vendor}") from None
+    finally:
+        quiet.setLevel(level)
 
 
 @dataclass(frozen=True)

@@ -991,6 +991,21 @@ def test_a_bus_that_cannot_open_says_what_to_set_or_install(monkeypatch, tmp_pat
     assert main(["emulate", "--fmus", str(tmp_path)]) == 2  # no Plant FMU there: refused, no traceback
 
 
+def test_a_bus_that_cannot_open_is_refused_before_the_run(hilwork):
+    """PCAN without its vendor library (none here): one sentence that says what to install, exit
+    2, before the run. It was exit 1 from inside the run, with the real-time summary of 0
+    samples, and python-can's own line about a missing `uptime` module before it."""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).parent))
+    r = subprocess.run([sys.executable, "-m", "hil.cli", "run", str(hilwork / "pid-hil.toml"), "--interface", "pcan",
+                        "--stop-time", "0.1", "--out", str(hilwork / "out")], capture_output=True, text=True, env=env,
+                       cwd=hilwork, timeout=60)
+    if r.returncode == 0:
+        pytest.skip("PCAN-Basic is installed here")
+    assert r.returncode == 2 and len(r.stderr.splitlines()) == 1, r.stderr
+    assert "cannot open the CAN bus" in r.stderr and "found: install its vendor library" in r.stderr, r.stderr
+    assert r.stdout == "" and not (hilwork / "out" / "results.csv").exists()
+
+
 def test_the_mappings_bitrate_reaches_the_bus(monkeypatch):
     """The gateway opens can.Bus with the mapping's bitrate (PCAN and Kvaser default to 500
     kbit/s), unless it is given."""
