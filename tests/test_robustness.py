@@ -149,7 +149,9 @@ def test_sigterm_leaves_a_parquet_run_readable_with_every_sample(workdir):
 def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
     """Each row's computation is stamped on the monotonic clock by a component in the loop
     (tests/pycomponents.py: Stamps); after SIGKILL every row computed more than a second
-    (and a scheduling margin) before the kill is in results.csv, whole."""
+    before the last row the run handed on is in results.csv, whole. Judged on the run's own
+    stamps, not on the test's clock: a run the host held up before the kill computed nothing
+    meanwhile, and loses no more."""
     stamps = workdir / "stamps.bin"
     np.zeros(360_001).tofile(stamps)
     with open(workdir / "pid.toml", "a") as f:
@@ -159,14 +161,20 @@ def test_sigkill_loses_at_most_the_last_second(workdir, monkeypatch):
     proc = start(workdir, TMPDIR=str(private))
     csv = workdir / "out" / "results.csv"
     wait_for_rows(csv, 10, proc)
-    time.sleep(2.5)
-    killed_at = time.monotonic()
+    s = np.memmap(stamps, dtype=np.float64, mode="r")
+    end = time.monotonic() + 60  # a guard against a hang, no deadline
+    while not s[s > 0].max() - s[0] >= 2.5:  # 2.5 s of the run's own computing
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
+        time.sleep(0.05)
     proc.kill()
     proc.communicate()
     res = Results.read_csv(csv)  # whole rows only: each flush is one write
     s = np.fromfile(stamps)
-    old = np.flatnonzero((s > 0) & (s < killed_at - 1.0 - 0.5))
-    assert len(old) and len(res) >= old[-1] + 1, (len(res), old[-1:], killed_at)
+    # row k went to the sink after its step (stamp k), before step k + 1; a later row handed on
+    # (its successor stamped) a second after that finds the rows due, row k with them
+    last = np.flatnonzero(s > 0)[-1] - 1
+    old = np.flatnonzero((s[1:last + 1] > 0) & (s[1:last + 1] <= s[last] - 1.0))
+    assert len(old) and len(res) >= old[-1] + 1, (len(res), old[-1:], last)
     assert np.allclose(res.time, np.arange(len(res)) * H, atol=1e-9)
     assert json.loads((workdir / "out" / "run.json").read_text())["status"] == "running"
     # the killed process's unpacked FMUs are removed by the next one that unpacks any
