@@ -352,18 +352,31 @@ def test_a_run_whose_cards_do_not_confirm_the_safe_state_is_no_success(hilwork):
 
 
 def test_a_killed_run_keeps_its_trace_but_the_last_second(hilwork):
-    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before."""
+    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before, on
+    the run's own clock: each sample's step is stamped on the monotonic clock the trace's
+    writer reads (tests/pycomponents.py: Stamps), so that a run the host held up, and that
+    catches up on its schedule after, is judged by when its frames went, not by the test's clock."""
+    stamps = hilwork / "stamps.bin"
+    np.zeros(6001).tofile(stamps)
+    with open(hilwork / "pid-hil.toml", "a") as f:
+        f.write(f'\n[components.stamps]\npython = "pycomponents:Stamps"\nparameters = {{ path = "{stamps}" }}\n')
     proc = hil_cli(hilwork, "--stop-time", "60")
-    csv = hilwork / "out" / "results.csv"
-    end = time.monotonic() + 60
-    while not (csv.exists() and csv.read_text().count("\n") > 300) and time.monotonic() < end:
+    s = np.memmap(stamps, dtype=np.float64, mode="r")
+    end = time.monotonic() + 60  # a guard against a hang, no deadline
+    while not (s[0] > 0 and s.max() - s[0] >= 3.0):  # 3 s of the run's own samples
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
         time.sleep(0.1)
     proc.kill()
     proc.communicate(timeout=30)
-    rows = csv.read_text().count("\n") - 1
+    s = np.fromfile(stamps)
     requests = sum(1 for m in can.BLFReader(str(hilwork / "out" / "can.blf"))
                    if Protocol(None, 2).node_of("request", m.arbitration_id) == 1)
-    assert requests >= rows - 100 - 20, (requests, rows)  # a second of samples, and the CSV's 0.2 s
+    # sample k's frames all went before sample k + 1's step (stamp k + 1); the requests of a
+    # sample j that ran (stamp j) went after stamp j - 1: if that is a second later, the trace
+    # was written out with sample k's frames in it
+    last = np.flatnonzero(s > 0)[-1]
+    kept = np.flatnonzero((s[1:last] > 0) & (s[1:last] <= s[last - 1] - 1.0))
+    assert len(kept) and requests >= kept[-1] + 1, (requests, kept[-1:], last)
 
 
 def test_hil_run_fault_is_a_one_line_cause(hilwork):
