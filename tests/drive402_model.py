@@ -24,6 +24,34 @@ from __future__ import annotations
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
+GUARD = 30.0  # s: a guard against a hang, no deadline
+
+
+def generous_canopen_limits(monkeypatch) -> None:
+    """canopen's own time limits (an SDO's answer 0.3 s, a state 0.8 s, 0.4 s a transition)
+    are deadlines on the wall clock; against drives that answer in a thread of this process,
+    outside lockstep, they are no test's subject: a guard each, so that the host's load decides nothing."""
+    from canopen.profiles.p402 import BaseNode402
+    from canopen.sdo.client import SdoClient
+    monkeypatch.setattr(SdoClient, "RESPONSE_TIMEOUT", GUARD)
+    for name in ("TIMEOUT_SWITCH_STATE_FINAL", "TIMEOUT_SWITCH_STATE_SINGLE", "TIMEOUT_RESET_FAULT"):
+        monkeypatch.setattr(BaseNode402, name, GUARD)
+
+
+def counted_canopen_clock(monkeypatch, tick: float = 0.01) -> None:
+    """canopen's state machine (canopen.profiles.p402) on a clock that moves `tick` s per
+    reading: its 0.8 s and 0.4 s a transition run out after so many looks at the statusword,
+    however long each took on the host."""
+    from types import SimpleNamespace
+    from canopen.profiles import p402
+    now = [0.0]
+
+    def monotonic():
+        now[0] += tick
+        return now[0]
+    monkeypatch.setattr(p402, "time", SimpleNamespace(monotonic=monotonic))
+
+
 #: statusword per state (CiA 402-2, table "state coding"): (mask, value)
 STATES = {"NOT READY TO SWITCH ON": (0x4F, 0x00), "SWITCH ON DISABLED": (0x4F, 0x40),
           "READY TO SWITCH ON": (0x6F, 0x21), "SWITCHED ON": (0x6F, 0x23),

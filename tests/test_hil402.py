@@ -14,7 +14,8 @@ import hil.drive402
 from cosim.core.fmu import FMU
 from hil import Gateway, Protocol
 
-from drive402_model import CONTROLWORDS, STATES, TRANSITIONS, Drive, command
+from drive402_model import (CONTROLWORDS, STATES, TRANSITIONS, Drive, command, counted_canopen_clock,
+                            generous_canopen_limits)
 
 ROOT = Path(__file__).resolve().parent.parent
 URDF = str(ROOT / "examples" / "janus" / "janus.urdf")
@@ -24,9 +25,11 @@ H = 0.125  # s: the period here, exact in binary so that the clock the tests dri
 
 
 @pytest.fixture
-def bench(request):
+def bench(request, monkeypatch):
     """Two drives with a vendor's default PDOs (tests/data/standard402.eds) on a virtual bus, a
-    clock the test drives (the drives' and the gateway's), and a gateway to them."""
+    clock the test drives (the drives' and the gateway's), and a gateway to them; canopen's
+    time limits are guards (the drives answer in canopen's thread, not in lockstep)."""
+    generous_canopen_limits(monkeypatch)
     channel = f"std402-{request.node.name}"
     network = canopen.Network(can.Bus(interface="virtual", channel=channel))
     network.connect()
@@ -94,12 +97,17 @@ def test_a_mode_of_operation_not_confirmed_stops_before_any_enable(bench, messag
     assert [d.state for d in drives] == ["SWITCH ON DISABLED"] * 2 and 3 not in drives[0].transitions
 
 
-def test_a_drive_that_cannot_switch_on_leaves_no_drive_enabled(bench):
+def test_a_drive_that_cannot_switch_on_leaves_no_drive_enabled(bench, monkeypatch):
     """Drive 2 has no high voltage: it stays READY TO SWITCH ON, and the start-up fails in one
     sentence that says where it stays and how long canopen waited. Drive 1, enabled before it, is made safe by the safe state the master's clean-up
     asks for, which is a PDO: CiA 301 lets only OPERATIONAL drives take PDOs, so the drives are
-    started (NMT) before any is enabled."""
+    started (NMT) before any is enabled. canopen's limits (the subject) count its looks at the
+    statusword, not the host's time."""
     import time
+    from canopen.profiles.p402 import BaseNode402
+    for name, limit in (("TIMEOUT_SWITCH_STATE_FINAL", 0.8), ("TIMEOUT_SWITCH_STATE_SINGLE", 0.4)):
+        monkeypatch.setattr(BaseNode402, name, limit)  # canopen's own, which the message names
+    counted_canopen_clock(monkeypatch)
     gw, drives, now = bench
     drives[1].powered = False
     with pytest.raises(hil.HilFault, match=r"drive 2 \(joint 2\) does not reach OPERATION ENABLED within "
@@ -107,9 +115,8 @@ def test_a_drive_that_cannot_switch_on_leaves_no_drive_enabled(bench):
                                            r"SWITCH ON"):
         gw.initialize(0.0, H)
     gw.terminate()
-    for _ in range(200):  # the drives take the RPDOs in the bus's thread: until they have
-        if all(d.state == "SWITCH ON DISABLED" for d in drives):
-            break
+    end = time.monotonic() + 30  # the drives take the RPDOs in the bus's thread: a guard, no deadline
+    while not all(d.state == "SWITCH ON DISABLED" for d in drives) and time.monotonic() < end:
         time.sleep(0.01)
     assert [(d.nmt, d.state) for d in drives] == [("OPERATIONAL", "SWITCH ON DISABLED")] * 2
     assert drives[0].enabled_with == [0]
@@ -254,13 +261,26 @@ def test_every_transition_of_the_emulated_drive_is_the_standards(plant):
     assert wrong == []
 
 
-def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
+def slow_heartbeat(folder) -> str:
+    """hil/cia402.toml with a heartbeat of 10 s (the drives' consumer time 30 s): for emulated
+    drives outside lockstep, whose consumer counts the wall clock, where the heartbeat is not
+    the subject (a gateway that beats on the sample's time beats once if no sample goes by)."""
+    here = Path(hil.__file__).parent
+    path = folder / "cia402-slow-heartbeat.toml"
+    path.write_text((here / "cia402.toml").read_text().replace('eds = "cia402.eds"', f'eds = "{here / "cia402.eds"}"')
+                    .replace("heartbeat = 100 ", "heartbeat = 10000 "))
+    return str(path)
+
+
+def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant, tmp_path, monkeypatch):
     """Safety 5 and the issue: a drive whose watchdog tripped (no RPDO for 3 SYNCs) is
     recovered by the next run's fault reset, not only by restarting the emulator."""
-    profile = hil.drive402.Cia402Profile.load(CIA402, 2)
+    generous_canopen_limits(monkeypatch)
+    mapping = slow_heartbeat(tmp_path)
+    profile = hil.drive402.Cia402Profile.load(mapping, 2)
     emulator = hil.drive402.Drive402Emulator(plant, profile, H, dict(interface="virtual", channel="wd-reset"))
     with emulator:
-        first = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=CIA402, deadline=10.0)
+        first = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=mapping, deadline=10.0)
         first.initialize(0.0, H)
         read = first.reader(["encoder[1]"])
         with pytest.raises(hil.HilFault, match="reports a fault"):
@@ -270,7 +290,7 @@ def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
         first.safe_timeout = 0.0
         first.terminate()
         assert all(c.watchdog for c in emulator.cards.values())
-        second = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=CIA402, deadline=10.0)
+        second = Gateway("plant", URDF, interface="virtual", channel="wd-reset", mapping=mapping, deadline=10.0)
         second.initialize(0.0, H)
         try:
             assert all(c.state == "OPERATION ENABLED" and not c.watchdog for c in emulator.cards.values())
@@ -279,7 +299,7 @@ def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant):
             second.terminate()
 
 
-def test_the_emulated_drives_fault_when_their_gateways_heartbeat_stops(plant):
+def test_the_emulated_drives_fault_when_their_gateways_heartbeat_stops(plant, monkeypatch):
     """CiA 301's heartbeat consumer (0x1016: node << 16 | ms) on the emulated drives, outside
     lockstep (`hil emulate` beside a gateway killed with SIGKILL: no SYNC, no RPDO, no beat
     any more): monitored from the first beat on, and `consumer time` after the last one a drive
@@ -288,6 +308,7 @@ def test_the_emulated_drives_fault_when_their_gateways_heartbeat_stops(plant):
     import threading
     import time
     from canopen.profiles.p402 import BaseNode402
+    generous_canopen_limits(monkeypatch)  # the masters' SDO here: not the subject
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
     now, trips = [0.0], []
     emulator = hil.drive402.Drive402Emulator(plant, profile, H, dict(interface="virtual", channel="consumer"),
@@ -359,12 +380,13 @@ class Replay:
         self.bus.shutdown()
 
 
-def test_a_recorded_boot_up_of_a_real_drive(tmp_path):
+def test_a_recorded_boot_up_of_a_real_drive(tmp_path, monkeypatch):
     """A Kollmorgen AKD's start-up as its manuals document it, replayed frame by frame: the
     gateway resets its communication, waits for its boot-up message, decodes its EMCY, reads
     its device type (402: accepted) and vendor ID, and refuses it in one sentence, since the
     mapping's EDS describes another vendor's drive: on the AKD, mode -1 is "analog current"
     (its manual's 0x6060), not the EDS's voltage mode. The frames it sent are the recorded ones."""
+    generous_canopen_limits(monkeypatch)  # the replay answers in a thread of its own
     replay = Replay(Path(__file__).parent / "data" / "akd_bootup.txt", "akd-replay")
     gw = Gateway("plant", URDF, interface="virtual", channel="akd-replay", mapping=CIA402, deadline=10.0)
     try:
