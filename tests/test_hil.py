@@ -196,7 +196,7 @@ def test_the_emulated_watchdog_trips_when_voltages_stop(fmus):
         for k in range(6):
             bus.send(can.Message(arbitration_id=protocol.frame_id("request", 1), is_extended_id=False,
                                  data=protocol.codec["request"].encode({s["sequence"]: k})))
-            msg = bus.recv(timeout=1)
+            msg = bus.recv(timeout=30)  # the emulator's thread answers: a guard against a hang, no deadline
             replies.append(protocol.codec["reply"].decode(msg.data))
         assert [r[s["watchdog"]] for r in replies] == [0, 0, 0, 1, 1, 1]
         assert replies[-1][s["actuator_on"]] == 0 and replies[-1][s["brake_on"]] == 1
@@ -1095,12 +1095,13 @@ def test_hil_replay_of_a_cia402_system_is_refused_in_one_sentence(recorded, tmp_
     assert not (tmp_path / "r" / "results.csv").exists()
 
 
-def test_the_cia402_master_starts_a_standard_drive_by_nmt():
+def test_the_cia402_master_starts_a_standard_drive_by_nmt(monkeypatch):
     """Against drives written from CiA 402's state table and CiA 301's NMT (tests/drive402_model.py,
     not the emulator): the gateway walks each to OPERATION ENABLED and starts it by NMT, for
     PDOs flow only in OPERATIONAL; then a SYNC gets every drive's TPDO."""
     import canopen
-    from drive402_model import Drive
+    from drive402_model import Drive, generous_canopen_limits
+    generous_canopen_limits(monkeypatch)  # the drives answer in canopen's thread, not in lockstep
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
     network = canopen.Network(can.Bus(interface="virtual", channel="cia402-model"))
     network.connect()
@@ -1132,11 +1133,12 @@ FAULTS = {"over-current": 0x2310, "DC link over-voltage": 0x3210, "drive tempera
 
 
 @pytest.mark.parametrize("code", FAULTS.values(), ids=FAULTS.keys())
-def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset(code):
+def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset(code, monkeypatch):
     """A drive found in FAULT (CiA 402 transitions 13, 14), whatever the fault, is brought back
     by a fault reset (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
     import canopen
-    from drive402_model import Drive
+    from drive402_model import Drive, generous_canopen_limits
+    generous_canopen_limits(monkeypatch)  # the drives answer in canopen's thread, not in lockstep
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
     network = canopen.Network(can.Bus(interface="virtual", channel=f"cia402-fault-{code:04x}"))
     network.connect()
