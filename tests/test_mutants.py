@@ -81,25 +81,30 @@ class Card:
         self.thread.start()
 
     def _serve(self):
-        msg = self.db.get_message_by_name
-        request, command, reply = msg("SensorRequest"), msg("Command"), msg("SensorReply")
         while not self.stop.is_set():
             m = self.bus.recv(timeout=0.01)
-            if m is None:
-                continue
-            if m.arbitration_id == command.frame_id + self.node and self.obeys:
-                c = command.decode(m.data)
-                self.on, self.brake = bool(c["ActuatorOn"]), bool(c["BrakeApply"])
-            elif m.arbitration_id == request.frame_id + self.node:
-                seq = request.decode(m.data)["Sequence"]
-                data = reply.encode({"Encoder": 0, "Index": 0, "ActuatorOn": int(self.on),
-                                     "BrakeOn": int(self.brake), "Fault": 0, "Watchdog": 0, "Sequence": seq})
-                self.bus.send(can.Message(arbitration_id=reply.frame_id + self.node, data=data,
-                                          is_extended_id=False))
+            if m is not None:
+                self._take(m)
+
+    def _take(self, m):
+        msg = self.db.get_message_by_name
+        request, command, reply = msg("SensorRequest"), msg("Command"), msg("SensorReply")
+        if m.arbitration_id == command.frame_id + self.node and self.obeys:
+            c = command.decode(m.data)
+            self.on, self.brake = bool(c["ActuatorOn"]), bool(c["BrakeApply"])
+        elif m.arbitration_id == request.frame_id + self.node:
+            seq = request.decode(m.data)["Sequence"]
+            data = reply.encode({"Encoder": 0, "Index": 0, "ActuatorOn": int(self.on),
+                                 "BrakeOn": int(self.brake), "Fault": 0, "Watchdog": 0, "Sequence": seq})
+            self.bus.send(can.Message(arbitration_id=reply.frame_id + self.node, data=data,
+                                      is_extended_id=False))
 
     def close(self):
+        """Every frame sent to the card is taken before it closes, however late its thread ran."""
         self.stop.set()
         self.thread.join()
+        while (m := self.bus.recv(timeout=0)) is not None:
+            self._take(m)
         self.bus.shutdown()
 
 
@@ -107,8 +112,10 @@ class Card:
 def test_the_safe_state_is_confirmed_only_when_every_card_confirms_it(second_obeys):
     channel = f"safe-state-{second_obeys}"
     cards = [Card(channel, 1, True), Card(channel, 2, second_obeys)]
+    # the cards answer in threads of this process: a confirmation is waited for up to 30 s (a
+    # guard, returned from as it comes); one that never comes is waited for 2 s
     gw = hil.Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel=channel,
-                     deadline=10.0, safe_timeout=0.2)
+                     deadline=10.0, safe_timeout=30.0 if second_obeys else 2.0)
     try:
         gw.initialize(0.0, 0.01)
         gw.terminate()
