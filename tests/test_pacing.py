@@ -363,6 +363,9 @@ def test_a_sample_whose_work_ran_past_the_deadline_says_what_took_the_time(switc
 # clock is fed (FakeHost: a sleep moves it to its target), so no sample waits on the wall clock;
 # what the tests hold back they hold on Events, each with a bound that only a failure reaches.
 GATE = 10.0  # s: the longest a test waits for the other thread before it says it did not come
+#: s a sample waits, from the one a console command is put in the inbox at, until the command
+#: has run: the drainer (its own thread, on the wall clock) has GATE to take it within 200 samples
+SLOWED = GATE / 200
 
 
 class GatedHost(FakeHost):
@@ -499,7 +502,7 @@ def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monke
         if sample == 100:
             inbox.put(command)
         elif sample > 100:
-            ran.wait(2e-3)  # the cycle slowed until it has come (not needed for what is checked)
+            ran.wait(SLOWED)  # the cycle slowed until it has come: GATE before sample 300
     host = GatedHost(at)
     fed_clock(monkeypatch, host)
     paced = sampler.run(3.0, record, realtime=True, inbox=inbox)
@@ -641,8 +644,18 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
     sampler, record = janus_sampler(janus)
     table2 = scenario.load(JANUS / "table2.toml")
     inbox = queue.Queue()
-    host = GatedHost(lambda sample: inbox.put(lambda: ran.append("console " + threading.current_thread().name))
-                     if sample == 100 else None)
+    came = threading.Event()
+
+    def console():
+        ran.append("console " + threading.current_thread().name)
+        came.set()
+
+    def at(sample):
+        if sample == 100:
+            inbox.put(console)
+        elif sample > 100 and not came.is_set():
+            came.wait(SLOWED)  # the cycle slowed until it has come
+    host = GatedHost(at)
     fed_clock(monkeypatch, host)
     res = sampler.run(30.0, record, table2, realtime=Host(), inbox=inbox)
     assert len(res) == host.made.samples == 3001
@@ -784,14 +797,22 @@ def test_a_console_stop_in_the_cycles_thread_ends_the_paced_run_with_its_rows(ja
     time it says that of the first sample not run, every sample before it kept."""
     import queue
     import re
+    import threading
 
     from cosim.core.component import Stopped
     monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
-    inbox = queue.Queue()
+    inbox, came = queue.Queue(), threading.Event()
 
     def stop():
+        came.set()
         raise Stopped("stopped from the console", 0)
-    host = GatedHost(lambda sample: inbox.put(stop) if sample == 100 else None)
+
+    def at(sample):
+        if sample == 100:
+            inbox.put(stop)
+        elif sample > 100:
+            came.wait(SLOWED)  # the cycle slowed until it has come: GATE before sample 300
+    host = GatedHost(at)
     fed_clock(monkeypatch, host)
     sampler, record = janus_sampler(janus)
     with pytest.raises(master.RunError) as e:
