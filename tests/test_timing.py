@@ -74,10 +74,17 @@ def test_compiled_cycle_profile(janus):
 
 
 def test_realtime_paces_to_the_wall_clock(janus):
+    """Sample k starts at k periods after the first's deadline, never before: the 201 samples
+    span 2 s of the wall clock give or take the first's and the last one's lateness, which the
+    pacing measures (a busy host makes them late and it says how late), within the time the run
+    took on a clock the pacing does not read."""
     spec, sampler = janus_sampler(janus)
+    start = time.monotonic()
     res = sampler.run(2.0, spec.measured, realtime=True)
+    wall = time.monotonic() - start
     pacing = res.pacing
-    assert pacing.wall_time == pytest.approx(2.0, rel=0.05)
+    assert abs(pacing.wall_time - 2.0) <= pacing.lateness.max * 1e-6 + 1e-9, (pacing.wall_time, pacing.lateness.max)
+    assert pacing.wall_time <= wall
     assert pacing.samples == 201 and pacing.lateness.n == 201  # the compiled cycle paces in C
     assert "overruns" in pacing.summary()
 
