@@ -44,7 +44,9 @@ def probes(tmp_path_factory):
     ("ACCEPT_WRONG_GUID", "a wrong GUID or instantiationToken", cf.WRONG),
 ])
 def test_a_planted_defect_is_found_and_the_run_goes_on(probes, defect, check, verdict):
-    results = cf.conformance(probes[defect], timeout=2.0)
+    # the timeout is the subject of a hang or a slow call only; elsewhere a guard, or a check the
+    # busy host slowed past 2 s would be SLOW
+    results = cf.conformance(probes[defect], timeout=2.0 if verdict in (cf.HANG, cf.SLOW) else 30.0)
     assert [r.check for r in results] == [name for name, _ in cf.CHECKS]  # every check has a verdict
     verdicts = {r.check: r for r in results}
     if defect is None:  # a hand-written FMU that follows the standard: nothing to find
