@@ -383,6 +383,18 @@ class GatedHost(FakeHost):
         self._sleep(until)
 
 
+def console_host(inbox, command, came):
+    """A GatedHost that puts `command` in the inbox at sample 100 and from there slows the cycle
+    until `came` is set: SLOWED a sample, so that the drainer (its own thread, on the wall
+    clock) has GATE to take it before sample 300."""
+    def at(sample):
+        if sample == 100:
+            inbox.put(command)
+        elif sample > 100 and not came.is_set():
+            came.wait(SLOWED)
+    return GatedHost(at)
+
+
 def fed_clock(monkeypatch, host):
     """The runs' Pacing on the host's clock (the Pacing made is kept in host.made)."""
     from cosim.core import native
@@ -497,13 +509,7 @@ def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monke
         landed.append(host.made.samples)  # the samples done: the next one's index
         write([0.5, 1.5, 1.0, 1])
         ran.set()
-
-    def at(sample):
-        if sample == 100:
-            inbox.put(command)
-        elif sample > 100:
-            ran.wait(SLOWED)  # the cycle slowed until it has come: GATE before sample 300
-    host = GatedHost(at)
+    host = console_host(inbox, command, ran)
     fed_clock(monkeypatch, host)
     paced = sampler.run(3.0, record, realtime=True, inbox=inbox)
     assert len(landed) == 1 and 100 <= landed[0] < 300 and len(paced) == 301
@@ -649,13 +655,7 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
     def console():
         ran.append("console " + threading.current_thread().name)
         came.set()
-
-    def at(sample):
-        if sample == 100:
-            inbox.put(console)
-        elif sample > 100 and not came.is_set():
-            came.wait(SLOWED)  # the cycle slowed until it has come
-    host = GatedHost(at)
+    host = console_host(inbox, console, came)
     fed_clock(monkeypatch, host)
     res = sampler.run(30.0, record, table2, realtime=Host(), inbox=inbox)
     assert len(res) == host.made.samples == 3001
@@ -806,13 +806,7 @@ def test_a_console_stop_in_the_cycles_thread_ends_the_paced_run_with_its_rows(ja
     def stop():
         came.set()
         raise Stopped("stopped from the console", 0)
-
-    def at(sample):
-        if sample == 100:
-            inbox.put(stop)
-        elif sample > 100:
-            came.wait(SLOWED)  # the cycle slowed until it has come: GATE before sample 300
-    host = GatedHost(at)
+    host = console_host(inbox, stop, came)
     fed_clock(monkeypatch, host)
     sampler, record = janus_sampler(janus)
     with pytest.raises(master.RunError) as e:
