@@ -203,7 +203,7 @@ def test_the_emulated_watchdog_trips_when_voltages_stop(fmus):
         for k in range(6):
             bus.send(can.Message(arbitration_id=protocol.frame_id("request", 1), is_extended_id=False,
                                  data=protocol.codec["request"].encode({s["sequence"]: k})))
-            msg = bus.recv(timeout=1)
+            msg = bus.recv(timeout=30)  # the emulator's thread answers: a guard against a hang, no deadline
             replies.append(protocol.codec["reply"].decode(msg.data))
         assert [r[s["watchdog"]] for r in replies] == [0, 0, 0, 1, 1, 1]
         assert replies[-1][s["actuator_on"]] == 0 and replies[-1][s["brake_on"]] == 1
@@ -396,18 +396,31 @@ def test_a_run_whose_cards_do_not_confirm_the_safe_state_is_no_success(hilwork):
 
 
 def test_a_killed_run_keeps_its_trace_but_the_last_second(hilwork):
-    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before."""
+    """SIGKILL: nothing runs after it, yet the trace holds the frames up to a second before, on
+    the run's own clock: each sample's step is stamped on the monotonic clock the trace's
+    writer reads (tests/pycomponents.py: Stamps), so that a run the host held up, and that
+    catches up on its schedule after, is judged by when its frames went, not by the test's clock."""
+    stamps = hilwork / "stamps.bin"
+    np.zeros(6001).tofile(stamps)
+    with open(hilwork / "pid-hil.toml", "a") as f:
+        f.write(f'\n[components.stamps]\npython = "pycomponents:Stamps"\nparameters = {{ path = "{stamps}" }}\n')
     proc = hil_cli(hilwork, "--stop-time", "60")
-    csv = hilwork / "out" / "results.csv"
-    end = time.monotonic() + 60
-    while not (csv.exists() and csv.read_text().count("\n") > 300) and time.monotonic() < end:
+    s = np.memmap(stamps, dtype=np.float64, mode="r")
+    end = time.monotonic() + 60  # a guard against a hang, no deadline
+    while not (s[0] > 0 and s.max() - s[0] >= 3.0):  # 3 s of the run's own samples
+        assert proc.poll() is None and time.monotonic() < end, proc.communicate()
         time.sleep(0.1)
     proc.kill()
     proc.communicate(timeout=30)
-    rows = csv.read_text().count("\n") - 1
+    s = np.fromfile(stamps)
     requests = sum(1 for m in can.BLFReader(str(hilwork / "out" / "can.blf"))
                    if Protocol(None, 2).node_of("request", m.arbitration_id) == 1)
-    assert requests >= rows - 100 - 20, (requests, rows)  # a second of samples, and the CSV's 0.2 s
+    # sample k's frames all went before sample k + 1's step (stamp k + 1); the requests of a
+    # sample j that ran (stamp j) went after stamp j - 1: if that is a second later, the trace
+    # was written out with sample k's frames in it
+    last = np.flatnonzero(s > 0)[-1]
+    kept = np.flatnonzero((s[1:last] > 0) & (s[1:last] <= s[last - 1] - 1.0))
+    assert len(kept) and requests >= kept[-1] + 1, (requests, kept[-1:], last)
 
 
 def test_hil_run_fault_is_a_one_line_cause(hilwork):
@@ -1168,12 +1181,13 @@ def test_hil_replay_of_cia402_drives_reproduces_the_recorded_voltages(hilwork, t
     assert "the voltages differ from the recorded ones from sample" in changed.stdout
 
 
-def test_the_cia402_master_starts_a_standard_drive_by_nmt():
+def test_the_cia402_master_starts_a_standard_drive_by_nmt(monkeypatch):
     """Against drives written from CiA 402's state table and CiA 301's NMT (tests/drive402_model.py,
     not the emulator): the gateway walks each to OPERATION ENABLED and starts it by NMT, for
     PDOs flow only in OPERATIONAL; then a SYNC gets every drive's TPDO."""
     import canopen
-    from drive402_model import Drive
+    from drive402_model import Drive, generous_canopen_limits
+    generous_canopen_limits(monkeypatch)  # the drives answer in canopen's thread, not in lockstep
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
     network = canopen.Network(can.Bus(interface="virtual", channel="cia402-model"))
     network.connect()
@@ -1205,11 +1219,12 @@ FAULTS = {"over-current": 0x2310, "DC link over-voltage": 0x3210, "drive tempera
 
 
 @pytest.mark.parametrize("code", FAULTS.values(), ids=FAULTS.keys())
-def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset(code):
+def test_the_cia402_master_recovers_a_drive_in_fault_by_fault_reset(code, monkeypatch):
     """A drive found in FAULT (CiA 402 transitions 13, 14), whatever the fault, is brought back
     by a fault reset (transition 15, bit 7's rising edge) and then 2, 3, 4 to OPERATION ENABLED."""
     import canopen
-    from drive402_model import Drive
+    from drive402_model import Drive, generous_canopen_limits
+    generous_canopen_limits(monkeypatch)  # the drives answer in canopen's thread, not in lockstep
     profile = hil.drive402.Cia402Profile.load(CIA402, 2)
     network = canopen.Network(can.Bus(interface="virtual", channel=f"cia402-fault-{code:04x}"))
     network.connect()

@@ -363,6 +363,9 @@ def test_a_sample_whose_work_ran_past_the_deadline_says_what_took_the_time(switc
 # clock is fed (FakeHost: a sleep moves it to its target), so no sample waits on the wall clock;
 # what the tests hold back they hold on Events, each with a bound that only a failure reaches.
 GATE = 10.0  # s: the longest a test waits for the other thread before it says it did not come
+#: s a sample waits, from the one a console command is put in the inbox at, until the command
+#: has run: the drainer (its own thread, on the wall clock) has GATE to take it within 200 samples
+SLOWED = GATE / 200
 
 
 class GatedHost(FakeHost):
@@ -378,6 +381,18 @@ class GatedHost(FakeHost):
         self.sleeps += 1
         self.at(self.sleeps)
         self._sleep(until)
+
+
+def console_host(inbox, command, came):
+    """A GatedHost that puts `command` in the inbox at sample 100 and from there slows the cycle
+    until `came` is set: SLOWED a sample, so that the drainer (its own thread, on the wall
+    clock) has GATE to take it before sample 300."""
+    def at(sample):
+        if sample == 100:
+            inbox.put(command)
+        elif sample > 100 and not came.is_set():
+            came.wait(SLOWED)
+    return GatedHost(at)
 
 
 def fed_clock(monkeypatch, host):
@@ -494,13 +509,7 @@ def test_a_console_command_reaches_a_paced_run_at_a_sample_boundary(janus, monke
         landed.append(host.made.samples)  # the samples done: the next one's index
         write([0.5, 1.5, 1.0, 1])
         ran.set()
-
-    def at(sample):
-        if sample == 100:
-            inbox.put(command)
-        elif sample > 100:
-            ran.wait(2e-3)  # the cycle slowed until it has come (not needed for what is checked)
-    host = GatedHost(at)
+    host = console_host(inbox, command, ran)
     fed_clock(monkeypatch, host)
     paced = sampler.run(3.0, record, realtime=True, inbox=inbox)
     assert len(landed) == 1 and 100 <= landed[0] < 300 and len(paced) == 301
@@ -641,8 +650,12 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
     sampler, record = janus_sampler(janus)
     table2 = scenario.load(JANUS / "table2.toml")
     inbox = queue.Queue()
-    host = GatedHost(lambda sample: inbox.put(lambda: ran.append("console " + threading.current_thread().name))
-                     if sample == 100 else None)
+    came = threading.Event()
+
+    def console():
+        ran.append("console " + threading.current_thread().name)
+        came.set()
+    host = console_host(inbox, console, came)
     fed_clock(monkeypatch, host)
     res = sampler.run(30.0, record, table2, realtime=Host(), inbox=inbox)
     assert len(res) == host.made.samples == 3001
@@ -784,14 +797,16 @@ def test_a_console_stop_in_the_cycles_thread_ends_the_paced_run_with_its_rows(ja
     time it says that of the first sample not run, every sample before it kept."""
     import queue
     import re
+    import threading
 
     from cosim.core.component import Stopped
     monkeypatch.setattr(master, "CONSOLE_SECONDS", 1e-3)
-    inbox = queue.Queue()
+    inbox, came = queue.Queue(), threading.Event()
 
     def stop():
+        came.set()
         raise Stopped("stopped from the console", 0)
-    host = GatedHost(lambda sample: inbox.put(stop) if sample == 100 else None)
+    host = console_host(inbox, stop, came)
     fed_clock(monkeypatch, host)
     sampler, record = janus_sampler(janus)
     with pytest.raises(master.RunError) as e:
