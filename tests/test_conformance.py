@@ -245,3 +245,14 @@ def test_the_json_validate_entry_holds_only_its_own_findings(probes, tmp_path, c
     assert main(["validate", "--conformance", str(probes["OK_ON_UNKNOWN_VR"]), "--json", str(report)]) == 1
     entries = json.loads(report.read_text())
     assert next(e for e in entries if e["check"] == "validate")["findings"] == []
+
+
+def test_timing_of_an_fmu_without_inputs(reference_fmus, tmp_path, capsys):
+    """BouncingBall has outputs and no input: each sample reads its outputs (as many as its
+    model description lists, read by FMPy) and steps; there is nothing to write."""
+    import fmpy
+    ball = next(p for p in reference_fmus if p.stem == "BouncingBall" and p.parent.name == "fmi2")
+    outputs = [v for v in fmpy.read_model_description(str(ball)).modelVariables if v.causality == "output"]
+    code, report = _timing([str(ball), "--period", "0.01", "--samples", "100"], tmp_path, capsys, "ball")
+    assert code in (0, 1) and report["samples"] == 100
+    assert {"BouncingBall: doStep", f"BouncingBall: fmi2GetReal ({len(outputs)})"} == set(report["calls"])

@@ -143,8 +143,9 @@ class InputFile(PythonComponent):
         if lib is None:
             raise LookupError("the native cycle is not available")
         names = list(self.columns)
+        # len(t), not -1: a table of no column (an FMU without inputs) leaves -1 nothing to infer
         self._arrays = (np.ascontiguousarray(self.t, dtype=float),
-                        np.ascontiguousarray(np.array([self.columns[n] for n in names], dtype=float).reshape(len(names), -1)),
+                        np.ascontiguousarray(np.array([self.columns[n] for n in names], dtype=float).reshape(len(names), len(self.t))),
                         np.ascontiguousarray([int(self.kinds[n][1] or self.kinds[n][0] != "Real") for n in names], dtype=np.int32))
         t, y, hold = self._arrays
         self._table = _Table(len(t), len(names), t.ctypes.data_as(C.POINTER(C.c_double)),
