@@ -256,3 +256,30 @@ def test_timing_of_an_fmu_without_inputs(reference_fmus, tmp_path, capsys):
     code, report = _timing([str(ball), "--period", "0.01", "--samples", "100"], tmp_path, capsys, "ball")
     assert code in (0, 1) and report["samples"] == 100
     assert {"BouncingBall: doStep", f"BouncingBall: fmi2GetReal ({len(outputs)})"} == set(report["calls"])
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--samples", "0"], "argument --samples: must be a positive whole number, not '0'"),
+    (["--samples", "-5"], "argument --samples: must be a positive whole number, not '-5'"),
+    (["--percentile", "150"], "argument --percentile: must be a percentile in (0, 100], not '150'"),
+    (["--percentile", "nan"], "argument --percentile: must be a percentile in (0, 100], not 'nan'"),
+])
+def test_timing_refuses_bad_arguments_in_one_sentence(reference_fmus, capsys, args, message):
+    """The project's rule for bad input: one sentence naming what is wrong, exit 2."""
+    dahlquist = next(p for p in reference_fmus if p.stem == "Dahlquist" and p.parent.name == "fmi2")
+    try:
+        code = main(["timing", str(dahlquist), *args])
+    except SystemExit as e:  # argparse's usage error
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "internal error" not in err, err
+
+
+def test_timing_of_a_file_that_is_no_fmu_is_bad_input_as_in_run(tmp_path, capsys):
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip\n")
+    for command in ("run", "timing"):
+        extra = ["--out", str(tmp_path / "out")] if command == "run" else []
+        code = main([command, str(junk), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and "not a readable FMU" in err, (command, err)

@@ -88,6 +88,14 @@ def positive_whole(text: str, what: str) -> int:
     return value
 
 
+def percentile(text: str) -> float:
+    """argparse type of timing's --percentile: in (0, 100], what numpy takes (NaN is not)."""
+    value = positive(text, "must be a percentile in (0, 100]")
+    if value > 100:
+        raise argparse.ArgumentTypeError(f"must be a percentile in (0, 100], not {text!r}")
+    return value
+
+
 def finite_seconds(text: str) -> float:
     """argparse type of --start-time: a finite number of seconds."""
     return finite(text, "must be a finite number of seconds")

@@ -6,7 +6,7 @@ import time
 from pathlib import Path
 
 from . import robot
-from .common import UsageError, fmi_versions, platforms, positive_seconds
+from .common import UsageError, fmi_versions, percentile, platforms, positive_seconds, positive_whole
 
 
 def cmd_build(args) -> int:
@@ -103,8 +103,8 @@ def cmd_timing(args) -> int:
     if target.suffix.lower() == ".fmu":
         if args.scenario:
             raise UsageError("--scenario applies to a system; an FMU takes --inputs")
-        if not target.is_file():
-            raise UsageError(f"FMU file not found: {target}")
+        from ..files.single import model_description
+        model_description(target)  # a missing or unreadable file is bad input, as in cosim run
         comps, connections, name = timing.fmu_harness(target, args.inputs)
         de = comps[name].fmu.model_description.defaultExperiment
         step = args.step or args.period or (float(de.stepSize) if de is not None and de.stepSize else 1e-3)
@@ -163,8 +163,9 @@ def add_parsers(sub) -> None:
     m.add_argument("--step", type=positive_seconds,
                    help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")
     m.add_argument("--inputs", help="an FMU's inputs over time, CSV (default: held at their start values)")
-    m.add_argument("--samples", type=int, default=10000, help="samples measured (default 10000)")
-    m.add_argument("--percentile", type=float, default=99.9, help="of the samples' totals, for the verdict")
+    m.add_argument("--samples", type=lambda t: positive_whole(t, "must be a positive whole number"),
+                   default=10000, help="samples measured (default 10000)")
+    m.add_argument("--percentile", type=percentile, default=99.9, help="of the samples' totals, for the verdict")
     m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
     m.add_argument("--fmus", help="folder to find a system's FMU files in")
     m.add_argument("--junit", help="write the verdict as JUnit XML")

@@ -11,19 +11,24 @@ from ..core.source import read_table
 from .system import ComponentSpec, SystemSpec
 
 
+def model_description(path: Path):
+    """FMPy's reading of the FMU at path, unvalidated; a missing or unreadable file is bad input."""
+    import fmpy
+    if not path.is_file():
+        raise SystemFileError(f"FMU file not found: {path}")
+    try:
+        return fmpy.read_model_description(str(path), validate=False)
+    except Exception as e:
+        raise SystemFileError(f"{path}: not a readable FMU ({e})") from None
+
+
 def fmu_system(path: str | Path, input: str | Path | None = None, record=None, start_time: float | None = None,
                stop_time: float | None = None, step: float | None = None, warn=None) -> SystemSpec:
     """The system of the FMU at path. record: the names of the variables to record (of any type
     but Clock; default every output a number holds); warn(text) hears of input columns that are
     no input of the FMU (they are not used)."""
-    import fmpy
     path = Path(path)
-    if not path.is_file():
-        raise SystemFileError(f"FMU file not found: {path}")
-    try:
-        md = fmpy.read_model_description(str(path), validate=False)
-    except Exception as e:
-        raise SystemFileError(f"{path}: not a readable FMU ({e})") from None
+    md = model_description(path)
     interface = md.coSimulation or md.modelExchange
     name = interface.modelIdentifier if interface else md.modelName
     start, stop, period = experiment(md, start_time, stop_time, step)
