@@ -243,7 +243,7 @@ def test_a_csv_drives_the_inputs_as_fmpy_input_does(fmus, tmp_path, capsys):
 
 def test_cosim_run_of_a_reference_fmu_is_fmpys_run(reference_fmus, tmp_path, capsys):
     """Every Reference FMU with co-simulation, run as `cosim run X.fmu` with nothing else given:
-    FMPy's start, stop and step (the DefaultExperiment's, else 0, start + 1 s and FMPy's step
+    the start, stop and step (the DefaultExperiment's, else 0, start + 1 s and FMPy's step
     for the length), the columns named as FMPy names them, FMPy's values."""
     from fmpy.util import auto_interval
     for path in reference_fmus:
@@ -366,3 +366,28 @@ def test_a_stop_time_off_the_grid_of_a_late_start_names_the_start(reference_fmus
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
     assert "the stop time 0.1 s is not the start time 1e-05 s plus a positive multiple of the period 0.001 s" in err
+
+
+@pytest.mark.parametrize("label, theirs_h", [("fmi2/VanDerPol", 0.02), ("fmi3/BouncingBall", 0.004),
+                                              ("fmi3/Feedthrough", 0.1), ("fmi3/StateSpace", 1.0)])
+def test_the_default_step_is_the_default_experiments_not_fmpys(reference_fmus, tmp_path, capsys, label, theirs_h):
+    """With no option our step is the DefaultExperiment's stepSize (else auto_interval); FMPy's
+    simulate_fmu prefers FMI 3's fixedInternalStepSize and doubles the step until at most 1000
+    steps remain. The grids differ; where they share a time, the values are the same."""
+    path = next(p for p in reference_fmus if f"{p.parent.name}/{p.stem}" == label)
+    assert main(["run", str(path), "--out", str(tmp_path)]) == 0, capsys.readouterr().err
+    ours = read_csv(str(tmp_path / "results.csv"))
+    theirs = fmpy.simulate_fmu(str(path))
+    assert np.allclose(np.diff(theirs["time"]), theirs_h)
+    de = fmpy.read_model_description(str(path)).defaultExperiment
+    from fmpy.util import auto_interval
+    h = float(de.stepSize) if de.stepSize else auto_interval(float(de.stopTime) - float(de.startTime or 0))
+    assert np.allclose(np.diff(ours["time"]), h)
+    shared = np.abs(theirs["time"] / h - np.round(theirs["time"] / h)) < 1e-6  # their times on our grid
+    theirs = theirs[shared]
+    k = np.round(theirs["time"] / h).astype(int)
+    assert len(theirs) >= 2 and np.allclose(ours["time"][k], theirs["time"], atol=1e-12)
+    for n in ours.dtype.names[1:]:
+        base, _, index = n.partition("[")
+        want = theirs[base] if not index else theirs[base][:, int(index.rstrip("]")) - 1]
+        assert same(ours[n][k], want, 1e-9 * max(1.0, float(np.max(np.abs(want.astype(float)))))), (label, n)

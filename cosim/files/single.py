@@ -1,6 +1,7 @@
 """One FMU as a system (`cosim run MODEL.fmu`, `cosim.load("MODEL.fmu")`): its inputs fed from a
 CSV table whose columns are named as the inputs, its outputs recorded, the start, stop and step
-chosen as FMPy and fmusim choose them."""
+chosen as FMPy chooses them but for the step (the DefaultExperiment's, where FMPy prefers
+fixedInternalStepSize and doubles it to at most 1000 steps)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -70,7 +71,7 @@ def recorded(md, record=None) -> list:
 
 
 def experiment(md, start: float | None, stop: float | None, step: float | None) -> tuple[float, float, float]:
-    """Start, stop and step of a run of one FMU, as FMPy and fmusim choose them: those given,
+    """Start, stop and step of a run of one FMU: those given,
     else the DefaultExperiment, else 0, start + 1 s and FMPy's step for that length
     (fmpy.util.auto_interval: 500 to 1000 steps)."""
     from fmpy.util import auto_interval
