@@ -283,3 +283,21 @@ def test_timing_of_a_file_that_is_no_fmu_is_bad_input_as_in_run(tmp_path, capsys
         code = main([command, str(junk), *extra])
         err = capsys.readouterr().err
         assert code == 2 and len(err.splitlines()) == 1 and "not a readable FMU" in err, (command, err)
+
+
+@pytest.mark.parametrize("command", ["validate", "timing"])
+def test_reports_go_to_a_folder_ci_has_not_made_yet(reference_fmus, tmp_path, capsys, command):
+    """The CI recipe of docs/conformance.md writes --junit reports/x.xml in a fresh checkout:
+    the folder is made, as pytest's --junitxml makes it. A report that cannot be written at all
+    is bad input, said before the checks run rather than as an internal error after them."""
+    dahlquist = next(p for p in reference_fmus if p.stem == "Dahlquist" and p.parent.name == "fmi2")
+    extra = ["--samples", "10"] if command == "timing" else []
+    xml, report = tmp_path / "reports" / "x.xml", tmp_path / "reports" / "deeper" / "x.json"
+    assert main([command, str(dahlquist), *extra, "--junit", str(xml), "--json", str(report)]) == 0
+    assert ET.parse(xml).getroot().find("testsuite") is not None and json.loads(report.read_text())
+    capsys.readouterr()
+    (tmp_path / "file").write_text("")
+    code = main([command, str(dahlquist), *extra, "--junit", str(tmp_path / "file" / "x.xml")])
+    out, err = capsys.readouterr()
+    assert code == 2 and len(err.splitlines()) == 1 and "--junit" in err and "internal error" not in err, err
+    assert out == ""  # refused before any check or measurement

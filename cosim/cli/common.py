@@ -48,6 +48,20 @@ def platforms(text: str) -> list:
     return targets
 
 
+def report_file(option: str, path: str | None) -> Path | None:
+    """The absolute path of a report (--junit, --json), its folder made as pytest's --junitxml
+    makes it: checked before the work whose verdict it holds, not found unwritable after it."""
+    if not path:
+        return None
+    report = Path(path).resolve()
+    try:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=report.parent).close()
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot write there ({e.strerror})") from None
+    return report
+
+
 def output_folder(path: str) -> Path:
     out = Path(path)
     if out.exists() and not out.is_dir():

@@ -6,7 +6,8 @@ import time
 from pathlib import Path
 
 from . import robot
-from .common import UsageError, fmi_versions, percentile, platforms, positive_seconds, positive_whole
+from .common import (UsageError, fmi_versions, percentile, platforms, positive_seconds, positive_whole,
+                     report_file)
 
 
 def cmd_build(args) -> int:
@@ -38,7 +39,7 @@ def cmd_validate(args) -> int:
     from ..fmi import conformance as cf
 
     # absolute before any FMU is opened: FMPy's failed load can leave the process elsewhere
-    junit, report = (Path(p).resolve() if p else None for p in (args.junit, args.json))
+    junit, report = report_file("--junit", args.junit), report_file("--json", args.json)
     results: list[cf.Result] = []
     for path in args.fmus:
         results += _validate_one(args, path)
@@ -100,6 +101,7 @@ def cmd_timing(args) -> int:
 
     from ..studies import timing
     target = Path(args.target)
+    junit, report = report_file("--junit", args.junit), report_file("--json", args.json)
     if target.suffix.lower() == ".fmu":
         if args.scenario:
             raise UsageError("--scenario applies to a system; an FMU takes --inputs")
@@ -120,10 +122,10 @@ def cmd_timing(args) -> int:
                                 args.samples, args.period or spec.period, scenario=sc,
                                 percentile=args.percentile)
     print(budget.text())
-    if args.junit:
-        budget.junit(args.junit)
-    if args.json:
-        Path(args.json).write_text(json.dumps(budget.as_dict(), indent=1) + "\n")
+    if junit:
+        budget.junit(junit)
+    if report:
+        report.write_text(json.dumps(budget.as_dict(), indent=1) + "\n")
     return 0 if budget.fits else 1
 
 
