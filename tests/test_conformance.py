@@ -247,3 +247,59 @@ def test_the_json_validate_entry_holds_only_its_own_findings(probes, tmp_path, c
     assert main(["validate", "--conformance", str(probes["OK_ON_UNKNOWN_VR"]), "--json", str(report)]) == 1
     entries = json.loads(report.read_text())
     assert next(e for e in entries if e["check"] == "validate")["findings"] == []
+
+
+def test_timing_of_an_fmu_without_inputs(reference_fmus, tmp_path, capsys):
+    """BouncingBall has outputs and no input: each sample reads its outputs (as many as its
+    model description lists, read by FMPy) and steps; there is nothing to write."""
+    import fmpy
+    ball = next(p for p in reference_fmus if p.stem == "BouncingBall" and p.parent.name == "fmi2")
+    outputs = [v for v in fmpy.read_model_description(str(ball)).modelVariables if v.causality == "output"]
+    code, report = _timing([str(ball), "--period", "0.01", "--samples", "100"], tmp_path, capsys, "ball")
+    assert code in (0, 1) and report["samples"] == 100
+    assert {"BouncingBall: doStep", f"BouncingBall: fmi2GetReal ({len(outputs)})"} == set(report["calls"])
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--samples", "0"], "argument --samples: must be a positive whole number, not '0'"),
+    (["--samples", "-5"], "argument --samples: must be a positive whole number, not '-5'"),
+    (["--percentile", "150"], "argument --percentile: must be a percentile in (0, 100], not '150'"),
+    (["--percentile", "nan"], "argument --percentile: must be a percentile in (0, 100], not 'nan'"),
+])
+def test_timing_refuses_bad_arguments_in_one_sentence(reference_fmus, capsys, args, message):
+    """The project's rule for bad input: one sentence naming what is wrong, exit 2."""
+    dahlquist = next(p for p in reference_fmus if p.stem == "Dahlquist" and p.parent.name == "fmi2")
+    try:
+        code = main(["timing", str(dahlquist), *args])
+    except SystemExit as e:  # argparse's usage error
+        code = e.code
+    err = capsys.readouterr().err
+    assert code == 2 and message in err and "internal error" not in err, err
+
+
+def test_timing_of_a_file_that_is_no_fmu_is_bad_input_as_in_run(tmp_path, capsys):
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip\n")
+    for command in ("run", "timing"):
+        extra = ["--out", str(tmp_path / "out")] if command == "run" else []
+        code = main([command, str(junk), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and "not a readable FMU" in err, (command, err)
+
+
+@pytest.mark.parametrize("command", ["validate", "timing"])
+def test_reports_go_to_a_folder_ci_has_not_made_yet(reference_fmus, tmp_path, capsys, command):
+    """The CI recipe of docs/conformance.md writes --junit reports/x.xml in a fresh checkout:
+    the folder is made, as pytest's --junitxml makes it. A report that cannot be written at all
+    is bad input, said before the checks run rather than as an internal error after them."""
+    dahlquist = next(p for p in reference_fmus if p.stem == "Dahlquist" and p.parent.name == "fmi2")
+    extra = ["--samples", "10"] if command == "timing" else []
+    xml, report = tmp_path / "reports" / "x.xml", tmp_path / "reports" / "deeper" / "x.json"
+    assert main([command, str(dahlquist), *extra, "--junit", str(xml), "--json", str(report)]) == 0
+    assert ET.parse(xml).getroot().find("testsuite") is not None and json.loads(report.read_text())
+    capsys.readouterr()
+    (tmp_path / "file").write_text("")
+    code = main([command, str(dahlquist), *extra, "--junit", str(tmp_path / "file" / "x.xml")])
+    out, err = capsys.readouterr()
+    assert code == 2 and len(err.splitlines()) == 1 and "--junit" in err and "internal error" not in err, err
+    assert out == ""  # refused before any check or measurement

@@ -48,6 +48,20 @@ def platforms(text: str) -> list:
     return targets
 
 
+def report_file(option: str, path: str | None) -> Path | None:
+    """The absolute path of a report (--junit, --json), its folder made as pytest's --junitxml
+    makes it: checked before the work whose verdict it holds, not found unwritable after it."""
+    if not path:
+        return None
+    report = Path(path).resolve()
+    try:
+        report.parent.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=report.parent).close()
+    except OSError as e:
+        raise UsageError(f"{option} {path}: cannot write there ({e.strerror})") from None
+    return report
+
+
 def output_folder(path: str) -> Path:
     out = Path(path)
     if out.exists() and not out.is_dir():
@@ -85,6 +99,14 @@ def positive_whole(text: str, what: str) -> int:
         value = 0
     if value < 1:
         raise argparse.ArgumentTypeError(f"{what}, not {text!r}")
+    return value
+
+
+def percentile(text: str) -> float:
+    """argparse type of timing's --percentile: in (0, 100], what numpy takes (NaN is not)."""
+    value = positive(text, "must be a percentile in (0, 100]")
+    if value > 100:
+        raise argparse.ArgumentTypeError(f"must be a percentile in (0, 100], not {text!r}")
     return value
 
 

@@ -6,7 +6,8 @@ import time
 from pathlib import Path
 
 from . import robot
-from .common import UsageError, fmi_versions, platforms, positive_seconds
+from .common import (UsageError, fmi_versions, percentile, platforms, positive_seconds, positive_whole,
+                     report_file)
 
 
 def cmd_build(args) -> int:
@@ -38,7 +39,7 @@ def cmd_validate(args) -> int:
     from ..fmi import conformance as cf
 
     # absolute before any FMU is opened: FMPy's failed load can leave the process elsewhere
-    junit, report = (Path(p).resolve() if p else None for p in (args.junit, args.json))
+    junit, report = report_file("--junit", args.junit), report_file("--json", args.json)
     results: list[cf.Result] = []
     for path in args.fmus:
         results += _validate_one(args, path)
@@ -100,11 +101,12 @@ def cmd_timing(args) -> int:
 
     from ..studies import timing
     target = Path(args.target)
+    junit, report = report_file("--junit", args.junit), report_file("--json", args.json)
     if target.suffix.lower() == ".fmu":
         if args.scenario:
             raise UsageError("--scenario applies to a system; an FMU takes --inputs")
-        if not target.is_file():
-            raise UsageError(f"FMU file not found: {target}")
+        from ..files.single import model_description
+        model_description(target)  # a missing or unreadable file is bad input, as in cosim run
         comps, connections, name = timing.fmu_harness(target, args.inputs)
         de = comps[name].fmu.model_description.defaultExperiment
         step = args.step or args.period or (float(de.stepSize) if de is not None and de.stepSize else 1e-3)
@@ -120,10 +122,10 @@ def cmd_timing(args) -> int:
                                 args.samples, args.period or spec.period, scenario=sc,
                                 percentile=args.percentile)
     print(budget.text())
-    if args.junit:
-        budget.junit(args.junit)
-    if args.json:
-        Path(args.json).write_text(json.dumps(budget.as_dict(), indent=1) + "\n")
+    if junit:
+        budget.junit(junit)
+    if report:
+        report.write_text(json.dumps(budget.as_dict(), indent=1) + "\n")
     return 0 if budget.fits else 1
 
 
@@ -163,8 +165,9 @@ def add_parsers(sub) -> None:
     m.add_argument("--step", type=positive_seconds,
                    help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")
     m.add_argument("--inputs", help="an FMU's inputs over time, CSV (default: held at their start values)")
-    m.add_argument("--samples", type=int, default=10000, help="samples measured (default 10000)")
-    m.add_argument("--percentile", type=float, default=99.9, help="of the samples' totals, for the verdict")
+    m.add_argument("--samples", type=lambda t: positive_whole(t, "must be a positive whole number"),
+                   default=10000, help="samples measured (default 10000)")
+    m.add_argument("--percentile", type=percentile, default=99.9, help="of the samples' totals, for the verdict")
     m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
     m.add_argument("--fmus", help="folder to find a system's FMU files in")
     m.add_argument("--junit", help="write the verdict as JUnit XML")

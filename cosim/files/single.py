@@ -1,6 +1,7 @@
 """One FMU as a system (`cosim run MODEL.fmu`, `cosim.load("MODEL.fmu")`): its inputs fed from a
 CSV table whose columns are named as the inputs, its outputs recorded, the start, stop and step
-chosen as FMPy and fmusim choose them."""
+chosen as FMPy chooses them but for the step (the DefaultExperiment's, where FMPy prefers
+fixedInternalStepSize and doubles it to at most 1000 steps)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -11,19 +12,24 @@ from ..core.source import read_table
 from .system import ComponentSpec, SystemSpec
 
 
+def model_description(path: Path):
+    """FMPy's reading of the FMU at path, unvalidated; a missing or unreadable file is bad input."""
+    import fmpy
+    if not path.is_file():
+        raise SystemFileError(f"FMU file not found: {path}")
+    try:
+        return fmpy.read_model_description(str(path), validate=False)
+    except Exception as e:
+        raise SystemFileError(f"{path}: not a readable FMU ({e})") from None
+
+
 def fmu_system(path: str | Path, input: str | Path | None = None, record=None, start_time: float | None = None,
                stop_time: float | None = None, step: float | None = None, warn=None) -> SystemSpec:
     """The system of the FMU at path. record: the names of the variables to record (of any type
     but Clock; default every output a number holds); warn(text) hears of input columns that are
     no input of the FMU (they are not used)."""
-    import fmpy
     path = Path(path)
-    if not path.is_file():
-        raise SystemFileError(f"FMU file not found: {path}")
-    try:
-        md = fmpy.read_model_description(str(path), validate=False)
-    except Exception as e:
-        raise SystemFileError(f"{path}: not a readable FMU ({e})") from None
+    md = model_description(path)
     interface = md.coSimulation or md.modelExchange
     name = interface.modelIdentifier if interface else md.modelName
     start, stop, period = experiment(md, start_time, stop_time, step)
@@ -65,7 +71,7 @@ def recorded(md, record=None) -> list:
 
 
 def experiment(md, start: float | None, stop: float | None, step: float | None) -> tuple[float, float, float]:
-    """Start, stop and step of a run of one FMU, as FMPy and fmusim choose them: those given,
+    """Start, stop and step of a run of one FMU: those given,
     else the DefaultExperiment, else 0, start + 1 s and FMPy's step for that length
     (fmpy.util.auto_interval: 500 to 1000 steps)."""
     from fmpy.util import auto_interval
