@@ -170,6 +170,21 @@ def _knowns(md):
             or (v.name in states and v.initial == "exact")}
 
 
+def test_the_export_is_valid_against_the_ssp_schemas(janus_ssp):
+    """SystemStructure.ssd and resources/parameters.ssv against SSP 1.0's XSDs, the standard's
+    files as FMPy ships them: what a validating importer checks first (OMSimulator here cannot,
+    its schema folder is missing), vendor annotations included."""
+    import fmpy
+    from lxml import etree
+    schemas = Path(fmpy.__file__).parent / "ssp" / "schema"
+    spec, path = janus_ssp
+    with zipfile.ZipFile(path) as z:
+        for name, xsd in (("SystemStructure.ssd", "SystemStructureDescription.xsd"),
+                          ("resources/parameters.ssv", "SystemStructureParameterValues.xsd")):
+            schema = etree.XMLSchema(etree.parse(str(schemas / xsd)))
+            assert schema.validate(etree.fromstring(z.read(name))), (name, [str(e) for e in schema.error_log][:3])
+
+
 def test_every_initial_unknown_declares_its_dependencies(janus):
     """Without `dependencies` an InitialUnknown depends on every known, which makes an importer
     that sorts the initialization (OMSimulator) see loops between the blocks."""
@@ -349,6 +364,10 @@ def test_omsimulator_runs_the_export_unchanged(janus, omsimulator, file, tmp_pat
                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
     said = run.stdout + run.stderr
     assert run.returncode == 0 and "error:" not in said, said[-2000:]  # it exits 0 on errors
+    # nothing to warn of in the package either ("Wrong/deprecated content detected": a
+    # DefaultExperiment without its vendor annotation); the schema files are the install's
+    warned = [line for line in said.splitlines() if line.startswith("warning:") and "schema" not in line]
+    assert warned == [], warned
     t_theirs, theirs = _omsimulator_csv(tmp_path / "oms.csv")
     t_ours, ours = _port_order(spec, 10.0)
     assert np.allclose(t_theirs, t_ours, rtol=0, atol=1e-9)

@@ -5,7 +5,8 @@ connected ports and the connections, and the parameters of the system file twice
 component (inline, as libcosim and OMSimulator read them) and to the system in
 resources/parameters.ssv (as FMPy reads them). Inside the system, annotations carry the
 Sampler's period and what to record (type "org.robocosim.sampler") and, for OMSimulator, its
-fixed-step master and step size (type "org.openmodelica"); other tools ignore both.
+fixed-step master and step size (type "org.openmodelica"), and the DefaultExperiment an empty
+one of OMSimulator's (without it, it warns of "deprecated content"); other tools ignore them.
 
 No SSP says in which order a master moves values: masters that exchange values only between
 steps (Jacobi: FMPy, libcosim, `cosim run --algorithm jacobi`) add a sample of delay per block
@@ -205,7 +206,11 @@ def _ssd(spec: SystemSpec, system_name: str, descriptions: dict, connections: li
         ssd.append("    </ssd:Connections>")
     ssd += _annotations(spec) + ["  </ssd:System>"]
     stop = f' stopTime="{spec.stop_time!r}"' if spec.stop_time else ""
-    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}/>')
+    # OMSimulator takes a DefaultExperiment without its (empty) annotation for an older
+    # format's and warns "Wrong/deprecated content detected"
+    ssd.append(f'  <ssd:DefaultExperiment startTime="0.0"{stop}><ssd:Annotations><ssc:Annotation '
+               f'type="org.openmodelica"><oms:Annotations xmlns:oms="{OMS_NS}"/></ssc:Annotation>'
+               '</ssd:Annotations></ssd:DefaultExperiment>')
     ssd.append("</ssd:SystemStructureDescription>")
     return ssd
 
