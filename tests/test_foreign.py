@@ -327,7 +327,7 @@ def test_validate_passes_every_test_fmu(fmus, tmp_path):
     notes = []
     assert validate(scheduled, notes=notes) == []
     assert notes == ["not simulated: Scheduled Execution only, which fmpy.simulate_fmu does not run"]
-    assert main(["run", str(scheduled), "--stop-time", "1", "--out", str(tmp_path / "o")]) == 1
+    assert main(["run", str(scheduled), "--stop-time", "1", "--out", str(tmp_path / "o")]) == 2  # refused: bad input
 
 
 def test_a_failed_call_says_which_call_its_status_when_and_the_fmus_message(workdir, capsys):
@@ -391,3 +391,14 @@ def test_the_default_step_is_the_default_experiments_not_fmpys(reference_fmus, t
         base, _, index = n.partition("[")
         want = theirs[base] if not index else theirs[base][:, int(index.rstrip("]")) - 1]
         assert same(ours[n][k], want, 1e-9 * max(1.0, float(np.max(np.abs(want.astype(float)))))), (label, n)
+
+
+@pytest.mark.parametrize("command", [["run"], ["timing", "--period", "0.01", "--samples", "10"]])
+def test_an_fmu_of_scheduled_execution_only_is_refused_as_bad_input(reference_fmus, tmp_path, capsys, command):
+    """The Reference FMUs' Clocks offers Scheduled Execution alone (FMI 3.0 §6), which no Sampler
+    runs: refused before anything runs, one sentence, exit 2 (it was exit 1, a failure's status)."""
+    clocks = next(p for p in reference_fmus if p.parent.name == "fmi3" and p.stem == "Clocks")
+    out = ["--out", str(tmp_path / "out")] if command == ["run"] else []
+    code = main([command[0], str(clocks), *command[1:], *out])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.splitlines()) == 1 and "offers only Scheduled Execution" in err, err

@@ -133,11 +133,12 @@ def _read_model_description(path: Path, validate: bool):
 
 def _interface(path: Path, md, interface: str | None):
     """The interface the instances use: co-simulation where the FMU offers it, else model
-    exchange; interface="ModelExchange" asks for model exchange."""
+    exchange; interface="ModelExchange" asks for model exchange. None to use is bad input
+    (ConfigurationError: refused before anything runs)."""
     if interface not in (None, "CoSimulation", "ModelExchange"):
-        raise ComponentError(f"unknown interface {interface!r} (CoSimulation or ModelExchange)")
+        raise ConfigurationError(f"unknown interface {interface!r} (CoSimulation or ModelExchange)")
     if interface == "ModelExchange" and md.modelExchange is None:
-        raise ComponentError(f"{path}: no model exchange interface")
+        raise ConfigurationError(f"{path}: no model exchange interface")
     if interface == "ModelExchange":
         return md.modelExchange
     if md.coSimulation is not None:
@@ -145,9 +146,9 @@ def _interface(path: Path, md, interface: str | None):
     if md.modelExchange is not None:
         return md.modelExchange
     if getattr(md, "scheduledExecution", None) is not None:
-        raise ComponentError(f"{path}: offers only Scheduled Execution, which the Sampler "
-                             "does not run (it needs co-simulation or model exchange)")
-    raise ComponentError(f"{path}: neither co-simulation nor model exchange")
+        raise ConfigurationError(f"{path}: offers only Scheduled Execution, which the Sampler "
+                                 "does not run (it needs co-simulation or model exchange)")
+    raise ConfigurationError(f"{path}: neither co-simulation nor model exchange")
 
 
 def _unpack(path: Path) -> str:
