@@ -131,6 +131,11 @@ def target_mv(volts: float) -> int:
     return max(-32768, min(32767, round(1000 * volts)))
 
 
+def _consumer(raw: int) -> tuple[int, int] | None:
+    """0x1016:1: (the node watched, ms), or None: 0 ms is "not used" (CiA 301)."""
+    return (raw >> 16 & 0x7F, raw & 0xFFFF) if raw & 0xFFFF else None
+
+
 def _state(statusword: int) -> str:
     for state, (mask, value) in State402.SW_MASK.items():
         if statusword & mask == value:
@@ -510,7 +515,7 @@ class Drive402Emulator(CardEmulator):
                          watchdog=watchdog, clock=clock)
         for card in self.cards.values():
             card.enable, card.brake, card.state = False, True, "SWITCH ON DISABLED"
-            card.controlword, card.beaten, card.master_seen = 0, None, None
+            card.controlword, card.beaten, card.master_seen, card.consumer = 0, None, None, None
         self._lock = threading.Lock()  # canopen's notifier thread and the consumer's watch
         self._consumed = set()  # the heartbeat COB-IDs listened to
         self._watch = None
@@ -532,6 +537,7 @@ class Drive402Emulator(CardEmulator):
             node._write_callbacks.remove(node.nmt.on_write)
             node.add_write_callback(lambda index, subindex, od, data, card=card: self._on_write(card, index, od, data))
             self.nodes[node_id] = node
+            card.consumer = _consumer(node.sdo[0x1016][1].raw)  # the EDS's, until the gateway writes it
             self._publish(card)
         self.network.subscribe(0x80, self._on_sync)
         self.network.subscribe(0x000, self._on_nmt)
@@ -564,13 +570,15 @@ class Drive402Emulator(CardEmulator):
                 for index in [i for i in node.data_store if 0x1000 <= i <= 0x1FFF]:
                     del node.data_store[index]
                 self.cards[node.id].beaten = self.cards[node.id].master_seen = None
+                self.cards[node.id].consumer = _consumer(node.sdo[0x1016][1].raw)  # the EDS's again
                 node.nmt.send_command(0x82)  # the boot-up message
                 node.nmt.send_command(0x80)
 
     def _on_write(self, card, index, od, data):  # an SDO download (before the run)
-        if index == 0x1016 and od.decode_raw(data) & 0xFFFF:
-            cob = 0x700 + (od.decode_raw(data) >> 16 & 0x7F)
-            if cob not in self._consumed:
+        if index == 0x1016:
+            card.consumer = _consumer(od.decode_raw(data))  # before canopen stores it
+            cob = 0x700 + card.consumer[0] if card.consumer else None
+            if cob is not None and cob not in self._consumed:
                 self._consumed.add(cob)
                 self.network.subscribe(cob, self._on_master_beat)
         elif index == 0x6040:
@@ -602,11 +610,6 @@ class Drive402Emulator(CardEmulator):
             self._fail(e)
 
     # -- CiA 301's heartbeat consumer: the plant's clock in lockstep, else the wall clock
-    def _consumer(self, card) -> tuple[int, int] | None:
-        """0x1016:1: (the node watched, ms), or None: 0 ms is "not used"."""
-        raw = self.nodes[card.node].sdo[0x1016][1].raw
-        return (raw >> 16 & 0x7F, raw & 0xFFFF) if raw & 0xFFFF else None
-
     def _on_master_beat(self, can_id, data, timestamp):  # in canopen's notifier thread
         self._guarded(self._master_beat, can_id - 0x700, timestamp)
 
@@ -614,7 +617,7 @@ class Drive402Emulator(CardEmulator):
         now = self.t if self.lockstep else self._arrival(timestamp)
         self._consume(now)  # the consumer's time ran out before this beat, if it came late
         for card in self.cards.values():
-            if (self._consumer(card) or (None,))[0] == master:
+            if (card.consumer or (None,))[0] == master:
                 card.master_seen = now
 
     def _watch_heartbeats(self) -> None:
@@ -624,7 +627,7 @@ class Drive402Emulator(CardEmulator):
     def _consume(self, now: float) -> None:
         """Monitored from the first beat on (CiA 301); a beat lost is a fault (0x6007 = 1)."""
         for card in sorted(self.cards.values(), key=lambda c: c.joint):
-            consumer = self._consumer(card)
+            consumer = card.consumer
             if consumer and card.master_seen is not None and now - card.master_seen > consumer[1] / 1000:
                 card.master_seen, card.watchdog = None, True
                 card.enable, card.brake, card.state = False, True, "FAULT"
