@@ -492,11 +492,13 @@ def test_the_pool_workers_die_with_a_killed_sweep(workdir):
 def test_a_second_sweep_into_a_busy_out_is_refused_and_a_killed_one_frees_it(workdir, capsys):
     """Two sweeps into one --out at once both appended their rows (duplicates): the second is
     refused in one sentence while the first runs; the first killed (SIGKILL, its pool's
-    workers too), its resume runs, each point once."""
+    workers too), its resume runs, each point once. The first is stopped (SIGSTOP) at its first
+    row, so that it holds its folder however slowly the second starts on a busy host."""
     args = cosim_sweep(workdir, workdir / "sw", *LONG, "--workers", "2")
     proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_rows(workdir / "sw" / "sweep.csv", 1, proc)
     assert proc.poll() is None, "the first sweep ended too soon"
+    proc.send_signal(signal.SIGSTOP)  # it writes no row more; its workers wait on it
     code = main(args[3:])
     err = capsys.readouterr().err
     assert code == 2 and len(err.splitlines()) == 1 and "another sweep is writing into" in err, err
