@@ -265,6 +265,30 @@ def test_a_command_after_the_run_never_runs_however_far_off(janus, native, far):
     assert kp[49] == kp[0] and set(kp[50:]) == {35.0}
 
 
+def test_the_sample_of_a_command_is_the_first_whose_time_is_due_however_far_off():
+    """A command runs at the first sample whose time (start + k h) is due within a billionth
+    of a period. Where float times are coarser than a period the search for it ran for ever
+    (guarded only by the run's dropping commands after its end)."""
+    import signal
+
+    def first(due, t0, h, k=0):  # the definition, by counting
+        while not due <= t0 + k * h + 1e-9 * h:
+            k += 1
+        return k
+    for due, t0, h in [(0.3, 0, 0.1), (0.30000000001, 0, 0.1), (0.25, 0.05, 0.1), (0, 0, 0.01),
+                       (-1, 0, 0.01), (1.0, 0.0, 0.001), (7.77, 1.23, 0.01), (100.0, 0.0, 1 / 3)]:
+        assert master._due_sample(due, t0, h) == first(due, t0, h), (due, t0, h)
+    signal.signal(signal.SIGALRM, lambda *_: pytest.fail("the search for a far sample did not end"))
+    signal.alarm(10)
+    try:
+        for due, h in [(1e22, 0.01), (2.0 ** 70, 1e-3)]:
+            k = master._due_sample(due, 0.0, h)
+            assert due <= k * h + 1e-9 * h and not due <= (k - 1) * h + 1e-9 * h
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("native", [True, False], ids=["compiled", "python"])
 def test_a_second_run_of_a_sampler_whose_fmus_were_freed_is_refused_clearly(janus, native):
     """A run frees its FMUs' instances at its end (unless they are reusable, as a sweep's):

@@ -718,15 +718,21 @@ def _samples_until(k: int, steps: int, due: float | None, start_time: float, h: 
 
 def _due_sample(due: float, start_time: float, h: float) -> int:
     """The sample at whose start a command due at `due` runs: the first whose time is due
-    (_Run.commands' test, within a billionth of a period)."""
+    (_Run.commands' test, within a billionth of a period). Searched by doubling, then halving,
+    from the estimate: far off, many samples share one float time, and a walk one sample at a
+    time from the estimate never got past them."""
     def reached(k):
         return due <= start_time + k * h + 1e-9 * h
     k = max(0, int(math.ceil((due - start_time) / h - 1e-9)))
-    while k > 0 and reached(k - 1):
-        k -= 1
-    while not reached(k):
-        k += 1
-    return k
+    lo, hi, step = k - 1, k, 1  # until reached(hi) and not reached(lo) (lo -1: before the first)
+    while not reached(hi):
+        lo, hi, step = hi, hi + step, 2 * step
+    while lo >= 0 and reached(lo):
+        hi, lo, step = lo, max(-1, lo - step), 2 * step
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if reached(mid) else (mid, hi)
+    return hi
 
 
 def _record_kind(port) -> str:
