@@ -775,6 +775,33 @@ def test_differential_evolution_resumed_with_a_larger_budget_goes_on_with_its_se
     assert asked == list(after["pid1.Kp"])
 
 
+def test_a_tune_resumed_with_a_smaller_budget_than_its_trace_holds_is_refused(workdir, capsys):
+    """Resumed with a --budget below the runs its sweep.csv holds, tune reported only the first
+    --budget of them (its table and "N runs" shorter than the file): refused in one sentence
+    (exit 2), as a sweep whose points changed is, the trace untouched and the --out free; a
+    budget of at least the trace's runs takes them all."""
+    import cosim
+    tune = ["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--out", str(workdir / "tu"), "--workers", "1",
+            "--bound", "pid1.Kp=5:60"]
+    assert main(tune + ["--budget", "8"]) == 0
+    capsys.readouterr()
+    held = (workdir / "tu" / "sweep.csv").read_bytes()
+    runs = len(pd.read_csv(workdir / "tu" / "sweep.csv"))
+    assert runs > 4
+    code = main(tune + ["--budget", "4"])
+    said = capsys.readouterr()
+    assert code == 2 and not said.out, said
+    assert len(said.err.strip().splitlines()) == 1 and f"holds {runs} runs" in said.err, said.err
+    assert (workdir / "tu" / "sweep.csv").read_bytes() == held
+    with pytest.raises(sw.SweepError, match=f"holds {runs} runs"):  # from Python too
+        cosim.tune(workdir / "pid.toml", bounds=["pid1.Kp=5:60"], budget=4, out=workdir / "tu", workers=1,
+                   stop_time=1.0)
+    assert main(tune + ["--budget", str(runs)]) == 0  # the --out is free; every run of the trace taken
+    out = capsys.readouterr().out
+    assert f"resumed: {runs} runs taken from" in out and f"{runs} runs (nelder-mead)" in out, out
+    assert (workdir / "tu" / "sweep.csv").read_bytes() == held
+
+
 def test_tune_refuses_a_bound_given_twice(workdir, capsys):
     code = main(["tune", str(workdir / "pid.toml"), "--stop-time", "1", "--bound", "pid1.Kp=5:20",
                  "--bound", "pid1.Kp=5:300", "--out", str(workdir / "tu")])

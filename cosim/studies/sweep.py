@@ -1053,7 +1053,7 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
         search = _Search(job, runner, names, columns, metric, _weights(weights, len(runner.pairs)))
         out = Path(out).resolve() if out else None
         population = _population(out, budget, len(names)) if method == "differential-evolution" else None
-        search.open(out, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
+        search.open(out, budget, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
         backend = None
         try:  # the trace closed (its --out free again) whatever fails
             backend = Backend(job, runner, workers, scheduler)
@@ -1113,11 +1113,19 @@ class _Search:
         self.rows, self.seen, self.trace, self.store = [], {}, {}, None
         self.taken = 0  # rows of the trace used instead of runs
 
-    def open(self, out: Path | None, population=None, **settings) -> None:
+    def open(self, out: Path | None, budget: int, population=None, **settings) -> None:
+        """The trace in out, if any. One of more runs than the budget is refused, as a sweep whose
+        points changed is: the search would take only the first `budget` of them, and its table
+        would hold fewer rows than the file."""
         if out is None:
             return
         out.mkdir(parents=True, exist_ok=True)
         self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], population, **settings))
+        if len(self.store.rows) > budget:
+            held = len(self.store.rows)
+            self.close()
+            raise SweepError(f"{self.store.path} holds {held} runs of this search, more than --budget {budget}: "
+                             f"give --budget {held} or more to take them (a larger one goes on), or another --out")
         for r in self.store.rows:
             self.trace.setdefault(self._key({n: _typed(r[n]) for n in self.names}), _typed_row(r, self.names))
 
