@@ -112,7 +112,9 @@ def stretch(sampler, n: int, clock, record):
     loop's), then the row of sample 2n. Inside the difference besides those samples: one
     call from Python, some us over the whole stretch. (The cycle runs a scenario's commands
     itself, so a command no longer hands it back to Python at a sample.)"""
-    cycle, h = sampler.native_cycle(record), sampler.period
+    cycle, h = sampler.native_cycle(record), sampler.period  # built once a run, outside the clock
+    if cycle is None:
+        sys.exit("plant.py: no compiled cycle here (schedule.c did not build): nothing to time")
     rows = np.zeros((2 * n + 1, len(record) + 1))
     for comp in sampler.components.values():
         comp.initialize(0.0, h)
@@ -142,8 +144,6 @@ def compiled_cycle(spec, n: int, clock: str = "cpu") -> tuple[float, dict]:
     """Microseconds per sample of the compiled cycle over samples n .. 2n - 1 of one run
     (stretch), and the Plant's work per sample over the same samples."""
     sampler = master.Sampler(system.instantiate(spec), spec.connections, spec.period, native=True)
-    if sampler.native_cycle(()) is None:
-        sys.exit("plant.py: no compiled cycle here (schedule.c did not build): nothing to time")
     seconds, res = stretch(sampler, n, CLOCKS[clock], [("plant", k) for k in WORK])
     counters = {k: res[f"plant.{k}"] for k in WORK}
     work = {k: float(counters[k][2 * n] - counters[k][n]) / n for k in WORK[:3]}
