@@ -439,6 +439,46 @@ def test_a_signal_stops_a_one_worker_sweep_and_the_resume_runs_the_point_it_cut(
     assert sorted(after["point"]) == list(range(6)) and set(after["status"]) == {"ok"}
 
 
+def test_a_signal_stops_a_dask_local_sweep_with_one_line_of_its_own(workdir):
+    """A --dask-local sweep stopped by SIGTERM with points in flight printed dask.distributed's
+    warnings beside its own line: each worker's "Async instruction ... ended with
+    CancelledError" and, a point outlasting the workers' grace time, the nanny's "Worker process
+    still alive after 4.0 seconds, killing". Its stderr is its one line now; the finished rows
+    stay. Points of several seconds, so that those in flight outlast the grace time."""
+    pytest.importorskip("distributed")
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "4000", "--grid", "pid1.Kp=10:60:10",
+                       "--workers", "2", "--dask-local")
+    proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
+    wait_rows(workdir / "sw" / "sweep.csv", 1, proc, limit=300)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143 and err == "cosim sweep: terminated (SIGTERM)\n", err
+    rows = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert 1 <= len(rows) < 6 and set(rows["status"]) == {"ok"}
+
+
+def test_a_dask_local_sweep_says_nothing_of_a_port_8787_in_use(workdir):
+    """The LocalCluster's scheduler listens for HTTP (its health routes) on 8787 with no dashboard
+    asked for, and warned "Port 8787 is already in use. Perhaps you already have a cluster
+    running?" on stderr where another cluster (another sweep's) had it. 8787 is held here."""
+    import socket
+    pytest.importorskip("distributed")
+    holder = socket.socket()
+    try:
+        holder.bind(("", 8787))
+        holder.listen()
+    except OSError:  # someone else's already: the same case
+        pass
+    try:
+        r = subprocess.run(cosim_sweep(workdir, workdir / "sw", "--stop-time", "1", "--grid", "pid1.Kp=20,40",
+                                       "--workers", "2", "--dask-local"), cwd=workdir, capture_output=True, text=True)
+    finally:
+        holder.close()
+    assert r.returncode == 0 and r.stderr == "", r.stderr
+    assert len(pd.read_csv(workdir / "sw" / "sweep.csv")) == 2
+
+
 def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
     args = [sys.executable, "-m", "cosim.cli", "tune", str(workdir / "pid.toml"), "--stop-time", "100",
             "--bound", "pid1.Kp=5:60", "--budget", "6", "--workers", "1", "--out", str(workdir / "tu")]

@@ -24,6 +24,7 @@ import fnmatch
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import re
@@ -599,8 +600,11 @@ class Backend:
             except (OSError, TimeoutError, ValueError) as e:  # ValueError: no address (a port missing)
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
         else:
+            # no dashboard; its scheduler's HTTP server (health routes) on a free port of its own,
+            # not 8787, which it otherwise takes, warning where another cluster holds it
             self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+                                        dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
+                                        preload=[__name__])  # dask_setup below
             self.client = Client(self.cluster)
         self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
 
@@ -658,7 +662,23 @@ class Backend:
         if self.client is not None:
             self.client.close()
         if self.cluster is not None:
-            self.cluster.close()
+            # a stopped sweep's points in flight are abandoned: the nanny's "still alive, killing"
+            # of the workers that run them is the stop doing what it says, not news
+            nanny = logging.getLogger("distributed.nanny")
+            level = nanny.level
+            nanny.setLevel(logging.ERROR)
+            try:
+                self.cluster.close()
+            finally:
+                nanny.setLevel(level)
+
+
+def dask_setup(worker) -> None:
+    """Each worker of the --dask-local LocalCluster (a Dask preload of this module), never a
+    --scheduler's. A stopped sweep closes its workers with points in flight, which distributed
+    logs per point as a warning ("Async instruction ... ended with CancelledError") that, by its
+    own comment, comes only from Worker.close: its logger's only warning, hence raised to ERROR."""
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
 
 
 # ---------------------------------------------------------------------------- the table on disk
