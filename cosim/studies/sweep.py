@@ -24,6 +24,7 @@ import fnmatch
 import hashlib
 import itertools
 import json
+import logging
 import math
 import os
 import re
@@ -599,8 +600,11 @@ class Backend:
             except (OSError, TimeoutError, ValueError) as e:  # ValueError: no address (a port missing)
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
         else:
+            # no dashboard; its scheduler's HTTP server (health routes) on a free port of its own,
+            # not 8787, which it otherwise takes, warning where another cluster holds it
             self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
-                                        dashboard_address=None)
+                                        dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
+                                        preload=[__name__])  # dask_setup below
             self.client = Client(self.cluster)
         self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
 
@@ -658,7 +662,23 @@ class Backend:
         if self.client is not None:
             self.client.close()
         if self.cluster is not None:
-            self.cluster.close()
+            # a stopped sweep's points in flight are abandoned: the nanny's "still alive, killing"
+            # of the workers that run them is the stop doing what it says, not news
+            nanny = logging.getLogger("distributed.nanny")
+            level = nanny.level
+            nanny.setLevel(logging.ERROR)
+            try:
+                self.cluster.close()
+            finally:
+                nanny.setLevel(level)
+
+
+def dask_setup(worker) -> None:
+    """Each worker of the --dask-local LocalCluster (a Dask preload of this module), never a
+    --scheduler's. A stopped sweep closes its workers with points in flight, which distributed
+    logs per point as a warning ("Async instruction ... ended with CancelledError") that, by its
+    own comment, comes only from Worker.close: its logger's only warning, hence raised to ERROR."""
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
 
 
 # ---------------------------------------------------------------------------- the table on disk
@@ -1053,7 +1073,7 @@ def tune(system, scenario=None, bounds=(), metric="rms", method="nelder-mead", b
         search = _Search(job, runner, names, columns, metric, _weights(weights, len(runner.pairs)))
         out = Path(out).resolve() if out else None
         population = _population(out, budget, len(names)) if method == "differential-evolution" else None
-        search.open(out, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
+        search.open(out, budget, population, method=method, bounds=bounds, seed=seed, weights=search.weights)
         backend = None
         try:  # the trace closed (its --out free again) whatever fails
             backend = Backend(job, runner, workers, scheduler)
@@ -1113,11 +1133,19 @@ class _Search:
         self.rows, self.seen, self.trace, self.store = [], {}, {}, None
         self.taken = 0  # rows of the trace used instead of runs
 
-    def open(self, out: Path | None, population=None, **settings) -> None:
+    def open(self, out: Path | None, budget: int, population=None, **settings) -> None:
+        """The trace in out, if any. One of more runs than the budget is refused, as a sweep whose
+        points changed is: the search would take only the first `budget` of them, and its table
+        would hold fewer rows than the file."""
         if out is None:
             return
         out.mkdir(parents=True, exist_ok=True)
         self.store = SweepFile(out, self.columns, definition(self.job, self.runner.stop, [], population, **settings))
+        if len(self.store.rows) > budget:
+            held = len(self.store.rows)
+            self.close()
+            raise SweepError(f"{self.store.path} holds {held} runs of this search, more than --budget {budget}: "
+                             f"give --budget {held} or more to take them (a larger one goes on), or another --out")
         for r in self.store.rows:
             self.trace.setdefault(self._key({n: _typed(r[n]) for n in self.names}), _typed_row(r, self.names))
 
