@@ -119,3 +119,15 @@ def default_signals():
     a background job with SIGINT ignored, and an ignored signal stays ignored across exec."""
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_DFL)
+
+
+def slow_heartbeat(folder) -> str:
+    """hil/cia402.toml with a heartbeat of 10 s (the drives' consumer time 30 s): for emulated
+    drives outside lockstep, whose consumer counts the wall clock, where the heartbeat is not
+    the subject (a gateway that beats on the sample's time beats once if no sample goes by;
+    across processes on a busy host a beat comes late)."""
+    here = ROOT / "hil"
+    path = Path(folder) / "cia402-slow-heartbeat.toml"
+    path.write_text((here / "cia402.toml").read_text().replace('eds = "cia402.eds"', f'eds = "{here / "cia402.eds"}"')
+                    .replace("heartbeat = 100 ", "heartbeat = 10000 "))
+    return str(path)

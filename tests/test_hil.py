@@ -29,7 +29,7 @@ from hil import CardEmulator, Faults, Gateway, Protocol
 from hil.console import Client
 from hil.gateway import plant_ports
 from hil.protocol import frame_bits
-from conftest import janus_files
+from conftest import janus_files, slow_heartbeat
 
 ROOT = Path(__file__).resolve().parent.parent
 JANUS = ROOT / "examples" / "janus"
@@ -505,12 +505,14 @@ def test_across_processes_on_udp_multicast_in_a_network_namespace(hilwork, fmus,
         pytest.skip(f"unshare -n is refused here: {probe.stderr.decode().strip()}")
     hil = [sys.executable, "-m", "hil.cli"]
     bus = "--interface udp_multicast --channel 239.74.163.2"
-    # across processes there is no lockstep: generous deadlines, so that the load does not decide
-    mapping = f', mapping = "{CIA402}"' if profile == "cia402" else ""
+    # across processes there is no lockstep: generous deadlines and heartbeats, so that the load
+    # does not decide
+    cia402 = slow_heartbeat(hilwork)
+    mapping = f', mapping = "{cia402}"' if profile == "cia402" else ""
     edit = (hilwork / "pid-hil.toml").read_text().replace('robot = "janus.urdf" }',
                                                           f'robot = "janus.urdf", deadline = 10{mapping} }}')
     (hilwork / "pid-hil.toml").write_text(edit)
-    emulate_mapping = f"--mapping {CIA402}" if profile == "cia402" else ""
+    emulate_mapping = f"--mapping {cia402}" if profile == "cia402" else ""
     script = textwrap.dedent(f"""
         ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo || exit 97
         {' '.join(hil)} emulate --fmus {fmus} {bus} {emulate_mapping} --watchdog 100 > emulate.log 2>&1 &

@@ -14,6 +14,7 @@ import hil.drive402
 from cosim.core.fmu import FMU
 from hil import Gateway, Protocol
 
+from conftest import slow_heartbeat
 from drive402_model import (CONTROLWORDS, STATES, TRANSITIONS, Drive, command, counted_canopen_clock,
                             generous_canopen_limits)
 
@@ -259,17 +260,6 @@ def test_every_transition_of_the_emulated_drive_is_the_standards(plant):
                     wrong.append((state, name, got, expected))
     network.disconnect()
     assert wrong == []
-
-
-def slow_heartbeat(folder) -> str:
-    """hil/cia402.toml with a heartbeat of 10 s (the drives' consumer time 30 s): for emulated
-    drives outside lockstep, whose consumer counts the wall clock, where the heartbeat is not
-    the subject (a gateway that beats on the sample's time beats once if no sample goes by)."""
-    here = Path(hil.__file__).parent
-    path = folder / "cia402-slow-heartbeat.toml"
-    path.write_text((here / "cia402.toml").read_text().replace('eds = "cia402.eds"', f'eds = "{here / "cia402.eds"}"')
-                    .replace("heartbeat = 100 ", "heartbeat = 10000 "))
-    return str(path)
 
 
 def test_a_fault_reset_clears_the_emulated_watchdog_fault(plant, tmp_path, monkeypatch):
