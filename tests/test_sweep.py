@@ -2,9 +2,11 @@
 and a Dask LocalCluster alike; a killed sweep resumes losing only the points in flight; a
 failing point is recorded and the rest run; the metrics against hand computations; bad input
 is a one-line error."""
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -400,6 +402,33 @@ def wait_rows(csv, n, proc, limit=120):
         time.sleep(0.02)
 
 
+class Said:
+    """What a process writes on stderr, line by line, read by a thread of its own as it comes."""
+
+    def __init__(self, stream):
+        self.lines, self.came = [], threading.Condition()
+        self.reader = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.reader.start()
+
+    def _read(self, stream):
+        for line in stream:
+            with self.came:
+                self.lines.append(line)
+                self.came.notify_all()
+
+    def line(self, start: str, guard: float = 30.0) -> bool:
+        """Whether a line that starts with `start` came (within the guard: against a hang, no deadline)."""
+        with self.came:
+            return self.came.wait_for(lambda: any(x.startswith(start) for x in self.lines), guard)
+
+    def text(self, ended: bool = True) -> str:
+        """What came; ended: once the process closed its stderr (within a guard)."""
+        if ended:
+            self.reader.join(30)
+        with self.came:
+            return "".join(self.lines)
+
+
 def children(pid):
     """The processes whose parent is pid (from /proc)."""
     found = []
@@ -460,19 +489,42 @@ def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
 
 
 def test_a_signal_stops_the_pool_within_a_point(workdir):
-    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    """A signal cancels the points the pool has not handed to a worker: those in flight
+    finish, and of the 17 left at most the workers' number plus one begin after it (those
+    CPython's pool had queued for its workers already, beyond cancelling), not the rest.
+    Counted, not timed: the points log their starts (tests/sweep_starts.py), and the workers
+    are stopped (SIGSTOP) from before the signal until the sweep has said it stopped (its one
+    line), so that none begins a point while the signal is on its way, however slowly the
+    sweep takes it on a busy host; a sweep that waited for its points would not say it."""
+    log = workdir / "starts.txt"
+    args = [sys.executable, str(Path(__file__).parent / "sweep_starts.py"), *cosim_sweep(workdir, workdir / "sw",
+            "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")[3:]]
     proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=default_signals)
-    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
-    proc.send_signal(signal.SIGINT)
-    signalled = time.monotonic()
-    _, err = proc.communicate(timeout=120)
-    stopping = time.monotonic() - signalled
-    assert proc.returncode == 130, err
+                            preexec_fn=default_signals, env={**os.environ, "SWEEP_STARTS": str(log)})
+    said, workers = Said(proc.stderr), []
+    try:
+        wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+        workers = children(proc.pid)  # the pool's (and a forkserver, were there one)
+        assert proc.poll() is None and len(workers) >= 2, "the sweep ended too soon"
+        for w in workers:
+            os.kill(w, signal.SIGSTOP)
+        started = log.read_text().split()
+        proc.send_signal(signal.SIGINT)
+        assert said.line("cosim sweep: interrupted"), \
+            f"the sweep did not stop while its workers were stopped (it waited for their points): {said.text(ended=False)}"
+        for w in workers:
+            os.kill(w, signal.SIGCONT)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:  # failed: neither it nor its workers (stopped) left behind
+            for w in workers:
+                os.kill(w, signal.SIGKILL)
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, said.text()
     rows = pd.read_csv(workdir / "sw" / "sweep.csv")
-    # what computing the rest would have taken on the two workers, from the points' own times
-    rest = (19 - len(rows)) * rows["wall_s"].median() / 2
-    assert len(rows) < 19 and stopping < 0.5 * rest, (stopping, rest)
+    after = log.read_text().split()[len(started):]
+    assert 2 <= len(rows) < 19 and len(started) < 19 and len(after) <= 2 + 1, (len(rows), started, after)
 
 
 def test_the_pool_workers_die_with_a_killed_sweep(workdir):
