@@ -796,9 +796,29 @@ def test_the_safe_state_does_not_depend_on_other_components(fmus):
     assert gw.safe is True and set(safe_frames(trace, gw.protocol, 0)) == {1, 2}
 
 
-def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state():
+def fed_gateway_clock(monkeypatch, tick: float = 1e-6) -> None:
+    """The gateway's clock (hil.gateway's time.perf_counter and time.sleep) fed by the test:
+    a sleep moves it on by what it asked, a reading by `tick` s (so that a spin ends), and no
+    wall time passes on it. The frames keep their stamps (time.time)."""
+    from types import SimpleNamespace
+    import hil.gateway
+    now = [1000.0]
+
+    def perf_counter():
+        now[0] += tick
+        return now[0]
+
+    def sleep(seconds):
+        now[0] += max(0.0, seconds)
+    monkeypatch.setattr(hil.gateway, "time", SimpleNamespace(perf_counter=perf_counter, sleep=sleep, time=time.time))
+
+
+def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state(monkeypatch):
     """Safety 4: a card that sends 4 bytes where the DBC says 6 is a card fault (one sentence),
-    and the safe state goes on repeating until its timeout rather than giving up after a round."""
+    and the safe state goes on repeating every period until its timeout rather than giving up
+    after a round: 100 rounds in its 1 s, on a clock the test feeds (however long a round takes
+    on the host)."""
+    fed_gateway_clock(monkeypatch)
     gw = Gateway("plant", str(JANUS / "janus.urdf"), interface="virtual", channel="short-reply",
                  preserve_timestamps=True, safe_timeout=1.0)
     gw.initialize(0.0, H)
@@ -814,7 +834,7 @@ def test_a_reply_of_the_wrong_length_does_not_stop_the_safe_state():
         cards.shutdown()
     assert gw.safe is False  # the cards never said they were safe
     rounds = [k for k, m in enumerate(trace) if gw.protocol.node_of("command", m.arbitration_id) == 1]
-    assert len(rounds) >= 3  # the first command, and safe rounds over the whole second
+    assert abs(len(rounds) - gw.safe_timeout / H) <= 1, len(rounds)  # a round a period, from the first
 
 
 def test_an_emulator_failure_is_reported_as_such(fmus, tmp_path):
