@@ -667,25 +667,32 @@ def test_a_paced_run_has_one_cycle_thread_for_all_its_commands(janus, monkeypatc
 def test_a_sink_that_blocks_sits_beside_the_scenarios_commands_not_between_them(janus, tmp_path, monkeypatch):
     """Table 2 to 20 s (commands at 5 and 17 s) with a sink whose every write takes three
     periods of the fed clock: a write returns once the cycle's clock has gone three periods on
-    beside it; where the cycle does not go on (stopped for the write, as when the rows were
-    handed over between its runs of samples) the write moves the clock itself. Beside the
-    cycle no write is in its schedule, and a scenario command costs only its writes (no time
-    on the fed clock): no overrun at all, none right after the Python side ran. Between runs
-    of samples each command's sample would be an overrun right after the Python side ran."""
+    beside it; where the cycle does not go on (its thread ended, as when the rows were handed
+    over between its runs of samples) the write moves the clock itself. Beside the cycle no
+    write is in its schedule, and a scenario command costs only its writes (no time on the fed
+    clock): no overrun at all, none right after the Python side ran. Between runs of samples
+    each command's sample would be an overrun right after the Python side ran. Whether the
+    cycle goes on is its thread's being alive, not how long the write waited: a busy host's
+    slow cycle is still beside it (a cycle alive that never goes on fails the write after GATE)."""
+    import threading
     import time
 
     from cosim.core import results
     monkeypatch.setattr(results, "INTERVAL", 0.0)  # rows handed over at every wake of the drainer
     host, took, total, beside = FakeHost(), 3 * 10_000_000, 2001, []
 
+    def cycling():
+        return any(t.name == "cosim cycle" and t.is_alive() for t in threading.enumerate())
+
     def hook(rows):
-        start = host.t
-        for _ in range(1000):  # up to 1 s: long for a cycle on a fed clock
-            if host.t >= start + took or host.made.samples >= total:
-                beside.append(host.t >= start + took)
+        start, end = host.t, time.monotonic() + GATE
+        while host.t < start + took and host.made.samples < total:
+            if not cycling():
+                host.t += took  # no sample goes on while it writes: the write took the cycle's time
                 return
+            assert time.monotonic() < end, "the cycle's thread neither went on nor ended while the sink wrote"
             time.sleep(1e-3)
-        host.t += took  # no sample went on while it wrote: the write took the cycle's time
+        beside.append(host.t >= start + took)
     fed_clock(monkeypatch, host)
     table2 = scenario.load(JANUS / "table2.toml")
     paced = sunk_run(janus, tmp_path / "paced.csv", 20.0, table2, hook, realtime=True)
