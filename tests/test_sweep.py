@@ -713,11 +713,19 @@ def test_a_connected_input_is_refused(workdir, capsys):
     assert "pid1.Ref is connected from controller.Ref[1]" in err and len(err.strip().splitlines()) == 1
 
 
+def scheduler_address(info: Path) -> str | None:
+    """The address in a Dask scheduler file once it is whole, else None."""
+    import json
+    try:
+        return json.loads(info.read_text())["address"]
+    except (OSError, ValueError, KeyError):  # not there yet, or half written
+        return None
+
+
 def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeypatch):
     """A Dask scheduler and a worker started by hand, the worker in an empty folder: a
     relative --out with --keep-runs is the client's folder, not the worker's."""
     pytest.importorskip("distributed")
-    import json
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     (workdir / "far").mkdir()
     info = workdir / "scheduler.json"
@@ -725,11 +733,10 @@ def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeyp
                                  cwd=workdir / "far", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     worker = None
     try:
-        end = time.monotonic() + 60
-        while not info.exists() and time.monotonic() < end:
+        end = time.monotonic() + 60  # a guard against a hang, no deadline
+        while not (address := scheduler_address(info)):  # the file is opened, then written
+            assert scheduler.poll() is None and time.monotonic() < end, "the scheduler wrote no address"
             time.sleep(0.05)
-        time.sleep(0.2)
-        address = json.loads(info.read_text())["address"]
         worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                                    "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
