@@ -489,13 +489,14 @@ def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
 
 
 def test_a_signal_stops_the_pool_within_a_point(workdir):
-    """A signal cancels the points the pool has not handed to a worker: those in flight
-    finish, and of the 17 left at most the workers' number plus one begin after it (those
-    CPython's pool had queued for its workers already, beyond cancelling), not the rest.
-    Counted, not timed: the points log their starts (tests/sweep_starts.py), and the workers
-    are stopped (SIGSTOP) from before the signal until the sweep has said it stopped (its one
-    line), so that none begins a point while the signal is on its way, however slowly the
-    sweep takes it on a busy host; a sweep that waited for its points would not say it."""
+    """A signal cancels the points the pool has not handed over: those in flight finish, and
+    of the 17 left no more begin after it than the pool had handed over before it, beyond
+    cancelling (a point in each worker's hands not begun yet, and its call queue's, CPython's
+    holding one more than its workers), not the rest. Counted, not timed: the points log their
+    starts (tests/sweep_starts.py), and the workers are stopped (SIGSTOP) from before the
+    signal until the sweep has said it stopped (its one line), so that none takes a point
+    while the signal is on its way, however slowly the sweep takes it on a busy host; a sweep
+    that waited for its points would not say it."""
     log = workdir / "starts.txt"
     args = [sys.executable, str(Path(__file__).parent / "sweep_starts.py"), *cosim_sweep(workdir, workdir / "sw",
             "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")[3:]]
@@ -524,7 +525,8 @@ def test_a_signal_stops_the_pool_within_a_point(workdir):
     assert proc.returncode == 130, said.text()
     rows = pd.read_csv(workdir / "sw" / "sweep.csv")
     after = log.read_text().split()[len(started):]
-    assert 2 <= len(rows) < 19 and len(started) < 19 and len(after) <= 2 + 1, (len(rows), started, after)
+    handed = 2 + (2 + 1)  # in the workers' hands, and in the call queue
+    assert 2 <= len(rows) < 19 and len(started) < 19 and len(after) <= handed, (len(rows), started, after)
 
 
 def test_the_pool_workers_die_with_a_killed_sweep(workdir):
