@@ -742,6 +742,9 @@ def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeyp
         worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                                    "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        from distributed import Client
+        with Client(address, timeout="60s") as joined:  # the sweep waits SCHEDULER_TIMEOUT for a worker: one is
+            joined.wait_for_workers(1, timeout=120)     # there (a busy host took 10 s to import distributed)
         monkeypatch.chdir(workdir)
         assert main(["sweep", "pid.toml", "--stop-time", "1", "--out", "rel", "--grid", "pid1.Kp=20,40",
                      "--scheduler", address, "--keep-runs"]) == 0
