@@ -2,9 +2,11 @@
 and a Dask LocalCluster alike; a killed sweep resumes losing only the points in flight; a
 failing point is recorded and the rest run; the metrics against hand computations; bad input
 is a one-line error."""
+import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -400,6 +402,33 @@ def wait_rows(csv, n, proc, limit=120):
         time.sleep(0.02)
 
 
+class Said:
+    """What a process writes on stderr, line by line, read by a thread of its own as it comes."""
+
+    def __init__(self, stream):
+        self.lines, self.came = [], threading.Condition()
+        self.reader = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self.reader.start()
+
+    def _read(self, stream):
+        for line in stream:
+            with self.came:
+                self.lines.append(line)
+                self.came.notify_all()
+
+    def line(self, start: str, guard: float = 30.0) -> bool:
+        """Whether a line that starts with `start` came (within the guard: against a hang, no deadline)."""
+        with self.came:
+            return self.came.wait_for(lambda: any(x.startswith(start) for x in self.lines), guard)
+
+    def text(self, ended: bool = True) -> str:
+        """What came; ended: once the process closed its stderr (within a guard)."""
+        if ended:
+            self.reader.join(30)
+        with self.came:
+            return "".join(self.lines)
+
+
 def children(pid):
     """The processes whose parent is pid (from /proc)."""
     found = []
@@ -500,19 +529,44 @@ def test_a_signal_stops_a_tune_which_resumes_from_its_trace(workdir):
 
 
 def test_a_signal_stops_the_pool_within_a_point(workdir):
-    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
+    """A signal cancels the points the pool has not handed over: those in flight finish, and
+    of the 17 left no more begin after it than the pool had handed over before it, beyond
+    cancelling (a point in each worker's hands not begun yet, and its call queue's, CPython's
+    holding one more than its workers), not the rest. Counted, not timed: the points log their
+    starts (tests/sweep_starts.py), and the workers are stopped (SIGSTOP) from before the
+    signal until the sweep has said it stopped (its one line), so that none takes a point
+    while the signal is on its way, however slowly the sweep takes it on a busy host; a sweep
+    that waited for its points would not say it."""
+    log = workdir / "starts.txt"
+    args = [sys.executable, str(Path(__file__).parent / "sweep_starts.py"), *cosim_sweep(workdir, workdir / "sw",
+            "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")[3:]]
     proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=default_signals)
-    wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
-    proc.send_signal(signal.SIGINT)
-    signalled = time.monotonic()
-    _, err = proc.communicate(timeout=120)
-    stopping = time.monotonic() - signalled
-    assert proc.returncode == 130, err
+                            preexec_fn=default_signals, env={**os.environ, "SWEEP_STARTS": str(log)})
+    said, workers = Said(proc.stderr), []
+    try:
+        wait_rows(workdir / "sw" / "sweep.csv", 2, proc)
+        workers = children(proc.pid)  # the pool's (and a forkserver, were there one)
+        assert proc.poll() is None and len(workers) >= 2, "the sweep ended too soon"
+        for w in workers:
+            os.kill(w, signal.SIGSTOP)
+        started = log.read_text().split()
+        proc.send_signal(signal.SIGINT)
+        assert said.line("cosim sweep: interrupted"), \
+            f"the sweep did not stop while its workers were stopped (it waited for their points): {said.text(ended=False)}"
+        for w in workers:
+            os.kill(w, signal.SIGCONT)
+        proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:  # failed: neither it nor its workers (stopped) left behind
+            for w in workers:
+                os.kill(w, signal.SIGKILL)
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, said.text()
     rows = pd.read_csv(workdir / "sw" / "sweep.csv")
-    # what computing the rest would have taken on the two workers, from the points' own times
-    rest = (19 - len(rows)) * rows["wall_s"].median() / 2
-    assert len(rows) < 19 and stopping < 0.5 * rest, (stopping, rest)
+    after = log.read_text().split()[len(started):]
+    handed = 2 + (2 + 1)  # in the workers' hands, and in the call queue
+    assert 2 <= len(rows) < 19 and len(started) < 19 and len(after) <= handed, (len(rows), started, after)
 
 
 def test_the_pool_workers_die_with_a_killed_sweep(workdir):
@@ -701,11 +755,19 @@ def test_a_connected_input_is_refused(workdir, capsys):
     assert "pid1.Ref is connected from controller.Ref[1]" in err and len(err.strip().splitlines()) == 1
 
 
+def scheduler_address(info: Path) -> str | None:
+    """The address in a Dask scheduler file once it is whole, else None."""
+    import json
+    try:
+        return json.loads(info.read_text())["address"]
+    except (OSError, ValueError, KeyError):  # not there yet, or half written
+        return None
+
+
 def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeypatch):
     """A Dask scheduler and a worker started by hand, the worker in an empty folder: a
     relative --out with --keep-runs is the client's folder, not the worker's."""
     pytest.importorskip("distributed")
-    import json
     dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     (workdir / "far").mkdir()
     info = workdir / "scheduler.json"
@@ -713,14 +775,16 @@ def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeyp
                                  cwd=workdir / "far", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     worker = None
     try:
-        end = time.monotonic() + 60
-        while not info.exists() and time.monotonic() < end:
+        end = time.monotonic() + 60  # a guard against a hang, no deadline
+        while not (address := scheduler_address(info)):  # the file is opened, then written
+            assert scheduler.poll() is None and time.monotonic() < end, "the scheduler wrote no address"
             time.sleep(0.05)
-        time.sleep(0.2)
-        address = json.loads(info.read_text())["address"]
         worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
                                    "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        from distributed import Client
+        with Client(address, timeout="60s") as joined:  # the sweep waits SCHEDULER_TIMEOUT for a worker: one is
+            joined.wait_for_workers(1, timeout=120)     # there (a busy host took 10 s to import distributed)
         monkeypatch.chdir(workdir)
         assert main(["sweep", "pid.toml", "--stop-time", "1", "--out", "rel", "--grid", "pid1.Kp=20,40",
                      "--scheduler", address, "--keep-runs"]) == 0
