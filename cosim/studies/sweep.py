@@ -558,18 +558,30 @@ def _retire(thread: int) -> None:
 
 # ---------------------------------------------------------------------------- where points run
 
-def _worker_start() -> None:
+def local_pool(workers: int):
+    """A local pool of processes whose workers are _worker_start's."""
+    from concurrent.futures import ProcessPoolExecutor
+    return ProcessPoolExecutor(max_workers=workers, initializer=_worker_start, initargs=(os.getpid(),))
+
+
+def _worker_start(sweep: int) -> None:
     """A local pool's worker: signals are its parent's to handle (it stops the sweep and
-    cancels what is queued), and it ends when its parent does, even by SIGKILL."""
+    cancels what is queued), and it ends when its parent does, even by SIGKILL, or when the
+    sweep sends it SIGTERM: Python 3.12 and later terminate the other workers of a pool one
+    of whose workers died, and wait for them. SIGTERM is blocked, and taken by the watch with
+    its sender: anyone else's (a batch scheduler's to the whole group) is dropped. The parent
+    is the sweep, or a forkserver of its (Python 3.14's default), which ends with it."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})  # before any thread: all inherit it
     for fd in _locks:  # forked with the parent's: its --out is free the moment the parent ends
         os.close(fd)
     parent = os.getppid()
 
     def watch():
         while os.getppid() == parent:
-            time.sleep(0.2)
+            sent = signal.sigtimedwait({signal.SIGTERM}, 0.2)
+            if sent is not None and sent.si_pid in (sweep, parent):
+                break
         os._exit(1)
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
@@ -586,8 +598,7 @@ class Backend:
         if scheduler or dask_local:
             self._dask(scheduler)
         elif workers > 1:
-            from concurrent.futures import ProcessPoolExecutor
-            self.pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
+            self.pool = local_pool(workers)
 
     def _dask(self, scheduler) -> None:
         try:
@@ -628,7 +639,7 @@ class Backend:
         killer) breaks the pool and every point in flight with it: those run again one at a
         time, each in a pool of its own, so that the one that kills its worker is found and
         becomes a failed row, and the others get theirs."""
-        from concurrent.futures import ProcessPoolExecutor, as_completed
+        from concurrent.futures import as_completed
         from concurrent.futures.process import BrokenProcessPool
         futures = {self.pool.submit(_run_point, self.job, p, k): (k, p) for k, p in todo}
         lost = []
@@ -646,9 +657,9 @@ class Backend:
         if not lost:
             return
         self.pool.shutdown(wait=False, cancel_futures=True)
-        self.pool = ProcessPoolExecutor(max_workers=self.workers, initializer=_worker_start)
+        self.pool = local_pool(self.workers)
         for k, p in sorted(lost, key=lambda point: point[0]):
-            with ProcessPoolExecutor(max_workers=1, initializer=_worker_start) as alone:
+            with local_pool(1) as alone:
                 try:
                     yield alone.submit(_run_point, self.job, p, k).result()
                 except BrokenProcessPool:
