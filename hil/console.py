@@ -404,7 +404,9 @@ class Client:
     def __init__(self, path, on_end=None):
         self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         self.sock.connect(str(path))
-        self.file = self.sock.makefile("rw")
+        # read through a file, written unbuffered: a line that could not be sent is not kept
+        # to be sent again when the file is closed (at exit: an "Exception ignored" after it)
+        self.file = self.sock.makefile("r")
         self.answers: queue.Queue = queue.Queue()
         self.ended = None
         self.on_end = on_end
@@ -424,15 +426,16 @@ class Client:
                     out.append(text.rstrip("\n"))
         except (OSError, ValueError):
             pass
+        self.file.close()
+        self.sock.close()
         self.answers.put(RunEnded(self.ended))  # the connection closed: the run has ended
         if self.ended is not None and self.on_end is not None:
             self.on_end(self.ended)
 
     def ask(self, line: str) -> str:
         try:
-            self.file.write(line.strip() + "\n")
-            self.file.flush()
-        except (OSError, ValueError):
+            self.sock.sendall((line.strip() + "\n").encode())
+        except OSError:  # the run has gone (or its socket was closed on its end)
             raise RunEnded(self.ended) from None
         answer = self.answers.get()
         if isinstance(answer, RunEnded):

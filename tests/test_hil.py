@@ -1555,6 +1555,34 @@ def test_a_command_after_the_end_is_one_sentence_and_exit_2(served):
     assert len(err.strip().splitlines()) == 1 and "has ended" in err and "'status' was not carried out" in err
 
 
+def test_a_client_whose_run_has_gone_leaves_nothing_to_say_at_exit(tmp_path):
+    """A command sent to a run that has gone: RunEnded, and nothing more. The line that could
+    not be sent stayed in the socket file's buffer, which Python 3.13 (and -X dev before it)
+    tried to send again at exit: "Exception ignored ... BrokenPipeError" after the one
+    sentence of `hil console` (test_a_command_after_the_end_is_one_sentence_and_exit_2 on 3.13)."""
+    script = textwrap.dedent(f"""
+        import socket, threading
+        from hil.console import Client, RunEnded
+        server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        server.bind({str(tmp_path / "c.sock")!r})
+        server.listen(1)
+        def gone():  # the run: accepts, then ends without a word
+            conn, _ = server.accept()
+            conn.close()
+        threading.Thread(target=gone).start()
+        client = Client({str(tmp_path / "c.sock")!r})
+        for _ in range(3):  # the first write may still reach the socket's buffer
+            try:
+                client.ask("status")
+            except RunEnded:
+                pass
+        server.close()
+        print("ended")
+    """)
+    r = subprocess.run([sys.executable, "-X", "dev", "-c", script], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout == "ended\n" and r.stderr == "", r.stderr
+
+
 def test_a_console_move_between_two_scenario_moves_loses_neither(janus):
     """The scenario moves to 0.2 rad at 0.5 s and to 0.8 rad at 2 s; the console's moveTo to
     0.5 rad comes at 1 s (Python loop, so that it lands at that sample). Each move is a new
