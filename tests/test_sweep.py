@@ -569,32 +569,6 @@ def test_a_signal_stops_the_pool_within_a_point(workdir):
     assert 2 <= len(rows) < 19 and len(started) < 19 and len(after) <= handed, (len(rows), started, after)
 
 
-def _pool_worker_pid() -> int:
-    return os.getpid()
-
-
-def test_a_pool_worker_ends_on_its_parents_sigterm_and_ignores_anyone_elses():
-    """A local pool's worker leaves signals to its parent (a batch scheduler's SIGTERM to the
-    whole group stops the sweep there, which cancels what is queued), but ends on a SIGTERM of
-    its parent's: Python 3.12 and later terminate the other workers of a pool one of whose
-    workers died, and join them, so a worker that ignored it hung the sweep for ever
-    (test_a_point_that_kills_its_worker_is_a_failed_row on 3.13)."""
-    pool = sw.local_pool(1)
-    try:
-        pid = pool.submit(_pool_worker_pid).result(timeout=60)
-        subprocess.run(["kill", "-TERM", str(pid)], check=True)  # someone else's: the kill command's
-        assert pool.submit(_pool_worker_pid).result(timeout=60) == pid  # alive, and it still works
-        os.kill(pid, signal.SIGTERM)  # its parent's, as the pool's own terminate sends it
-        end = time.monotonic() + 30  # a guard against a hang, no deadline
-        while running(pid) and time.monotonic() < end:
-            time.sleep(0.05)
-        assert not running(pid), "the worker ignored its parent's SIGTERM"
-    finally:
-        for p in list(getattr(pool, "_processes", {}).values()):
-            p.kill()
-        pool.shutdown(wait=False, cancel_futures=True)
-
-
 def test_the_pool_workers_die_with_a_killed_sweep(workdir):
     args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "200", "--grid", "pid1.Kp=10:100:5", "--workers", "2")
     proc = subprocess.Popen(args, cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)

@@ -26,6 +26,7 @@ import itertools
 import json
 import logging
 import math
+import multiprocessing
 import os
 import re
 import shutil
@@ -561,27 +562,21 @@ def _retire(thread: int) -> None:
 def local_pool(workers: int):
     """A local pool of processes whose workers are _worker_start's."""
     from concurrent.futures import ProcessPoolExecutor
-    return ProcessPoolExecutor(max_workers=workers, initializer=_worker_start, initargs=(os.getpid(),))
+    return ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
 
 
-def _worker_start(sweep: int) -> None:
+def _worker_start() -> None:
     """A local pool's worker: signals are its parent's to handle (it stops the sweep and
-    cancels what is queued), and it ends when its parent does, even by SIGKILL, or when the
-    sweep sends it SIGTERM: Python 3.12 and later terminate the other workers of a pool one
-    of whose workers died, and wait for them. SIGTERM is blocked, and taken by the watch with
-    its sender: anyone else's (a batch scheduler's to the whole group) is dropped. The parent
-    is the sweep, or a forkserver of its (Python 3.14's default), which ends with it."""
+    cancels what is queued), and it ends when its parent does, even by SIGKILL."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGTERM})  # before any thread: all inherit it
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     for fd in _locks:  # forked with the parent's: its --out is free the moment the parent ends
         os.close(fd)
     parent = os.getppid()
 
     def watch():
         while os.getppid() == parent:
-            sent = signal.sigtimedwait({signal.SIGTERM}, 0.2)
-            if sent is not None and sent.si_pid in (sweep, parent):
-                break
+            time.sleep(0.2)
         os._exit(1)
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
@@ -656,6 +651,11 @@ class Backend:
                 f.cancel()
         if not lost:
             return
+        # Python 3.12 and later terminate the other workers of a broken pool and wait for them,
+        # holding the lock shutdown takes: they ignore SIGTERM, so they are killed here (their
+        # points are among the lost, which run again below)
+        for worker in multiprocessing.active_children():
+            worker.kill()
         self.pool.shutdown(wait=False, cancel_futures=True)
         self.pool = local_pool(self.workers)
         for k, p in sorted(lost, key=lambda point: point[0]):
