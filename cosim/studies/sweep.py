@@ -26,7 +26,6 @@ import itertools
 import json
 import logging
 import math
-import multiprocessing
 import os
 import re
 import shutil
@@ -653,8 +652,9 @@ class Backend:
             return
         # Python 3.12 and later terminate the other workers of a broken pool and wait for them,
         # holding the lock shutdown takes: they ignore SIGTERM, so they are killed here (their
-        # points are among the lost, which run again below)
-        for worker in multiprocessing.active_children():
+        # points are among the lost, which run again below). The pool's own processes only (its
+        # pid -> Process map, there since 3.2), not a calling program's other children
+        for worker in list((getattr(self.pool, "_processes", None) or {}).values()):
             worker.kill()
         self.pool.shutdown(wait=False, cancel_futures=True)
         self.pool = local_pool(self.workers)
