@@ -2,7 +2,9 @@
 and a Dask LocalCluster alike; a killed sweep resumes losing only the points in flight; a
 failing point is recorded and the rest run; the metrics against hand computations; bad input
 is a one-line error."""
+import contextlib
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -764,37 +766,68 @@ def scheduler_address(info: Path) -> str | None:
         return None
 
 
+@contextlib.contextmanager
+def dask_scheduler(folder: Path):
+    """A Dask scheduler started by hand in folder (as `dask scheduler` on a cluster's head), no
+    worker yet: its address, and a function that starts a worker in folder; both end after."""
+    info = folder / "scheduler.json"
+    started = [subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_scheduler", "--port", "0",
+                                 "--no-dashboard", "--scheduler-file", str(info)], cwd=folder,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+
+    def worker():
+        started.append(subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address,
+                                         "--nthreads", "1", "--no-dashboard", "--no-nanny"], cwd=folder,
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+    try:
+        end = time.monotonic() + 60  # a guard against a hang, no deadline
+        while not (address := scheduler_address(info)):  # the file is opened, then written
+            assert started[0].poll() is None and time.monotonic() < end, "the scheduler wrote no address"
+            time.sleep(0.05)
+        yield address, worker
+    finally:
+        for p in reversed(started):
+            p.terminate()
+            p.wait(timeout=30)
+
+
 def test_kept_runs_come_to_the_clients_out_from_a_relative_path(workdir, monkeypatch):
     """A Dask scheduler and a worker started by hand, the worker in an empty folder: a
     relative --out with --keep-runs is the client's folder, not the worker's."""
     pytest.importorskip("distributed")
-    dask = [sys.executable, "-m", "distributed.cli.dask_scheduler"]
     (workdir / "far").mkdir()
-    info = workdir / "scheduler.json"
-    scheduler = subprocess.Popen(dask + ["--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
-                                 cwd=workdir / "far", stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    worker = None
-    try:
-        end = time.monotonic() + 60  # a guard against a hang, no deadline
-        while not (address := scheduler_address(info)):  # the file is opened, then written
-            assert scheduler.poll() is None and time.monotonic() < end, "the scheduler wrote no address"
-            time.sleep(0.05)
-        worker = subprocess.Popen([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",
-                                   "--no-dashboard", "--no-nanny"], cwd=workdir / "far",
-                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        from distributed import Client
-        with Client(address, timeout="60s") as joined:  # the sweep waits SCHEDULER_TIMEOUT for a worker: one is
-            joined.wait_for_workers(1, timeout=120)     # there (a busy host took 10 s to import distributed)
+    with dask_scheduler(workdir / "far") as (address, start_worker):
+        start_worker()
         monkeypatch.chdir(workdir)
         assert main(["sweep", "pid.toml", "--stop-time", "1", "--out", "rel", "--grid", "pid1.Kp=20,40",
                      "--scheduler", address, "--keep-runs"]) == 0
-    finally:
-        for p in (worker, scheduler):
-            if p is not None:
-                p.terminate()
-                p.wait(timeout=30)
     assert sorted(p.name for p in (workdir / "rel" / "runs").iterdir()) == ["point-00000.csv", "point-00001.csv"]
     assert not (workdir / "far" / "rel").exists()
+
+
+def test_a_sweep_on_a_scheduler_with_no_worker_yet_says_so_and_waits_for_one(workdir):
+    """A cluster's workers come when the batch system starts them (dask-jobqueue), after the
+    scheduler and maybe long after the sweep: the sweep says in one line that it waits, and its
+    rows are those of a local sweep once a worker has joined. (It gave up after 10 s, an
+    "internal error: TimeoutError: No valid workers found".)"""
+    pytest.importorskip("distributed")
+    (workdir / "far").mkdir()
+    grid = ["--stop-time", "1", "--grid", "pid1.Kp=20,40"]
+    with dask_scheduler(workdir / "far") as (address, start_worker):
+        sweep = subprocess.Popen(cosim_sweep(workdir, workdir / "far-sw", *grid, "--scheduler", address),
+                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            # a guard against a hang, no deadline
+            assert select.select([sweep.stderr], [], [], 300)[0], "the sweep said nothing"
+            said = sweep.stderr.readline()
+            start_worker()
+            out, err = sweep.communicate(timeout=300)  # a guard against a hang, no deadline
+        finally:
+            sweep.kill()
+    assert said.strip() == f"cosim sweep: waiting for a worker to join the Dask scheduler {address}", said + err
+    assert sweep.returncode == 0 and not err, err
+    assert short_sweep(workdir, *grid, out="here") == 0
+    pd.testing.assert_frame_equal(table(workdir / "far-sw"), table(workdir / "here"), check_exact=True)
 
 
 def test_a_worker_holds_one_sweep_at_a_time(workdir):

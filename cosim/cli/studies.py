@@ -2,11 +2,29 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import logging
 import math
 import sys
 import time
 
 from .common import UsageError, finite, output_folder, positive, positive_seconds, positive_whole
+
+
+@contextlib.contextmanager
+def _notes(args):
+    """What the sweep says before its rows (its log: a cluster it waits for), as this command's
+    lines on stderr."""
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(f"{args.prog} {args.command}: %(message)s"))
+    log = logging.getLogger("cosim.studies")
+    log.addHandler(handler)
+    log.propagate = False  # said once, here, whatever a caller of main has configured
+    try:
+        yield
+    finally:
+        log.removeHandler(handler)
+        log.propagate = True
 
 
 def cmd_sweep(args) -> int:
@@ -15,11 +33,12 @@ def cmd_sweep(args) -> int:
     from ..studies import sweep as studies
     out = output_folder(args.out)
     start = time.monotonic()
-    try:  # a progress bar on a terminal (tqdm, on stderr)
-        table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
-                              out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
-                              args.fmus, args.stop_time, args.algorithm, args.keep_runs,
-                              sys.stderr.isatty() or None, args.points or (), args.retry_failed)
+    try:
+        with _notes(args):  # a progress bar on a terminal (tqdm, on stderr)
+            table = studies.sweep(args.system, args.scenario, args.grid or (), args.file, args.metric or (),
+                                  out, args.workers or os.cpu_count() or 1, args.scheduler, args.dask_local,
+                                  args.fmus, args.stop_time, args.algorithm, args.keep_runs,
+                                  sys.stderr.isatty() or None, args.points or (), args.retry_failed)
         from ..files import system
         components = list(system.load(args.system, args.fmus).components)
     except studies.SweepError as e:
@@ -57,9 +76,11 @@ def cmd_tune(args) -> int:
     from ..studies import sweep as studies
     out = output_folder(args.out)
     try:
-        best, score, table = studies.tune(args.system, args.scenario, args.bound or (), args.metric, args.method,
-                                          args.budget, out, args.workers or os.cpu_count() or 1, args.fmus,
-                                          args.stop_time, args.algorithm, args.seed, args.scheduler, args.weights)
+        with _notes(args):
+            best, score, table = studies.tune(args.system, args.scenario, args.bound or (), args.metric,
+                                              args.method, args.budget, out, args.workers or os.cpu_count() or 1,
+                                              args.fmus, args.stop_time, args.algorithm, args.seed, args.scheduler,
+                                              args.weights)
         from ..files import system
         names = list(system.load(args.system, args.fmus).components)
     except studies.SweepError as e:

@@ -42,6 +42,7 @@ import numpy as np
 METRICS = ("rms", "max", "iae", "ise", "itae", "overshoot", "settling", "energy")
 PER_MOVE = ("overshoot", "settling")  # computed per move of the scenario
 SCHEDULER_TIMEOUT = "10s"  # how long a sweep tries to reach a --scheduler before it gives up
+log = logging.getLogger(__name__)  # what a sweep has to say before its rows (the CLI's lines)
 
 
 class SweepError(ValueError):
@@ -604,6 +605,7 @@ class Backend:
                 self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
             except (OSError, TimeoutError, ValueError) as e:  # ValueError: no address (a port missing)
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
+            self._wait_for_a_worker(scheduler)
         else:
             # no dashboard; its scheduler's HTTP server (health routes) on a free port of its own,
             # not 8787, which it otherwise takes, warning where another cluster holds it
@@ -612,6 +614,13 @@ class Backend:
                                         preload=[__name__])  # dask_setup below
             self.client = Client(self.cluster)
         self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
+
+    def _wait_for_a_worker(self, scheduler) -> None:
+        """A cluster's workers come when its batch system starts them, maybe long after its
+        scheduler and the sweep: the sweep waits for the first (a signal stops it), saying so."""
+        if not self.client.scheduler_info()["workers"]:
+            log.warning("waiting for a worker to join the Dask scheduler %s", scheduler)
+            self.client.wait_for_workers(1)
 
     def rows(self, todo):
         if self.client is not None:
