@@ -1094,6 +1094,53 @@ def test_analyze_flags_an_unstable_suggestion(workdir, capsys):
         assert ("UNSTABLE" in line) == unstable, line
 
 
+def crossings(values):
+    """The grid points after which the sign of values changes."""
+    return np.flatnonzero((values[:-1] > 0) != (values[1:] > 0))
+
+
+@pytest.mark.parametrize("joint, gains", [
+    (1, None),  # the system file's: numpy 2.5 moved python-control's crossover to 21.3 rad/s
+    (2, {"Kp": 30.0, "Ki": 0.0}),  # P and no I: python-control found a crossover at 6e-5 rad/s, where |L| is 201
+    (1, {"Kp": 5.0, "Ki": 0.6, "Kd": 5.0}),  # python-control's |L| at its crossover: 1 + 1.1e-7
+], ids=["pan", "tilt-P", "pan-PID"])
+def test_analyze_gives_the_margins_where_the_loop_crosses(workdir, joint, gains):
+    """The phase margin is taken where |L(e^jwT)| = 1 and the gain margin where L crosses the
+    negative real axis, the least of each (control theory's definitions, as python-control's
+    margin states them), with L = C(z) P(z) evaluated here, eq. (6)'s C(z) from its
+    polynomials and the sampled joint P(z) from its state space, on a grid of a million
+    frequencies to the Nyquist frequency. The margins python-control took from the roots of
+    polynomials were at times at no crossing at all."""
+    import control
+    from cosim.files import system
+    from cosim.robot import analyze
+    janus_urdf_in_its_plant(workdir)
+    spec = system.load(workdir / "pid.toml")
+    spec.components[f"pid{joint}"].parameters.update(gains or {})
+    a = analyze.analyze(spec, joint, duration=0.1)
+    g, T = a["gains"], spec.period
+    P = control.c2d(a["model"].plant(), T, "zoh")
+    A, B, C = (np.asarray(m) for m in (P.A, P.B, P.C))
+
+    def loop(w):
+        z = np.exp(1j * np.atleast_1d(w) * T)
+        x = np.linalg.solve(z[:, None, None] * np.eye(len(A)) - A, np.broadcast_to(B, (len(z), *B.shape)))
+        pid = np.polyval([g["Kp"] + g["Ki"] + g["Kd"], -g["Kp"] - 2 * g["Kd"], g["Kd"]], z) / (z * z - z)
+        return pid * (C @ x)[:, 0, 0]
+    w = np.geomspace(1e-6, 1, 1_000_000) * np.pi / T
+    L = loop(w)
+    pm = np.remainder(np.angle(L[crossings(np.abs(L) - 1)], deg=True), 360) - 180
+    at = loop(a["crossover"])[0]
+    assert abs(at) == pytest.approx(1, abs=1e-9)
+    assert a["phase_margin"] == pytest.approx(np.remainder(np.angle(at, deg=True), 360) - 180, abs=1e-9)
+    assert len(pm) and abs(a["phase_margin"]) == pytest.approx(np.min(np.abs(pm)), abs=1e-3)
+    negative = crossings(L.imag)
+    gm = 1 / np.abs(L[negative[L[negative].real < 0]])
+    at = loop(a["phase_crossover"])[0]
+    assert at.real < 0 and abs(at.imag) <= 1e-9 * abs(at) and a["gain_margin"] == pytest.approx(1 / abs(at))
+    assert len(gm) and a["gain_margin"] == pytest.approx(gm[np.argmin(np.abs(np.log(gm)))], rel=1e-3)
+
+
 def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):
     assert short_sweep(workdir, "--grid", "pid1.Kp=20,40", "--grid", "pid2.Kp=30,50", "--metric", "rms",
                        "--metric", "iae") == 0

@@ -172,7 +172,7 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     loop = control.series(pid_tf(gains["Kp"], gains["Ki"], gains["Kd"], T), Pd)
     closed = control.feedback(loop, 1)
     poles = control.poles(closed)
-    gm, pm, wcg, wcp = control.margin(loop)
+    gm, pm, wcg, wcp = margins(loop, T)
     t = np.arange(0, duration + T / 2, T)
     _, y = control.forced_response(closed, t, np.full_like(t, step))
     # the co-simulation starts at rest at q0 with the integrator empty: gravity pulls from t = 0
@@ -182,7 +182,7 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     y = np.asarray(y) + np.asarray(y_g)
     simulated = _simulate(spec, plant, pid, joint, q0, step, duration, n)
     result = {"joint": joint, "gains": gains, "operating_point": q0, "model": model, "poles": poles,
-              "gain_margin": gm, "phase_margin": pm, "crossover": wcp, "bandwidth": _bandwidth(closed, T),
+              "gain_margin": gm, "phase_margin": pm, "crossover": wcp, "phase_crossover": wcg, "bandwidth": _bandwidth(closed, T),
               "time": t, "predicted": q0[joint - 1] + y, "simulated": simulated,
               "stable": bool(np.all(np.abs(poles) < 1))}
     if wn:
@@ -223,6 +223,38 @@ def _pid_gains(spec, pid: str) -> dict:
         raise ConfigurationError(f"{pid} is no PID component (it has no Kp, Ki, Kd): give --pid NAME")
     starts.update({k: float(v) for k, v in c.parameters.items() if k in ("Kp", "Ki", "Kd")})
     return starts
+
+
+def margins(loop, period: float) -> tuple[float, float, float, float]:
+    """The discrete open loop's (gain margin, phase margin in degrees, phase crossover, gain
+    crossover in rad/s) as control.margin defines them: the least of each (in |log| and in
+    degrees) over where L(e^jwT) crosses the negative real axis and the unit circle, the
+    crossings found on a grid to the Nyquist frequency and refined by brentq on L itself.
+    control.margin takes them from the roots of polynomials, which for these loops (eq. (6)'s
+    poles at 0 and 1, the joint's at 1) gave a crossover at 6e-5 rad/s where |L| is 201, or
+    one 2 rad/s off with numpy 2.5."""
+    from scipy.optimize import brentq
+
+    def response(w):
+        return np.squeeze(loop(np.exp(1j * np.asarray(w) * period)))
+    w = np.geomspace(1e-6, 1, 20001) * math.pi / period
+    L = response(w)
+
+    def crossings(f):  # where f(L(w)) changes sign between grid points
+        above = f(L) > 0
+        return [brentq(lambda x: float(f(response(x))), w[k], w[k + 1], xtol=1e-14 * w[k])
+                for k in np.flatnonzero(above[:-1] != above[1:])]
+    with np.errstate(divide="ignore"):
+        wc = crossings(lambda v: np.log(np.abs(v)))
+        w180 = [x for x in crossings(np.imag) if response(x).real < 0]
+        if L[-1].real < 0:  # L(-1) is real: a crossing at the Nyquist frequency itself
+            w180.append(w[-1])
+        pm = [float(np.remainder(np.angle(response(x), deg=True), 360) - 180) for x in wc]
+        gm = [float(1 / abs(response(x))) for x in w180]
+        k = int(np.argmin(np.abs(pm))) if pm else None
+        j = int(np.argmin(np.abs(np.log(gm)))) if gm else None
+    return (gm[j] if gm else math.inf, pm[k] if pm else math.inf,
+            w180[j] if gm else math.nan, wc[k] if pm else math.nan)
 
 
 def _bandwidth(closed, T: float) -> float:
