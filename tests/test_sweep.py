@@ -1141,6 +1141,25 @@ def test_analyze_gives_the_margins_where_the_loop_crosses(workdir, joint, gains)
     assert len(gm) and a["gain_margin"] == pytest.approx(gm[np.argmin(np.abs(np.log(gm)))], rel=1e-3)
 
 
+def test_analyze_a_p_or_pd_controller_has_no_pole_at_one(workdir, capsys):
+    """With Ki = 0, eq. (6)'s (Kp + Kd) z^2 - (Kp + 2 Kd) z + Kd over z^2 - z is, by hand,
+    ((Kp + Kd) z - Kd) / z: the integrator's pole at 1 cancels against a zero at 1, and a
+    P-only loop is Kp P(z) closed. Its poles are python-control's of that loop; the
+    uncancelled pole at 1 marked the stable loop -- UNSTABLE."""
+    import control
+    from cosim.files import system
+    from cosim.robot import analyze
+    janus_urdf_in_its_plant(workdir)
+    edit(workdir / "pid.toml", "Kp = 50.0, Ki = 1.0, Kd = 0.0", "Kp = 30.0, Ki = 0.0, Kd = 0.0")
+    a = analyze.analyze(system.load(workdir / "pid.toml"), 2, duration=0.1)
+    reference = control.poles(control.feedback(30.0 * control.c2d(a["model"].plant(), 0.01, "zoh"), 1))
+    ours = [p for p in a["poles"] if abs(p) > 1e-9]  # eq. (6)'s pole at 0 stays (a sample's delay)
+    assert len(ours) == len(reference) and all(np.min(np.abs(reference - p)) < 1e-9 for p in ours)
+    assert a["stable"] and np.max(np.abs(reference)) < 1
+    assert main(["analyze", str(workdir / "pid.toml"), "--joint", "2", "--out", str(workdir / "an")]) == 0
+    assert "UNSTABLE" not in capsys.readouterr().out
+
+
 def test_every_metric_has_its_heat_map_and_sobol_wants_a_power_of_two(workdir, capsys):
     assert short_sweep(workdir, "--grid", "pid1.Kp=20,40", "--grid", "pid2.Kp=30,50", "--metric", "rms",
                        "--metric", "iae") == 0

@@ -104,7 +104,12 @@ class JointModel:
 
 
 def pid_tf(kp: float, ki: float, kd: float, period: float):
+    """Eq. (6) as C(z) = ((Kp + Ki + Kd) z^2 - (Kp + 2 Kd) z + Kd) / (z^2 - z); with Ki = 0 its
+    zero at 1 cancels the integrator's pole, which would stay in the closed loop (python-control
+    cancels nothing), marking a P or PD loop unstable."""
     import control
+    if ki == 0:
+        return control.tf([kp + kd, -kd], [1, 0], period)
     return control.tf([kp + ki + kd, -kp - 2 * kd, kd], [1, -1, 0], period)
 
 
