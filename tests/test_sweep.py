@@ -489,6 +489,34 @@ def test_a_signal_stops_a_dask_local_sweep_with_one_line_of_its_own(workdir):
     assert 1 <= len(rows) < 6 and set(rows["status"]) == {"ok"}
 
 
+def test_a_signal_inside_a_dask_lock_stops_the_sweep_in_its_one_line(workdir):
+    """A --dask-local sweep whose SIGTERM came while the main thread was inside dask.distributed
+    with a threading.Condition's lock just taken (its `with` not entered yet) ended, once in about
+    55 runs, with "internal error: TimeoutError: timed out after 60 s" and exit 1: the Stopped
+    raised there left the lock held, the event loop's thread waited for it for ever, and the
+    Client.close() that followed timed out (twice the connect timeout), its TimeoutError in place
+    of the stop. The moment is made, not waited for (tests/sweep_signal_in_lock.py); the sweep
+    exits 143 with its one line, its rows kept and its --out free: the resume completes it."""
+    pytest.importorskip("distributed")
+    args = cosim_sweep(workdir, workdir / "sw", "--stop-time", "2", "--grid", "pid1.Kp=10:100:10",
+                       "--workers", "2", "--dask-local")
+    proc = subprocess.Popen([sys.executable, str(Path(__file__).parent / "sweep_signal_in_lock.py"), *args[3:]],
+                            cwd=workdir, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_signals)
+    try:
+        _, err = proc.communicate(timeout=150)
+    finally:
+        if proc.poll() is None:  # hung: not left behind
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 143 and err == "cosim sweep: terminated (SIGTERM)\n", (proc.returncode, err)
+    rows = pd.read_csv(workdir / "sw" / "sweep.csv")
+    assert 1 <= len(rows) < 10 and set(rows["status"]) == {"ok"}
+    r = subprocess.run(args, cwd=workdir, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert sorted(pd.read_csv(workdir / "sw" / "sweep.csv")["point"]) == list(range(10))
+
+
 def test_a_dask_local_sweep_says_nothing_of_a_port_8787_in_use(workdir):
     """The LocalCluster's scheduler listens for HTTP (its health routes) on 8787 with no dashboard
     asked for, and warned "Port 8787 is already in use. Perhaps you already have a cluster

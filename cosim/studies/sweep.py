@@ -18,6 +18,7 @@ resume, not recorded as failed.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import fcntl
 import fnmatch
@@ -42,6 +43,7 @@ import numpy as np
 METRICS = ("rms", "max", "iae", "ise", "itae", "overshoot", "settling", "energy")
 PER_MOVE = ("overshoot", "settling")  # computed per move of the scenario
 SCHEDULER_TIMEOUT = "10s"  # how long a sweep tries to reach a --scheduler before it gives up
+CLOSE_TIMEOUT = 15  # s: the longest a sweep waits for its Dask client, then its LocalCluster, to close
 log = logging.getLogger(__name__)  # what a sweep has to say before its rows (the CLI's lines)
 
 
@@ -581,17 +583,47 @@ def _worker_start() -> None:
     threading.Thread(target=watch, daemon=True, name="parent-watch").start()
 
 
+@contextlib.contextmanager
+def _held():
+    """SIGINT and SIGTERM held while the main thread is inside dask.distributed, their handlers
+    run as it comes out. Run where the signal lands, a handler that raises (KeyboardInterrupt, the
+    CLI's Stopped) could land between a threading.Condition's lock taken and its `with` entered,
+    in distributed's waits (an Event, as_completed): that lock stayed held, the event loop's
+    thread, which takes it too, waited for it for ever, and the Client.close() that followed
+    timed out after 60 s, an "internal error" in place of the stop. Off the main thread (no
+    signal lands there) and for handlers Python does not run (SIG_DFL, SIG_IGN), nothing changes."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    came = []
+    taken = {s: h for s in (signal.SIGINT, signal.SIGTERM) if callable(h := signal.getsignal(s))}
+    for sig in taken:
+        signal.signal(sig, lambda signum, frame: came.append((signum, frame)))
+    try:
+        yield
+    finally:
+        for sig, handler in taken.items():
+            signal.signal(sig, handler)
+        for signum, frame in came[:1]:
+            taken[signum](signum, frame)
+
+
 class Backend:
     """Where points run: this process (one worker), local processes, or Dask (a LocalCluster,
     or a scheduler's workers, the files shipped with the job). `rows(todo)` yields the rows as
     points finish; stopped (a signal, an exception), what is queued is cancelled and the
-    points in flight are abandoned."""
+    points in flight are abandoned. Dask is called with the signals held (_held), and waited for
+    in short polls between its calls, where a signal stops the sweep."""
 
     def __init__(self, job: Job, runner: Runner, workers: int = 1, scheduler=None, dask_local=False):
         self.job, self.runner, self.workers = job, runner, workers
         self.pool = self.client = self.cluster = None
         if scheduler or dask_local:
-            self._dask(scheduler)
+            try:
+                self._dask(scheduler)
+            except BaseException:  # a signal while the cluster started: what did start is closed
+                self.close()
+                raise
         elif workers > 1:
             self.pool = local_pool(workers)
 
@@ -602,40 +634,64 @@ class Backend:
             raise SweepError("Dask is not installed: pip install 'dask[distributed]'") from None
         if scheduler:
             try:
-                self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT)
+                with _held():
+                    self.client = Client(scheduler, timeout=SCHEDULER_TIMEOUT, set_as_default=False)
             except (OSError, TimeoutError, ValueError) as e:  # ValueError: no address (a port missing)
                 raise SweepError(f"cannot reach the Dask scheduler {scheduler}: {e}") from None
             self._wait_for_a_worker(scheduler)
         else:
             # no dashboard; its scheduler's HTTP server (health routes) on a free port of its own,
             # not 8787, which it otherwise takes, warning where another cluster holds it
-            self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
-                                        dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
-                                        preload=[__name__])  # dask_setup below
-            self.client = Client(self.cluster)
-        self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
+            with _held():
+                self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
+                                            dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
+                                            preload=[__name__])  # dask_setup below
+            with _held():
+                self.client = Client(self.cluster, set_as_default=False)
+        with _held():
+            self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
 
     def _wait_for_a_worker(self, scheduler) -> None:
         """A cluster's workers come when its batch system starts them, maybe long after its
         scheduler and the sweep: the sweep waits for the first (a signal stops it), saying so."""
-        if not self.client.scheduler_info()["workers"]:
-            log.warning("waiting for a worker to join the Dask scheduler %s", scheduler)
-            self.client.wait_for_workers(1)
+        said = False
+        while True:
+            with _held():
+                if self.client.scheduler_info()["workers"]:
+                    return
+            if not said:
+                log.warning("waiting for a worker to join the Dask scheduler %s", scheduler)
+                said = True
+            time.sleep(0.2)
 
     def rows(self, todo):
         if self.client is not None:
-            from distributed import as_completed
-            futures = [self.client.submit(_run_point, self.shipped, p, k, pure=False, retries=2) for k, p in todo]
-            try:
-                for f in as_completed(futures):
-                    yield f.result()
-            finally:
-                self.client.cancel(futures)
+            yield from self._dask_rows(todo)
         elif self.pool is not None:
             yield from self._pool_rows(todo)
         else:
             for k, p in todo:
                 yield self.runner.run(p, k)
+
+    def _dask_rows(self, todo):
+        """Dask's rows, polled for (every 20 ms) outside its calls, where a signal lands."""
+        from distributed import as_completed
+        with _held():
+            futures = [self.client.submit(_run_point, self.shipped, p, k, pure=False, retries=2) for k, p in todo]
+            finished = as_completed(futures, loop=self.client.loop)
+        try:
+            while True:
+                with _held():
+                    batch = [f.result() for f in finished.next_batch(block=False)]
+                    left = batch or not finished.is_empty()
+                yield from batch
+                if not left:
+                    return
+                if not batch:
+                    time.sleep(0.02)
+        finally:
+            with _held():
+                self.client.cancel(futures)
 
     def _pool_rows(self, todo):
         """The local pool's rows. A worker that dies (a crash in an FMU, the out-of-memory
@@ -679,8 +735,20 @@ class Backend:
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=False, cancel_futures=True)  # the workers end after their point
+        if self.client is None and self.cluster is None:
+            return
+        try:
+            with _held():
+                self._close_dask()
+        except Exception as e:  # a close that cannot finish: said, and the sweep still ends
+            if self.cluster is not None:  # not waited for again at exit
+                self.cluster.shutdown_on_close = False
+            log.warning("the Dask %s did not close (%s: %s); the sweep ends without it",
+                        "LocalCluster" if self.cluster is not None else "client", type(e).__name__, e)
+
+    def _close_dask(self) -> None:
         if self.client is not None:
-            self.client.close()
+            self.client.close(timeout=CLOSE_TIMEOUT)
         if self.cluster is not None:
             # a stopped sweep's points in flight are abandoned: the nanny's "still alive, killing"
             # of the workers that run them is the stop doing what it says, not news
@@ -688,7 +756,7 @@ class Backend:
             level = nanny.level
             nanny.setLevel(logging.ERROR)
             try:
-                self.cluster.close()
+                self.cluster.close(timeout=CLOSE_TIMEOUT)
             finally:
                 nanny.setLevel(level)
 
