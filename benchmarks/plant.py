@@ -200,8 +200,11 @@ def scaling(joints, samples: int, repeats: int, robots_named=(), clock: str = "c
               f"| {c / m:.2f} | {w['solver_accelerations']:.1f} | {w['solver_factorizations']:.2f} "
               f"| {w['solver_iterations']:.1f} | {w['solver_newton_size']:.0f} | {steal:.1f} % |")
     med = {n: statistics.median(cycle) for n, cycle, *_ in rows}
-    if "8" in med and "64" in med:
-        print(f"t(64) / t(8) = {med['64'] / med['8']:.1f} (linear: 8, the target: at most 12)")
+    its = {n: w["solver_iterations"] for n, _, _, _, w in rows}
+    if "8" in med and "64" in med:  # the work a sample follows the motion, which differs by chain
+        print(f"t(64) / t(8) = {med['64'] / med['8']:.1f} (linear: 8, the target: at most 12); per Newton "
+              f"iteration {med['64'] / its['64'] / (med['8'] / its['8']):.1f} ({its['64']:.1f} and {its['8']:.1f} "
+              "a sample)")
 
 
 def cycle(case: str, out: Path, samples: int) -> int:
