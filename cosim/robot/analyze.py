@@ -263,11 +263,19 @@ def margins(loop, period: float) -> tuple[float, float, float, float]:
 
 
 def _bandwidth(closed, T: float) -> float:
-    """The first frequency (rad/s) at which the closed loop's gain falls 3 dB below its DC gain."""
-    w = np.logspace(-2, math.log10(math.pi / T), 2000)
-    mag = np.abs(closed(np.exp(1j * w * T)))
-    below = np.flatnonzero(mag < mag[0] / math.sqrt(2))
-    return float(w[below[0]]) if len(below) else float("nan")
+    """The first frequency (rad/s) at which the closed loop's gain |T(e^jwT)| falls 3 dB below
+    its DC gain |T(1)|: found on a grid, refined by brentq."""
+    from scipy.optimize import brentq
+
+    def gain(w):
+        return np.abs(np.squeeze(closed(np.exp(1j * np.asarray(w) * T))))
+    dc = float(gain(0.0)) / math.sqrt(2)
+    w = np.concatenate([[0.0], np.logspace(-2, math.log10(math.pi / T), 2000)])
+    below = np.flatnonzero(gain(w) < dc)
+    if not len(below) or not math.isfinite(dc):  # never 3 dB down, or a pole at 1
+        return float("nan")
+    k = below[0]
+    return float(brentq(lambda x: float(gain(x)) - dc, w[k - 1], w[k], xtol=1e-14 * w[k]))
 
 
 def _simulate(spec, plant, pid, joint, q0, step, duration, n):
