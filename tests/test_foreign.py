@@ -311,7 +311,7 @@ def test_a_malformed_but_runnable_fmu_runs_with_no_validate(tmp_path, capsys):
     bad = (testfmus.DATA / "decay.xml").read_text().replace('<Real start="2"/>', '<Real start="2" unit="N.m"/>')
     fmu = testfmus.build(tmp_path, "decay", description=bad)
     args = ["run", str(fmu), "--stop-time", "0.1", "--out", str(tmp_path / "o")]
-    assert main(args) == 1
+    assert main(args) == 2  # refused before anything runs: bad input (docs/getting-started.md)
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and 'The unit "N.m" of variable "k"' in err and "--no-validate" in err
     assert main(args + ["--no-validate"]) == 0

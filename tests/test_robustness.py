@@ -702,3 +702,58 @@ def test_a_command_line_argparse_refuses_is_one_line_that_points_to_help(capsys,
     err = capsys.readouterr().err
     assert e.value.code == 2 and len(err.splitlines()) == 1, err
     assert err.startswith(f"{prog}: {message}") and err.endswith(f" (see {prog} --help)\n"), err
+
+
+def fmu_with_description(source: Path, target: Path, change) -> Path:
+    """A copy of the FMU at source whose modelDescription.xml is change(text)."""
+    with zipfile.ZipFile(source) as zin, zipfile.ZipFile(target, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == "modelDescription.xml":
+                data = change(data.decode()).encode()
+            zout.writestr(item, data)
+    return target
+
+
+def fmu_commands(fmu: Path, out: Path) -> list[list[str]]:
+    return [["run", str(fmu), "--out", str(out / "run")], ["timing", str(fmu), "--samples", "10"],
+            ["export-ssp", str(fmu), "-o", str(out / "x.ssp")]]
+
+
+@pytest.mark.parametrize("change, message", [
+    # FMI 2.0.5 §2.2 (and FMI 3.0.2 §2.4.1): the root element of modelDescription.xml is
+    # fmiModelDescription, and its attribute fmiVersion is required
+    (lambda t: t.replace("fmiModelDescription", "modelDescription"),
+     "root element is <modelDescription>, not <fmiModelDescription>"),
+    (lambda t: re.sub(r'fmiVersion="[^"]*"', "", t), "fmiModelDescription has no fmiVersion"),
+], ids=["root", "fmiVersion"])
+def test_a_model_description_that_is_no_fmis_is_one_sentence(reference_fmus, tmp_path, capsys, change, message):
+    """FMPy's reading of these raises Python's own AttributeError ('NoneType' object has no
+    attribute 'startswith'), which every command printed as the reason."""
+    ball = next(p for p in reference_fmus if p.stem == "BouncingBall" and p.parent.name == "fmi2")
+    fmu = fmu_with_description(ball, tmp_path / "Ball.fmu", change)
+    for argv in fmu_commands(fmu, tmp_path):
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and message in err, (argv, err)
+        assert "NoneType" not in err and "internal error" not in err, (argv, err)
+    assert main(["validate", str(fmu)]) == 1  # validate's verdict on a file that is no FMU
+    out = capsys.readouterr().out
+    assert message in out and "NoneType" not in out, out
+
+
+def test_a_malformed_attribute_is_said_as_fmpys_schema_validation_says_it(reference_fmus, tmp_path, capsys):
+    """A valueReference that is no unsigned integer: FMPy's reading without validation raises
+    int()'s ValueError ("invalid literal for int() with base 10: 'abc'"), which names neither the
+    element nor the attribute; FMPy's own validation against FMI's schema names both."""
+    from fmpy.validation import validate_fmu
+    ball = next(p for p in reference_fmus if p.stem == "BouncingBall" and p.parent.name == "fmi2")
+    fmu = fmu_with_description(ball, tmp_path / "Ball.fmu",
+                               lambda t: t.replace('valueReference="1"', 'valueReference="abc"', 1))
+    expected = validate_fmu(str(fmu))[0]
+    assert "valueReference" in expected and "'abc'" in expected  # what the schema says
+    for argv in fmu_commands(fmu, tmp_path):
+        code = main(argv)
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and expected in err, (argv, err)
+        assert "invalid literal" not in err, (argv, err)

@@ -114,21 +114,27 @@ def _check_binary(path: Path, unzipdir: str, version: int, identifier: str) -> N
 
 def _read_model_description(path: Path, validate: bool):
     """The FMU's model description and, with validate=False, what FMPy's validation found
-    wrong with it (with validate=True that is refused)."""
+    wrong with it (with validate=True that is refused). A file that is no FMU, or whose model
+    description fails validation, is bad input (ConfigurationError), as a missing one is."""
     import fmpy
     from fmpy.model_description import ValidationError
+
+    from ..fmi.description import structure_problem, unreadable
+    found = structure_problem(path)
+    if found:
+        raise ConfigurationError(f"{path}: not a readable FMU ({found})")
     try:
         try:
             return fmpy.read_model_description(str(path)), []
         except ValidationError as e:
             if validate:
-                raise ComponentError(f"{path}: modelDescription.xml fails validation: "
-                                     f"{'; '.join(e.problems)} (--no-validate loads it anyway)") from None
+                raise ConfigurationError(f"{path}: modelDescription.xml fails validation: "
+                                         f"{'; '.join(e.problems)} (--no-validate loads it anyway)") from None
             return fmpy.read_model_description(str(path), validate=False), list(e.problems)
     except ComponentError:
         raise
     except Exception as e:
-        raise ComponentError(f"{path}: not a readable FMU ({e})") from None
+        raise ConfigurationError(f"{path}: not a readable FMU ({unreadable(path, e)})") from None
 
 
 def _interface(path: Path, md, interface: str | None):

@@ -15,12 +15,16 @@ from .system import ComponentSpec, SystemSpec
 def model_description(path: Path):
     """FMPy's reading of the FMU at path, unvalidated; a missing or unreadable file is bad input."""
     import fmpy
+    from ..fmi.description import structure_problem, unreadable
     if not path.is_file():
         raise SystemFileError(f"FMU file not found: {path}")
+    found = structure_problem(path)
+    if found:
+        raise SystemFileError(f"{path}: not a readable FMU ({found})")
     try:
         return fmpy.read_model_description(str(path), validate=False)
     except Exception as e:
-        raise SystemFileError(f"{path}: not a readable FMU ({e})") from None
+        raise SystemFileError(f"{path}: not a readable FMU ({unreadable(path, e)})") from None
 
 
 def fmu_system(path: str | Path, input: str | Path | None = None, record=None, start_time: float | None = None,

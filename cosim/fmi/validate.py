@@ -183,6 +183,10 @@ def validate(path: str | Path, simulate: bool = True, notes: list | None = None,
     problems = _package_problems(path)
     if problems:
         return problems
+    from .description import structure_problem
+    found = structure_problem(path)
+    if found:
+        return [found]
     problems = [f"modelDescription.xml: {p}" for p in validate_fmu(str(path))]
     if problems:
         return problems
