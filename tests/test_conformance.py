@@ -303,3 +303,37 @@ def test_reports_go_to_a_folder_ci_has_not_made_yet(reference_fmus, tmp_path, ca
     out, err = capsys.readouterr()
     assert code == 2 and len(err.splitlines()) == 1 and "--junit" in err and "internal error" not in err, err
     assert out == ""  # refused before any check or measurement
+
+
+def test_timing_of_an_ssp_package_measures_the_components_its_ssd_lists(workdir, tmp_path, capsys):
+    """`cosim run` and `cosim.load` take an SSP package wherever they take a system file; timing
+    read one as TOML and said "cannot read it ('utf-8' codec can't decode byte ...)". The
+    components are those FMPy's reading of the package's SystemStructure.ssd lists."""
+    from fmpy.ssp.ssd import read_ssd
+    package = tmp_path / "janus.ssp"
+    assert main(["export-ssp", str(workdir / "pid.toml"), "-o", str(package)]) == 0
+    listed = {e.name for e in read_ssd(str(package)).system.elements}
+    code, report = _timing([str(package), "--samples", "10"], tmp_path, capsys, "ssp")
+    assert code in (0, 1) and report["samples"] == 10
+    assert set(report["components"]) == listed
+
+
+@pytest.mark.parametrize("command", ["run", "timing"])
+def test_a_zip_or_binary_file_named_as_no_package_is_said_so(reference_fmus, tmp_path, capsys, command):
+    """A path that is neither .fmu nor .ssp is read as a system file (TOML): a zip file (an FMU
+    saved as .zip) or any binary said "cannot read it ('utf-8' codec can't decode byte 0x8f ...)".
+    TOML is UTF-8 text (toml.io, v1.0.0: "A TOML file must be a valid UTF-8 encoded Unicode
+    document"): the sentence says what the file is instead."""
+    ball = next(p for p in reference_fmus if p.stem == "BouncingBall" and p.parent.name == "fmi2")
+    zipped = tmp_path / "BouncingBall.zip"
+    zipped.write_bytes(ball.read_bytes())
+    binary = tmp_path / "noise.toml"
+    binary.write_bytes(bytes(range(128, 256)) * 4)
+    for target, message in ((zipped, "a zip file, not a system file (TOML): an FMU is named *.fmu, "
+                                     "an SSP package *.ssp"),
+                            (binary, "not a system file: TOML is UTF-8 text, and this is not")):
+        extra = ["--out", str(tmp_path / "out")] if command == "run" else ["--samples", "10"]
+        code = main([command, str(target), *extra])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+        assert "codec" not in err and "internal error" not in err, err

@@ -113,10 +113,10 @@ def cmd_timing(args) -> int:
         budget = timing.measure(target.name, comps, connections, step, args.samples, args.period or step,
                                 [name], percentile=args.percentile)
     else:
-        from ..files import scenario, system
+        from ..files import scenario, ssp, system
         if args.inputs or args.step:
             raise UsageError("--inputs and --step apply to an FMU; a system has its period and sources")
-        spec = system.load(target, args.fmus)
+        spec = ssp.load(target) if target.suffix.lower() == ".ssp" else system.load(target, args.fmus)
         sc = scenario.load(args.scenario, spec) if args.scenario else None
         budget = timing.measure(target.name, system.instantiate(spec), spec.connections, spec.period,
                                 args.samples, args.period or spec.period, scenario=sc,
@@ -160,7 +160,7 @@ def add_parsers(sub) -> None:
     v.set_defaults(func=cmd_validate)
 
     m = sub.add_parser("timing", help="the cost of every FMI call per sample, and a verdict against a period")
-    m.add_argument("target", help="an FMU, or a system file (TOML)")
+    m.add_argument("target", help="an FMU, a system file (TOML) or an SSP package")
     m.add_argument("--period", type=positive_seconds, help="the budget, s (default: the step)")
     m.add_argument("--step", type=positive_seconds,
                    help="an FMU's communication step, s (default: the period, or its DefaultExperiment's)")

@@ -87,12 +87,22 @@ def read_toml(path: Path, what: str) -> dict:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise SystemFileError(f"{what} not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise SystemFileError(f"{path}: cannot read it ({e})") from None
+    except UnicodeDecodeError:
+        raise SystemFileError(f"{path}: {_not_text(path)}") from None
+    except OSError as e:
+        raise SystemFileError(f"{path}: cannot read it ({e.strerror or e})") from None
     except tomllib.TOMLDecodeError as e:
         raise SystemFileError(f"{path}: malformed TOML: {e}") from None
     except RecursionError:
         raise SystemFileError(f"{path}: malformed TOML: nested too deeply") from None
+
+
+def _not_text(path: Path) -> str:
+    """What a file that is no UTF-8 text, given as a system or scenario file, is instead."""
+    import zipfile
+    if zipfile.is_zipfile(path):
+        return "a zip file, not a system file (TOML): an FMU is named *.fmu, an SSP package *.ssp"
+    return "not a system file: TOML is UTF-8 text, and this is not"
 
 
 def number(path, where, x, minimum=None, strict=False) -> float:
