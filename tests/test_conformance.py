@@ -337,3 +337,24 @@ def test_a_zip_or_binary_file_named_as_no_package_is_said_so(reference_fmus, tmp
         err = capsys.readouterr().err
         assert code == 2 and len(err.splitlines()) == 1 and message in err, err
         assert "codec" not in err and "internal error" not in err, err
+
+
+@pytest.mark.parametrize("version", ["fmi2", "fmi3"])
+def test_timing_of_an_fmu_that_ends_the_simulation_reports_the_samples_it_made(reference_fmus, tmp_path, capsys,
+                                                                               version):
+    """Stair asks to terminate at t = 9 s (FMI 2: fmi2Discard with fmi2Terminated, FMI 3:
+    terminateSimulation), which `cosim run` and FMPy take as the run's end. `cosim timing
+    Stair.fmu --period 0.001` (10 000 samples, 10 s) printed that as an error and exit 1 with no
+    figure at all. Its doSteps are FMPy's: one per row of fmpy.simulate_fmu at the same step
+    but the first."""
+    import fmpy
+    stair = next(p for p in reference_fmus if p.stem == "Stair" and p.parent.name == version)
+    theirs = fmpy.simulate_fmu(str(stair), output_interval=1e-3, stop_time=10.0)
+    assert theirs["time"][-1] < 10.0  # it did end early
+    code, report = _timing([str(stair), "--period", "1", "--step", "0.001"], tmp_path, capsys, "stair")
+    assert code == 0 and report["fits"]  # a 1 s budget
+    assert report["samples"] == len(theirs) - 1
+    assert "asked to terminate" in report["ended"] and f"t = {theirs['time'][-1]:g} s" in report["ended"]
+    main(["timing", str(stair), "--period", "1", "--step", "0.001"])
+    out, err = capsys.readouterr()
+    assert err == "" and "asked to terminate the simulation" in out and "verdict: fits 1000 ms" in out, (out, err)

@@ -28,6 +28,7 @@ class Budget:
                                      np.zeros(n)) for c in components}
         self.exchange_us = profile.exchange_ns[:n].sum(axis=1) / 1e3   # sensors read -> voltages out
         self.total_us = sum(self.per_component.values(), np.zeros(n))  # everything, steps too
+        self.ended: str | None = None  # what a component said that asked to end the run early
 
     @property
     def at_percentile(self) -> float:
@@ -66,6 +67,8 @@ class Budget:
         lines.append(row("sample (every call and step)", self.total_us))
         warm = self.total_us[1:] if self.samples > 1 else self.total_us
         lines.append(f"cold (the first sample) {self.total_us[0]:.1f} us, warm p50 {np.median(warm):.1f} us")
+        if self.ended:
+            lines.append(f"{self.ended}: the {self.samples} samples up to it are measured")
         lines.append(f"verdict: {self.verdict()}")
         return "\n".join(lines)
 
@@ -75,7 +78,7 @@ class Budget:
                 "verdict": self.verdict(), "calls": {label: percentiles(us) for label, us in self.calls},
                 "components": {c: percentiles(us) for c, us in self.per_component.items()},
                 "cycle": percentiles(self.exchange_us), "sample": percentiles(self.total_us),
-                "cold_us": float(self.total_us[0])}
+                "cold_us": float(self.total_us[0]), "ended": self.ended}
 
     def junit(self, path: str | Path) -> None:
         """One testcase: the budget at the percentile."""
@@ -105,9 +108,23 @@ def measure(name: str, comps: dict, connections, step: float, samples: int, peri
             c.terminate()
         raise
     before = cpu_times()
-    results = sampler.run(samples * step, [], scenario, profile=True)
+    results, ended = _run(sampler, samples * step, scenario)
     steal = steal_fraction(before, cpu_times())
-    return Budget(name, period, results.timing, loop, measured or list(comps), steal, percentile)
+    budget = Budget(name, period, results.timing, loop, measured or list(comps), steal, percentile)
+    budget.ended = ended
+    return budget
+
+
+def _run(sampler, stop_time: float, scenario):
+    """The run's results and, where a component asked to end it (FMI's terminateSimulation,
+    which ends a run as in FMPy: not a failure), what it said; the samples made are measured."""
+    from ..core.master import RunError
+    try:
+        return sampler.run(stop_time, [], scenario, profile=True), None
+    except RunError as e:
+        if e.exit_status != 0 or e.results.timing is None or e.results.timing.samples < 2:
+            raise
+        return e.results, str(e)
 
 
 def fmu_harness(path: Path, inputs: str | None = None):
