@@ -124,3 +124,14 @@ def test_a_fixed_step_model_exchange_importer_survives_the_default_experiment(ja
     with pytest.raises(Exception, match=r"status 2 \(discard\)"):
         fmpy.simulate_fmu(str(path), fmi_type="ModelExchange", solver="Euler", step_size=10 * step,
                           output_interval=10 * step, stop_time=1.0, input=inputs, output=["q[1]"])
+
+
+def test_validate_of_a_folder_does_not_say_it_does_not_exist(tmp_path, capsys):
+    """`cosim validate /tmp` said "/tmp: no such file": the folder exists (os.path), it is no FMU file."""
+    from cosim.cli import main
+    assert tmp_path.is_dir()
+    assert main(["validate", str(tmp_path)]) == 1
+    out = capsys.readouterr().out
+    assert f"{tmp_path}: a folder, not an FMU file" in out and "no such file" not in out, out
+    assert main(["validate", str(tmp_path / "missing.fmu")]) == 1
+    assert "missing.fmu: no such file" in capsys.readouterr().out

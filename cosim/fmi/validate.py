@@ -214,6 +214,8 @@ def validate(path: str | Path, simulate: bool = True, notes: list | None = None,
 def _package_problems(path: Path) -> list[str]:
     """Why the file is not a zip file that is safe to look into (an empty list: it is)."""
     from .unpack import entry_problems
+    if path.is_dir():
+        return ["a folder, not an FMU file"]
     if not path.is_file():
         return ["no such file"]
     try:
