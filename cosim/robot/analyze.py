@@ -187,7 +187,8 @@ def analyze(spec, joint: int, pid: str | None = None, at=None, step: float = 0.1
     y = np.asarray(y) + np.asarray(y_g)
     simulated = _simulate(spec, plant, pid, joint, q0, step, duration, n)
     result = {"joint": joint, "gains": gains, "operating_point": q0, "model": model, "poles": poles,
-              "gain_margin": gm, "phase_margin": pm, "crossover": wcp, "phase_crossover": wcg, "bandwidth": _bandwidth(closed, T),
+              "gain_margin": gm, "phase_margin": pm, "crossover": wcp, "phase_crossover": wcg,
+              "bandwidth": _bandwidth(closed, T),
               "time": t, "predicted": q0[joint - 1] + y, "simulated": simulated,
               "stable": bool(np.all(np.abs(poles) < 1))}
     if wn:
