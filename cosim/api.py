@@ -38,6 +38,7 @@ def load(path: str | Path, fmus: str | Path | None = None, **fmu_options) -> "Sy
     start_time, stop_time, step, as `cosim run MODEL.fmu` takes them). Raises SystemFileError
     (bad input) with a sentence that says what is wrong."""
     suffix = Path(path).suffix.lower()
+    systems.no_fmu_folder(path, fmus)
     if fmu_options and suffix != ".fmu":
         raise SystemFileError(f"{', '.join(fmu_options)}: options of a run of one FMU, not of {path}")
     if suffix == ".fmu":

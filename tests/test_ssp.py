@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import cosim
+
 from cosim.core import master
 from cosim.files import scenario, ssp, system
 from cosim.core.component import Port, PythonComponent
@@ -269,6 +271,28 @@ def test_ssp_command_line(janus_ssp, tmp_path, capsys):
     bad.write_text("no")
     assert main(["run", str(bad), "--out", str(tmp_path / "run2")]) == 2
     assert "not an SSP package" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", ["run", "timing", "export-ssp"])
+@pytest.mark.parametrize("kind", ["ssp", "fmu"])
+def test_a_folder_of_fmus_for_a_package_or_an_fmu_is_refused_in_one_sentence(janus_ssp, tmp_path, capsys,
+                                                                            command, kind):
+    """--fmus is where a system file's FMUs are: an SSP package carries its own and an FMU is
+    its own file, so the folder given with them was ignored without a word (a user meant one
+    and got the other)."""
+    from cosim.cli import main
+    spec, package = janus_ssp
+    target = package if kind == "ssp" else spec.components["plant"].fmu
+    folder = spec.components["plant"].fmu.parent
+    extra = {"run": ["--stop-time", "0.1", "--out", str(tmp_path / "o")], "timing": ["--samples", "2"],
+             "export-ssp": ["-o", str(tmp_path / "again.ssp")]}[command]
+    assert main([command, str(target), "--fmus", str(folder), *extra]) == 2
+    what = "an SSP package, which carries its own FMUs" if kind == "ssp" else "an FMU"
+    assert capsys.readouterr().err == (f"cosim {command}: --fmus {folder}: a folder of FMUs is for a system file "
+                                       f"(TOML), and {target} is {what}\n")
+    assert not (tmp_path / "o").exists() and not (tmp_path / "again.ssp").exists()
+    with pytest.raises(cosim.SystemFileError):
+        cosim.load(target, fmus=folder)
 
 
 def build_decay_fmu(tmp_path) -> Path:

@@ -100,7 +100,9 @@ def cmd_timing(args) -> int:
     import json
 
     from ..studies import timing
+    from ..files.system import no_fmu_folder
     target = Path(args.target)
+    no_fmu_folder(target, args.fmus)
     junit, report = report_file("--junit", args.junit), report_file("--json", args.json)
     if target.suffix.lower() == ".fmu":
         if args.scenario:
@@ -169,7 +171,8 @@ def add_parsers(sub) -> None:
                    default=10000, help="samples measured (default 10000)")
     m.add_argument("--percentile", type=percentile, default=99.9, help="of the samples' totals, for the verdict")
     m.add_argument("--scenario", help="a system's scenario file (TOML), for realistic motion")
-    m.add_argument("--fmus", help="folder to find a system's FMU files in")
+    m.add_argument("--fmus", help="folder to find a system file's FMU files in (not for an FMU or an SSP "
+                                  "package)")
     m.add_argument("--junit", help="write the verdict as JUnit XML")
     m.add_argument("--json", help="write every figure as JSON")
     m.set_defaults(func=cmd_timing)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 from .common import UsageError, prog_name, finite_seconds, output_folder, positive_seconds, received, start_values
 
+FMUS_HELP = "folder to find a system file's FMU files in (default: its fmu_dir; not for an FMU or an SSP package)"
+
 
 def load_run(args):
     """What `cosim run` (and `hil run`) runs: the system, the scenario, the stop time and the
@@ -16,7 +18,8 @@ def load_run(args):
 
     model = None
     if args.system.lower().endswith(".fmu"):
-        spec = api.load(args.system, input=args.input, record=getattr(args, "record", None),
+        spec = api.load(args.system, getattr(args, "fmus", None),  # an --fmus is refused
+                        input=args.input, record=getattr(args, "record", None),
                         start_time=getattr(args, "start_time", None), stop_time=args.stop_time,
                         step=getattr(args, "step", None),
                         warn=lambda text: print(f"cosim run: {text}", file=sys.stderr)).spec
@@ -215,7 +218,7 @@ def add_run_options(r) -> None:
                    help="results.csv (default: survives a kill, one row per line) or results.parquet "
                         "(columnar, compressed: for long runs)")
     r.add_argument("--algorithm", choices=["port-order", "jacobi"], default="port-order")
-    r.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    r.add_argument("--fmus", help=FMUS_HELP)
     r.add_argument("--profile", action="store_true",
                    help="time every call of every sample: timing.csv, timeline.png (Fig. 20)")
     r.add_argument("--start-values", nargs="+", metavar="NAME=VALUE",
@@ -309,7 +312,7 @@ def add_file_parsers(sub) -> None:
     e = sub.add_parser("export-ssp", help="write a system as an SSP 1.0 package")
     e.add_argument("system", help="system file (TOML)")
     e.add_argument("-o", "--output", required=True, help="the .ssp file to write")
-    e.add_argument("--fmus", help="folder to find the system's FMU files in (default: its fmu_dir)")
+    e.add_argument("--fmus", help=FMUS_HELP)
     e.set_defaults(func=cmd_export_ssp)
 
     pl = sub.add_parser("plot", help="the drives' torque, current and voltage per joint of a run")

@@ -116,6 +116,14 @@ def number(path, where, x, minimum=None, strict=False) -> float:
     return float(x)
 
 
+def no_fmu_folder(path: str | Path, fmus) -> None:
+    """A folder of FMUs (--fmus) is where a system file's FMUs are: an SSP package carries its
+    own and an FMU is its own file, so with them it is refused rather than ignored."""
+    kind = {".ssp": "an SSP package, which carries its own FMUs", ".fmu": "an FMU"}.get(Path(path).suffix.lower())
+    if fmus is not None and kind:
+        raise SystemFileError(f"--fmus {fmus}: a folder of FMUs is for a system file (TOML), and {path} is {kind}")
+
+
 def load(path: str | Path, fmu_dir: str | Path | None = None) -> SystemSpec:
     """The system file at path; fmu_dir (cosim run --fmus) overrides the file's own fmu_dir."""
     path = Path(path)
