@@ -46,11 +46,8 @@ def structure_problem(path: str | Path) -> str | None:
 
 
 def unreadable(path: str | Path, error: Exception) -> str:
-    """Why FMPy's reading of the FMU at path raised error: the structure's problem, else the
+    """Why FMPy's reading of the FMU at path, whose structure_problem is None, raised error: the
     first of what FMPy's validation against FMI's schema finds, else error's own text."""
-    found = structure_problem(path)
-    if found:
-        return found
     import fmpy
     from fmpy.model_description import ValidationError
     try:

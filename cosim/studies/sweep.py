@@ -646,7 +646,6 @@ class Backend:
                 self.cluster = LocalCluster(n_workers=max(1, self.workers), threads_per_worker=1, processes=True,
                                             dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
                                             preload=[__name__])  # dask_setup below
-            with _held():
                 self.client = Client(self.cluster, set_as_default=False)
         with _held():
             self.shipped = self.client.scatter(self.job.shipped(), broadcast=True)  # the files, once per worker
